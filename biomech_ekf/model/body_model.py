@@ -1,0 +1,450 @@
+"""The body model: a URDF kinematic tree plus a marker set and an IMU set.
+
+A model file is YAML; paths inside it are relative to it::
+
+    name: leg
+    urdf: leg.urdf                 # or:  template: full_body  +  subject: {mass_kg, height_m}
+    markers: markers.yaml          # file, or the mapping inline
+    imus: imus.yaml                # file, or the mapping inline (optional)
+
+Marker set: ``LABEL: {segment: LINK, position_m: [x, y, z]}`` (``position_m: null`` leaves it to
+be placed by static calibration). IMU set: ``NAME: {segment: LINK, position_m: [..],
+orientation_xyzw: [..], frame_id: NAME}``; optional ``cluster: {LABEL: [x, y, z], ...}`` gives
+markers fixed on the IMU case, positions in the IMU frame, for static calibration.
+
+The independent coordinates ``z`` are the URDF's 1-DOF joints in Pinocchio's velocity order, so
+``z``, ``ż`` and ``z̈`` all have ``nv`` entries. A ``continuous`` joint has two configuration
+numbers in Pinocchio (cos, sin) and one angle here; :meth:`BodyModel.q_from_z` maps between them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+from xml.etree import ElementTree
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from biomech_ekf.errors import ModelError
+
+_REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
+_PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
+_CONTINUOUS = ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned")
+
+#: Coordinate groups, each with its own process-noise spectral density.
+GROUP_ROOT_TRANSLATION = "root_translation"
+GROUP_ROOT_ROTATION = "root_rotation"
+GROUP_JOINT = "joint"
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    """One skin marker: ``label`` on URDF link ``segment``, at ``position_m`` in its frame."""
+
+    label: str
+    segment: str
+    position_m: np.ndarray | None  # None: to be placed by static calibration
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    """One IMU on link ``segment``: pose (r̅_s, A̅_s) of the IMU frame in the segment frame."""
+
+    name: str
+    segment: str
+    position_m: np.ndarray
+    orientation_xyzw: np.ndarray
+    frame_id: str
+    topic: str | None = None
+    cluster_m: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """A̅_s: rotation matrix from IMU frame to segment frame."""
+        x, y, z, w = self.orientation_xyzw
+        return pin.Quaternion(w, x, y, z).toRotationMatrix()
+
+    @property
+    def placement(self) -> pin.SE3:
+        """The IMU pose in its segment frame as an SE3."""
+        return pin.SE3(self.rotation, np.asarray(self.position_m, dtype=float))
+
+
+@dataclass(frozen=True)
+class ModelDescription:
+    """What a model file resolves to before Pinocchio sees it (templates produce the same)."""
+
+    name: str
+    urdf_xml: str
+    markers: dict[str, dict[str, Any]]
+    imus: dict[str, dict[str, Any]]
+    source: str  # for error messages: the file or template it came from
+
+
+class BodyModel:
+    """Pinocchio model + marker set + IMU set, with the coordinate bookkeeping of the filter.
+
+    Model/data separation as in Pinocchio: this object holds no per-step state; every consumer
+    creates its own ``pin.Data`` with :meth:`create_data`.
+    """
+
+    def __init__(self, description: ModelDescription) -> None:
+        self.name = description.name
+        self.source = description.source
+        self.urdf_xml = description.urdf_xml
+        try:
+            self.pin_model: pin.Model = pin.buildModelFromXML(description.urdf_xml)
+        except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
+            raise ModelError(f"{self.source}: the URDF cannot be parsed ({exc}); fix the URDF.") from exc
+        self.n = self.pin_model.nv
+        self._index_coordinates()
+        self.segments = self._massive_links()
+        self.markers = tuple(self._parse_markers(description.markers))
+        self.imus = tuple(self._parse_imus(description.imus))
+        self.marker_labels = tuple(m.label for m in self.markers)
+        self.marker_index = {label: i for i, label in enumerate(self.marker_labels)}
+        self.imu_names = tuple(s.name for s in self.imus)
+        self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
+        self.imu_by_topic = {s.topic: i for i, s in enumerate(self.imus) if s.topic}
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, path: str | Path) -> BodyModel:
+        """Load a model YAML file (see the module docstring for the format)."""
+        return cls(read_model_description(path))
+
+    def _index_coordinates(self) -> None:
+        model = self.pin_model
+        names: list[str] = []
+        kinds: list[str] = []
+        q_simple: list[int] = []
+        v_simple: list[int] = []
+        q_cos: list[int] = []
+        v_cont: list[int] = []
+        for joint_id in range(1, model.njoints):
+            joint = model.joints[joint_id]
+            kind = joint.shortname()
+            name = model.names[joint_id]
+            if kind in _REVOLUTE or kind in _PRISMATIC:
+                q_simple.append(joint.idx_q)
+                v_simple.append(joint.idx_v)
+                kinds.append("prismatic" if kind in _PRISMATIC else "revolute")
+            elif kind in _CONTINUOUS:
+                q_cos.append(joint.idx_q)
+                v_cont.append(joint.idx_v)
+                kinds.append("continuous")
+            else:
+                raise ModelError(
+                    f"{self.source}: joint '{name}' is of type {kind}, which the filter does not "
+                    "support; use revolute, continuous or prismatic joints (a 3-DOF joint is three "
+                    "revolutes, the root a chain of 3 prismatic + 3 revolute joints)."
+                )
+            names.append(name)
+        order = np.argsort([model.joints[j].idx_v for j in range(1, model.njoints)])
+        self.coordinate_names: tuple[str, ...] = tuple(names[i] for i in order)
+        self.coordinate_kinds: tuple[str, ...] = tuple(kinds[i] for i in order)
+        self._q_simple = np.array(q_simple, dtype=int)
+        self._v_simple = np.array(v_simple, dtype=int)
+        self._q_cos = np.array(q_cos, dtype=int)
+        self._v_cont = np.array(v_cont, dtype=int)
+        self.coordinate_groups = self._coordinate_groups()
+        lower = np.full(self.n, -np.inf)
+        upper = np.full(self.n, np.inf)
+        lower[self._v_simple] = model.lowerPositionLimit[self._q_simple]
+        upper[self._v_simple] = model.upperPositionLimit[self._q_simple]
+        self.lower_limits, self.upper_limits = lower, upper
+
+    def _coordinate_groups(self) -> tuple[str, ...]:
+        """Root translation / root rotation / joint, by position along the massless root chain."""
+        model = self.pin_model
+        massive_joint = [model.inertias[j].mass > 0.0 for j in range(model.njoints)]
+        groups = [GROUP_JOINT] * self.n
+        for joint_id in range(1, model.njoints):
+            ancestors = model.supports[joint_id].tolist()[1:-1]
+            if any(massive_joint[a] for a in ancestors):
+                continue
+            kind = self.coordinate_kinds[model.joints[joint_id].idx_v]
+            idx_v = model.joints[joint_id].idx_v
+            groups[idx_v] = GROUP_ROOT_TRANSLATION if kind == "prismatic" else GROUP_ROOT_ROTATION
+        return tuple(groups)
+
+    def _massive_links(self) -> dict[str, int]:
+        """Link name -> Pinocchio frame id, for URDF links that carry mass (segments)."""
+        masses = _urdf_link_masses(self.urdf_xml)
+        model = self.pin_model
+        return {
+            frame.name: frame_id
+            for frame_id, frame in enumerate(model.frames)
+            if frame.type == pin.FrameType.BODY and masses.get(frame.name, 0.0) > 0.0
+        }
+
+    def _segment_frame(self, entry: str, segment: Any) -> int:
+        model = self.pin_model
+        if not isinstance(segment, str) or not model.existBodyName(segment):
+            raise ModelError(
+                f"{self.source}: {entry} names segment {segment!r}, which is no link of the URDF; "
+                f"use one of: {', '.join(sorted(self.segments))}."
+            )
+        if segment not in self.segments:
+            raise ModelError(
+                f"{self.source}: {entry} is on link '{segment}', a massless helper link; attach it "
+                f"to a segment with mass: {', '.join(sorted(self.segments))}."
+            )
+        return self.segments[segment]
+
+    def _parse_markers(self, raw: dict[str, dict[str, Any]]) -> list[MarkerSpec]:
+        markers = []
+        for label, entry in raw.items():
+            where = f"marker '{label}'"
+            if not isinstance(entry, dict):
+                raise ModelError(f"{self.source}: {where} must be a mapping with segment and position_m.")
+            self._segment_frame(where, entry.get("segment"))
+            position = entry.get("position_m")
+            markers.append(
+                MarkerSpec(
+                    label=str(label),
+                    segment=entry["segment"],
+                    position_m=None if position is None else _vector(self.source, where, "position_m", position, 3),
+                )
+            )
+        return markers
+
+    def _parse_imus(self, raw: dict[str, dict[str, Any]]) -> list[ImuSpec]:
+        imus = []
+        frame_ids: dict[str, str] = {}
+        for name, entry in raw.items():
+            where = f"IMU '{name}'"
+            if not isinstance(entry, dict):
+                raise ModelError(f"{self.source}: {where} must be a mapping with segment, position_m, ...")
+            self._segment_frame(where, entry.get("segment"))
+            quaternion = _vector(self.source, where, "orientation_xyzw", entry.get("orientation_xyzw", [0, 0, 0, 1]), 4)
+            norm = float(np.linalg.norm(quaternion))
+            if not 0.9 < norm < 1.1:
+                raise ModelError(f"{self.source}: {where} orientation_xyzw has norm {norm:.3f}; give a unit quaternion (x, y, z, w).")
+            frame_id = str(entry.get("frame_id", name))
+            if frame_id in frame_ids:
+                raise ModelError(
+                    f"{self.source}: {where} and IMU '{frame_ids[frame_id]}' share frame_id '{frame_id}'; "
+                    "give every IMU its own frame_id."
+                )
+            frame_ids[frame_id] = str(name)
+            cluster = {
+                str(label): _vector(self.source, f"{where} cluster marker '{label}'", "position", pos, 3)
+                for label, pos in (entry.get("cluster") or {}).items()
+            }
+            imus.append(
+                ImuSpec(
+                    name=str(name),
+                    segment=entry["segment"],
+                    position_m=_vector(self.source, where, "position_m", entry.get("position_m", [0, 0, 0]), 3),
+                    orientation_xyzw=quaternion / norm,
+                    frame_id=frame_id,
+                    topic=entry.get("topic"),
+                    cluster_m=cluster,
+                )
+            )
+        return imus
+
+    # ------------------------------------------------------------------ coordinates
+    def create_data(self) -> pin.Data:
+        """A fresh Pinocchio data object (one per consumer, as Pinocchio intends)."""
+        return self.pin_model.createData()
+
+    def q_from_z(self, z: np.ndarray) -> np.ndarray:
+        """Pinocchio configuration from the independent coordinates (continuous: cos, sin)."""
+        q = np.empty(self.pin_model.nq)
+        q[self._q_simple] = z[self._v_simple]
+        if self._q_cos.size:
+            angles = z[self._v_cont]
+            q[self._q_cos] = np.cos(angles)
+            q[self._q_cos + 1] = np.sin(angles)
+        return q
+
+    def z_from_q(self, q: np.ndarray) -> np.ndarray:
+        """Independent coordinates from a Pinocchio configuration."""
+        z = np.empty(self.n)
+        z[self._v_simple] = q[self._q_simple]
+        if self._q_cos.size:
+            z[self._v_cont] = np.arctan2(q[self._q_cos + 1], q[self._q_cos])
+        return z
+
+    def neutral_z(self) -> np.ndarray:
+        """All coordinates zero (the URDF's reference pose)."""
+        return np.zeros(self.n)
+
+    def coordinate_index(self, name: str) -> int:
+        """Index of a coordinate (URDF joint name) in z."""
+        try:
+            return self.coordinate_names.index(name)
+        except ValueError as exc:
+            raise ModelError(f"{self.source}: no coordinate '{name}'; coordinates are the URDF joints.") from exc
+
+    def segment_mask(self, segment: str) -> np.ndarray:
+        """Boolean mask over markers: True for markers on ``segment``."""
+        return np.array([m.segment == segment for m in self.markers], dtype=bool)
+
+    # ------------------------------------------------------------------ variants
+    def with_imus(self, imus: tuple[ImuSpec, ...]) -> BodyModel:
+        """A copy with another IMU set (after calibration): names must be the model's own."""
+        clone = object.__new__(BodyModel)
+        clone.__dict__.update(self.__dict__)
+        known = {s.name for s in self.imus}
+        unknown = [s.name for s in imus if s.name not in known]
+        if unknown:
+            raise ModelError(f"{self.source}: IMUs {unknown} are not in the model's IMU set.")
+        by_name = {s.name: s for s in imus}
+        clone.imus = tuple(by_name.get(s.name, s) for s in self.imus)
+        for spec in clone.imus:
+            self._segment_frame(f"IMU '{spec.name}'", spec.segment)
+        clone.imu_names = tuple(s.name for s in clone.imus)
+        clone.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(clone.imus)}
+        clone.imu_by_topic = {s.topic: i for i, s in enumerate(clone.imus) if s.topic}
+        return clone
+
+    def with_marker_positions(self, positions_m: dict[str, np.ndarray]) -> BodyModel:
+        """A copy with some markers' positions in their segments set (static calibration)."""
+        clone = object.__new__(BodyModel)
+        clone.__dict__.update(self.__dict__)
+        unknown = sorted(set(positions_m) - set(self.marker_labels))
+        if unknown:
+            raise ModelError(f"{self.source}: markers {unknown} are not in the model's marker set.")
+        clone.markers = tuple(
+            replace(m, position_m=np.asarray(positions_m[m.label], dtype=float)) if m.label in positions_m else m
+            for m in self.markers
+        )
+        return clone
+
+    def placed_markers(self) -> tuple[MarkerSpec, ...]:
+        """Markers whose position in the segment is known."""
+        return tuple(m for m in self.markers if m.position_m is not None)
+
+
+# ---------------------------------------------------------------------- files
+def _urdf_link_masses(urdf_xml: str) -> dict[str, float]:
+    """Mass (kg) of every URDF link that declares one."""
+    root = ElementTree.fromstring(urdf_xml)
+    masses = {}
+    for link in root.iter("link"):
+        mass = link.find("inertial/mass")
+        if mass is not None:
+            masses[link.get("name", "")] = float(mass.get("value", "0"))
+    return masses
+
+
+def _vector(source: str, where: str, key: str, value: Any, size: int) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{source}: {where} {key} = {value!r} is not a list of {size} numbers.") from exc
+    if array.size != size:
+        raise ModelError(f"{source}: {where} {key} has {array.size} numbers; give {size}.")
+    if not np.all(np.isfinite(array)):
+        raise ModelError(f"{source}: {where} {key} = {value!r} holds a non-finite number; give finite values.")
+    return array
+
+
+def _read_yaml(path: Path, what: str) -> Any:
+    if not path.is_file():
+        raise ModelError(f"{what} file {path} does not exist; check the path (relative to the model file).")
+    try:
+        return yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ModelError(f"{path}: not valid YAML ({exc}).") from exc
+
+
+def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, dict[str, Any]]:
+    """A marker or IMU set given inline or as a file; duplicate labels are refused."""
+    if value is None:
+        return {}
+    if isinstance(value, str):
+        path = base / value
+        text_source = str(path)
+        if not path.is_file():
+            raise ModelError(f"{source}: {key} file {path} does not exist; check the path (relative to the model file).")
+        loader = _UniqueKeyLoader(path.read_text(encoding="utf-8"))
+        try:
+            value = loader.get_single_data()
+        except yaml.YAMLError as exc:
+            raise ModelError(f"{text_source}: {exc}") from exc
+        finally:
+            loader.dispose()
+        if isinstance(value, dict) and key in value and len(value) == 1:
+            value = value[key]
+    if not isinstance(value, dict):
+        raise ModelError(f"{source}: {key} must map each label to its entry.")
+    return {str(k): v for k, v in value.items()}
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a mapping with the same key twice (a duplicate marker label)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise ModelError(
+                    f"line {key_node.start_mark.line + 1}: label '{key}' appears twice; every marker "
+                    "label and IMU name must be unique."
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def read_model_description(path: str | Path) -> ModelDescription:
+    """Resolve a model YAML file into URDF text and marker / IMU entries."""
+    path = Path(path)
+    source = str(path)
+    if not path.is_file():
+        raise ModelError(f"model file {path} does not exist; pass an existing model YAML (see config/models/).")
+    text = path.read_text(encoding="utf-8")
+    loader = _UniqueKeyLoader(text)
+    try:
+        raw = loader.get_single_data()
+    except ModelError as exc:
+        raise ModelError(f"{source}: {exc}") from exc
+    except yaml.YAMLError as exc:
+        raise ModelError(f"{source}: not valid YAML ({exc}).") from exc
+    finally:
+        loader.dispose()
+    if not isinstance(raw, dict):
+        raise ModelError(f"{source}: a model file is a mapping with urdf (or template), markers and imus.")
+    base = path.parent
+    name = str(raw.get("name", path.stem))
+    if "template" in raw:
+        from biomech_ekf.model.templates import build_template
+
+        subject = raw.get("subject") or {}
+        try:
+            mass_kg = float(subject.get("mass_kg", 75.0))
+            height_m = float(subject.get("height_m", 1.75))
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{source}: subject mass_kg and height_m must be numbers.") from exc
+        if not (math.isfinite(mass_kg) and 20.0 <= mass_kg <= 250.0):
+            raise ModelError(f"{source}: subject mass_kg = {mass_kg} is outside 20..250 kg; give the mass in kg.")
+        if not (math.isfinite(height_m) and 0.8 <= height_m <= 2.5):
+            raise ModelError(f"{source}: subject height_m = {height_m} is outside 0.8..2.5 m; give the height in m.")
+        described = build_template(str(raw["template"]), mass_kg=mass_kg, height_m=height_m, source=source)
+        markers = described.markers
+        imus = described.imus
+        if "markers" in raw:
+            markers = _labelled_set(base, source, "markers", raw["markers"])
+        if "imus" in raw:
+            imus = _labelled_set(base, source, "imus", raw["imus"])
+        return ModelDescription(name, described.urdf_xml, markers, imus, source)
+    if "urdf" not in raw:
+        raise ModelError(f"{source}: give 'urdf: FILE' (relative to the model file) or 'template: full_body'.")
+    urdf_path = base / str(raw["urdf"])
+    if not urdf_path.is_file():
+        raise ModelError(f"{source}: urdf file {urdf_path} does not exist; check the path (relative to the model file).")
+    return ModelDescription(
+        name=name,
+        urdf_xml=urdf_path.read_text(encoding="utf-8"),
+        markers=_labelled_set(base, source, "markers", raw.get("markers")),
+        imus=_labelled_set(base, source, "imus", raw.get("imus")),
+        source=source,
+    )
