@@ -1,0 +1,79 @@
+"""Joint torques by inverse dynamics: ``τ = RNEA(z, ż, z̈, f_ext)`` with Pinocchio.
+
+External wrenches come from force plates. A plate is a frame fixed in the world (pose
+``origin_m``, ``rotation``) whose ``WrenchStamped`` gives the force and the moment about the
+plate origin, in plate coordinates, applied *to* the configured segment. It is moved to the
+world origin (``M_O = R M + o × R F``) and then into the segment's joint frame, where RNEA takes it.
+
+The root's six generalised forces (the root chain's prismatic and revolute coordinates) are the
+*residual*: the force and moment that the world would have to apply to the pelvis to produce the
+estimated motion, beyond the external wrenches given. Without force plates, in stance the ground
+reaction enters the model only through this residual, at the pelvis: leg joint torques are then
+those of a body hanging from its pelvis, not the stance-leg torques a lab reports. Give the
+plates for stance-phase leg torques; the residual then measures the dynamic inconsistency
+(modelling and marker errors), near zero when all is right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.model.body_model import BodyModel
+
+
+@dataclass(frozen=True)
+class ForcePlate:
+    """A plate fixed in the world, applying its wrench to ``segment``."""
+
+    name: str
+    segment: str
+    origin_m: np.ndarray  # plate origin in the world frame
+    rotation: np.ndarray  # plate axes in the world frame (3×3)
+
+
+class InverseDynamics:
+    """RNEA for one model, with the current external wrench of each force plate."""
+
+    def __init__(self, model: BodyModel, plates: tuple[ForcePlate, ...] = ()) -> None:
+        self.model = model
+        self.data = model.create_data()
+        self.plates = {p.name: p for p in plates}
+        for plate in plates:
+            if plate.segment not in model.segments:
+                raise ConfigError(
+                    f"force plate '{plate.name}' is on segment '{plate.segment}', which the model "
+                    f"has not; use one of {sorted(model.segments)}."
+                )
+        self._plate_joint = {
+            p.name: model.pin_model.frames[model.segments[p.segment]].parentJoint for p in plates
+        }
+        self._world_wrench = {p.name: np.zeros(6) for p in plates}
+
+    def set_wrench(self, plate: str, force_n: np.ndarray, torque_nm: np.ndarray) -> None:
+        """Latest wrench of a plate (plate coordinates, moment about its origin)."""
+        spec = self.plates.get(plate)
+        if spec is None:
+            raise ConfigError(f"no force plate '{plate}'; configured plates: {sorted(self.plates)}.")
+        force_world = spec.rotation @ force_n
+        moment_world = spec.rotation @ torque_nm + np.cross(spec.origin_m, force_world)
+        self._world_wrench[plate] = np.concatenate([force_world, moment_world])
+
+    def torques(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
+        """Generalised forces τ (N for prismatic, N·m for revolute coordinates)."""
+        model, pm = self.model, self.model.pin_model
+        q = model.q_from_z(z)
+        if not self.plates:
+            return pin.rnea(pm, self.data, q, zd, zdd).copy()
+        pin.forwardKinematics(pm, self.data, q)
+        external = pin.StdVec_Force()
+        for _ in range(pm.njoints):
+            external.append(pin.Force.Zero())
+        for name, wrench in self._world_wrench.items():
+            joint = self._plate_joint[name]
+            local = self.data.oMi[joint].actInv(pin.Force(wrench[:3], wrench[3:]))
+            external[joint] = external[joint] + local
+        return pin.rnea(pm, self.data, q, zd, zdd, external).copy()

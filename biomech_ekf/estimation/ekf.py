@@ -1,0 +1,248 @@
+"""The extended Kalman filter over ``x = [z, ż, z̈]`` with marker, gyroscope and accelerometer updates.
+
+Prediction: :class:`~biomech_ekf.estimation.plant.ConstantAccelerationPlant` (white jerk).
+
+Marker update (markers depend on z only, ``H = [H_z, 0, 0]``), with diagonal ``R`` and
+``C = P[:, :n]``, by the Woodbury / push-through identity every matrix stays n×n::
+
+    Λ = H_zᵀ R⁻¹ H_z,   b = H_zᵀ R⁻¹ y,   M = I + Λ P_zz
+    x⁺ = x + C M⁻¹ b,   P⁺ = P − C M⁻¹ Λ Cᵀ
+
+IMU update (gyros depend on z, ż; accelerometers on z, ż, z̈): the standard form with
+``S = H P Hᵀ + R`` of size 3 or 6 per IMU in the update.
+
+Every update gates each marker (or IMU sample) on its normalised innovation squared
+``ν = yᵀ S_i⁻¹ y`` against a χ² threshold, and counts what it rejects. A marker gated for
+``relock_frames`` frames in a row is accepted again, so that a segment whose estimate drifted
+during a gap re-locks instead of being shut out for good.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from biomech_ekf.estimation.plant import ConstantAccelerationPlant
+from biomech_ekf.model.body_model import (
+    GROUP_JOINT,
+    GROUP_ROOT_ROTATION,
+    GROUP_ROOT_TRANSLATION,
+    BodyModel,
+)
+from biomech_ekf.observation.measurement_model import MeasurementModel
+
+
+@dataclass
+class FilterConfig:
+    """Every tunable of the filter; units in the names. Documented in config/fusion.yaml."""
+
+    marker_std_m: float = 0.002
+    gyro_std_rad_s: float = 0.01
+    accel_std_m_s2: float = 0.15
+    marker_std_overrides_m: dict[str, float] = field(default_factory=dict)
+    gyro_std_overrides_rad_s: dict[str, float] = field(default_factory=dict)
+    accel_std_overrides_m_s2: dict[str, float] = field(default_factory=dict)
+    use_message_covariance: bool = True
+    jerk_psd_root_translation: float = 2.0e2  # (m/s³)²/Hz
+    jerk_psd_root_rotation: float = 2.0e3  # (rad/s³)²/Hz
+    jerk_psd_joint: float = 2.0e4  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
+    gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
+    gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
+    relock_frames: int = 20
+    initial_velocity_std: float = 1.0  # rad/s or m/s
+    initial_acceleration_std: float = 10.0  # rad/s² or m/s²
+    initial_position_std: float = 0.05  # rad or m, around the IK solution
+
+    def jerk_psd(self, model: BodyModel) -> np.ndarray:
+        """q_c per coordinate from its group."""
+        by_group = {
+            GROUP_ROOT_TRANSLATION: self.jerk_psd_root_translation,
+            GROUP_ROOT_ROTATION: self.jerk_psd_root_rotation,
+            GROUP_JOINT: self.jerk_psd_joint,
+        }
+        return np.array([by_group[g] for g in model.coordinate_groups])
+
+
+@dataclass
+class UpdateReport:
+    """What one update did: used and gated measurement counts, and the NIS of each."""
+
+    used: int = 0
+    gated: list[int] = field(default_factory=list)  # indices (markers or IMUs) that were gated
+    nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rejected_numerics: bool = False
+
+
+class MotionEKF:
+    """State, covariance and the predict / update steps. Knows nothing of ROS or time sources."""
+
+    def __init__(self, model: BodyModel, config: FilterConfig, measurement_model: MeasurementModel | None = None) -> None:
+        self.model = model
+        self.config = config
+        self.n = model.n
+        self.measurement_model = measurement_model or MeasurementModel(model)
+        self.plant = ConstantAccelerationPlant(config.jerk_psd(model))
+        self.x = np.zeros(3 * self.n)
+        self.P = np.eye(3 * self.n)
+        self.time_s: float | None = None
+        self._gated_streak = np.zeros(len(model.markers), dtype=int)
+
+    @property
+    def initialised(self) -> bool:
+        return self.time_s is not None
+
+    def set_config(self, config: FilterConfig) -> None:
+        """Take new noise / process-noise settings without losing the state."""
+        self.config = config
+        self.plant = ConstantAccelerationPlant(config.jerk_psd(self.model))
+
+    def initialise(self, time_s: float, z: np.ndarray) -> None:
+        """Start at pose z with zero velocity and acceleration and a wide covariance."""
+        n, cfg = self.n, self.config
+        self.x = np.concatenate([z, np.zeros(2 * n)])
+        std = np.concatenate(
+            [
+                np.full(n, cfg.initial_position_std),
+                np.full(n, cfg.initial_velocity_std),
+                np.full(n, cfg.initial_acceleration_std),
+            ]
+        )
+        self.P = np.diag(std * std)
+        self.time_s = float(time_s)
+        self._gated_streak[:] = 0
+
+    def reset(self) -> None:
+        """Forget the state: the next initialisation starts afresh."""
+        self.time_s = None
+
+    # ------------------------------------------------------------------ predict
+    def predict(self, time_s: float) -> None:
+        """Propagate state and covariance to ``time_s`` (must not be before the filter time)."""
+        if self.time_s is None:
+            raise RuntimeError("predict before initialise")
+        dt = float(time_s) - self.time_s
+        if dt < 0.0:
+            raise ValueError(f"measurement at {time_s:.6f} s is {-dt:.6f} s older than the filter time")
+        if dt > 0.0:
+            self.x = self.plant.predict_state(self.x, dt)
+            self.P = self.plant.predict_covariance(self.P, dt)
+            self.time_s = float(time_s)
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.x[: self.n]
+
+    @property
+    def zd(self) -> np.ndarray:
+        return self.x[self.n : 2 * self.n]
+
+    @property
+    def zdd(self) -> np.ndarray:
+        return self.x[2 * self.n :]
+
+    # ------------------------------------------------------------------ markers
+    def update_markers(self, marker_indices: np.ndarray, positions_m: np.ndarray, std_m: np.ndarray) -> UpdateReport:
+        """Update with visible markers (indices into ``model.markers``; all must be placed).
+
+        ``positions_m`` (k, 3) measured in the world frame, ``std_m`` (k,) their noise.
+        """
+        report = UpdateReport()
+        if marker_indices.size == 0:
+            return report
+        n = self.n
+        mm = self.measurement_model
+        mm.update(self.z, self.zd, self.zdd)
+        rows = mm.placed_row[marker_indices]
+        predicted = mm.marker_positions()[rows]
+        H = mm.marker_jacobian()[rows]  # (k, 3, n)
+        innovation = positions_m - predicted
+        variance = std_m * std_m
+        P_zz = self.P[:n, :n]
+        HP = H @ P_zz  # (k, 3, n)
+        S = np.einsum("kim,kjm->kij", HP, H)
+        S[:, [0, 1, 2], [0, 1, 2]] += variance[:, None]
+        nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
+        report.nis = nis
+        passed = nis <= self.config.gate_chi2_marker
+        streak = self._gated_streak
+        relock = ~passed & (streak[marker_indices] >= self.config.relock_frames)
+        accepted = passed | relock
+        streak[marker_indices] = np.where(accepted, 0, streak[marker_indices] + 1)
+        report.gated = marker_indices[~accepted].tolist()
+        if not accepted.any():
+            return report
+        H, innovation, weight = H[accepted], innovation[accepted], 1.0 / variance[accepted]
+        Hw = H * weight[:, None, None]
+        information = np.einsum("kin,kim->nm", Hw, H)  # Λ
+        b = np.einsum("kin,ki->n", Hw, innovation)
+        M = np.eye(n) + information @ P_zz
+        solved = np.linalg.solve(M, np.column_stack([information, b]))
+        C = self.P[:, :n]
+        self._apply(C @ solved[:, n], C @ solved[:, :n] @ C.T, report)
+        report.used = int(accepted.sum())
+        return report
+
+    # ------------------------------------------------------------------ IMUs
+    def update_imus(
+        self,
+        imu_indices: np.ndarray,
+        gyro_rad_s: np.ndarray,
+        accel_m_s2: np.ndarray | None,
+        noise_covariance: np.ndarray,
+    ) -> UpdateReport:
+        """Update with IMU samples sharing one stamp.
+
+        ``gyro_rad_s`` (s, 3) bias-corrected; ``accel_m_s2`` (s, 3) or None (gyro variant);
+        ``noise_covariance`` (s, d, d) with d = 3 (gyro) or 6 (gyro then accelerometer).
+        """
+        report = UpdateReport()
+        count = imu_indices.size
+        if count == 0:
+            return report
+        n = self.n
+        with_accel = accel_m_s2 is not None
+        d = 6 if with_accel else 3
+        mm = self.measurement_model
+        mm.update(self.z, self.zd, self.zdd, imu_derivatives=True)
+        h, H_z, H_zd, H_zdd = mm.imu_jacobians(imu_indices, with_accel)
+        measured = np.hstack([gyro_rad_s, accel_m_s2]) if with_accel else gyro_rad_s
+        innovation = (measured - h).reshape(-1)
+        width = 3 * n if with_accel else 2 * n  # gyros do not touch z̈
+        H = np.empty((count * d, width))
+        H[:, :n] = H_z.reshape(-1, n)
+        H[:, n : 2 * n] = H_zd.reshape(-1, n)
+        if with_accel:
+            H[:, 2 * n :] = H_zdd.reshape(-1, n)
+        HP = H @ self.P[:width, :]  # (m, 3n)
+        S = HP[:, :width] @ H.T
+        blocks = np.arange(count)[:, None] * d + np.arange(d)
+        for k in range(count):
+            S[np.ix_(blocks[k], blocks[k])] += noise_covariance[k]
+        S_blocks = S.reshape(count, d, count, d)[np.arange(count), :, np.arange(count), :]
+        y_blocks = innovation.reshape(count, d)
+        nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
+        report.nis = nis
+        threshold = self.config.gate_chi2_imu if with_accel else self.config.gate_chi2_marker
+        accepted = nis <= threshold
+        report.gated = imu_indices[~accepted].tolist()
+        if not accepted.any():
+            return report
+        if not accepted.all():
+            keep = blocks[accepted].ravel()
+            HP, S, innovation = HP[keep], S[np.ix_(keep, keep)], innovation[keep]
+        solved = np.linalg.solve(S, np.column_stack([HP, innovation]))
+        self._apply(HP.T @ solved[:, -1], HP.T @ solved[:, :-1], report)
+        report.used = int(accepted.sum())
+        return report
+
+    # ------------------------------------------------------------------ numerics
+    def _apply(self, dx: np.ndarray, dP: np.ndarray, report: UpdateReport) -> None:
+        """x += dx, P -= dP, symmetrised; a step that would give NaN or a non-positive variance is refused."""
+        x = self.x + dx
+        P = self.P - dP
+        P = 0.5 * (P + P.T)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0.0)):
+            report.rejected_numerics = True
+            return
+        self.x, self.P = x, P

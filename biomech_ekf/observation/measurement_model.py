@@ -1,0 +1,199 @@
+"""Observation model h(x) and its analytic Jacobians, from one Pinocchio kinematics pass.
+
+For a state ``x = [z, ż, z̈]`` (each of size n):
+
+* marker m on segment i at ``p`` (segment frame):  ``h_m = r_i + A_i p``;
+  ``∂h_m/∂z = J_v + [ω-columns] × (A_i p)``  (point Jacobian from the segment's
+  LOCAL_WORLD_ALIGNED joint Jacobian).
+* gyroscope s on segment i:  ``ω_s = A̅_sᵀ W̅_i ż``  = angular part of the IMU frame's LOCAL
+  spatial velocity;  ``∂ω_s/∂ż`` = angular rows of its LOCAL frame Jacobian, ``∂ω_s/∂z`` from
+  ``getFrameAccelerationDerivatives`` (its ``v_partial_dq``).
+* accelerometer s:  ``a_s = A̅_sᵀ A_iᵀ (r̈_i + Ä_i r̅_s + g)`` = the IMU origin's classical
+  acceleration in the IMU frame minus ``A_sᵀ g_pin`` with Pinocchio's gravity ``(0, 0, -9.81)``
+  (a resting IMU reads +9.81 on its up axis, REP 145). With the spatial acceleration
+  ``(α_lin, α_ang)`` and velocity ``(v, ω)`` of the IMU frame in LOCAL coordinates,
+  ``a_s = α_lin + ω × v − A_sᵀ g_pin``, so
+
+      ∂a/∂z  = ∂α_lin/∂z + [ω]× ∂v/∂z − [v]× ∂ω/∂z − [A_sᵀ g_pin]× J_ω
+      ∂a/∂ż  = ∂α_lin/∂ż + [ω]× J_v   − [v]× J_ω
+      ∂a/∂z̈  = J_v
+
+  (``J = (J_v, J_ω)`` the IMU frame's LOCAL Jacobian; a local rotation δθ changes
+  ``−A_sᵀ g_pin`` by ``−[A_sᵀ g_pin]× δθ``).
+
+Pinocchio's derivatives are taken in the tangent space of q; for every supported joint (revolute,
+prismatic, continuous) that tangent is the coordinate z itself, so they are ∂/∂z.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from biomech_ekf.model.body_model import BodyModel
+
+_LOCAL = pin.ReferenceFrame.LOCAL
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def skew_batch(vectors: np.ndarray) -> np.ndarray:
+    """[v]× for each row of a (k, 3) array: (k, 3, 3)."""
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    zero = np.zeros_like(x)
+    return np.stack(
+        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], 1
+    )
+
+
+class MeasurementModel:
+    """Predicted measurements and Jacobians for one :class:`BodyModel`.
+
+    Call :meth:`update` once per filter step with the state; then read any of the predictions
+    and Jacobians, which all come from that one kinematics pass.
+    """
+
+    def __init__(self, model: BodyModel) -> None:
+        self.model = model
+        self.pin_model = model.pin_model
+        self.data = model.create_data()
+        self.n = model.n
+        pm = self.pin_model
+        # Markers: index into model.markers of those with a known position, their parent joint
+        # and their position expressed in the parent joint frame.
+        self.placed_marker_indices = np.array(
+            [i for i, m in enumerate(model.markers) if m.position_m is not None], dtype=int
+        )
+        joint_of_marker = []
+        point_in_joint = []
+        for i in self.placed_marker_indices:
+            spec = model.markers[i]
+            frame = pm.frames[model.segments[spec.segment]]
+            joint_of_marker.append(frame.parentJoint)
+            point_in_joint.append(frame.placement.act(np.asarray(spec.position_m, dtype=float)))
+        self._marker_joints = [int(j) for j in np.unique(np.array(joint_of_marker, dtype=int))]
+        slot = {j: k for k, j in enumerate(self._marker_joints)}
+        self._marker_slot = np.array([slot[j] for j in joint_of_marker], dtype=int)
+        self._marker_point_in_joint = np.array(point_in_joint).reshape(-1, 3)
+        # Marker index (in model.markers) -> row among placed markers, or -1.
+        self.placed_row = np.full(len(model.markers), -1, dtype=int)
+        self.placed_row[self.placed_marker_indices] = np.arange(self.placed_marker_indices.size)
+        # IMUs: parent joint and the IMU placement in the joint frame.
+        self._imu_joint = []
+        self._imu_placement = []
+        for spec in model.imus:
+            frame = pm.frames[model.segments[spec.segment]]
+            self._imu_joint.append(frame.parentJoint)
+            self._imu_placement.append(frame.placement * spec.placement)
+        self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
+        self._derivatives_ready = False
+
+    # ------------------------------------------------------------------ kinematics
+    def update(
+        self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, imu_derivatives: bool = False
+    ) -> None:
+        """One kinematics pass at state (z, ż, z̈).
+
+        With ``imu_derivatives`` the pass also prepares the velocity/acceleration derivatives
+        the IMU Jacobians need (``computeForwardKinematicsDerivatives``); otherwise only
+        placements, velocities, accelerations and joint Jacobians are computed.
+        """
+        q = self.model.q_from_z(z)
+        pm, data = self.pin_model, self.data
+        if imu_derivatives:
+            pin.computeForwardKinematicsDerivatives(pm, data, q, zd, zdd)
+        else:
+            pin.forwardKinematics(pm, data, q, zd, zdd)
+        pin.computeJointJacobians(pm, data, q)
+        self._derivatives_ready = imu_derivatives
+
+    # ------------------------------------------------------------------ markers
+    def _marker_offsets(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint origins (J, 3) and world-aligned offsets A p (k, 3) of the placed markers."""
+        rotations = np.array([self.data.oMi[j].rotation for j in self._marker_joints])
+        origins = np.array([self.data.oMi[j].translation for j in self._marker_joints])
+        offsets = np.einsum("kij,kj->ki", rotations[self._marker_slot], self._marker_point_in_joint)
+        return origins, offsets
+
+    def marker_positions(self) -> np.ndarray:
+        """h_m = r_i + A_i p for every placed marker: (k, 3), metres in the world frame."""
+        origins, offsets = self._marker_offsets()
+        return origins[self._marker_slot] + offsets
+
+    def marker_jacobian(self) -> np.ndarray:
+        """∂h_m/∂z for every placed marker: (k, 3, n)."""
+        _, offsets = self._marker_offsets()
+        joint_jacobians = np.array(
+            [pin.getJointJacobian(self.pin_model, self.data, j, _LWA) for j in self._marker_joints]
+        )
+        jacobians = joint_jacobians[self._marker_slot]  # (k, 6, n)
+        # v_point = v_o + ω × d  ->  J = J_v + J_ω-columns × d
+        return jacobians[:, :3, :] + np.cross(
+            jacobians[:, 3:, :], offsets[:, :, None], axisa=1, axisb=1, axisc=1
+        )
+
+    # ------------------------------------------------------------------ IMUs
+    def _imu_motion(self, imu: int) -> tuple[pin.Motion, pin.Motion, np.ndarray]:
+        """LOCAL spatial velocity and acceleration of IMU frame ``imu`` and its world rotation."""
+        joint = self._imu_joint[imu]
+        placement = self._imu_placement[imu]
+        velocity = placement.actInv(self.data.v[joint])
+        acceleration = placement.actInv(self.data.a[joint])
+        rotation = self.data.oMi[joint].rotation @ placement.rotation
+        return velocity, acceleration, rotation
+
+    def gyro(self, imus: np.ndarray | None = None) -> np.ndarray:
+        """ω_s = A̅_sᵀ W̅_i ż for the given IMU indices (default all): (s, 3), rad/s."""
+        indices = range(len(self.model.imus)) if imus is None else [int(i) for i in imus]
+        return np.array([self._imu_motion(s)[0].angular for s in indices]).reshape(-1, 3)
+
+    def accel(self, imus: np.ndarray | None = None) -> np.ndarray:
+        """a_s = A̅_sᵀ A_iᵀ (r̈_i + Ä_i r̅_s + g): (s, 3), m/s², specific force in the IMU frame."""
+        indices = range(len(self.model.imus)) if imus is None else [int(i) for i in imus]
+        out = []
+        for s in indices:
+            velocity, acceleration, rotation = self._imu_motion(s)
+            classical = acceleration.linear + np.cross(velocity.angular, velocity.linear)
+            out.append(classical - rotation.T @ self._gravity)
+        return np.array(out).reshape(-1, 3)
+
+    def imu_jacobians(
+        self, imus: np.ndarray, with_accel: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Predictions and Jacobians of the given IMUs, stacked per IMU.
+
+        Returns ``(h, H_z, H_zd, H_zdd)`` with ``h`` (s, d), ``H_*`` (s, d, n), d = 3 (gyro)
+        or 6 (gyro then accelerometer); ``H_zdd`` is None without accelerometers.
+        Requires :meth:`update` with ``imu_derivatives=True``.
+        """
+        if not self._derivatives_ready:
+            raise RuntimeError("imu_jacobians needs update(..., imu_derivatives=True) first")
+        rows = 6 if with_accel else 3
+        count = len(imus)
+        h = np.empty((count, rows))
+        h_z = np.empty((count, rows, self.n))
+        h_zd = np.empty((count, rows, self.n))
+        h_zdd = np.zeros((count, rows, self.n)) if with_accel else None
+        for k, s in enumerate(int(i) for i in imus):
+            joint = self._imu_joint[s]
+            placement = self._imu_placement[s]
+            v_dq, a_dq, a_dv, jacobian = pin.getFrameAccelerationDerivatives(
+                self.pin_model, self.data, joint, placement, _LOCAL
+            )
+            velocity, acceleration, rotation = self._imu_motion(s)
+            omega = velocity.angular
+            h[k, :3] = omega
+            h_z[k, :3] = v_dq[3:]
+            h_zd[k, :3] = jacobian[3:]
+            if with_accel:
+                linear = velocity.linear
+                gravity_local = rotation.T @ self._gravity
+                h[k, 3:] = acceleration.linear + np.cross(omega, linear) - gravity_local
+                skew_omega = skew_batch(omega[None])[0]
+                skew_linear = skew_batch(linear[None])[0]
+                skew_gravity = skew_batch(gravity_local[None])[0]
+                h_z[k, 3:] = (
+                    a_dq[:3] + skew_omega @ v_dq[:3] - skew_linear @ v_dq[3:] - skew_gravity @ jacobian[3:]
+                )
+                h_zd[k, 3:] = a_dv[:3] + skew_omega @ jacobian[:3] - skew_linear @ jacobian[3:]
+                h_zdd[k, 3:] = jacobian[:3]
+        return h, h_z, h_zd, h_zdd

@@ -1,0 +1,451 @@
+"""The pipeline: time alignment → EKF → inverse dynamics. One object for live and offline.
+
+``Pipeline.push(measurement, arrival_s)`` takes any measurement as it arrives and returns the
+estimates it produced (one per marker frame processed). The fusion node calls it from its
+subscriptions; ``biomech-ekf replay`` calls it with the bag's log times. Every rejection is
+counted in :class:`PipelineStats` with its reason; nothing raises for bad data.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+from biomech_ekf.estimation.initialisation import solve_ik
+from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
+from biomech_ekf.model.body_model import BodyModel, ImuSpec
+from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
+
+
+class Variant(str, Enum):
+    """Which sensors enter the filter."""
+
+    MARKERS = "markers"
+    GYRO = "gyro"
+    FULL = "full"
+
+    @classmethod
+    def parse(cls, value: str) -> Variant:
+        try:
+            return cls(value)
+        except ValueError as exc:
+            raise ConfigError(f"variant '{value}' is unknown; use markers, gyro or full.") from exc
+
+
+class FilterState(str, Enum):
+    WAITING = "waiting for initialisation"
+    RUNNING = "running"
+    DIVERGED = "diverged"
+
+
+@dataclass
+class PipelineConfig:
+    """Everything the pipeline needs besides the model."""
+
+    variant: Variant = Variant.FULL
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
+    divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
+    divergence_frames: int = 50
+    lost_track_frames: int = 3  # frames with most markers gated before re-initialising by IK
+    force_plates: tuple[ForcePlate, ...] = ()
+    plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
+    with_estimated_markers: bool = True
+
+
+@dataclass
+class SourceCounters:
+    """Per-source counts for /diagnostics."""
+
+    received: int = 0
+    processed: int = 0
+    late: int = 0
+    rejected: int = 0
+    gated: int = 0
+    last_stamp_s: float = float("nan")
+
+
+@dataclass
+class PipelineStats:
+    """Counts and figures the operator needs; reasons of the last rejections."""
+
+    sources: dict[str, SourceCounters] = field(default_factory=lambda: defaultdict(SourceCounters))
+    unknown_labels: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    unknown_imus: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
+    gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    clock_jumps: int = 0
+    resets: int = 0
+    numerical_rejections: int = 0
+    visible_markers: int = 0
+    marker_nis_mean: float = float("nan")  # mean NIS / dof of the last marker update (≈ 1 when tuned)
+    imu_nis_mean: float = float("nan")
+    step_time_s: float = float("nan")  # wall time of the last filter step
+    marker_rms_residual_m: float = float("nan")
+
+
+class Pipeline:
+    """Time alignment, EKF and inverse dynamics for one model, variant and calibration."""
+
+    def __init__(
+        self,
+        model: BodyModel,
+        config: PipelineConfig | None = None,
+        gyro_bias_rad_s: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        self.config = config or PipelineConfig()
+        self.stats = PipelineStats()
+        self.state = FilterState.WAITING
+        self.status_message = "waiting for the first marker frame"
+        self.aligner: TimeAligner[Measurement] = TimeAligner(self.config.alignment)
+        self.warnings: list[str] = []  # one-time warnings, drained by the caller (node logs them)
+        self._warned: set[str] = set()
+        self._set_model(model, gyro_bias_rad_s or {})
+
+    # ------------------------------------------------------------------ configuration
+    def _set_model(self, model: BodyModel, gyro_bias_rad_s: dict[str, np.ndarray]) -> None:
+        unknown = sorted(set(gyro_bias_rad_s) - set(model.imu_names))
+        if unknown:
+            raise ConfigError(f"gyro biases given for IMUs {unknown}, which the model has not.")
+        if self.config.variant is Variant.FULL and not model.imus:
+            raise ConfigError("variant 'full' needs IMUs, and the model has none; use variant 'markers'.")
+        self.model = model
+        self.measurement_model = MeasurementModel(model)
+        self.ekf = MotionEKF(model, self.config.filter, self.measurement_model)
+        self.dynamics = InverseDynamics(model, self.config.force_plates)
+        self.gyro_bias = np.zeros((len(model.imus), 3))
+        for name, bias in gyro_bias_rad_s.items():
+            self.gyro_bias[model.imu_names.index(name)] = bias
+        cfg = self.config.filter
+        self._marker_std = np.array(
+            [cfg.marker_std_overrides_m.get(m.label, cfg.marker_std_m) for m in model.markers]
+        )
+        self._gyro_std = np.array([cfg.gyro_std_overrides_rad_s.get(s.name, cfg.gyro_std_rad_s) for s in model.imus])
+        self._accel_std = np.array([cfg.accel_std_overrides_m_s2.get(s.name, cfg.accel_std_m_s2) for s in model.imus])
+        self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
+        self._divergent_frames = 0
+        self._lost_frames = 0
+
+    def set_calibration(self, imus: tuple[ImuSpec, ...], gyro_bias_rad_s: dict[str, np.ndarray]) -> None:
+        """Take a new IMU calibration without a restart (the filter keeps its state)."""
+        state = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.time_s)
+        self._set_model(self.model.with_imus(imus), gyro_bias_rad_s)
+        self.ekf.x, self.ekf.P, self.ekf.time_s = state
+
+    def set_filter_config(self, config: FilterConfig) -> None:
+        """New noise settings take effect at the next step."""
+        self.config.filter = config
+        self.ekf.set_config(config)
+        bias = {name: self.gyro_bias[i] for i, name in enumerate(self.model.imu_names)}
+        state = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.time_s)
+        self._set_model(self.model, bias)
+        self.ekf.x, self.ekf.P, self.ekf.time_s = state
+
+    def reset(self, reason: str = "reset requested") -> None:
+        """Re-initialise from the next marker frame."""
+        self.ekf.reset()
+        self.aligner.clear()
+        self.state = FilterState.WAITING
+        self.status_message = f"{reason}: waiting for the next marker frame"
+        self.stats.resets += 1
+
+    # ------------------------------------------------------------------ input
+    @staticmethod
+    def source_of(measurement: Measurement) -> str:
+        """The alignment source key of a measurement."""
+        if isinstance(measurement, MarkerFrame):
+            return measurement.source or "markers"
+        if isinstance(measurement, ImuSample):
+            return measurement.source or measurement.frame_id
+        return f"wrench:{measurement.plate}"
+
+    def push(self, measurement: Measurement, arrival_s: float) -> list[Estimate]:
+        """Take one measurement as it arrives; returns the estimates produced."""
+        source = self.source_of(measurement)
+        counters = self.stats.sources[source]
+        counters.received += 1
+        stamp = measurement.stamp_s
+        if not math.isfinite(stamp):
+            return self._reject(counters, "non-finite stamp")
+        result = self.aligner.push(source, stamp, arrival_s, measurement)
+        if result.clock_jump:
+            self.stats.clock_jumps += 1
+            self._warn_once(
+                f"clock jump {self.stats.clock_jumps}",
+                f"time jumped backwards (stamp {stamp:.3f} s, filter at {self.aligner.released_until_s:.3f} s): "
+                "filter reset",
+            )
+            self.reset("clock jumped backwards")
+            result = self.aligner.push(source, stamp, arrival_s, measurement)
+        if result.late:
+            counters.late += 1
+            return []
+        return self._process_released(result.released)
+
+    def poll(self, now_s: float) -> list[Estimate]:
+        """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer)."""
+        return self._process_released(self.aligner.poll(now_s))
+
+    def flush(self) -> list[Estimate]:
+        """Process everything still buffered (end of a recording)."""
+        return self._process_released(self.aligner.flush())
+
+    def _reject(self, counters: SourceCounters, reason: str) -> list[Estimate]:
+        counters.rejected += 1
+        self.stats.rejections[reason] += 1
+        return []
+
+    def _warn_once(self, key: str, message: str) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.warnings.append(message)
+
+    # ------------------------------------------------------------------ processing
+    def _process_released(self, released: list[tuple[str, Measurement]]) -> list[Estimate]:
+        estimates: list[Estimate] = []
+        imu_batch: list[tuple[str, ImuSample]] = []
+        for source, measurement in released:
+            if isinstance(measurement, ImuSample):
+                if imu_batch and imu_batch[0][1].stamp_s != measurement.stamp_s:
+                    self._process_imus(imu_batch)
+                    imu_batch = []
+                imu_batch.append((source, measurement))
+                continue
+            if imu_batch:
+                self._process_imus(imu_batch)
+                imu_batch = []
+            if isinstance(measurement, MarkerFrame):
+                estimate = self._process_markers(source, measurement)
+                if estimate is not None:
+                    estimates.append(estimate)
+            elif isinstance(measurement, WrenchSample):
+                self._process_wrench(source, measurement)
+        if imu_batch:
+            self._process_imus(imu_batch)
+        return estimates
+
+    def _process_wrench(self, source: str, sample: WrenchSample) -> None:
+        counters = self.stats.sources[source]
+        plate = self.config.plate_by_source.get(sample.plate, sample.plate)
+        if plate not in self.dynamics.plates:
+            self._warn_once(f"plate {plate}", f"wrench from '{sample.plate}' matches no configured force plate: ignored")
+            self._reject(counters, "unknown force plate")
+            return
+        if not (np.all(np.isfinite(sample.force_n)) and np.all(np.isfinite(sample.torque_nm))):
+            self._reject(counters, "non-finite wrench")
+            return
+        self.dynamics.set_wrench(plate, sample.force_n, sample.torque_nm)
+        counters.processed += 1
+        counters.last_stamp_s = sample.stamp_s
+
+    def _marker_rows(self, frame: MarkerFrame) -> tuple[np.ndarray, np.ndarray]:
+        """Model marker indices and positions of the frame's visible, known, placed markers."""
+        index = self.model.marker_index
+        indices = []
+        rows = []
+        for row, label in enumerate(frame.labels):
+            i = index.get(label)
+            if i is None:
+                self.stats.unknown_labels[label] += 1
+                self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
+                continue
+            indices.append(i)
+            rows.append(row)
+        indices_array = np.array(indices, dtype=int)
+        positions = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)[np.array(rows, dtype=int)]
+        visible = np.all(np.isfinite(positions), axis=1) & self._placed[indices_array]
+        return indices_array[visible], positions[visible]
+
+    def _process_markers(self, source: str, frame: MarkerFrame) -> Estimate | None:
+        counters = self.stats.sources[source]
+        started = time.perf_counter()
+        indices, positions = self._marker_rows(frame)
+        self.stats.visible_markers = int(indices.size)
+        counters.last_stamp_s = frame.stamp_s
+        if not self.ekf.initialised:
+            if not self._try_initialise(frame.stamp_s, indices, positions):
+                counters.processed += 1
+                return None
+        else:
+            self.ekf.predict(frame.stamp_s)
+            if indices.size:
+                report = self.ekf.update_markers(indices, positions, self._marker_std[indices])
+                self.stats.numerical_rejections += int(report.rejected_numerics)
+                counters.gated += len(report.gated)
+                for i in report.gated:
+                    self.stats.gated_markers[self.model.marker_labels[i]] += 1
+                self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
+                self._check_lost_track(frame.stamp_s, indices, positions, len(report.gated))
+        counters.processed += 1
+        estimate = self._estimate(frame.stamp_s, indices, positions)
+        self.stats.step_time_s = time.perf_counter() - started
+        return estimate
+
+    def _check_lost_track(self, stamp_s: float, indices: np.ndarray, positions: np.ndarray, gated: int) -> None:
+        """Most markers gated for ``lost_track_frames`` frames (after a long gap, say): re-initialise by IK."""
+        self._lost_frames = self._lost_frames + 1 if gated > 0.5 * indices.size else 0
+        if self._lost_frames < self.config.lost_track_frames:
+            return
+        self._lost_frames = 0
+        self.stats.resets += 1
+        previous = self.ekf.z.copy()
+        self.ekf.reset()
+        if self._try_initialise(stamp_s, indices, positions, near=previous):
+            self.status_message = f"lost track ({gated} of {indices.size} markers gated): {self.status_message}"
+
+    def _try_initialise(
+        self, stamp_s: float, indices: np.ndarray, positions: np.ndarray, near: np.ndarray | None = None
+    ) -> bool:
+        if indices.size < 3:
+            self.status_message = f"waiting for initialisation: {indices.size} markers visible, need at least 3"
+            return False
+        result = solve_ik(self.model, self.measurement_model, indices, positions)
+        if result.unobservable:
+            self.status_message = (
+                f"waiting for initialisation: {indices.size} markers visible; coordinates "
+                f"{', '.join(result.unobservable[:6])} cannot be determined from them"
+            )
+            return False
+        if result.rms_residual_m > self.config.init_max_rms_m:
+            self.status_message = (
+                f"waiting for initialisation: IK residual {result.rms_residual_m * 1000:.1f} mm > "
+                f"{self.config.init_max_rms_m * 1000:.1f} mm (wrong marker set or labels?)"
+            )
+            return False
+        z = result.z
+        if near is not None:  # continuous joints: the turn closest to where the filter was
+            continuous = np.array(self.model.coordinate_kinds) == "continuous"
+            turns = np.round((near - z) / (2.0 * np.pi))
+            z = np.where(continuous, z + 2.0 * np.pi * turns, z)
+        self.ekf.initialise(stamp_s, z)
+        self.state = FilterState.RUNNING
+        self.status_message = f"initialised by IK from {indices.size} markers, residual {result.rms_residual_m * 1000:.1f} mm"
+        return True
+
+    def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> None:
+        variant = self.config.variant
+        imus: list[int] = []
+        gyro: list[np.ndarray] = []
+        accel: list[np.ndarray] = []
+        covariance: list[np.ndarray] = []
+        for source, sample in batch:
+            counters = self.stats.sources[source]
+            index = self.model.imu_by_topic.get(sample.source) if sample.source else None
+            if index is None:
+                index = self.model.imu_by_frame_id.get(sample.frame_id)
+            if index is None:
+                self.stats.unknown_imus[sample.frame_id] += 1
+                self._warn_once(
+                    f"imu {sample.frame_id}",
+                    f"IMU frame_id '{sample.frame_id}' is not in the model's IMU set: its samples are ignored",
+                )
+                self._reject(counters, "unknown IMU")
+                continue
+            if variant is Variant.MARKERS or not self.ekf.initialised:
+                counters.processed += 1
+                continue
+            if not (np.all(np.isfinite(sample.angular_velocity_rad_s)) and np.all(np.isfinite(sample.linear_acceleration_m_s2))):
+                self._reject(counters, "non-finite IMU sample")
+                continue
+            if index in imus:
+                self._reject(counters, "duplicate IMU sample at one stamp")
+                continue
+            imus.append(index)
+            gyro.append(sample.angular_velocity_rad_s - self.gyro_bias[index])
+            accel.append(sample.linear_acceleration_m_s2)
+            covariance.append(self._imu_covariance(index, sample, variant is Variant.FULL))
+            counters.processed += 1
+            counters.last_stamp_s = sample.stamp_s
+        if not imus:
+            return
+        started = time.perf_counter()
+        self.ekf.predict(batch[0][1].stamp_s)
+        report = self.ekf.update_imus(
+            np.array(imus),
+            np.array(gyro),
+            np.array(accel) if variant is Variant.FULL else None,
+            np.array(covariance),
+        )
+        self.stats.numerical_rejections += int(report.rejected_numerics)
+        self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance[0].shape[0])
+        for i in report.gated:
+            self.stats.sources[self.model.imus[i].frame_id].gated += 1
+        self.stats.step_time_s = time.perf_counter() - started
+
+    def _imu_covariance(self, index: int, sample: ImuSample, with_accel: bool) -> np.ndarray:
+        use_message = self.config.filter.use_message_covariance
+        gyro = sample.angular_velocity_covariance
+        if not (use_message and _valid_covariance(gyro)):
+            gyro = np.eye(3) * self._gyro_std[index] ** 2
+        if not with_accel:
+            return gyro
+        accel = sample.linear_acceleration_covariance
+        if not (use_message and _valid_covariance(accel)):
+            accel = np.eye(3) * self._accel_std[index] ** 2
+        covariance = np.zeros((6, 6))
+        covariance[:3, :3] = gyro
+        covariance[3:, 3:] = accel
+        return covariance
+
+    # ------------------------------------------------------------------ output
+    def _estimate(self, stamp_s: float, indices: np.ndarray, measured: np.ndarray) -> Estimate:
+        ekf, n = self.ekf, self.model.n
+        z, zd, zdd = ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy()
+        mm = self.measurement_model
+        mm.update(z, zd, zdd)
+        predicted = mm.marker_positions()
+        if indices.size:
+            residual = predicted[mm.placed_row[indices]] - measured
+            rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
+            self.stats.marker_rms_residual_m = rms
+            self._check_divergence(rms)
+        return Estimate(
+            stamp_s=stamp_s,
+            coordinate_names=self.model.coordinate_names,
+            position=z,
+            velocity=zd,
+            acceleration=zdd,
+            effort=self.dynamics.torques(z, zd, zdd),
+            position_std=np.sqrt(np.diag(ekf.P)[:n]),
+            marker_labels=tuple(self.model.marker_labels[i] for i in mm.placed_marker_indices),
+            marker_positions_m=predicted if self.config.with_estimated_markers else np.zeros((0, 3)),
+        )
+
+    def _check_divergence(self, rms_m: float) -> None:
+        if rms_m > self.config.divergence_rms_m:
+            self._divergent_frames += 1
+        else:
+            self._divergent_frames = 0
+            if self.state is not FilterState.WAITING:
+                self.state = FilterState.RUNNING
+        if self._divergent_frames >= self.config.divergence_frames:
+            self.state = FilterState.DIVERGED
+            self._warn_once(
+                f"diverged {self.stats.resets}",
+                f"marker residual {rms_m * 1000:.0f} mm for {self._divergent_frames} frames: filter diverged, re-initialising",
+            )
+            self.ekf.reset()
+            self.stats.resets += 1
+            self.status_message = "diverged: re-initialising from the next marker frame"
+            self._divergent_frames = 0
+
+
+def _valid_covariance(covariance: np.ndarray | None) -> bool:
+    """A message covariance we may use: given, finite, symmetric, positive diagonal."""
+    if covariance is None:
+        return False
+    return bool(
+        np.all(np.isfinite(covariance))
+        and np.all(np.diag(covariance) > 0.0)
+        and np.allclose(covariance, covariance.T)
+    )
