@@ -36,7 +36,7 @@ from biomech_ekf.bag.reader import (
     read_topic,
     topic_types,
 )
-from biomech_ekf.bag.typestore import deserialize, message_class, serialize, typestore
+from biomech_ekf.bag.typestore import deserialize, jazzy_store, message_class, serialize
 from biomech_ekf.bag.writer import BagWriter
 
 __all__ = [
@@ -51,6 +51,7 @@ __all__ = [
     "imu_msg",
     "imu_sample_from_imu",
     "iter_raw",
+    "jazzy_store",
     "joint_state_msg",
     "joint_state_truth_msg",
     "joint_trajectory_msg",
@@ -69,7 +70,6 @@ __all__ = [
     "stamp_from_ns",
     "stamp_from_seconds",
     "topic_types",
-    "typestore",
     "wrench_sample_from_wrench_stamped",
     "wrench_stamped_msg",
 ]

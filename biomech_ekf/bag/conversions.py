@@ -105,9 +105,7 @@ def _header(stamp_s: Stamp, frame_id: str) -> Any:
 def _check_unique(labels: Sequence[str], what: str) -> None:
     if len(set(labels)) != len(labels):
         dup = sorted(k for k, n in Counter(labels).items() if n > 1)
-        raise MeasurementError(
-            f"{what}: marker labels {dup} occur more than once; every marker needs its own label"
-        )
+        raise MeasurementError(f"{what}: marker labels {dup} occur more than once; every marker needs its own label")
 
 
 def _occlude(positions: np.ndarray, zero_is_occluded: bool) -> np.ndarray:
@@ -237,12 +235,8 @@ def imu_sample_from_imu(msg: Any, source: str = "") -> ImuSample:
         frame_id=str(msg.header.frame_id),
         angular_velocity_rad_s=gyro,
         linear_acceleration_m_s2=accel,
-        angular_velocity_covariance=_covariance(
-            msg.angular_velocity_covariance, "angular velocity"
-        ),
-        linear_acceleration_covariance=_covariance(
-            msg.linear_acceleration_covariance, "linear acceleration"
-        ),
+        angular_velocity_covariance=_covariance(msg.angular_velocity_covariance, "angular velocity"),
+        linear_acceleration_covariance=_covariance(msg.linear_acceleration_covariance, "linear acceleration"),
         orientation_xyzw=None if no_orientation else quat,
         source=source,
     )
@@ -414,9 +408,7 @@ def marker_array_msg(
                 uv_coordinates=[],
                 text=str(label),
                 mesh_resource="",
-                mesh_file=_cls("visualization_msgs/msg/MeshFile")(
-                    filename="", data=np.zeros(0, dtype=np.uint8)
-                ),
+                mesh_file=_cls("visualization_msgs/msg/MeshFile")(filename="", data=np.zeros(0, dtype=np.uint8)),
                 mesh_use_embedded_materials=False,
             )
         )
@@ -483,15 +475,11 @@ def imu_msg(
     )
 
 
-def wrench_stamped_msg(
-    stamp_s: Stamp, frame_id: str, force_n: ArrayLike, torque_nm: ArrayLike
-) -> Any:
+def wrench_stamped_msg(stamp_s: Stamp, frame_id: str, force_n: ArrayLike, torque_nm: ArrayLike) -> Any:
     """``geometry_msgs/WrenchStamped`` (N, N·m in ``frame_id``)."""
     return _cls(ts.WRENCH_STAMPED)(
         header=_header(stamp_s, frame_id),
-        wrench=_cls("geometry_msgs/msg/Wrench")(
-            force=_vec3_msg(force_n), torque=_vec3_msg(torque_nm)
-        ),
+        wrench=_cls("geometry_msgs/msg/Wrench")(force=_vec3_msg(force_n), torque=_vec3_msg(torque_nm)),
     )
 
 

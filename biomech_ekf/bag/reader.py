@@ -9,10 +9,9 @@ Two uses:
 
 Message definitions: a topic whose definition is embedded in the bag (Iron and later record
 them) is decoded with that definition. A topic without one is decoded with the package's type
-store of the matching distribution: the one whose RIHS01 hash matches the bag's
-``type_description_hash`` if there is one, else Humble for bags that name no ROS distribution or
-an older one (Humble's ``visualization_msgs/Marker`` lacks the texture and mesh fields of
-Jazzy), else Jazzy. A topic none of these can decode is "unknown"; needing it raises BagError.
+store (Jazzy + ``mocap4r2_msgs``); if the bag records a ``type_description_hash`` for it, the
+first of the Jazzy, Humble, Iron and Kilted stores whose RIHS01 hash matches is used. A topic
+none of these can decode is "unknown"; needing it raises BagError.
 """
 
 from __future__ import annotations
@@ -27,6 +26,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, MessageDefinitionFormat
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores
 from rosbags.typesys.store import Typestore
 
@@ -37,8 +37,6 @@ from biomech_ekf.measurements import MarkerFrame, Measurement
 
 #: Median absolute marker coordinate above which coordinates look like millimetres.
 MILLIMETRE_THRESHOLD = 50.0
-
-_OLD_DISTROS = {None, "", "foxy", "galactic", "humble"}
 
 
 @dataclass(frozen=True)
@@ -139,7 +137,7 @@ class BagReader:
         if self._reader is not None:
             return self
         try:
-            reader = AnyReader([self.path], default_typestore=ts.typestore())
+            reader = AnyReader([self.path], default_typestore=ts.jazzy_store())
             reader.open()
         except (AnyReaderError, OSError, ValueError, KeyError) as err:
             raise BagError(f"cannot open bag {str(self.path)!r}: {err}") from err
@@ -175,30 +173,28 @@ class BagReader:
     # --- decoding -----------------------------------------------------------------------------
 
     def _distro(self) -> str | None:
+        """``ros_distro`` of the bag's metadata (None when it names none, e.g. Humble bags)."""
         readers = getattr(self._reader, "readers", ())
-        return (
-            getattr(getattr(readers[0], "metadata", None), "ros_distro", None) if readers else None
-        )
+        try:
+            return readers[0].ros_distro if readers else None
+        except Exception:  # an older rosbags without Reader.ros_distro
+            return None
 
     def _make_decoder(self, conn: Connection) -> Callable[[bytes], Any] | None:
         """Decoder for one connection (see the module docstring), None if the type is unknown."""
         assert self._reader is not None
-        if (
-            conn.msgdef.format != MessageDefinitionFormat.NONE
-            and conn.msgtype in self._reader.typestore.fielddefs
-        ):
+        if conn.msgdef.format != MessageDefinitionFormat.NONE and conn.msgtype in self._reader.typestore.fielddefs:
             store: Typestore = self._reader.typestore
-            return lambda raw: store.deserialize_cdr(raw, conn.msgtype)
-        old = self._distro() in _OLD_DISTROS
-        order = (Stores.ROS2_HUMBLE, Stores.ROS2_JAZZY) if old else (Stores.ROS2_JAZZY,)
-        candidates = [ts.store_for(s) for s in (*order, Stores.ROS2_IRON, Stores.ROS2_KILTED)]
+            return lambda raw: ts.decode_cdr(store, raw, conn.msgtype)
+        stores = (Stores.ROS2_JAZZY, Stores.ROS2_HUMBLE, Stores.ROS2_IRON, Stores.ROS2_KILTED)
+        candidates = [ts.store_for(s) for s in stores]
         candidates = [c for c in candidates if conn.msgtype in c.fielddefs]
         if conn.digest:
             candidates = [c for c in candidates if _hash(c, conn.msgtype) == conn.digest]
         if not candidates:
             return None
         chosen = candidates[0]
-        return lambda raw: chosen.deserialize_cdr(raw, conn.msgtype)
+        return lambda raw: ts.decode_cdr(chosen, raw, conn.msgtype)
 
     def deserialize(self, conn: Connection, raw: bytes | memoryview) -> Any:
         """The message of one raw record of connection ``conn`` (BagError if unknown type)."""
@@ -223,9 +219,7 @@ class BagReader:
             msgtype = info.msgtype or ",".join(sorted({c.msgtype for c in info.connections}))
             topics[name] = TopicSummary(name, msgtype, int(info.msgcount), known)
         count = reader.message_count
-        storage = ",".join(
-            sorted({p.suffix.lstrip(".") for p in self.path.iterdir()} & {"db3", "mcap"})
-        )
+        storage = ",".join(sorted({p.suffix.lstrip(".") for p in self.path.iterdir()} & {"db3", "mcap"}))
         return BagContents(
             path=self.path,
             storage={"db3": "sqlite3"}.get(storage, storage),
@@ -251,14 +245,10 @@ class BagReader:
         summary = self.contents.topics.get(topic)
         if summary is None:
             raise BagError(
-                f"{role} topic {topic!r} is not in bag {str(self.path)!r}; topics present: "
-                f"{self.contents.describe()}"
+                f"{role} topic {topic!r} is not in bag {str(self.path)!r}; topics present: {self.contents.describe()}"
             )
         if summary.msgtype not in msgtypes:
-            raise BagError(
-                f"{role} topic {topic!r} has type {summary.msgtype!r}; expected "
-                f"{' or '.join(msgtypes)}"
-            )
+            raise BagError(f"{role} topic {topic!r} has type {summary.msgtype!r}; expected {' or '.join(msgtypes)}")
         if not summary.known:
             raise BagError(self._unknown_message(topic, summary.msgtype))
         return summary.msgtype
@@ -289,9 +279,7 @@ class BagReader:
         if marker_topic is not None:
             mtype = self._require_topic(marker_topic, ts.MARKER_TYPES, "marker")
             if mtype == ts.MARKER_ARRAY:
-                plan[marker_topic] = lambda m: cv.marker_frame_from_marker_array(
-                    m, zero_is_occluded
-                )
+                plan[marker_topic] = lambda m: cv.marker_frame_from_marker_array(m, zero_is_occluded)
             else:
                 plan[marker_topic] = lambda m: cv.marker_frame_from_mocap4r2(m, zero_is_occluded)
         imus = contents.topics_of_type(ts.IMU) if imu_topics is None else list(imu_topics)
@@ -321,7 +309,7 @@ class BagReader:
         for conn, log_ns, raw in self.reader.messages(connections=self._connections(plan)):
             try:
                 measurement = plan[conn.topic](self.deserialize(conn, raw))
-            except (MeasurementError, AnyReaderError, ValueError, TypeError, KeyError) as err:
+            except (MeasurementError, SerdeError, ValueError, TypeError, KeyError) as err:
                 self.rejected[conn.topic] += 1
                 self.last_rejection[conn.topic] = str(err)
                 continue
@@ -332,9 +320,7 @@ class BagReader:
                     units_checked = True
             yield log_ns / cv.NS_PER_S, measurement
 
-    def iter_raw(
-        self, topics: Iterable[str] | None = None
-    ) -> Iterator[tuple[str, str, int, bytes]]:
+    def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
         """Yield ``(topic, msgtype, log time ns, CDR bytes)`` in log-time order, undecoded.
 
         ``topics``: None for all; a topic absent from the bag raises BagError.
@@ -345,8 +331,7 @@ class BagReader:
             wanted = list(topics)
             if missing := [t for t in wanted if t not in self.contents.topics]:
                 raise BagError(
-                    f"topics {missing} are not in bag {str(self.path)!r}; topics present: "
-                    f"{self.contents.describe()}"
+                    f"topics {missing} are not in bag {str(self.path)!r}; topics present: {self.contents.describe()}"
                 )
             conns = self._connections(wanted)
         return self._iter_raw(conns)
@@ -365,8 +350,7 @@ class BagReader:
         summary = self.contents.topics.get(topic)
         if summary is None:
             raise BagError(
-                f"topic {topic!r} is not in bag {str(self.path)!r}; topics present: "
-                f"{self.contents.describe()}"
+                f"topic {topic!r} is not in bag {str(self.path)!r}; topics present: {self.contents.describe()}"
             )
         if not summary.known:
             raise BagError(self._unknown_message(topic, summary.msgtype))
@@ -374,12 +358,10 @@ class BagReader:
         for conn, log_ns, raw in self.reader.messages(connections=self._connections([topic])):
             try:
                 msg = self.deserialize(conn, raw)
-            except AnyReaderError as err:
+            except SerdeError as err:
                 raise BagError(f"cannot decode a message of {topic!r}: {err}") from err
             header = getattr(msg, "header", None)
-            stamp = (
-                cv.seconds_from_stamp(header.stamp) if header is not None else log_ns / cv.NS_PER_S
-            )
+            stamp = cv.seconds_from_stamp(header.stamp) if header is not None else log_ns / cv.NS_PER_S
             out.append((stamp, msg))
         return out
 
@@ -420,9 +402,7 @@ def read_measurements(
     """
     bag = BagReader(bag_path).open()
     try:
-        it = bag.read_measurements(
-            marker_topic, imu_topics, wrench_topics, zero_is_occluded, require_imus, check_units
-        )
+        it = bag.read_measurements(marker_topic, imu_topics, wrench_topics, zero_is_occluded, require_imus, check_units)
     except BaseException:
         bag.close()
         raise
@@ -436,9 +416,7 @@ def _closing(bag: BagReader, it: Iterator[Any]) -> Iterator[Any]:
         bag.close()
 
 
-def iter_raw(
-    bag_path: str | Path, topics: Iterable[str] | None = None
-) -> Iterator[tuple[str, str, int, bytes]]:
+def iter_raw(bag_path: str | Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
     """:meth:`BagReader.iter_raw` on a bag opened for the iteration (errors at the call)."""
     bag = BagReader(bag_path).open()
     try:

@@ -8,9 +8,11 @@ of this store; :func:`message_class` gives the class of a type name.
 
 from __future__ import annotations
 
+import struct
 from functools import cache
 from typing import Any
 
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -68,13 +70,13 @@ def register_extra_types(store: Typestore) -> Typestore:
 def store_for(store: Stores = Stores.ROS2_JAZZY) -> Typestore:
     """A cached type store of the given ROS distribution with the ``mocap4r2_msgs`` types.
 
-    Only the bag reader uses another distribution than Jazzy, for recordings made by an older
-    ROS 2 that carry no message definitions (their ``visualization_msgs/Marker`` differs).
+    Only the bag reader uses another distribution than Jazzy: for a recording without embedded
+    message definitions whose recorded type hash matches that distribution's.
     """
     return register_extra_types(get_typestore(store))
 
 
-def typestore() -> Typestore:
+def jazzy_store() -> Typestore:
     """The package's cached Jazzy type store (with ``mocap4r2_msgs``)."""
     return store_for(Stores.ROS2_JAZZY)
 
@@ -82,7 +84,7 @@ def typestore() -> Typestore:
 def message_class(msgtype: str) -> Any:
     """The rosbags dataclass of ``msgtype`` (e.g. ``"sensor_msgs/msg/Imu"``) in the store."""
     try:
-        return typestore().types[msgtype]
+        return jazzy_store().types[msgtype]
     except KeyError:
         raise KeyError(f"message type {msgtype!r} is not in the Jazzy type store") from None
 
@@ -93,16 +95,39 @@ def serialize(msg: object, msgtype: str | None = None) -> bytes:
     ``msgtype`` defaults to the message's own ``__msgtype__``.
     """
     name = msgtype if msgtype is not None else msg.__msgtype__  # type: ignore[attr-defined]
-    return bytes(typestore().serialize_cdr(msg, name))
+    return bytes(jazzy_store().serialize_cdr(msg, name))
+
+
+def decode_cdr(store: Typestore, raw: bytes | bytearray | memoryview, msgtype: str) -> Any:
+    """Decode CDR bytes with ``store``, accepting trailing bytes after the message.
+
+    Like rclpy (Fast-CDR), and unlike ``Typestore.deserialize_cdr``, bytes after the message end
+    are ignored: ``rclpy.serialization.serialize_message`` sizes its buffer by an estimate and
+    returns several bytes of padding beyond the message. Raises ``SerdeError`` for bytes that
+    are not CDR or do not decode as ``msgtype``.
+    """
+    data = bytes(raw)
+    if len(data) < 4 or data[:2] not in {b"\x00\x00", b"\x00\x01"}:
+        raise SerdeError(f"{msgtype}: not CDR data (unknown or missing encapsulation header)")
+    msgdef = store.get_msgdef(msgtype)
+    func = msgdef.deserialize_cdr_le if data[1] else msgdef.deserialize_cdr_be
+    try:
+        message, _ = func(data[4:], 0, msgdef.cls, store)
+    except (struct.error, UnicodeDecodeError, ValueError, IndexError) as exc:
+        raise SerdeError(f"could not deserialize {msgtype!r}: {exc}") from exc
+    return message
 
 
 def deserialize(raw: bytes | bytearray | memoryview, msgtype: str) -> Any:
-    """The rosbags message of ``msgtype`` from CDR bytes (e.g. an rclpy ``raw=True`` callback)."""
-    return typestore().deserialize_cdr(raw, msgtype)
+    """The rosbags message of ``msgtype`` from CDR bytes (e.g. an rclpy ``raw=True`` callback).
+
+    Trailing bytes are ignored, see :func:`decode_cdr`.
+    """
+    return decode_cdr(jazzy_store(), raw, msgtype)
 
 
 def message_definition(msgtype: str) -> tuple[str, str]:
     """(``ros2msg`` definition text with dependencies, RIHS01 type hash) of ``msgtype``."""
-    store = typestore()
+    store = jazzy_store()
     text, _ = store.generate_msgdef(msgtype, ros_version=2)
     return text, store.hash_rihs01(msgtype)

@@ -45,9 +45,7 @@ class BagWriter:
     def __init__(self, path: str | Path, storage: Literal["sqlite3", "mcap"] = "sqlite3") -> None:
         self.path = Path(path).expanduser()
         if self.path.exists():
-            raise BagError(
-                f"output bag {str(self.path)!r} exists already; choose a new path or delete it"
-            )
+            raise BagError(f"output bag {str(self.path)!r} exists already; choose a new path or delete it")
         if storage not in _STORAGES:
             raise BagError(f"storage {storage!r} is not one of {sorted(_STORAGES)}")
         self.storage = storage
@@ -104,15 +102,13 @@ class BagWriter:
         known = self._connections.get(topic)
         if known is not None:
             if known.msgtype != msgtype:
-                raise BagError(
-                    f"topic {topic!r} was added with type {known.msgtype!r}, not {msgtype!r}"
-                )
+                raise BagError(f"topic {topic!r} was added with type {known.msgtype!r}, not {msgtype!r}")
             return known
-        if msgtype not in ts.typestore().fielddefs:
+        if msgtype not in ts.jazzy_store().fielddefs:
             raise BagError(f"message type {msgtype!r} is not in the Jazzy type store")
         self.open()
         assert self._writer is not None
-        conn = self._writer.add_connection(topic, msgtype, typestore=ts.typestore())
+        conn = self._writer.add_connection(topic, msgtype, typestore=ts.jazzy_store())
         self._connections[topic] = conn
         return conn
 

@@ -1,0 +1,227 @@
+"""The one table of tunables, shared by the fusion node (declared ROS parameters) and the CLI.
+
+A parameter file is ROS 2 parameter YAML (``fusion_node: ros__parameters: {...}``, nested
+mappings flattened with dots), so ``--params`` of ``biomech-ekf replay`` and ``--ros-args
+--params-file`` of the node read the same file. ``config/fusion.yaml`` documents every entry.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.estimation.ekf import FilterConfig
+from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.time_alignment import AlignmentConfig
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One declared parameter: default, meaning, and whether it may change at run time."""
+
+    name: str
+    default: Any
+    description: str
+    runtime: bool = False  # noise-type parameters take effect while running
+
+
+PARAMETERS: tuple[Parameter, ...] = (
+    Parameter("model_file", "", "Model YAML (URDF + marker set + IMU set); empty = the default full-body model."),
+    Parameter("calibration_file", "", "IMU calibration YAML from biomech-ekf calibrate / calibration_node; empty = model poses."),
+    Parameter("variant", "full", "markers | gyro (markers + gyros) | full (markers + gyros + accelerometers)."),
+    Parameter("noise.marker_std_m", 0.002, "Marker position noise std (m).", True),
+    Parameter("noise.gyro_std_rad_s", 0.01, "Gyroscope noise std (rad/s) when the message gives no covariance.", True),
+    Parameter("noise.accel_std_m_s2", 0.15, "Accelerometer noise std (m/s²) when the message gives no covariance.", True),
+    Parameter("noise.use_message_covariance", True, "Use a valid covariance from the Imu message over the std above.", True),
+    Parameter("noise.marker_std_overrides", [""], "Per-marker std, entries 'LABEL=STD_M'.", True),
+    Parameter("noise.imu_std_overrides", [""], "Per-IMU std, entries 'NAME=GYRO_STD_RAD_S,ACCEL_STD_M_S2'.", True),
+    Parameter("process_noise.root_translation", 2.0e2, "Jerk spectral density of the root translation ((m/s³)²/Hz).", True),
+    Parameter("process_noise.root_rotation", 2.0e3, "Jerk spectral density of the root rotation ((rad/s³)²/Hz).", True),
+    Parameter("process_noise.joint", 2.0e4, "Jerk spectral density of the joint coordinates ((rad/s³)²/Hz).", True),
+    Parameter("gating.marker_chi2", 16.27, "Per-marker NIS gate (χ²(3); 16.27 = 99.9 %).", True),
+    Parameter("gating.imu_chi2", 22.46, "Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %).", True),
+    Parameter("gating.relock_frames", 20, "A marker gated this many frames in a row is accepted again.", True),
+    Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
+    Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
+    Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
+    Parameter("init.max_rms_m", 0.02, "Largest IK marker residual accepted for initialisation (m)."),
+    Parameter("markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."),
+    Parameter("topics.markers", "markers", "visualization_msgs/MarkerArray input topic."),
+    Parameter("topics.mocap4r2_markers", "", "mocap4r2_msgs/Markers input topic (empty = off; needs mocap4r2_msgs)."),
+    Parameter("topics.imus", [""], "sensor_msgs/Imu topics; empty = 'imu/<name>' for every IMU of the model."),
+    Parameter("qos_depth", 50, "SensorDataQoS history depth of every subscription."),
+    Parameter("frames.world", "world", "Frame id of the mocap world (estimated markers are published in it)."),
+    Parameter("publish_rate_hz", 0.0, "JointState rate; 0 = one per marker frame processed."),
+    Parameter("force_plates.names", [""], "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}."),
+)
+
+_BY_NAME = {p.name: p for p in PARAMETERS}
+
+
+def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mapping → dotted keys (as ROS 2 reads parameter files)."""
+    flat: dict[str, Any] = {}
+    for key, value in mapping.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(flatten(value, f"{name}."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dict[str, Any]:
+    """Parameters of ``node_name`` (or ``/**``) in a ROS 2 parameter YAML, flattened."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"parameter file {path} does not exist.")
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc}).") from exc
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected '{node_name}: ros__parameters: {{...}}'.")
+    section = raw.get(node_name) or raw.get(f"/{node_name}") or raw.get("/**") or {}
+    params = section.get("ros__parameters") if isinstance(section, dict) else None
+    if params is None:
+        raise ConfigError(f"{path}: no '{node_name}: ros__parameters:' section.")
+    return flatten(params)
+
+
+def check_values(values: dict[str, Any]) -> dict[str, Any]:
+    """Defaults filled in, unknown names and wrong types refused with the reason."""
+    merged = {p.name: p.default for p in PARAMETERS}
+    for name, value in values.items():
+        if name.startswith("force_plates.") and name != "force_plates.names":
+            merged[name] = value
+            continue
+        spec = _BY_NAME.get(name)
+        if spec is None:
+            raise ConfigError(f"unknown parameter '{name}'; see config/fusion.yaml for the declared ones.")
+        merged[name] = _coerce(spec, value)
+    return merged
+
+
+def _coerce(spec: Parameter, value: Any) -> Any:
+    default = spec.default
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be true or false.")
+        return value
+    if isinstance(default, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be a finite number.")
+        if value < 0 or (value == 0 and spec.name not in ("publish_rate_hz",)):
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
+        return type(default)(value)
+    if isinstance(default, list):
+        if isinstance(value, str):
+            value = [value]
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be a list of strings.")
+        return [v for v in value if v]
+    if not isinstance(value, str):
+        raise ConfigError(f"parameter {spec.name} = {value!r}: must be a string.")
+    return value
+
+
+def _overrides(name: str, entries: list[str], width: int) -> dict[str, tuple[float, ...]]:
+    parsed = {}
+    for entry in entries:
+        key, sep, numbers = entry.partition("=")
+        try:
+            values = tuple(float(v) for v in numbers.split(","))
+        except ValueError:
+            values = ()
+        if not sep or len(values) != width or not all(math.isfinite(v) and v > 0 for v in values):
+            raise ConfigError(f"parameter {name} entry '{entry}': expected 'NAME=" + ",".join(["STD"] * width) + "'.")
+        parsed[key.strip()] = values
+    return parsed
+
+
+def filter_config(values: dict[str, Any]) -> FilterConfig:
+    """FilterConfig from checked parameter values."""
+    markers = _overrides("noise.marker_std_overrides", values["noise.marker_std_overrides"], 1)
+    imus = _overrides("noise.imu_std_overrides", values["noise.imu_std_overrides"], 2)
+    return FilterConfig(
+        marker_std_m=values["noise.marker_std_m"],
+        gyro_std_rad_s=values["noise.gyro_std_rad_s"],
+        accel_std_m_s2=values["noise.accel_std_m_s2"],
+        use_message_covariance=values["noise.use_message_covariance"],
+        marker_std_overrides_m={k: v[0] for k, v in markers.items()},
+        gyro_std_overrides_rad_s={k: v[0] for k, v in imus.items()},
+        accel_std_overrides_m_s2={k: v[1] for k, v in imus.items()},
+        jerk_psd_root_translation=values["process_noise.root_translation"],
+        jerk_psd_root_rotation=values["process_noise.root_rotation"],
+        jerk_psd_joint=values["process_noise.joint"],
+        gate_chi2_marker=values["gating.marker_chi2"],
+        gate_chi2_imu=values["gating.imu_chi2"],
+        relock_frames=int(values["gating.relock_frames"]),
+    )
+
+
+def force_plates(values: dict[str, Any]) -> tuple[tuple[ForcePlate, ...], dict[str, str]]:
+    """Force plates and the topic → plate map from ``force_plates.<name>.*`` parameters."""
+    plates = []
+    by_topic = {}
+    for name in values["force_plates.names"]:
+        prefix = f"force_plates.{name}."
+        segment = values.get(prefix + "segment")
+        topic = values.get(prefix + "topic", f"force_plate/{name}")
+        if not isinstance(segment, str) or not segment:
+            raise ConfigError(f"force plate '{name}' needs {prefix}segment (the segment it pushes on).")
+        origin = np.asarray(values.get(prefix + "origin_m", [0.0, 0.0, 0.0]), dtype=float)
+        rpy = np.asarray(values.get(prefix + "rpy_rad", [0.0, 0.0, 0.0]), dtype=float)
+        if origin.shape != (3,) or rpy.shape != (3,) or not np.all(np.isfinite(np.r_[origin, rpy])):
+            raise ConfigError(f"force plate '{name}': origin_m and rpy_rad must be 3 finite numbers each.")
+        plates.append(ForcePlate(name, segment, origin, pin.rpy.rpyToMatrix(*rpy)))
+        by_topic[str(topic).lstrip("/")] = name
+    return tuple(plates), by_topic
+
+
+def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
+    """PipelineConfig from checked parameter values."""
+    plates, by_topic = force_plates(values)
+    return PipelineConfig(
+        variant=Variant.parse(values["variant"]),
+        filter=filter_config(values),
+        alignment=AlignmentConfig(
+            max_delay_s=values["alignment.max_delay_s"],
+            sensor_timeout_s=values["alignment.sensor_timeout_s"],
+            clock_jump_s=values["alignment.clock_jump_s"],
+        ),
+        init_max_rms_m=values["init.max_rms_m"],
+        force_plates=plates,
+        plate_by_source=by_topic,
+    )
+
+
+def with_variant(config: PipelineConfig, variant: str | None) -> PipelineConfig:
+    """The config with another variant (CLI --variant over the file)."""
+    return config if variant is None else replace(config, variant=Variant.parse(variant))
+
+
+def default_model_file() -> Path:
+    """The default full-body model shipped with the package (source tree or install share/)."""
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / "config" / "models" / "full_body.yaml"]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.append(Path(get_package_share_directory("biomech_ekf")) / "config" / "models" / "full_body.yaml")
+    except Exception:  # not a ROS install, or the package is not in the ament index
+        pass
+    candidates.append(Path(sys.prefix) / "share" / "biomech_ekf" / "config" / "models" / "full_body.yaml")
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate
+    raise ConfigError("the default model config/models/full_body.yaml is not installed; pass a model file.")

@@ -1,0 +1,228 @@
+"""The filter's algebra against the textbook dense formulas, and its handling of bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+from biomech_ekf.estimation.initialisation import solve_ik
+from biomech_ekf.estimation.plant import ConstantAccelerationPlant, jerk_noise_block, transition_block
+from biomech_ekf.measurements import ImuSample, MarkerFrame
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline import FilterState, Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
+
+
+def _random_spd(rng: np.random.Generator, size: int) -> np.ndarray:
+    A = rng.normal(size=(size, size))
+    return A @ A.T + size * np.eye(size)
+
+
+def test_blockwise_prediction_equals_dense_kronecker_form() -> None:
+    rng = np.random.default_rng(0)
+    n = 7
+    psd = rng.uniform(1.0, 100.0, n)
+    plant = ConstantAccelerationPlant(psd)
+    P = _random_spd(rng, 3 * n)
+    x = rng.normal(size=3 * n)
+    dt = 0.0137
+    F = np.kron(transition_block(dt), np.eye(n))
+    Q = np.kron(jerk_noise_block(dt), np.diag(psd))
+    np.testing.assert_allclose(plant.predict_covariance(P, dt), F @ P @ F.T + Q, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(plant.predict_state(x, dt), F @ x, rtol=1e-13)
+
+
+def test_jerk_noise_is_the_integral_of_white_jerk() -> None:
+    """Q₁(dt) = ∫₀^dt f(s) e₃ e₃ᵀ f(s)ᵀ ds (numerical quadrature)."""
+    dt = 0.02
+    s = np.linspace(0.0, dt, 20001)
+    g = np.stack([s**2 / 2, s, np.ones_like(s)])  # f(s) e₃
+    integrand = np.einsum("is,js->ijs", g, g)
+    numeric = np.trapezoid(integrand, s, axis=2)
+    np.testing.assert_allclose(jerk_noise_block(dt), numeric, rtol=1e-6)
+
+
+def _initialised_ekf(model: BodyModel, rng: np.random.Generator) -> MotionEKF:
+    ekf = MotionEKF(model, FilterConfig())
+    ekf.initialise(0.0, rng.normal(0, 0.3, model.n))
+    ekf.x[model.n :] = rng.normal(0, 1.0, 2 * model.n)
+    ekf.P = _random_spd(rng, 3 * model.n) * 1e-3
+    return ekf
+
+
+def test_woodbury_marker_update_equals_the_dense_kalman_update(full_body_model: BodyModel) -> None:
+    model = full_body_model
+    rng = np.random.default_rng(1)
+    ekf = _initialised_ekf(model, rng)
+    n = model.n
+    x0, P0 = ekf.x.copy(), ekf.P.copy()
+    indices = np.sort(rng.choice(len(model.markers), size=25, replace=False))
+    mm = MeasurementModel(model)
+    mm.update(x0[:n], x0[n : 2 * n], x0[2 * n :])
+    rows = mm.placed_row[indices]
+    measured = mm.marker_positions()[rows] + rng.normal(0, 0.002, (indices.size, 3))
+    std = np.full(indices.size, 0.002)
+    report = ekf.update_markers(indices, measured, std)
+    assert report.used == indices.size and not report.gated
+
+    H = np.zeros((3 * indices.size, 3 * n))
+    H[:, :n] = mm.marker_jacobian()[rows].reshape(-1, n)
+    R = np.eye(3 * indices.size) * 0.002**2
+    y = (measured - mm.marker_positions()[rows]).ravel()
+    S = H @ P0 @ H.T + R
+    K = P0 @ H.T @ np.linalg.inv(S)
+    np.testing.assert_allclose(ekf.x, x0 + K @ y, rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-12)
+    np.linalg.cholesky(ekf.P)  # still positive definite
+
+
+def test_imu_update_equals_the_dense_kalman_update(full_body_model: BodyModel) -> None:
+    model = full_body_model
+    rng = np.random.default_rng(2)
+    ekf = _initialised_ekf(model, rng)
+    n = model.n
+    x0, P0 = ekf.x.copy(), ekf.P.copy()
+    imus = np.array([0, 2, 7])
+    mm = MeasurementModel(model)
+    mm.update(x0[:n], x0[n : 2 * n], x0[2 * n :], imu_derivatives=True)
+    h, H_z, H_zd, H_zdd = mm.imu_jacobians(imus, with_accel=True)
+    measured = h + rng.normal(0, [0.01, 0.01, 0.01, 0.1, 0.1, 0.1], h.shape)
+    covariance = np.array([np.diag([1e-4] * 3 + [1e-2] * 3)] * imus.size)
+    report = ekf.update_imus(imus, measured[:, :3], measured[:, 3:], covariance)
+    assert report.used == imus.size
+
+    H = np.hstack([H_z.reshape(-1, n), H_zd.reshape(-1, n), H_zdd.reshape(-1, n)])
+    R = np.kron(np.eye(imus.size), covariance[0])
+    S = H @ P0 @ H.T + R
+    K = P0 @ H.T @ np.linalg.inv(S)
+    np.testing.assert_allclose(ekf.x, x0 + K @ (measured - h).ravel(), rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-12)
+
+
+def test_a_ghost_marker_is_gated_and_counted(rigid_body_model: BodyModel) -> None:
+    model = rigid_body_model
+    rng = np.random.default_rng(3)
+    ekf = MotionEKF(model, FilterConfig())
+    ekf.initialise(0.0, np.zeros(model.n))
+    ekf.P[: model.n, : model.n] = np.eye(model.n) * 1e-6
+    mm = MeasurementModel(model)
+    mm.update(np.zeros(6), np.zeros(6), np.zeros(6))
+    measured = mm.marker_positions() + rng.normal(0, 0.001, (4, 3))
+    measured[2] += [0.0, 0.3, 0.0]  # a ghost 30 cm away
+    report = ekf.update_markers(np.arange(4), measured, np.full(4, 0.002))
+    assert report.gated == [2]
+    assert report.used == 3
+
+
+def test_ik_recovers_a_pose_of_the_full_body(full_body_model: BodyModel) -> None:
+    model = full_body_model
+    rng = np.random.default_rng(4)
+    z_true = rng.normal(0, 0.15, model.n)
+    z_true[:3] = [0.4, -0.2, 0.95]
+    z_true[3] = 2.5  # facing backwards-ish: the heading search must find it
+    mm = MeasurementModel(model)
+    mm.update(z_true, np.zeros(model.n), np.zeros(model.n))
+    indices = mm.placed_marker_indices
+    result = solve_ik(model, mm, indices, mm.marker_positions())
+    assert result.rms_residual_m < 1e-6
+    assert not result.unobservable
+
+
+def test_time_aligner_releases_in_stamp_order_and_counts_late() -> None:
+    aligner: TimeAligner[str] = TimeAligner(AlignmentConfig(max_delay_s=0.05, sensor_timeout_s=0.2))
+    released = []
+    # Source b lags by 20 ms of arrival; a's items must wait for b to reach their stamp.
+    for k in range(10):
+        t = k * 0.01
+        released += aligner.push("a", t, t, f"a{k}").released
+        released += aligner.push("b", t, t + 0.02, f"b{k}").released
+    released += aligner.flush()
+    stamps = [float(item[1:]) for _, item in released]
+    assert stamps == sorted(stamps)
+    assert len(released) == 20
+    late = aligner.push("a", 0.03, 0.2, "late")
+    assert late.late and aligner.sources["a"].late == 1
+
+
+def test_time_aligner_stops_waiting_for_a_silent_source() -> None:
+    aligner: TimeAligner[str] = TimeAligner(AlignmentConfig(max_delay_s=10.0, sensor_timeout_s=0.1))
+    out = aligner.push("imu", 0.0, 0.0, "i0").released
+    out += aligner.push("markers", 0.01, 0.01, "m0").released
+    assert [item for _, item in out] == ["i0"]  # m0 waits for imu to reach 0.01
+    out = aligner.poll(0.2)  # imu silent for 0.2 s > timeout: no longer holds back
+    assert [item for _, item in out] == ["m0"]
+    assert aligner.silent_sources(0.2) == ["imu"]
+
+
+def test_alignment_config_refuses_nonsense() -> None:
+    with pytest.raises(ConfigError, match="max_delay_s"):
+        AlignmentConfig(max_delay_s=-1.0)
+
+
+def _standing_frames(model: BodyModel, count: int, rng: np.random.Generator) -> list[MarkerFrame]:
+    mm = MeasurementModel(model)
+    z = np.zeros(model.n)
+    z[2] = 1.0
+    mm.update(z, np.zeros(model.n), np.zeros(model.n))
+    truth = mm.marker_positions()
+    return [
+        MarkerFrame(k * 0.01, model.marker_labels, truth + rng.normal(0, 0.001, truth.shape)) for k in range(count)
+    ]
+
+
+def test_pipeline_survives_bad_input_and_counts_it(rigid_body_model: BodyModel) -> None:
+    model = rigid_body_model
+    rng = np.random.default_rng(6)
+    pipeline = Pipeline(model, PipelineConfig(variant=Variant.FULL))
+    frames = _standing_frames(model, 20, rng)
+    estimates = []
+    for frame in frames[:10]:
+        estimates += pipeline.push(frame, frame.stamp_s)
+    nan_frame = MarkerFrame(0.105, model.marker_labels, np.full((4, 3), np.nan))
+    estimates += pipeline.push(nan_frame, 0.105)
+    ghost = MarkerFrame(0.107, ("RB1", "NOT_A_MARKER"), np.array([[0.0, 0.0, 1.0], [0.1, 0.1, 0.1]]))
+    estimates += pipeline.push(ghost, 0.107)
+    unknown_imu = ImuSample(0.108, "no_such_imu", np.zeros(3), np.array([0, 0, 9.81]))
+    estimates += pipeline.push(unknown_imu, 0.108)
+    nan_imu = ImuSample(0.109, "body_imu", np.full(3, np.nan), np.zeros(3))
+    estimates += pipeline.push(nan_imu, 0.109)
+    for frame in frames[11:]:
+        estimates += pipeline.push(frame, frame.stamp_s)
+    estimates += pipeline.push(frames[3], 0.3)  # out of order: late
+    estimates += pipeline.flush()
+    assert pipeline.state is FilterState.RUNNING
+    assert pipeline.stats.unknown_labels == {"NOT_A_MARKER": 1}
+    assert pipeline.stats.unknown_imus == {"no_such_imu": 1}
+    assert pipeline.stats.rejections["non-finite IMU sample"] == 1
+    assert pipeline.stats.sources["markers"].late == 1
+    assert any("NOT_A_MARKER" in w for w in pipeline.warnings)
+    assert all(np.all(np.isfinite(e.position)) for e in estimates)
+    final = estimates[-1]
+    assert abs(final.position[2] - 1.0) < 0.003
+
+
+def test_pipeline_waits_and_says_why(rigid_body_model: BodyModel) -> None:
+    pipeline = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.MARKERS))
+    frame = MarkerFrame(0.0, ("RB1", "RB2"), np.array([[0.0, 0.0, 1.0], [0.3, 0.0, 1.0]]))
+    assert pipeline.push(frame, 0.0) == []
+    pipeline.flush()
+    assert pipeline.state is FilterState.WAITING
+    assert "2 markers visible" in pipeline.status_message
+
+
+def test_pipeline_resets_on_a_backwards_clock_jump(rigid_body_model: BodyModel) -> None:
+    rng = np.random.default_rng(7)
+    pipeline = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.MARKERS))
+    frames = _standing_frames(rigid_body_model, 300, rng)
+    for frame in frames:
+        pipeline.push(frame, frame.stamp_s)
+    pipeline.flush()
+    looped = frames[0]
+    estimates = pipeline.push(looped, 3.0)
+    estimates += pipeline.flush()
+    assert pipeline.stats.clock_jumps == 1
+    assert pipeline.stats.resets == 1
+    assert estimates and estimates[0].stamp_s == 0.0
