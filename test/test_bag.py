@@ -411,11 +411,13 @@ def test_bag_without_definitions(tmp_path: Path) -> None:
     import sqlite3
 
     path = tmp_path / "nodefs"
+    FOREIGN = "RIHS01_" + "0" * 64
     with BagWriter(path) as bag:
         bag.write("/imu", 1.0, cv.imu_msg(1.0, "i", (1, 2, 3), (4, 5, 6)))
         bag.write("/imu2", 2.0, cv.imu_msg(2.0, "j", (1, 2, 3), (4, 5, 6)))
     db = sqlite3.connect(path / "nodefs.db3")
     db.execute("delete from message_definitions")
+    db.execute("update topics set type_description_hash = ? where name = '/imu2'", (FOREIGN,))
     db.commit()
     db.close()
     meta = path / "metadata.yaml"
@@ -423,7 +425,7 @@ def test_bag_without_definitions(tmp_path: Path) -> None:
     text = meta.read_text()
     # the second topic claims a type hash no store knows
     cut = text.index("name: /imu2")
-    meta.write_text(text[:cut] + text[cut:].replace(digest, "RIHS01_" + "0" * 64, 1))
+    meta.write_text(text[:cut] + text[cut:].replace(digest, FOREIGN, 1))
 
     contents = bag_contents(path)
     assert contents.topics["/imu"].known and not contents.topics["/imu2"].known

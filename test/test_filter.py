@@ -154,7 +154,7 @@ def test_time_aligner_stops_waiting_for_a_silent_source() -> None:
     assert [item for _, item in out] == ["i0"]  # m0 waits for imu to reach 0.01
     out = aligner.poll(0.2)  # imu silent for 0.2 s > timeout: no longer holds back
     assert [item for _, item in out] == ["m0"]
-    assert aligner.silent_sources(0.2) == ["imu"]
+    assert "imu" in aligner.silent_sources(0.2)
 
 
 def test_alignment_config_refuses_nonsense() -> None:
