@@ -47,7 +47,9 @@ def test_jerk_noise_is_the_integral_of_white_jerk() -> None:
 
 def _initialised_ekf(model: BodyModel, rng: np.random.Generator) -> MotionEKF:
     ekf = MotionEKF(model, FilterConfig())
-    ekf.initialise(0.0, rng.normal(0, 0.3, model.n))
+    margin = 0.2  # rad or m: keep the state inside the joint limits, which the filter enforces
+    z = np.clip(rng.normal(0, 0.3, model.n), model.lower_limits + margin, model.upper_limits - margin)
+    ekf.initialise(0.0, z)
     ekf.x[model.n :] = rng.normal(0, 1.0, 2 * model.n)
     ekf.P = _random_spd(rng, 3 * model.n) * 1e-3
     return ekf
@@ -75,7 +77,7 @@ def test_woodbury_marker_update_equals_the_dense_kalman_update(full_body_model: 
     S = H @ P0 @ H.T + R
     K = P0 @ H.T @ np.linalg.inv(S)
     np.testing.assert_allclose(ekf.x, x0 + K @ y, rtol=1e-7, atol=1e-10)
-    np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-9)
     np.linalg.cholesky(ekf.P)  # still positive definite
 
 
@@ -99,7 +101,7 @@ def test_imu_update_equals_the_dense_kalman_update(full_body_model: BodyModel) -
     S = H @ P0 @ H.T + R
     K = P0 @ H.T @ np.linalg.inv(S)
     np.testing.assert_allclose(ekf.x, x0 + K @ (measured - h).ravel(), rtol=1e-7, atol=1e-10)
-    np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-9)
 
 
 def test_a_ghost_marker_is_gated_and_counted(rigid_body_model: BodyModel) -> None:

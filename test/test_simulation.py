@@ -20,6 +20,7 @@ from biomech_ekf.simulation import (
     plate_wrenches,
     simulate_session,
     smoothstep,
+    standing_root_height,
     write_session_bag,
 )
 
@@ -65,7 +66,7 @@ def test_still_phase_is_still(rigid: BodyModel) -> None:
     z, zd, zdd = motion(t)
     assert np.all(z == motion.z0[None])
     assert np.all(zd == 0.0) and np.all(zdd == 0.0)
-    z_after, zd_after, _ = motion(4.0)
+    _, zd_after, _ = motion(4.0)
     assert np.abs(zd_after).max() > 0.1
 
 
@@ -82,9 +83,7 @@ def test_derivatives_match_finite_differences(rigid: BodyModel, seed: int) -> No
 
 
 def test_rigid_body_motion_excites_all_axes_and_respects_limits(rigid: BodyModel) -> None:
-    session = simulate_session(
-        rigid, SimulationConfig(duration_s=12.0, gyro_bias=False, gyro_noise_rad_s=0.0)
-    )
+    session = simulate_session(rigid, SimulationConfig(duration_s=12.0, gyro_bias=False, gyro_noise_rad_s=0.0))
     moving = session.imu_truth.times > 4.0
     gyro = np.array([s.angular_velocity_rad_s for s in session.imu_samples])[moving]
     rms = np.sqrt(np.mean(gyro**2, axis=0))
@@ -108,9 +107,7 @@ def test_same_seed_same_session(rigid: BodyModel) -> None:
 
 # ---------------------------------------------------------------------- sensors
 def test_imu_at_rest_reads_gravity_up_and_gyro_bias(rigid: BodyModel) -> None:
-    config = SimulationConfig(
-        duration_s=2.5, start_pose={"root_rx": 0.7, "root_ry": -0.4, "root_rz": 1.0}, seed=2
-    )
+    config = SimulationConfig(duration_s=2.5, start_pose={"root_rx": 0.7, "root_ry": -0.4, "root_rz": 1.0}, seed=2)
     session = simulate_session(rigid, config)
     assert session.still_window == (0.0, 2.5)
     accel = np.array([s.linear_acceleration_m_s2 for s in session.imu_samples])
@@ -178,9 +175,7 @@ def _root(model: BodyModel) -> np.ndarray:
 
 
 def test_plate_wrench_cancels_root_residual_rigid_body(rigid: BodyModel) -> None:
-    config = SimulationConfig(
-        duration_s=5.0, force_plates=True, force_plate_segments={"plate": "body"}
-    )
+    config = SimulationConfig(duration_s=5.0, force_plates=True, force_plate_segments={"plate": "body"})
     session = simulate_session(rigid, config)
     assert np.abs(session.marker_truth.tau).max() < 1e-8  # all 6 coordinates are the root
     mass = sum(i.mass for i in rigid.pin_model.inertias)
@@ -218,6 +213,17 @@ def test_full_body_gait_motion() -> None:
     model = _full_body()
     motion = Motion(model, seed=0)
     assert motion.style == "gait"
+    assert standing_root_height(model, motion.z0) == pytest.approx(0.0, abs=1e-9)  # feet on z = 0
+    h = 1e-5
+    t_fd = np.linspace(2.3, 6.0, 38)
+    _, zd_fd, zdd_fd = motion(t_fd)
+    z_p, zd_p, _ = motion(t_fd + h)
+    z_m, zd_m, _ = motion(t_fd - h)
+    assert np.abs((z_p - z_m) / (2 * h) - zd_fd).max() < 1e-6 * np.abs(zd_fd).max()
+    assert np.abs((zd_p - zd_m) / (2 * h) - zdd_fd).max() < 1e-5 * np.abs(zdd_fd).max()
+    for name, low, high in [("l_hip_flexion", -10, 30), ("r_knee_flexion", 0, 65), ("l_ankle_dorsiflexion", -15, 15)]:
+        values = np.degrees(motion(np.linspace(5.0, 5.0 + motion.stride_s, 200))[0][:, model.coordinate_index(name)])
+        assert low - 1 <= values.min() and values.max() <= high + 1 and np.ptp(values) > 0.6 * (high - low)
     t = np.linspace(0.0, 10.0, 2001)
     z, zd, _ = motion(t)
     assert np.all(z >= model.lower_limits - 1e-12) and np.all(z <= model.upper_limits + 1e-12)
@@ -256,7 +262,8 @@ def test_bag_round_trip(rigid: BodyModel, tmp_path: Path) -> None:
                 first[conn.topic] = (log_ns, reader.deserialize(raw, conn.msgtype))
     log_ns, markers = first["/markers"]
     assert [m.ns for m in markers.markers] == [
-        lb for lb, p in zip(session.marker_labels, session.marker_frames[0].positions_m, strict=True)
+        lb
+        for lb, p in zip(session.marker_labels, session.marker_frames[0].positions_m, strict=True)
         if np.isfinite(p).all()
     ]
     assert markers.markers[0].header.frame_id == "world"
@@ -273,3 +280,16 @@ def test_bag_round_trip(rigid: BodyModel, tmp_path: Path) -> None:
     np.testing.assert_allclose(truth["imus"]["body_imu"]["gyro_bias_rad_s"], session.gyro_biases["body_imu"])
     assert truth["still_window"] == {"start_s": 0.0, "end_s": 0.5}
     assert truth["gaps"][0]["start_s"] == 1.0 and "RB1" in truth["gaps"][0]["labels"]
+
+
+def test_full_body_imus_read_gravity_at_rest() -> None:
+    model = _full_body()
+    config = SimulationConfig(duration_s=0.5, gyro_bias=False, gyro_noise_rad_s=0.0, accel_noise_m_s2=0.0)
+    session = simulate_session(model, config)
+    z0 = session.imu_truth.z[0]
+    for index, name in enumerate(model.imu_names):
+        sample = session.imu_samples[index]
+        assert sample.frame_id == model.imus[index].frame_id
+        rotation = _imu_world_rotation(model, z0, index)
+        np.testing.assert_allclose(rotation @ sample.linear_acceleration_m_s2, [0, 0, G], atol=1e-9, err_msg=name)
+        np.testing.assert_allclose(sample.angular_velocity_rad_s, 0.0, atol=1e-12)

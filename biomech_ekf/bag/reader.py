@@ -264,15 +264,15 @@ class BagReader:
         require_imus: bool = False,
         check_units: bool = True,
     ) -> Iterator[tuple[float, Measurement]]:
-        """Yield ``(log time s, measurement)`` in log-time order.
+        """An iterator of ``(log time s, measurement)`` in log-time order.
 
         ``marker_topic``: ``visualization_msgs/MarkerArray`` or ``mocap4r2_msgs/Markers``
         (None: no markers). ``imu_topics``: None takes every ``sensor_msgs/Imu`` topic; each
         sample's ``source`` is its topic. ``wrench_topics``: topic → plate name
         (``geometry_msgs/WrenchStamped``). ``require_imus``: BagError when no IMU topic is
         selected. ``check_units``: :func:`check_marker_units` on the first frame with visible
-        markers. The topics are checked (present, right type, decodable) before the first
-        message is yielded. Invalid messages are skipped and counted in :attr:`rejected`.
+        markers (BagError during iteration). The topics are checked (present, right type,
+        decodable) at the call, before iterating. Invalid messages are skipped and counted in :attr:`rejected`.
         """
         contents = self.contents
         plan: dict[str, Callable[[Any], Measurement]] = {}
@@ -321,7 +321,9 @@ class BagReader:
             yield log_ns / cv.NS_PER_S, measurement
 
     def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
-        """Yield ``(topic, msgtype, log time ns, CDR bytes)`` in log-time order, undecoded.
+        """An iterator of ``(topic, msgtype, log time ns, CDR bytes)`` in log-time order.
+
+        The bytes are as recorded (undecoded), ready for an rclpy publisher of serialized data.
 
         ``topics``: None for all; a topic absent from the bag raises BagError.
         """
@@ -398,7 +400,8 @@ def read_measurements(
 ) -> Iterator[tuple[float, Measurement]]:
     """:meth:`BagReader.read_measurements` on a bag opened for the iteration.
 
-    Topic errors are raised at the call, before iteration starts.
+    Topic errors are raised at the call, before iteration starts; the bag closes when the
+    iterator is exhausted or closed. Use :class:`BagReader` to see the rejection counts.
     """
     bag = BagReader(bag_path).open()
     try:

@@ -87,6 +87,7 @@ class MotionEKF:
         self.P = np.eye(3 * self.n)
         self.time_s: float | None = None
         self._gated_streak = np.zeros(len(model.markers), dtype=int)
+        self._lower, self._upper = model.lower_limits, model.upper_limits
 
     @property
     def initialised(self) -> bool:
@@ -125,9 +126,24 @@ class MotionEKF:
         if dt < 0.0:
             raise ValueError(f"measurement at {time_s:.6f} s is {-dt:.6f} s older than the filter time")
         if dt > 0.0:
-            self.x = self.plant.predict_state(self.x, dt)
+            self.x = self._within_limits(self.plant.predict_state(self.x, dt))
             self.P = self.plant.predict_covariance(self.P, dt)
             self.time_s = float(time_s)
+
+    def _within_limits(self, x: np.ndarray) -> np.ndarray:
+        """Project z onto the URDF joint limits; a coordinate held at a limit stops there.
+
+        Without this, a coordinate no sensor observes (markers-only, during a gap) would be
+        extrapolated with constant acceleration without bound.
+        """
+        n = self.n
+        z = x[:n]
+        beyond = (z < self._lower) | (z > self._upper)
+        if beyond.any():
+            x = x.copy()
+            x[:n] = np.clip(z, self._lower, self._upper)
+            x[n:][np.tile(beyond, 2)] = 0.0
+        return x
 
     @property
     def z(self) -> np.ndarray:
@@ -217,8 +233,7 @@ class MotionEKF:
         HP = H @ self.P[:width, :]  # (m, 3n)
         S = HP[:, :width] @ H.T
         blocks = np.arange(count)[:, None] * d + np.arange(d)
-        for k in range(count):
-            S[np.ix_(blocks[k], blocks[k])] += noise_covariance[k]
+        S[blocks[:, :, None], blocks[:, None, :]] += noise_covariance
         S_blocks = S.reshape(count, d, count, d)[np.arange(count), :, np.arange(count), :]
         y_blocks = innovation.reshape(count, d)
         nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
@@ -239,7 +254,7 @@ class MotionEKF:
     # ------------------------------------------------------------------ numerics
     def _apply(self, dx: np.ndarray, dP: np.ndarray, report: UpdateReport) -> None:
         """x += dx, P -= dP, symmetrised; a step that would give NaN or a non-positive variance is refused."""
-        x = self.x + dx
+        x = self._within_limits(self.x + dx)
         P = self.P - dP
         P = 0.5 * (P + P.T)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0.0)):

@@ -111,6 +111,11 @@ class BodyModel:
         self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
         self.imu_by_topic = {s.topic: i for i, s in enumerate(self.imus) if s.topic}
 
+    @property
+    def cluster_labels(self) -> frozenset[str]:
+        """Labels of the markers on IMU cases (used by calibration, not by the filter)."""
+        return frozenset(label for spec in self.imus for label in spec.cluster_m)
+
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, path: str | Path) -> BodyModel:
@@ -368,7 +373,7 @@ def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, di
         loader = _UniqueKeyLoader(path.read_text(encoding="utf-8"))
         try:
             value = loader.get_single_data()
-        except yaml.YAMLError as exc:
+        except (yaml.YAMLError, ModelError) as exc:  # ModelError: a duplicate label
             raise ModelError(f"{text_source}: {exc}") from exc
         finally:
             loader.dispose()

@@ -399,7 +399,7 @@ def _segments(mass_kg: float, height_m: float) -> list[_Segment]:
                 f"{side}_shoulder",
                 ("flexion", "abduction", "rotation"),
                 ((0, -1, 0), (s, 0, 0), (0, 0, -s)),
-                ((-1.2, 3.1), (-0.6, 3.1), (-1.6, 1.6)),
+                ((-1.2, 3.1), (-1.0, 3.1), (-1.6, 1.6)),
             ),
             upper_arm_in,
             -1.0,
@@ -531,7 +531,9 @@ def _quaternion_xyzw(normal: Vec, along: Vec) -> list[float]:
 def _num(x: float) -> str:
     """Shortest exact-enough text for a number (12 significant digits, no negative zero)."""
     value = float(f"{float(x):.12g}")
-    return "0" if value == 0.0 else repr(value)
+    if value.is_integer() and abs(value) < 1e12:
+        return str(int(value))
+    return repr(value)
 
 
 def _vec(v: Vec) -> str:

@@ -36,13 +36,13 @@ _LOCAL = pin.ReferenceFrame.LOCAL
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
-def skew_batch(vectors: np.ndarray) -> np.ndarray:
-    """[v]× for each row of a (k, 3) array: (k, 3, 3)."""
-    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
-    zero = np.zeros_like(x)
-    return np.stack(
-        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], 1
-    )
+def skew(vectors: np.ndarray) -> np.ndarray:
+    """[v]× for each row of a (k, 3) array: (k, 3, 3), so that [v]× u = v × u."""
+    out = np.zeros((vectors.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -vectors[:, 2], vectors[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = vectors[:, 2], -vectors[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -vectors[:, 1], vectors[:, 0]
+    return out
 
 
 class MeasurementModel:
@@ -127,9 +127,7 @@ class MeasurementModel:
         )
         jacobians = joint_jacobians[self._marker_slot]  # (k, 6, n)
         # v_point = v_o + ω × d  ->  J = J_v + J_ω-columns × d
-        return jacobians[:, :3, :] + np.cross(
-            jacobians[:, 3:, :], offsets[:, :, None], axisa=1, axisb=1, axisc=1
-        )
+        return jacobians[:, :3, :] - skew(offsets) @ jacobians[:, 3:, :]
 
     # ------------------------------------------------------------------ IMUs
     def _imu_motion(self, imu: int) -> tuple[pin.Motion, pin.Motion, np.ndarray]:
@@ -167,33 +165,48 @@ class MeasurementModel:
         """
         if not self._derivatives_ready:
             raise RuntimeError("imu_jacobians needs update(..., imu_derivatives=True) first")
-        rows = 6 if with_accel else 3
-        count = len(imus)
-        h = np.empty((count, rows))
-        h_z = np.empty((count, rows, self.n))
-        h_zd = np.empty((count, rows, self.n))
-        h_zdd = np.zeros((count, rows, self.n)) if with_accel else None
-        for k, s in enumerate(int(i) for i in imus):
-            joint = self._imu_joint[s]
-            placement = self._imu_placement[s]
-            v_dq, a_dq, a_dv, jacobian = pin.getFrameAccelerationDerivatives(
-                self.pin_model, self.data, joint, placement, _LOCAL
+        indices = [int(i) for i in imus]
+        velocity_dq, acceleration_dq, acceleration_dv, jacobian = (
+            np.array(block)
+            for block in zip(
+                *(
+                    pin.getFrameAccelerationDerivatives(
+                        self.pin_model, self.data, self._imu_joint[s], self._imu_placement[s], _LOCAL
+                    )
+                    for s in indices
+                ),
+                strict=True,
             )
-            velocity, acceleration, rotation = self._imu_motion(s)
-            omega = velocity.angular
-            h[k, :3] = omega
-            h_z[k, :3] = v_dq[3:]
-            h_zd[k, :3] = jacobian[3:]
-            if with_accel:
-                linear = velocity.linear
-                gravity_local = rotation.T @ self._gravity
-                h[k, 3:] = acceleration.linear + np.cross(omega, linear) - gravity_local
-                skew_omega = skew_batch(omega[None])[0]
-                skew_linear = skew_batch(linear[None])[0]
-                skew_gravity = skew_batch(gravity_local[None])[0]
-                h_z[k, 3:] = (
-                    a_dq[:3] + skew_omega @ v_dq[:3] - skew_linear @ v_dq[3:] - skew_gravity @ jacobian[3:]
-                )
-                h_zd[k, 3:] = a_dv[:3] + skew_omega @ jacobian[:3] - skew_linear @ jacobian[3:]
-                h_zdd[k, 3:] = jacobian[:3]
+        )  # each (s, 6, n): rows linear then angular
+        motions = [self._imu_motion(s) for s in indices]
+        omega = np.array([v.angular for v, _, _ in motions]).reshape(-1, 3)
+        if not with_accel:
+            return omega, velocity_dq[:, 3:], jacobian[:, 3:], None
+        linear = np.array([v.linear for v, _, _ in motions]).reshape(-1, 3)
+        linear_acceleration = np.array([a.linear for _, a, _ in motions]).reshape(-1, 3)
+        gravity_local = np.einsum("kji,j->ki", np.array([r for _, _, r in motions]), self._gravity)
+
+        def cross(vectors: np.ndarray, columns: np.ndarray) -> np.ndarray:
+            """[v]× M for each IMU: vectors (s, 3), columns (s, 3, n)."""
+            return skew(vectors) @ columns
+
+        h = np.hstack([omega, linear_acceleration + np.einsum('kij,kj->ki', skew(omega), linear) - gravity_local])
+        h_z = np.concatenate(
+            [
+                velocity_dq[:, 3:],
+                acceleration_dq[:, :3]
+                + cross(omega, velocity_dq[:, :3])
+                - cross(linear, velocity_dq[:, 3:])
+                - cross(gravity_local, jacobian[:, 3:]),
+            ],
+            axis=1,
+        )
+        h_zd = np.concatenate(
+            [
+                jacobian[:, 3:],
+                acceleration_dv[:, :3] + cross(omega, jacobian[:, :3]) - cross(linear, jacobian[:, 3:]),
+            ],
+            axis=1,
+        )
+        h_zdd = np.concatenate([np.zeros_like(jacobian[:, 3:]), jacobian[:, :3]], axis=1)
         return h, h_z, h_zd, h_zdd

@@ -132,6 +132,7 @@ class Pipeline:
         )
         self._gyro_std = np.array([cfg.gyro_std_overrides_rad_s.get(s.name, cfg.gyro_std_rad_s) for s in model.imus])
         self._accel_std = np.array([cfg.accel_std_overrides_m_s2.get(s.name, cfg.accel_std_m_s2) for s in model.imus])
+        self._cluster_labels = model.cluster_labels
         self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
         self._divergent_frames = 0
         self._lost_frames = 0
@@ -251,11 +252,14 @@ class Pipeline:
     def _marker_rows(self, frame: MarkerFrame) -> tuple[np.ndarray, np.ndarray]:
         """Model marker indices and positions of the frame's visible, known, placed markers."""
         index = self.model.marker_index
+        clusters = self._cluster_labels
         indices = []
         rows = []
         for row, label in enumerate(frame.labels):
             i = index.get(label)
             if i is None:
+                if label in clusters:
+                    continue
                 self.stats.unknown_labels[label] += 1
                 self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
                 continue

@@ -21,6 +21,8 @@ file, ``<bag>/truth.yaml`` by default (see :func:`write_truth_yaml`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
@@ -96,9 +98,7 @@ def write_truth_yaml(session: SimulatedSession, model: BodyModel, path: str | Pa
     orientation_xyzw, gyro_bias_rad_s; gaps; still window; plates; noise); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(
-        yaml.safe_dump(truth_document(session, model), sort_keys=False), encoding="utf-8"
-    )
+    path.write_text(yaml.safe_dump(truth_document(session, model), sort_keys=False), encoding="utf-8")
     return path
 
 
@@ -122,53 +122,48 @@ def write_session_bag(
     config = session.config
     delay_ns = cv.ns_from_seconds(transport_delay_s)
     names = list(session.coordinate_names)
-    # (stamp ns, rank, topic, message factory): written in log-time order
-    items: list[tuple[int, int, str, Any]] = []
+    # (stamp ns, rank, topic, message factory): written in log-time order. Stamps travel as
+    # builtin_interfaces/Time: exact, and unambiguous for every builder.
+    items: list[tuple[int, int, str, Callable[[], Any]]] = []
     for frame in session.marker_frames:
         visible = np.all(np.isfinite(frame.positions_m), axis=1)
         if not occluded_as_delete and not visible.any():
             continue
         keep = np.ones_like(visible) if occluded_as_delete else visible
         labels = [lb for lb, k in zip(frame.labels, keep, strict=True) if k]
-        positions = frame.positions_m[keep]
-        stamp = cv.ns_from_seconds(frame.stamp_s)
-        items.append(
-            (stamp, 0, MARKER_TOPIC,
-             lambda s=stamp, lb=labels, p=positions, f=frame.frame_id: cv.marker_array_msg(cv.stamp_from_ns(s), lb, p, f))
-        )
+        ns = cv.ns_from_seconds(frame.stamp_s)
+        make = partial(cv.marker_array_msg, cv.stamp_from_ns(ns), labels, frame.positions_m[keep], frame.frame_id)
+        items.append((ns, 0, MARKER_TOPIC, make))
     topic_of_frame = dict(zip(session.imu_frame_ids, session.imu_topics, strict=True))
     for sample in session.imu_samples:
-        stamp = cv.ns_from_seconds(sample.stamp_s)
-        items.append(
-            (stamp, 1, topic_of_frame[sample.frame_id],
-             lambda s=stamp, x=sample: cv.imu_msg(
-                 cv.stamp_from_ns(s), x.frame_id, x.angular_velocity_rad_s, x.linear_acceleration_m_s2,
-                 config.gyro_noise_rad_s, config.accel_noise_m_s2,
-             ))
+        ns = cv.ns_from_seconds(sample.stamp_s)
+        make = partial(
+            cv.imu_msg,
+            cv.stamp_from_ns(ns),
+            sample.frame_id,
+            sample.angular_velocity_rad_s,
+            sample.linear_acceleration_m_s2,
+            config.gyro_noise_rad_s,
+            config.accel_noise_m_s2,
         )
+        items.append((ns, 1, topic_of_frame[sample.frame_id], make))
     for wrench in session.wrench_samples:
-        stamp = cv.ns_from_seconds(wrench.stamp_s)
-        items.append(
-            (stamp, 2, plate_topic(wrench.plate),
-             lambda s=stamp, w=wrench: cv.wrench_stamped_msg(cv.stamp_from_ns(s), w.frame_id, w.force_n, w.torque_nm))
-        )
+        ns = cv.ns_from_seconds(wrench.stamp_s)
+        make = partial(cv.wrench_stamped_msg, cv.stamp_from_ns(ns), wrench.frame_id, wrench.force_n, wrench.torque_nm)
+        items.append((ns, 2, plate_topic(wrench.plate), make))
     truth = session.marker_truth
     for k, t in enumerate(truth.times):
-        stamp = cv.ns_from_seconds(float(t))
-        items.append(
-            (stamp, 3, TRUTH_JOINT_STATES_TOPIC,
-             lambda s=stamp, k=k: cv.joint_state_truth_msg(
-                 cv.stamp_from_ns(s), names, truth.z[k], truth.zd[k], truth.tau[k]))
-        )
-        items.append(
-            (stamp, 4, TRUTH_FULL_TOPIC,
-             lambda s=stamp, k=k: cv.joint_trajectory_truth_msg(
-                 cv.stamp_from_ns(s), names, truth.z[k], truth.zd[k], truth.zdd[k], truth.tau[k]))
-        )
+        ns = cv.ns_from_seconds(float(t))
+        stamp = cv.stamp_from_ns(ns)
+        z, zd, zdd, tau = truth.z[k], truth.zd[k], truth.zdd[k], truth.tau[k]
+        items.append((ns, 3, TRUTH_JOINT_STATES_TOPIC, partial(cv.joint_state_truth_msg, stamp, names, z, zd, tau)))
+        items.append((ns, 4, TRUTH_FULL_TOPIC, partial(cv.joint_trajectory_truth_msg, stamp, names, z, zd, zdd, tau)))
     items.sort(key=lambda item: (item[0], item[1]))
-    # Stamps travel as builtin_interfaces/Time: exact, and unambiguous for every builder.
-    types = {MARKER_TOPIC: ts.MARKER_ARRAY, TRUTH_JOINT_STATES_TOPIC: ts.JOINT_STATE,
-             TRUTH_FULL_TOPIC: ts.JOINT_TRAJECTORY}
+    types = {
+        MARKER_TOPIC: ts.MARKER_ARRAY,
+        TRUTH_JOINT_STATES_TOPIC: ts.JOINT_STATE,
+        TRUTH_FULL_TOPIC: ts.JOINT_TRAJECTORY,
+    }
     types.update({topic: ts.IMU for topic in session.imu_topics})
     types.update({plate_topic(p): ts.WRENCH_STAMPED for p in session.plate_segments})
     with BagWriter(path, storage=storage) as bag:

@@ -43,6 +43,7 @@ import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
+from xml.etree import ElementTree
 
 import numpy as np
 import pinocchio as pin
@@ -100,32 +101,39 @@ def _harmonics(stride_s: float, terms: list[tuple[int, float, float]], shift: fl
     return tuple(amplitudes), tuple(omegas), tuple(phases)
 
 
-# Gait waveforms: (mean, [(harmonic, amplitude, phase of the peak in [0, 1)), ...]), radians,
-# phase 0 = heel strike of the ipsilateral foot.
+# Gait waveforms: (name pattern, mean, [(harmonic h, amplitude, phase of that harmonic's peak)]),
+# radians: A_h cos(2πh(φ − peak)); φ = 0 at heel strike of the ipsilateral foot. Knee and ankle
+# are least-squares Fourier fits of normative sagittal curves (Winter 2009 / Perry 1992 shape).
 _GAIT_JOINTS: tuple[tuple[str, float, list[tuple[int, float, float]]], ...] = (
-    # hip flexion: +30° at heel strike, −10° at ~55 % (late stance)
+    # hip flexion: +30° at heel strike, −10° at 50 % (terminal stance)
     (r"hip_flex(ion)?", 10.0 * DEG, [(1, 20.0 * DEG, 0.0)]),
-    # knee flexion: 2°..60°, peak at 72 % (swing)
-    (r"knee_flex(ion)?|knee(_angle)?", 31.0 * DEG, [(1, 29.0 * DEG, 0.72)]),
-    # ankle dorsiflexion: ±15° (dorsiflexed in late stance, plantarflexed at toe off)
+    # knee flexion: ~3° at heel strike, 18° loading response (15 %), 3° at 37 %, 60° at 70 %
+    (
+        r"knee_flex(ion)?|knee(_angle)?",
+        23.7 * DEG,
+        [(1, 22.1 * DEG, 0.692), (2, 15.5 * DEG, 0.184), (3, 1.4 * DEG, 0.133)],
+    ),
+    # ankle dorsiflexion: −5° after heel strike, +13° at 42 % (late stance), −15° at 66 % (toe off)
     (
         r"ankle(_dorsi)?_flex(ion)?|ankle_angle|ankle_dorsiflexion|ankle",
-        0.0,
-        [(1, 10.0 * DEG, 0.42), (2, 5.0 * DEG, 0.45)],
+        -0.9 * DEG,
+        [(1, 5.5 * DEG, 0.325), (2, 8.6 * DEG, 0.405), (3, 2.6 * DEG, 0.148)],
     ),
-    (r"hip_add(uction)?", 0.0, [(1, 4.0 * DEG, 0.1)]),
+    # hip adduction peaks in single stance (contralateral pelvic drop)
+    (r"hip_add(uction)?", 0.0, [(1, 4.0 * DEG, 0.2)]),
     (r"hip_(int(ernal)?_)?rot(ation)?", 0.0, [(1, 4.0 * DEG, 0.6)]),
-    # arm swing: shoulder flexion peaks when the ipsilateral hip is extended
+    # arm swing: the shoulder flexes when the ipsilateral hip extends (opposite to the leg)
     (r"shoulder_flex(ion)?", 0.0, [(1, 15.0 * DEG, 0.5)]),
-    (r"shoulder_add(uction)?|shoulder_abd(uction)?", 0.0, [(1, 3.0 * DEG, 0.5)]),
+    (r"shoulder_abd(uction)?", 6.0 * DEG, [(1, 3.0 * DEG, 0.5)]),
+    (r"shoulder_add(uction)?", -6.0 * DEG, [(1, 3.0 * DEG, 0.0)]),
     (r"elbow_flex(ion)?|elbow", 25.0 * DEG, [(1, 10.0 * DEG, 0.5)]),
 )
+_TRUNK = r"(lumbar|trunk|thorax|spine|back|torso|abdomen)\w*_"
 _GAIT_TRUNK: tuple[tuple[str, float, list[tuple[int, float, float]]], ...] = (
-    (r"(lumbar|trunk|thorax|spine|back|torso|abdomen)\w*_rot(ation)?", 0.0, [(1, 4.0 * DEG, 0.5)]),
-    (r"(lumbar|trunk|thorax|spine|back|torso|abdomen)\w*_(bend(ing)?|lat\w*)", 0.0,
-     [(1, 3.0 * DEG, 0.25)]),
-    (r"(lumbar|trunk|thorax|spine|back|torso|abdomen)\w*_(flex|ext)\w*", 2.0 * DEG,
-     [(2, 2.0 * DEG, 0.1)]),
+    # the thorax counter-rotates against the pelvis (pelvis yaw peaks to the left at 50 %)
+    (_TRUNK + r"rot(ation)?", 0.0, [(1, 5.0 * DEG, 0.0)]),
+    (_TRUNK + r"(bend(ing)?|lat\w*)", 0.0, [(1, 3.0 * DEG, 0.25)]),
+    (_TRUNK + r"(flex|ext)\w*", 2.0 * DEG, [(2, 2.0 * DEG, 0.1)]),
 )
 _SIDE = re.compile(r"^(?P<side>l|r|left|right)_(?P<rest>.+)$", re.IGNORECASE)
 _GAIT_TRIGGER = re.compile(r"^((l|r|left|right)_)?(hip_flex(ion)?|knee_flex(ion)?)$", re.IGNORECASE)
@@ -169,14 +177,47 @@ def _root_indices(model: BodyModel, group: str) -> dict[int, int]:
     return out
 
 
+_FOOT = re.compile(r"foot|toe|calc|heel", re.IGNORECASE)
+
+
+def _lowest_geometry_point(link: ElementTree.Element, pose: pin.SE3) -> float | None:
+    """Lowest world z of a URDF link's collision (else visual) boxes, spheres and cylinders."""
+    lowest: float | None = None
+    elements = link.findall("collision") or link.findall("visual")
+    for element in elements:
+        origin = element.find("origin")
+        xyz = np.array((origin.get("xyz", "0 0 0") if origin is not None else "0 0 0").split(), float)
+        rpy = np.array((origin.get("rpy", "0 0 0") if origin is not None else "0 0 0").split(), float)
+        placement = pose * pin.SE3(pin.rpy.rpyToMatrix(*rpy), xyz)
+        centre, rotation = placement.translation, placement.rotation
+        geometry = element.find("geometry")
+        if geometry is None:
+            continue
+        z: float | None = None
+        if (box := geometry.find("box")) is not None:
+            half = 0.5 * np.array(box.get("size", "0 0 0").split(), float)
+            z = centre[2] - float(np.abs(rotation[2]) @ half)
+        elif (sphere := geometry.find("sphere")) is not None:
+            z = centre[2] - float(sphere.get("radius", "0"))
+        elif (cylinder := geometry.find("cylinder")) is not None:
+            radius, length = float(cylinder.get("radius", "0")), float(cylinder.get("length", "0"))
+            axis_z = rotation[2, 2]
+            z = centre[2] - 0.5 * length * abs(axis_z) - radius * math.sqrt(max(0.0, 1.0 - axis_z**2))
+        if z is not None:
+            lowest = z if lowest is None else min(lowest, z)
+    return lowest
+
+
 def standing_root_height(model: BodyModel, z: np.ndarray | None = None) -> float:
     """Vertical root translation that puts the lowest foot point of pose ``z`` at z = 0.
 
-    Foot points: the placed markers and IMUs on segments whose name holds ``foot``, ``toe``,
-    ``calc`` or ``heel``, and those segments' frame origins; without such segments, every
-    placed marker. The template feet carry a sole ~1 cm below their lowest marker, which is
-    not modelled: the lowest point is taken as the lowest of these points (good to ~1 cm).
-    Returns 0 when the model has no vertical root translation.
+    Foot segments: those whose name holds ``foot``, ``toe``, ``calc`` or ``heel``. Their
+    lowest point is the bottom of their URDF collision (else visual) geometry (boxes, spheres,
+    cylinders; the ``full_body`` template's foot boxes are the soles, so its neutral pose gives
+    0). Without such geometry: the lowest of the foot segments' placed markers and frame
+    origins (markers sit ~1–2 cm above the floor, so the feet then sink by that much); without
+    foot segments, the lowest placed marker. Returns 0 when the model has no vertical root
+    translation.
     """
     roots = _root_indices(model, GROUP_ROOT_TRANSLATION)
     if 2 not in roots:
@@ -186,10 +227,13 @@ def standing_root_height(model: BodyModel, z: np.ndarray | None = None) -> float
     pm = model.pin_model
     data = model.create_data()
     pin.framesForwardKinematics(pm, data, model.q_from_z(z))
-    feet = [s for s in model.segments if re.search(r"foot|toe|calc|heel", s, re.IGNORECASE)]
-    points = []
-    for segment in feet:
-        points.append(data.oMf[model.segments[segment]].translation[2])
+    feet = [s for s in model.segments if _FOOT.search(s)]
+    links = {link.get("name"): link for link in ElementTree.fromstring(model.urdf_xml).iter("link")}
+    geometric = [_lowest_geometry_point(links[s], data.oMf[model.segments[s]]) for s in feet if s in links]
+    geometric = [x for x in geometric if x is not None]
+    if geometric:
+        return -float(min(geometric))
+    points = [data.oMf[model.segments[s]].translation[2] for s in feet]
     for marker in model.placed_markers():
         if not feet or marker.segment in feet:
             pose = data.oMf[model.segments[marker.segment]]
@@ -232,8 +276,7 @@ class Motion:
     ) -> None:
         if still_s < 0.0 or onset_s <= 0.0 or stride_s <= 0.0:
             raise ConfigError(
-                f"motion: still_s = {still_s} must be >= 0, onset_s = {onset_s} and "
-                f"stride_s = {stride_s} > 0."
+                f"motion: still_s = {still_s} must be >= 0, onset_s = {onset_s} and stride_s = {stride_s} > 0."
             )
         if style == "auto":
             style = "gait" if any(_GAIT_TRIGGER.match(n) for n in model.coordinate_names) else "generic"
@@ -356,10 +399,12 @@ class Motion:
         root_terms = {
             ("t", 0): (0.0, [(2, 0.01, 0.1)]),  # forward speed fluctuation ±1 cm
             ("t", 1): (0.0, [(1, 0.02, 0.25)]),  # sideways sway toward the stance foot
-            ("t", 2): (-0.02, [(2, 0.02, 0.3)]),  # vertical bob ±2 cm, highest at mid-stance
+            ("t", 2): (-0.01, [(2, 0.02, 0.3)]),  # vertical bob ±2 cm, highest at mid-stance
             ("r", 0): (0.0, [(1, 4.0 * DEG, 0.2)]),  # obliquity (list)
             ("r", 1): (0.0, [(2, 2.0 * DEG, 0.1)]),  # tilt
-            ("r", 2): (0.0, [(1, 4.0 * DEG, 0.0)]),  # rotation (yaw), left forward at heel strike
+            # rotation (yaw, + = to the left, i.e. the left side backward): the left hip is
+            # forward at left heel strike, backward at right heel strike
+            ("r", 2): (0.0, [(1, 4.0 * DEG, 0.5)]),
         }
         for (kind, axis), (mean, terms) in root_terms.items():
             index = (trans if kind == "t" else rot).get(axis)

@@ -108,14 +108,11 @@ class SimulationConfig:
             if not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"simulation: {name} = {value} must be >= 0.")
         if not 0.0 <= self.dropout_probability < 1.0:
-            raise ConfigError(
-                f"simulation: dropout_probability = {self.dropout_probability} must be in [0, 1)."
-            )
+            raise ConfigError(f"simulation: dropout_probability = {self.dropout_probability} must be in [0, 1).")
         for gap in self.gaps:
             if len(gap) != 3 or float(gap[2]) < 0.0:
                 raise ConfigError(
-                    f"simulation: gap {gap!r} must be (segment | 'half' | 'all' | labels, "
-                    "start_s, duration_s >= 0)."
+                    f"simulation: gap {gap!r} must be (segment | 'half' | 'all' | labels, start_s, duration_s >= 0)."
                 )
 
 
@@ -207,9 +204,7 @@ class _Dynamics:
         self.pm = model.pin_model
         self.data = model.create_data()
         self.plates = dict(plates)
-        self.root = np.array(
-            [i for i, g in enumerate(model.coordinate_groups) if g != GROUP_JOINT], dtype=int
-        )
+        self.root = np.array([i for i, g in enumerate(model.coordinate_groups) if g != GROUP_JOINT], dtype=int)
         self.plate_frames = [model.segments[s] for s in self.plates.values()]
         self.plate_joints = [int(self.pm.frames[f].parentJoint) for f in self.plate_frames]
         sides = [_plate_side(s) for s in self.plates.values()]
@@ -285,7 +280,10 @@ def plate_wrenches(
 
 
 def _resolve_gaps(
-    config: SimulationConfig, model: BodyModel, labels: tuple[str, ...], segment_of: dict[str, str],
+    config: SimulationConfig,
+    model: BodyModel,
+    labels: tuple[str, ...],
+    segment_of: dict[str, str],
     rng: np.random.Generator,
 ) -> list[tuple[frozenset[str], float, float]]:
     gaps = []
@@ -341,9 +339,7 @@ def simulate_session(
     plates: dict[str, str] = {}
     if config.force_plates:
         plates = (
-            default_plate_segments(model)
-            if config.force_plate_segments is None
-            else dict(config.force_plate_segments)
+            default_plate_segments(model) if config.force_plate_segments is None else dict(config.force_plate_segments)
         )
         if not plates:
             raise ConfigError(
@@ -404,8 +400,7 @@ def simulate_session(
         occluded[np.ix_(rows, cols)] = True
     noisy[occluded] = np.nan
     marker_frames = [
-        MarkerFrame(float(t), labels_t, noisy[k].copy(), frame_id=config.world_frame)
-        for k, t in enumerate(t_markers)
+        MarkerFrame(float(t), labels_t, noisy[k].copy(), frame_id=config.world_frame) for k, t in enumerate(t_markers)
     ]
 
     # --- IMUs

@@ -1,0 +1,249 @@
+"""Collecting the measurements of a calibration window, and the per-IMU / per-marker views of it.
+
+A :class:`CalibrationWindow` is the marker frames and IMU samples whose header stamps lie in
+``[start_s, end_s]``. :class:`WindowCollector` fills one live (the calibration node);
+:func:`collect_window` cuts one out of a recording. :func:`calibrate_bag` runs the whole
+calibration on a rosbag2 file (times relative to the bag start).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from biomech_ekf.errors import CalibrationError
+from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement
+from biomech_ekf.model.body_model import BodyModel
+
+if TYPE_CHECKING:
+    from biomech_ekf.calibration.calibration_file import Calibration
+
+
+@dataclass
+class CalibrationWindow:
+    """The marker frames and IMU samples of one window (stamps in seconds, header clock)."""
+
+    start_s: float
+    end_s: float
+    marker_frames: list[MarkerFrame] = field(default_factory=list)
+    imu_samples: list[ImuSample] = field(default_factory=list)
+
+    @property
+    def marker_span_s(self) -> float:
+        """Time between the first and the last marker frame (0 with fewer than two)."""
+        if len(self.marker_frames) < 2:
+            return 0.0
+        return self.marker_frames[-1].stamp_s - self.marker_frames[0].stamp_s
+
+    def describe(self) -> str:
+        return (
+            f"window {self.start_s:.2f}..{self.end_s:.2f} s: {len(self.marker_frames)} marker frames, "
+            f"{len(self.imu_samples)} IMU samples"
+        )
+
+
+def collect_window(measurements: Iterable[Measurement], start_s: float, end_s: float) -> CalibrationWindow:
+    """The marker frames and IMU samples with ``start_s <= stamp <= end_s`` (others dropped)."""
+    if not (math.isfinite(start_s) and math.isfinite(end_s) and end_s > start_s):
+        raise CalibrationError(f"calibration window {start_s}..{end_s} s is empty; give start < end.")
+    window = CalibrationWindow(float(start_s), float(end_s))
+    for m in measurements:
+        if not start_s <= m.stamp_s <= end_s:
+            continue
+        if isinstance(m, MarkerFrame):
+            window.marker_frames.append(m)
+        elif isinstance(m, ImuSample):
+            window.imu_samples.append(m)
+    window.marker_frames.sort(key=lambda f: f.stamp_s)
+    window.imu_samples.sort(key=lambda s: s.stamp_s)
+    return window
+
+
+class WindowCollector:
+    """Accumulates a window live: :meth:`add` every measurement; :attr:`complete` once the
+    stamps have passed ``start_s + duration_s`` (``start_s`` None: the first stamp added)."""
+
+    def __init__(self, duration_s: float, start_s: float | None = None) -> None:
+        if not (math.isfinite(duration_s) and duration_s > 0.0):
+            raise CalibrationError(f"calibration window duration {duration_s} s must be > 0.")
+        self.duration_s = float(duration_s)
+        self.start_s = start_s
+        self.latest_s = -math.inf
+        self.window: CalibrationWindow | None = None
+        self._frames: list[MarkerFrame] = []
+        self._samples: list[ImuSample] = []
+
+    @property
+    def end_s(self) -> float:
+        return math.inf if self.start_s is None else self.start_s + self.duration_s
+
+    def add(self, measurement: Measurement) -> None:
+        stamp = measurement.stamp_s
+        if not math.isfinite(stamp) or not isinstance(measurement, (MarkerFrame, ImuSample)):
+            return
+        if self.start_s is None:
+            self.start_s = stamp
+        self.latest_s = max(self.latest_s, stamp)
+        if self.start_s <= stamp <= self.end_s:
+            (self._frames if isinstance(measurement, MarkerFrame) else self._samples).append(measurement)  # type: ignore[arg-type]
+
+    @property
+    def complete(self) -> bool:
+        """True once a measurement stamped after the window's end arrived."""
+        return self.start_s is not None and self.latest_s > self.end_s
+
+    def result(self) -> CalibrationWindow:
+        """The window collected so far."""
+        start = self.start_s if self.start_s is not None else 0.0
+        window = CalibrationWindow(start, start + self.duration_s, list(self._frames), list(self._samples))
+        window.marker_frames.sort(key=lambda f: f.stamp_s)
+        window.imu_samples.sort(key=lambda s: s.stamp_s)
+        return window
+
+
+# ---------------------------------------------------------------------- per-IMU / per-marker views
+def imu_index(model: BodyModel, sample: ImuSample) -> int | None:
+    """The model IMU a sample belongs to: by topic (``source``) first, then by ``frame_id``
+    (the pipeline's rule)."""
+    index = model.imu_by_topic.get(sample.source) if sample.source else None
+    if index is None:
+        index = model.imu_by_frame_id.get(sample.frame_id)
+    return index
+
+
+@dataclass
+class ImuData:
+    """The samples of one IMU in a window, as arrays: (T,) stamps, (T, 3) gyro and accel,
+    (T, 4) orientation (NaN rows where the message had none)."""
+
+    stamps: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    orientation_xyzw: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.stamps.size)
+
+
+def split_imu_samples(
+    model: BodyModel, samples: Iterable[ImuSample]
+) -> tuple[dict[int, ImuData], dict[str, int]]:
+    """Samples per model IMU index, and the count of samples whose IMU the model lacks
+    (by frame_id)."""
+    grouped: dict[int, list[ImuSample]] = {}
+    unknown: dict[str, int] = {}
+    for sample in samples:
+        index = imu_index(model, sample)
+        if index is None:
+            unknown[sample.frame_id] = unknown.get(sample.frame_id, 0) + 1
+            continue
+        if not (np.all(np.isfinite(sample.angular_velocity_rad_s)) and np.all(np.isfinite(sample.linear_acceleration_m_s2))):
+            continue
+        grouped.setdefault(index, []).append(sample)
+    out = {}
+    for index, items in grouped.items():
+        items.sort(key=lambda s: s.stamp_s)
+        quats = np.full((len(items), 4), np.nan)
+        for k, s in enumerate(items):
+            if s.orientation_xyzw is not None:
+                quats[k] = s.orientation_xyzw
+        out[index] = ImuData(
+            stamps=np.array([s.stamp_s for s in items]),
+            gyro=np.array([s.angular_velocity_rad_s for s in items], dtype=float).reshape(-1, 3),
+            accel=np.array([s.linear_acceleration_m_s2 for s in items], dtype=float).reshape(-1, 3),
+            orientation_xyzw=quats,
+        )
+    return out, unknown
+
+
+def stack_markers(frames: list[MarkerFrame], labels: Iterable[str]) -> tuple[np.ndarray, np.ndarray, set[str]]:
+    """(T,) stamps, (T, L, 3) positions of ``labels`` (NaN: occluded or absent), and the labels
+    present in the frames but not in ``labels``."""
+    labels = list(labels)
+    column = {label: i for i, label in enumerate(labels)}
+    positions = np.full((len(frames), len(labels), 3), np.nan)
+    extra: set[str] = set()
+    for k, frame in enumerate(frames):
+        values = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)
+        for row, label in enumerate(frame.labels):
+            col = column.get(label)
+            if col is None:
+                extra.add(label)
+            else:
+                positions[k, col] = values[row]
+    return np.array([f.stamp_s for f in frames], dtype=float), positions, extra
+
+
+# ---------------------------------------------------------------------- bag front end
+def calibrate_bag(
+    bag_path: str | Path,
+    model: BodyModel,
+    static: tuple[float, float] = (0.0, 2.0),
+    functional: tuple[float, float] | None = None,
+    out: str | Path | None = None,
+    marker_topic: str = "/markers",
+    imu_topics: list[str] | None = None,
+    static_config: object | None = None,
+    functional_config: object | None = None,
+) -> Calibration:
+    """Calibrate from a rosbag2 recording and (with ``out``) write the calibration YAML.
+
+    ``static`` and ``functional`` are (start, end) in seconds **relative to the bag start**
+    (the first message's log time, mapped to the header clock through the first marker frame).
+    The static window gives the gyro biases, the cluster-based IMU poses, the IMU-orientation
+    or gravity-based orientations of IMUs without clusters, and the placement of unplaced
+    markers; the functional window (optional) gives orientation and lever arm of the IMUs the
+    static window could not calibrate from clusters (see :func:`combine`).
+    """
+    from biomech_ekf.bag.reader import bag_contents, read_measurements
+    from biomech_ekf.calibration.calibration_file import save_calibration
+    from biomech_ekf.calibration.functional import FunctionalConfig, calibrate_functional
+    from biomech_ekf.calibration.static import StaticConfig, calibrate_static, combine
+
+    contents = bag_contents(bag_path)
+    start_log_s = contents.start_ns / 1e9
+    items = list(read_measurements(bag_path, marker_topic=marker_topic, imu_topics=imu_topics))
+    if not items:
+        raise CalibrationError(f"bag {bag_path}: no marker or IMU message on {marker_topic} / IMU topics.")
+    # Header stamps may differ from log times (live recordings): relative times are taken on
+    # the log clock and converted with the offset of the first message.
+    offset = items[0][1].stamp_s - items[0][0]
+    measurements = [m for _, m in items]
+
+    def window(span: tuple[float, float], what: str) -> CalibrationWindow:
+        start, end = (start_log_s + float(t) + offset for t in span)
+        result = collect_window(measurements, start, end)
+        if not result.marker_frames and not result.imu_samples:
+            raise CalibrationError(
+                f"bag {bag_path}: the {what} window {span[0]:.2f}..{span[1]:.2f} s (from the bag start) "
+                f"holds no measurement; the bag lasts {(contents.end_ns - contents.start_ns) / 1e9:.2f} s."
+            )
+        return result
+
+    static_window = window(static, "static")
+    static_result = calibrate_static(
+        model, static_window.marker_frames, static_window.imu_samples,
+        static_config if isinstance(static_config, StaticConfig) else None,
+    )
+    functional_result = None
+    if functional is not None:
+        functional_window = window(functional, "functional")
+        calibrated_model = static_result.apply_markers(model)
+        functional_result = calibrate_functional(
+            calibrated_model,
+            functional_window.marker_frames,
+            functional_window.imu_samples,
+            functional_config if isinstance(functional_config, FunctionalConfig) else None,
+            gyro_bias_rad_s=static_result.gyro_bias,
+            imus=static_result.without_cluster(),
+        )
+    calibration = combine(model, static_result, functional_result)
+    if out is not None:
+        save_calibration(calibration, out)
+    return calibration

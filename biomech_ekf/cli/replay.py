@@ -1,0 +1,124 @@
+"""Offline replay: a rosbag2 through the same Pipeline the live node runs, into an output bag."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from biomech_ekf.bag import conversions as cv
+from biomech_ekf.bag import typestore as ts
+from biomech_ekf.bag.reader import BagReader
+from biomech_ekf.bag.writer import BagWriter
+from biomech_ekf.errors import BagError
+from biomech_ekf.evaluation import TimeSeries
+from biomech_ekf.measurements import Estimate
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+
+#: Output topics, the same names the fusion node publishes on.
+JOINT_STATES = "/joint_states"
+JOINT_STATE_FULL = "/joint_state_full"
+ESTIMATED_MARKERS = "/estimated_markers"
+
+
+@dataclass
+class ReplayResult:
+    """Estimates of a replay and the pipeline that made them (for its counters)."""
+
+    estimates: list[Estimate]
+    pipeline: Pipeline
+
+
+def replay_bag(
+    bag_path: str | Path,
+    model: BodyModel,
+    config: PipelineConfig,
+    gyro_bias_rad_s: dict[str, np.ndarray] | None = None,
+    marker_topic: str = "/markers",
+    imu_topics: list[str] | None = None,
+    zero_is_occluded: bool = False,
+    progress: bool = False,
+) -> ReplayResult:
+    """Push every measurement of the bag into a Pipeline with arrival = its log time."""
+    pipeline = Pipeline(model, config, gyro_bias_rad_s)
+    wrench_topics = {f"/{topic.lstrip('/')}": plate for topic, plate in config.plate_by_source.items()}
+    with BagReader(bag_path) as bag:
+        needs_imus = config.variant is not Variant.MARKERS
+        stream = bag.read_measurements(
+            marker_topic,
+            imu_topics=imu_topics if needs_imus else [],
+            wrench_topics=wrench_topics,
+            zero_is_occluded=zero_is_occluded,
+            require_imus=needs_imus,
+        )
+        total = sum(
+            summary.count
+            for topic, summary in bag.contents.topics.items()
+            if topic == marker_topic or (needs_imus and summary.msgtype == ts.IMU) or topic in wrench_topics
+        )
+        estimates: list[Estimate] = []
+        for arrival_s, measurement in tqdm(
+            stream, total=total, disable=not progress, unit="msg", desc=f"replay {config.variant.value}"
+        ):
+            estimates += pipeline.push(measurement, arrival_s)
+        estimates += pipeline.flush()
+    return ReplayResult(estimates, pipeline)
+
+
+def write_estimates(path: str | Path, estimates: Iterable[Estimate], world_frame: str = "world") -> Path:
+    """Write the node's output topics (joint_states, joint_state_full, estimated_markers)."""
+    with BagWriter(path) as writer:
+        writer.add_topic(JOINT_STATES, ts.JOINT_STATE)
+        writer.add_topic(JOINT_STATE_FULL, ts.JOINT_TRAJECTORY)
+        writer.add_topic(ESTIMATED_MARKERS, ts.MARKER_ARRAY)
+        for estimate in estimates:
+            stamp = estimate.stamp_s
+            writer.write(JOINT_STATES, stamp, cv.joint_state_msg(estimate))
+            writer.write(JOINT_STATE_FULL, stamp, cv.joint_trajectory_msg(estimate))
+            if estimate.marker_positions_m.size:
+                writer.write(
+                    ESTIMATED_MARKERS,
+                    stamp,
+                    cv.marker_array_msg(stamp, estimate.marker_labels, estimate.marker_positions_m, world_frame),
+                )
+    return Path(path)
+
+
+def series_from_estimates(estimates: list[Estimate]) -> TimeSeries:
+    """Estimates as a TimeSeries for scoring."""
+    if not estimates:
+        raise ValueError("no estimates")
+    return TimeSeries(
+        times_s=np.array([e.stamp_s for e in estimates]),
+        names=estimates[0].coordinate_names,
+        position=np.array([e.position for e in estimates]),
+        velocity=np.array([e.velocity for e in estimates]),
+        acceleration=np.array([e.acceleration for e in estimates]),
+        effort=np.array([e.effort for e in estimates]),
+    )
+
+
+def series_from_trajectory_topic(bag_path: str | Path, topic: str) -> TimeSeries:
+    """A TimeSeries from a trajectory_msgs/JointTrajectory topic (one point per message)."""
+    with BagReader(bag_path) as bag:
+        messages = bag.read_topic(topic)
+    if not messages:
+        raise BagError(f"topic {topic} of {bag_path} holds no message.")
+    names = tuple(messages[0][1].joint_names)
+
+    def column(field: str) -> np.ndarray:
+        rows = [np.asarray(getattr(msg.points[0], field), dtype=float) for _, msg in messages]
+        return np.array([r if r.size else np.full(len(names), np.nan) for r in rows])
+
+    return TimeSeries(
+        times_s=np.array([t for t, _ in messages]),
+        names=names,
+        position=column("positions"),
+        velocity=column("velocities"),
+        acceleration=column("accelerations"),
+        effort=column("effort"),
+    )

@@ -1,0 +1,510 @@
+"""The live fusion node: subscriptions → ONE :class:`~biomech_ekf.pipeline.pipeline.Pipeline` → outputs.
+
+Inputs (SensorDataQoS, depth ``qos_depth``; every message taken as CDR bytes, ``raw=True``, and
+decoded with the rosbags type store exactly as the offline replay decodes a bag):
+
+- ``topics.markers``: ``visualization_msgs/MarkerArray``;
+- ``topics.mocap4r2_markers`` (optional): ``mocap4r2_msgs/Markers`` (needs the rclpy package
+  ``mocap4r2_msgs`` to subscribe; without it the topic is skipped with a warning);
+- ``topics.imus`` (default ``imu/<name>``, or the model's ``topic``, per model IMU):
+  ``sensor_msgs/Imu``; the IMU is found from the topic mapping of the model, else from
+  ``header.frame_id``;
+- ``force_plates.<name>.topic`` per plate of ``force_plates.names``: ``geometry_msgs/WrenchStamped``.
+
+Arrival time is the node clock (ROS time under ``use_sim_time``). A 50 Hz timer calls
+``Pipeline.poll`` so ``alignment.max_delay_s`` / ``alignment.sensor_timeout_s`` release data
+while a source is silent.
+
+Outputs: ``joint_states`` (``sensor_msgs/JointState``: z, ż, τ; per marker frame, or at
+``publish_rate_hz`` from the latest estimate), ``joint_state_full`` (``trajectory_msgs/
+JointTrajectory``, one point with accelerations), ``estimated_markers`` (``MarkerArray`` in
+``frames.world``), ``/diagnostics`` at 1 Hz. Services ``~/reset`` and ``~/load_calibration``
+(``std_srvs/Trigger``). Noise parameters (``runtime`` in the table) change while running; the
+others are refused with the reason.
+
+Invalid parameters: :class:`~biomech_ekf.errors.ConfigError` from :class:`FusionNode`;
+``main()`` logs the reason on one line and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Imu, JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory
+from visualization_msgs.msg import MarkerArray
+
+from biomech_ekf.bag import conversions as cv
+from biomech_ekf.bag import typestore as ts
+from biomech_ekf.errors import BiomechEkfError, ConfigError
+from biomech_ekf.measurements import Estimate, Measurement
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.nodes.ros_common import (
+    declare_plate_parameters,
+    declare_table,
+    now_s,
+    parameter_names_overridden,
+    parameter_values,
+    plain_value,
+    reliable_qos,
+    sensor_qos,
+)
+from biomech_ekf.pipeline.parameters import (
+    PARAMETERS,
+    check_values,
+    default_model_file,
+    filter_config,
+    pipeline_config,
+)
+from biomech_ekf.pipeline.pipeline import FilterState, Pipeline
+
+NODE_NAME = "fusion_node"
+POLL_RATE_HZ = 50.0
+DIAGNOSTICS_PERIOD_S = 1.0
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+_TABLE = {p.name: p for p in PARAMETERS}
+_RUNTIME = frozenset(p.name for p in PARAMETERS if p.runtime)
+
+
+@dataclass(frozen=True)
+class Route:
+    """One input: the topic, its message type name, the pipeline source key and the converter."""
+
+    topic: str
+    msgtype: str
+    source: str
+    convert: Callable[[Any], Measurement]
+
+
+def load_calibration(path: str, model: BodyModel) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """(IMU specs, gyro biases) of a calibration YAML, through the calibration package."""
+    try:
+        from biomech_ekf.calibration.calibration_file import load_calibration as loader
+    except ImportError as exc:
+        raise ConfigError(
+            f"calibration_file = '{path}' is set, but this install has no calibration loader "
+            "(biomech_ekf.calibration.calibration_file); leave calibration_file empty."
+        ) from exc
+    imus, bias = loader(path, model)
+    return tuple(imus), dict(bias)
+
+
+class FusionNode(Node):
+    """The fusion node; raises ConfigError / ModelError for parameters it cannot start with."""
+
+    def __init__(
+        self,
+        *,
+        parameter_overrides: list[Parameter] | None = None,
+        context: Any = None,
+        cli_args: list[str] | None = None,
+        namespace: str | None = None,
+        node_name: str = NODE_NAME,
+    ) -> None:
+        super().__init__(
+            node_name,
+            context=context,
+            cli_args=cli_args,
+            namespace=namespace,
+            parameter_overrides=parameter_overrides,
+        )
+        self._lock = threading.RLock()
+        self.estimate_sink: Callable[[Estimate], None] | None = None  # tests / embedding: every estimate
+        self.logged_warnings: deque[str] = deque(maxlen=200)  # what was logged as a warning, newest last
+        self.latest_estimate: Estimate | None = None
+        self.invalid_messages: dict[str, int] = {}
+        self.internal_errors = 0
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    # ------------------------------------------------------------------ set-up
+    def _setup(self) -> None:
+        declare_table(self)
+        plates = [n for n in (self.get_parameter("force_plates.names").value or []) if n]
+        declare_plate_parameters(self, plates)
+        declared = set(self._parameters)
+        for name in parameter_names_overridden(self):
+            if name not in declared and not name.startswith("qos_overrides."):
+                self._warn(f"parameter '{name}' is not one of {self.get_name()}: ignored (see config/fusion.yaml)")
+        self.values = check_values(parameter_values(self))
+        config = pipeline_config(self.values)
+        model_file = self.values["model_file"] or str(default_model_file())
+        model = BodyModel.load(model_file)
+        bias: dict[str, Any] = {}
+        if self.values["calibration_file"]:
+            imus, bias = load_calibration(self.values["calibration_file"], model)
+            model = model.with_imus(imus)
+        self.pipeline = Pipeline(model, config, bias)
+        self.model_file = model_file
+        self.world_frame = self.values["frames.world"]
+
+        out = reliable_qos(10)
+        self._pub_joint_states = self.create_publisher(JointState, "joint_states", out)
+        self._pub_full = self.create_publisher(JointTrajectory, "joint_state_full", out)
+        self._pub_markers = self.create_publisher(MarkerArray, "estimated_markers", out)
+        self._pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", out)
+
+        self.routes: dict[str, Route] = {}
+        self.subscriptions_by_topic: dict[str, Any] = {}
+        self._create_inputs(config)
+
+        self._rate_counts: dict[str, int] = {}
+        self._rates: dict[str, float] = {}
+        self._rate_time = now_s(self)
+        self._reported_jumps = 0
+        self._poll_timer = self.create_timer(1.0 / POLL_RATE_HZ, self._on_poll)
+        self._diagnostics_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self._on_diagnostics)
+        rate = float(self.values["publish_rate_hz"])
+        self._rate_timer = self.create_timer(1.0 / rate, self._on_publish_rate) if rate > 0 else None
+
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(Trigger, "~/load_calibration", self._on_load_calibration)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f"fusing {config.variant.value} on model '{model.name}' ({model.n} coordinates, "
+            f"{len(model.markers)} markers, {len(model.imus)} IMUs) from {model_file}; inputs: "
+            + ", ".join(sorted(self.routes))
+        )
+
+    def _create_inputs(self, config: Any) -> None:
+        depth = int(self.values["qos_depth"])
+        zero = bool(self.values["markers.zero_is_occluded"])
+        self._subscribe(
+            MarkerArray,
+            self.values["topics.markers"],
+            ts.MARKER_ARRAY,
+            lambda topic: "markers",
+            lambda topic: lambda m: cv.marker_frame_from_marker_array(m, zero),
+            depth,
+        )
+        if self.values["topics.mocap4r2_markers"]:
+            try:
+                from mocap4r2_msgs.msg import Markers
+            except ImportError:
+                self._warn(
+                    f"topics.mocap4r2_markers = '{self.values['topics.mocap4r2_markers']}' but the "
+                    "mocap4r2_msgs package is not installed: that input is off"
+                )
+            else:
+                self._subscribe(
+                    Markers,
+                    self.values["topics.mocap4r2_markers"],
+                    ts.MOCAP4R2_MARKERS,
+                    lambda topic: "markers",
+                    lambda topic: lambda m: cv.marker_frame_from_mocap4r2(m, zero),
+                    depth,
+                )
+        model = self.pipeline.model
+        imu_topics = self.values["topics.imus"] or [spec.topic or f"imu/{spec.name}" for spec in model.imus]
+        for topic in imu_topics:
+            self._subscribe(
+                Imu,
+                topic,
+                ts.IMU,
+                lambda topic: topic,
+                lambda topic: lambda m: cv.imu_sample_from_imu(m, source=topic),
+                depth,
+            )
+        for topic, plate in config.plate_by_source.items():
+            self._subscribe(
+                WrenchStamped,
+                self.values.get(f"force_plates.{plate}.topic") or topic,
+                ts.WRENCH_STAMPED,
+                lambda topic, plate=plate: f"wrench:{plate}",
+                lambda topic, plate=plate: lambda m: cv.wrench_sample_from_wrench_stamped(m, plate),
+                depth,
+            )
+
+    def _subscribe(
+        self,
+        msg_class: Any,
+        topic: str,
+        msgtype: str,
+        source: Callable[[str], str],
+        convert: Callable[[str], Callable[[Any], Measurement]],
+        depth: int,
+    ) -> None:
+        resolved = self.resolve_topic_name(topic)
+        if resolved in self.routes:
+            self._warn(f"topic {resolved} is configured twice: subscribed once")
+            return
+        route = Route(resolved, msgtype, source(resolved), convert(resolved))
+        self.routes[resolved] = route
+        self.subscriptions_by_topic[resolved] = self.create_subscription(
+            msg_class, resolved, lambda raw, route=route: self.on_raw(route, raw), sensor_qos(depth), raw=True
+        )
+
+    # ------------------------------------------------------------------ input
+    def on_raw(self, route: Route, raw: bytes) -> None:
+        """One serialized message of ``route`` (the subscription callback)."""
+        arrival = now_s(self)
+        try:
+            measurement = route.convert(ts.deserialize(raw, route.msgtype))
+        except Exception as exc:  # a bad message never stops the node: counted and logged
+            self._invalid(route, exc)
+            return
+        with self._lock:
+            try:
+                estimates = self.pipeline.push(measurement, arrival)
+            except Exception as exc:
+                self._internal_error(exc)
+                return
+            self._deliver(estimates)
+
+    def _invalid(self, route: Route, exc: Exception) -> None:
+        with self._lock:
+            counters = self.pipeline.stats.sources[route.source]
+            counters.received += 1
+            counters.rejected += 1
+            self.pipeline.stats.rejections["invalid message"] += 1
+            count = self.invalid_messages.get(route.source, 0) + 1
+            self.invalid_messages[route.source] = count
+        if count == 1 or count % 1000 == 0:
+            self._warn(f"{route.topic}: invalid {route.msgtype} ignored ({count} so far): {exc}")
+
+    def _internal_error(self, exc: Exception) -> None:
+        self.internal_errors += 1
+        if self.internal_errors == 1 or self.internal_errors % 1000 == 0:
+            self.get_logger().error(f"pipeline error ({self.internal_errors} so far): {type(exc).__name__}: {exc}")
+
+    def _on_poll(self) -> None:
+        with self._lock:
+            try:
+                estimates = self.pipeline.poll(now_s(self))
+            except Exception as exc:
+                self._internal_error(exc)
+                return
+            self._deliver(estimates)
+
+    # ------------------------------------------------------------------ output
+    def _deliver(self, estimates: list[Estimate]) -> None:
+        for estimate in estimates:
+            self.latest_estimate = estimate
+            self._publish_estimate(estimate)
+            if self.estimate_sink is not None:
+                self.estimate_sink(estimate)
+        self._drain_warnings()
+
+    def _drain_warnings(self) -> None:
+        warnings = self.pipeline.warnings
+        while warnings:
+            self._warn(warnings.pop(0))
+
+    def _warn(self, message: str) -> None:
+        self.logged_warnings.append(message)
+        self.get_logger().warning(message)
+
+    def _publish_estimate(self, estimate: Estimate) -> None:
+        if self._rate_timer is None:
+            self._pub_joint_states.publish(ts.serialize(cv.joint_state_msg(estimate)))
+        if self._pub_full.get_subscription_count():
+            self._pub_full.publish(ts.serialize(cv.joint_trajectory_msg(estimate)))
+        if estimate.marker_positions_m.size and self._pub_markers.get_subscription_count():
+            msg = cv.marker_array_msg(
+                estimate.stamp_s, estimate.marker_labels, estimate.marker_positions_m, self.world_frame
+            )
+            self._pub_markers.publish(ts.serialize(msg))
+
+    def _on_publish_rate(self) -> None:
+        estimate = self.latest_estimate
+        if estimate is not None:
+            self._pub_joint_states.publish(ts.serialize(cv.joint_state_msg(estimate)))
+
+    # ------------------------------------------------------------------ diagnostics
+    def _update_rates(self, now: float) -> None:
+        dt = now - self._rate_time
+        sources = self.pipeline.stats.sources
+        if dt > 0.0 and math.isfinite(dt):
+            for name, counters in sources.items():
+                self._rates[name] = (counters.received - self._rate_counts.get(name, 0)) / dt
+        self._rate_counts = {name: c.received for name, c in sources.items()}
+        self._rate_time = now
+
+    def diagnostic_statuses(self, now: float | None = None) -> list[cv.DiagnosticEntry]:
+        """(name, level, message, values) of every source and of the filter."""
+        with self._lock:
+            return self._statuses(now_s(self) if now is None else now)
+
+    def _statuses(self, now: float) -> list[cv.DiagnosticEntry]:
+        pipeline = self.pipeline
+        stats = pipeline.stats
+        aligner = pipeline.aligner
+        timeout = pipeline.config.alignment.sensor_timeout_s
+        silent = set(aligner.silent_sources(now))
+        expected = [r.source for r in self.routes.values()]
+        names = list(dict.fromkeys([*expected, *sorted(stats.sources)]))
+        entries: list[cv.DiagnosticEntry] = []
+        prefix = self.get_name()
+        for name in names:
+            counters = stats.sources.get(name)
+            state = aligner.sources.get(name)
+            level, message = OK, "ok"
+            if counters is None or counters.received == 0:
+                level, message = WARN, "no message received yet"
+            elif name in silent and state is not None:
+                level, message = WARN, f"silent for {now - state.last_arrival_s:.1f} s (sensor_timeout_s {timeout:g} s)"
+            elif counters.rejected and counters.rejected >= counters.processed:
+                level, message = WARN, f"{counters.rejected} of {counters.received} messages rejected"
+            c = counters
+            values = {
+                "rate_hz": f"{self._rates.get(name, 0.0):.1f}",
+                "received": str(c.received if c else 0),
+                "processed": str(c.processed if c else 0),
+                "late": str(c.late if c else 0),
+                "rejected": str(c.rejected if c else 0),
+                "gated": str(c.gated if c else 0),
+                "invalid": str(self.invalid_messages.get(name, 0)),
+                "last_stamp_s": f"{c.last_stamp_s:.6f}" if c else "nan",
+            }
+            entries.append((f"{prefix}: source {name}", level, message, values))
+
+        level = {FilterState.RUNNING: OK, FilterState.WAITING: WARN, FilterState.DIVERGED: ERROR}[pipeline.state]
+        notes: list[str] = []
+        if silent:
+            notes.append(f"silent sources: {', '.join(sorted(silent))}")
+        if stats.unknown_imus:
+            notes.append(f"unknown IMU frame_ids: {', '.join(sorted(stats.unknown_imus))}")
+        if stats.unknown_labels:
+            notes.append(f"{len(stats.unknown_labels)} unknown marker labels")
+        new_jumps = stats.clock_jumps - self._reported_jumps
+        if new_jumps > 0:
+            notes.append(f"time jumped backwards ({stats.clock_jumps} clock jumps so far): filter reset")
+        if notes:
+            level = max(level, WARN)
+        message = "; ".join([pipeline.status_message, *notes])
+        values = {
+            "state": pipeline.state.value,
+            "status_message": pipeline.status_message,
+            "variant": pipeline.config.variant.value,
+            "model": pipeline.model.name,
+            "visible_markers": str(stats.visible_markers),
+            "marker_nis_mean": f"{stats.marker_nis_mean:.3f}",
+            "imu_nis_mean": f"{stats.imu_nis_mean:.3f}",
+            "marker_rms_residual_mm": f"{stats.marker_rms_residual_m * 1000.0:.2f}",
+            "step_time_ms": f"{stats.step_time_s * 1000.0:.3f}",
+            "unknown_labels": str(sum(stats.unknown_labels.values())),
+            "unknown_imus": str(sum(stats.unknown_imus.values())),
+            "silent_sources": ",".join(sorted(silent)),
+            "clock_jumps": str(stats.clock_jumps),
+            "resets": str(stats.resets),
+            "numerical_rejections": str(stats.numerical_rejections),
+            "buffered": str(aligner.buffered),
+            "internal_errors": str(self.internal_errors),
+        }
+        entries.append((f"{prefix}: filter", level, message, values))
+        return entries
+
+    def _on_diagnostics(self) -> None:
+        now = now_s(self)
+        with self._lock:
+            self._update_rates(now)
+            statuses = self._statuses(now)
+            self._reported_jumps = self.pipeline.stats.clock_jumps
+        msg = cv.diagnostic_array_msg(now, statuses, hardware_id=self.pipeline.model.name)
+        self._pub_diagnostics.publish(ts.serialize(msg))
+
+    # ------------------------------------------------------------------ services
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._lock:
+            self.pipeline.reset("reset requested (~/reset)")
+        self.get_logger().info("filter reset on request: re-initialising from the next marker frame")
+        response.success = True
+        response.message = "filter reset: re-initialising from the next marker frame"
+        return response
+
+    def _on_load_calibration(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        path = str(self.get_parameter("calibration_file").value or "")
+        if not path:
+            response.success = False
+            response.message = "calibration_file is empty: nothing to load"
+            return response
+        try:
+            with self._lock:
+                imus, bias = load_calibration(path, self.pipeline.model)
+                self.pipeline.set_calibration(imus, bias)
+        except Exception as exc:  # the service reports every failure, the node keeps running
+            response.success = False
+            response.message = f"calibration {path} not loaded: {exc}"
+            self.get_logger().error(response.message)
+            return response
+        response.success = True
+        response.message = f"calibration {path} loaded ({len(imus)} IMUs)"
+        self.get_logger().info(response.message)
+        return response
+
+    # ------------------------------------------------------------------ parameters
+    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        changes: dict[str, Any] = {}
+        for parameter in parameters:
+            name = parameter.name
+            if name in _RUNTIME:
+                changes[name] = plain_value(parameter.value)
+            elif name in _TABLE or name.startswith("force_plates."):
+                return SetParametersResult(
+                    successful=False, reason=f"{name} is read at start only; restart the node to change it"
+                )
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            values = check_values({**self.values, **changes})
+            config = filter_config(values)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        with self._lock:
+            self.pipeline.set_filter_config(config)
+            self.values = values
+        self.get_logger().info("filter settings changed: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items()))
+        return SetParametersResult(successful=True)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console script ``fusion_node``: exit code 2 when the parameters cannot be used."""
+    rclpy.init(args=args)
+    node: FusionNode | None = None
+    executor: SingleThreadedExecutor | None = None
+    code = 0
+    try:
+        try:
+            node = FusionNode(cli_args=None)
+        except (BiomechEkfError, ParameterException) as exc:
+            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
+            code = 2
+        else:
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()
