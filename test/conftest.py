@@ -27,3 +27,25 @@ def full_body_model() -> BodyModel:
     if not path.is_file():
         pytest.skip("config/models/full_body.yaml not written yet")
     return BodyModel.load(path)
+
+
+# --- ROS node tests (test/ros_harness.py; rclpy is imported only when these fixtures are used) ---
+@pytest.fixture(scope="session")
+def rigid_bag(tmp_path_factory: pytest.TempPathFactory, rigid_body_model: BodyModel) -> Path:
+    """A 4 s simulated rigid-body session (100 Hz markers, 200 Hz IMU) as a rosbag2 with truth."""
+    from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
+
+    session = simulate_session(rigid_body_model, SimulationConfig(duration_s=4.0, still_s=0.5, onset_s=0.5, seed=1))
+    return write_session_bag(session, rigid_body_model, tmp_path_factory.mktemp("rigid") / "bag")
+
+
+@pytest.fixture
+def ros():
+    """A RosSession (own rclpy Context, executor thread); closed after the test."""
+    import ros_harness
+
+    session = ros_harness.RosSession()
+    try:
+        yield session
+    finally:
+        session.close()

@@ -46,7 +46,7 @@ def test_jerk_noise_is_the_integral_of_white_jerk() -> None:
 
 
 def _initialised_ekf(model: BodyModel, rng: np.random.Generator) -> MotionEKF:
-    ekf = MotionEKF(model, FilterConfig())
+    ekf = MotionEKF(model, FilterConfig(marker_iterations=1))  # one linearisation: the textbook EKF
     margin = 0.2  # rad or m: keep the state inside the joint limits, which the filter enforces
     z = np.clip(rng.normal(0, 0.3, model.n), model.lower_limits + margin, model.upper_limits - margin)
     ekf.initialise(0.0, z)
@@ -102,6 +102,26 @@ def test_imu_update_equals_the_dense_kalman_update(full_body_model: BodyModel) -
     K = P0 @ H.T @ np.linalg.inv(S)
     np.testing.assert_allclose(ekf.x, x0 + K @ (measured - h).ravel(), rtol=1e-7, atol=1e-10)
     np.testing.assert_allclose(ekf.P, P0 - K @ S @ K.T, rtol=1e-6, atol=1e-9)
+
+
+def test_iterated_marker_update_converges_where_one_linearisation_does_not(full_body_model: BodyModel) -> None:
+    """A large correction (re-acquisition after a gap): relinearising lands on the true pose."""
+    model = full_body_model
+    rng = np.random.default_rng(8)
+    mm = MeasurementModel(model)
+    z_true = np.clip(rng.normal(0, 0.2, model.n), model.lower_limits + 0.3, model.upper_limits - 0.3)
+    mm.update(z_true, np.zeros(model.n), np.zeros(model.n))
+    indices = mm.placed_marker_indices
+    measured = mm.marker_positions()
+    errors = {}
+    for iterations in (1, 6):
+        ekf = MotionEKF(model, FilterConfig(marker_iterations=iterations, gate_chi2_marker=1e12))
+        z_start = z_true.copy()
+        z_start[model.coordinate_index("l_elbow_flexion")] += 0.8  # 46° off, as after a long gap
+        ekf.initialise(0.0, z_start)
+        ekf.update_markers(indices, measured, np.full(indices.size, 0.001))
+        errors[iterations] = np.abs(ekf.z - z_true).max()
+    assert errors[6] < 0.01 < errors[1]
 
 
 def test_a_ghost_marker_is_gated_and_counted(rigid_body_model: BodyModel) -> None:

@@ -326,7 +326,9 @@ def load_calibration(path: str | Path, model: BodyModel) -> Calibration:
     for label, entry in (doc.get("markers") or {}).items():
         where = f"marker '{label}'"
         if label not in segment_of_marker:
-            raise CalibrationError(f"calibration file {path}: {where} is not in the marker set of model '{model.name}'.")
+            raise CalibrationError(
+                f"calibration file {path}: {where} is not in the marker set of model '{model.name}'."
+            )
         segment = str((entry or {}).get("segment", ""))
         if segment != segment_of_marker[label]:
             raise CalibrationError(

@@ -131,9 +131,7 @@ class ImuData:
         return int(self.stamps.size)
 
 
-def split_imu_samples(
-    model: BodyModel, samples: Iterable[ImuSample]
-) -> tuple[dict[int, ImuData], dict[str, int]]:
+def split_imu_samples(model: BodyModel, samples: Iterable[ImuSample]) -> tuple[dict[int, ImuData], dict[str, int]]:
     """Samples per model IMU index, and the count of samples whose IMU the model lacks
     (by frame_id)."""
     grouped: dict[int, list[ImuSample]] = {}
@@ -143,7 +141,9 @@ def split_imu_samples(
         if index is None:
             unknown[sample.frame_id] = unknown.get(sample.frame_id, 0) + 1
             continue
-        if not (np.all(np.isfinite(sample.angular_velocity_rad_s)) and np.all(np.isfinite(sample.linear_acceleration_m_s2))):
+        if not (
+            np.all(np.isfinite(sample.angular_velocity_rad_s)) and np.all(np.isfinite(sample.linear_acceleration_m_s2))
+        ):
             continue
         grouped.setdefault(index, []).append(sample)
     out = {}
@@ -228,7 +228,9 @@ def calibrate_bag(
 
     static_window = window(static, "static")
     static_result = calibrate_static(
-        model, static_window.marker_frames, static_window.imu_samples,
+        model,
+        static_window.marker_frames,
+        static_window.imu_samples,
         static_config if isinstance(static_config, StaticConfig) else None,
     )
     functional_result = None

@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from biomech_ekf.estimation.plant import ConstantAccelerationPlant
 from biomech_ekf.model.body_model import (
@@ -50,6 +51,8 @@ class FilterConfig:
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
     relock_frames: int = 20
+    marker_iterations: int = 6  # iterated EKF: relinearise while the correction is large
+    marker_iteration_tolerance: float = 0.005  # rad or m: a correction below this needs no relinearisation
     initial_velocity_std: float = 1.0  # rad/s or m/s
     initial_acceleration_std: float = 10.0  # rad/s² or m/s²
     initial_position_std: float = 0.05  # rad or m, around the IK solution
@@ -188,15 +191,34 @@ class MotionEKF:
         report.gated = marker_indices[~accepted].tolist()
         if not accepted.any():
             return report
-        H, innovation, weight = H[accepted], innovation[accepted], 1.0 / variance[accepted]
-        Hw = H * weight[:, None, None]
-        information = np.einsum("kin,kim->nm", Hw, H)  # Λ
-        b = np.einsum("kin,ki->n", Hw, innovation)
-        M = np.eye(n) + information @ P_zz
-        solved = np.linalg.solve(M, np.column_stack([information, b]))
+        used_indices = marker_indices[accepted]
+        used_rows = rows[accepted]
+        measured = positions_m[accepted]
+        weight = 1.0 / variance[accepted]
+        H = H[accepted]
         C = self.P[:, :n]
-        self._apply(C @ solved[:, n], C @ solved[:, :n] @ C.T, report)
-        report.used = int(accepted.sum())
+        prior_z = self.z.copy()
+        offset = np.zeros(n)  # z_i − z⁻ of the current linearisation point
+        for iteration in range(self.config.marker_iterations):
+            if iteration:
+                mm.update(prior_z + offset, self.zd, self.zdd)
+                predicted_i = mm.marker_positions()[used_rows]
+                H = mm.marker_jacobian()[used_rows]
+                residual = measured - predicted_i + np.einsum("kin,n->ki", H, offset)
+            else:
+                residual = innovation[accepted]
+            Hw = H * weight[:, None, None]
+            information = np.einsum("kin,kim->nm", Hw, H)  # Λ
+            b = np.einsum("kin,ki->n", Hw, residual)
+            M = np.eye(n) + information @ P_zz
+            solved = np.linalg.solve(M, np.column_stack([information, b]))
+            dx = C @ solved[:, n]
+            step = np.abs(dx[:n] - offset).max()
+            offset = dx[:n]
+            if step < self.config.marker_iteration_tolerance:
+                break
+        self._apply(dx, C @ solved[:, :n] @ C.T, report)
+        report.used = int(used_indices.size)
         return report
 
     # ------------------------------------------------------------------ IMUs
@@ -246,8 +268,14 @@ class MotionEKF:
         if not accepted.all():
             keep = blocks[accepted].ravel()
             HP, S, innovation = HP[keep], S[np.ix_(keep, keep)], innovation[keep]
-        solved = np.linalg.solve(S, np.column_stack([HP, innovation]))
-        self._apply(HP.T @ solved[:, -1], HP.T @ solved[:, :-1], report)
+        # K = P Hᵀ S⁻¹ with S = L Lᵀ:  W = L⁻¹ H P,  ΔP = Wᵀ W,  Δx = Wᵀ L⁻¹ y
+        try:
+            L = np.linalg.cholesky(S)
+        except np.linalg.LinAlgError:
+            report.rejected_numerics = True
+            return report
+        W = solve_triangular(L, np.column_stack([HP, innovation]), lower=True, check_finite=False)
+        self._apply(W[:, :-1].T @ W[:, -1], W[:, :-1].T @ W[:, :-1], report)
         report.used = int(accepted.sum())
         return report
 

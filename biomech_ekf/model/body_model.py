@@ -288,6 +288,20 @@ class BodyModel:
         except ValueError as exc:
             raise ModelError(f"{self.source}: no coordinate '{name}'; coordinates are the URDF joints.") from exc
 
+    def segment_coordinates(self, segment: str) -> list[int]:
+        """Indices in z of the joint between ``segment`` and its parent segment (e.g. the elbow's 2)."""
+        pm = self.pin_model
+        if segment not in self.segments:
+            raise ModelError(f"{self.source}: no segment '{segment}'; segments: {', '.join(sorted(self.segments))}.")
+        joint = pm.frames[self.segments[segment]].parentJoint
+        coordinates = []
+        while joint > 0:
+            coordinates.append(pm.joints[joint].idx_v)
+            joint = pm.parents[joint]
+            if pm.inertias[joint].mass > 0.0:
+                break
+        return sorted(coordinates)
+
     def segment_mask(self, segment: str) -> np.ndarray:
         """Boolean mask over markers: True for markers on ``segment``."""
         return np.array([m.segment == segment for m in self.markers], dtype=bool)

@@ -72,7 +72,7 @@ from biomech_ekf.pipeline.parameters import (
     filter_config,
     pipeline_config,
 )
-from biomech_ekf.pipeline.pipeline import FilterState, Pipeline
+from biomech_ekf.pipeline.pipeline import FilterState, Pipeline, Variant
 
 NODE_NAME = "fusion_node"
 POLL_RATE_HZ = 50.0
@@ -94,8 +94,8 @@ class Route:
     convert: Callable[[Any], Measurement]
 
 
-def load_calibration(path: str, model: BodyModel) -> tuple[tuple[Any, ...], dict[str, Any]]:
-    """(IMU specs, gyro biases) of a calibration YAML, through the calibration package."""
+def load_calibration(path: str, model: BodyModel) -> Any:
+    """The :class:`~biomech_ekf.calibration.calibration_file.Calibration` of a calibration YAML."""
     try:
         from biomech_ekf.calibration.calibration_file import load_calibration as loader
     except ImportError as exc:
@@ -103,8 +103,7 @@ def load_calibration(path: str, model: BodyModel) -> tuple[tuple[Any, ...], dict
             f"calibration_file = '{path}' is set, but this install has no calibration loader "
             "(biomech_ekf.calibration.calibration_file); leave calibration_file empty."
         ) from exc
-    imus, bias = loader(path, model)
-    return tuple(imus), dict(bias)
+    return loader(path, model)
 
 
 class FusionNode(Node):
@@ -153,8 +152,10 @@ class FusionNode(Node):
         model = BodyModel.load(model_file)
         bias: dict[str, Any] = {}
         if self.values["calibration_file"]:
-            imus, bias = load_calibration(self.values["calibration_file"], model)
-            model = model.with_imus(imus)
+            calibration = load_calibration(self.values["calibration_file"], model)
+            model, bias = calibration.apply(model), calibration.gyro_bias
+            for warning in calibration.warnings:
+                self._warn(warning)
         self.pipeline = Pipeline(model, config, bias)
         self.model_file = model_file
         self.world_frame = self.values["frames.world"]
@@ -217,6 +218,8 @@ class FusionNode(Node):
                 )
         model = self.pipeline.model
         imu_topics = self.values["topics.imus"] or [spec.topic or f"imu/{spec.name}" for spec in model.imus]
+        if config.variant is Variant.MARKERS:
+            imu_topics = []  # as the offline replay: a markers-only filter takes no IMU input
         for topic in imu_topics:
             self._subscribe(
                 Imu,
@@ -358,6 +361,8 @@ class FusionNode(Node):
         prefix = self.get_name()
         for name in names:
             counters = stats.sources.get(name)
+            if name not in expected and (counters is None or counters.received == 0):
+                continue  # a key the pipeline counted under without a message on it
             state = aligner.sources.get(name)
             level, message = OK, "ok"
             if counters is None or counters.received == 0:
@@ -441,8 +446,13 @@ class FusionNode(Node):
             return response
         try:
             with self._lock:
-                imus, bias = load_calibration(path, self.pipeline.model)
-                self.pipeline.set_calibration(imus, bias)
+                calibration = load_calibration(path, self.pipeline.model)
+                imus = calibration.imu_specs(self.pipeline.model)
+                self.pipeline.set_calibration(imus, calibration.gyro_bias)
+            for warning in calibration.warnings:
+                self._warn(warning)
+            if calibration.markers:
+                self._warn(f"{path}: marker placements are applied at the next start only (IMUs applied now)")
         except Exception as exc:  # the service reports every failure, the node keeps running
             response.success = False
             response.message = f"calibration {path} not loaded: {exc}"

@@ -45,6 +45,17 @@ def skew(vectors: np.ndarray) -> np.ndarray:
     return out
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a × b of two (k, 3) arrays (np.cross costs ~20 µs of overhead per call)."""
+    return np.column_stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ]
+    )
+
+
 class MeasurementModel:
     """Predicted measurements and Jacobians for one :class:`BodyModel`.
 
@@ -84,6 +95,8 @@ class MeasurementModel:
             frame = pm.frames[model.segments[spec.segment]]
             self._imu_joint.append(frame.parentJoint)
             self._imu_placement.append(frame.placement * spec.placement)
+        self._imu_rotation = np.array([m.rotation for m in self._imu_placement]).reshape(-1, 3, 3)
+        self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
         self._derivatives_ready = False
 
@@ -130,33 +143,43 @@ class MeasurementModel:
         return jacobians[:, :3, :] - skew(offsets) @ jacobians[:, 3:, :]
 
     # ------------------------------------------------------------------ IMUs
-    def _imu_motion(self, imu: int) -> tuple[pin.Motion, pin.Motion, np.ndarray]:
-        """LOCAL spatial velocity and acceleration of IMU frame ``imu`` and its world rotation."""
-        joint = self._imu_joint[imu]
-        placement = self._imu_placement[imu]
-        velocity = placement.actInv(self.data.v[joint])
-        acceleration = placement.actInv(self.data.a[joint])
-        rotation = self.data.oMi[joint].rotation @ placement.rotation
-        return velocity, acceleration, rotation
+    def _imu_motion(self, indices: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """LOCAL velocity (v, ω) and spatial linear acceleration of the IMU frames, and A_sᵀ g_pin.
+
+        With the IMU placement (R, p) in its joint frame and the joint's LOCAL motion (v_j, ω_j):
+        ``ω = Rᵀ ω_j``, ``v = Rᵀ (v_j + ω_j × p)``, likewise for the acceleration.
+        """
+        data = self.data
+        joints = [self._imu_joint[s] for s in indices]
+        velocity = np.array([data.v[j].vector for j in joints]).reshape(-1, 6)
+        acceleration = np.array([data.a[j].vector for j in joints]).reshape(-1, 6)
+        rotation = self._imu_rotation[indices]  # R (joint ← IMU)
+        offset = self._imu_offset[indices]
+        joint_rotation = np.array([data.oMi[j].rotation for j in joints]).reshape(-1, 3, 3)
+        omega = np.einsum("kji,kj->ki", rotation, velocity[:, 3:])
+        linear = np.einsum("kji,kj->ki", rotation, velocity[:, :3] + cross(velocity[:, 3:], offset))
+        linear_acceleration = np.einsum(
+            "kji,kj->ki", rotation, acceleration[:, :3] + cross(acceleration[:, 3:], offset)
+        )
+        world_rotation = joint_rotation @ rotation
+        gravity_local = np.einsum("kji,j->ki", world_rotation, self._gravity)
+        return linear, omega, linear_acceleration, gravity_local
+
+    def _indices(self, imus: np.ndarray | None) -> list[int]:
+        return list(range(len(self.model.imus))) if imus is None else [int(i) for i in imus]
 
     def gyro(self, imus: np.ndarray | None = None) -> np.ndarray:
         """ω_s = A̅_sᵀ W̅_i ż for the given IMU indices (default all): (s, 3), rad/s."""
-        indices = range(len(self.model.imus)) if imus is None else [int(i) for i in imus]
-        return np.array([self._imu_motion(s)[0].angular for s in indices]).reshape(-1, 3)
+        return self._imu_motion(self._indices(imus))[1]
 
     def accel(self, imus: np.ndarray | None = None) -> np.ndarray:
         """a_s = A̅_sᵀ A_iᵀ (r̈_i + Ä_i r̅_s + g): (s, 3), m/s², specific force in the IMU frame."""
-        indices = range(len(self.model.imus)) if imus is None else [int(i) for i in imus]
-        out = []
-        for s in indices:
-            velocity, acceleration, rotation = self._imu_motion(s)
-            classical = acceleration.linear + np.cross(velocity.angular, velocity.linear)
-            out.append(classical - rotation.T @ self._gravity)
-        return np.array(out).reshape(-1, 3)
+        linear, omega, linear_acceleration, gravity_local = self._imu_motion(self._indices(imus))
+        return linear_acceleration + cross(omega, linear) - gravity_local
 
     def imu_jacobians(
         self, imus: np.ndarray, with_accel: bool
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         """Predictions and Jacobians of the given IMUs, stacked per IMU.
 
         Returns ``(h, H_z, H_zd, H_zdd)`` with ``h`` (s, d), ``H_*`` (s, d, n), d = 3 (gyro)
@@ -165,7 +188,7 @@ class MeasurementModel:
         """
         if not self._derivatives_ready:
             raise RuntimeError("imu_jacobians needs update(..., imu_derivatives=True) first")
-        indices = [int(i) for i in imus]
+        indices = self._indices(imus)
         velocity_dq, acceleration_dq, acceleration_dv, jacobian = (
             np.array(block)
             for block in zip(
@@ -178,34 +201,23 @@ class MeasurementModel:
                 strict=True,
             )
         )  # each (s, 6, n): rows linear then angular
-        motions = [self._imu_motion(s) for s in indices]
-        omega = np.array([v.angular for v, _, _ in motions]).reshape(-1, 3)
+        linear, omega, linear_acceleration, gravity_local = self._imu_motion(indices)
         if not with_accel:
             return omega, velocity_dq[:, 3:], jacobian[:, 3:], None
-        linear = np.array([v.linear for v, _, _ in motions]).reshape(-1, 3)
-        linear_acceleration = np.array([a.linear for _, a, _ in motions]).reshape(-1, 3)
-        gravity_local = np.einsum("kji,j->ki", np.array([r for _, _, r in motions]), self._gravity)
-
-        def cross(vectors: np.ndarray, columns: np.ndarray) -> np.ndarray:
-            """[v]× M for each IMU: vectors (s, 3), columns (s, 3, n)."""
-            return skew(vectors) @ columns
-
-        h = np.hstack([omega, linear_acceleration + np.einsum('kij,kj->ki', skew(omega), linear) - gravity_local])
+        skew_omega, skew_linear = skew(omega), skew(linear)
+        h = np.hstack([omega, linear_acceleration + cross(omega, linear) - gravity_local])
         h_z = np.concatenate(
             [
                 velocity_dq[:, 3:],
                 acceleration_dq[:, :3]
-                + cross(omega, velocity_dq[:, :3])
-                - cross(linear, velocity_dq[:, 3:])
-                - cross(gravity_local, jacobian[:, 3:]),
+                + skew_omega @ velocity_dq[:, :3]
+                - skew_linear @ velocity_dq[:, 3:]
+                - skew(gravity_local) @ jacobian[:, 3:],
             ],
             axis=1,
         )
         h_zd = np.concatenate(
-            [
-                jacobian[:, 3:],
-                acceleration_dv[:, :3] + cross(omega, jacobian[:, :3]) - cross(linear, jacobian[:, 3:]),
-            ],
+            [jacobian[:, 3:], acceleration_dv[:, :3] + skew_omega @ jacobian[:, :3] - skew_linear @ jacobian[:, 3:]],
             axis=1,
         )
         h_zdd = np.concatenate([np.zeros_like(jacobian[:, 3:]), jacobian[:, :3]], axis=1)

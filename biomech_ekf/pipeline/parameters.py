@@ -99,7 +99,8 @@ def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dic
 
 def check_values(values: dict[str, Any]) -> dict[str, Any]:
     """Defaults filled in, unknown names and wrong types refused with the reason."""
-    merged = {p.name: p.default for p in PARAMETERS}
+    # ROS 2 cannot declare an empty string array, so list defaults hold one "" that means "none".
+    merged = {p.name: [v for v in p.default if v] if isinstance(p.default, list) else p.default for p in PARAMETERS}
     for name, value in values.items():
         if name.startswith("force_plates.") and name != "force_plates.names":
             merged[name] = value

@@ -24,6 +24,7 @@ from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measureme
 from biomech_ekf.model.body_model import BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
+from biomech_ekf.runtime import limit_blas_threads
 
 
 class Variant(str, Enum):
@@ -103,6 +104,7 @@ class Pipeline:
         config: PipelineConfig | None = None,
         gyro_bias_rad_s: dict[str, np.ndarray] | None = None,
     ) -> None:
+        limit_blas_threads()
         self.config = config or PipelineConfig()
         self.stats = PipelineStats()
         self.state = FilterState.WAITING

@@ -1,0 +1,259 @@
+"""``biomech-ekf``: simulate, replay, score, calibrate, play, demo, bench, export-model.
+
+User errors (a bag without the needed topics, millimetre markers, unknown labels, a broken
+parameter file, ...) print one line naming the problem and exit with code 2, no traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from biomech_ekf.errors import BiomechEkfError, ConfigError
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline import parameters
+from biomech_ekf.pipeline.pipeline import PipelineConfig
+
+
+def _model(path: str | None) -> BodyModel:
+    return BodyModel.load(path or parameters.default_model_file())
+
+
+def _window(text: str) -> tuple[float, float]:
+    """'START:END' in seconds from the start of the bag."""
+    try:
+        start, end = (float(v) for v in text.split(":"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"'{text}' is not START:END in seconds") from exc
+    if not end > start:
+        raise argparse.ArgumentTypeError(f"window '{text}' ends before it starts")
+    return start, end
+
+
+def _gap(text: str) -> tuple[str, float, float]:
+    """'WHAT:START:DURATION' (WHAT = a segment, a label, 'half' or 'all')."""
+    try:
+        what, start, duration = text.rsplit(":", 2)
+        return what, float(start), float(duration)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"'{text}' is not WHAT:START_S:DURATION_S") from exc
+
+
+def _pipeline_config(params: str | None, variant: str | None) -> tuple[PipelineConfig, dict]:
+    values = parameters.check_values(parameters.read_parameter_file(params) if params else {})
+    config = parameters.with_variant(parameters.pipeline_config(values), variant)
+    return config, values
+
+
+# ---------------------------------------------------------------------- commands
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from biomech_ekf.simulation.bag_export import write_session_bag
+    from biomech_ekf.simulation.session import SimulationConfig, simulate_session
+
+    model = _model(args.model)
+    config = SimulationConfig(
+        duration_s=args.duration,
+        seed=args.seed,
+        marker_rate_hz=args.marker_rate,
+        imu_rate_hz=args.imu_rate,
+        marker_noise_m=args.marker_noise_mm / 1000.0,
+        gaps=tuple(args.gap),
+        force_plates=args.force_plates,
+    )
+    session = simulate_session(model, config)
+    path = write_session_bag(session, model, args.out, storage=args.storage)
+    print(f"wrote {path}: {len(session.marker_frames)} marker frames, {len(session.imu_samples)} IMU samples")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from biomech_ekf.cli.replay import replay_bag, write_estimates
+
+    model = _model(args.model)
+    config, values = _pipeline_config(args.params, args.variant)
+    gyro_bias = {}
+    calibration_file = args.calibration or values["calibration_file"]
+    if calibration_file:
+        from biomech_ekf.calibration.calibration_file import load_calibration
+
+        calibration = load_calibration(calibration_file, model)
+        model = model.with_imus(calibration.imu_specs(model))
+        gyro_bias = calibration.gyro_bias
+    result = replay_bag(
+        args.bag,
+        model,
+        config,
+        gyro_bias,
+        marker_topic=args.marker_topic,
+        zero_is_occluded=values["markers.zero_is_occluded"],
+        progress=not args.quiet,
+    )
+    stats = result.pipeline.stats
+    for warning in result.pipeline.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    if not result.estimates:
+        raise BiomechEkfError(f"no estimate produced: {result.pipeline.status_message}")
+    write_estimates(args.out, result.estimates)
+    print(
+        f"wrote {args.out}: {len(result.estimates)} estimates ({config.variant.value}); "
+        f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
+        f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
+    )
+    return 0
+
+
+def cmd_score(args: argparse.Namespace) -> int:
+    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.evaluation import score
+    from biomech_ekf.simulation.bag_export import TRUTH_FULL_TOPIC
+
+    model = _model(args.model)
+    estimate = series_from_trajectory_topic(args.out_bag, JOINT_STATE_FULL)
+    truth = series_from_trajectory_topic(args.truth_bag, TRUTH_FULL_TOPIC)
+    unknown = sorted(set(estimate.names) - set(model.coordinate_names))
+    if unknown:
+        raise ConfigError(f"estimates name coordinates {unknown[:5]} the model has not; pass the model used (--model).")
+    kinds = tuple(model.coordinate_kinds[model.coordinate_index(n)] for n in estimate.names)
+    groups = tuple(model.coordinate_groups[model.coordinate_index(n)] for n in estimate.names)
+    mask = estimate.times_s >= estimate.times_s[0] + args.skip_s
+    result = score(estimate, truth, kinds, groups, mask=mask)
+    print(result.table())
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps(
+                {
+                    "overall": {q: result.overall(q) for q in ("position", "velocity", "acceleration", "effort")},
+                    "per_coordinate": {
+                        name: {q: float(result.rms[q][i]) for q in result.rms} for i, name in enumerate(result.names)
+                    },
+                    "samples": result.samples,
+                },
+                indent=2,
+            )
+        )
+    return 0
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from biomech_ekf.calibration import calibrate_bag
+
+    calibration = calibrate_bag(args.bag, _model(args.model), static=args.static, functional=args.functional, out=args.out)
+    print(calibration.summary())
+    print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    from biomech_ekf.nodes.player_node import play_bag
+
+    play_bag(args.bag, rate=args.rate, loop=args.loop, clock=args.clock)
+    return 0
+
+
+def cmd_export_model(args: argparse.Namespace) -> int:
+    from biomech_ekf.cli.export_model import export_model
+
+    for path in export_model(args.model or parameters.default_model_file(), args.out_dir):
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from biomech_ekf.cli.demo import run_demo
+
+    run_demo(Path(args.out_dir), duration_s=args.duration, seed=args.seed)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from biomech_ekf.bench import run_benchmarks
+
+    run_benchmarks(quick=args.quick, json_path=args.json)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="biomech-ekf", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="simulate a session with ground truth into a rosbag2")
+    p.add_argument("--out", required=True, help="output bag directory (must not exist)")
+    p.add_argument("--model", help="model YAML (default: the full body)")
+    p.add_argument("--duration", type=float, default=12.0, help="seconds, incl. the still start (default 12)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--marker-rate", type=float, default=100.0, help="Hz")
+    p.add_argument("--imu-rate", type=float, default=200.0, help="Hz")
+    p.add_argument("--marker-noise-mm", type=float, default=1.0)
+    p.add_argument("--gap", type=_gap, action="append", default=[], help="WHAT:START_S:DURATION_S (repeatable)")
+    p.add_argument("--force-plates", action="store_true", help="add one force plate per foot")
+    p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
+    p.set_defaults(run=cmd_simulate)
+
+    p = sub.add_parser("replay", help="run the pipeline over a bag; write what the node publishes")
+    p.add_argument("bag")
+    p.add_argument("--out", required=True, help="output bag directory (must not exist)")
+    p.add_argument("--model")
+    p.add_argument("--calibration", help="calibration YAML")
+    p.add_argument("--variant", choices=["markers", "gyro", "full"])
+    p.add_argument("--params", help="ROS 2 parameter YAML (config/fusion.yaml format)")
+    p.add_argument("--marker-topic", default="/markers")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_replay)
+
+    p = sub.add_parser("score", help="RMS errors of a replay against the truth of a simulated bag")
+    p.add_argument("out_bag")
+    p.add_argument("truth_bag")
+    p.add_argument("--model")
+    p.add_argument("--skip-s", type=float, default=0.5, help="ignore the first seconds (convergence)")
+    p.add_argument("--json", help="also write the figures to this JSON file")
+    p.set_defaults(run=cmd_score)
+
+    p = sub.add_parser("calibrate", help="IMU-in-segment poses and gyro biases from a bag")
+    p.add_argument("bag")
+    p.add_argument("--static", type=_window, required=True, help="START:END (s from the bag start), subject still")
+    p.add_argument("--functional", type=_window, help="START:END of a movement, for IMUs without clusters")
+    p.add_argument("--out", required=True, help="calibration YAML to write")
+    p.add_argument("--model")
+    p.set_defaults(run=cmd_calibrate)
+
+    p = sub.add_parser("play", help="publish a bag's messages on ROS 2 topics with their timing")
+    p.add_argument("bag")
+    p.add_argument("--rate", type=float, default=1.0)
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--clock", action="store_true", help="publish /clock")
+    p.set_defaults(run=cmd_play)
+
+    p = sub.add_parser("demo", help="simulate, replay with the three variants, score, plot")
+    p.add_argument("--out-dir", default="biomech_ekf_demo")
+    p.add_argument("--duration", type=float, default=12.0)
+    p.add_argument("--seed", type=int, default=1)
+    p.set_defaults(run=cmd_demo)
+
+    p = sub.add_parser("bench", help="accuracy and speed against the standard pipeline and biorbd")
+    p.add_argument("--quick", action="store_true", help="a short run (under two minutes)")
+    p.add_argument("--json", help="write the results to this JSON file")
+    p.set_defaults(run=cmd_bench)
+
+    p = sub.add_parser("export-model", help="write a model's URDF, markers.yaml and imus.yaml")
+    p.add_argument("--model")
+    p.add_argument("--out-dir", required=True)
+    p.set_defaults(run=cmd_export_model)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except BiomechEkfError as exc:
+        print(f"biomech-ekf {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

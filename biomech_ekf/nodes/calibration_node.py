@@ -1,0 +1,291 @@
+"""The calibration node: collect a still window live, calibrate the IMUs, write the YAML.
+
+Inputs as the fusion node (SensorDataQoS, ``raw=True``, decoded with the package's rosbags type
+store and converted by :mod:`biomech_ekf.bag.conversions`): ``topics.markers``
+(``visualization_msgs/MarkerArray``) and ``topics.imus`` (default ``imu/<name>`` or the model's
+``topic`` per IMU).
+
+Trigger: the ``~/calibrate`` service (``std_srvs/Trigger``), or at start-up when ``duration_s``
+> 0. The window is the ``duration_s`` (service: ``duration_s`` if > 0, else
+``service_duration_s``) seconds of header stamps following the first message after the trigger;
+then :func:`~biomech_ekf.calibration.static.calibrate_static` runs, and, with
+``functional_duration_s`` > 0, a movement window of that length follows and
+:func:`~biomech_ekf.calibration.functional.calibrate_functional` calibrates the IMUs without a
+cluster. The result is written to ``output_file``, published as a one-screen summary on
+``~/result`` (``std_msgs/String``, transient local: a late subscriber still gets it) and
+returned by the service (success + summary, or failure + reason).
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from typing import Any
+
+import rclpy
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from biomech_ekf.bag import conversions as cv
+from biomech_ekf.bag import typestore as ts
+from biomech_ekf.calibration import (
+    Calibration,
+    FunctionalConfig,
+    StaticConfig,
+    WindowCollector,
+    calibrate_functional,
+    calibrate_static,
+    combine,
+    save_calibration,
+)
+from biomech_ekf.errors import BiomechEkfError, ConfigError
+from biomech_ekf.measurements import Measurement
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.nodes.ros_common import sensor_qos
+from biomech_ekf.pipeline.parameters import default_model_file
+
+NODE_NAME = "calibration_node"
+
+#: name -> (default, description)
+PARAMETERS: dict[str, tuple[Any, str]] = {
+    "model_file": ("", "Model YAML; empty = the default full-body model."),
+    "output_file": ("calibration.yaml", "Where the calibration YAML is written."),
+    "duration_s": (0.0, "Still window length (s); > 0 also calibrates once at start-up."),
+    "service_duration_s": (3.0, "Still window length (s) of ~/calibrate when duration_s is 0."),
+    "functional_duration_s": (0.0, "Movement window after the still one (s); 0 = static only."),
+    "timeout_s": (5.0, "Give up when the window has not completed this long after its nominal end (s)."),
+    "topics.markers": ("markers", "visualization_msgs/MarkerArray input topic."),
+    "topics.imus": ([""], "sensor_msgs/Imu topics; empty = 'imu/<name>' for every IMU of the model."),
+    "qos_depth": (50, "SensorDataQoS history depth of every subscription."),
+    "markers.zero_is_occluded": (False, "Treat a marker at exactly (0, 0, 0) as occluded."),
+    "static.max_marker_motion_m": (0.005, "Largest marker motion in the still window (m)."),
+    "static.max_gyro_std_rad_s": (0.02, "Largest gyro spread in the still window (rad/s)."),
+    "static.heading": ("segment", "IMUs without cluster: 'segment' (gravity + model heading) or 'message'."),
+}
+
+
+def result_qos() -> QoSProfile:
+    """Reliable, transient local, depth 1: the latest result reaches late subscribers."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    )
+
+
+class CalibrationNode(Node):
+    """Collects windows and calibrates; ConfigError / ModelError for unusable parameters."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for name, (default, description) in PARAMETERS.items():
+            self.declare_parameter(name, default, _descriptor(description))
+        self.values = {name: self.get_parameter(name).value for name in PARAMETERS}
+        self.model = BodyModel.load(self.values["model_file"] or str(default_model_file()))
+        if self.values["static.heading"] not in ("segment", "message"):
+            raise ConfigError(f"static.heading = {self.values['static.heading']!r}: use 'segment' or 'message'.")
+        self._lock = threading.Lock()
+        self._collector: WindowCollector | None = None
+        self._movement: WindowCollector | None = None
+        self._static = None
+        self._deadline = 0.0
+        self._done = threading.Event()
+        self._outcome: tuple[bool, str] = (False, "")
+        self.last_calibration: Calibration | None = None
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.subscriptions_by_topic: dict[str, Any] = {}
+        self._pub = self.create_publisher(String, "~/result", result_qos())
+        depth = int(self.values["qos_depth"])
+        zero = bool(self.values["markers.zero_is_occluded"])
+        self._subscribe(
+            MarkerArray,
+            self.values["topics.markers"],
+            ts.MARKER_ARRAY,
+            lambda m: cv.marker_frame_from_marker_array(m, zero),
+            depth,
+            inputs,
+        )
+        imu_topics = [t for t in (self.values["topics.imus"] or []) if t] or [
+            s.topic or f"imu/{s.name}" for s in self.model.imus
+        ]
+        for topic in imu_topics:
+            resolved = self.resolve_topic_name(topic)
+            self._subscribe(
+                Imu, topic, ts.IMU, lambda m, t=resolved: cv.imu_sample_from_imu(m, source=t), depth, inputs
+            )
+        self.create_timer(0.1, self._on_timer, callback_group=inputs)
+        self.create_service(Trigger, "~/calibrate", self._on_calibrate, callback_group=ReentrantCallbackGroup())
+        self.get_logger().info(
+            f"calibration of model '{self.model.name}' ({len(self.model.imus)} IMUs) from "
+            f"{self.values['topics.markers']} and {', '.join(imu_topics)}; call ~/calibrate"
+        )
+        if float(self.values["duration_s"]) > 0.0:
+            self.start()
+
+    def _subscribe(self, msg_class: Any, topic: str, msgtype: str, convert: Any, depth: int, group: Any) -> None:
+        def callback(raw: bytes) -> None:
+            try:
+                measurement = convert(ts.deserialize(raw, msgtype))
+            except Exception as exc:  # a bad message never stops the node
+                self.get_logger().warning(f"{topic}: invalid {msgtype} ignored: {exc}", throttle_duration_sec=5.0)
+                return
+            self.add(measurement)
+
+        resolved = self.resolve_topic_name(topic)
+        self.subscriptions_by_topic[resolved] = self.create_subscription(
+            msg_class, resolved, callback, sensor_qos(depth), raw=True, callback_group=group
+        )
+
+    # ------------------------------------------------------------------ collection
+    def start(self) -> bool:
+        """Begin collecting a still window; False when one is already being collected."""
+        with self._lock:
+            if self._collector is not None or self._movement is not None:
+                return False
+            duration = float(self.values["duration_s"]) or float(self.values["service_duration_s"])
+            self._collector = WindowCollector(duration)
+            self._deadline = time.monotonic() + duration + float(self.values["timeout_s"])
+            self._done.clear()
+        self.get_logger().info(f"calibration: stand still for {duration:.1f} s")
+        return True
+
+    def add(self, measurement: Measurement) -> None:
+        with self._lock:
+            collector = self._collector or self._movement
+            if collector is not None:
+                collector.add(measurement)
+
+    def _on_timer(self) -> None:
+        with self._lock:
+            collector = self._collector or self._movement
+            if collector is None:
+                return
+            if not collector.complete:
+                if time.monotonic() > self._deadline:
+                    self._collector = self._movement = None
+                    what = "no marker or IMU message arrived" if collector.start_s is None else "the stamps stopped"
+                    self._finish(False, f"calibration failed: {what} before the window completed; check the topics")
+                return
+            window = collector.result()
+            still = collector is self._collector
+            self._collector = None
+            if still:
+                self._movement = None
+        try:
+            if still:
+                self._calibrate_still(window)
+            else:
+                self._calibrate_movement(window)
+        except BiomechEkfError as exc:
+            with self._lock:
+                self._movement = None
+            self._finish(False, f"calibration failed: {exc}")
+
+    def _calibrate_still(self, window: Any) -> None:
+        cfg = StaticConfig(
+            max_marker_motion_m=float(self.values["static.max_marker_motion_m"]),
+            max_gyro_std_rad_s=float(self.values["static.max_gyro_std_rad_s"]),
+            heading=str(self.values["static.heading"]),
+        )
+        self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
+        movement = float(self.values["functional_duration_s"])
+        if movement > 0.0 and self._static.without_cluster():
+            with self._lock:
+                self._movement = WindowCollector(movement)
+                self._deadline = time.monotonic() + movement + float(self.values["timeout_s"])
+            self.get_logger().info(
+                f"calibration: still window done; now move {', '.join(self._static.without_cluster())} "
+                f"about all axes for {movement:.1f} s"
+            )
+            return
+        self._write(combine(self.model, self._static))
+
+    def _calibrate_movement(self, window: Any) -> None:
+        static = self._static
+        assert static is not None
+        with self._lock:
+            self._movement = None
+        functional = calibrate_functional(
+            static.apply_markers(self.model),
+            window.marker_frames,
+            window.imu_samples,
+            FunctionalConfig(),
+            gyro_bias_rad_s=static.gyro_bias,
+            imus=static.without_cluster(),
+        )
+        self._write(combine(self.model, static, functional))
+
+    def _write(self, calibration: Calibration) -> None:
+        path = save_calibration(calibration, str(self.values["output_file"]))
+        self.last_calibration = calibration
+        self._finish(True, f"written to {path}\n{calibration.summary()}")
+
+    def _finish(self, success: bool, message: str) -> None:
+        self._pub.publish(String(data=("OK " if success else "FAILED ") + message))
+        (self.get_logger().info if success else self.get_logger().error)(message)
+        self._outcome = (success, message)
+        self._done.set()
+
+    # ------------------------------------------------------------------ service
+    def _on_calibrate(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if not self.start():
+            response.success, response.message = False, "a calibration is already running"
+            return response
+        total = (
+            float(self.values["duration_s"] or self.values["service_duration_s"])
+            + float(self.values["functional_duration_s"])
+            + 2.0 * float(self.values["timeout_s"])
+        )
+        if not self._done.wait(timeout=total):
+            response.success, response.message = False, "calibration did not finish in time"
+            return response
+        response.success, response.message = self._outcome
+        return response
+
+
+def _descriptor(description: str) -> Any:
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    return ParameterDescriptor(description=description, dynamic_typing=True)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console script ``calibration_node``: exit code 2 when the parameters cannot be used."""
+    rclpy.init(args=args)
+    node: CalibrationNode | None = None
+    executor: MultiThreadedExecutor | None = None
+    code = 0
+    try:
+        try:
+            node = CalibrationNode()
+        except (BiomechEkfError, ParameterException) as exc:
+            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
+            code = 2
+        else:
+            executor = MultiThreadedExecutor(num_threads=2)
+            executor.add_node(node)
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

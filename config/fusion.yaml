@@ -1,0 +1,76 @@
+# Parameters of the fusion node (ros2 run biomech_ekf fusion_node --ros-args --params-file THIS),
+# also read by `biomech-ekf replay --params THIS`. Every entry of the parameter table
+# (biomech_ekf/pipeline/parameters.py) is here with its default; a test keeps them equal.
+# Entries marked [runtime] may be changed while the node runs (ros2 param set); the others
+# are read at start.
+fusion_node:
+  ros__parameters:
+    # Model YAML (URDF + marker set + IMU set); empty = the default full-body model.
+    model_file: ""
+    # IMU calibration YAML from biomech-ekf calibrate / calibration_node; empty = model poses.
+    calibration_file: ""
+    # markers | gyro (markers + gyros) | full (markers + gyros + accelerometers).
+    variant: "full"
+    noise:
+      # Marker position noise std (m). [runtime]
+      marker_std_m: 0.002
+      # Gyroscope noise std (rad/s) when the message gives no covariance. [runtime]
+      gyro_std_rad_s: 0.01
+      # Accelerometer noise std (m/s²) when the message gives no covariance. [runtime]
+      accel_std_m_s2: 0.15
+      # Use a valid covariance from the Imu message over the std above. [runtime]
+      use_message_covariance: true
+      # Per-marker std, entries 'LABEL=STD_M'. [runtime]
+      marker_std_overrides: [""]
+      # Per-IMU std, entries 'NAME=GYRO_STD_RAD_S,ACCEL_STD_M_S2'. [runtime]
+      imu_std_overrides: [""]
+    process_noise:
+      # Jerk spectral density of the root translation ((m/s³)²/Hz). [runtime]
+      root_translation: 200.0
+      # Jerk spectral density of the root rotation ((rad/s³)²/Hz). [runtime]
+      root_rotation: 2000.0
+      # Jerk spectral density of the joint coordinates ((rad/s³)²/Hz). [runtime]
+      joint: 20000.0
+    gating:
+      # Per-marker NIS gate (χ²(3); 16.27 = 99.9 %). [runtime]
+      marker_chi2: 16.27
+      # Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %). [runtime]
+      imu_chi2: 22.46
+      # A marker gated this many frames in a row is accepted again. [runtime]
+      relock_frames: 20
+    alignment:
+      # Longest a measurement waits for the other sources (s).
+      max_delay_s: 0.1
+      # A source silent this long stops holding the others back (s).
+      sensor_timeout_s: 0.5
+      # A stamp this far behind the filter time is a clock jump: reset (s).
+      clock_jump_s: 1.0
+    init:
+      # Largest IK marker residual accepted for initialisation (m).
+      max_rms_m: 0.02
+    markers:
+      # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges).
+      zero_is_occluded: false
+    topics:
+      # visualization_msgs/MarkerArray input topic.
+      markers: "markers"
+      # mocap4r2_msgs/Markers input topic (empty = off; needs mocap4r2_msgs).
+      mocap4r2_markers: ""
+      # sensor_msgs/Imu topics; empty = 'imu/<name>' for every IMU of the model.
+      imus: [""]
+    # SensorDataQoS history depth of every subscription.
+    qos_depth: 50
+    frames:
+      # Frame id of the mocap world (estimated markers are published in it).
+      world: "world"
+    # JointState rate; 0 = one per marker frame processed.
+    publish_rate_hz: 0.0
+    force_plates:
+      # Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.
+      names: [""]
+      # Example plate (add its name to force_plates.names):
+      # left:
+      #   topic: force_plate/left      # geometry_msgs/WrenchStamped (N, N·m in its frame_id)
+      #   segment: l_foot              # the segment the plate pushes on
+      #   origin_m: [0.0, 0.0, 0.0]    # plate origin in the world frame (m)
+      #   rpy_rad: [0.0, 0.0, 0.0]     # plate orientation in the world frame (rad)

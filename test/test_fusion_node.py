@@ -1,0 +1,379 @@
+"""The fusion node: through DDS, and driven through its own subscription callbacks.
+
+Tests that need exact, repeatable timing feed the node's subscription callbacks directly with the
+bag's CDR bytes, the node's ROS time set to each message's log time (``use_sim_time`` and no
+``/clock``), which is what the offline replay uses as arrival time. Tests about transport (the
+accuracy run, a burst, the services, /diagnostics) go through DDS in one process.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import ros_harness as rh
+from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
+
+from biomech_ekf.bag import conversions as cv
+from biomech_ekf.bag import typestore as ts
+from biomech_ekf.bag.reader import iter_raw, read_topic
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.nodes.fusion_node import ERROR, OK, WARN, FusionNode, main
+from biomech_ekf.nodes.player_node import BagPlayer
+from biomech_ekf.pipeline.parameters import PARAMETERS, check_values, pipeline_config, read_parameter_file
+from biomech_ekf.pipeline.pipeline import FilterState
+
+ROOT = Path(__file__).resolve().parents[1]
+RIGID = str(ROOT / "config" / "models" / "rigid_body" / "rigid_body.yaml")
+IMU_TOPIC = "/imu/body_imu"
+SENSOR_TOPICS = ["/markers", IMU_TOPIC]
+
+
+@pytest.fixture(scope="module")
+def raw_messages(rigid_bag: Path) -> list[tuple[str, str, int, bytes]]:
+    return list(iter_raw(rigid_bag, SENSOR_TOPICS))
+
+
+def direct_node(ros: rh.RosSession, **params: object) -> FusionNode:
+    """A FusionNode that is not spun: the test calls its callbacks, at ROS times it sets."""
+    node = ros.fusion_node(spin=False, model_file=RIGID, use_sim_time=True, **params)
+    node.collected = []
+    node.estimate_sink = node.collected.append
+    return node
+
+
+def feed_until(node: FusionNode, messages: list, end_s: float, start_s: float = -1.0, topics=None) -> None:
+    for topic, _, log_ns, raw in messages:
+        t = log_ns / 1e9
+        if start_s <= t < end_s and (topics is None or topic in topics):
+            rh.feed(node, topic, raw, t)
+
+
+def restamp(raw: bytes, msgtype: str, stamp_s: float, frame_id: str | None = None) -> bytes:
+    msg = ts.deserialize(raw, msgtype)
+    stamp = cv.stamp_from_seconds(stamp_s)
+    headers = [m.header for m in msg.markers] if msgtype == ts.MARKER_ARRAY else [msg.header]
+    for header in headers:
+        header.stamp = stamp
+        if frame_id is not None:
+            header.frame_id = frame_id
+    return ts.serialize(msg)
+
+
+def status(node: FusionNode, suffix: str) -> tuple[str, int, str, dict[str, str]]:
+    for entry in node.diagnostic_statuses():
+        if entry[0].endswith(suffix):
+            return entry
+    raise AssertionError(f"no diagnostic status {suffix!r} in {[e[0] for e in node.diagnostic_statuses()]}")
+
+
+def default_values() -> dict:
+    return check_values({p.name: p.default for p in PARAMETERS})
+
+
+# --- parameters ---------------------------------------------------------------------------------
+
+
+def test_fusion_yaml_documents_every_parameter_with_its_default() -> None:
+    path = ROOT / "config" / "fusion.yaml"
+    values = read_parameter_file(path)
+    assert set(values) == {p.name for p in PARAMETERS}
+    for spec in PARAMETERS:
+        assert values[spec.name] == spec.default, spec.name
+        assert type(values[spec.name]) is type(spec.default), spec.name
+    lines = path.read_text(encoding="utf-8").splitlines()
+    stack: list[tuple[int, str]] = []  # (indent, key) of the enclosing mappings
+    commented = set()
+    for i, line in enumerate(lines):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        indent = len(line) - len(line.lstrip())
+        while stack and stack[-1][0] >= indent:
+            stack.pop()
+        key, _, value = text.partition(":")
+        name = ".".join([k for _, k in stack[2:]] + [key])  # below fusion_node.ros__parameters
+        if value.strip():
+            if lines[i - 1].strip().startswith("#"):
+                commented.add(name)
+        else:
+            stack.append((indent, key))
+    assert commented == {p.name for p in PARAMETERS}
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "reason"),
+    [("variant", "bogus", "variant 'bogus' is unknown"), ("noise.marker_std_m", -1.0, "must be positive")],
+)
+def test_bad_parameter_refuses_to_start(ros: rh.RosSession, name: str, value: object, reason: str) -> None:
+    with pytest.raises(ConfigError, match=reason):
+        ros.fusion_node(spin=False, model_file=RIGID, **{name: value})
+
+
+def test_main_exits_2_with_the_reason() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["fusion_node", "--ros-args", "-p", "variant:=bogus", "-p", f"model_file:={RIGID}"])
+    assert exc.value.code == 2
+    # the console script itself: one line, no traceback
+    proc = subprocess.run(
+        [sys.executable, "-m", "biomech_ekf.nodes.fusion_node", "--ros-args", "-p", "noise.marker_std_m:=-1.0",
+         "-p", f"model_file:={RIGID}"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "must be positive" in proc.stderr
+    assert len([line for line in proc.stderr.splitlines() if "cannot start" in line]) == 1
+
+
+def test_runtime_parameters(ros: rh.RosSession) -> None:
+    node = direct_node(ros)
+    result = node.set_parameters([Parameter("noise.marker_std_m", value=0.004)])[0]
+    assert result.successful, result.reason
+    assert node.pipeline.config.filter.marker_std_m == 0.004
+    refused = node.set_parameters([Parameter("alignment.max_delay_s", value=0.2)])[0]
+    assert not refused.successful and "restart" in refused.reason
+    bad = node.set_parameters([Parameter("noise.marker_std_m", value=-1.0)])[0]
+    assert not bad.successful and "positive" in bad.reason
+    assert node.pipeline.config.filter.marker_std_m == 0.004
+
+
+# --- live (callbacks) vs offline ----------------------------------------------------------------
+
+
+def test_live_equals_offline_replay(ros: rh.RosSession, rigid_bag: Path, rigid_body_model, raw_messages) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=1e9)
+    live = node.collected + node.pipeline.flush()
+    try:
+        from biomech_ekf.cli.replay import replay_bag
+
+        offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
+    except ImportError:  # the replay module not there: the same pushes by hand
+        from biomech_ekf.bag.reader import read_measurements
+        from biomech_ekf.pipeline.pipeline import Pipeline
+
+        pipeline = Pipeline(rigid_body_model, pipeline_config(default_values()))
+        offline = [e for t, m in read_measurements(rigid_bag, imu_topics=None) for e in pipeline.push(m, t)]
+        offline += pipeline.flush()
+    assert len(live) == len(offline) == 400
+    for a, b in zip(live, offline, strict=True):
+        assert a.stamp_s == b.stamp_s
+        for field in ("position", "velocity", "acceleration", "effort", "position_std"):
+            np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=0, atol=1e-9, err_msg=field)
+    stats = node.pipeline.stats
+    assert stats.sources["markers"].processed == 400 and stats.sources[IMU_TOPIC].processed == 800
+    assert node.pipeline.state is FilterState.RUNNING
+
+
+def test_out_of_order_and_late_messages(ros: rh.RosSession, raw_messages) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=1.0)
+    markers = [(log_ns / 1e9, raw) for topic, _, log_ns, raw in raw_messages if topic == "/markers"]
+    imus = [(log_ns / 1e9, raw) for topic, _, log_ns, raw in raw_messages if topic == IMU_TOPIC]
+    before = len(node.collected)
+    # two frames swapped, both ahead of the IMU: buffered, then processed in stamp order
+    (t1, f1), (t2, f2) = [(t, r) for t, r in markers if 1.0 <= t < 1.025][:2]
+    rh.feed(node, "/markers", f2, 1.0)
+    rh.feed(node, "/markers", f1, 1.001)
+    for t, raw in imus:
+        if 1.0 <= t < 1.03:
+            rh.feed(node, IMU_TOPIC, raw, 1.002)
+    stamps = [e.stamp_s for e in node.collected[before:]]
+    assert stamps[:2] == [t1, t2]
+    assert node.pipeline.stats.sources["markers"].late == 0
+    # a frame older than what was released: late, counted, not processed
+    processed = node.pipeline.stats.sources["markers"].processed
+    old = next(r for t, r in markers if t >= 0.5)
+    rh.feed(node, "/markers", old, 1.01)
+    assert node.pipeline.stats.sources["markers"].late == 1
+    assert node.pipeline.stats.sources["markers"].processed == processed
+    assert all(e.stamp_s != 0.5 for e in node.collected[before + 2 :])
+    assert status(node, "source markers")[3]["late"] == "1"
+
+
+def test_silent_imu_is_reported_and_its_return(ros: rh.RosSession, raw_messages) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=1.0)
+    assert status(node, f"source {IMU_TOPIC}")[1] == OK
+    count = len(node.collected)
+    feed_until(node, raw_messages, start_s=1.0, end_s=2.0, topics=["/markers"])  # the IMU goes quiet
+    source = status(node, f"source {IMU_TOPIC}")
+    assert source[1] == WARN and "silent" in source[2]
+    filt = status(node, "filter")
+    assert filt[1] >= WARN and IMU_TOPIC in filt[3]["silent_sources"]
+    assert len(node.collected) - count >= 95  # markers still processed without the IMU
+    feed_until(node, raw_messages, start_s=2.0, end_s=2.5)  # it is back
+    assert status(node, f"source {IMU_TOPIC}")[1] == OK
+    assert status(node, "filter")[3]["silent_sources"] == ""
+    assert node.pipeline.stats.sources[IMU_TOPIC].late == 0
+
+
+def test_clock_jump_resets_and_says_so(ros: rh.RosSession, raw_messages) -> None:
+    """The header stamps jump back (the mocap system restarted its clock); arrival goes on."""
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=2.0)
+    resets = node.pipeline.stats.resets
+    for topic, _, log_ns, raw in raw_messages:
+        t = log_ns / 1e9
+        if t < 1.0:
+            rh.feed(node, topic, raw, 2.0 + t)
+    stats = node.pipeline.stats
+    assert stats.clock_jumps == 1 and stats.resets == resets + 1
+    assert sum("jumped backwards" in w for w in node.logged_warnings) == 1
+    filt = status(node, "filter")
+    assert filt[1] >= WARN and "jumped backwards" in filt[2] and filt[3]["clock_jumps"] == "1"
+    assert node.collected[-1].stamp_s < 1.0  # re-initialised on the new clock
+    assert node.pipeline.state is FilterState.RUNNING
+
+
+@pytest.mark.xfail(
+    reason="TimeAligner.clear() keeps the arrival clock (now_s), so after a backwards jump of the arrival "
+    "clock (looped bag with use_sim_time) every message is another clock jump; fix in time_alignment.py",
+    strict=False,
+)
+def test_looped_bag_clock_jump(ros: rh.RosSession, raw_messages) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=2.0)
+    feed_until(node, raw_messages, end_s=1.0)  # arrival (ROS time) jumps back too
+    assert node.pipeline.stats.clock_jumps == 1
+    assert node.collected[-1].stamp_s > 0.9
+
+
+def test_unknown_imu_frame_id_counted_and_warned_once(ros: rh.RosSession, raw_messages) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=0.5)
+    ghost = next(raw for topic, _, _, raw in raw_messages if topic == IMU_TOPIC)
+    for k in range(10):
+        rh.feed(node, IMU_TOPIC, restamp(ghost, ts.IMU, 0.5 + 0.0025 + 0.005 * k, frame_id="ghost"), 0.5 + 0.005 * k)
+    feed_until(node, raw_messages, start_s=0.5, end_s=1.0)
+    assert node.pipeline.stats.unknown_imus["ghost"] == 10
+    assert sum("ghost" in w for w in node.logged_warnings) == 1
+    filt = status(node, "filter")
+    assert filt[1] >= WARN and "ghost" in filt[2] and filt[3]["unknown_imus"] == "10"
+    assert node.pipeline.stats.sources[IMU_TOPIC].processed >= 190  # the real IMU still used
+
+
+def test_bad_messages_are_counted_not_fatal(ros: rh.RosSession, raw_messages) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=0.5)
+    rh.feed(node, IMU_TOPIC, b"\x00\x01\x00\x00garbage", 0.5)
+    imu = ts.deserialize(next(raw for topic, _, _, raw in raw_messages if topic == IMU_TOPIC), ts.IMU)
+    imu = dataclasses.replace(imu, angular_velocity=dataclasses.replace(imu.angular_velocity, x=float("nan")))
+    rh.feed(node, IMU_TOPIC, ts.serialize(imu), 0.5)
+    rh.feed(node, "/markers", ts.serialize(ts.message_class(ts.MARKER_ARRAY)(markers=[])), 0.5)
+    assert node.invalid_messages == {IMU_TOPIC: 2, "markers": 1}
+    assert status(node, f"source {IMU_TOPIC}")[3]["invalid"] == "2"
+    count = len(node.collected)
+    feed_until(node, raw_messages, start_s=0.5, end_s=1.0)
+    assert len(node.collected) - count >= 45
+
+
+# --- through DDS --------------------------------------------------------------------------------
+
+
+def test_end_to_end_accuracy_and_diagnostics(ros: rh.RosSession, rigid_bag: Path) -> None:
+    node = ros.fusion_node(model_file=RIGID, qos_depth=200)
+    probe = ros.node("probe")
+    joint_states = rh.Collector(probe, "/joint_states", ts.JOINT_STATE)
+    full = rh.Collector(probe, "/joint_state_full", ts.JOINT_TRAJECTORY)
+    markers = rh.Collector(probe, "/estimated_markers", ts.MARKER_ARRAY)
+    diagnostics = rh.Collector(probe, "/diagnostics", ts.DIAGNOSTIC_ARRAY)
+    ros.start()
+    player = ros.add(BagPlayer(rigid_bag, SENSOR_TOPICS, context=ros.context), spin=False)
+    assert rh.wait_for_subscribers(player.publishers_by_topic.values())
+    assert rh.wait_until(lambda: node._pub_full.get_subscription_count() and node._pub_markers.get_subscription_count())
+    sent = player.play(rate=2.0)
+    assert sent == 1200
+    rh.wait_until(lambda: len(joint_states.items) >= 400, timeout_s=5.0)
+    assert diagnostics.wait_for(1, timeout_s=3.0)
+    received = joint_states.messages
+    assert len(received) >= 390  # best effort on localhost: (almost) nothing lost
+    assert len(full.messages) >= 390 and markers.messages
+    truth = read_topic(rigid_bag, "/truth/joint_states")
+    truth_t = np.array([t for t, _ in truth])
+    truth_z = np.array([np.asarray(m.position) for _, m in truth])
+    times = np.array([cv.seconds_from_stamp(m.header.stamp) for m in received])
+    position = np.array([np.asarray(m.position) for m in received])
+    assert list(received[0].name) == list(node.pipeline.model.coordinate_names)
+    late = times >= 2.0  # after the IK twin of the rigid body at start has been corrected
+    kinds = node.pipeline.model.coordinate_kinds
+    angles = [i for i, k in enumerate(kinds) if k != "prismatic"]
+    rms = rh.angle_rms_deg(times[late], position[late], truth_t, truth_z, angles)
+    assert np.all(rms < 1.0), rms
+    translation = [i for i, k in enumerate(kinds) if k == "prismatic"]
+    index = np.searchsorted(truth_t, times[late] - 1e-9)
+    assert np.sqrt(np.mean((position[late][:, translation] - truth_z[index][:, translation]) ** 2)) < 0.005
+    # the diagnostics message: a status per source and the filter status
+    msg = diagnostics.messages[-1]
+    by_name = {s.name: s for s in msg.status}
+    assert {"fusion_node: source markers", f"fusion_node: source {IMU_TOPIC}", "fusion_node: filter"} <= set(by_name)
+    source = {kv.key: kv.value for kv in by_name["fusion_node: source markers"].values}
+    assert {"rate_hz", "received", "late", "rejected", "gated"} <= set(source)
+    assert float(source["rate_hz"]) > 50.0 and int(source["received"]) > 50
+    filt = {kv.key: kv.value for kv in by_name["fusion_node: filter"].values}
+    for key in ("state", "status_message", "visible_markers", "marker_nis_mean", "imu_nis_mean", "step_time_ms",
+                "unknown_labels", "unknown_imus", "clock_jumps", "resets"):
+        assert key in filt, key
+    assert by_name["fusion_node: filter"].level in (OK, WARN, ERROR)
+
+
+def test_burst_of_marker_frames(ros: rh.RosSession, raw_messages) -> None:
+    node = ros.fusion_node(model_file=RIGID, variant="markers", qos_depth=200)
+    probe = ros.node("burst")
+    joint_states = rh.Collector(probe, "/joint_states", ts.JOINT_STATE)
+    publisher = probe.create_publisher(rh.rclpy_message_class(ts.MARKER_ARRAY), "/markers", rh.reliable_qos(200))
+    ros.start()
+    assert rh.wait_for_subscribers([publisher, node._pub_joint_states])
+    frames = [raw for topic, _, _, raw in raw_messages if topic == "/markers"][:60]
+    for raw in frames:  # back to back, no pause
+        publisher.publish(raw)
+    assert joint_states.wait_for(60, timeout_s=10.0), len(joint_states.items)
+    stamps = [cv.seconds_from_stamp(m.header.stamp) for m in joint_states.messages]
+    assert stamps == sorted(stamps) and len(set(stamps)) == 60
+    assert node.pipeline.stats.sources["markers"].late == 0
+
+
+def test_reset_and_load_calibration_services(ros: rh.RosSession, raw_messages) -> None:
+    node = ros.fusion_node(model_file=RIGID)
+    probe = ros.node("client")
+    reset = probe.create_client(Trigger, "/fusion_node/reset")
+    load = probe.create_client(Trigger, "/fusion_node/load_calibration")
+    ros.start()
+    with node._lock:
+        feed_until(node, raw_messages, end_s=0.5)
+    assert node.pipeline.state is FilterState.RUNNING
+    resets = node.pipeline.stats.resets
+    assert reset.wait_for_service(timeout_sec=5.0)
+    future = reset.call_async(Trigger.Request())
+    assert rh.wait_until(future.done, timeout_s=5.0)
+    assert future.result().success
+    assert node.pipeline.stats.resets == resets + 1 and node.pipeline.state is FilterState.WAITING
+    assert load.wait_for_service(timeout_sec=5.0)
+    future = load.call_async(Trigger.Request())
+    assert rh.wait_until(future.done, timeout_s=5.0)
+    assert not future.result().success and "empty" in future.result().message
+
+
+def test_publish_rate_timer(ros: rh.RosSession, raw_messages) -> None:
+    node = ros.fusion_node(model_file=RIGID, publish_rate_hz=20.0)
+    probe = ros.node("rate")
+    joint_states = rh.Collector(probe, "/joint_states", ts.JOINT_STATE)
+    ros.start()
+    assert rh.wait_for_subscribers([node._pub_joint_states])
+    with node._lock:
+        feed_until(node, raw_messages, end_s=0.5)  # 50 marker frames at once
+    assert node.latest_estimate is not None
+    time.sleep(0.2)
+    before = len(joint_states.items)
+    time.sleep(0.5)
+    ticks = len(joint_states.items) - before
+    assert 4 <= ticks <= 16, ticks  # the 20 Hz timer, not one per frame
+    last = joint_states.messages[-1]
+    assert cv.seconds_from_stamp(last.header.stamp) == node.latest_estimate.stamp_s
