@@ -26,11 +26,11 @@ fusion_node:
       imu_std_overrides: [""]
     process_noise:
       # Jerk spectral density of the root translation ((m/s³)²/Hz). [runtime]
-      root_translation: 200.0
+      root_translation: 30.0
       # Jerk spectral density of the root rotation ((rad/s³)²/Hz). [runtime]
-      root_rotation: 2000.0
+      root_rotation: 300.0
       # Jerk spectral density of the joint coordinates ((rad/s³)²/Hz). [runtime]
-      joint: 20000.0
+      joint: 1000.0
     gating:
       # Per-marker NIS gate (χ²(3); 16.27 = 99.9 %). [runtime]
       marker_chi2: 16.27

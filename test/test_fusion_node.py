@@ -233,17 +233,14 @@ def test_clock_jump_resets_and_says_so(ros: rh.RosSession, raw_messages) -> None
     assert node.pipeline.state is FilterState.RUNNING
 
 
-@pytest.mark.xfail(
-    reason="TimeAligner.clear() keeps the arrival clock (now_s), so after a backwards jump of the arrival "
-    "clock (looped bag with use_sim_time) every message is another clock jump; fix in time_alignment.py",
-    strict=False,
-)
 def test_looped_bag_clock_jump(ros: rh.RosSession, raw_messages) -> None:
+    """Stamps and arrival (ROS time under use_sim_time) jump back together: one jump, one reset."""
     node = direct_node(ros)
     feed_until(node, raw_messages, end_s=2.0)
     feed_until(node, raw_messages, end_s=1.0)  # arrival (ROS time) jumps back too
     assert node.pipeline.stats.clock_jumps == 1
     assert node.collected[-1].stamp_s > 0.9
+    assert sum("jumped backwards" in w for w in node.logged_warnings) == 1
 
 
 def test_unknown_imu_frame_id_counted_and_warned_once(ros: rh.RosSession, raw_messages) -> None:

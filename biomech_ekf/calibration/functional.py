@@ -62,6 +62,7 @@ class FunctionalConfig:
     max_ik_rms_m: float = 0.015
     filter: FilterConfig | None = None  # markers-only filter settings (kinematics="filter")
     min_imu_samples: int = 50
+    max_lever_std_m: float = 0.005  # lever-arm standard error above which a direction is flagged
 
 
 @dataclass
@@ -362,12 +363,22 @@ def calibrate_functional(
             )
         accel_residual = (y.reshape(-1) - A @ position).reshape(-1, 3)
         accel_rms = float(np.sqrt(np.mean(np.sum(accel_residual**2, axis=1))))
+        # Standard error along each singular direction, σ / s_k with σ the per-component RMS
+        # residual and an allowance for the residuals' correlation over about gyro_smoothing_s.
+        correlated = max(1.0, cfg.gyro_smoothing_s / max(float(np.median(np.diff(imu.stamps))), 1e-6))
+        std = accel_rms / math.sqrt(3.0) * math.sqrt(correlated) / s
+        for k in np.flatnonzero(good & (std > cfg.max_lever_std_m)):
+            ill.append(
+                f"lever arm along {_axis(Vt[k])} (segment frame) is weakly excited: standard error "
+                f"{std[k] * 1000:.0f} mm (flag above {cfg.max_lever_std_m * 1000:.0f} mm); use a faster movement"
+            )
         residuals = {
             "gyro_rms_rad_s": gyro_rms,
             "accel_rms_m_s2": accel_rms,
             "wahba_s2_s1": float(S[1] / S[0]),
             "wahba_s3_s1": float(S[2] / S[0]),
             "lever_smin_smax": float(s[-1] / s[0]),
+            "lever_std_max_m": float(std[good].max()) if good.any() else float("nan"),
             "rate_rms_rad_s": rate,
         }
         results.append(

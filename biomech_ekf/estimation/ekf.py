@@ -45,9 +45,9 @@ class FilterConfig:
     gyro_std_overrides_rad_s: dict[str, float] = field(default_factory=dict)
     accel_std_overrides_m_s2: dict[str, float] = field(default_factory=dict)
     use_message_covariance: bool = True
-    jerk_psd_root_translation: float = 2.0e2  # (m/s³)²/Hz
-    jerk_psd_root_rotation: float = 2.0e3  # (rad/s³)²/Hz
-    jerk_psd_joint: float = 2.0e4  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
+    jerk_psd_root_translation: float = 3.0e1  # (m/s³)²/Hz
+    jerk_psd_root_rotation: float = 3.0e2  # (rad/s³)²/Hz
+    jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
     relock_frames: int = 20

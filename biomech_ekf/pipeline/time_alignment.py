@@ -70,8 +70,10 @@ class TimeAligner(Generic[T]):
         """Drop everything buffered and forget the released time (after a reset)."""
         self._heap.clear()
         self.released_until_s = float("-inf")
+        self.now_s = float("-inf")  # the arrival clock may have jumped back too (looped bag, sim time)
         for state in self.sources.values():
             state.last_stamp_s = float("-inf")
+            state.last_arrival_s = float("-inf")
 
     @property
     def buffered(self) -> int:
