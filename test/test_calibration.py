@@ -344,14 +344,17 @@ def _replay_errors(model: BodyModel, session, specs, bias) -> tuple[float, float
     return float(np.sqrt(np.mean(np.square(angles)))), float(np.sqrt(np.mean(np.square(rates))))
 
 
-def test_replay_with_the_computed_calibration_scores_like_the_true_one(model: BodyModel) -> None:
-    truth, session = _session(model, "skew175")
+@pytest.mark.parametrize("key", ["x180", "y90", "skew175", "xyz120"])
+def test_replay_with_the_computed_calibration_scores_like_the_true_one(model: BodyModel, key: str) -> None:
+    truth, session = _session(model, key)
     calib = combine(model, calibrate_static(model, *_window_lists(session, STATIC)))
     computed = _replay_errors(model, session, calib.imu_specs(model), calib.gyro_bias)
     ideal = _replay_errors(model, session, truth.imus, session.gyro_biases)
     nominal = _replay_errors(model, session, model.imus, {})
-    for got, best in zip(computed, ideal, strict=True):
-        assert got <= 1.1 * best + 1e-3
+    # Within 10 %, plus a floor of the calibration's own accuracy (≈ 0.2°): with the true poses the
+    # orientation error is ≈ 0.035°, below what any calibration from 1 mm markers can reach.
+    for got, best, floor in zip(computed, ideal, (0.1, 0.01), strict=True):
+        assert got <= 1.1 * best + floor
     assert nominal[1] > 1.5 * ideal[1]  # the uncalibrated model is visibly worse
 
 

@@ -190,9 +190,7 @@ def _standing_frames(model: BodyModel, count: int, rng: np.random.Generator) -> 
     z[2] = 1.0
     mm.update(z, np.zeros(model.n), np.zeros(model.n))
     truth = mm.marker_positions()
-    return [
-        MarkerFrame(k * 0.01, model.marker_labels, truth + rng.normal(0, 0.001, truth.shape)) for k in range(count)
-    ]
+    return [MarkerFrame(k * 0.01, model.marker_labels, truth + rng.normal(0, 0.001, truth.shape)) for k in range(count)]
 
 
 def test_pipeline_survives_bad_input_and_counts_it(rigid_body_model: BodyModel) -> None:

@@ -122,9 +122,19 @@ def test_main_exits_2_with_the_reason() -> None:
     assert exc.value.code == 2
     # the console script itself: one line, no traceback
     proc = subprocess.run(
-        [sys.executable, "-m", "biomech_ekf.nodes.fusion_node", "--ros-args", "-p", "noise.marker_std_m:=-1.0",
-         "-p", f"model_file:={RIGID}"],
-        capture_output=True, text=True, timeout=60,
+        [
+            sys.executable,
+            "-m",
+            "biomech_ekf.nodes.fusion_node",
+            "--ros-args",
+            "-p",
+            "noise.marker_std_m:=-1.0",
+            "-p",
+            f"model_file:={RIGID}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
@@ -315,8 +325,18 @@ def test_end_to_end_accuracy_and_diagnostics(ros: rh.RosSession, rigid_bag: Path
     assert {"rate_hz", "received", "late", "rejected", "gated"} <= set(source)
     assert float(source["rate_hz"]) > 50.0 and int(source["received"]) > 50
     filt = {kv.key: kv.value for kv in by_name["fusion_node: filter"].values}
-    for key in ("state", "status_message", "visible_markers", "marker_nis_mean", "imu_nis_mean", "step_time_ms",
-                "unknown_labels", "unknown_imus", "clock_jumps", "resets"):
+    for key in (
+        "state",
+        "status_message",
+        "visible_markers",
+        "marker_nis_mean",
+        "imu_nis_mean",
+        "step_time_ms",
+        "unknown_labels",
+        "unknown_imus",
+        "clock_jumps",
+        "resets",
+    ):
         assert key in filt, key
     assert by_name["fusion_node: filter"].level in (OK, WARN, ERROR)
 

@@ -40,7 +40,7 @@ class VariantResult:
     wall_time_s: float
 
 
-def _truth_series(session) -> TimeSeries:  # noqa: ANN001 - SimulatedSession
+def _truth_series(session) -> TimeSeries:
     truth = session.marker_truth
     return TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
 
@@ -58,7 +58,10 @@ def run_demo(out_dir: Path, duration_s: float = 12.0, seed: int = 1) -> list[Var
     bag = out_dir / "session"
     shutil.rmtree(bag, ignore_errors=True)
     write_session_bag(session, model, bag)
-    print(f"simulated {duration_s:.0f} s: {bag} ({len(session.marker_frames)} marker frames, {len(session.imu_samples)} IMU samples)")
+    print(
+        f"simulated {duration_s:.0f} s: {bag} "
+        f"({len(session.marker_frames)} marker frames, {len(session.imu_samples)} IMU samples)"
+    )
 
     calibrated_model, gyro_bias = _calibrate(model, bag, session, out_dir)
 
@@ -84,7 +87,13 @@ def run_demo(out_dir: Path, duration_s: float = 12.0, seed: int = 1) -> list[Var
                 variant,
                 series,
                 score(series, truth, kinds, groups, mask=settled & ~in_segment & ~in_half),
-                score(series.columns(tuple(gap_coordinates)), truth, _sub(kinds, model, gap_coordinates), _sub(groups, model, gap_coordinates), mask=in_segment),
+                score(
+                    series.columns(tuple(gap_coordinates)),
+                    truth,
+                    _sub(kinds, model, gap_coordinates),
+                    _sub(groups, model, gap_coordinates),
+                    mask=in_segment,
+                ),
                 score(series, truth, kinds, groups, mask=in_half),
                 wall,
             )
@@ -100,7 +109,7 @@ def _sub(values: tuple[str, ...], model: BodyModel, names: list[str]) -> tuple[s
     return tuple(values[model.coordinate_index(n)] for n in names)
 
 
-def _calibrate(model: BodyModel, bag: Path, session, out_dir: Path) -> tuple[BodyModel, dict[str, np.ndarray]]:  # noqa: ANN001
+def _calibrate(model: BodyModel, bag: Path, session, out_dir: Path) -> tuple[BodyModel, dict[str, np.ndarray]]:
     """Static calibration from the still window; the filter then uses its poses and biases."""
     from biomech_ekf.calibration import calibrate_bag
 
@@ -110,7 +119,10 @@ def _calibrate(model: BodyModel, bag: Path, session, out_dir: Path) -> tuple[Bod
     bias_error = max(
         float(np.linalg.norm(calibration.gyro_bias[name] - session.gyro_biases[name])) for name in model.imu_names
     )
-    print(f"calibrated from the still window {start:.1f}-{end:.1f} s: {calibration_path} (largest gyro bias error {bias_error:.4f} rad/s)")
+    print(
+        f"calibrated from the still window {start:.1f}-{end:.1f} s: {calibration_path} "
+        f"(largest gyro bias error {bias_error:.4f} rad/s)"
+    )
     return model.with_imus(calibration.imu_specs(model)), calibration.gyro_bias
 
 
@@ -133,13 +145,17 @@ def _print_table(results: list[VariantResult], duration_s: float, gap_coordinate
     print(f"(forearm gap: {', '.join(gap_coordinates)} while the left forearm's markers are hidden)")
 
 
-def _plot(path: Path, results: list[VariantResult], truth: TimeSeries, gaps) -> None:  # noqa: ANN001
+def _plot(path: Path, results: list[VariantResult], truth: TimeSeries, gaps) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    quantities = (("position", "angle (deg)", np.degrees), ("acceleration", "acceleration (deg/s²)", np.degrees), ("effort", "torque (N·m)", lambda v: v))
+    quantities = (
+        ("position", "angle (deg)", np.degrees),
+        ("acceleration", "acceleration (deg/s²)", np.degrees),
+        ("effort", "torque (N·m)", lambda v: v),
+    )
     fig, axes = plt.subplots(len(quantities), len(PLOTTED), figsize=(5 * len(PLOTTED), 9), sharex=True)
     colors = {Variant.MARKERS: "tab:orange", Variant.GYRO: "tab:green", Variant.FULL: "tab:blue"}
     for col, name in enumerate(PLOTTED):
@@ -149,8 +165,14 @@ def _plot(path: Path, results: list[VariantResult], truth: TimeSeries, gaps) -> 
             ax.plot(truth.times_s, convert(getattr(truth, quantity)[:, t_index]), color="black", lw=2.0, label="truth")
             for r in results:
                 i = r.series.names.index(name)
-                ax.plot(r.series.times_s, convert(getattr(r.series, quantity)[:, i]), color=colors[r.variant], lw=1.0, label=r.variant.value)
-            for labels, start, end in gaps:
+                ax.plot(
+                    r.series.times_s,
+                    convert(getattr(r.series, quantity)[:, i]),
+                    color=colors[r.variant],
+                    lw=1.0,
+                    label=r.variant.value,
+                )
+            for _labels, start, end in gaps:
                 ax.axvspan(start, end, color="grey", alpha=0.2, lw=0)
             ax.set_ylabel(label)
             if row == 0:

@@ -140,7 +140,9 @@ def cmd_score(args: argparse.Namespace) -> int:
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from biomech_ekf.calibration import calibrate_bag
 
-    calibration = calibrate_bag(args.bag, _model(args.model), static=args.static, functional=args.functional, out=args.out)
+    calibration = calibrate_bag(
+        args.bag, _model(args.model), static=args.static, functional=args.functional, out=args.out
+    )
     print(calibration.summary())
     print(f"wrote {args.out}")
     return 0

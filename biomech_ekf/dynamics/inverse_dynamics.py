@@ -48,9 +48,7 @@ class InverseDynamics:
                     f"force plate '{plate.name}' is on segment '{plate.segment}', which the model "
                     f"has not; use one of {sorted(model.segments)}."
                 )
-        self._plate_joint = {
-            p.name: model.pin_model.frames[model.segments[p.segment]].parentJoint for p in plates
-        }
+        self._plate_joint = {p.name: model.pin_model.frames[model.segments[p.segment]].parentJoint for p in plates}
         self._world_wrench = {p.name: np.zeros(6) for p in plates}
 
     def set_wrench(self, plate: str, force_n: np.ndarray, torque_nm: np.ndarray) -> None:

@@ -80,7 +80,9 @@ class UpdateReport:
 class MotionEKF:
     """State, covariance and the predict / update steps. Knows nothing of ROS or time sources."""
 
-    def __init__(self, model: BodyModel, config: FilterConfig, measurement_model: MeasurementModel | None = None) -> None:
+    def __init__(
+        self, model: BodyModel, config: FilterConfig, measurement_model: MeasurementModel | None = None
+    ) -> None:
         self.model = model
         self.config = config
         self.n = model.n

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -104,6 +105,7 @@ def solve_ik(
         best = np.array(z_start, dtype=float)
         unobservable = ()
     z, cost = _levenberg_marquardt(mm, rows, positions_m, best, np.ones(n, dtype=bool), iterations)
+    z = canonical_root_angles(model, z)
     if not unobservable:
         unobservable = unobservable_coordinates(mm, rows, z)
     return IkResult(z=z, rms_residual_m=float(np.sqrt(cost / max(rows.size, 1))), unobservable=unobservable)
@@ -144,3 +146,39 @@ def _root_segment(model: BodyModel) -> str:
     """The first massive link below the root chain (e.g. the pelvis)."""
     pm = model.pin_model
     return min(model.segments, key=lambda name: pm.frames[model.segments[name]].parentJoint)
+
+
+def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def canonical_root_angles(model: BodyModel, z: np.ndarray) -> np.ndarray:
+    """The root's Euler angles on the branch with the middle angle in [−90°, 90°].
+
+    Three root rotations about mutually orthogonal axes (a Tait–Bryan sequence) give the same
+    orientation at (α, β, γ) and (α + π, π − β, γ + π); IK may land on either. The branch with
+    |β| ≤ 90° is the convention, and the one ground truth and users expect.
+    """
+    rotations = np.flatnonzero(np.array(model.coordinate_groups) == GROUP_ROOT_ROTATION)
+    if rotations.size != 3:
+        return z
+    middle = float(_wrap(z[rotations[1]]))
+    if abs(middle) <= 0.5 * np.pi:
+        return z
+    twin = z.copy()
+    twin[rotations[0]] = _wrap(z[rotations[0]] + np.pi)
+    twin[rotations[1]] = _wrap(np.pi - middle)
+    twin[rotations[2]] = _wrap(z[rotations[2]] + np.pi)
+    if not np.allclose(_root_rotation(model, twin), _root_rotation(model, z), atol=1e-9):
+        return z  # not a Tait–Bryan sequence: keep what IK found
+    inside = (twin >= model.lower_limits) & (twin <= model.upper_limits)
+    return twin if inside[rotations].all() else z
+
+
+def _root_rotation(model: BodyModel, z: np.ndarray) -> np.ndarray:
+    """World rotation of the frame after the root chain's last rotation joint."""
+    pm = model.pin_model
+    data = model.create_data()
+    pin.forwardKinematics(pm, data, model.q_from_z(z))
+    joint = max(j for j in range(1, pm.njoints) if model.coordinate_groups[pm.joints[j].idx_v] == GROUP_ROOT_ROTATION)
+    return data.oMi[joint].rotation.copy()

@@ -44,9 +44,7 @@ class ConstantAccelerationPlant:
         rows = np.arange(n)
         # Flat indices of the 9 diagonals (one per block of the 3×3 grid) of a 3n×3n matrix.
         block_row, block_col = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
-        self._diag_index = (
-            (block_row.reshape(9, 1) * n + rows) * (3 * n) + block_col.reshape(9, 1) * n + rows
-        ).ravel()
+        self._diag_index = ((block_row.reshape(9, 1) * n + rows) * (3 * n) + block_col.reshape(9, 1) * n + rows).ravel()
 
     def predict_state(self, x: np.ndarray, dt_s: float) -> np.ndarray:
         """x⁻ = F x."""

@@ -229,7 +229,9 @@ class BodyModel:
             quaternion = _vector(self.source, where, "orientation_xyzw", entry.get("orientation_xyzw", [0, 0, 0, 1]), 4)
             norm = float(np.linalg.norm(quaternion))
             if not 0.9 < norm < 1.1:
-                raise ModelError(f"{self.source}: {where} orientation_xyzw has norm {norm:.3f}; give a unit quaternion (x, y, z, w).")
+                raise ModelError(
+                    f"{self.source}: {where} orientation_xyzw has norm {norm:.3f}; give a unit quaternion (x, y, z, w)."
+                )
             frame_id = str(entry.get("frame_id", name))
             if frame_id in frame_ids:
                 raise ModelError(
@@ -383,7 +385,9 @@ def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, di
         path = base / value
         text_source = str(path)
         if not path.is_file():
-            raise ModelError(f"{source}: {key} file {path} does not exist; check the path (relative to the model file).")
+            raise ModelError(
+                f"{source}: {key} file {path} does not exist; check the path (relative to the model file)."
+            )
         loader = _UniqueKeyLoader(path.read_text(encoding="utf-8"))
         try:
             value = loader.get_single_data()
@@ -459,7 +463,9 @@ def read_model_description(path: str | Path) -> ModelDescription:
         raise ModelError(f"{source}: give 'urdf: FILE' (relative to the model file) or 'template: full_body'.")
     urdf_path = base / str(raw["urdf"])
     if not urdf_path.is_file():
-        raise ModelError(f"{source}: urdf file {urdf_path} does not exist; check the path (relative to the model file).")
+        raise ModelError(
+            f"{source}: urdf file {urdf_path} does not exist; check the path (relative to the model file)."
+        )
     return ModelDescription(
         name=name,
         urdf_xml=urdf_path.read_text(encoding="utf-8"),

@@ -145,6 +145,7 @@ class BagPlayer(Node):
 
             def bag_ns_at(wall: float, wall_start: float = wall_start) -> int:
                 return self.start_ns + int((wall - wall_start) * rate * 1e9)
+
             for topic, _, log_ns, raw in iter_raw(self.bag_path, self.topics):
                 if stop.is_set() or not self.context.ok():
                     break

@@ -101,9 +101,7 @@ class MeasurementModel:
         self._derivatives_ready = False
 
     # ------------------------------------------------------------------ kinematics
-    def update(
-        self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, imu_derivatives: bool = False
-    ) -> None:
+    def update(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, imu_derivatives: bool = False) -> None:
         """One kinematics pass at state (z, ż, z̈).
 
         With ``imu_derivatives`` the pass also prepares the velocity/acceleration derivatives

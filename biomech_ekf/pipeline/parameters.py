@@ -36,15 +36,25 @@ class Parameter:
 
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model_file", "", "Model YAML (URDF + marker set + IMU set); empty = the default full-body model."),
-    Parameter("calibration_file", "", "IMU calibration YAML from biomech-ekf calibrate / calibration_node; empty = model poses."),
+    Parameter(
+        "calibration_file",
+        "",
+        "IMU calibration YAML from biomech-ekf calibrate / calibration_node; empty = model poses.",
+    ),
     Parameter("variant", "full", "markers | gyro (markers + gyros) | full (markers + gyros + accelerometers)."),
     Parameter("noise.marker_std_m", 0.002, "Marker position noise std (m).", True),
     Parameter("noise.gyro_std_rad_s", 0.01, "Gyroscope noise std (rad/s) when the message gives no covariance.", True),
-    Parameter("noise.accel_std_m_s2", 0.15, "Accelerometer noise std (m/s²) when the message gives no covariance.", True),
-    Parameter("noise.use_message_covariance", True, "Use a valid covariance from the Imu message over the std above.", True),
+    Parameter(
+        "noise.accel_std_m_s2", 0.15, "Accelerometer noise std (m/s²) when the message gives no covariance.", True
+    ),
+    Parameter(
+        "noise.use_message_covariance", True, "Use a valid covariance from the Imu message over the std above.", True
+    ),
     Parameter("noise.marker_std_overrides", [""], "Per-marker std, entries 'LABEL=STD_M'.", True),
     Parameter("noise.imu_std_overrides", [""], "Per-IMU std, entries 'NAME=GYRO_STD_RAD_S,ACCEL_STD_M_S2'.", True),
-    Parameter("process_noise.root_translation", 3.0e1, "Jerk spectral density of the root translation ((m/s³)²/Hz).", True),
+    Parameter(
+        "process_noise.root_translation", 3.0e1, "Jerk spectral density of the root translation ((m/s³)²/Hz).", True
+    ),
     Parameter("process_noise.root_rotation", 3.0e2, "Jerk spectral density of the root rotation ((rad/s³)²/Hz).", True),
     Parameter("process_noise.joint", 1.0e3, "Jerk spectral density of the joint coordinates ((rad/s³)²/Hz).", True),
     Parameter("gating.marker_chi2", 16.27, "Per-marker NIS gate (χ²(3); 16.27 = 99.9 %).", True),
@@ -54,14 +64,20 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
     Parameter("init.max_rms_m", 0.02, "Largest IK marker residual accepted for initialisation (m)."),
-    Parameter("markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."),
+    Parameter(
+        "markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."
+    ),
     Parameter("topics.markers", "markers", "visualization_msgs/MarkerArray input topic."),
     Parameter("topics.mocap4r2_markers", "", "mocap4r2_msgs/Markers input topic (empty = off; needs mocap4r2_msgs)."),
     Parameter("topics.imus", [""], "sensor_msgs/Imu topics; empty = 'imu/<name>' for every IMU of the model."),
     Parameter("qos_depth", 50, "SensorDataQoS history depth of every subscription."),
     Parameter("frames.world", "world", "Frame id of the mocap world (estimated markers are published in it)."),
     Parameter("publish_rate_hz", 0.0, "JointState rate; 0 = one per marker frame processed."),
-    Parameter("force_plates.names", [""], "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}."),
+    Parameter(
+        "force_plates.names",
+        [""],
+        "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.",
+    ),
 )
 
 _BY_NAME = {p.name: p for p in PARAMETERS}

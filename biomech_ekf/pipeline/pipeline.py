@@ -129,9 +129,7 @@ class Pipeline:
         for name, bias in gyro_bias_rad_s.items():
             self.gyro_bias[model.imu_names.index(name)] = bias
         cfg = self.config.filter
-        self._marker_std = np.array(
-            [cfg.marker_std_overrides_m.get(m.label, cfg.marker_std_m) for m in model.markers]
-        )
+        self._marker_std = np.array([cfg.marker_std_overrides_m.get(m.label, cfg.marker_std_m) for m in model.markers])
         self._gyro_std = np.array([cfg.gyro_std_overrides_rad_s.get(s.name, cfg.gyro_std_rad_s) for s in model.imus])
         self._accel_std = np.array([cfg.accel_std_overrides_m_s2.get(s.name, cfg.accel_std_m_s2) for s in model.imus])
         self._cluster_labels = model.cluster_labels
@@ -241,7 +239,9 @@ class Pipeline:
         counters = self.stats.sources[source]
         plate = self.config.plate_by_source.get(sample.plate, sample.plate)
         if plate not in self.dynamics.plates:
-            self._warn_once(f"plate {plate}", f"wrench from '{sample.plate}' matches no configured force plate: ignored")
+            self._warn_once(
+                f"plate {plate}", f"wrench from '{sample.plate}' matches no configured force plate: ignored"
+            )
             self._reject(counters, "unknown force plate")
             return
         if not (np.all(np.isfinite(sample.force_n)) and np.all(np.isfinite(sample.torque_nm))):
@@ -335,7 +335,9 @@ class Pipeline:
             z = np.where(continuous, z + 2.0 * np.pi * turns, z)
         self.ekf.initialise(stamp_s, z)
         self.state = FilterState.RUNNING
-        self.status_message = f"initialised by IK from {indices.size} markers, residual {result.rms_residual_m * 1000:.1f} mm"
+        self.status_message = (
+            f"initialised by IK from {indices.size} markers, residual {result.rms_residual_m * 1000:.1f} mm"
+        )
         return True
 
     def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> None:
@@ -344,6 +346,7 @@ class Pipeline:
         gyro: list[np.ndarray] = []
         accel: list[np.ndarray] = []
         covariance: list[np.ndarray] = []
+        sources: list[str] = []
         for source, sample in batch:
             counters = self.stats.sources[source]
             index = self.model.imu_by_topic.get(sample.source) if sample.source else None
@@ -360,13 +363,17 @@ class Pipeline:
             if variant is Variant.MARKERS or not self.ekf.initialised:
                 counters.processed += 1
                 continue
-            if not (np.all(np.isfinite(sample.angular_velocity_rad_s)) and np.all(np.isfinite(sample.linear_acceleration_m_s2))):
+            if not (
+                np.all(np.isfinite(sample.angular_velocity_rad_s))
+                and np.all(np.isfinite(sample.linear_acceleration_m_s2))
+            ):
                 self._reject(counters, "non-finite IMU sample")
                 continue
             if index in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
             imus.append(index)
+            sources.append(source)
             gyro.append(sample.angular_velocity_rad_s - self.gyro_bias[index])
             accel.append(sample.linear_acceleration_m_s2)
             covariance.append(self._imu_covariance(index, sample, variant is Variant.FULL))
@@ -385,7 +392,7 @@ class Pipeline:
         self.stats.numerical_rejections += int(report.rejected_numerics)
         self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance[0].shape[0])
         for i in report.gated:
-            self.stats.sources[self.model.imus[i].frame_id].gated += 1
+            self.stats.sources[sources[imus.index(i)]].gated += 1
         self.stats.step_time_s = time.perf_counter() - started
 
     def _imu_covariance(self, index: int, sample: ImuSample, with_accel: bool) -> np.ndarray:
@@ -438,7 +445,8 @@ class Pipeline:
             self.state = FilterState.DIVERGED
             self._warn_once(
                 f"diverged {self.stats.resets}",
-                f"marker residual {rms_m * 1000:.0f} mm for {self._divergent_frames} frames: filter diverged, re-initialising",
+                f"marker residual {rms_m * 1000:.0f} mm for {self._divergent_frames} frames: "
+                "filter diverged, re-initialising",
             )
             self.ekf.reset()
             self.stats.resets += 1
@@ -450,8 +458,9 @@ def _valid_covariance(covariance: np.ndarray | None) -> bool:
     """A message covariance we may use: given, finite, symmetric, positive diagonal."""
     if covariance is None:
         return False
+    diagonal = np.diag(covariance)
     return bool(
-        np.all(np.isfinite(covariance))
-        and np.all(np.diag(covariance) > 0.0)
-        and np.allclose(covariance, covariance.T)
+        np.all(diagonal > 0.0)
+        and np.all(np.isfinite(covariance))
+        and np.abs(covariance - covariance.T).max() <= 1e-9 * diagonal.max()
     )

@@ -84,7 +84,10 @@ class TimeAligner(Generic[T]):
         result: PushResult[T] = PushResult()
         state = self.sources.setdefault(source, SourceState())
         state.received += 1
-        if stamp_s < self.released_until_s - self.config.clock_jump_s or arrival_s < self.now_s - self.config.clock_jump_s:
+        # A jump is the arrival clock going back, or a source's own stamps going back: a source
+        # merely lagging behind the others (overload, transport delay) is late, not a jump.
+        jump = self.config.clock_jump_s
+        if arrival_s < self.now_s - jump or stamp_s < state.last_stamp_s - jump:
             result.clock_jump = True
             return result
         if stamp_s < self.released_until_s:
@@ -101,9 +104,7 @@ class TimeAligner(Generic[T]):
     def active_sources(self, now_s: float) -> list[str]:
         """Sources heard from within the timeout."""
         return [
-            name
-            for name, state in self.sources.items()
-            if now_s - state.last_arrival_s <= self.config.sensor_timeout_s
+            name for name, state in self.sources.items() if now_s - state.last_arrival_s <= self.config.sensor_timeout_s
         ]
 
     def silent_sources(self, now_s: float) -> list[str]:
