@@ -342,10 +342,9 @@ class Pipeline:
 
     def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> None:
         variant = self.config.variant
+        with_accel = variant is Variant.FULL
         imus: list[int] = []
-        gyro: list[np.ndarray] = []
-        accel: list[np.ndarray] = []
-        covariance: list[np.ndarray] = []
+        samples: list[ImuSample] = []
         sources: list[str] = []
         for source, sample in batch:
             counters = self.stats.sources[source]
@@ -363,51 +362,54 @@ class Pipeline:
             if variant is Variant.MARKERS or not self.ekf.initialised:
                 counters.processed += 1
                 continue
-            if not (
-                np.all(np.isfinite(sample.angular_velocity_rad_s))
-                and np.all(np.isfinite(sample.linear_acceleration_m_s2))
-            ):
-                self._reject(counters, "non-finite IMU sample")
-                continue
             if index in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
             imus.append(index)
+            samples.append(sample)
             sources.append(source)
-            gyro.append(sample.angular_velocity_rad_s - self.gyro_bias[index])
-            accel.append(sample.linear_acceleration_m_s2)
-            covariance.append(self._imu_covariance(index, sample, variant is Variant.FULL))
-            counters.processed += 1
-            counters.last_stamp_s = sample.stamp_s
         if not imus:
             return
+        gyro = np.array([s.angular_velocity_rad_s for s in samples])
+        accel = np.array([s.linear_acceleration_m_s2 for s in samples])
+        finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
+        for k in np.flatnonzero(~finite):
+            self._reject(self.stats.sources[sources[k]], "non-finite IMU sample")
+        if not finite.all():
+            keep = np.flatnonzero(finite)
+            imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
+            gyro, accel = gyro[keep], accel[keep]
+            if not imus:
+                return
+        for source, sample in zip(sources, samples, strict=True):
+            counters = self.stats.sources[source]
+            counters.processed += 1
+            counters.last_stamp_s = sample.stamp_s
+        index = np.array(imus)
         started = time.perf_counter()
-        self.ekf.predict(batch[0][1].stamp_s)
-        report = self.ekf.update_imus(
-            np.array(imus),
-            np.array(gyro),
-            np.array(accel) if variant is Variant.FULL else None,
-            np.array(covariance),
-        )
+        self.ekf.predict(samples[0].stamp_s)
+        covariance = self._imu_covariance(index, samples, with_accel)
+        report = self.ekf.update_imus(index, gyro - self.gyro_bias[index], accel if with_accel else None, covariance)
         self.stats.numerical_rejections += int(report.rejected_numerics)
-        self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance[0].shape[0])
+        self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
         for i in report.gated:
             self.stats.sources[sources[imus.index(i)]].gated += 1
         self.stats.step_time_s = time.perf_counter() - started
 
-    def _imu_covariance(self, index: int, sample: ImuSample, with_accel: bool) -> np.ndarray:
-        use_message = self.config.filter.use_message_covariance
-        gyro = sample.angular_velocity_covariance
-        if not (use_message and _valid_covariance(gyro)):
-            gyro = np.eye(3) * self._gyro_std[index] ** 2
-        if not with_accel:
-            return gyro
-        accel = sample.linear_acceleration_covariance
-        if not (use_message and _valid_covariance(accel)):
-            accel = np.eye(3) * self._accel_std[index] ** 2
-        covariance = np.zeros((6, 6))
-        covariance[:3, :3] = gyro
-        covariance[3:, 3:] = accel
+    def _imu_covariance(self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool) -> np.ndarray:
+        """(s, d, d) noise: the message covariance where valid, else the configured std."""
+        d = 6 if with_accel else 3
+        covariance = np.zeros((len(samples), d, d))
+        diagonal = np.arange(3)
+        covariance[:, diagonal, diagonal] = (self._gyro_std[imus] ** 2)[:, None]
+        if with_accel:
+            covariance[:, diagonal + 3, diagonal + 3] = (self._accel_std[imus] ** 2)[:, None]
+        if self.config.filter.use_message_covariance:
+            for k, sample in enumerate(samples):
+                if _valid_covariance(sample.angular_velocity_covariance):
+                    covariance[k, :3, :3] = sample.angular_velocity_covariance
+                if with_accel and _valid_covariance(sample.linear_acceleration_covariance):
+                    covariance[k, 3:, 3:] = sample.linear_acceleration_covariance
         return covariance
 
     # ------------------------------------------------------------------ output
@@ -455,12 +457,16 @@ class Pipeline:
 
 
 def _valid_covariance(covariance: np.ndarray | None) -> bool:
-    """A message covariance we may use: given, finite, symmetric, positive diagonal."""
+    """A message covariance we may use: given, finite, symmetric, positive diagonal (3×3)."""
     if covariance is None:
         return False
-    diagonal = np.diag(covariance)
-    return bool(
-        np.all(diagonal > 0.0)
-        and np.all(np.isfinite(covariance))
-        and np.abs(covariance - covariance.T).max() <= 1e-9 * diagonal.max()
+    c = covariance.ravel().tolist()  # nine floats: plain Python beats numpy's per-call overhead here
+    return (
+        all(math.isfinite(v) for v in c)
+        and c[0] > 0.0
+        and c[4] > 0.0
+        and c[8] > 0.0
+        and abs(c[1] - c[3]) <= 1e-9 * c[0]
+        and abs(c[2] - c[6]) <= 1e-9 * c[0]
+        and abs(c[5] - c[7]) <= 1e-9 * c[4]
     )
