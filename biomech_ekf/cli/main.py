@@ -95,6 +95,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     for warning in result.pipeline.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if not result.estimates:
+        unknown = sorted(stats.unknown_labels)
+        if unknown and not any(label in model.marker_index for label in unknown):
+            raise BiomechEkfError(
+                f"no marker label of the bag ({', '.join(unknown[:6])}{', ...' if len(unknown) > 6 else ''}) is in "
+                f"the model's marker set ({', '.join(model.marker_labels[:6])}, ...): wrong model (--model)?"
+            )
         raise BiomechEkfError(f"no estimate produced: {result.pipeline.status_message}")
     write_estimates(args.out, result.estimates)
     print(

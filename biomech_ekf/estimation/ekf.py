@@ -19,6 +19,7 @@ during a gap re-locks instead of being shut out for good.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -180,8 +181,8 @@ class MotionEKF:
         innovation = positions_m - predicted
         variance = std_m * std_m
         P_zz = self.P[:n, :n]
-        HP = H @ P_zz  # (k, 3, n)
-        S = np.einsum("kim,kjm->kij", HP, H)
+        HP = (H.reshape(-1, n) @ P_zz).reshape(-1, 3, n)
+        S = HP @ H.transpose(0, 2, 1)  # per-marker 3×3 innovation covariances
         S[:, [0, 1, 2], [0, 1, 2]] += variance[:, None]
         nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
         report.nis = nis
@@ -196,8 +197,8 @@ class MotionEKF:
         used_indices = marker_indices[accepted]
         used_rows = rows[accepted]
         measured = positions_m[accepted]
-        weight = 1.0 / variance[accepted]
-        H = H[accepted]
+        weight = np.repeat(1.0 / variance[accepted], 3)  # per row of the stacked H
+        H = H[accepted].reshape(-1, n)
         C = self.P[:, :n]
         prior_z = self.z.copy()
         offset = np.zeros(n)  # z_i − z⁻ of the current linearisation point
@@ -205,13 +206,13 @@ class MotionEKF:
             if iteration:
                 mm.update(prior_z + offset, self.zd, self.zdd)
                 predicted_i = mm.marker_positions()[used_rows]
-                H = mm.marker_jacobian()[used_rows]
-                residual = measured - predicted_i + np.einsum("kin,n->ki", H, offset)
+                H = mm.marker_jacobian()[used_rows].reshape(-1, n)
+                residual = (measured - predicted_i).ravel() + H @ offset
             else:
-                residual = innovation[accepted]
-            Hw = H * weight[:, None, None]
-            information = np.einsum("kin,kim->nm", Hw, H)  # Λ
-            b = np.einsum("kin,ki->n", Hw, residual)
+                residual = innovation[accepted].ravel()
+            Hw = H * weight[:, None]
+            information = Hw.T @ H  # Λ = H_zᵀ R⁻¹ H_z
+            b = Hw.T @ residual
             M = np.eye(n) + information @ P_zz
             solved = np.linalg.solve(M, np.column_stack([information, b]))
             dx = C @ solved[:, n]
@@ -287,7 +288,8 @@ class MotionEKF:
         x = self._within_limits(self.x + dx)
         P = self.P - dP
         P = 0.5 * (P + P.T)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P)) and np.all(np.diag(P) > 0.0)):
+        # A NaN or inf anywhere makes the sum non-finite: one reduction instead of an elementwise check.
+        if not (math.isfinite(float(x.sum() + P.sum())) and P.diagonal().min() > 0.0):
             report.rejected_numerics = True
             return
         self.x, self.P = x, P

@@ -99,6 +99,7 @@ class MeasurementModel:
         self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
         self._derivatives_ready = False
+        self._marker_cache = None
 
     # ------------------------------------------------------------------ kinematics
     def update(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, imu_derivatives: bool = False) -> None:
@@ -116,14 +117,21 @@ class MeasurementModel:
             pin.forwardKinematics(pm, data, q, zd, zdd)
         pin.computeJointJacobians(pm, data, q)
         self._derivatives_ready = imu_derivatives
+        self._marker_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ markers
     def _marker_offsets(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint origins (J, 3) and world-aligned offsets A p (k, 3) of the placed markers."""
-        rotations = np.array([self.data.oMi[j].rotation for j in self._marker_joints])
-        origins = np.array([self.data.oMi[j].translation for j in self._marker_joints])
-        offsets = np.einsum("kij,kj->ki", rotations[self._marker_slot], self._marker_point_in_joint)
-        return origins, offsets
+        """Joint origins (J, 3) and world-aligned offsets A p (k, 3) of the placed markers.
+
+        Computed once per :meth:`update` and shared by the positions and the Jacobian.
+        """
+        if self._marker_cache is None:
+            placements = [self.data.oMi[j] for j in self._marker_joints]
+            rotations = np.array([m.rotation for m in placements])
+            origins = np.array([m.translation for m in placements])
+            offsets = np.einsum("kij,kj->ki", rotations[self._marker_slot], self._marker_point_in_joint)
+            self._marker_cache = (origins, offsets)
+        return self._marker_cache
 
     def marker_positions(self) -> np.ndarray:
         """h_m = r_i + A_i p for every placed marker: (k, 3), metres in the world frame."""

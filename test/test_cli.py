@@ -1,0 +1,95 @@
+"""The biomech-ekf command line: a simulate → replay → score round trip, and user errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from biomech_ekf.bag import conversions as cv
+from biomech_ekf.bag import typestore as ts
+from biomech_ekf.bag.writer import BagWriter
+from biomech_ekf.cli.main import main
+
+RIGID = str(Path(__file__).resolve().parents[1] / "config" / "models" / "rigid_body" / "rigid_body.yaml")
+
+
+@pytest.fixture(scope="module")
+def simulated_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    bag = tmp_path_factory.mktemp("cli") / "session"
+    assert main(["simulate", "--out", str(bag), "--model", RIGID, "--duration", "5", "--seed", "3"]) == 0
+    return bag
+
+
+@pytest.mark.parametrize("variant", ["markers", "gyro", "full"])
+def test_simulate_replay_score_round_trip(simulated_bag: Path, tmp_path: Path, variant: str) -> None:
+    out = tmp_path / f"estimates_{variant}"
+    calibration = tmp_path / "calibration.yaml"
+    assert (
+        main(["calibrate", str(simulated_bag), "--static", "0.2:2.2", "--out", str(calibration), "--model", RIGID]) == 0
+    )
+    args = ["replay", str(simulated_bag), "--out", str(out), "--model", RIGID, "--variant", variant, "--quiet"]
+    assert main([*args, "--calibration", str(calibration)]) == 0
+    figures = tmp_path / "score.json"
+    assert main(["score", str(out), str(simulated_bag), "--model", RIGID, "--json", str(figures)]) == 0
+    result = json.loads(figures.read_text())
+    root_rotation = [result["per_coordinate"][name]["position"] for name in ("root_rz", "root_ry", "root_rx")]
+    limit = {"markers": 1.5, "gyro": 0.5, "full": 0.5}[variant]  # degrees: markers-only is noisier
+    assert max(root_rotation) < limit, root_rotation
+    assert result["samples"] > 400
+
+
+def _marker_bag(path: Path, labels: list[str], positions: np.ndarray, count: int = 5) -> Path:
+    with BagWriter(path) as writer:
+        writer.add_topic("/markers", ts.MARKER_ARRAY)
+        for k in range(count):
+            writer.write("/markers", 0.01 * k, cv.marker_array_msg(0.01 * k, labels, positions, "world"))
+    return path
+
+
+def test_a_bag_without_the_marker_topic_is_refused_with_the_topics_present(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bag = tmp_path / "imu_only"
+    with BagWriter(bag) as writer:
+        writer.add_topic("/imu/body_imu", ts.IMU)
+        writer.write("/imu/body_imu", 0.0, cv.imu_msg(0.0, "body_imu", [0, 0, 0], [0, 0, 9.81], 0.01, 0.1))
+    code = main(["replay", str(bag), "--out", str(tmp_path / "out"), "--model", RIGID, "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "/markers" in err and "/imu/body_imu" in err
+    assert "Traceback" not in err
+
+
+def test_millimetre_markers_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    labels = ["RB1", "RB2", "RB3", "RB4"]
+    bag = _marker_bag(
+        tmp_path / "mm", labels, np.array([[150.0, 100, 1050], [-150, 100, 1050], [-150, -100, 1050], [150, -100, 950]])
+    )
+    code = main(
+        ["replay", str(bag), "--out", str(tmp_path / "out"), "--model", RIGID, "--variant", "markers", "--quiet"]
+    )
+    assert code == 2
+    assert "millimetres" in capsys.readouterr().err
+
+
+def test_labels_that_match_nothing_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bag = _marker_bag(tmp_path / "labels", ["A", "B", "C"], np.array([[0.1, 0, 1], [0, 0.1, 1], [0, 0, 1.1]]))
+    code = main(
+        ["replay", str(bag), "--out", str(tmp_path / "out"), "--model", RIGID, "--variant", "markers", "--quiet"]
+    )
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "A, B, C" in err and "RB1" in err
+
+
+def test_a_broken_parameter_file_is_refused(
+    simulated_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    params = tmp_path / "bad.yaml"
+    params.write_text("fusion_node:\n  ros__parameters:\n    noise:\n      marker_std_m: -0.002\n")
+    code = main(["replay", str(simulated_bag), "--out", str(tmp_path / "o"), "--model", RIGID, "--params", str(params)])
+    assert code == 2
+    assert "noise.marker_std_m" in capsys.readouterr().err
