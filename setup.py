@@ -48,7 +48,7 @@ setup(
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=7", "ruff>=0.5", "setuptools>=64", "wheel"],
+        "test": ["pytest>=7", "ruff>=0.5", "setuptools>=64", "wheel", "catkin_pkg>=1.0"],
         "bench": ["biorbd"],
     },
     entry_points={

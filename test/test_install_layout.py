@@ -101,3 +101,16 @@ def test_installed_fusion_node_runs_from_the_prefix(prefix: Path) -> None:
     )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "variant 'bogus' is unknown" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_package_xml_is_a_valid_ament_python_manifest() -> None:
+    """colcon builds a package as ament_python only when catkin_pkg validates its manifest."""
+    from catkin_pkg.package import parse_package
+
+    package = parse_package(str(ROOT / "package.xml"))
+    package.validate()
+    assert package.name == "biomech_ekf"
+    assert package.get_build_type() == "ament_python"
+    assert {"rclpy", "sensor_msgs", "visualization_msgs", "trajectory_msgs", "diagnostic_msgs"} <= {
+        d.name for d in package.exec_depends
+    }
