@@ -246,3 +246,29 @@ def test_pipeline_resets_on_a_backwards_clock_jump(rigid_body_model: BodyModel) 
     assert pipeline.stats.clock_jumps == 1
     assert pipeline.stats.resets == 1
     assert estimates and estimates[0].stamp_s == 0.0
+
+
+def test_a_new_calibration_places_open_markers_without_a_restart(rigid_body_model: BodyModel) -> None:
+    from dataclasses import replace
+
+    from biomech_ekf.model.body_model import read_model_description
+
+    description = read_model_description(rigid_body_model.source)
+    markers = dict(description.markers)
+    markers["RB5"] = {"segment": "body", "position_m": None}  # left to static calibration
+    model = BodyModel(replace(description, markers=markers))
+    pipeline = Pipeline(model, PipelineConfig(variant=Variant.MARKERS))
+    frames = _standing_frames(rigid_body_model, 40, np.random.default_rng(9))
+    fifth = np.array([[0.05, 0.0, 1.1]])
+    for frame in frames[:20]:
+        pipeline.push(
+            MarkerFrame(frame.stamp_s, (*frame.labels, "RB5"), np.vstack([frame.positions_m, fifth])), frame.stamp_s
+        )
+    assert pipeline.stats.visible_markers == 4  # RB5 has no position in its segment yet
+    pipeline.set_calibration(model.imus, {}, {"RB5": fifth[0] - [0.0, 0.0, 1.0]})
+    for frame in frames[20:]:
+        pipeline.push(
+            MarkerFrame(frame.stamp_s, (*frame.labels, "RB5"), np.vstack([frame.positions_m, fifth])), frame.stamp_s
+        )
+    assert pipeline.stats.visible_markers == 5
+    assert pipeline.state is FilterState.RUNNING

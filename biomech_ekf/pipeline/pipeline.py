@@ -137,10 +137,19 @@ class Pipeline:
         self._divergent_frames = 0
         self._lost_frames = 0
 
-    def set_calibration(self, imus: tuple[ImuSpec, ...], gyro_bias_rad_s: dict[str, np.ndarray]) -> None:
-        """Take a new IMU calibration without a restart (the filter keeps its state)."""
+    def set_calibration(
+        self,
+        imus: tuple[ImuSpec, ...],
+        gyro_bias_rad_s: dict[str, np.ndarray],
+        marker_positions_m: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        """Take a new calibration without a restart (the filter keeps its state): IMU poses,
+        gyro biases and, optionally, positions of markers placed from the static pose."""
         state = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.time_s)
-        self._set_model(self.model.with_imus(imus), gyro_bias_rad_s)
+        model = self.model.with_imus(imus)
+        if marker_positions_m:
+            model = model.with_marker_positions(marker_positions_m)
+        self._set_model(model, gyro_bias_rad_s)
         self.ekf.x, self.ekf.P, self.ekf.time_s = state
 
     def set_filter_config(self, config: FilterConfig) -> None:
