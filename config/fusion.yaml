@@ -38,6 +38,8 @@ fusion_node:
       imu_chi2: 22.46
       # A marker gated this many frames in a row is accepted again. [runtime]
       relock_frames: 20
+      # Markers the filter predicts with a larger std (m) are not gated. [runtime]
+      open_above_m: 0.05
     alignment:
       # Longest a measurement waits for the other sources (s).
       max_delay_s: 0.1

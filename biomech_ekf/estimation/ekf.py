@@ -52,6 +52,7 @@ class FilterConfig:
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
     relock_frames: int = 20
+    gate_open_above_m: float = 0.05  # markers predicted with a larger std are not gated
     marker_iterations: int = 6  # iterated EKF: relinearise while the correction is large
     marker_iteration_tolerance: float = 0.005  # rad or m: a correction below this needs no relinearisation
     initial_velocity_std: float = 1.0  # rad/s or m/s
@@ -186,7 +187,10 @@ class MotionEKF:
         S[:, [0, 1, 2], [0, 1, 2]] += variance[:, None]
         nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
         report.nis = nis
-        passed = nis <= self.config.gate_chi2_marker
+        # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
+        # gated on a linearisation: its innovation is mostly the curvature the linear model lacks.
+        unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > self.config.gate_open_above_m**2
+        passed = (nis <= self.config.gate_chi2_marker) | unlocated
         streak = self._gated_streak
         relock = ~passed & (streak[marker_indices] >= self.config.relock_frames)
         accepted = passed | relock

@@ -60,6 +60,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("gating.marker_chi2", 16.27, "Per-marker NIS gate (χ²(3); 16.27 = 99.9 %).", True),
     Parameter("gating.imu_chi2", 22.46, "Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %).", True),
     Parameter("gating.relock_frames", 20, "A marker gated this many frames in a row is accepted again.", True),
+    Parameter("gating.open_above_m", 0.05, "Markers the filter predicts with a larger std (m) are not gated.", True),
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
     Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
@@ -183,6 +184,7 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         gate_chi2_marker=values["gating.marker_chi2"],
         gate_chi2_imu=values["gating.imu_chi2"],
         relock_frames=int(values["gating.relock_frames"]),
+        gate_open_above_m=values["gating.open_above_m"],
     )
 
 
