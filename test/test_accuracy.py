@@ -68,9 +68,20 @@ def test_imu_variants_track_within_1_deg_and_through_a_2_s_gap_within_3_deg(
 def test_markers_only_tracks_but_loses_the_occluded_segment(
     full_body_model: BodyModel, gait_session: SimulatedSession, estimates: dict[Variant, TimeSeries]
 ) -> None:
-    angle, in_gap, _ = _scores(full_body_model, gait_session, estimates[Variant.MARKERS])
+    series = estimates[Variant.MARKERS]
+    angle, in_gap, _ = _scores(full_body_model, gait_session, series)
     assert angle <= 1.0
     assert in_gap > 3.0  # the paper's point: without IMUs nothing carries the forearm through the gap
+    # ... and it re-acquires the forearm within 50 ms of the markers' return
+    segment, start, duration = GAP
+    names = tuple(full_body_model.coordinate_names[i] for i in full_body_model.segment_coordinates(segment))
+    index = [full_body_model.coordinate_index(n) for n in names]
+    t = series.times_s
+    back = (t >= start + duration + 0.05) & (t < start + duration + 1.0)
+    truth = gait_session.marker_truth
+    rows = np.searchsorted(truth.times, t[back])
+    error = np.degrees(series.position[back][:, index] - truth.z[rows][:, index])
+    assert np.sqrt(np.mean(error**2)) < 1.0
 
 
 def test_accelerometers_improve_accelerations(
