@@ -47,6 +47,10 @@ fusion_node:
       sensor_timeout_s: 0.5
       # A stamp this far behind the filter time is a clock jump: reset (s).
       clock_jump_s: 1.0
+      # Insert a late measurement by re-filtering from history.
+      smooth_lagged_data: false
+      # How far back smooth_lagged_data reaches (s).
+      history_length_s: 0.5
     init:
       # Largest IK marker residual accepted for initialisation (m).
       max_rms_m: 0.02

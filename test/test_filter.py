@@ -272,3 +272,38 @@ def test_a_new_calibration_places_open_markers_without_a_restart(rigid_body_mode
         )
     assert pipeline.stats.visible_markers == 5
     assert pipeline.state is FilterState.RUNNING
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_a_late_marker_frame_is_counted_or_inserted_by_smooth_lagged_data(
+    rigid_body_model: BodyModel, smooth: bool
+) -> None:
+    """With smooth_lagged_data, re-filtering from history gives exactly the in-order estimates."""
+    from biomech_ekf.simulation.session import SimulationConfig, simulate_session
+
+    session = simulate_session(rigid_body_model, SimulationConfig(duration_s=4.0, seed=5))
+    ordered = sorted(session.marker_frames + session.imu_samples, key=lambda m: m.stamp_s)
+    alignment = AlignmentConfig(max_delay_s=0.05, smooth_lagged_data=smooth, history_length_s=0.5)
+
+    def run(arrivals: list[tuple[float, object]]) -> tuple[Pipeline, dict[float, np.ndarray]]:
+        pipeline = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.FULL, alignment=alignment))
+        latest = {}
+        for arrival, measurement in sorted(arrivals, key=lambda a: a[0]):
+            for estimate in pipeline.push(measurement, arrival):
+                latest[estimate.stamp_s] = estimate.position  # re-emitted estimates replace earlier ones
+        for estimate in pipeline.flush():
+            latest[estimate.stamp_s] = estimate.position
+        return pipeline, latest
+
+    _, reference = run([(m.stamp_s, m) for m in ordered])
+    delayed = [(m.stamp_s + (0.2 if isinstance(m, MarkerFrame) and m.stamp_s == 3.0 else 0.0), m) for m in ordered]
+    pipeline, latest = run(delayed)
+    assert pipeline.stats.sources["markers"].late == 1
+    if smooth:
+        assert pipeline.stats.late_replayed == 1
+        assert latest.keys() == reference.keys()
+        worst = max(np.abs(latest[t] - reference[t]).max() for t in reference)
+        assert worst < 1e-9
+    else:
+        assert 3.0 not in latest
+        assert len(latest) == len(reference) - 1

@@ -60,6 +60,15 @@ class InverseDynamics:
         moment_world = spec.rotation @ torque_nm + np.cross(spec.origin_m, force_world)
         self._world_wrench[plate] = np.concatenate([force_world, moment_world])
 
+    @property
+    def world_wrenches(self) -> dict[str, np.ndarray]:
+        """Latest wrench of each plate, world frame about the origin (force, moment): a copy."""
+        return {name: wrench.copy() for name, wrench in self._world_wrench.items()}
+
+    @world_wrenches.setter
+    def world_wrenches(self, wrenches: dict[str, np.ndarray]) -> None:
+        self._world_wrench = {name: np.asarray(wrench, dtype=float).copy() for name, wrench in wrenches.items()}
+
     def torques(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
         """Generalised forces τ (N for prismatic, N·m for revolute coordinates)."""
         model, pm = self.model, self.model.pin_model

@@ -69,6 +69,16 @@ class FilterConfig:
         return np.array([by_group[g] for g in model.coordinate_groups])
 
 
+@dataclass(frozen=True)
+class FilterSnapshot:
+    """State, covariance, filter time and gating streaks at one instant."""
+
+    x: np.ndarray
+    P: np.ndarray
+    time_s: float | None
+    gated_streak: np.ndarray
+
+
 @dataclass
 class UpdateReport:
     """What one update did: used and gated measurement counts, and the NIS of each."""
@@ -123,6 +133,15 @@ class MotionEKF:
     def reset(self) -> None:
         """Forget the state: the next initialisation starts afresh."""
         self.time_s = None
+
+    def snapshot(self) -> FilterSnapshot:
+        """Everything a later :meth:`restore` needs to continue from here."""
+        return FilterSnapshot(self.x.copy(), self.P.copy(), self.time_s, self._gated_streak.copy())
+
+    def restore(self, snapshot: FilterSnapshot) -> None:
+        """Continue from a snapshot (smooth_lagged_data re-filters from one)."""
+        self.x, self.P, self.time_s = snapshot.x.copy(), snapshot.P.copy(), snapshot.time_s
+        self._gated_streak[:] = snapshot.gated_streak
 
     # ------------------------------------------------------------------ predict
     def predict(self, time_s: float) -> None:

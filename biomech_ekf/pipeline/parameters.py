@@ -64,6 +64,8 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
     Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
+    Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
+    Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
     Parameter("init.max_rms_m", 0.02, "Largest IK marker residual accepted for initialisation (m)."),
     Parameter(
         "markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."
@@ -217,6 +219,8 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             max_delay_s=values["alignment.max_delay_s"],
             sensor_timeout_s=values["alignment.sensor_timeout_s"],
             clock_jump_s=values["alignment.clock_jump_s"],
+            smooth_lagged_data=values["alignment.smooth_lagged_data"],
+            history_length_s=values["alignment.history_length_s"],
         ),
         init_max_rms_m=values["init.max_rms_m"],
         force_plates=plates,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections import defaultdict
+from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -18,7 +18,7 @@ import numpy as np
 
 from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
 from biomech_ekf.model.body_model import BodyModel, ImuSpec
@@ -86,6 +86,7 @@ class PipelineStats:
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     clock_jumps: int = 0
+    late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
     resets: int = 0
     numerical_rejections: int = 0
     visible_markers: int = 0
@@ -112,6 +113,7 @@ class Pipeline:
         self.aligner: TimeAligner[Measurement] = TimeAligner(self.config.alignment)
         self.warnings: list[str] = []  # one-time warnings, drained by the caller (node logs them)
         self._warned: set[str] = set()
+        self._history: deque[_HistoryStep] = deque()
         self._set_model(model, gyro_bias_rad_s or {})
 
     # ------------------------------------------------------------------ configuration
@@ -165,6 +167,7 @@ class Pipeline:
         """Re-initialise from the next marker frame."""
         self.ekf.reset()
         self.aligner.clear()
+        self._history.clear()
         self.state = FilterState.WAITING
         self.status_message = f"{reason}: waiting for the next marker frame"
         self.stats.resets += 1
@@ -199,8 +202,39 @@ class Pipeline:
             result = self.aligner.push(source, stamp, arrival_s, measurement)
         if result.late:
             counters.late += 1
+            if self.config.alignment.smooth_lagged_data and self._history and stamp >= self._history[0].stamp_s:
+                return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _replay_from(self, stamp_s: float, source: str, measurement: Measurement) -> list[Estimate]:
+        """robot_localization's smooth_lagged_data: go back to the state before ``stamp_s``,
+        insert the late measurement and process again what came after it (estimates re-emitted)."""
+        history = self._history
+        first = next(k for k, step in enumerate(history) if step.stamp_s >= stamp_s)
+        self._restore(history[first])
+        items = [(source, measurement)]
+        for step in list(history)[first:]:
+            items.extend(step.items)
+        for _ in range(len(history) - first):
+            history.pop()
+        items.sort(key=lambda item: item[1].stamp_s)  # stable: equal stamps keep their order
+        self.stats.late_replayed += 1
+        return self._process_released(items)
+
+    def _snapshot(self, stamp_s: float, items: list[tuple[str, Measurement]]) -> _HistoryStep:
+        return _HistoryStep(
+            stamp_s,
+            items,
+            self.ekf.snapshot(),
+            self.dynamics.world_wrenches,
+            (self.state, self.status_message, self._divergent_frames, self._lost_frames),
+        )
+
+    def _restore(self, step: _HistoryStep) -> None:
+        self.ekf.restore(step.filter)
+        self.dynamics.world_wrenches = step.wrenches
+        self.state, self.status_message, self._divergent_frames, self._lost_frames = step.flags
 
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer)."""
@@ -222,26 +256,23 @@ class Pipeline:
 
     # ------------------------------------------------------------------ processing
     def _process_released(self, released: list[tuple[str, Measurement]]) -> list[Estimate]:
+        """Process measurements in the order released; IMU samples sharing a stamp form one update."""
         estimates: list[Estimate] = []
-        imu_batch: list[tuple[str, ImuSample]] = []
-        for source, measurement in released:
-            if isinstance(measurement, ImuSample):
-                if imu_batch and imu_batch[0][1].stamp_s != measurement.stamp_s:
-                    self._process_imus(imu_batch)
-                    imu_batch = []
-                imu_batch.append((source, measurement))
-                continue
-            if imu_batch:
-                self._process_imus(imu_batch)
-                imu_batch = []
-            if isinstance(measurement, MarkerFrame):
-                estimate = self._process_markers(source, measurement)
+        for group in _groups(released):
+            stamp_s = group[0][1].stamp_s
+            if self.config.alignment.smooth_lagged_data:
+                self._history.append(self._snapshot(stamp_s, group))
+                while self._history and self._history[0].stamp_s < stamp_s - self.config.alignment.history_length_s:
+                    self._history.popleft()
+            source, first = group[0]
+            if isinstance(first, ImuSample):
+                self._process_imus(group)  # type: ignore[arg-type]
+            elif isinstance(first, MarkerFrame):
+                estimate = self._process_markers(source, first)
                 if estimate is not None:
                     estimates.append(estimate)
-            elif isinstance(measurement, WrenchSample):
-                self._process_wrench(source, measurement)
-        if imu_batch:
-            self._process_imus(imu_batch)
+            else:
+                self._process_wrench(source, first)
         return estimates
 
     def _process_wrench(self, source: str, sample: WrenchSample) -> None:
@@ -463,6 +494,34 @@ class Pipeline:
             self.stats.resets += 1
             self.status_message = "diverged: re-initialising from the next marker frame"
             self._divergent_frames = 0
+
+
+def _groups(released: list[tuple[str, Measurement]]) -> list[list[tuple[str, Measurement]]]:
+    """Consecutive IMU samples of one stamp as one group; every other measurement alone."""
+    groups: list[list[tuple[str, Measurement]]] = []
+    for item in released:
+        previous = groups[-1][-1][1] if groups else None
+        measurement = item[1]
+        if (
+            isinstance(measurement, ImuSample)
+            and isinstance(previous, ImuSample)
+            and previous.stamp_s == measurement.stamp_s
+        ):
+            groups[-1].append(item)
+        else:
+            groups.append([item])
+    return groups
+
+
+@dataclass
+class _HistoryStep:
+    """What the filter was just before processing ``items`` (for smooth_lagged_data)."""
+
+    stamp_s: float
+    items: list[tuple[str, Measurement]]
+    filter: FilterSnapshot
+    wrenches: dict[str, np.ndarray]
+    flags: tuple[FilterState, str, int, int]
 
 
 def _valid_covariance(covariance: np.ndarray | None) -> bool:

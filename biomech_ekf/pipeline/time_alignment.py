@@ -28,9 +28,11 @@ class AlignmentConfig:
     max_delay_s: float = 0.1
     sensor_timeout_s: float = 0.5
     clock_jump_s: float = 1.0
+    smooth_lagged_data: bool = False  # insert late measurements by re-filtering from history
+    history_length_s: float = 0.5  # how far back smooth_lagged_data reaches
 
     def __post_init__(self) -> None:
-        for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s"):
+        for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
             value = getattr(self, name)
             if not value > 0.0:
                 raise ConfigError(f"alignment {name} = {value}: must be a positive number of seconds.")
