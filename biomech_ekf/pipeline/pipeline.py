@@ -135,6 +135,7 @@ class Pipeline:
         self._gyro_std = np.array([cfg.gyro_std_overrides_rad_s.get(s.name, cfg.gyro_std_rad_s) for s in model.imus])
         self._accel_std = np.array([cfg.accel_std_overrides_m_s2.get(s.name, cfg.accel_std_m_s2) for s in model.imus])
         self._cluster_labels = model.cluster_labels
+        self._label_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
         self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
         self._divergent_frames = 0
         self._lost_frames = 0
@@ -293,24 +294,34 @@ class Pipeline:
 
     def _marker_rows(self, frame: MarkerFrame) -> tuple[np.ndarray, np.ndarray]:
         """Model marker indices and positions of the frame's visible, known, placed markers."""
-        index = self.model.marker_index
-        clusters = self._cluster_labels
-        indices = []
-        rows = []
-        for row, label in enumerate(frame.labels):
-            i = index.get(label)
-            if i is None:
-                if label in clusters:
-                    continue
-                self.stats.unknown_labels[label] += 1
-                self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
-                continue
-            indices.append(i)
-            rows.append(row)
-        indices_array = np.array(indices, dtype=int)
-        positions = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)[np.array(rows, dtype=int)]
-        visible = np.all(np.isfinite(positions), axis=1) & self._placed[indices_array]
-        return indices_array[visible], positions[visible]
+        rows, indices, unknown = self._label_map(frame.labels)
+        for label in unknown:
+            self.stats.unknown_labels[label] += 1
+            self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
+        positions = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)[rows]
+        visible = np.isfinite(positions).all(axis=1) & self._placed[indices]
+        return indices[visible], positions[visible]
+
+    def _label_map(self, labels: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        """(rows of the frame, their model marker indices, unknown labels) of a label tuple.
+
+        A mocap stream sends the same labels frame after frame: the mapping is computed once per
+        distinct tuple (a small cache), not once per label per frame.
+        """
+        cached = self._label_cache.get(labels)
+        if cached is None:
+            index = self.model.marker_index
+            known = [(row, index[label]) for row, label in enumerate(labels) if label in index]
+            unknown = tuple(label for label in labels if label not in index and label not in self._cluster_labels)
+            cached = (
+                np.array([row for row, _ in known], dtype=int),
+                np.array([i for _, i in known], dtype=int),
+                unknown,
+            )
+            if len(self._label_cache) >= 64:
+                self._label_cache.clear()
+            self._label_cache[labels] = cached
+        return cached
 
     def _process_markers(self, source: str, frame: MarkerFrame) -> Estimate | None:
         counters = self.stats.sources[source]
