@@ -1,1 +1,89 @@
-"""Benchmarks."""
+"""Benchmarks: our EKF variants against the standard offline pipeline and biorbd's Kalman filter.
+
+``run_benchmarks(quick, json_path)`` runs, printing each table as it comes:
+
+1. all markers visible (1 and 3 mm noise),
+2. occlusion (segment and half-of-the-markers gaps),
+3. minimal marker set,
+4. real IMU data (BROAD, when present),
+5. speed (step time vs model size, throughput).
+
+PNGs go to ``out_dir`` (default ``bench_results/``); ``--quick`` (short sessions, fewer
+conditions) takes under two minutes on two cores. See ``docs/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_benchmarks"]
+
+
+def _machine() -> str:
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import os
+
+    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.floating, float)):
+        return None if not np.isfinite(value) else float(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def run_benchmarks(
+    quick: bool = False,
+    json_path: str | None = None,
+    out_dir: str | Path | None = None,
+    broad_dir: str | Path | None = None,
+) -> dict:
+    """Run every experiment; returns (and writes to ``json_path``) their results."""
+    from biomech_ekf.bench import broad, experiments, speed
+    from biomech_ekf.runtime import limit_blas_threads
+
+    limit_blas_threads()
+    out = Path(out_dir) if out_dir else Path("bench_results")
+    started = time.perf_counter()
+    print(f"biomech_ekf benchmarks ({'quick' if quick else 'full'}) on {_machine()}; output: {out}/")
+    ctx = experiments.Context.create(quick, out)
+    results: dict = {"mode": "quick" if quick else "full", "machine": _machine(), "biorbd": ctx.biorbd_reason}
+    sections = [
+        ("all_visible", lambda: experiments.all_visible(ctx)),
+        ("occlusion", lambda: experiments.occlusion(ctx)),
+        ("minimal_markers", lambda: experiments.minimal_markers(ctx)),
+        ("broad", lambda: broad.run_broad(quick, out, Path(broad_dir) if broad_dir else None)),
+        ("speed", lambda: speed.run_speed(quick, out)),
+    ]
+    for name, run in sections:
+        section_start = time.perf_counter()
+        results[name] = run()
+        results[name]["wall_s"] = time.perf_counter() - section_start
+    results["method_wall_s"] = dict(ctx.timings)
+    results["wall_s"] = time.perf_counter() - started
+    print(f"\nbenchmarks done in {results['wall_s']:.0f} s")
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(_jsonable(results), indent=1), encoding="utf-8")
+        print(f"results: {json_path}")
+    return results

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
-from biomech_ekf.estimation.initialisation import solve_ik, unobservable_coordinates
+from biomech_ekf.estimation.initialisation import _levenberg_marquardt, solve_ik, unobservable_coordinates
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
@@ -52,35 +52,40 @@ def marker_array(model: BodyModel, frames: Sequence[MarkerFrame]) -> tuple[np.nd
 
 
 def per_frame_ik(model: BodyModel, markers_m: np.ndarray, iterations: int = 30) -> tuple[np.ndarray, np.ndarray]:
-    """IK per frame, warm-started; returns (T, n) z and a (T, n) mask of determined coordinates."""
+    """IK per frame, warm-started; returns (T, n) z and a (T, n) mask of determined coordinates.
+
+    The first frame with markers is solved by :func:`solve_ik` (global root search); the next
+    ones by the same Levenberg–Marquardt from the previous solution. Which coordinates a set
+    of visible markers determines is computed once per set (rank of the marker Jacobian).
+    """
     mm = MeasurementModel(model)
     placed = np.array([m.position_m is not None for m in model.markers])
     n = model.n
     z_all = np.full((markers_m.shape[0], n), np.nan)
     known = np.zeros((markers_m.shape[0], n), dtype=bool)
     previous: np.ndarray | None = None
-    full_set_ok: bool | None = None
+    determined_by: dict[bytes, np.ndarray] = {}
     names = model.coordinate_names
     continuous = np.array(model.coordinate_kinds) == "continuous"
+    everything = np.ones(n, dtype=bool)
     for k in range(markers_m.shape[0]):
         visible = np.all(np.isfinite(markers_m[k]), axis=1) & placed
         indices = np.flatnonzero(visible)
         if indices.size < 3:
             continue
-        result = solve_ik(model, mm, indices, markers_m[k, indices], z_start=previous, iterations=iterations)
-        z = result.z
-        if previous is not None:  # the turn of continuous joints closest to the previous frame
-            turns = np.round((previous - z) / (2.0 * np.pi))
-            z = np.where(continuous, z + 2.0 * np.pi * turns, z)
-        if indices.size == int(placed.sum()):
-            if full_set_ok is None:
-                full_set_ok = not unobservable_coordinates(mm, mm.placed_row[indices], z)
-            missing: tuple[str, ...] = () if full_set_ok else unobservable_coordinates(mm, mm.placed_row[indices], z)
+        rows = mm.placed_row[indices]
+        if previous is None:
+            z = solve_ik(model, mm, indices, markers_m[k, indices], iterations=100).z
         else:
-            missing = unobservable_coordinates(mm, mm.placed_row[indices], z)
-        determined = np.array([name not in missing for name in names])
+            z, _ = _levenberg_marquardt(mm, rows, markers_m[k, indices], previous, everything, iterations)
+            turns = np.round((previous - z) / (2.0 * np.pi))  # continuous joints: the closest turn
+            z = np.where(continuous, z + 2.0 * np.pi * turns, z)
+        key = visible.tobytes()
+        if key not in determined_by:
+            missing = unobservable_coordinates(mm, rows, z)
+            determined_by[key] = np.array([name not in missing for name in names])
         z_all[k] = z
-        known[k] = determined
+        known[k] = determined_by[key]
         previous = z
     return z_all, known
 
@@ -118,9 +123,7 @@ def torques(model: BodyModel, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) ->
     return np.array([dynamics.torques(z[k], zd[k], zdd[k]) for k in range(z.shape[0])])
 
 
-def standard_pipeline(
-    model: BodyModel, frames: Sequence[MarkerFrame], cutoff_hz: float = 6.0
-) -> TimeSeries:
+def standard_pipeline(model: BodyModel, frames: Sequence[MarkerFrame], cutoff_hz: float = 6.0) -> TimeSeries:
     """IK → gap filling → 6 Hz zero-lag Butterworth → central differences → RNEA."""
     times, markers = marker_array(model, frames)
     z, known = per_frame_ik(model, markers)

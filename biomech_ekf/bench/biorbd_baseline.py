@@ -40,11 +40,11 @@ _AXIS = {"X": 0, "Y": 1, "Z": 2}
 _LETTER = "xyz"
 
 
-class BiorbdUnavailable(RuntimeError):
+class BiorbdUnavailable(RuntimeError):  # noqa: N818 - reads as a state, raised for "skip"
     """biorbd is missing, or the generated bioMod does not reproduce our model."""
 
 
-def biorbd_module():  # noqa: ANN201 - the module, untyped
+def biorbd_module():
     """The biorbd module, or BiorbdUnavailable with the reason."""
     try:
         import biorbd
@@ -192,10 +192,13 @@ class BiorbdModel:
     max_marker_error_m: float
 
 
-def load_biorbd_model(model: BodyModel, directory: str | Path | None = None, poses: int = 5, seed: int = 0) -> BiorbdModel:
-    """Write the bioMod, load it and check it (BiorbdUnavailable with the reason if not)."""
+def load_biorbd_model(
+    model: BodyModel, directory: str | Path | None = None, poses: int = 5, seed: int = 0
+) -> BiorbdModel:
+    """Write the bioMod (into ``directory``, default a ``biomech_ekf_biomod`` folder of the temp
+    dir), load it and check it (BiorbdUnavailable with the reason if not)."""
     biorbd = biorbd_module()
-    directory = Path(directory or tempfile.mkdtemp(prefix="biomech_ekf_biomod_"))
+    directory = Path(directory) if directory else Path(tempfile.gettempdir()) / "biomech_ekf_biomod"
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / f"{model.name}.bioMod"
     text, _ = biomod_text(model)
@@ -214,7 +217,7 @@ def load_biorbd_model(model: BodyModel, directory: str | Path | None = None, pos
     return BiorbdModel(model, brd, path, order, error)
 
 
-def check_biomod(model: BodyModel, brd, order: np.ndarray, poses: int = 5, seed: int = 0) -> float:  # noqa: ANN001
+def check_biomod(model: BodyModel, brd, order: np.ndarray, poses: int = 5, seed: int = 0) -> float:
     """Largest marker position difference (m) between biorbd and our model at random poses."""
     rng = np.random.default_rng(seed)
     mm = MeasurementModel(model)
@@ -265,5 +268,7 @@ def biorbd_kalman(
         out[k] = q.to_array(), qd.to_array(), qdd.to_array()
     dynamics = InverseDynamics(loaded.model)
     tau = np.array([dynamics.torques(out[k, 0], out[k, 1], out[k, 2]) for k in range(len(times_s))])
-    series = TimeSeries(np.asarray(times_s, dtype=float), loaded.model.coordinate_names, out[:, 0], out[:, 1], out[:, 2], tau)
+    series = TimeSeries(
+        np.asarray(times_s, dtype=float), loaded.model.coordinate_names, out[:, 0], out[:, 1], out[:, 2], tau
+    )
     return series, steps

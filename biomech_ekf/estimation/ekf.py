@@ -51,7 +51,7 @@ class FilterConfig:
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
-    relock_frames: int = 20
+    relock_frames: int = 20  # a marker (IMU) gated this many frames (samples) in a row is accepted again
     gate_open_above_m: float = 0.05  # markers predicted with a larger std are not gated
     marker_iterations: int = 6  # iterated EKF: relinearise while the correction is large
     marker_iteration_tolerance: float = 0.005  # rad or m: a correction below this needs no relinearisation
@@ -77,6 +77,7 @@ class FilterSnapshot:
     P: np.ndarray
     time_s: float | None
     gated_streak: np.ndarray
+    imu_gated_streak: np.ndarray
 
 
 @dataclass
@@ -87,6 +88,7 @@ class UpdateReport:
     gated: list[int] = field(default_factory=list)  # indices (markers or IMUs) that were gated
     nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rejected_numerics: bool = False
+    relaxed: bool = False  # most markers failed the gate, so none was gated (see update_markers)
 
 
 class MotionEKF:
@@ -104,6 +106,7 @@ class MotionEKF:
         self.P = np.eye(3 * self.n)
         self.time_s: float | None = None
         self._gated_streak = np.zeros(len(model.markers), dtype=int)
+        self._imu_gated_streak = np.zeros(len(model.imus), dtype=int)
         self._lower, self._upper = model.lower_limits, model.upper_limits
 
     @property
@@ -129,6 +132,7 @@ class MotionEKF:
         self.P = np.diag(std * std)
         self.time_s = float(time_s)
         self._gated_streak[:] = 0
+        self._imu_gated_streak[:] = 0
 
     def reset(self) -> None:
         """Forget the state: the next initialisation starts afresh."""
@@ -136,12 +140,15 @@ class MotionEKF:
 
     def snapshot(self) -> FilterSnapshot:
         """Everything a later :meth:`restore` needs to continue from here."""
-        return FilterSnapshot(self.x.copy(), self.P.copy(), self.time_s, self._gated_streak.copy())
+        return FilterSnapshot(
+            self.x.copy(), self.P.copy(), self.time_s, self._gated_streak.copy(), self._imu_gated_streak.copy()
+        )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
         """Continue from a snapshot (smooth_lagged_data re-filters from one)."""
         self.x, self.P, self.time_s = snapshot.x.copy(), snapshot.P.copy(), snapshot.time_s
         self._gated_streak[:] = snapshot.gated_streak
+        self._imu_gated_streak[:] = snapshot.imu_gated_streak
 
     # ------------------------------------------------------------------ predict
     def predict(self, time_s: float) -> None:
@@ -210,6 +217,11 @@ class MotionEKF:
         # gated on a linearisation: its innovation is mostly the curvature the linear model lacks.
         unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > self.config.gate_open_above_m**2
         passed = (nis <= self.config.gate_chi2_marker) | unlocated
+        if passed.size >= 3 and passed.sum() < 0.5 * passed.size:
+            # Most markers disagree with the prediction: the motion outran the plant (a fast
+            # movement, too little process noise), not a crowd of ghost markers. Gate none.
+            passed[:] = True
+            report.relaxed = True
         streak = self._gated_streak
         relock = ~passed & (streak[marker_indices] >= self.config.relock_frames)
         accepted = passed | relock
@@ -287,7 +299,10 @@ class MotionEKF:
         nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
         report.nis = nis
         threshold = self.config.gate_chi2_imu if with_accel else self.config.gate_chi2_marker
-        accepted = nis <= threshold
+        passed = nis <= threshold
+        streak = self._imu_gated_streak
+        accepted = passed | (streak[imu_indices] >= self.config.relock_frames)
+        streak[imu_indices] = np.where(accepted, 0, streak[imu_indices] + 1)
         report.gated = imu_indices[~accepted].tolist()
         if not accepted.any():
             return report

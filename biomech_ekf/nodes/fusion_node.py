@@ -28,6 +28,7 @@ Invalid parameters: :class:`~biomech_ekf.errors.ConfigError` from :class:`Fusion
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -56,6 +57,7 @@ from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.measurements import Estimate, Measurement
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.nodes.ros_common import (
+    NS_PER_S,
     declare_plate_parameters,
     declare_table,
     now_s,
@@ -255,12 +257,41 @@ class FusionNode(Node):
         route = Route(resolved, msgtype, source(resolved), convert(resolved))
         self.routes[resolved] = route
         self.subscriptions_by_topic[resolved] = self.create_subscription(
-            msg_class, resolved, lambda raw, route=route: self.on_raw(route, raw), sensor_qos(depth), raw=True
+            msg_class, resolved, self._callback(route), sensor_qos(depth), raw=True
         )
 
     # ------------------------------------------------------------------ input
+    def _callback(self, route: Route) -> Callable[[bytes], None]:
+        """The subscription callback of ``route``: :meth:`on_raw` with its look-ups bound once.
+
+        2700 messages/s on the full-body model: everything that does not change per message (the
+        clock, the converter, the bound methods) is resolved here, not in the callback.
+        """
+        now_ns = self.get_clock().now  # the node clock (ROS time under use_sim_time)
+        decode, msgtype, convert = ts.deserialize, route.msgtype, route.convert
+        lock, deliver, invalid, internal_error = self._lock, self._deliver, self._invalid, self._internal_error
+
+        def on_message(raw: bytes) -> None:
+            arrival = now_ns().nanoseconds / NS_PER_S  # = now_s(self)
+            try:
+                measurement = convert(decode(raw, msgtype))
+            except Exception as exc:  # a bad message never stops the node: counted and logged
+                invalid(route, exc)
+                return
+            with lock:
+                pipeline = self.pipeline
+                try:
+                    estimates = pipeline.push(measurement, arrival)
+                except Exception as exc:
+                    internal_error(exc)
+                    return
+                if estimates or pipeline.warnings:
+                    deliver(estimates)
+
+        return on_message
+
     def on_raw(self, route: Route, raw: bytes) -> None:
-        """One serialized message of ``route`` (the subscription callback)."""
+        """One serialized message of ``route`` (what its subscription callback does)."""
         arrival = now_s(self)
         try:
             measurement = route.convert(ts.deserialize(raw, route.msgtype))
@@ -488,11 +519,54 @@ class FusionNode(Node):
         return SetParametersResult(successful=True)
 
 
+#: ``BIOMECH_EKF_EXECUTOR=single`` runs main() on rclpy's SingleThreadedExecutor instead.
+EXECUTOR_ENV = "BIOMECH_EKF_EXECUTOR"
+SPIN_SLICE_S = 1.0
+
+
+def make_executor(context: Any = None) -> Any:
+    """rclpy's ``EventsExecutor`` (C++ dispatch: ~4x less CPU per message), else a SingleThreadedExecutor.
+
+    The SingleThreadedExecutor costs about 120 µs of CPU per message in Python (wait set rebuilt,
+    ready entities sorted out, a task per callback), 0.33 of a core at the full body's 2700
+    messages/s; the EventsExecutor dispatches from rmw listener callbacks in C++ (about 30 µs per
+    message). ``BIOMECH_EKF_EXECUTOR=single`` (or an rclpy without it) selects the former.
+    """
+    import os
+
+    if os.environ.get(EXECUTOR_ENV, "events").strip().lower() != "single":
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            pass
+        else:
+            return EventsExecutor(context=context)
+    return SingleThreadedExecutor(context=context)
+
+
+def spin(executor: Any, context: Any = None) -> None:
+    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down.
+
+    Jazzy's EventsExecutor (rclpy 7.1) never dispatches anything when spun *without* a timeout
+    (``spin()``, ``spin_once()``, ``spin_until_future_complete(f)``): it busy-waits holding the
+    GIL, so the node receives nothing and ignores SIGINT. Spun in slices with a timeout it works,
+    hence the loop.
+    """
+    from rclpy.task import Future
+
+    if isinstance(executor, SingleThreadedExecutor):
+        executor.spin()
+        return
+    context = context or rclpy.get_default_context()
+    while context.ok():
+        executor.spin_until_future_complete(Future(), SPIN_SLICE_S)
+
+
 def main(args: list[str] | None = None) -> None:
     """Console script ``fusion_node``: exit code 2 when the parameters cannot be used."""
     rclpy.init(args=args)
     node: FusionNode | None = None
-    executor: SingleThreadedExecutor | None = None
+    executor: Any = None
     code = 0
     try:
         try:
@@ -501,9 +575,13 @@ def main(args: list[str] | None = None) -> None:
             get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
             code = 2
         else:
-            executor = SingleThreadedExecutor()
+            executor = make_executor()
             executor.add_node(node)
-            executor.spin()
+            # Everything allocated so far (rclpy, numpy, scipy, the type store, the model) lives as
+            # long as the process: out of the cyclic GC, a full collection takes < 1 ms instead
+            # of ~50 ms (a 50 ms stall of a 2700 msg/s input).
+            gc.freeze()
+            spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

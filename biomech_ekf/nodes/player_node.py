@@ -138,23 +138,36 @@ class BagPlayer(Node):
             raise ValueError(f"rate {rate} must be > 0")
         stop = stop or threading.Event()
         count = 0
-        while not stop.is_set() and self.context.ok():
-            wall_start = time.monotonic()
+        monotonic = time.monotonic
+        ok = self.context.ok
+        # (publish, convert) per topic, the bound method resolved once: 2700 messages/s of the
+        # full body leave a few µs of Python per message.
+        routes = {topic: (pub.publish, convert) for topic, (pub, convert) in self._routes.items()}
+        clock = self._clock_pub is not None
+        while not stop.is_set() and ok():
+            wall_start = monotonic()
             last_ns = self.start_ns
+            current_ns: int | None = None  # the log time whose wait (and stop check) is done
             self._clock_step_s = CLOCK_PERIOD_S / rate
 
             def bag_ns_at(wall: float, wall_start: float = wall_start) -> int:
                 return self.start_ns + int((wall - wall_start) * rate * 1e9)
 
+            stopped = False
             for topic, _, log_ns, raw in iter_raw(self.bag_path, self.topics):
-                if stop.is_set() or not self.context.ok():
-                    break
-                target = wall_start + (log_ns - self.start_ns) / 1e9 / rate
-                self._wait(target, log_ns, bag_ns_at, stop)
-                if log_ns > last_ns or count == 0:
-                    self.publish_clock(log_ns)
-                last_ns = max(last_ns, log_ns)
-                pub, convert = self._routes[topic]
+                if log_ns != current_ns:
+                    # once per log time (the 13 IMUs of a sample share it): stop, wait, /clock
+                    if stop.is_set() or not ok():
+                        stopped = True
+                        break
+                    target = wall_start + (log_ns - self.start_ns) / 1e9 / rate
+                    if target > monotonic():
+                        self._wait(target, log_ns, bag_ns_at, stop)
+                    if clock and (log_ns > last_ns or count == 0):
+                        self.publish_clock(log_ns)
+                    last_ns = max(last_ns, log_ns)
+                    current_ns = log_ns
+                publish, convert = routes[topic]
                 if convert is not None:
                     try:
                         raw = convert(raw)
@@ -163,11 +176,11 @@ class BagPlayer(Node):
                         if self.conversion_errors == 1:
                             self.get_logger().warning(f"{topic}: message not converted ({exc}); skipped")
                         continue
-                pub.publish(raw)
+                publish(raw)
                 count += 1
                 if on_publish is not None:
                     on_publish(topic, log_ns)
-            if not loop:
+            if not loop or stopped:
                 break
         self.published += count
         return count

@@ -57,8 +57,7 @@ class PipelineConfig:
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
     divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
-    divergence_frames: int = 50
-    lost_track_frames: int = 3  # frames with most markers gated before re-initialising by IK
+    divergence_frames: int = 10
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
@@ -86,6 +85,7 @@ class PipelineStats:
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     clock_jumps: int = 0
+    relaxed_frames: int = 0  # marker frames whose markers mostly failed the gate (plant too slow: tune)
     late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
     resets: int = 0
     numerical_rejections: int = 0
@@ -138,7 +138,7 @@ class Pipeline:
         self._label_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
         self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
         self._divergent_frames = 0
-        self._lost_frames = 0
+        self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
 
     def set_calibration(
         self,
@@ -229,13 +229,13 @@ class Pipeline:
             items,
             self.ekf.snapshot(),
             self.dynamics.world_wrenches,
-            (self.state, self.status_message, self._divergent_frames, self._lost_frames),
+            (self.state, self.status_message, self._divergent_frames),
         )
 
     def _restore(self, step: _HistoryStep) -> None:
         self.ekf.restore(step.filter)
         self.dynamics.world_wrenches = step.wrenches
-        self.state, self.status_message, self._divergent_frames, self._lost_frames = step.flags
+        self.state, self.status_message, self._divergent_frames = step.flags
 
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer)."""
@@ -330,7 +330,7 @@ class Pipeline:
         self.stats.visible_markers = int(indices.size)
         counters.last_stamp_s = frame.stamp_s
         if not self.ekf.initialised:
-            if not self._try_initialise(frame.stamp_s, indices, positions):
+            if not self._try_initialise(frame.stamp_s, indices, positions, near=self._resume_near):
                 counters.processed += 1
                 return None
         else:
@@ -342,23 +342,11 @@ class Pipeline:
                 for i in report.gated:
                     self.stats.gated_markers[self.model.marker_labels[i]] += 1
                 self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
-                self._check_lost_track(frame.stamp_s, indices, positions, len(report.gated))
+                self.stats.relaxed_frames += int(report.relaxed)
         counters.processed += 1
         estimate = self._estimate(frame.stamp_s, indices, positions)
         self.stats.step_time_s = time.perf_counter() - started
         return estimate
-
-    def _check_lost_track(self, stamp_s: float, indices: np.ndarray, positions: np.ndarray, gated: int) -> None:
-        """Most markers gated for ``lost_track_frames`` frames (after a long gap, say): re-initialise by IK."""
-        self._lost_frames = self._lost_frames + 1 if gated > 0.5 * indices.size else 0
-        if self._lost_frames < self.config.lost_track_frames:
-            return
-        self._lost_frames = 0
-        self.stats.resets += 1
-        previous = self.ekf.z.copy()
-        self.ekf.reset()
-        if self._try_initialise(stamp_s, indices, positions, near=previous):
-            self.status_message = f"lost track ({gated} of {indices.size} markers gated): {self.status_message}"
 
     def _try_initialise(
         self, stamp_s: float, indices: np.ndarray, positions: np.ndarray, near: np.ndarray | None = None
@@ -385,6 +373,7 @@ class Pipeline:
             turns = np.round((near - z) / (2.0 * np.pi))
             z = np.where(continuous, z + 2.0 * np.pi * turns, z)
         self.ekf.initialise(stamp_s, z)
+        self._resume_near = None
         self.state = FilterState.RUNNING
         self.status_message = (
             f"initialised by IK from {indices.size} markers, residual {result.rms_residual_m * 1000:.1f} mm"
@@ -501,6 +490,7 @@ class Pipeline:
                 f"marker residual {rms_m * 1000:.0f} mm for {self._divergent_frames} frames: "
                 "filter diverged, re-initialising",
             )
+            self._resume_near = self.ekf.z.copy()
             self.ekf.reset()
             self.stats.resets += 1
             self.status_message = "diverged: re-initialising from the next marker frame"
@@ -532,7 +522,7 @@ class _HistoryStep:
     items: list[tuple[str, Measurement]]
     filter: FilterSnapshot
     wrenches: dict[str, np.ndarray]
-    flags: tuple[FilterState, str, int, int]
+    flags: tuple[FilterState, str, int]
 
 
 def _valid_covariance(covariance: np.ndarray | None) -> bool:
