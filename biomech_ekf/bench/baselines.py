@@ -29,7 +29,7 @@ import numpy as np
 from scipy.signal import butter, filtfilt
 
 from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
-from biomech_ekf.estimation.initialisation import _levenberg_marquardt, solve_ik, unobservable_coordinates
+from biomech_ekf.estimation.initialisation import levenberg_marquardt, solve_ik, unobservable_coordinates
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
@@ -77,7 +77,7 @@ def per_frame_ik(model: BodyModel, markers_m: np.ndarray, iterations: int = 30) 
         if previous is None:
             z = solve_ik(model, mm, indices, markers_m[k, indices], iterations=100).z
         else:
-            z, _ = _levenberg_marquardt(mm, rows, markers_m[k, indices], previous, everything, iterations)
+            z, _ = levenberg_marquardt(mm, rows, markers_m[k, indices], previous, everything, iterations)
             turns = np.round((previous - z) / (2.0 * np.pi))  # continuous joints: the closest turn
             z = np.where(continuous, z + 2.0 * np.pi * turns, z)
         key = visible.tobytes()

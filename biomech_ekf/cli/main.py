@@ -179,7 +179,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from biomech_ekf.bench import run_benchmarks
 
-    run_benchmarks(quick=args.quick, json_path=args.json)
+    run_benchmarks(quick=args.quick, json_path=args.json, out_dir=args.out, broad_dir=args.broad_dir)
     return 0
 
 
@@ -243,6 +243,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="accuracy and speed against the standard pipeline and biorbd")
     p.add_argument("--quick", action="store_true", help="a short run (under two minutes)")
     p.add_argument("--json", help="write the results to this JSON file")
+    p.add_argument("--out", default="bench_results", help="folder for the tables' plots (default bench_results)")
+    p.add_argument("--broad-dir", help="folder of the BROAD .mat trials (default: ../shared/data/broad, if present)")
     p.set_defaults(run=cmd_bench)
 
     p = sub.add_parser("export-model", help="write a model's URDF, markers.yaml and imus.yaml")

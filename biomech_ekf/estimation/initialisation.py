@@ -25,7 +25,7 @@ class IkResult:
     unobservable: tuple[str, ...]
 
 
-def _levenberg_marquardt(
+def levenberg_marquardt(
     mm: MeasurementModel,
     rows: np.ndarray,
     measured: np.ndarray,
@@ -104,7 +104,7 @@ def solve_ik(
     else:
         best = np.array(z_start, dtype=float)
         unobservable = ()
-    z, cost = _levenberg_marquardt(mm, rows, positions_m, best, np.ones(n, dtype=bool), iterations)
+    z, cost = levenberg_marquardt(mm, rows, positions_m, best, np.ones(n, dtype=bool), iterations)
     z = canonical_root_angles(model, z)
     if not unobservable:
         unobservable = unobservable_coordinates(mm, rows, z)
@@ -136,7 +136,7 @@ def _best_root_start(
         mm.update(start, zeros, zeros)
         offset = positions_m[use].mean(axis=0) - mm.marker_positions()[rows[use]].mean(axis=0)
         start[translations] += offset[: translations.size] if translations.size == 3 else 0.0
-        candidate, cost = _levenberg_marquardt(mm, rows[use], positions_m[use], start, root, 30)
+        candidate, cost = levenberg_marquardt(mm, rows[use], positions_m[use], start, root, 30)
         if cost < best_cost:
             best_z, best_cost = candidate, cost
     return best_z
