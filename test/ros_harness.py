@@ -47,14 +47,24 @@ def overrides(params: dict[str, Any]) -> list[Parameter]:
 
 
 class RosSession:
-    """One rclpy Context with a SingleThreadedExecutor spinning on a thread."""
+    """One rclpy Context with an executor spinning on a thread.
 
-    def __init__(self) -> None:
+    ``executor``: "single" (rclpy's SingleThreadedExecutor) or "events" (what ``fusion_node``'s
+    ``main()`` spins: rclpy's EventsExecutor, in timed slices).
+    """
+
+    def __init__(self, executor: str = "single") -> None:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        if executor == "single":
+            self.executor: Any = SingleThreadedExecutor(context=self.context)
+        else:
+            from biomech_ekf.nodes.fusion_node import make_executor
+
+            self.executor = make_executor(self.context, executor)
         self.nodes: list[Node] = []
         self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
 
     def node(self, name: str) -> Node:
         """A plain helper node in this context (destroyed on close)."""
@@ -82,10 +92,13 @@ class RosSession:
         return self
 
     def _spin(self) -> None:
+        from biomech_ekf.nodes.fusion_node import spin
+
         with contextlib.suppress(Exception):  # shutdown races end the spin
-            self.executor.spin()
+            spin(self.executor, self.context, self._stopping.is_set)
 
     def close(self) -> None:
+        self._stopping.set()
         self.executor.shutdown(timeout_sec=5.0)
         if self._thread is not None:
             self._thread.join(timeout=5.0)

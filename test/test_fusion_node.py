@@ -394,3 +394,25 @@ def test_publish_rate_timer(ros: rh.RosSession, raw_messages) -> None:
     assert 4 <= ticks <= 16, ticks  # the 20 Hz timer, not one per frame
     last = joint_states.messages[-1]
     assert cv.seconds_from_stamp(last.header.stamp) == node.latest_estimate.stamp_s
+
+
+def test_events_executor_as_main_spins_it(rigid_bag: Path) -> None:
+    """main()'s executor (rclpy's EventsExecutor in timed slices): raw inputs, timers, services."""
+    with rh.RosSession(executor="events") as ros:
+        node = ros.fusion_node(model_file=RIGID, qos_depth=200)
+        probe = ros.node("events_probe")
+        joint_states = rh.Collector(probe, "/joint_states", ts.JOINT_STATE)
+        diagnostics = rh.Collector(probe, "/diagnostics", ts.DIAGNOSTIC_ARRAY)
+        reset = probe.create_client(Trigger, "/fusion_node/reset")
+        ros.start()
+        player = ros.add(BagPlayer(rigid_bag, SENSOR_TOPICS, context=ros.context), spin=False)
+        assert rh.wait_for_subscribers([*player.publishers_by_topic.values(), node._pub_joint_states])
+        assert player.play(rate=4.0) == 1200
+        assert rh.wait_until(lambda: len(joint_states.items) >= 390, timeout_s=5.0), len(joint_states.items)
+        assert diagnostics.wait_for(1, timeout_s=3.0)  # the 1 Hz timer
+        assert node.pipeline.stats.sources["markers"].received >= 390
+        assert reset.wait_for_service(timeout_sec=5.0)
+        future = reset.call_async(Trigger.Request())
+        assert rh.wait_until(future.done, timeout_s=5.0) and future.result().success
+        stamps = [cv.seconds_from_stamp(m.header.stamp) for m in joint_states.messages]
+        assert stamps == sorted(stamps)

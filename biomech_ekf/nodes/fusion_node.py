@@ -24,6 +24,9 @@ others are refused with the reason.
 
 Invalid parameters: :class:`~biomech_ekf.errors.ConfigError` from :class:`FusionNode`;
 ``main()`` logs the reason on one line and exits with code 2.
+
+``main()`` spins rclpy's ``EventsExecutor`` (see :func:`make_executor` and :func:`spin`;
+``BIOMECH_EKF_EXECUTOR=single`` for the SingleThreadedExecutor).
 """
 
 from __future__ import annotations
@@ -524,33 +527,39 @@ EXECUTOR_ENV = "BIOMECH_EKF_EXECUTOR"
 SPIN_SLICE_S = 1.0
 
 
-def make_executor(context: Any = None) -> Any:
-    """rclpy's ``EventsExecutor`` (C++ dispatch: ~4x less CPU per message), else a SingleThreadedExecutor.
+def make_executor(context: Any = None, kind: str | None = None) -> Any:
+    """rclpy's ``EventsExecutor`` (``kind`` "events", the default), else a SingleThreadedExecutor.
 
     The SingleThreadedExecutor costs about 120 µs of CPU per message in Python (wait set rebuilt,
-    ready entities sorted out, a task per callback), 0.33 of a core at the full body's 2700
-    messages/s; the EventsExecutor dispatches from rmw listener callbacks in C++ (about 30 µs per
-    message). ``BIOMECH_EKF_EXECUTOR=single`` (or an rclpy without it) selects the former.
+    ready entities sorted out, a task per callback): 0.33 of a core at the full body's 2700
+    messages/s. The EventsExecutor dispatches from the rmw listener callbacks in C++ (about 30 µs
+    per message; idle, 0.02 instead of 0.08 of a core). ``kind`` defaults to the environment
+    variable ``BIOMECH_EKF_EXECUTOR`` ("single" selects the SingleThreadedExecutor); an rclpy
+    without the EventsExecutor falls back to the SingleThreadedExecutor.
     """
     import os
 
-    if os.environ.get(EXECUTOR_ENV, "events").strip().lower() != "single":
+    kind = (kind or os.environ.get(EXECUTOR_ENV) or "events").strip().lower()
+    if kind == "events":
         try:
             from rclpy.experimental import EventsExecutor
         except ImportError:
             pass
         else:
             return EventsExecutor(context=context)
+    elif kind != "single":
+        raise ConfigError(f"{EXECUTOR_ENV} = {kind!r}: use 'events' or 'single'")
     return SingleThreadedExecutor(context=context)
 
 
-def spin(executor: Any, context: Any = None) -> None:
-    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down.
+def spin(executor: Any, context: Any = None, stopped: Callable[[], bool] | None = None) -> None:
+    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down or ``stopped()`` is true.
 
-    Jazzy's EventsExecutor (rclpy 7.1) never dispatches anything when spun *without* a timeout
-    (``spin()``, ``spin_once()``, ``spin_until_future_complete(f)``): it busy-waits holding the
-    GIL, so the node receives nothing and ignores SIGINT. Spun in slices with a timeout it works,
-    hence the loop.
+    Jazzy's EventsExecutor (rclpy 7.1) dispatches nothing when spun *without* a timeout
+    (``spin()``, ``spin_once()``, ``spin_until_future_complete(f)``): it busy-waits and holds the
+    GIL, so the node receives nothing, its timers never fire and SIGINT is ignored. Spun in
+    slices with a timeout it works, hence the loop (its own SIGINT / SIGTERM handler ends the
+    slice and shuts the context down).
     """
     from rclpy.task import Future
 
@@ -558,7 +567,7 @@ def spin(executor: Any, context: Any = None) -> None:
         executor.spin()
         return
     context = context or rclpy.get_default_context()
-    while context.ok():
+    while context.ok() and not (stopped is not None and stopped()):
         executor.spin_until_future_complete(Future(), SPIN_SLICE_S)
 
 
@@ -571,11 +580,11 @@ def main(args: list[str] | None = None) -> None:
     try:
         try:
             node = FusionNode(cli_args=None)
+            executor = make_executor()
         except (BiomechEkfError, ParameterException) as exc:
             get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
             code = 2
         else:
-            executor = make_executor()
             executor.add_node(node)
             # Everything allocated so far (rclpy, numpy, scipy, the type store, the model) lives as
             # long as the process: out of the cyclic GC, a full collection takes < 1 ms instead
