@@ -58,8 +58,16 @@ def make_bag(model_path: Path, duration_s: float, marker_hz: float, imu_hz: floa
 
 def start_node(model_path: Path, depth: int) -> subprocess.Popen:
     command = [
-        sys.executable, "-m", "biomech_ekf.nodes.fusion_node", "--ros-args",
-        "-p", f"model_file:={model_path}", "-p", f"qos_depth:={depth}", "--log-level", "warn",
+        sys.executable,
+        "-m",
+        "biomech_ekf.nodes.fusion_node",
+        "--ros-args",
+        "-p",
+        f"model_file:={model_path}",
+        "-p",
+        f"qos_depth:={depth}",
+        "--log-level",
+        "warn",
     ]
     return subprocess.Popen(command, env=os.environ.copy())
 
@@ -157,8 +165,10 @@ def run(args: argparse.Namespace) -> int:
                 f"{percentile(every, 99):8.2f}  {'yes' if ok else 'no'}"
             )
         if best:
-            print(f"highest sustained: {best:g}x real time = {best * per_second:.0f} input messages/s "
-                  f"({best * args.marker_hz:.0f} marker frames/s)")
+            print(
+                f"highest sustained: {best:g}x real time = {best * per_second:.0f} input messages/s "
+                f"({best * args.marker_hz:.0f} marker frames/s)"
+            )
         else:
             print("no tested rate was sustained")
         executor.shutdown(timeout_sec=2.0)

@@ -434,3 +434,39 @@ def test_bag_without_definitions(tmp_path: Path) -> None:
     with pytest.raises(BagError, match="neither recorded in the bag nor known"):
         read_measurements(path, marker_topic=None)
     assert len(list(iter_raw(path))) == 2  # raw replay needs no definition
+
+
+def test_the_node_s_fast_marker_array_reader_gives_the_typestore_s_frame() -> None:
+    """fast_cdr.marker_array_view skips fields; the MarkerFrame must be the same to the bit."""
+    from dataclasses import replace
+
+    from biomech_ekf.bag.fast_cdr import marker_array_view
+
+    rng = np.random.default_rng(4)
+    labels = ["LASI", "RASI", "ünïcødé", "", "LKNE"]
+    positions = rng.normal(size=(5, 3))
+    positions[1] = np.nan  # sent as DELETE
+    msg = cv.marker_array_msg(1234.000000123, labels, positions, "vicon_world")
+    Point = ts.message_class("geometry_msgs/msg/Point")
+    Color = ts.message_class("std_msgs/msg/ColorRGBA")
+    UV = ts.message_class("visualization_msgs/msg/UVCoordinate")
+    markers = list(msg.markers)
+    markers[3] = replace(markers[3], text="from_text", ns="")  # label from text
+    markers[4] = replace(  # every variable-length field the reader must skip, non-empty
+        markers[4],
+        points=[Point(x=1.0, y=2.0, z=3.0)] * 3,
+        colors=[Color(r=1.0, g=0.0, b=0.0, a=1.0)] * 2,
+        texture_resource="package://x/t.png",
+        texture=replace(markers[4].texture, format="png", data=np.arange(7, dtype=np.uint8)),
+        uv_coordinates=[UV(u=0.5, v=0.25)],
+        mesh_resource="package://x/m.dae",
+        mesh_file=replace(markers[4].mesh_file, filename="m.dae", data=np.arange(5, dtype=np.uint8)),
+    )
+    raw = ts.serialize(replace(msg, markers=markers), ts.MARKER_ARRAY)
+    expected = cv.marker_frame_from_marker_array(ts.deserialize(raw, ts.MARKER_ARRAY), zero_is_occluded=True)
+    got = cv.marker_frame_from_marker_array(marker_array_view(raw), zero_is_occluded=True)
+    assert got.labels == expected.labels == ("LASI", "RASI", "ünïcødé", "from_text", "LKNE")
+    assert got.stamp_s == expected.stamp_s and got.frame_id == expected.frame_id == "vicon_world"
+    np.testing.assert_array_equal(got.positions_m, expected.positions_m)
+    with pytest.raises(ValueError, match=r"truncated|corrupt"):
+        marker_array_view(raw[: len(raw) // 2])

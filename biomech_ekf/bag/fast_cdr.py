@@ -1,0 +1,94 @@
+"""A field-skipping reader of Jazzy ``visualization_msgs/MarkerArray`` CDR bytes, for the live node.
+
+A mocap frame of 47 markers is ~20 kB of CDR with a dozen fields per marker that the
+conversion never reads (texture, mesh, colours, ...). Building every field with the generic
+deserialiser costs ~1.6 ms a frame; this reader builds only what
+:func:`~biomech_ekf.bag.conversions.marker_frame_from_marker_array` reads (header, ns, id,
+action, position, text) in ~0.5 ms, as light objects with the same attribute names, so the one
+conversion function serves both and the results are identical.
+
+CDR (XCDR1, little-endian): after the 4-byte encapsulation header, every primitive is aligned
+to its size relative to the start of the data; a string is a uint32 length (with its NUL)
+and the bytes; a sequence is a uint32 count and the elements. The layout is Jazzy's
+``Marker`` (with ``texture``, ``uv_coordinates``, ``mesh_file``); big-endian data is decoded
+by the typestore instead.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections import namedtuple
+from typing import Any
+
+from biomech_ekf.bag import typestore as ts
+
+_U32 = struct.Struct("<I").unpack_from
+_STAMP = struct.Struct("<iI").unpack_from
+_ID_TYPE_ACTION = struct.Struct("<iii").unpack_from
+_POINT = struct.Struct("<3d").unpack_from
+_LITTLE_ENDIAN = 1  # second byte of the encapsulation header: 0x0001 = CDR_LE
+
+
+# Named tuples: the cheapest objects with attributes (a frame builds ~300 of them).
+_Stamp = namedtuple("_Stamp", "sec nanosec")
+_Header = namedtuple("_Header", "stamp frame_id")
+_Point = namedtuple("_Point", "x y z")
+_Pose = namedtuple("_Pose", "position")
+_Marker = namedtuple("_Marker", "header ns id action pose text")
+_MarkerArray = namedtuple("_MarkerArray", "markers")
+
+
+def marker_array_view(raw: bytes | memoryview) -> Any:
+    """The fields of a MarkerArray that the conversion reads (a typestore message if big-endian)."""
+    if len(raw) < 8 or raw[1] != _LITTLE_ENDIAN:
+        return ts.deserialize(bytes(raw), ts.MARKER_ARRAY)
+    data = bytes(raw)
+    base = 4  # CDR alignment counts from the end of the encapsulation header
+
+    def string(offset: int) -> tuple[str, int]:
+        offset = base + ((offset - base + 3) & ~3)
+        length = _U32(data, offset)[0]
+        return data[offset + 4 : offset + 3 + length].decode("utf-8") if length > 1 else "", offset + 4 + length
+
+    def skip_sequence(offset: int, element_size: int, element_align: int) -> int:
+        offset = base + ((offset - base + 3) & ~3)
+        count = _U32(data, offset)[0]
+        offset += 4
+        if count:
+            offset = base + ((offset - base + element_align - 1) & ~(element_align - 1)) + count * element_size
+        return offset
+
+    markers = []
+    try:
+        count = _U32(data, base)[0]
+        offset = base + 4
+        for _ in range(count):
+            offset = base + ((offset - base + 3) & ~3)
+            sec, nanosec = _STAMP(data, offset)
+            frame_id, offset = string(offset + 8)
+            ns, offset = string(offset)
+            offset = base + ((offset - base + 3) & ~3)
+            marker_id, _, action = _ID_TYPE_ACTION(data, offset)
+            offset = base + ((offset + 12 - base + 7) & ~7)
+            x, y, z = _POINT(data, offset)
+            offset += 7 * 8 + 3 * 8 + 4 * 4  # pose (point + quaternion), scale, color
+            offset = base + ((offset - base + 3) & ~3) + 8 + 1  # lifetime, frame_locked
+            offset = skip_sequence(offset, 24, 8)  # points
+            offset = skip_sequence(offset, 16, 4)  # colors
+            _, offset = string(offset)  # texture_resource
+            offset = base + ((offset - base + 3) & ~3) + 8  # texture.header.stamp
+            _, offset = string(offset)  # texture.header.frame_id
+            _, offset = string(offset)  # texture.format
+            offset = skip_sequence(offset, 1, 1)  # texture.data
+            offset = skip_sequence(offset, 8, 4)  # uv_coordinates
+            text, offset = string(offset)
+            _, offset = string(offset)  # mesh_resource
+            _, offset = string(offset)  # mesh_file.filename
+            offset = skip_sequence(offset, 1, 1) + 1  # mesh_file.data, mesh_use_embedded_materials
+            header = _Header(_Stamp(sec, nanosec), frame_id)
+            markers.append(_Marker(header, ns, marker_id, action, _Pose(_Point(x, y, z)), text))
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"a visualization_msgs/MarkerArray of {len(data)} bytes is corrupt: {exc}") from exc
+    if offset > len(data):
+        raise ValueError(f"a visualization_msgs/MarkerArray of {len(data)} bytes is truncated")
+    return _MarkerArray(markers)
