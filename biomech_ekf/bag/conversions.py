@@ -192,24 +192,24 @@ def _covariance(values: Any, what: str) -> np.ndarray | None:
     """3×3 covariance of a REP 145 row-major 9-vector; None when all zeros ("unknown").
 
     Raises MeasurementError for element 0 == −1 ("this quantity is not provided"), a wrong
-    size, non-finite values, or a negative variance.
+    size, non-finite values, or a negative variance. (Plain Python on the nine numbers: numpy's
+    per-call overhead would dominate at 13 IMUs × 200 Hz.)
     """
-    c = np.asarray(values, dtype=float).reshape(-1)
-    if c.size != 9:
-        raise MeasurementError(f"{what} covariance has {c.size} elements, expected 9")
+    c = values.tolist() if isinstance(values, np.ndarray) else list(values)
+    if len(c) != 9:
+        raise MeasurementError(f"{what} covariance has {len(c)} elements, expected 9")
     if c[0] == -1.0:
         raise MeasurementError(
             f"IMU message marks its {what} as not provided (covariance[0] == -1); "
             "an IMU must provide angular velocity and linear acceleration"
         )
-    if not np.all(np.isfinite(c)):
+    if not all(math.isfinite(v) for v in c):
         raise MeasurementError(f"{what} covariance is not finite")
-    if not c.any():
+    if not any(c):
         return None
-    m = c.reshape(3, 3)
-    if np.any(np.diag(m) < 0.0):
-        raise MeasurementError(f"{what} covariance has a negative variance: {np.diag(m)}")
-    return m
+    if c[0] < 0.0 or c[4] < 0.0 or c[8] < 0.0:
+        raise MeasurementError(f"{what} covariance has a negative variance: {[c[0], c[4], c[8]]}")
+    return np.array(c, dtype=float).reshape(3, 3)
 
 
 def imu_sample_from_imu(msg: Any, source: str = "") -> ImuSample:
@@ -220,24 +220,23 @@ def imu_sample_from_imu(msg: Any, source: str = "") -> ImuSample:
     quaternion is all zeros. MeasurementError for non-finite rates/accelerations and for a
     gyro or accelerometer covariance[0] == −1 (that quantity is missing, the sample is useless).
     """
-    gyro = _vector3(msg.angular_velocity)
-    accel = _vector3(msg.linear_acceleration)
-    if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
+    w, a, q = msg.angular_velocity, msg.linear_acceleration, msg.orientation
+    rates = (w.x, w.y, w.z, a.x, a.y, a.z)
+    if not all(math.isfinite(v) for v in rates):
         raise MeasurementError(f"IMU {msg.header.frame_id!r}: non-finite gyro or accelerometer")
-    q = msg.orientation
-    quat = np.array([q.x, q.y, q.z, q.w], dtype=float)
-    ocov = np.asarray(msg.orientation_covariance, dtype=float).reshape(-1)
-    no_orientation = (ocov.size > 0 and ocov[0] == -1.0) or not quat.any()
-    if not no_orientation and not np.all(np.isfinite(quat)):
-        no_orientation = True
+    quaternion = (q.x, q.y, q.z, q.w)
+    ocov = msg.orientation_covariance
+    no_orientation = (
+        (len(ocov) > 0 and ocov[0] == -1.0) or not any(quaternion) or not all(math.isfinite(v) for v in quaternion)
+    )
     return ImuSample(
         stamp_s=seconds_from_stamp(msg.header.stamp),
         frame_id=str(msg.header.frame_id),
-        angular_velocity_rad_s=gyro,
-        linear_acceleration_m_s2=accel,
+        angular_velocity_rad_s=np.array(rates[:3]),
+        linear_acceleration_m_s2=np.array(rates[3:]),
         angular_velocity_covariance=_covariance(msg.angular_velocity_covariance, "angular velocity"),
         linear_acceleration_covariance=_covariance(msg.linear_acceleration_covariance, "linear acceleration"),
-        orientation_xyzw=None if no_orientation else quat,
+        orientation_xyzw=None if no_orientation else np.array(quaternion, dtype=float),
         source=source,
     )
 
