@@ -307,3 +307,12 @@ def test_a_late_marker_frame_is_counted_or_inserted_by_smooth_lagged_data(
     else:
         assert 3.0 not in latest
         assert len(latest) == len(reference) - 1
+
+
+def test_a_marker_frame_is_released_after_the_imu_samples_of_its_stamp() -> None:
+    """The estimate emitted at a marker frame must include the IMU samples of that instant."""
+    aligner: TimeAligner[str] = TimeAligner(AlignmentConfig())
+    released = aligner.push("markers", 1.0, 1.0, "frame", last_at_stamp=True).released
+    released += aligner.push("imu", 1.0, 1.0, "gyro+accel").released
+    released += aligner.flush()
+    assert [item for _, item in released] == ["gyro+accel", "frame"]

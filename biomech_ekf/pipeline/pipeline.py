@@ -191,7 +191,9 @@ class Pipeline:
         stamp = measurement.stamp_s
         if not math.isfinite(stamp):
             return self._reject(counters, "non-finite stamp")
-        result = self.aligner.push(source, stamp, arrival_s, measurement)
+        # The estimate of a marker frame includes every IMU sample of its own stamp.
+        last = isinstance(measurement, MarkerFrame)
+        result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
         if result.clock_jump:
             self.stats.clock_jumps += 1
             self._warn_once(
@@ -200,7 +202,7 @@ class Pipeline:
                 "filter reset",
             )
             self.reset("clock jumped backwards")
-            result = self.aligner.push(source, stamp, arrival_s, measurement)
+            result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
         if result.late:
             counters.late += 1
             if self.config.alignment.smooth_lagged_data and self._history and stamp >= self._history[0].stamp_s:
@@ -219,7 +221,8 @@ class Pipeline:
             items.extend(step.items)
         for _ in range(len(history) - first):
             history.pop()
-        items.sort(key=lambda item: item[1].stamp_s)  # stable: equal stamps keep their order
+        # As the aligner orders them: by stamp, a marker frame after the IMU samples of its stamp.
+        items.sort(key=lambda item: (item[1].stamp_s, isinstance(item[1], MarkerFrame)))
         self.stats.late_replayed += 1
         return self._process_released(items)
 

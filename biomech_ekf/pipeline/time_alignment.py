@@ -63,7 +63,7 @@ class TimeAligner(Generic[T]):
     def __init__(self, config: AlignmentConfig) -> None:
         self.config = config
         self.sources: dict[str, SourceState] = {}
-        self._heap: list[tuple[float, int, float, str, T]] = []
+        self._heap: list[tuple[float, int, int, float, str, T]] = []
         self._sequence = itertools.count()
         self.released_until_s = float("-inf")
         self.now_s = float("-inf")
@@ -81,8 +81,14 @@ class TimeAligner(Generic[T]):
     def buffered(self) -> int:
         return len(self._heap)
 
-    def push(self, source: str, stamp_s: float, arrival_s: float, item: T) -> PushResult[T]:
-        """Add one measurement; returns what this arrival releases."""
+    def push(
+        self, source: str, stamp_s: float, arrival_s: float, item: T, last_at_stamp: bool = False
+    ) -> PushResult[T]:
+        """Add one measurement; returns what this arrival releases.
+
+        ``last_at_stamp``: among measurements of one stamp, release this one after the others
+        (a marker frame, whose estimate must include the IMU samples of its own instant).
+        """
         result: PushResult[T] = PushResult()
         state = self.sources.setdefault(source, SourceState())
         state.received += 1
@@ -99,7 +105,7 @@ class TimeAligner(Generic[T]):
         state.last_stamp_s = max(state.last_stamp_s, stamp_s)
         state.last_arrival_s = arrival_s
         self.now_s = max(self.now_s, arrival_s)
-        heapq.heappush(self._heap, (stamp_s, next(self._sequence), arrival_s, source, item))
+        heapq.heappush(self._heap, (stamp_s, int(last_at_stamp), next(self._sequence), arrival_s, source, item))
         result.released = self.poll(self.now_s)
         return result
 
@@ -124,7 +130,7 @@ class TimeAligner(Generic[T]):
         horizon = min((self.sources[s].last_stamp_s for s in active), default=float("inf"))
         released = []
         while self._heap:
-            stamp_s, _, arrival_s, source, item = self._heap[0]
+            stamp_s, _, _, arrival_s, source, item = self._heap[0]
             if stamp_s > horizon and self.now_s - arrival_s < self.config.max_delay_s:
                 break
             heapq.heappop(self._heap)
@@ -136,7 +142,7 @@ class TimeAligner(Generic[T]):
         """Release everything buffered (end of a recording)."""
         released = []
         while self._heap:
-            stamp_s, _, _, source, item = heapq.heappop(self._heap)
+            stamp_s, _, _, _, source, item = heapq.heappop(self._heap)
             self.released_until_s = max(self.released_until_s, stamp_s)
             released.append((source, item))
         return released
