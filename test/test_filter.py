@@ -312,7 +312,9 @@ def test_a_late_marker_frame_is_counted_or_inserted_by_smooth_lagged_data(
 def test_a_marker_frame_is_released_after_the_imu_samples_of_its_stamp() -> None:
     """The estimate emitted at a marker frame must include the IMU samples of that instant."""
     aligner: TimeAligner[str] = TimeAligner(AlignmentConfig())
-    released = aligner.push("markers", 1.0, 1.0, "frame", last_at_stamp=True).released
+    aligner.push("markers", 0.99, 0.99, "earlier frame", last_at_stamp=True)
+    aligner.push("imu", 0.995, 0.995, "earlier sample")
+    released = aligner.push("markers", 1.0, 1.0, "frame", last_at_stamp=True).released  # waits for imu
     released += aligner.push("imu", 1.0, 1.0, "gyro+accel").released
     released += aligner.flush()
     assert [item for _, item in released] == ["gyro+accel", "frame"]
