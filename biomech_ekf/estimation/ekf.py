@@ -54,7 +54,7 @@ class FilterConfig:
     relock_frames: int = 20  # a marker (IMU) gated this many frames (samples) in a row is accepted again
     gate_open_above_m: float = 0.05  # markers predicted with a larger std are not gated
     marker_iterations: int = 6  # iterated EKF: relinearise while the correction is large
-    marker_iteration_tolerance: float = 0.005  # rad or m: a correction below this needs no relinearisation
+    marker_iteration_tolerance: float = 0.02  # rad or m: below this the linearisation error is < 0.1 mm at 0.5 m
     initial_velocity_std: float = 1.0  # rad/s or m/s
     initial_acceleration_std: float = 10.0  # rad/s² or m/s²
     initial_position_std: float = 0.05  # rad or m, around the IK solution

@@ -110,6 +110,7 @@ class MeasurementModel:
         placements, velocities, accelerations and joint Jacobians are computed.
         """
         q = self.model.q_from_z(z)
+        self._zd, self._zdd = zd, zdd
         pm, data = self.pin_model, self.data
         if imu_derivatives:
             pin.computeForwardKinematicsDerivatives(pm, data, q, zd, zdd)
@@ -207,9 +208,15 @@ class MeasurementModel:
                 strict=True,
             )
         )  # each (s, 6, n): rows linear then angular
-        linear, omega, linear_acceleration, gravity_local = self._imu_motion(indices)
+        # The frame's motion from the same derivatives (no further Pinocchio look-ups): v = J ż,
+        # and, the bias acceleration being quadratic in ż (so ∂/∂ż · ż = 2×), α = J z̈ + ½ (∂α/∂ż) ż.
+        velocity = jacobian @ self._zd
+        acceleration = jacobian @ self._zdd + 0.5 * (acceleration_dv @ self._zd)
+        linear, omega, linear_acceleration = velocity[:, :3], velocity[:, 3:], acceleration[:, :3]
         if not with_accel:
             return omega, velocity_dq[:, 3:], jacobian[:, 3:], None
+        rotation = np.array([self.data.oMi[self._imu_joint[s]].rotation for s in indices]) @ self._imu_rotation[indices]
+        gravity_local = np.einsum("kji,j->ki", rotation, self._gravity)
         skew_omega, skew_linear = skew(omega), skew(linear)
         h = np.hstack([omega, linear_acceleration + cross(omega, linear) - gravity_local])
         h_z = np.concatenate(
