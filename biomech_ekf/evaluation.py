@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_TRANSLATION
 
 QUANTITIES = ("position", "velocity", "acceleration", "effort")
@@ -39,6 +40,20 @@ class TimeSeries:
             self.acceleration[:, index],
             self.effort[:, index],
         )
+
+
+def series_from_estimates(estimates: list[Estimate]) -> TimeSeries:
+    """Estimates (as the pipeline produces them) as a TimeSeries for scoring."""
+    if not estimates:
+        raise ValueError("no estimates")
+    return TimeSeries(
+        times_s=np.array([e.stamp_s for e in estimates]),
+        names=estimates[0].coordinate_names,
+        position=np.array([e.position for e in estimates]),
+        velocity=np.array([e.velocity for e in estimates]),
+        acceleration=np.array([e.acceleration for e in estimates]),
+        effort=np.array([e.effort for e in estimates]),
+    )
 
 
 @dataclass(frozen=True)

@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from biomech_ekf.cli.replay import series_from_estimates
 from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
-from biomech_ekf.evaluation import TimeSeries, score
+from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session

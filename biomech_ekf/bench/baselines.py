@@ -30,7 +30,7 @@ from scipy.signal import butter, filtfilt
 
 from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
 from biomech_ekf.estimation.initialisation import levenberg_marquardt, solve_ik, unobservable_coordinates
-from biomech_ekf.evaluation import TimeSeries
+from biomech_ekf.evaluation import TimeSeries, series_from_estimates
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -152,14 +152,4 @@ def ekf_series(
     estimates += pipeline.flush()
     if not estimates:
         raise RuntimeError(f"variant {variant.value}: no estimate ({pipeline.status_message})")
-    return (
-        TimeSeries(
-            times_s=np.array([e.stamp_s for e in estimates]),
-            names=estimates[0].coordinate_names,
-            position=np.array([e.position for e in estimates]),
-            velocity=np.array([e.velocity for e in estimates]),
-            acceleration=np.array([e.acceleration for e in estimates]),
-            effort=np.array([e.effort for e in estimates]),
-        ),
-        pipeline,
-    )
+    return series_from_estimates(estimates), pipeline

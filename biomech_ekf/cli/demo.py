@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from biomech_ekf.cli.replay import replay_bag, series_from_estimates, write_estimates
-from biomech_ekf.evaluation import Score, TimeSeries, score
+from biomech_ekf.cli.replay import replay_bag, write_estimates
+from biomech_ekf.evaluation import Score, TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file

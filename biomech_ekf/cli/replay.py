@@ -88,20 +88,6 @@ def write_estimates(path: str | Path, estimates: Iterable[Estimate], world_frame
     return Path(path)
 
 
-def series_from_estimates(estimates: list[Estimate]) -> TimeSeries:
-    """Estimates as a TimeSeries for scoring."""
-    if not estimates:
-        raise ValueError("no estimates")
-    return TimeSeries(
-        times_s=np.array([e.stamp_s for e in estimates]),
-        names=estimates[0].coordinate_names,
-        position=np.array([e.position for e in estimates]),
-        velocity=np.array([e.velocity for e in estimates]),
-        acceleration=np.array([e.acceleration for e in estimates]),
-        effort=np.array([e.effort for e in estimates]),
-    )
-
-
 def series_from_trajectory_topic(bag_path: str | Path, topic: str) -> TimeSeries:
     """A TimeSeries from a trajectory_msgs/JointTrajectory topic (one point per message)."""
     with BagReader(bag_path) as bag:

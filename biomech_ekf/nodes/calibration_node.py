@@ -18,16 +18,12 @@ returned by the service (success + summary, or failure + reason).
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from typing import Any
 
-import rclpy
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.logging import get_logger
+from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -50,7 +46,7 @@ from biomech_ekf.calibration import (
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.measurements import Measurement
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.nodes.ros_common import sensor_qos
+from biomech_ekf.nodes.ros_common import run_node, sensor_qos
 from biomech_ekf.pipeline.parameters import default_model_file
 
 NODE_NAME = "calibration_node"
@@ -261,30 +257,8 @@ def _descriptor(description: str) -> Any:
 
 def main(args: list[str] | None = None) -> None:
     """Console script ``calibration_node``: exit code 2 when the parameters cannot be used."""
-    rclpy.init(args=args)
-    node: CalibrationNode | None = None
-    executor: MultiThreadedExecutor | None = None
-    code = 0
-    try:
-        try:
-            node = CalibrationNode()
-        except (BiomechEkfError, ParameterException) as exc:
-            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
-            code = 2
-        else:
-            executor = MultiThreadedExecutor(num_threads=2)
-            executor.add_node(node)
-            executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    # Two threads: the ~/calibrate service waits while the subscriptions collect the window.
+    run_node(NODE_NAME, CalibrationNode, lambda: MultiThreadedExecutor(num_threads=2), args=args)
 
 
 if __name__ == "__main__":

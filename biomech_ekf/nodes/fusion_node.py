@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import gc
 import math
-import sys
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -45,9 +44,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.logging import get_logger
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu, JointState
@@ -58,7 +55,7 @@ from visualization_msgs.msg import MarkerArray
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.fast_cdr import marker_array_view
-from biomech_ekf.errors import BiomechEkfError, ConfigError
+from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import Estimate, Measurement
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.nodes.ros_common import (
@@ -70,6 +67,7 @@ from biomech_ekf.nodes.ros_common import (
     parameter_values,
     plain_value,
     reliable_qos,
+    run_node,
     sensor_qos,
 )
 from biomech_ekf.pipeline.parameters import (
@@ -580,34 +578,10 @@ def spin(executor: Any, context: Any = None, stopped: Callable[[], bool] | None 
 
 def main(args: list[str] | None = None) -> None:
     """Console script ``fusion_node``: exit code 2 when the parameters cannot be used."""
-    rclpy.init(args=args)
-    node: FusionNode | None = None
-    executor: Any = None
-    code = 0
-    try:
-        try:
-            node = FusionNode(cli_args=None)
-            executor = make_executor()
-        except (BiomechEkfError, ParameterException) as exc:
-            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
-            code = 2
-        else:
-            executor.add_node(node)
-            # Everything allocated so far (rclpy, numpy, scipy, the type store, the model) lives as
-            # long as the process: out of the cyclic GC, a full collection takes < 1 ms instead
-            # of ~50 ms (a 50 ms stall of a 2700 msg/s input).
-            gc.freeze()
-            spin(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    # gc.freeze before spinning: everything allocated so far (rclpy, numpy, scipy, the type
+    # store, the model) lives as long as the process; out of the cyclic GC, a full collection
+    # takes < 1 ms instead of ~50 ms (a 50 ms stall of a 2700 msg/s input).
+    run_node(NODE_NAME, lambda: FusionNode(cli_args=None), make_executor, spin, before_spin=gc.freeze, args=args)
 
 
 if __name__ == "__main__":

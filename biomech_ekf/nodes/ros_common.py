@@ -9,9 +9,15 @@ or refuses it with a reason, instead of rclpy raising a type exception at declar
 from __future__ import annotations
 
 import importlib
+import sys
+from collections.abc import Callable
 from typing import Any
 
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import ParameterException
+from rclpy.executors import Executor, ExternalShutdownException
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import (
     DurabilityPolicy,
@@ -22,6 +28,7 @@ from rclpy.qos import (
 )
 from rclpy.time import Time
 
+from biomech_ekf.errors import BiomechEkfError
 from biomech_ekf.pipeline.parameters import PARAMETERS, Parameter
 
 NS_PER_S = 1_000_000_000
@@ -147,3 +154,41 @@ def rclpy_message_class(msgtype: str) -> Any:
         return getattr(module, name)
     except AttributeError:
         raise ImportError(f"{package}.{kind} has no type {name!r}") from None
+
+
+def run_node(
+    node_name: str,
+    create_node: Callable[[], Node],
+    create_executor: Callable[[], Executor],
+    spin: Callable[[Executor], None] = lambda executor: executor.spin(),
+    before_spin: Callable[[], None] | None = None,
+    args: list[str] | None = None,
+) -> None:
+    """The body of a node's console script: init, create, spin, clean up; exit code 2 (one log
+    line, no traceback) when the node refuses its parameters."""
+    rclpy.init(args=args)
+    node: Node | None = None
+    executor: Executor | None = None
+    code = 0
+    try:
+        try:
+            node = create_node()
+        except (BiomechEkfError, ParameterException) as exc:
+            get_logger(node_name).fatal(f"cannot start: {exc}")
+            code = 2
+        else:
+            executor = create_executor()
+            executor.add_node(node)
+            if before_spin is not None:
+                before_spin()
+            spin(executor)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
