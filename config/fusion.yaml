@@ -31,6 +31,8 @@ fusion_node:
       root_rotation: 300.0
       # Jerk spectral density of the joint coordinates ((rad/s³)²/Hz). [runtime]
       joint: 1000.0
+      # Largest factor by which the jerk densities grow while markers disagree with the prediction (1 = off). [runtime]
+      adaptive_max_scale: 1000.0
     gating:
       # Per-marker NIS gate (χ²(3); 16.27 = 99.9 %). [runtime]
       marker_chi2: 16.27

@@ -318,3 +318,37 @@ def test_a_marker_frame_is_released_after_the_imu_samples_of_its_stamp() -> None
     released += aligner.push("imu", 1.0, 1.0, "gyro+accel").released
     released += aligner.flush()
     assert [item for _, item in released][-2:] == ["gyro+accel", "frame"]
+
+
+def test_process_noise_adapts_to_a_motion_faster_than_the_defaults_allow(rigid_body_model: BodyModel) -> None:
+    """A box shaken at 4 Hz (±8 cm, ±30°: up to 50 m/s²) with gait-tuned defaults."""
+    model = rigid_body_model
+    mm = MeasurementModel(model)
+    rng = np.random.default_rng(11)
+    omega = 2.0 * np.pi * np.array([4.0, 3.3, 3.7, 2.9, 3.1, 4.2])
+    amplitude = np.array([0.08, 0.06, 0.08, 0.5, 0.4, 0.5])
+    frames, truth = [], []
+    for k in range(400):
+        t = k / 100.0
+        ramp = min(1.0, t / 0.5)  # start at rest so that initialisation is clean
+        z = amplitude * ramp * np.sin(omega * t)
+        z[2] += 1.0
+        mm.update(z, np.zeros(6), np.zeros(6))
+        frames.append(MarkerFrame(t, model.marker_labels, mm.marker_positions() + rng.normal(0, 0.001, (4, 3))))
+        truth.append(z)
+    errors = {}
+    for limit in (1.0, 1.0e3):
+        config = FilterConfig(marker_std_m=0.001, adaptive_process_noise_max=limit)
+        pipeline = Pipeline(model, PipelineConfig(variant=Variant.MARKERS, filter=config))
+        estimates = []
+        for frame in frames:
+            estimates += pipeline.push(frame, frame.stamp_s)
+        estimates += pipeline.flush()
+        late = [e for e in estimates if e.stamp_s >= 1.0]
+        errors[limit] = float(
+            np.sqrt(np.mean([(e.position[3:] - truth[round(e.stamp_s * 100)][3:]) ** 2 for e in late]))
+        )
+        if limit > 1.0:
+            assert pipeline.ekf.process_noise_scale > 10.0
+    assert errors[1.0e3] < 0.5 * errors[1.0]
+    assert np.degrees(errors[1.0e3]) < 0.5

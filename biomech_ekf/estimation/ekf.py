@@ -49,6 +49,7 @@ class FilterConfig:
     jerk_psd_root_translation: float = 3.0e1  # (m/s³)²/Hz
     jerk_psd_root_rotation: float = 3.0e2  # (rad/s³)²/Hz
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
+    adaptive_process_noise_max: float = 1.0e3  # largest adaptive factor on the jerk densities (1 = off)
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
     relock_frames: int = 20  # a marker (IMU) gated this many frames (samples) in a row is accepted again
@@ -78,6 +79,7 @@ class FilterSnapshot:
     time_s: float | None
     gated_streak: np.ndarray
     imu_gated_streak: np.ndarray
+    process_noise_scale: float
 
 
 @dataclass
@@ -101,7 +103,9 @@ class MotionEKF:
         self.config = config
         self.n = model.n
         self.measurement_model = measurement_model or MeasurementModel(model)
-        self.plant = ConstantAccelerationPlant(config.jerk_psd(model))
+        self._base_jerk_psd = config.jerk_psd(model)
+        self.plant = ConstantAccelerationPlant(self._base_jerk_psd)
+        self.process_noise_scale = 1.0  # adaptive factor on the jerk densities (see _adapt_process_noise)
         self.x = np.zeros(3 * self.n)
         self.P = np.eye(3 * self.n)
         self.time_s: float | None = None
@@ -116,7 +120,8 @@ class MotionEKF:
     def set_config(self, config: FilterConfig) -> None:
         """Take new noise / process-noise settings without losing the state."""
         self.config = config
-        self.plant = ConstantAccelerationPlant(config.jerk_psd(self.model))
+        self._base_jerk_psd = config.jerk_psd(self.model)
+        self.plant = ConstantAccelerationPlant(self._base_jerk_psd * self.process_noise_scale)
 
     def initialise(self, time_s: float, z: np.ndarray) -> None:
         """Start at pose z with zero velocity and acceleration and a wide covariance."""
@@ -131,6 +136,8 @@ class MotionEKF:
         )
         self.P = np.diag(std * std)
         self.time_s = float(time_s)
+        self.process_noise_scale = 1.0
+        self.plant.jerk_psd = self._base_jerk_psd
         self._gated_streak[:] = 0
         self._imu_gated_streak[:] = 0
 
@@ -141,7 +148,12 @@ class MotionEKF:
     def snapshot(self) -> FilterSnapshot:
         """Everything a later :meth:`restore` needs to continue from here."""
         return FilterSnapshot(
-            self.x.copy(), self.P.copy(), self.time_s, self._gated_streak.copy(), self._imu_gated_streak.copy()
+            self.x.copy(),
+            self.P.copy(),
+            self.time_s,
+            self._gated_streak.copy(),
+            self._imu_gated_streak.copy(),
+            self.process_noise_scale,
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -149,6 +161,8 @@ class MotionEKF:
         self.x, self.P, self.time_s = snapshot.x.copy(), snapshot.P.copy(), snapshot.time_s
         self._gated_streak[:] = snapshot.gated_streak
         self._imu_gated_streak[:] = snapshot.imu_gated_streak
+        self.process_noise_scale = snapshot.process_noise_scale
+        self.plant.jerk_psd = self._base_jerk_psd * snapshot.process_noise_scale
 
     # ------------------------------------------------------------------ predict
     def predict(self, time_s: float) -> None:
@@ -213,11 +227,12 @@ class MotionEKF:
         S[:, [0, 1, 2], [0, 1, 2]] += variance[:, None]
         nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
         report.nis = nis
+        self._adapt_process_noise(float(np.median(nis)) / 3.0)
         # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
         # gated on a linearisation: its innovation is mostly the curvature the linear model lacks.
         unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > self.config.gate_open_above_m**2
         passed = (nis <= self.config.gate_chi2_marker) | unlocated
-        if passed.size >= 3 and passed.sum() < 0.5 * passed.size:
+        if passed.size >= 3 and passed.sum() <= 0.5 * passed.size:
             # Most markers disagree with the prediction: the motion outran the plant (a fast
             # movement, too little process noise), not a crowd of ghost markers. Gate none.
             passed[:] = True
@@ -258,6 +273,26 @@ class MotionEKF:
         self._apply(dx, C @ solved[:, :n] @ C.T, report)
         report.used = int(used_indices.size)
         return report
+
+    def _adapt_process_noise(self, median_nis_per_dof: float) -> None:
+        """Scale the jerk densities up while markers keep disagreeing with the prediction.
+
+        With the right noise the median of ν/3 (ν ~ χ²(3)) is 0.79. Above 2 the motion is faster
+        than the plant allows (a hand-held object, a jump): q_c grows by 20 % a frame, up to
+        ``adaptive_process_noise_max`` × the configured values; below 1 it decays by 5 % a frame
+        back to them. 1 turns the adaptation off.
+        """
+        limit = self.config.adaptive_process_noise_max
+        if limit <= 1.0:
+            return
+        scale = self.process_noise_scale
+        if median_nis_per_dof > 2.0:
+            scale = min(scale * 1.2, limit)
+        elif median_nis_per_dof < 1.0:
+            scale = max(scale / 1.05, 1.0)
+        if scale != self.process_noise_scale:
+            self.process_noise_scale = scale
+            self.plant.jerk_psd = self._base_jerk_psd * scale
 
     # ------------------------------------------------------------------ IMUs
     def update_imus(
