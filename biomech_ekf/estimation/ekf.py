@@ -275,9 +275,10 @@ class MotionEKF:
         return report
 
     def _adapt_process_noise(self, median_nis_per_dof: float) -> None:
-        """Scale the jerk densities up while markers keep disagreeing with the prediction.
+        """Scale the jerk densities up while the measurements keep disagreeing with the prediction.
 
-        With the right noise the median of ν/3 (ν ~ χ²(3)) is 0.79. Above 2 the motion is faster
+        Called with the median normalised innovation ν/d of every marker (d = 3) and IMU (d = 3 or
+        6) update. With the right noise it is ≈ 0.8 (the median of χ²(d)/d). Above 2 the motion is faster
         than the plant allows (a hand-held object, a jump): q_c grows by 20 % a frame, up to
         ``adaptive_process_noise_max`` × the configured values; below 1 it decays by 5 % a frame
         back to them. 1 turns the adaptation off.
@@ -333,6 +334,7 @@ class MotionEKF:
         y_blocks = innovation.reshape(count, d)
         nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
         report.nis = nis
+        self._adapt_process_noise(float(np.median(nis)) / d)
         threshold = self.config.gate_chi2_imu if with_accel else self.config.gate_chi2_marker
         passed = nis <= threshold
         streak = self._imu_gated_streak
