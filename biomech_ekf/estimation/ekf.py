@@ -117,12 +117,6 @@ class MotionEKF:
     def initialised(self) -> bool:
         return self.time_s is not None
 
-    def set_config(self, config: FilterConfig) -> None:
-        """Take new noise / process-noise settings without losing the state."""
-        self.config = config
-        self._base_jerk_psd = config.jerk_psd(self.model)
-        self.plant = ConstantAccelerationPlant(self._base_jerk_psd * self.process_noise_scale)
-
     def initialise(self, time_s: float, z: np.ndarray) -> None:
         """Start at pose z with zero velocity and acceleration and a wide covariance."""
         n, cfg = self.n, self.config

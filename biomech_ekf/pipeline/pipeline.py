@@ -148,21 +148,20 @@ class Pipeline:
     ) -> None:
         """Take a new calibration without a restart (the filter keeps its state): IMU poses,
         gyro biases and, optionally, positions of markers placed from the static pose."""
-        state = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.time_s)
+        snapshot = self.ekf.snapshot()
         model = self.model.with_imus(imus)
         if marker_positions_m:
             model = model.with_marker_positions(marker_positions_m)
         self._set_model(model, gyro_bias_rad_s)
-        self.ekf.x, self.ekf.P, self.ekf.time_s = state
+        self.ekf.restore(snapshot)
 
     def set_filter_config(self, config: FilterConfig) -> None:
         """New noise settings take effect at the next step."""
         self.config.filter = config
-        self.ekf.set_config(config)
         bias = {name: self.gyro_bias[i] for i, name in enumerate(self.model.imu_names)}
-        state = (self.ekf.x.copy(), self.ekf.P.copy(), self.ekf.time_s)
+        snapshot = self.ekf.snapshot()
         self._set_model(self.model, bias)
-        self.ekf.x, self.ekf.P, self.ekf.time_s = state
+        self.ekf.restore(snapshot)
 
     def reset(self, reason: str = "reset requested") -> None:
         """Re-initialise from the next marker frame."""
