@@ -126,7 +126,10 @@ class Pipeline:
         self.model = model
         self.measurement_model = MeasurementModel(model)
         self.ekf = MotionEKF(model, self.config.filter, self.measurement_model)
+        previous = getattr(self, "dynamics", None)
         self.dynamics = InverseDynamics(model, self.config.force_plates)
+        if previous is not None:  # a new calibration or noise setting keeps the latest plate wrenches
+            self.dynamics.world_wrenches = previous.world_wrenches
         self.gyro_bias = np.zeros((len(model.imus), 3))
         for name, bias in gyro_bias_rad_s.items():
             self.gyro_bias[model.imu_names.index(name)] = bias
