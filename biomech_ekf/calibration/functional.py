@@ -41,7 +41,7 @@ from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.observation.measurement_model import MeasurementModel, skew
 from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig, Variant
 
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -236,12 +236,6 @@ def solve_wahba(
     return R, np.asarray(bias, dtype=float), S
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    zero = np.zeros_like(x)
-    return np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
-
-
 def _smooth_rate(stamps: np.ndarray, gyro: np.ndarray, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Savitzky–Golay smoothed angular rate and its derivative at the sample stamps."""
     from scipy.signal import savgol_filter
@@ -347,7 +341,7 @@ def calibrate_functional(
         # lever arm: ω and α from the (bias-corrected, rotated) gyro, far less noisy than the markers'
         omega_imu, alpha_imu = _smooth_rate(imu.stamps, imu.gyro - bias_used, cfg.gyro_smoothing_s)
         omega_imu, alpha_imu = omega_imu[keep] @ R.T, alpha_imu[keep] @ R.T
-        M = _skew(alpha_imu) + _skew(omega_imu) @ _skew(omega_imu)  # (T, 3, 3)
+        M = skew(alpha_imu) + skew(omega_imu) @ skew(omega_imu)  # (T, 3, 3)
         y = accel @ R.T - kin.specific_force
         A = M.reshape(-1, 3)
         U, s, Vt = np.linalg.svd(A, full_matrices=False)

@@ -69,6 +69,12 @@ class ImuSpec:
         return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
     @property
+    def input_topic(self) -> str:
+        """The Imu topic this IMU is heard on: its ``topic``, else ``imu/<name>`` (relative, as
+        ROS resolves it in the node's namespace)."""
+        return self.topic or f"imu/{self.name}"
+
+    @property
     def placement(self) -> pin.SE3:
         """The IMU pose in its segment frame as an SE3."""
         return pin.SE3(self.rotation, np.asarray(self.position_m, dtype=float))

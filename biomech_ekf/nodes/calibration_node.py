@@ -111,9 +111,7 @@ class CalibrationNode(Node):
             depth,
             inputs,
         )
-        imu_topics = [t for t in (self.values["topics.imus"] or []) if t] or [
-            s.topic or f"imu/{s.name}" for s in self.model.imus
-        ]
+        imu_topics = [t for t in (self.values["topics.imus"] or []) if t] or [s.input_topic for s in self.model.imus]
         for topic in imu_topics:
             resolved = self.resolve_topic_name(topic)
             self._subscribe(

@@ -224,7 +224,7 @@ class FusionNode(Node):
                     depth,
                 )
         model = self.pipeline.model
-        imu_topics = self.values["topics.imus"] or [spec.topic or f"imu/{spec.name}" for spec in model.imus]
+        imu_topics = self.values["topics.imus"] or [spec.input_topic for spec in model.imus]
         if config.variant is Variant.MARKERS:
             imu_topics = []  # as the offline replay: a markers-only filter takes no IMU input
         for topic in imu_topics:

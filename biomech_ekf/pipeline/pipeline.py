@@ -140,6 +140,7 @@ class Pipeline:
         self._cluster_labels = model.cluster_labels
         self._label_cache: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, tuple[str, ...]]] = {}
         self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
+        self._placed_labels = tuple(model.marker_labels[i] for i in self.measurement_model.placed_marker_indices)
         self._divergent_frames = 0
         self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
 
@@ -477,7 +478,7 @@ class Pipeline:
             acceleration=zdd,
             effort=self.dynamics.torques(z, zd, zdd),
             position_std=np.sqrt(np.diag(ekf.P)[:n]),
-            marker_labels=tuple(self.model.marker_labels[i] for i in mm.placed_marker_indices),
+            marker_labels=self._placed_labels,
             marker_positions_m=predicted if self.config.with_estimated_markers else np.zeros((0, 3)),
         )
 

@@ -175,11 +175,6 @@ def _stamps(rate_hz: float, duration_s: float, offset_s: float = 0.0) -> np.ndar
     return offset_s + np.arange(first, last) / rate_hz
 
 
-def _imu_topic(model: BodyModel, index: int) -> str:
-    spec = model.imus[index]
-    return spec.topic or f"/imu/{spec.name}"
-
-
 def default_plate_segments(model: BodyModel) -> dict[str, str]:
     """Plate name → segment: ``left``/``right`` on ``l_foot``/``r_foot``, else every ``*foot*``."""
     if "l_foot" in model.segments and "r_foot" in model.segments:
@@ -427,7 +422,7 @@ def simulate_session(
     accel_meas = accel + accel_rng.normal(0.0, config.accel_noise_m_s2, accel.shape)
     gyro_cov = np.eye(3) * config.gyro_noise_rad_s**2 if config.gyro_noise_rad_s > 0 else None
     accel_cov = np.eye(3) * config.accel_noise_m_s2**2 if config.accel_noise_m_s2 > 0 else None
-    topics = tuple(_imu_topic(model, s) for s in range(n_imu))
+    topics = tuple("/" + spec.input_topic.lstrip("/") for spec in model.imus)  # bag topics are absolute
     imu_samples = [
         ImuSample(
             stamp_s=float(t),
