@@ -51,7 +51,8 @@ class FilterConfig:
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
     adaptive_process_noise_max: float = 1.0e3  # largest adaptive factor on the jerk densities (1 = off)
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
-    gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 % (χ²(3) = 16.27 is used for gyro-only)
+    gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer
+    gate_chi2_gyro: float = 16.27  # χ²(3) at 99.9 %: one gyro-only IMU sample (gyro variant)
     relock_frames: int = 20  # a marker (IMU) gated this many frames (samples) in a row is accepted again
     gate_open_above_m: float = 0.05  # markers predicted with a larger std are not gated
     marker_iterations: int = 6  # iterated EKF: relinearise while the correction is large
@@ -329,7 +330,7 @@ class MotionEKF:
         nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
         report.nis = nis
         self._adapt_process_noise(float(np.median(nis)) / d)
-        threshold = self.config.gate_chi2_imu if with_accel else self.config.gate_chi2_marker
+        threshold = self.config.gate_chi2_imu if with_accel else self.config.gate_chi2_gyro
         passed = nis <= threshold
         streak = self._imu_gated_streak
         accepted = passed | (streak[imu_indices] >= self.config.relock_frames)
