@@ -144,6 +144,8 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be true or false.")
         return value
     if isinstance(default, (int, float)):
+        if isinstance(default, float) and isinstance(value, str):
+            value = _float_text(value)  # YAML 1.1 (PyYAML) reads 1e5 as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be a finite number.")
         if value < 0 or (value == 0 and spec.name not in ("publish_rate_hz",)):
@@ -158,6 +160,15 @@ def _coerce(spec: Parameter, value: Any) -> Any:
     if not isinstance(value, str):
         raise ConfigError(f"parameter {spec.name} = {value!r}: must be a string.")
     return value
+
+
+def _float_text(text: str) -> float | str:
+    """The number of a float written in a form YAML 1.1 leaves a string (``1e5``, ``3.0E-4``);
+    the text itself when it is no number (refused by the caller with the value)."""
+    try:
+        return float(text.strip())
+    except ValueError:
+        return text
 
 
 def _overrides(name: str, entries: list[str], width: int) -> dict[str, tuple[float, ...]]:

@@ -1,0 +1,47 @@
+"""The parameter table: parameter files as PyYAML reads them, and the mapping into the configs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.pipeline.parameters import check_values, pipeline_config, read_parameter_file
+
+
+def _file(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "params.yaml"
+    path.write_text("fusion_node:\n  ros__parameters:\n" + body, encoding="utf-8")
+    return path
+
+
+def test_exponent_floats_that_pyyaml_reads_as_strings_are_accepted(tmp_path: Path) -> None:
+    path = _file(
+        tmp_path,
+        "    process_noise:\n      root_translation: 1e5\n      root_rotation: 3.0E4\n"
+        "    noise:\n      marker_std_m: 2e-3\n",
+    )
+    raw = read_parameter_file(path)
+    assert raw["process_noise.root_translation"] == "1e5"  # what PyYAML gives: YAML 1.1 needs a dot
+    values = check_values(raw)
+    assert values["process_noise.root_translation"] == 1.0e5
+    assert values["process_noise.root_rotation"] == 3.0e4
+    assert values["noise.marker_std_m"] == 0.002
+    config = pipeline_config(values)
+    assert config.filter.jerk_psd_root_translation == 1.0e5
+    assert config.filter.marker_std_m == 0.002
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "reason"),
+    [
+        ("process_noise.joint", "fast", "must be a finite number"),
+        ("process_noise.joint", "nan", "must be a finite number"),
+        ("process_noise.joint", "-1e3", "must be positive"),
+        ("gating.relock_frames", "2e1", "must be a finite number"),  # an int parameter stays an int
+    ],
+)
+def test_numbers_in_text_that_are_no_valid_value_are_still_refused(name: str, value: str, reason: str) -> None:
+    with pytest.raises(ConfigError, match=reason):
+        check_values({name: value})
