@@ -38,6 +38,8 @@ fusion_node:
       marker_chi2: 16.27
       # Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %). [runtime]
       imu_chi2: 22.46
+      # Per-IMU NIS gate of a gyro-only sample (χ²(3); 16.27 = 99.9 %). [runtime]
+      gyro_chi2: 16.27
       # A marker gated this many frames in a row is accepted again. [runtime]
       relock_frames: 20
       # Markers the filter predicts with a larger std (m) are not gated. [runtime]

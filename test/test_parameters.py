@@ -45,3 +45,10 @@ def test_exponent_floats_that_pyyaml_reads_as_strings_are_accepted(tmp_path: Pat
 def test_numbers_in_text_that_are_no_valid_value_are_still_refused(name: str, value: str, reason: str) -> None:
     with pytest.raises(ConfigError, match=reason):
         check_values({name: value})
+
+
+def test_gyro_gate_is_a_parameter() -> None:
+    assert pipeline_config(check_values({})).filter.gate_chi2_gyro == 16.27
+    config = pipeline_config(check_values({"gating.gyro_chi2": 11.34, "gating.imu_chi2": 30.0}))
+    assert config.filter.gate_chi2_gyro == 11.34
+    assert config.filter.gate_chi2_imu == 30.0

@@ -65,6 +65,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     ),
     Parameter("gating.marker_chi2", 16.27, "Per-marker NIS gate (χ²(3); 16.27 = 99.9 %).", True),
     Parameter("gating.imu_chi2", 22.46, "Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %).", True),
+    Parameter("gating.gyro_chi2", 16.27, "Per-IMU NIS gate of a gyro-only sample (χ²(3); 16.27 = 99.9 %).", True),
     Parameter("gating.relock_frames", 20, "A marker gated this many frames in a row is accepted again.", True),
     Parameter("gating.open_above_m", 0.05, "Markers the filter predicts with a larger std (m) are not gated.", True),
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
@@ -203,6 +204,7 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         adaptive_process_noise_max=values["process_noise.adaptive_max_scale"],
         gate_chi2_marker=values["gating.marker_chi2"],
         gate_chi2_imu=values["gating.imu_chi2"],
+        gate_chi2_gyro=values["gating.gyro_chi2"],
         relock_frames=int(values["gating.relock_frames"]),
         gate_open_above_m=values["gating.open_above_m"],
     )
