@@ -353,3 +353,42 @@ def test_unknown_template(tmp_path: Path) -> None:
 def test_mass_in_grams(tmp_path: Path) -> None:
     path = _model_file(tmp_path, "template: full_body\nsubject: {mass_kg: 75000, height_m: 1.75}\n")
     _raises(path, str(path), "mass_kg", "75000", "kg")
+
+
+# ---------------------------------------------------------------------- root coordinates
+def test_root_coordinates_follow_the_chain_not_a_tiny_helper_mass(tmp_path: Path) -> None:
+    """A 1e-6 kg helper link in the root chain: the mass rule made the root rotations joints."""
+    urdf = RIGID_URDF.read_text(encoding="utf-8").replace(
+        '<link name="root_tz_link"/>',
+        '<link name="root_tz_link"><inertial><mass value="1e-6"/>'
+        '<inertia ixx="1e-9" ixy="0" ixz="0" iyy="1e-9" iyz="0" izz="1e-9"/></inertial></link>',
+    )
+    path = _model_file(tmp_path, "urdf: body.urdf\n", urdf)
+    with pytest.warns(UserWarning, match=r"root_rz, root_ry, root_rx are root coordinates .*root_tz' carries 1e-06 kg"):
+        model = BodyModel.load(path)
+    assert model.coordinate_groups == ("root_translation",) * 3 + ("root_rotation",) * 3
+
+
+def test_shipped_models_get_their_root_without_a_warning(recwarn: pytest.WarningsRecorder) -> None:
+    for model in (
+        BodyModel.load(MODELS / "rigid_body" / "rigid_body.yaml"),
+        BodyModel.load(MODELS / "leg" / "leg.yaml"),
+    ):
+        assert model.coordinate_groups[:6] == ("root_translation",) * 3 + ("root_rotation",) * 3
+        assert set(model.coordinate_groups[6:]) <= {"joint"}
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
+
+
+def test_a_tree_branching_at_the_universe_has_no_root(tmp_path: Path) -> None:
+    body = '<inertial><mass value="1"/><inertia ixx="1" ixy="0" ixz="0" iyy="1" iyz="0" izz="1"/></inertial>'
+    urdf = (
+        f'<robot name="two"><link name="world"/><link name="a">{body}</link><link name="b">{body}</link>'
+        '<joint name="ja" type="revolute"><parent link="world"/><child link="a"/><axis xyz="0 0 1"/>'
+        '<limit lower="-3" upper="3" effort="1" velocity="1"/></joint>'
+        '<joint name="jb" type="revolute"><parent link="world"/><child link="b"/><axis xyz="0 0 1"/>'
+        '<limit lower="-3" upper="3" effort="1" velocity="1"/></joint></robot>'
+    )
+    path = _model_file(tmp_path, "urdf: body.urdf\n", urdf)
+    with pytest.warns(UserWarning, match="ja, jb have no massive link above them but are joint coordinates"):
+        model = BodyModel.load(path)
+    assert model.coordinate_groups == ("joint", "joint")

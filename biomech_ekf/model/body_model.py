@@ -20,6 +20,7 @@ numbers in Pinocchio (cos, sin) and one angle here; :meth:`BodyModel.q_from_z` m
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -170,18 +171,60 @@ class BodyModel:
         self.lower_limits, self.upper_limits = lower, upper
 
     def _coordinate_groups(self) -> tuple[str, ...]:
-        """Root translation / root rotation / joint, by position along the massless root chain."""
+        """Root translation / root rotation / joint, by the structure of the kinematic tree.
+
+        The root is the leading non-branching chain of 1-DOF joints from the universe, at most
+        six joints (prismatic → root translation, revolute or continuous → root rotation); it
+        ends at the first link with more than one child joint. A tree that branches at the
+        universe has no root. Link masses do not decide it (a 1e-6 kg helper link would),
+        but a warning names the coordinates where they would (a mis-built root chain).
+        """
         model = self.pin_model
-        massive_joint = [model.inertias[j].mass > 0.0 for j in range(model.njoints)]
-        groups = [GROUP_JOINT] * self.n
+        children: list[list[int]] = [[] for _ in range(model.njoints)]
         for joint_id in range(1, model.njoints):
-            ancestors = model.supports[joint_id].tolist()[1:-1]
-            if any(massive_joint[a] for a in ancestors):
-                continue
-            kind = self.coordinate_kinds[model.joints[joint_id].idx_v]
+            children[model.parents[joint_id]].append(joint_id)
+        chain: list[int] = []
+        joint_id = 0
+        while len(chain) < 6 and len(children[joint_id]) == 1:
+            joint_id = children[joint_id][0]
+            chain.append(joint_id)
+        groups = [GROUP_JOINT] * self.n
+        for joint_id in chain:
             idx_v = model.joints[joint_id].idx_v
-            groups[idx_v] = GROUP_ROOT_TRANSLATION if kind == "prismatic" else GROUP_ROOT_ROTATION
+            prismatic = self.coordinate_kinds[idx_v] == "prismatic"
+            groups[idx_v] = GROUP_ROOT_TRANSLATION if prismatic else GROUP_ROOT_ROTATION
+        self._warn_if_masses_disagree(set(chain))
         return tuple(groups)
+
+    def _warn_if_masses_disagree(self, root_joints: set[int]) -> None:
+        """Warn where the mass rule (root = no massive link above the joint) differs."""
+        model = self.pin_model
+        by_mass = {
+            j
+            for j in range(1, model.njoints)
+            if not any(model.inertias[a].mass > 0.0 for a in model.supports[j].tolist()[1:-1])
+        }
+        if by_mass == root_joints:
+            return
+        names = model.names
+        notes = []
+        heavy = sorted(root_joints - by_mass)
+        if heavy:
+            massive = sorted(
+                {a for j in heavy for a in model.supports[j].tolist()[1:-1] if model.inertias[a].mass > 0.0}
+            )
+            carried = ", ".join(f"'{names[a]}' carries {model.inertias[a].mass:.3g} kg" for a in massive)
+            notes.append(
+                f"{', '.join(names[j] for j in heavy)} are root coordinates by the chain structure, though "
+                f"links above them have mass (the link moved by {carried}); make helper links massless"
+            )
+        light = sorted(by_mass - root_joints)
+        if light:
+            notes.append(
+                f"{', '.join(names[j] for j in light)} have no massive link above them but are joint "
+                "coordinates (the root chain is at most 6 joints up to the first branching)"
+            )
+        warnings.warn(f"{self.source}: {'; '.join(notes)}.", UserWarning, stacklevel=5)
 
     def _massive_links(self) -> dict[str, int]:
         """Link name -> Pinocchio frame id, for URDF links that carry mass (segments)."""
