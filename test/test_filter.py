@@ -286,7 +286,9 @@ def test_a_late_marker_frame_is_counted_or_inserted_by_smooth_lagged_data(
     alignment = AlignmentConfig(max_delay_s=0.05, smooth_lagged_data=smooth, history_length_s=0.5)
 
     def run(arrivals: list[tuple[float, object]]) -> tuple[Pipeline, dict[float, np.ndarray]]:
-        pipeline = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.FULL, alignment=alignment))
+        # output_rate_hz off: while the late frame is missing it would put an estimate at 3.005 s
+        config = PipelineConfig(variant=Variant.FULL, alignment=alignment, output_rate_hz=0.0)
+        pipeline = Pipeline(rigid_body_model, config)
         latest = {}
         for arrival, measurement in sorted(arrivals, key=lambda a: a[0]):
             for estimate in pipeline.push(measurement, arrival):
@@ -349,6 +351,6 @@ def test_process_noise_adapts_to_a_motion_faster_than_the_defaults_allow(rigid_b
             np.sqrt(np.mean([(e.position[3:] - truth[round(e.stamp_s * 100)][3:]) ** 2 for e in late]))
         )
         if limit > 1.0:
-            assert pipeline.ekf.process_noise_scale > 10.0
+            assert pipeline.ekf.process_noise_scale.max() > 10.0
     assert errors[1.0e3] < 0.5 * errors[1.0]
     assert np.degrees(errors[1.0e3]) < 0.5

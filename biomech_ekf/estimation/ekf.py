@@ -1,6 +1,21 @@
 """The extended Kalman filter over ``x = [z, ż, z̈]`` with marker, gyroscope and accelerometer updates.
 
-Prediction: :class:`~biomech_ekf.estimation.plant.ConstantAccelerationPlant` (white jerk).
+Prediction: :class:`~biomech_ekf.estimation.plant.ConstantAccelerationPlant` (white jerk), with
+two additions that keep the plant honest on motion nobody tuned it for:
+
+* **adaptive process noise per coordinate** (covariance matching, Mehra 1972): after an update
+  with correction ``Δx = K ν`` the filter expects ``E[Δx_j²] = P⁻_jj − P⁺_jj`` for every state
+  component. The ratio ``r_j = Δx_j² / (P⁻_jj − P⁺_jj)`` (χ²(1), mean 1 when consistent) is
+  averaged per coordinate (exponential window of ``1/adaptation_gain`` updates); while the average
+  exceeds 2 the coordinate's jerk density grows ×1.25 per update (up to
+  ``adaptive_process_noise_max`` × the configured value), below 1 it decays ÷1.03 back to it.
+  The Kalman gain attributes each innovation to the coordinates that explain it, so a fast
+  foot raises the ankle's and knee's noise, not the trunk's;
+* **bounded extrapolation**: a coordinate that no update has informed (neither its position nor
+  its velocity block, see :meth:`MotionEKF._track_information`) for ``unobserved_after_s`` has its
+  velocity and acceleration decay with time constant ``unobserved_decay_s`` (an integrated
+  Ornstein–Uhlenbeck / Singer plant, F ← D F with ``D = diag(1, e^{−dt/τ}, e^{−dt/τ})``), so a
+  segment whose markers vanish stays near its last pose instead of flying away.
 
 Marker update (markers depend on z only, ``H = [H_z, 0, 0]``), with diagonal ``R`` and
 ``C = P[:, :n]``, by the Woodbury / push-through identity every matrix stays n×n::
@@ -11,10 +26,24 @@ Marker update (markers depend on z only, ``H = [H_z, 0, 0]``), with diagonal ``R
 IMU update (gyros depend on z, ż; accelerometers on z, ż, z̈): the standard form with
 ``S = H P Hᵀ + R`` of size 3 or 6 per IMU in the update.
 
-Every update gates each marker (or IMU sample) on its normalised innovation squared
-``ν = yᵀ S_i⁻¹ y`` against a χ² threshold, and counts what it rejects. A marker gated for
-``relock_frames`` frames in a row is accepted again, so that a segment whose estimate drifted
-during a gap re-locks instead of being shut out for good.
+Robust weighting instead of hard rejection (Huber's M-estimator on the Mahalanobis norm,
+Karlgaard & Schaub 2007): a measurement whose normalised innovation squared ``ν = yᵀ S_i⁻¹ y``
+exceeds its χ² threshold ``c`` keeps the weight ``w = √(c/ν)`` (its noise variance divided by
+w), so a fast but true sample still pulls the estimate. Only true outliers are rejected:
+
+* a marker beyond the threshold *and* ``outlier_ratio`` × the median ν of the visible markers on
+  its own segment (a swapped or ghost marker among good ones; a whole segment that moved faster
+  than predicted is not an outlier). A marker rejected ``relock_frames`` frames in a row is
+  accepted again;
+* an IMU sample beyond the threshold whose previous sample was within it (an isolated spike); a
+  second one in a row is real motion and is weighted, not rejected;
+* a gyro sample at or above ``gyro_range_rad_s`` (saturated; 0 = range unknown).
+
+Joint limits are soft: a coordinate past its URDF limit gets the pseudo-measurement
+``z_j = limit`` with std ``joint_limit_std`` (Simon 2010), which stops an unobserved coordinate
+from drifting through the limit but costs an observed one almost nothing (its markers weigh
+~100× more), so a subject 20° past a limit is tracked, and no marker is ever gated because the
+estimate was clamped.
 """
 
 from __future__ import annotations
@@ -34,6 +63,12 @@ from biomech_ekf.model.body_model import (
 )
 from biomech_ekf.observation.measurement_model import MeasurementModel
 
+#: Per-update factors of the adaptive jerk densities (see the module docstring).
+_ADAPT_UP, _ADAPT_DOWN = 1.25, 1.03
+#: A state component counts as informed by an update that removes this fraction of the variance
+#: it gained since it was last informed.
+_INFORMED_FRACTION = 0.1
+
 
 @dataclass
 class FilterConfig:
@@ -49,12 +84,18 @@ class FilterConfig:
     jerk_psd_root_translation: float = 3.0e1  # (m/s³)²/Hz
     jerk_psd_root_rotation: float = 3.0e2  # (rad/s³)²/Hz
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
-    adaptive_process_noise_max: float = 1.0e3  # largest adaptive factor on the jerk densities (1 = off)
-    gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %
+    adaptive_process_noise_max: float = 1.0e4  # largest adaptive factor on a jerk density (1 = off)
+    adaptation_gain: float = 0.1  # weight of one update in the averaged consistency ratio
+    unobserved_after_s: float = 0.05  # a coordinate no update informed for this long is unobserved
+    unobserved_decay_s: float = 0.3  # time constant of ż, z̈ decaying toward 0 while unobserved
+    joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
+    gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %: above it a marker is down-weighted
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer
     gate_chi2_gyro: float = 16.27  # χ²(3) at 99.9 %: one gyro-only IMU sample (gyro variant)
-    relock_frames: int = 20  # a marker (IMU) gated this many frames (samples) in a row is accepted again
-    gate_open_above_m: float = 0.05  # markers predicted with a larger std are not gated
+    outlier_ratio: float = 25.0  # a marker above the gate and this × its segment's median NIS is rejected
+    gyro_range_rad_s: float = 0.0  # gyro samples at or above this magnitude are saturated (0 = unknown)
+    relock_frames: int = 20  # a marker rejected this many frames in a row is accepted again
+    gate_open_above_m: float = 0.05  # markers predicted with a larger std are never rejected
     marker_iterations: int = 6  # iterated EKF: relinearise while the correction is large
     marker_iteration_tolerance: float = 0.02  # rad or m: below this the linearisation error is < 0.1 mm at 0.5 m
     initial_velocity_std: float = 1.0  # rad/s or m/s
@@ -73,25 +114,30 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class FilterSnapshot:
-    """State, covariance, filter time and gating streaks at one instant."""
+    """State, covariance, filter time and every adaptive quantity at one instant."""
 
     x: np.ndarray
     P: np.ndarray
     time_s: float | None
     gated_streak: np.ndarray
     imu_gated_streak: np.ndarray
-    process_noise_scale: float
+    process_noise_scale: np.ndarray
+    consistency: np.ndarray
+    informed_s: np.ndarray
+    informed_variance: np.ndarray
 
 
 @dataclass
 class UpdateReport:
-    """What one update did: used and gated measurement counts, and the NIS of each."""
+    """What one update did: used, down-weighted and rejected measurements, and the NIS of each."""
 
     used: int = 0
-    gated: list[int] = field(default_factory=list)  # indices (markers or IMUs) that were gated
+    gated: list[int] = field(default_factory=list)  # indices (markers or IMUs) rejected as outliers
+    downweighted: int = 0  # used with a Huber weight < 1
+    saturated: int = 0  # gyro samples at the sensor's range, rejected
     nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rejected_numerics: bool = False
-    relaxed: bool = False  # most markers failed the gate, so none was gated (see update_markers)
+    limited: int = 0  # soft joint-limit pseudo-measurements applied
 
 
 class MotionEKF:
@@ -106,17 +152,33 @@ class MotionEKF:
         self.measurement_model = measurement_model or MeasurementModel(model)
         self._base_jerk_psd = config.jerk_psd(model)
         self.plant = ConstantAccelerationPlant(self._base_jerk_psd)
-        self.process_noise_scale = 1.0  # adaptive factor on the jerk densities (see _adapt_process_noise)
         self.x = np.zeros(3 * self.n)
         self.P = np.eye(3 * self.n)
         self.time_s: float | None = None
         self._gated_streak = np.zeros(len(model.markers), dtype=int)
         self._imu_gated_streak = np.zeros(len(model.imus), dtype=int)
         self._lower, self._upper = model.lower_limits, model.upper_limits
+        segment_ids = {name: k for k, name in enumerate(sorted({m.segment for m in model.markers}))}
+        self._marker_segment = np.array([segment_ids[m.segment] for m in model.markers], dtype=int)
+        self._reset_adaptation()
+
+    def _reset_adaptation(self) -> None:
+        n = self.n
+        self.process_noise_scale = np.ones(n)  # adaptive factor on each jerk density
+        # Averaged r_j (row 0) and averaged signed correction Δx_j / √(P⁻_jj − P⁺_jj) (row 1).
+        self._consistency = np.vstack([np.ones(n), np.zeros(n)])
+        self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
+        self._informed_variance = np.zeros(2 * n)  # var(z_j), var(ż_j) after that update
+        self.plant.jerk_psd = self._base_jerk_psd.copy()
 
     @property
     def initialised(self) -> bool:
         return self.time_s is not None
+
+    @property
+    def unobserved(self) -> np.ndarray:
+        """Coordinates no update has informed for ``unobserved_after_s`` (their ż, z̈ decay)."""
+        return self._informed_s > self.config.unobserved_after_s
 
     def initialise(self, time_s: float, z: np.ndarray) -> None:
         """Start at pose z with zero velocity and acceleration and a wide covariance."""
@@ -131,10 +193,10 @@ class MotionEKF:
         )
         self.P = np.diag(std * std)
         self.time_s = float(time_s)
-        self.process_noise_scale = 1.0
-        self.plant.jerk_psd = self._base_jerk_psd
         self._gated_streak[:] = 0
         self._imu_gated_streak[:] = 0
+        self._reset_adaptation()
+        self._informed_variance[:] = (std * std)[: 2 * n]
 
     def reset(self) -> None:
         """Forget the state: the next initialisation starts afresh."""
@@ -148,7 +210,10 @@ class MotionEKF:
             self.time_s,
             self._gated_streak.copy(),
             self._imu_gated_streak.copy(),
-            self.process_noise_scale,
+            self.process_noise_scale.copy(),
+            self._consistency.copy(),
+            self._informed_s.copy(),
+            self._informed_variance.copy(),
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -156,8 +221,11 @@ class MotionEKF:
         self.x, self.P, self.time_s = snapshot.x.copy(), snapshot.P.copy(), snapshot.time_s
         self._gated_streak[:] = snapshot.gated_streak
         self._imu_gated_streak[:] = snapshot.imu_gated_streak
-        self.process_noise_scale = snapshot.process_noise_scale
-        self.plant.jerk_psd = self._base_jerk_psd * snapshot.process_noise_scale
+        self.process_noise_scale = snapshot.process_noise_scale.copy()
+        self._consistency = snapshot.consistency.copy()
+        self._informed_s = snapshot.informed_s.copy()
+        self._informed_variance = snapshot.informed_variance.copy()
+        self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 
     # ------------------------------------------------------------------ predict
     def predict(self, time_s: float) -> None:
@@ -168,24 +236,19 @@ class MotionEKF:
         if dt < 0.0:
             raise ValueError(f"measurement at {time_s:.6f} s is {-dt:.6f} s older than the filter time")
         if dt > 0.0:
-            self.x = self._within_limits(self.plant.predict_state(self.x, dt))
-            self.P = self.plant.predict_covariance(self.P, dt)
+            x = self.plant.predict_state(self.x, dt)
+            P = self.plant.predict_covariance(self.P, dt)
+            unobserved = self.unobserved
+            if unobserved.any():
+                # F ← D F, D = diag(1, e^{−dt/τ}, e^{−dt/τ}) on the unobserved coordinates.
+                decay = np.ones(3 * self.n)
+                factor = math.exp(-dt / self.config.unobserved_decay_s)
+                decay[self.n :][np.tile(unobserved, 2)] = factor
+                x = x * decay
+                P = P * np.outer(decay, decay)
+            self.x, self.P = x, P
+            self._informed_s += dt
             self.time_s = float(time_s)
-
-    def _within_limits(self, x: np.ndarray) -> np.ndarray:
-        """Project z onto the URDF joint limits; a coordinate held at a limit stops there.
-
-        Without this, a coordinate no sensor observes (markers-only, during a gap) would be
-        extrapolated with constant acceleration without bound.
-        """
-        n = self.n
-        z = x[:n]
-        beyond = (z < self._lower) | (z > self._upper)
-        if beyond.any():
-            x = x.copy()
-            x[:n] = np.clip(z, self._lower, self._upper)
-            x[n:][np.tile(beyond, 2)] = 0.0
-        return x
 
     @property
     def z(self) -> np.ndarray:
@@ -220,75 +283,75 @@ class MotionEKF:
         HP = (H.reshape(-1, n) @ P_zz).reshape(-1, 3, n)
         S = HP @ H.transpose(0, 2, 1)  # per-marker 3×3 innovation covariances
         S[:, [0, 1, 2], [0, 1, 2]] += variance[:, None]
-        nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
+        try:
+            nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
+        except np.linalg.LinAlgError:
+            report.rejected_numerics = True
+            return report
         report.nis = nis
-        self._adapt_process_noise(float(np.median(nis)) / 3.0)
-        # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
-        # gated on a linearisation: its innovation is mostly the curvature the linear model lacks.
-        unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > self.config.gate_open_above_m**2
-        passed = (nis <= self.config.gate_chi2_marker) | unlocated
-        if passed.size >= 3 and passed.sum() <= 0.5 * passed.size:
-            # Most markers disagree with the prediction: the motion outran the plant (a fast
-            # movement, too little process noise), not a crowd of ghost markers. Gate none.
-            passed[:] = True
-            report.relaxed = True
-        streak = self._gated_streak
-        relock = ~passed & (streak[marker_indices] >= self.config.relock_frames)
-        accepted = passed | relock
-        streak[marker_indices] = np.where(accepted, 0, streak[marker_indices] + 1)
+        accepted, weight = self._marker_weights(marker_indices, nis, S, variance)
         report.gated = marker_indices[~accepted].tolist()
+        report.downweighted = int(np.sum(accepted & (weight < 1.0)))
         if not accepted.any():
             return report
-        used_indices = marker_indices[accepted]
         used_rows = rows[accepted]
         measured = positions_m[accepted]
-        weight = np.repeat(1.0 / variance[accepted], 3)  # per row of the stacked H
+        row_weight = np.repeat(weight[accepted] / variance[accepted], 3)  # per row of the stacked H
         H = H[accepted].reshape(-1, n)
         C = self.P[:, :n]
         prior_z = self.z.copy()
         offset = np.zeros(n)  # z_i − z⁻ of the current linearisation point
-        for iteration in range(self.config.marker_iterations):
-            if iteration:
-                mm.update(prior_z + offset, self.zd, self.zdd)
-                predicted_i = mm.marker_positions()[used_rows]
-                H = mm.marker_jacobian()[used_rows].reshape(-1, n)
-                residual = (measured - predicted_i).ravel() + H @ offset
-            else:
-                residual = innovation[accepted].ravel()
-            Hw = H * weight[:, None]
-            information = Hw.T @ H  # Λ = H_zᵀ R⁻¹ H_z
-            b = Hw.T @ residual
-            M = np.eye(n) + information @ P_zz
-            solved = np.linalg.solve(M, np.column_stack([information, b]))
-            dx = C @ solved[:, n]
-            step = np.abs(dx[:n] - offset).max()
-            offset = dx[:n]
-            if step < self.config.marker_iteration_tolerance:
-                break
-        self._apply(dx, C @ solved[:, :n] @ C.T, report)
-        report.used = int(used_indices.size)
+        try:
+            for iteration in range(self.config.marker_iterations):
+                if iteration:
+                    mm.update(prior_z + offset, self.zd, self.zdd)
+                    predicted_i = mm.marker_positions()[used_rows]
+                    H = mm.marker_jacobian()[used_rows].reshape(-1, n)
+                    residual = (measured - predicted_i).ravel() + H @ offset
+                else:
+                    residual = innovation[accepted].ravel()
+                Hw = H * row_weight[:, None]
+                information = Hw.T @ H  # Λ = H_zᵀ R⁻¹ H_z
+                b = Hw.T @ residual
+                M = np.eye(n) + information @ P_zz
+                solved = np.linalg.solve(M, np.column_stack([information, b]))
+                dx = C @ solved[:, n]
+                step = np.abs(dx[:n] - offset).max()
+                offset = dx[:n]
+                if step < self.config.marker_iteration_tolerance:
+                    break
+        except np.linalg.LinAlgError:
+            report.rejected_numerics = True
+            return report
+        if self._apply(dx, C @ solved[:, :n] @ C.T, report):
+            report.used = int(accepted.sum())
+            report.limited = self._soft_limits()
         return report
 
-    def _adapt_process_noise(self, median_nis_per_dof: float) -> None:
-        """Scale the jerk densities up while the measurements keep disagreeing with the prediction.
-
-        Called with the median normalised innovation ν/d of every marker (d = 3) and IMU (d = 3 or
-        6) update. With the right noise it is ≈ 0.8 (the median of χ²(d)/d). Above 2 the motion is faster
-        than the plant allows (a hand-held object, a jump): q_c grows by 20 % a frame, up to
-        ``adaptive_process_noise_max`` × the configured values; below 1 it decays by 5 % a frame
-        back to them. 1 turns the adaptation off.
-        """
-        limit = self.config.adaptive_process_noise_max
-        if limit <= 1.0:
-            return
-        scale = self.process_noise_scale
-        if median_nis_per_dof > 2.0:
-            scale = min(scale * 1.2, limit)
-        elif median_nis_per_dof < 1.0:
-            scale = max(scale / 1.05, 1.0)
-        if scale != self.process_noise_scale:
-            self.process_noise_scale = scale
-            self.plant.jerk_psd = self._base_jerk_psd * scale
+    def _marker_weights(
+        self, marker_indices: np.ndarray, nis: np.ndarray, S: np.ndarray, variance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(accepted, Huber weight) per visible marker; updates the rejection streaks."""
+        cfg = self.config
+        threshold = cfg.gate_chi2_marker
+        # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
+        # judged on a linearisation: its innovation is mostly the curvature the linear model lacks.
+        unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > cfg.gate_open_above_m**2
+        weight = np.sqrt(threshold / np.maximum(nis, threshold))
+        weight[unlocated] = 1.0
+        segment = self._marker_segment[marker_indices]
+        order = np.argsort(segment, kind="stable")
+        starts = np.flatnonzero(np.r_[True, segment[order][1:] != segment[order][:-1]])
+        median = np.empty_like(nis)
+        for start, stop in zip(starts, [*starts[1:], order.size], strict=True):
+            members = order[start:stop]
+            median[members] = np.median(nis[members])
+        outlier = ~unlocated & (nis > threshold) & (nis > cfg.outlier_ratio * median)
+        streak = self._gated_streak
+        relock = outlier & (streak[marker_indices] >= cfg.relock_frames)
+        accepted = ~outlier | relock
+        streak[marker_indices] = np.where(accepted, 0, streak[marker_indices] + 1)
+        return accepted, weight
 
     # ------------------------------------------------------------------ IMUs
     def update_imus(
@@ -307,7 +370,7 @@ class MotionEKF:
         count = imu_indices.size
         if count == 0:
             return report
-        n = self.n
+        n, cfg = self.n, self.config
         with_accel = accel_m_s2 is not None
         d = 6 if with_accel else 3
         mm = self.measurement_model
@@ -327,17 +390,30 @@ class MotionEKF:
         S[blocks[:, :, None], blocks[:, None, :]] += noise_covariance
         S_blocks = S.reshape(count, d, count, d)[np.arange(count), :, np.arange(count), :]
         y_blocks = innovation.reshape(count, d)
-        nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
+        try:
+            nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
+        except np.linalg.LinAlgError:
+            report.rejected_numerics = True
+            return report
         report.nis = nis
-        self._adapt_process_noise(float(np.median(nis)) / d)
-        threshold = self.config.gate_chi2_imu if with_accel else self.config.gate_chi2_gyro
-        passed = nis <= threshold
+        threshold = cfg.gate_chi2_imu if with_accel else cfg.gate_chi2_gyro
+        beyond = nis > threshold
         streak = self._imu_gated_streak
-        accepted = passed | (streak[imu_indices] >= self.config.relock_frames)
-        streak[imu_indices] = np.where(accepted, 0, streak[imu_indices] + 1)
+        spike = beyond & (streak[imu_indices] == 0)  # the first sample out of the gate: a spike, until the next
+        streak[imu_indices] = np.where(beyond, streak[imu_indices] + 1, 0)
+        saturated = np.zeros(count, dtype=bool)
+        if cfg.gyro_range_rad_s > 0.0:
+            saturated = np.abs(gyro_rad_s).max(axis=1) >= cfg.gyro_range_rad_s
+        accepted = ~spike & ~saturated
         report.gated = imu_indices[~accepted].tolist()
+        report.saturated = int(saturated.sum())
         if not accepted.any():
             return report
+        # Huber: a sample beyond the gate keeps the weight √(c/ν): its noise block grows by 1/w.
+        inflation = np.where(beyond, np.sqrt(nis / threshold), 1.0) - 1.0
+        if inflation.any():
+            S[blocks[:, :, None], blocks[:, None, :]] += inflation[:, None, None] * noise_covariance
+            report.downweighted = int(np.sum(accepted & beyond))
         if not accepted.all():
             keep = blocks[accepted].ravel()
             HP, S, innovation = HP[keep], S[np.ix_(keep, keep)], innovation[keep]
@@ -348,18 +424,85 @@ class MotionEKF:
             report.rejected_numerics = True
             return report
         W = solve_triangular(L, np.column_stack([HP, innovation]), lower=True, check_finite=False)
-        self._apply(W[:, :-1].T @ W[:, -1], W[:, :-1].T @ W[:, :-1], report)
-        report.used = int(accepted.sum())
+        if self._apply(W[:, :-1].T @ W[:, -1], W[:, :-1].T @ W[:, :-1], report):
+            report.used = int(accepted.sum())
         return report
 
+    # ------------------------------------------------------------------ limits
+    def _soft_limits(self) -> int:
+        """Pseudo-measurements ``z_j = limit`` (std ``joint_limit_std``) for coordinates past a limit.
+
+        Sequential scalar updates: ``K = P e_j / (P_jj + σ²)``, ``x += K (limit − z_j)``,
+        ``P −= K P_j·``. Returns how many were applied.
+        """
+        sigma = self.config.joint_limit_std
+        if sigma <= 0.0:
+            return 0
+        z = self.z
+        past = np.flatnonzero((z < self._lower) | (z > self._upper))
+        for j in past:
+            limit = self._lower[j] if self.x[j] < self._lower[j] else self._upper[j]
+            column = self.P[:, j].copy()
+            gain = column / (column[j] + sigma * sigma)
+            self.x = self.x + gain * (limit - self.x[j])
+            self.P = self.P - np.outer(gain, column)
+        if past.size:
+            self.P = 0.5 * (self.P + self.P.T)
+        return int(past.size)
+
     # ------------------------------------------------------------------ numerics
-    def _apply(self, dx: np.ndarray, dP: np.ndarray, report: UpdateReport) -> None:
-        """x += dx, P -= dP, symmetrised; a step that would give NaN or a non-positive variance is refused."""
-        x = self._within_limits(self.x + dx)
+    def _apply(self, dx: np.ndarray, dP: np.ndarray, report: UpdateReport) -> bool:
+        """x += dx, P -= dP, symmetrised; then the adaptation and information bookkeeping.
+
+        A step that would give NaN or a non-positive variance is refused (False).
+        """
+        x = self.x + dx
         P = self.P - dP
         P = 0.5 * (P + P.T)
         # A NaN or inf anywhere makes the sum non-finite: one reduction instead of an elementwise check.
         if not (math.isfinite(float(x.sum() + P.sum())) and P.diagonal().min() > 0.0):
             report.rejected_numerics = True
-            return
+            return False
+        reduction = dP.diagonal()
+        self._adapt_process_noise(dx, reduction)
+        self._track_information(P.diagonal(), reduction)
         self.x, self.P = x, P
+        return True
+
+    def _adapt_process_noise(self, dx: np.ndarray, reduction: np.ndarray) -> None:
+        """Covariance matching per coordinate on the position block (see the module docstring)."""
+        cfg = self.config
+        if cfg.adaptive_process_noise_max <= 1.0:
+            return
+        n = self.n
+        expected = reduction[:n]
+        informed = expected > 1e-300
+        if not informed.any():
+            return
+        normalised = np.where(informed, dx[:n] / np.sqrt(np.where(informed, expected, 1.0)), 0.0)
+        gain = cfg.adaptation_gain
+        sample = np.vstack([normalised * normalised, normalised])
+        self._consistency = np.where(informed, (1.0 - gain) * self._consistency + gain * sample, self._consistency)
+        ratio, bias = self._consistency
+        # Too little process noise shows as corrections larger than expected (ratio) or, for a
+        # weakly observed coordinate that lags, as corrections of one sign (bias, whose average
+        # has std √(g / (2 − g)) ≈ 0.23 when consistent).
+        grow = informed & ((ratio > 2.0) | (np.abs(bias) > 3.0 * math.sqrt(gain / (2.0 - gain))))
+        scale = self.process_noise_scale
+        scale = np.where(grow, scale * _ADAPT_UP, scale)
+        scale = np.where(informed & ~grow & (ratio < 1.0), scale / _ADAPT_DOWN, scale)
+        scale = np.clip(scale, 1.0, cfg.adaptive_process_noise_max)
+        if not np.array_equal(scale, self.process_noise_scale):
+            self.process_noise_scale = scale
+            self.plant.jerk_psd = self._base_jerk_psd * scale
+
+    def _track_information(self, posterior_variance: np.ndarray, reduction: np.ndarray) -> None:
+        """Which coordinates this update informed: those whose position or velocity variance it
+        reduced by ≥ 10 % of what that variance gained since they were last informed."""
+        n = self.n
+        prior = posterior_variance[: 2 * n] + reduction[: 2 * n]
+        gained = prior - self._informed_variance
+        informed_blocks = reduction[: 2 * n] >= _INFORMED_FRACTION * np.maximum(gained, 1e-300)
+        self._informed_variance = np.where(informed_blocks, posterior_variance[: 2 * n], self._informed_variance)
+        informed = informed_blocks[:n] | informed_blocks[n:]
+        self._informed_s[informed] = 0.0

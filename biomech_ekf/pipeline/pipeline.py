@@ -61,6 +61,9 @@ class PipelineConfig:
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
+    # While no marker frame has come for longer than 1 / output_rate_hz (header stamps), an
+    # estimate after an IMU update, at its stamp, at most one per 1 / output_rate_hz (0 = off).
+    output_rate_hz: float = 100.0
 
 
 @dataclass
@@ -73,6 +76,10 @@ class SourceCounters:
     rejected: int = 0
     gated: int = 0
     last_stamp_s: float = float("nan")
+    imu: str = ""  # the model IMU of an IMU source
+    message_covariance: int = 0  # IMU samples whose message covariance replaced the configured std
+    configured_std: int = 0  # IMU samples with the configured std only
+    ignored_std: set[str] = field(default_factory=set)  # noise parameters a message covariance replaced
 
 
 @dataclass
@@ -85,8 +92,13 @@ class PipelineStats:
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     clock_jumps: int = 0
-    relaxed_frames: int = 0  # marker frames whose markers mostly failed the gate (plant too slow: tune)
+    downweighted_markers: int = 0  # marker observations used with a Huber weight < 1 (beyond the gate)
+    downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
+    saturated_gyro_samples: int = 0  # gyro samples at the sensor range, rejected
+    soft_limit_updates: int = 0  # coordinates pulled back toward a URDF limit (soft pseudo-measurement)
     late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
+    arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
+    rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
     resets: int = 0
     numerical_rejections: int = 0
     visible_markers: int = 0
@@ -114,6 +126,7 @@ class Pipeline:
         self.warnings: list[str] = []  # one-time warnings, drained by the caller (node logs them)
         self._warned: set[str] = set()
         self._history: deque[_HistoryStep] = deque()
+        self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._set_model(model, gyro_bias_rad_s or {})
 
     # ------------------------------------------------------------------ configuration
@@ -175,6 +188,7 @@ class Pipeline:
         self.state = FilterState.WAITING
         self.status_message = f"{reason}: waiting for the next marker frame"
         self.stats.resets += 1
+        self._last_marker_s = self._last_output_s = -math.inf
 
     # ------------------------------------------------------------------ input
     @staticmethod
@@ -191,6 +205,8 @@ class Pipeline:
         source = self.source_of(measurement)
         counters = self.stats.sources[source]
         counters.received += 1
+        if isinstance(measurement, MarkerFrame) and measurement.stamped_at_arrival:
+            self.stats.arrival_stamped_frames += 1
         stamp = measurement.stamp_s
         if not math.isfinite(stamp):
             return self._reject(counters, "non-finite stamp")
@@ -235,13 +251,13 @@ class Pipeline:
             items,
             self.ekf.snapshot(),
             self.dynamics.world_wrenches,
-            (self.state, self.status_message, self._divergent_frames),
+            (self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s),
         )
 
     def _restore(self, step: _HistoryStep) -> None:
         self.ekf.restore(step.filter)
         self.dynamics.world_wrenches = step.wrenches
-        self.state, self.status_message, self._divergent_frames = step.flags
+        self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s = step.flags
 
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer)."""
@@ -273,14 +289,31 @@ class Pipeline:
                     self._history.popleft()
             source, first = group[0]
             if isinstance(first, ImuSample):
-                self._process_imus(group)  # type: ignore[arg-type]
+                if self._process_imus(group) and self._output_due(stamp_s):  # type: ignore[arg-type]
+                    estimates.append(self._rate_estimate(stamp_s))
             elif isinstance(first, MarkerFrame):
+                self._last_marker_s = self._last_output_s = stamp_s
                 estimate = self._process_markers(source, first)
                 if estimate is not None:
                     estimates.append(estimate)
             else:
                 self._process_wrench(source, first)
         return estimates
+
+    def _output_due(self, stamp_s: float) -> bool:
+        """output_rate_hz: the marker source silent for longer than a period, the last estimate
+        a period ago (1 µs of slack: a marker frame due at this very stamp is not yet missing)."""
+        rate = self.config.output_rate_hz
+        if rate <= 0.0:
+            return False
+        period = 1.0 / rate
+        return stamp_s - self._last_marker_s > period + 1e-6 and stamp_s - self._last_output_s >= period - 1e-6
+
+    def _rate_estimate(self, stamp_s: float) -> Estimate:
+        """The estimate at an IMU stamp (the filter is at it after the IMU update)."""
+        self._last_output_s = stamp_s
+        self.stats.rate_estimates += 1
+        return self._estimate(stamp_s, np.zeros(0, dtype=int), np.zeros((0, 3)))
 
     def _process_wrench(self, source: str, sample: WrenchSample) -> None:
         counters = self.stats.sources[source]
@@ -348,7 +381,8 @@ class Pipeline:
                 for i in report.gated:
                     self.stats.gated_markers[self.model.marker_labels[i]] += 1
                 self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
-                self.stats.relaxed_frames += int(report.relaxed)
+                self.stats.downweighted_markers += report.downweighted
+                self.stats.soft_limit_updates += report.limited
         counters.processed += 1
         estimate = self._estimate(frame.stamp_s, indices, positions)
         self.stats.step_time_s = time.perf_counter() - started
@@ -386,7 +420,8 @@ class Pipeline:
         )
         return True
 
-    def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> None:
+    def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> bool:
+        """The IMU update of one stamp; True when the filter was updated (it is then at the stamp)."""
         variant = self.config.variant
         with_accel = variant is Variant.FULL
         imus: list[int] = []
@@ -415,7 +450,7 @@ class Pipeline:
             samples.append(sample)
             sources.append(source)
         if not imus:
-            return
+            return False
         gyro = np.array([s.angular_velocity_rad_s for s in samples])
         accel = np.array([s.linear_acceleration_m_s2 for s in samples])
         finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
@@ -426,7 +461,7 @@ class Pipeline:
             imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
             gyro, accel = gyro[keep], accel[keep]
             if not imus:
-                return
+                return False
         for source, sample in zip(sources, samples, strict=True):
             counters = self.stats.sources[source]
             counters.processed += 1
@@ -434,28 +469,50 @@ class Pipeline:
         index = np.array(imus)
         started = time.perf_counter()
         self.ekf.predict(samples[0].stamp_s)
-        covariance = self._imu_covariance(index, samples, with_accel)
+        covariance = self._imu_covariance(index, samples, with_accel, sources)
         report = self.ekf.update_imus(index, gyro - self.gyro_bias[index], accel if with_accel else None, covariance)
         self.stats.numerical_rejections += int(report.rejected_numerics)
         self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
+        self.stats.downweighted_imu_samples += report.downweighted
+        self.stats.saturated_gyro_samples += report.saturated
         for i in report.gated:
             self.stats.sources[sources[imus.index(i)]].gated += 1
         self.stats.step_time_s = time.perf_counter() - started
+        return True
 
-    def _imu_covariance(self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool) -> np.ndarray:
-        """(s, d, d) noise: the message covariance where valid, else the configured std."""
+    def _imu_covariance(
+        self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool, sources: list[str]
+    ) -> np.ndarray:
+        """(s, d, d) noise: the message covariance where valid, else the configured std (counted
+        per source: which samples used which, and the noise parameters a message replaced)."""
         d = 6 if with_accel else 3
         covariance = np.zeros((len(samples), d, d))
         diagonal = np.arange(3)
         covariance[:, diagonal, diagonal] = (self._gyro_std[imus] ** 2)[:, None]
         if with_accel:
             covariance[:, diagonal + 3, diagonal + 3] = (self._accel_std[imus] ** 2)[:, None]
-        if self.config.filter.use_message_covariance:
-            for k, sample in enumerate(samples):
-                if _valid_covariance(sample.angular_velocity_covariance):
-                    covariance[k, :3, :3] = sample.angular_velocity_covariance
-                if with_accel and _valid_covariance(sample.linear_acceleration_covariance):
-                    covariance[k, 3:, 3:] = sample.linear_acceleration_covariance
+        cfg = self.config.filter
+        use_message = cfg.use_message_covariance
+        for k, sample in enumerate(samples):
+            counters = self.stats.sources[sources[k]]
+            name = counters.imu = self.model.imu_names[imus[k]]
+            replaced = False
+            if use_message and _valid_covariance(sample.angular_velocity_covariance):
+                covariance[k, :3, :3] = sample.angular_velocity_covariance
+                counters.ignored_std.add(
+                    "noise.imu_std_overrides" if name in cfg.gyro_std_overrides_rad_s else "noise.gyro_std_rad_s"
+                )
+                replaced = True
+            if use_message and with_accel and _valid_covariance(sample.linear_acceleration_covariance):
+                covariance[k, 3:, 3:] = sample.linear_acceleration_covariance
+                counters.ignored_std.add(
+                    "noise.imu_std_overrides" if name in cfg.accel_std_overrides_m_s2 else "noise.accel_std_m_s2"
+                )
+                replaced = True
+            if replaced:
+                counters.message_covariance += 1
+            else:
+                counters.configured_std += 1
         return covariance
 
     # ------------------------------------------------------------------ output
@@ -528,7 +585,7 @@ class _HistoryStep:
     items: list[tuple[str, Measurement]]
     filter: FilterSnapshot
     wrenches: dict[str, np.ndarray]
-    flags: tuple[FilterState, str, int]
+    flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
 
 
 def _valid_covariance(covariance: np.ndarray | None) -> bool:
