@@ -13,13 +13,18 @@ import numpy as np
 
 @dataclass(frozen=True)
 class MarkerFrame:
-    """One mocap frame: labelled marker positions; NaN rows are occluded markers."""
+    """One mocap frame: labelled marker positions; NaN rows are occluded markers.
+
+    A frame without labels is a total occlusion; ``stamped_at_arrival`` marks one whose stamp is
+    its arrival time (an empty ``MarkerArray`` carries no header stamp).
+    """
 
     stamp_s: float
     labels: tuple[str, ...]
     positions_m: np.ndarray  # (k, 3)
     frame_id: str = ""
     source: str = "markers"
+    stamped_at_arrival: bool = False
 
 
 @dataclass(frozen=True)

@@ -75,6 +75,11 @@ fusion_node:
       world: "world"
     # JointState rate; 0 = one per marker frame processed.
     publish_rate_hz: 0.0
+    output:
+      # While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, at most rate_hz; 0 = off.
+      # (A silent marker source does not stop the output; with markers slower than rate_hz the
+      # estimates between their frames are published too.)
+      rate_hz: 100.0
     force_plates:
       # Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.
       names: [""]

@@ -296,7 +296,7 @@ def test_marker_array_builder_reads_back() -> None:
 
 
 def test_conversion_errors() -> None:
-    with pytest.raises(MeasurementError, match="no marker"):
+    with pytest.raises(MeasurementError, match="no marker"):  # without an arrival time it has no stamp
         cv.marker_frame_from_marker_array(_cls(ts.MARKER_ARRAY)(markers=[]))
     dup = cv.marker_array_msg(1.0, ["A", "A"], np.zeros((2, 3)) + 0.1, "w")
     with pytest.raises(MeasurementError, match="more than once"):
@@ -382,8 +382,11 @@ def test_invalid_messages_are_rejected_and_counted(tmp_path: Path) -> None:
         bag.write("/imu", 2.0, bad)
     with BagReader(path) as reader:
         got = list(reader.read_measurements(marker_topic="/m", require_imus=True))
-        assert [t for t, _ in got] == [1.0]
-        assert reader.rejected == {"/m": 1, "/imu": 1}
+        assert [t for t, _ in got] == [0.5, 1.0]  # the empty MarkerArray: an occluded frame at its log time
+        frame = got[0][1]
+        assert isinstance(frame, MarkerFrame) and frame.labels == () and frame.stamped_at_arrival
+        assert frame.stamp_s == 0.5 and frame.positions_m.shape == (0, 3)
+        assert reader.rejected == {"/imu": 1}
         assert "non-finite" in reader.last_rejection["/imu"]
 
 
@@ -470,3 +473,16 @@ def test_the_node_s_fast_marker_array_reader_gives_the_typestore_s_frame() -> No
     np.testing.assert_array_equal(got.positions_m, expected.positions_m)
     with pytest.raises(ValueError, match=r"truncated|corrupt"):
         marker_array_view(raw[: len(raw) // 2])
+
+
+def test_an_empty_marker_array_is_an_occluded_frame_stamped_at_arrival() -> None:
+    """What a mocap bridge sends when no marker is visible: both readers give the same frame."""
+    from biomech_ekf.bag.fast_cdr import marker_array_view
+
+    raw = ts.serialize(_cls(ts.MARKER_ARRAY)(markers=[]))
+    for msg in (ts.deserialize(raw, ts.MARKER_ARRAY), marker_array_view(raw)):
+        frame = cv.marker_frame_from_marker_array(msg, arrival_s=12.5)
+        assert frame.stamp_s == 12.5 and frame.labels == () and frame.positions_m.shape == (0, 3)
+        assert frame.stamped_at_arrival
+    visible = cv.marker_frame_from_marker_array(cv.marker_array_msg(1.0, ["A"], [[0.1, 0.2, 0.3]], "w"), arrival_s=9.0)
+    assert visible.stamp_s == 1.0 and not visible.stamped_at_arrival  # a header stamp wins

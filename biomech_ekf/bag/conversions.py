@@ -117,7 +117,9 @@ def _occlude(positions: np.ndarray, zero_is_occluded: bool) -> np.ndarray:
     return positions
 
 
-def marker_frame_from_marker_array(msg: Any, zero_is_occluded: bool = False) -> MarkerFrame:
+def marker_frame_from_marker_array(
+    msg: Any, zero_is_occluded: bool = False, arrival_s: float | None = None
+) -> MarkerFrame:
     """MarkerFrame of a ``visualization_msgs/MarkerArray`` (one marker per label).
 
     - label: ``ns``; ``text`` when ``ns`` is empty; ``str(id)`` when both are empty. Labels
@@ -129,11 +131,15 @@ def marker_frame_from_marker_array(msg: Any, zero_is_occluded: bool = False) -> 
       **first** marker. Markers with other stamps are accepted and take the first stamp (a
       mocap frame is one instant; drivers stamp all markers alike). Visible markers in another
       frame than the first marker's raise MeasurementError: they cannot form one frame.
-    - an empty array raises MeasurementError (it has no stamp).
+    - an empty array (what a mocap bridge sends when no marker is visible) is a frame without
+      labels, a total occlusion, stamped ``arrival_s`` (the bag's log time, the node clock) and
+      marked ``stamped_at_arrival``; without ``arrival_s`` it raises MeasurementError (no stamp).
     """
     markers = list(msg.markers)
     if not markers:
-        raise MeasurementError("MarkerArray holds no marker, so it has no stamp; ignored")
+        if arrival_s is None:
+            raise MeasurementError("MarkerArray holds no marker, so it has no stamp and no arrival time; ignored")
+        return MarkerFrame(stamp_s=float(arrival_s), labels=(), positions_m=np.zeros((0, 3)), stamped_at_arrival=True)
     first = markers[0].header
     frame_id = str(first.frame_id)
     labels: list[str] = []

@@ -273,15 +273,17 @@ class BagReader:
         selected. ``check_units``: :func:`check_marker_units` on the first frame with visible
         markers (BagError during iteration). The topics are checked (present, right type,
         decodable) at the call, before iterating. Invalid messages are skipped and counted in :attr:`rejected`.
+        An empty MarkerArray (no marker visible) is a frame without labels stamped with its log
+        time (``stamped_at_arrival``, see :func:`~biomech_ekf.bag.conversions.marker_frame_from_marker_array`).
         """
         contents = self.contents
-        plan: dict[str, Callable[[Any], Measurement]] = {}
+        plan: dict[str, Callable[[Any, float], Measurement]] = {}  # (message, log time s) → measurement
         if marker_topic is not None:
             mtype = self._require_topic(marker_topic, ts.MARKER_TYPES, "marker")
             if mtype == ts.MARKER_ARRAY:
-                plan[marker_topic] = lambda m: cv.marker_frame_from_marker_array(m, zero_is_occluded)
+                plan[marker_topic] = lambda m, t: cv.marker_frame_from_marker_array(m, zero_is_occluded, arrival_s=t)
             else:
-                plan[marker_topic] = lambda m: cv.marker_frame_from_mocap4r2(m, zero_is_occluded)
+                plan[marker_topic] = lambda m, t: cv.marker_frame_from_mocap4r2(m, zero_is_occluded)
         imus = contents.topics_of_type(ts.IMU) if imu_topics is None else list(imu_topics)
         if require_imus and not imus:
             raise BagError(
@@ -291,15 +293,15 @@ class BagReader:
             )
         for topic in imus:
             self._require_topic(topic, (ts.IMU,), "IMU")
-            plan[topic] = lambda m, topic=topic: cv.imu_sample_from_imu(m, source=topic)
+            plan[topic] = lambda m, t, topic=topic: cv.imu_sample_from_imu(m, source=topic)
         for topic, plate in (wrench_topics or {}).items():
             self._require_topic(topic, (ts.WRENCH_STAMPED,), "wrench")
-            plan[topic] = lambda m, plate=plate: cv.wrench_sample_from_wrench_stamped(m, plate)
+            plan[topic] = lambda m, t, plate=plate: cv.wrench_sample_from_wrench_stamped(m, plate)
         return self._iter_measurements(plan, marker_topic, check_units)
 
     def _iter_measurements(
         self,
-        plan: dict[str, Callable[[Any], Measurement]],
+        plan: dict[str, Callable[[Any, float], Measurement]],
         marker_topic: str | None,
         check_units: bool,
     ) -> Iterator[tuple[float, Measurement]]:
@@ -307,8 +309,9 @@ class BagReader:
         if not plan:
             return
         for conn, log_ns, raw in self.reader.messages(connections=self._connections(plan)):
+            log_s = log_ns / cv.NS_PER_S
             try:
-                measurement = plan[conn.topic](self.deserialize(conn, raw))
+                measurement = plan[conn.topic](self.deserialize(conn, raw), log_s)
             except (MeasurementError, SerdeError, ValueError, TypeError, KeyError) as err:
                 self.rejected[conn.topic] += 1
                 self.last_rejection[conn.topic] = str(err)
@@ -318,7 +321,7 @@ class BagReader:
                 if np.isfinite(measurement.positions_m).any():
                     check_marker_units(measurement)
                     units_checked = True
-            yield log_ns / cv.NS_PER_S, measurement
+            yield log_s, measurement
 
     def iter_raw(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, int, bytes]]:
         """An iterator of ``(topic, msgtype, log time ns, CDR bytes)`` in log-time order.

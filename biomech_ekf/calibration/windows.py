@@ -214,7 +214,8 @@ def calibrate_bag(
     # Header stamps may differ from log times (live recordings): relative times are taken on
     # the log clock and converted with the offset of the first message.
     offset = items[0][1].stamp_s - items[0][0]
-    measurements = [m for _, m in items]
+    # Empty MarkerArrays (frames without labels, stamped at arrival) carry nothing to calibrate from.
+    measurements = [m for _, m in items if not (isinstance(m, MarkerFrame) and m.stamped_at_arrival)]
 
     def window(span: tuple[float, float], what: str) -> CalibrationWindow:
         start, end = (start_log_s + float(t) + offset for t in span)

@@ -3,7 +3,8 @@
 Inputs (SensorDataQoS, depth ``qos_depth``; every message taken as CDR bytes, ``raw=True``, and
 decoded with the rosbags type store exactly as the offline replay decodes a bag):
 
-- ``topics.markers``: ``visualization_msgs/MarkerArray``;
+- ``topics.markers``: ``visualization_msgs/MarkerArray``; an empty one (no marker visible) is an
+  occluded frame stamped with its arrival time, so the estimate goes on through a total marker loss;
 - ``topics.mocap4r2_markers`` (optional): ``mocap4r2_msgs/Markers`` (needs the rclpy package
   ``mocap4r2_msgs`` to subscribe; without it the topic is skipped with a warning);
 - ``topics.imus`` (default ``imu/<name>``, or the model's ``topic``, per model IMU):
@@ -96,7 +97,7 @@ class Route:
     topic: str
     msgtype: str
     source: str
-    convert: Callable[[Any], Measurement]
+    convert: Callable[[Any, float], Measurement]  # (message, arrival s) → measurement
     decode: Callable[[bytes], Any]  # CDR bytes → message (or a view with the fields convert reads)
 
 
@@ -202,7 +203,7 @@ class FusionNode(Node):
             self.values["topics.markers"],
             ts.MARKER_ARRAY,
             lambda topic: "markers",
-            lambda topic: lambda m: cv.marker_frame_from_marker_array(m, zero),
+            lambda topic: lambda m, t: cv.marker_frame_from_marker_array(m, zero, arrival_s=t),
             depth,
             decode=marker_array_view,  # 3× faster than the generic deserialiser, same fields
         )
@@ -220,7 +221,7 @@ class FusionNode(Node):
                     self.values["topics.mocap4r2_markers"],
                     ts.MOCAP4R2_MARKERS,
                     lambda topic: "markers",
-                    lambda topic: lambda m: cv.marker_frame_from_mocap4r2(m, zero),
+                    lambda topic: lambda m, t: cv.marker_frame_from_mocap4r2(m, zero),
                     depth,
                 )
         model = self.pipeline.model
@@ -233,7 +234,7 @@ class FusionNode(Node):
                 topic,
                 ts.IMU,
                 lambda topic: topic,
-                lambda topic: lambda m: cv.imu_sample_from_imu(m, source=topic),
+                lambda topic: lambda m, t: cv.imu_sample_from_imu(m, source=topic),
                 depth,
             )
         for topic, plate in config.plate_by_source.items():
@@ -242,7 +243,7 @@ class FusionNode(Node):
                 self.values.get(f"force_plates.{plate}.topic") or topic,
                 ts.WRENCH_STAMPED,
                 lambda topic, plate=plate: f"wrench:{plate}",
-                lambda topic, plate=plate: lambda m: cv.wrench_sample_from_wrench_stamped(m, plate),
+                lambda topic, plate=plate: lambda m, t: cv.wrench_sample_from_wrench_stamped(m, plate),
                 depth,
             )
 
@@ -252,7 +253,7 @@ class FusionNode(Node):
         topic: str,
         msgtype: str,
         source: Callable[[str], str],
-        convert: Callable[[str], Callable[[Any], Measurement]],
+        convert: Callable[[str], Callable[[Any, float], Measurement]],
         depth: int,
         decode: Callable[[bytes], Any] | None = None,
     ) -> None:
@@ -282,7 +283,7 @@ class FusionNode(Node):
         def on_message(raw: bytes) -> None:
             arrival = now_ns().nanoseconds / NS_PER_S  # = now_s(self)
             try:
-                measurement = convert(decode(raw))
+                measurement = convert(decode(raw), arrival)
             except Exception as exc:  # a bad message never stops the node: counted and logged
                 invalid(route, exc)
                 return
@@ -302,7 +303,7 @@ class FusionNode(Node):
         """One serialized message of ``route`` (what its subscription callback does)."""
         arrival = now_s(self)
         try:
-            measurement = route.convert(route.decode(raw))
+            measurement = route.convert(route.decode(raw), arrival)
         except Exception as exc:  # a bad message never stops the node: counted and logged
             self._invalid(route, exc)
             return

@@ -84,6 +84,12 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("frames.world", "world", "Frame id of the mocap world (estimated markers are published in it)."),
     Parameter("publish_rate_hz", 0.0, "JointState rate; 0 = one per marker frame processed."),
     Parameter(
+        "output.rate_hz",
+        100.0,
+        "While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, "
+        "at most rate_hz; 0 = off.",
+    ),
+    Parameter(
         "force_plates.names",
         [""],
         "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.",
@@ -149,7 +155,7 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             value = _float_text(value)  # YAML 1.1 (PyYAML) reads 1e5 as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be a finite number.")
-        if value < 0 or (value == 0 and spec.name not in ("publish_rate_hz",)):
+        if value < 0 or (value == 0 and spec.name not in ("publish_rate_hz", "output.rate_hz")):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
         return type(default)(value)
     if isinstance(default, list):
@@ -243,6 +249,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             history_length_s=values["alignment.history_length_s"],
         ),
         init_max_rms_m=values["init.max_rms_m"],
+        output_rate_hz=values["output.rate_hz"],
         force_plates=plates,
         plate_by_source=by_topic,
     )
