@@ -6,10 +6,13 @@
 2. occlusion (segment and half-of-the-markers gaps),
 3. minimal marker set,
 4. real IMU data (BROAD, when present),
-5. speed (step time vs model size, throughput).
+5. stress: motion unlike gait, IMUs off their nominal poses and calibrated, the default filter
+   (:mod:`.stress`; also ``python -m biomech_ekf.bench.stress [--quick]`` alone),
+6. speed (step time vs model size, throughput).
 
 PNGs go to ``out_dir`` (default ``bench_results/``); ``--quick`` (short sessions, fewer
-conditions) takes under two minutes on two cores. See ``docs/benchmarks.md``.
+conditions) takes about five minutes on two cores, three of them the stress section. See
+``docs/benchmarks.md``.
 """
 
 from __future__ import annotations
@@ -59,7 +62,7 @@ def run_benchmarks(
     broad_dir: str | Path | None = None,
 ) -> dict:
     """Run every experiment; returns (and writes to ``json_path``) their results."""
-    from biomech_ekf.bench import broad, experiments, speed
+    from biomech_ekf.bench import broad, experiments, speed, stress
     from biomech_ekf.runtime import limit_blas_threads
 
     limit_blas_threads()
@@ -73,6 +76,7 @@ def run_benchmarks(
         ("occlusion", lambda: experiments.occlusion(ctx)),
         ("minimal_markers", lambda: experiments.minimal_markers(ctx)),
         ("broad", lambda: broad.run_broad(quick, out, Path(broad_dir) if broad_dir else None)),
+        ("stress", lambda: stress.run_stress(quick, out, Path(broad_dir) if broad_dir else None)),
         ("speed", lambda: speed.run_speed(quick, out)),
     ]
     for name, run in sections:

@@ -25,7 +25,9 @@ simulated 1 mm; gyro std 0.1 rad/s, the RMS difference between the gyro and the 
 velocity (the optical and inertial streams are offset by 1–2 samples, 3.5–7 ms, which at
 7 rad/s is most of that difference); accelerometer std 1 m/s² (the same offset at 50 m/s², and
 the unknown lever arm). With these, no variant re-initialises on either trial. Measured once,
-on trial 15 without gaps: the same values serve every variant and trial.
+on trial 15 without gaps: the same values serve every variant and trial. The stress suite
+(:mod:`biomech_ekf.bench.stress`) runs trials 02 and 15 with the default filter instead
+(``run_broad(filter_config=FilterConfig())``).
 
 Reference: the dataset's authors report, for IMU-only orientation filters with one tuned
 parameter set, total orientation RMSE averaged over all 39 trials: Madgwick 4.96°, Mahony
@@ -194,19 +196,43 @@ def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
 
 
-def run_broad(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict:
-    """Experiment 4; returns {"skipped": reason} when the data is absent."""
+def run_broad(
+    quick: bool,
+    out_dir: Path,
+    broad_dir: Path | None = None,
+    filter_config: FilterConfig | None = None,
+    trials: tuple[str, ...] | None = None,
+    gap_lengths_s: tuple[float, ...] | None = None,
+    title: str = "4. Real IMU data: BROAD",
+    png_name: str = "bench_broad.png",
+) -> dict:
+    """Experiment 4; returns {"skipped": reason} when the data is absent (or no trial matches).
+
+    ``filter_config``: the filter of every variant (default :data:`BROAD_FILTER`); ``trials``:
+    file-name prefixes of the trials to run (default every trial, the first only in quick
+    mode); ``gap_lengths_s``: the gaps (default 1 and 5 s in quick mode, else
+    :data:`GAP_LENGTHS_S`). Quick mode keeps 38 s of each trial from 2 s before the movement
+    phase (longer when the gaps need it). ``title`` heads the table, ``png_name`` names the
+    plot in ``out_dir``.
+    """
     directory = Path(broad_dir) if broad_dir else default_broad_dir()
     files = sorted(directory.glob("*.mat")) if directory.is_dir() else []
-    print(f"\n## 4. Real IMU data: BROAD ({CITATION})")
+    if trials is not None:
+        files = [f for f in files if f.stem.startswith(trials)]
+    print(f"\n## {title} ({CITATION})")
     if not files:
-        reason = f"BROAD data not found in {directory} (set BIOMECH_EKF_BROAD_DIR or pass broad_dir): skipped"
+        wanted = f" (trials {', '.join(trials)})" if trials is not None else ""
+        reason = f"BROAD data{wanted} not found in {directory} (set BIOMECH_EKF_BROAD_DIR or pass broad_dir): skipped"
         print(reason)
         return {"skipped": reason}
-    if quick:
+    if quick and trials is None:
         files = files[:1]
     model = broad_model()
-    lengths = (1.0, 5.0) if quick else GAP_LENGTHS_S
+    lengths = gap_lengths_s or ((1.0, 5.0) if quick else GAP_LENGTHS_S)
+    spacing = 6.0 if quick else GAP_SPACING_S
+    kept_s = max(38.0, len(lengths) * spacing + sum(lengths) + 2.0)  # quick: every gap fits
+    filter_config = filter_config or FilterConfig(**BROAD_FILTER)
+    filter_changes = {k: v for k, v in dataclasses.asdict(filter_config).items() if v != getattr(FilterConfig(), k)}
     header = f"{'trial':<34}{'method':<9}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
     header += f"{'gaps mm':>10}{'no-gap °':>10}{'no-gap mm':>11}{'resets':>8}"
     rows = []
@@ -215,27 +241,33 @@ def run_broad(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict
     for path in files:
         trial = load_trial(path)
         bias = still_gyro_bias(trial)
-        if quick:  # 40 s from 2 s before the movement phase
+        if quick:  # kept_s from 2 s before the movement phase
             first = int(np.flatnonzero(trial["movement"] > 0)[0])
-            keep = slice(max(first - int(2 * trial["rate"]), 0), first + int(38 * trial["rate"]))
+            keep = slice(max(first - int(2 * trial["rate"]), 0), first + int(kept_s * trial["rate"]))
             trial = {k: (v[keep] if isinstance(v, np.ndarray) and v.ndim else v) for k, v in trial.items()}
         n = trial["imu_gyr"].shape[0]
         times = np.arange(n) / trial["rate"]
-        gaps = gap_schedule(times, trial["movement"], lengths, 6.0 if quick else GAP_SPACING_S)
+        gaps = gap_schedule(times, trial["movement"], lengths, spacing)
         frames, imus, t_m, rot_m, pos_m = trial_measurements(trial, model, gaps)
         movement_m = trial["movement"][np.arange(0, n, MARKER_EVERY)] > 0
         if not printed:
             print(
                 f"model: one body, IMU frame = body frame; markers at {trial['rate'] / MARKER_EVERY:.1f} Hz, "
                 f"IMU at {trial['rate']:.3f} Hz; gaps {', '.join(f'{g:g}' for g in lengths)} s, "
-                f"{6.0 if quick else GAP_SPACING_S:g} s apart"
+                f"{spacing:g} s apart"
             )
-            print("filter: " + ", ".join(f"{k} {v:g}" for k, v in BROAD_FILTER.items()) + " (see the module docstring)")
+            if filter_changes:
+                changes = ", ".join(
+                    f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in filter_changes.items()
+                )
+                print(f"filter: {changes} (see the module docstring)")
+            else:
+                print("filter: the default FilterConfig() (no tuning)")
             print(header)
             print("-" * len(header))
             printed = True
         for variant in Variant:
-            config = PipelineConfig(filter=FilterConfig(**BROAD_FILTER))
+            config = PipelineConfig(filter=dataclasses.replace(filter_config))
             series, pipeline = ekf_series(model, frames, imus, variant, {"imu": bias}, config)
             at = np.clip(np.searchsorted(t_m, series.times_s), 0, len(t_m) - 1)  # estimates start after init
             angle, distance = pose_errors(model, series, rot_m[at], pos_m[at])
@@ -268,12 +300,12 @@ def run_broad(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict
         "reference, IMU only over whole trials (authors, all 39 trials): "
         + ", ".join(f"{k} {v:.2f}°" for k, v in REFERENCE.items())
     )
-    png = out_dir / "bench_broad.png"
+    png = out_dir / png_name
     _plot(png, curves, [p.stem for p in files])
     print(f"plot: {png}")
     return {
         "citation": CITATION,
-        "filter": BROAD_FILTER,
+        "filter": filter_changes,
         "gap_lengths_s": list(lengths),
         "rows": rows,
         "reference_deg": REFERENCE,

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -62,6 +63,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         marker_noise_m=args.marker_noise_mm / 1000.0,
         gaps=tuple(args.gap),
         force_plates=args.force_plates,
+        motion_style=args.motion,
+        speed_factor=args.speed_factor,
+        beyond_limits_rad=math.radians(args.beyond_limits_deg),
     )
     session = simulate_session(model, config)
     path = write_session_bag(session, model, args.out, storage=args.storage)
@@ -197,6 +201,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--marker-noise-mm", type=float, default=1.0)
     p.add_argument("--gap", type=_gap, action="append", default=[], help="WHAT:START_S:DURATION_S (repeatable)")
     p.add_argument("--force-plates", action="store_true", help="add one force plate per foot")
+    p.add_argument(
+        "--motion",
+        choices=["auto", "gait", "generic", "stress"],
+        default="auto",
+        help="motion style (default auto: gait for a model with hips/knees, else generic)",
+    )
+    p.add_argument("--speed-factor", type=float, default=1.0, help="multiplies every motion frequency (default 1)")
+    p.add_argument(
+        "--beyond-limits-deg",
+        type=float,
+        default=0.0,
+        help="the truth may go this far past the URDF joint limits (default 0)",
+    )
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
     p.set_defaults(run=cmd_simulate)
 

@@ -13,7 +13,7 @@ A :class:`Motion` is a callable ``t -> (z, ż, z̈)``. Every coordinate follows
 
 Derivatives are the exact product-rule expressions, never finite differences.
 
-Two styles:
+Three styles:
 
 * ``"gait"`` (chosen automatically when a hip or knee flexion coordinate exists, e.g. the
   ``full_body`` and ``leg`` templates): joints by name follow gait-like Fourier waveforms of the
@@ -28,9 +28,25 @@ Two styles:
   group: root translation ``0.03`` m (plus progression at ``speed_m_s``, default 0.2 m/s),
   root rotation 25° and joints 25° each. A free rigid body thus rotates about all three axes by
   up to ~±30° at ~2–4 rad/s, which excites gyros, accelerometers and the IMU calibration.
+* ``"stress"`` (never chosen automatically; the stress suite, :mod:`biomech_ekf.bench.stress`):
+  motion unlike gait, to test robustness. Every coordinate is a random multi-sine
+  (:meth:`Motion._multisine`): 2–3 sinusoids, one in each of the frequency bands
+  :data:`STRESS_BANDS_HZ` (0.3–0.55, 0.55–0.85, 0.85–1.2 Hz, seeded: incommensurate almost
+  surely), weights decreasing with frequency and summing to the coordinate's amplitude, drawn
+  per coordinate: joints uniform in [0.4, 0.9] rad, root rotations in [0.3, 0.5] rad, root
+  translations in [0.02, 0.05] m (other prismatic joints 0.01 m); the pelvis drifts along +x at
+  ``speed_m_s`` (default 0.1 m/s). The start pose is the standing one, as in the gait style.
+
+``speed_factor`` multiplies every oscillation frequency (gait and generic: the stride is
+``stride_s / speed_factor``; stress: the bands), never the progression speed; the random draws
+do not depend on it, so a seed gives the same motion, only faster.
 
 Every coordinate is kept inside its URDF limits: the oscillation's centre is moved inside and
 its amplitude shrunk when needed. Since z₀ and z₀ + D(τ) are both inside, so is every blend.
+With ``beyond_limits_rad`` = m > 0 the joint (non-prismatic) limits the oscillation is fitted
+into are widened by m on both sides: the truth may go up to m past the URDF limits, as real
+subjects' joints do past a model's nominal ranges (the stress suite uses 20°). The start pose
+stays inside the URDF limits; :meth:`Motion.beyond_limits` tells which samples are outside.
 
 The start pose: by default all coordinates zero, except in the gait style the vertical root
 translation, set so that the lowest foot point touches z = 0 (:func:`standing_root_height`).
@@ -62,6 +78,16 @@ DEG = math.pi / 180.0
 STANCE_FRACTION = 0.6
 #: Duration of each double-support period as a fraction of the stride.
 DOUBLE_SUPPORT_FRACTION = 0.1
+#: Frequency bands (Hz, at speed factor 1) of the stress style's sinusoids, with their weights.
+STRESS_BANDS_HZ: tuple[tuple[float, float], ...] = ((0.3, 0.55), (0.55, 0.85), (0.85, 1.2))
+STRESS_WEIGHTS: tuple[float, ...] = (1.0, 0.6, 0.35)
+#: Stress-style amplitude ranges: joints (rad), root rotations (rad), root translations (m).
+STRESS_JOINT_RAD = (0.4, 0.9)
+STRESS_ROOT_ROTATION_RAD = (0.3, 0.5)
+STRESS_ROOT_TRANSLATION_M = (0.02, 0.05)
+#: Stress style: a joint oscillates about its start value + U(−x, x) rad (a posture change).
+STRESS_POSTURE_RAD = 0.6
+STYLES = ("gait", "generic", "stress")
 
 
 # ---------------------------------------------------------------------- smooth blend
@@ -243,6 +269,12 @@ def standing_root_height(model: BodyModel, z: np.ndarray | None = None) -> float
     return -float(min(points))
 
 
+def _margins(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Distance kept from each limit: 2 % of the range, at most 0.02 (rad or m)."""
+    span = upper - lower
+    return np.where(np.isfinite(span), np.minimum(0.02 * span, 0.02), 0.0)
+
+
 class Motion:
     """Ground-truth motion of ``model``: ``motion(t) -> (z, ż, z̈)``, analytic derivatives.
 
@@ -250,15 +282,18 @@ class Motion:
         model: the body model.
         still_s: duration of the initial motionless standing (ż = z̈ = 0 exactly).
         onset_s: duration of the C² blend from standing into the periodic motion.
-        stride_s: stride (gait cycle) duration; the generic style's base period.
+        stride_s: stride (gait cycle) duration at speed factor 1; the generic style's base period.
         speed_m_s: progression speed along the root x translation (None: 1.0 m/s for the gait
-            style, 0.2 m/s for the generic style; 0 disables).
-        style: ``"auto"`` (gait when hip/knee flexion coordinates exist), ``"gait"`` or
-            ``"generic"``.
+            style, 0.2 m/s for the generic style, 0.1 m/s for the stress style; 0 disables).
+        style: ``"auto"`` (gait when hip/knee flexion coordinates exist, else generic),
+            ``"gait"``, ``"generic"`` or ``"stress"``.
         start_pose: mapping coordinate name → value (others keep their default) or a full
             vector of size n; default as described in the module docstring.
         amplitude_scale: multiplies every oscillation amplitude (not the progression).
         seed: seed of the np.random.Generator for phases, frequencies and amplitude ratios.
+        speed_factor: multiplies every oscillation frequency (> 0; see the module docstring).
+        beyond_limits_rad: margin (>= 0, rad) by which the joint limits are widened for the
+            oscillation: the truth may exceed the URDF limits by up to this much.
     """
 
     def __init__(
@@ -273,29 +308,49 @@ class Motion:
         start_pose: Mapping[str, float] | np.ndarray | list[float] | None = None,
         amplitude_scale: float = 1.0,
         seed: int | None = 0,
+        speed_factor: float = 1.0,
+        beyond_limits_rad: float = 0.0,
     ) -> None:
         if still_s < 0.0 or onset_s <= 0.0 or stride_s <= 0.0:
             raise ConfigError(
                 f"motion: still_s = {still_s} must be >= 0, onset_s = {onset_s} and stride_s = {stride_s} > 0."
             )
+        if not (math.isfinite(speed_factor) and speed_factor > 0.0):
+            raise ConfigError(f"motion: speed_factor = {speed_factor} must be a positive number.")
+        if not (math.isfinite(beyond_limits_rad) and beyond_limits_rad >= 0.0):
+            raise ConfigError(f"motion: beyond_limits_rad = {beyond_limits_rad} must be >= 0.")
         if style == "auto":
             style = "gait" if any(_GAIT_TRIGGER.match(n) for n in model.coordinate_names) else "generic"
-        if style not in ("gait", "generic"):
-            raise ConfigError(f"motion: style = {style!r}; use 'auto', 'gait' or 'generic'.")
+        if style not in STYLES:
+            raise ConfigError(f"motion: style = {style!r}; use 'auto', {', '.join(repr(s) for s in STYLES)}.")
         self.model = model
         self.n = model.n
         self.still_s = float(still_s)
         self.onset_s = float(onset_s)
-        self.stride_s = float(stride_s)
+        self.speed_factor = float(speed_factor)
+        self.stride_s = float(stride_s) / self.speed_factor
         self.style = style
         self.amplitude_scale = float(amplitude_scale)
+        self.beyond_limits_rad = float(beyond_limits_rad)
         self.rng = np.random.default_rng(seed)
-        self.speed_m_s = float(speed_m_s if speed_m_s is not None else (1.0 if style == "gait" else 0.2))
+        default_speed = {"gait": 1.0, "generic": 0.2, "stress": 0.1}[style]
+        self.speed_m_s = float(speed_m_s if speed_m_s is not None else default_speed)
         self.lower = np.asarray(model.lower_limits, dtype=float)
         self.upper = np.asarray(model.upper_limits, dtype=float)
+        #: The joint (non-prismatic) coordinates: those whose limits ``beyond_limits_rad`` widens.
+        self.joint_angles = np.array(
+            [
+                g == GROUP_JOINT and k != "prismatic"
+                for g, k in zip(model.coordinate_groups, model.coordinate_kinds, strict=True)
+            ],
+            dtype=bool,
+        ).reshape(self.n)
+        #: The limits the oscillation is fitted into: the URDF ones, joints widened by the margin.
+        self.motion_lower = np.where(self.joint_angles, self.lower - self.beyond_limits_rad, self.lower)
+        self.motion_upper = np.where(self.joint_angles, self.upper + self.beyond_limits_rad, self.upper)
         self.z0 = self._start_pose(start_pose)
-        waves = self._gait_waves() if style == "gait" else self._generic_waves()
-        waves = [self._fit_limits(i, w) for i, w in enumerate(waves)]
+        builders = {"gait": self._gait_waves, "generic": self._generic_waves, "stress": self._stress_waves}
+        waves = [self._fit_limits(i, w) for i, w in enumerate(builders[style]())]
         self.waves = tuple(waves)
         k = max(1, max(len(w.amplitudes) for w in waves) if waves else 1)
         self._offset = np.array([w.offset for w in waves]).reshape(self.n)
@@ -323,7 +378,7 @@ class Motion:
             z0 = np.array(start_pose, dtype=float).reshape(-1)
             if z0.size != self.n:
                 raise ConfigError(f"motion: start_pose has {z0.size} values; the model has {self.n}.")
-        margin = self._margins()
+        margin = _margins(self.lower, self.upper)
         z0 = np.clip(z0, self.lower + margin, self.upper - margin)
         roots = _root_indices(model, GROUP_ROOT_TRANSLATION)
         height_given = (start_pose is not None and not isinstance(start_pose, Mapping)) or (
@@ -331,19 +386,16 @@ class Motion:
             and 2 in roots
             and any(model.coordinate_index(name) == roots[2] for name in start_pose)
         )
-        if self.style == "gait" and 2 in roots and not height_given:
+        if self.style in ("gait", "stress") and 2 in roots and not height_given:
             z0[roots[2]] = standing_root_height(model, z0)
         return z0
 
-    def _margins(self) -> np.ndarray:
-        """Distance kept from each limit: 2 % of the range, at most 0.02 (rad or m)."""
-        span = self.upper - self.lower
-        return np.where(np.isfinite(span), np.minimum(0.02 * span, 0.02), 0.0)
-
     def _fit_limits(self, index: int, wave: _Wave) -> _Wave:
-        """Move the centre inside the limits and shrink the amplitudes so z₀ + D stays inside."""
-        lo = self.lower[index] + self._margins()[index]
-        hi = self.upper[index] - self._margins()[index]
+        """Move the centre inside the (widened) limits and shrink the amplitudes so z₀ + D stays
+        inside ``motion_lower`` .. ``motion_upper``."""
+        margin = _margins(self.motion_lower, self.motion_upper)[index]
+        lo = self.motion_lower[index] + margin
+        hi = self.motion_upper[index] - margin
         if not (np.isfinite(lo) or np.isfinite(hi)):
             return wave
         amplitude = float(np.sum(np.abs(wave.amplitudes)))
@@ -377,6 +429,44 @@ class Motion:
             tuple(float(base * r) for r in ratios),
             tuple(float(p) for p in rng.uniform(0.0, 2.0 * math.pi, count)),
         )
+
+    def _multisine(self, amplitude: float, offset: float = 0.0) -> _Wave:
+        """Stress style: 2–3 sinusoids, one per band of :data:`STRESS_BANDS_HZ` (× speed
+        factor), weights :data:`STRESS_WEIGHTS` × U(0.8, 1.2) normalised so the amplitudes sum
+        to ``amplitude`` × ``amplitude_scale`` (the largest possible excursion), about the
+        centre ``offset`` × ``amplitude_scale`` from the start pose."""
+        rng = self.rng
+        count = int(rng.integers(2, 4))
+        bands = STRESS_BANDS_HZ[:count]
+        frequencies_hz = np.array([rng.uniform(lo, hi) for lo, hi in bands])
+        weights = np.array(STRESS_WEIGHTS[:count]) * rng.uniform(0.8, 1.2, count)
+        weights /= weights.sum()
+        phases = rng.uniform(0.0, 2.0 * math.pi, count)
+        return _Wave(
+            offset * self.amplitude_scale,
+            tuple(float(amplitude * self.amplitude_scale * w) for w in weights),
+            tuple(float(2.0 * math.pi * f * self.speed_factor) for f in frequencies_hz),
+            tuple(float(p) for p in phases),
+        )
+
+    def _stress_waves(self) -> list[_Wave]:
+        """Stress style: a multi-sine per coordinate, amplitude drawn by group (module docstring)."""
+        waves = []
+        for i in range(self.n):
+            group = self.model.coordinate_groups[i]
+            if group == GROUP_ROOT_TRANSLATION:
+                amplitude = float(self.rng.uniform(*STRESS_ROOT_TRANSLATION_M))
+            elif self.model.coordinate_kinds[i] == "prismatic":
+                amplitude = 0.01
+            elif group == GROUP_ROOT_ROTATION:
+                amplitude = float(self.rng.uniform(*STRESS_ROOT_ROTATION_RAD))
+            else:
+                amplitude = float(self.rng.uniform(*STRESS_JOINT_RAD))
+                offset = float(self.rng.uniform(-STRESS_POSTURE_RAD, STRESS_POSTURE_RAD))
+                waves.append(self._multisine(amplitude, offset))
+                continue
+            waves.append(self._multisine(amplitude))
+        return waves
 
     def _generic_waves(self) -> list[_Wave]:
         amplitude = {GROUP_ROOT_TRANSLATION: 0.03, GROUP_ROOT_ROTATION: 25.0 * DEG, GROUP_JOINT: 25.0 * DEG}
@@ -439,6 +529,12 @@ class Motion:
         return [w for w in waves if w is not None]
 
     # ------------------------------------------------------------------ evaluation
+    def beyond_limits(self, z: np.ndarray) -> np.ndarray:
+        """(..., n) boolean: where a joint (non-prismatic) coordinate of ``z`` is outside its
+        URDF limits (root coordinates and prismatic joints: always False)."""
+        z = np.asarray(z, dtype=float)
+        return self.joint_angles & ((z < self.lower) | (z > self.upper))
+
     def blend(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(b, ḃ, b̈, B = ∫b dt) of the onset blend at times ``t``."""
         value, first, second, integral = smoothstep((np.asarray(t, dtype=float) - self.still_s) / self.onset_s)

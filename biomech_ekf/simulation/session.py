@@ -61,9 +61,11 @@ class SimulationConfig:
     ``force_plate_segments`` maps plate name → foot segment (default ``left: l_foot``,
     ``right: r_foot`` when both exist, else every segment whose name holds ``foot``).
     ``force_plate_rate_hz`` None samples the plates at the marker stamps.
-    ``still_s``, ``onset_s``, ``stride_s``, ``speed_m_s``, ``motion_style`` and
-    ``start_pose`` configure the :class:`Motion` (unless one is passed to
-    :func:`simulate_session`). Every random stream (motion, biases, noises, dropouts, the
+    ``still_s``, ``onset_s``, ``stride_s``, ``speed_m_s``, ``motion_style`` (``"auto"``,
+    ``"gait"``, ``"generic"`` or ``"stress"``), ``start_pose``, ``amplitude_scale``,
+    ``speed_factor`` (multiplies every oscillation frequency) and ``beyond_limits_rad`` (how far
+    past the URDF joint limits the truth may go) configure the :class:`Motion` (unless one is
+    passed to :func:`simulate_session`). Every random stream (motion, biases, noises, dropouts, the
     ``"half"`` gaps) derives from ``seed``, each independently of the others.
     """
 
@@ -89,6 +91,9 @@ class SimulationConfig:
     speed_m_s: float | None = None
     motion_style: str = "auto"
     start_pose: Mapping[str, float] | None = None
+    amplitude_scale: float = 1.0
+    speed_factor: float = 1.0
+    beyond_limits_rad: float = 0.0
     seed: int = 0
 
     def validate(self) -> None:
@@ -97,13 +102,21 @@ class SimulationConfig:
             "duration_s": self.duration_s,
             "marker_rate_hz": self.marker_rate_hz,
             "imu_rate_hz": self.imu_rate_hz,
+            "speed_factor": self.speed_factor,
         }
         if self.force_plate_rate_hz is not None:
             positive["force_plate_rate_hz"] = self.force_plate_rate_hz
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f"simulation: {name} = {value} must be a positive number.")
-        for name in ("marker_noise_m", "gyro_noise_rad_s", "accel_noise_m_s2", "gyro_bias_rad_s"):
+        for name in (
+            "marker_noise_m",
+            "gyro_noise_rad_s",
+            "accel_noise_m_s2",
+            "gyro_bias_rad_s",
+            "amplitude_scale",
+            "beyond_limits_rad",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"simulation: {name} = {value} must be >= 0.")
@@ -329,7 +342,10 @@ def simulate_session(
             speed_m_s=config.speed_m_s,
             style=config.motion_style,
             start_pose=config.start_pose,
+            amplitude_scale=config.amplitude_scale,
             seed=int(motion_rng.integers(2**31)),
+            speed_factor=config.speed_factor,
+            beyond_limits_rad=config.beyond_limits_rad,
         )
     plates: dict[str, str] = {}
     if config.force_plates:

@@ -1,0 +1,387 @@
+"""Stress suite (GitHub issue 8, "Robust tracking on any human motion"): the filter, with its
+default tuning, on simulated motion unlike the gait it was tuned on, and on BROAD.
+
+Table A, simulated sessions (:func:`run_stress`). Every session: 3 s of still standing, a 1 s
+C² onset, then the ``"stress"`` motion style (:class:`~biomech_ekf.simulation.motion.Motion`):
+every coordinate a seeded random multi-sine, joints up to 0.4–0.9 rad about a random posture,
+0.3–1.2 Hz × the speed factor, the truth allowed up to 20° past the URDF joint limits; 1 mm
+marker noise, 1 % random marker dropouts, IMU noise and gyro biases as
+:class:`~biomech_ekf.simulation.session.SimulationConfig` defaults. Cases:
+
+* ``stress``: the default full-body model at speed factors 1×, 2× (and 3× in full mode), two
+  seeds (one in quick mode);
+* ``stand``: the full body standing still with a small sway (stress style at amplitude × 0.05,
+  frequencies × 0.3, no progression, inside the limits);
+* ``hand-held``: the ``rigid_body`` model (a hand-held object) in the stress style at 2×: fast
+  rotation about all three axes. It has no joints: read its root columns.
+
+The IMUs are mounted off their nominal poses (:func:`perturbed_imus`: 20–60° about a random axis,
+2–4 cm in a random direction); the session is simulated with those true poses, the model's
+own static calibration (:func:`~biomech_ekf.calibration.static.calibrate_static`, from the IMU
+case clusters over the still stand 0.2–2.8 s) finds them and the gyro biases, and the filter
+runs on the calibrated model. Methods: the standard pipeline (:func:`.baselines.standard_pipeline`:
+IK + 6 Hz Butterworth + RNEA) and the EKF variants markers / gyro / full through the real
+:class:`~biomech_ekf.pipeline.Pipeline` with the default ``PipelineConfig()`` (no tuning).
+
+Scored (:func:`biomech_ekf.evaluation.score`, as :mod:`.experiments`) on the marker stamps of the
+moving phase (``still_s`` to 0.5 s before the end; stand: 0.5 s from each end): joint RMS (root
+excluded) of the angle (°), acceleration (°/s²) and torque (N·m); the root rotation RMS (°,
+per-coordinate RMS of its three angles) and root translation RMS (mm); the largest |τ| the
+method published on a joint (N·m; the truth's in the case line). Per EKF run, from
+``pipeline.stats``: re-initialisations, gated markers (marker × frame), gated IMU samples,
+numerical rejections, relaxed frames. Per case: the share of joint-coordinate samples past the
+URDF limits after the onset (target ≈ 5 % at 1×) and the largest excursion, and the
+calibration errors (largest over the IMUs: orientation °, position mm, gyro bias rad/s).
+
+Table B: BROAD trials 02 and 15 (:func:`.broad.run_broad`) with the *default* ``FilterConfig()``
+instead of :data:`.broad.BROAD_FILTER`, gaps 1, 2, 5 and 10 s; skipped when the data is absent.
+
+``python -m biomech_ekf.bench.stress [--quick]`` prints both tables (quick: ≈ 3 minutes on
+two cores); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``stress``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from biomech_ekf.bench import broad
+from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
+from biomech_ekf.calibration import calibrate_static, collect_window
+from biomech_ekf.calibration.calibration_file import quaternion_xyzw
+from biomech_ekf.calibration.static import rotation_angle_deg
+from biomech_ekf.estimation.ekf import FilterConfig
+from biomech_ekf.evaluation import Score, TimeSeries, score
+from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, BodyModel, ImuSpec
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
+
+STILL_S = 3.0
+BEYOND_LIMITS_RAD = math.radians(20.0)
+MARKER_NOISE_M = 0.001
+IMU_ROTATION_DEG = (20.0, 60.0)
+IMU_OFFSET_M = (0.02, 0.04)
+CALIBRATION_TRIM_S = 0.2  # the static window is the still stand less this at each end
+METHODS = ("pipeline", "markers", "gyro", "full")
+BROAD_TRIALS = ("02", "15")
+BROAD_GAPS_S = (1.0, 2.0, 5.0, 10.0)
+
+
+@dataclass(frozen=True)
+class StressCase:
+    """One simulated session of the suite."""
+
+    name: str  # "stress", "stand" or "hand-held"
+    model_path: Path
+    speed_factor: float
+    seed: int
+    amplitude_scale: float = 1.0
+    beyond_limits_rad: float = BEYOND_LIMITS_RAD
+    speed_m_s: float | None = None  # None: the stress style's default drift
+
+    @property
+    def label(self) -> str:
+        return f"{self.name} {self.speed_factor:g}× s{self.seed}"
+
+
+@dataclass(frozen=True)
+class CalibrationErrors:
+    """Largest static-calibration error over the IMUs."""
+
+    orientation_deg: float
+    position_mm: float
+    gyro_bias_rad_s: float
+
+
+def stress_cases(quick: bool) -> list[StressCase]:
+    """The suite's sessions (see the module docstring)."""
+    full_body = default_model_file()
+    rigid = full_body.parent / "rigid_body" / "rigid_body.yaml"
+    speeds = (1.0, 2.0) if quick else (1.0, 2.0, 3.0)
+    seeds = (1,) if quick else (1, 2)
+    cases = [StressCase("stress", full_body, speed, seed) for speed in speeds for seed in seeds]
+    cases.append(StressCase("stand", full_body, 0.3, 1, amplitude_scale=0.05, beyond_limits_rad=0.0, speed_m_s=0.0))
+    cases.append(StressCase("hand-held", rigid, 2.0, 1))
+    return cases
+
+
+def perturbed_imus(model: BodyModel, rng: np.random.Generator) -> tuple[ImuSpec, ...]:
+    """The model's IMUs mounted off their nominal poses: rotated by U(20°, 60°) about a random
+    axis (in the IMU frame) and moved by U(2, 4) cm in a random direction (segment frame)."""
+    specs = []
+    for spec in model.imus:
+        axis = rng.normal(size=3)
+        angle_rad = math.radians(rng.uniform(*IMU_ROTATION_DEG))
+        direction = rng.normal(size=3)
+        offset_m = rng.uniform(*IMU_OFFSET_M) * direction / np.linalg.norm(direction)
+        rotation = spec.rotation @ pin.exp3(angle_rad * axis / np.linalg.norm(axis))
+        specs.append(
+            dataclasses.replace(
+                spec,
+                position_m=np.asarray(spec.position_m, dtype=float) + offset_m,
+                orientation_xyzw=quaternion_xyzw(rotation),
+            )
+        )
+    return tuple(specs)
+
+
+def simulate_case(case: StressCase, duration_s: float) -> tuple[BodyModel, BodyModel, SimulatedSession]:
+    """(nominal model, model with the true IMU poses, its simulated session)."""
+    nominal = BodyModel.load(case.model_path)
+    true_model = nominal.with_imus(perturbed_imus(nominal, np.random.default_rng(1000 + case.seed)))
+    config = SimulationConfig(
+        duration_s=duration_s,
+        seed=case.seed,
+        marker_noise_m=MARKER_NOISE_M,
+        still_s=STILL_S,
+        motion_style="stress",
+        speed_m_s=case.speed_m_s,
+        amplitude_scale=case.amplitude_scale,
+        speed_factor=case.speed_factor,
+        beyond_limits_rad=case.beyond_limits_rad,
+    )
+    return nominal, true_model, simulate_session(true_model, config)
+
+
+def calibrate(
+    nominal: BodyModel, true_model: BodyModel, session: SimulatedSession
+) -> tuple[BodyModel, dict[str, np.ndarray], CalibrationErrors]:
+    """Static calibration over the still stand: (calibrated model, gyro biases, errors)."""
+    start, end = session.still_window
+    window = collect_window(session.measurements, start + CALIBRATION_TRIM_S, end - CALIBRATION_TRIM_S)
+    calibration = calibrate_static(nominal, window.marker_frames, window.imu_samples).calibration()
+    truth = {s.name: s for s in true_model.imus}
+    errors = [
+        (
+            rotation_angle_deg(e.rotation.T @ truth[e.name].rotation),
+            1000.0 * float(np.linalg.norm(e.position_m - truth[e.name].position_m)),
+            float(np.linalg.norm(e.gyro_bias_rad_s - session.gyro_biases[e.name])),
+        )
+        for e in calibration.imus
+    ]
+    worst = np.max(np.array(errors), axis=0)
+    return calibration.apply(nominal), calibration.gyro_bias, CalibrationErrors(*(float(x) for x in worst))
+
+
+def beyond_limits(session: SimulatedSession) -> tuple[float, float]:
+    """(share of joint-coordinate samples past the URDF limits after the onset, largest
+    excursion past a limit in rad) at the marker stamps; (0, 0) without joints."""
+    motion = session.motion
+    assert motion is not None  # simulate_session always records its motion
+    truth = session.marker_truth
+    moving = truth.times >= motion.still_s + motion.onset_s
+    joints = motion.joint_angles
+    if not joints.any() or not moving.any():
+        return 0.0, 0.0
+    z = truth.z[moving]
+    excursion = np.maximum(motion.lower - z, z - motion.upper)[:, joints]
+    return float(motion.beyond_limits(z)[:, joints].mean()), float(max(excursion.max(), 0.0))
+
+
+def _truth_series(session: SimulatedSession) -> TimeSeries:
+    truth = session.marker_truth
+    return TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
+
+
+def _largest_joint_torque(model: BodyModel, effort: np.ndarray) -> float:
+    joints = np.array([g == GROUP_JOINT for g in model.coordinate_groups])
+    return float(np.nanmax(np.abs(effort[:, joints]))) if joints.any() and effort.size else float("nan")
+
+
+def _root_rotation_deg(result: Score) -> float:
+    values = result.rms["position"][np.array([g == GROUP_ROOT_ROTATION for g in result.groups])]
+    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
+
+
+def pipeline_counters(pipeline: Pipeline, imu_sources: set[str]) -> dict[str, int]:
+    """Gated markers (marker × frame) and gated IMU samples, plus every integer counter of
+    ``pipeline.stats`` (re-initialisations ``resets``, ``numerical_rejections``,
+    ``relaxed_frames``, ... whichever the pipeline keeps)."""
+    stats = pipeline.stats
+    counters = {
+        "gated_markers": sum(stats.gated_markers.values()),
+        "gated_imu": sum(c.gated for source, c in stats.sources.items() if source in imu_sources),
+    }
+    for item in dataclasses.fields(stats):
+        value = getattr(stats, item.name)
+        if isinstance(value, int):
+            counters[item.name] = value
+    return counters
+
+
+def run_method(
+    method: str,
+    nominal: BodyModel,
+    calibrated: BodyModel,
+    gyro_bias: dict[str, np.ndarray],
+    session: SimulatedSession,
+) -> tuple[TimeSeries, dict[str, int] | None]:
+    """One method on a session: (its series, the pipeline counters; None for the standard pipeline)."""
+    if method == "pipeline":
+        return standard_pipeline(nominal, session.marker_frames), None
+    series, pipeline = ekf_series(
+        calibrated, session.marker_frames, session.imu_samples, Variant(method), gyro_bias, PipelineConfig()
+    )
+    return series, pipeline_counters(pipeline, set(session.imu_topics))
+
+
+def score_row(series: TimeSeries, truth: TimeSeries, model: BodyModel, mask_fn) -> dict:
+    """The scored figures of one run (see the module docstring)."""
+    result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=mask_fn(series.times_s))
+    return {
+        "angle_deg": result.overall("position"),
+        "acceleration_deg_s2": result.overall("acceleration"),
+        "torque_nm": result.overall("effort"),
+        "root_rotation_deg": _root_rotation_deg(result),
+        "root_translation_mm": result.root_translation_mm(),
+        "max_abs_torque_nm": _largest_joint_torque(model, series.effort),
+        "samples": result.samples,
+    }
+
+
+COUNTERS = ("resets", "gated_markers", "gated_imu", "numerical_rejections", "relaxed_frames")
+_COLUMNS = (
+    ("angle_deg", "angle °", ".2f"),
+    ("acceleration_deg_s2", "acc °/s²", ".0f"),
+    ("torque_nm", "τ N·m", ".2f"),
+    ("root_rotation_deg", "root °", ".2f"),
+    ("root_translation_mm", "root mm", ".1f"),
+    ("max_abs_torque_nm", "max|τ|", ".0f"),
+)
+_COUNTER_HEADS = ("resets", "gated mk", "gated imu", "num rej", "relaxed")
+
+
+def _header() -> str:
+    text = f"{'case':<17}{'method':<9}" + "".join(f"{head:>10}" for _, head, _ in _COLUMNS)
+    text += "".join(f"{head:>10}" for head in _COUNTER_HEADS) + f"{'wall s':>8}"
+    return text + "\n" + "-" * len(text)
+
+
+def _format_row(row: dict) -> str:
+    text = f"{row['case']:<17}{row['method']:<9}"
+    for key, _, spec in _COLUMNS:
+        value = row.get(key, float("nan"))
+        text += f"{value:>10{spec}}" if math.isfinite(value) else f"{'-':>10}"
+    for key in COUNTERS:
+        text += f"{row[key]:>10}" if key in row else f"{'-':>10}"
+    return text + f"{row['wall_s']:>8.1f}"
+
+
+def run_case(case: StressCase, duration_s: float) -> tuple[dict, list[dict]]:
+    """Simulate, calibrate and run every method on one case: (case summary, rows)."""
+    nominal, true_model, session = simulate_case(case, duration_s)
+    calibrated, gyro_bias, errors = calibrate(nominal, true_model, session)
+    fraction, excursion_rad = beyond_limits(session)
+    truth = _truth_series(session)
+    summary = {
+        "case": case.label,
+        "model": nominal.name,
+        "speed_factor": case.speed_factor,
+        "seed": case.seed,
+        "duration_s": duration_s,
+        "beyond_limits_fraction": fraction,
+        "beyond_limits_max_deg": math.degrees(excursion_rad),
+        "calibration": dataclasses.asdict(errors),
+        "truth_max_abs_torque_nm": _largest_joint_torque(nominal, truth.effort),
+    }
+    joints = ""
+    if GROUP_JOINT in nominal.coordinate_groups:
+        past_deg = math.degrees(excursion_rad)
+        joints = f"{100.0 * fraction:.1f} % of joint samples past the URDF limits (up to {past_deg:.1f}°); "
+    truth_torque = summary["truth_max_abs_torque_nm"]
+    print(
+        f"# {case.label} ({nominal.name}, {duration_s:g} s): {joints}calibration errors "
+        f"{errors.orientation_deg:.2f}°, {errors.position_mm:.1f} mm, {errors.gyro_bias_rad_s:.4f} rad/s"
+        + (f"; truth max|τ| {truth_torque:.0f} N·m" if math.isfinite(truth_torque) else "")
+    )
+    start = 0.5 if case.name == "stand" else STILL_S
+
+    def mask(t: np.ndarray) -> np.ndarray:
+        return (t >= start) & (t <= duration_s - 0.5)
+
+    rows = []
+    for method in METHODS:
+        started = time.perf_counter()
+        base = {"case": case.label, "method": method}
+        try:
+            series, counters = run_method(method, nominal, calibrated, gyro_bias, session)
+        except RuntimeError as exc:  # the filter never initialised
+            row = base | {"error": str(exc), "wall_s": time.perf_counter() - started}
+            print(f"{case.label:<17}{method:<9}{exc}")
+            rows.append(row)
+            continue
+        row = base | score_row(series, truth, nominal, mask) | (counters or {})
+        row["wall_s"] = time.perf_counter() - started
+        rows.append(row)
+        print(_format_row(row))
+    return summary, rows
+
+
+def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict:
+    """Both tables of the stress suite (module docstring); a JSON-able dict of their figures."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    duration_s = 8.0 if quick else 12.0
+    print(
+        f"\n## Stress A. Motion unlike gait, default filter (no tuning): {duration_s:g} s sessions, {STILL_S:g} s "
+        f"still stand, truth up to {math.degrees(BEYOND_LIMITS_RAD):.0f}° past the joint limits, 1 mm markers; "
+        f"IMUs mounted {IMU_ROTATION_DEG[0]:.0f}–{IMU_ROTATION_DEG[1]:.0f}° and "
+        f"{IMU_OFFSET_M[0] * 100:.0f}–{IMU_OFFSET_M[1] * 100:.0f} cm off nominal, statically calibrated; "
+        "scored over the motion"
+    )
+    print(_header())
+    cases, rows = [], []
+    for case in stress_cases(quick):
+        summary, case_rows = run_case(case, duration_s)
+        cases.append(summary)
+        rows += case_rows
+    print(
+        "(joint RMS: root excluded; root °: RMS of the 3 root angles; max|τ|: largest joint torque published; "
+        "gated mk: marker × frame; hand-held: rigid body, no joints)"
+    )
+    broad_result = broad.run_broad(
+        quick,
+        out_dir,
+        broad_dir,
+        filter_config=FilterConfig(),
+        trials=BROAD_TRIALS,
+        gap_lengths_s=BROAD_GAPS_S,
+        title="Stress B. BROAD with the default filter (not BROAD_FILTER)",
+        png_name="bench_stress_broad.png",
+    )
+    return {"duration_s": duration_s, "cases": cases, "rows": rows, "broad": broad_result}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m biomech_ekf.bench.stress [--quick] [--out DIR] [--broad-dir DIR] [--json FILE]``."""
+    from biomech_ekf.bench import _jsonable
+    from biomech_ekf.runtime import limit_blas_threads
+
+    parser = argparse.ArgumentParser(prog="python -m biomech_ekf.bench.stress", description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer, shorter sessions (≈ 3 minutes)")
+    parser.add_argument("--out", default="bench_results", help="folder for the plots (default bench_results)")
+    parser.add_argument("--broad-dir", help="folder of the BROAD .mat trials (default: ../shared/data/broad)")
+    parser.add_argument("--json", help="write the results to this JSON file")
+    args = parser.parse_args(argv)
+    limit_blas_threads()
+    started = time.perf_counter()
+    result = run_stress(args.quick, Path(args.out), Path(args.broad_dir) if args.broad_dir else None)
+    result["wall_s"] = time.perf_counter() - started
+    print(f"\nstress suite done in {result['wall_s']:.0f} s")
+    if args.json:
+        Path(args.json).write_text(json.dumps(_jsonable(result), indent=1), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
