@@ -11,7 +11,7 @@
 6. speed (step time vs model size, throughput).
 
 PNGs go to ``out_dir`` (default ``bench_results/``); ``--quick`` (short sessions, fewer
-conditions) takes about five minutes on two cores, three of them the stress section. See
+conditions) takes about three minutes on two cores, one of them the stress section. See
 ``docs/benchmarks.md``.
 """
 

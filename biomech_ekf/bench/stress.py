@@ -29,15 +29,17 @@ excluded) of the angle (°), acceleration (°/s²) and torque (N·m); the root r
 per-coordinate RMS of its three angles) and root translation RMS (mm); the largest |τ| the
 method published on a joint (N·m; the truth's in the case line). Per EKF run, from
 ``pipeline.stats``: re-initialisations, gated markers (marker × frame), gated IMU samples,
-numerical rejections, relaxed frames. Per case: the share of joint-coordinate samples past the
-URDF limits after the onset (target ≈ 5 % at 1×) and the largest excursion, and the
-calibration errors (largest over the IMUs: orientation °, position mm, gyro bias rad/s).
+numerical rejections, relaxed frames ("-" when the pipeline does not count them); every other
+non-zero integer counter of ``pipeline.stats`` is listed under the table. Per case: the share
+of joint-coordinate samples past the URDF limits after the onset (target ≈ 5 % at 1×) and the
+largest excursion, and the calibration errors (largest over the IMUs: orientation °, position
+mm, gyro bias rad/s).
 
 Table B: BROAD trials 02 and 15 (:func:`.broad.run_broad`) with the *default* ``FilterConfig()``
 instead of :data:`.broad.BROAD_FILTER`, gaps 1, 2, 5 and 10 s; skipped when the data is absent.
 
-``python -m biomech_ekf.bench.stress [--quick]`` prints both tables (quick: ≈ 3 minutes on
-two cores); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``stress``.
+``python -m biomech_ekf.bench.stress [--quick]`` prints both tables (quick: about a minute on
+two cores, full: about four); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``stress``.
 """
 
 from __future__ import annotations
@@ -259,6 +261,14 @@ _COLUMNS = (
     ("max_abs_torque_nm", "max|τ|", ".0f"),
 )
 _COUNTER_HEADS = ("resets", "gated mk", "gated imu", "num rej", "relaxed")
+#: Integer fields of PipelineStats that are levels, not counts (left out of the extra counters).
+_LEVELS = ("visible_markers",)
+
+
+def other_counters(row: dict) -> dict[str, int]:
+    """The non-zero pipeline counters of a row that the table has no column for."""
+    known = {"case", "method", "samples", *COUNTERS, *_LEVELS}
+    return {k: v for k, v in row.items() if k not in known and isinstance(v, int) and v}
 
 
 def _header() -> str:
@@ -349,6 +359,11 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
         "(joint RMS: root excluded; root °: RMS of the 3 root angles; max|τ|: largest joint torque published; "
         "gated mk: marker × frame; hand-held: rigid body, no joints)"
     )
+    extra = [(row, other_counters(row)) for row in rows if other_counters(row)]
+    if extra:
+        print("other non-zero pipeline counters:")
+    for row, counters in extra:
+        print(f"  {row['case']} {row['method']}: " + ", ".join(f"{k} {v}" for k, v in counters.items()))
     broad_result = broad.run_broad(
         quick,
         out_dir,
@@ -368,7 +383,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from biomech_ekf.runtime import limit_blas_threads
 
     parser = argparse.ArgumentParser(prog="python -m biomech_ekf.bench.stress", description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="fewer, shorter sessions (≈ 3 minutes)")
+    parser.add_argument("--quick", action="store_true", help="fewer, shorter sessions (about a minute)")
     parser.add_argument("--out", default="bench_results", help="folder for the plots (default bench_results)")
     parser.add_argument("--broad-dir", help="folder of the BROAD .mat trials (default: ../shared/data/broad)")
     parser.add_argument("--json", help="write the results to this JSON file")
