@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -93,3 +94,47 @@ def test_a_broken_parameter_file_is_refused(
     code = main(["replay", str(simulated_bag), "--out", str(tmp_path / "o"), "--model", RIGID, "--params", str(params)])
     assert code == 2
     assert "noise.marker_std_m" in capsys.readouterr().err
+
+
+def _with_markers_replaced(source: Path, path: Path, start_s: float, end_s: float, empty: bool) -> Path:
+    """The bag with its MarkerArrays in [start_s, end_s) replaced by empty ones (or dropped)."""
+    from biomech_ekf.bag.reader import iter_raw
+
+    nothing = ts.serialize(ts.message_class(ts.MARKER_ARRAY)(markers=[]))
+    with BagWriter(path) as writer:
+        for topic, msgtype, log_ns, raw in iter_raw(source):
+            if topic not in writer.topics:
+                writer.add_topic(topic, msgtype)
+            if topic == "/markers" and start_s <= log_ns / 1e9 < end_s:
+                if not empty:
+                    continue
+                raw = nothing
+            writer.write_raw(topic, log_ns, raw)
+    return path
+
+
+@pytest.mark.parametrize("empty", [True, False])
+def test_replay_summary_names_the_marker_loss_and_each_imu(
+    simulated_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], empty: bool
+) -> None:
+    bag = _with_markers_replaced(simulated_bag, tmp_path / "loss", 3.0, 3.5, empty)
+    out = tmp_path / "out"
+    assert main(["replay", str(bag), "--out", str(out), "--model", RIGID, "--variant", "full", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "gated IMU samples: body_imu " in printed
+    if empty:
+        assert "empty marker frames stamped at arrival: 50 " in printed
+        assert "estimates at IMU stamps" not in printed
+    else:
+        assert "empty marker frames" not in printed
+        assert "estimates at IMU stamps while no marker frame came: 50 (output.rate_hz)" in printed
+    covariance = (
+        r"IMU body_imu: message covariance used for (\d+) of \1 samples \(noise.accel_std_m_s2, "
+        r"noise.gyro_std_rad_s ignored\); set noise.use_message_covariance: false to override"
+    )
+    assert re.search(covariance, printed) and printed.count("message covariance used") == 1  # once per IMU
+    params = tmp_path / "params.yaml"
+    params.write_text("fusion_node:\n  ros__parameters:\n    noise:\n      use_message_covariance: false\n")
+    again = ["replay", str(bag), "--out", str(tmp_path / "o2"), "--model", RIGID, "--quiet", "--params", str(params)]
+    assert main(again) == 0
+    assert "message covariance used" not in capsys.readouterr().out

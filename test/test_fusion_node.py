@@ -274,7 +274,8 @@ def test_bad_messages_are_counted_not_fatal(ros: rh.RosSession, raw_messages) ->
     imu = ts.deserialize(next(raw for topic, _, _, raw in raw_messages if topic == IMU_TOPIC), ts.IMU)
     imu = dataclasses.replace(imu, angular_velocity=dataclasses.replace(imu.angular_velocity, x=float("nan")))
     rh.feed(node, IMU_TOPIC, ts.serialize(imu), 0.5)
-    rh.feed(node, "/markers", ts.serialize(ts.message_class(ts.MARKER_ARRAY)(markers=[])), 0.5)
+    duplicate = cv.marker_array_msg(0.5, ["RB1", "RB1"], np.zeros((2, 3)) + 0.1, "world")  # (an empty one is valid)
+    rh.feed(node, "/markers", ts.serialize(duplicate), 0.5)
     assert node.invalid_messages == {IMU_TOPIC: 2, "markers": 1}
     assert status(node, f"source {IMU_TOPIC}")[3]["invalid"] == "2"
     count = len(node.collected)
@@ -416,3 +417,34 @@ def test_events_executor_as_main_spins_it(rigid_bag: Path) -> None:
         assert rh.wait_until(future.done, timeout_s=5.0) and future.result().success
         stamps = [cv.seconds_from_stamp(m.header.stamp) for m in joint_states.messages]
         assert stamps == sorted(stamps)
+
+
+def test_an_empty_marker_array_is_an_occluded_frame_at_the_node_clock(ros: rh.RosSession, raw_messages) -> None:
+    """Total marker loss: the bridge sends empty MarkerArrays; estimates go on at their arrival."""
+    node = direct_node(ros)
+    nothing = ts.serialize(ts.message_class(ts.MARKER_ARRAY)(markers=[]))
+    lost = []
+    for topic, _, log_ns, raw in raw_messages:
+        t = log_ns / 1e9
+        if t >= 2.5:
+            break
+        if topic == "/markers" and t >= 2.0:
+            rh.feed(node, topic, nothing, t + 0.002)  # stamped at arrival: 2 ms after the capture
+            lost.append(t + 0.002)
+        else:
+            rh.feed(node, topic, raw, t)
+    node.pipeline.flush()
+    stamps = np.array([e.stamp_s for e in node.collected])
+    np.testing.assert_allclose(stamps[stamps >= 2.0], lost, atol=1e-9)
+    stats = node.pipeline.stats
+    assert stats.arrival_stamped_frames == len(lost) == 50 and stats.rate_estimates == 0
+    assert node.invalid_messages.get("markers", 0) == 0
+    filt = status(node, "filter")[3]
+    assert filt["empty_marker_frames_stamped_at_arrival"] == "50"
+    assert filt["rate_estimates"] == "0"
+    assert filt["gated_imu_samples"] == f"body_imu={stats.sources[IMU_TOPIC].gated}"
+    assert int(filt["imu_samples_message_covariance"]) > 0 and filt["imu_samples_configured_std"] == "0"
+    imu = status(node, f"source {IMU_TOPIC}")[3]
+    assert imu["imu"] == "body_imu" and imu["gated"] == str(stats.sources[IMU_TOPIC].gated)
+    assert imu["ignored_std"] == "noise.accel_std_m_s2,noise.gyro_std_rad_s"
+    assert int(imu["message_covariance"]) == int(filt["imu_samples_message_covariance"])

@@ -74,7 +74,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import replay_bag, write_estimates
+    from biomech_ekf.cli.replay import replay_bag, summary_lines, write_estimates
 
     model = _model(args.model)
     config, values = _pipeline_config(args.params, args.variant)
@@ -112,6 +112,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
         f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
     )
+    for line in summary_lines(stats):
+        print(line)
     return 0
 
 

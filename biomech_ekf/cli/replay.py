@@ -17,7 +17,7 @@ from biomech_ekf.errors import BagError
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, PipelineStats, Variant
 
 #: Output topics, the same names the fusion node publishes on.
 JOINT_STATES = "/joint_states"
@@ -67,6 +67,31 @@ def replay_bag(
             estimates += pipeline.push(measurement, arrival_s)
         estimates += pipeline.flush()
     return ReplayResult(estimates, pipeline)
+
+
+def summary_lines(stats: PipelineStats) -> list[str]:
+    """What the replay summary adds to its first line: per-IMU gated samples, the frames of a
+    total marker loss, the estimates of a silent marker source, and (once per IMU) where a
+    message covariance replaced the configured noise."""
+    lines = []
+    imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
+    if imus:
+        lines.append("gated IMU samples: " + ", ".join(f"{c.imu} {c.gated}" for c in imus))
+    if stats.arrival_stamped_frames:
+        lines.append(
+            f"empty marker frames stamped at arrival: {stats.arrival_stamped_frames} (no marker visible; "
+            "predicted from the IMUs)"
+        )
+    if stats.rate_estimates:
+        lines.append(f"estimates at IMU stamps while no marker frame came: {stats.rate_estimates} (output.rate_hz)")
+    for c in imus:
+        if c.message_covariance:
+            lines.append(
+                f"IMU {c.imu}: message covariance used for {c.message_covariance} of "
+                f"{c.message_covariance + c.configured_std} samples ({', '.join(sorted(c.ignored_std))} ignored); "
+                "set noise.use_message_covariance: false to override"
+            )
+    return lines
 
 
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], world_frame: str = "world") -> Path:

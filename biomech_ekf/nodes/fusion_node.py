@@ -422,6 +422,12 @@ class FusionNode(Node):
                 "invalid": str(self.invalid_messages.get(name, 0)),
                 "last_stamp_s": f"{c.last_stamp_s:.6f}" if c else "nan",
             }
+            if c is not None and c.imu:  # an IMU source: its model IMU and which noise its samples used
+                values["imu"] = c.imu
+                values["message_covariance"] = str(c.message_covariance)
+                values["configured_std"] = str(c.configured_std)
+                if c.ignored_std:
+                    values["ignored_std"] = ",".join(sorted(c.ignored_std))
             entries.append((f"{prefix}: source {name}", level, message, values))
 
         level = {FilterState.RUNNING: OK, FilterState.WAITING: WARN, FilterState.DIVERGED: ERROR}[pipeline.state]
@@ -454,6 +460,11 @@ class FusionNode(Node):
             "clock_jumps": str(stats.clock_jumps),
             "resets": str(stats.resets),
             "numerical_rejections": str(stats.numerical_rejections),
+            "empty_marker_frames_stamped_at_arrival": str(stats.arrival_stamped_frames),
+            "rate_estimates": str(stats.rate_estimates),
+            "gated_imu_samples": ",".join(f"{c.imu}={c.gated}" for _, c in sorted(stats.sources.items()) if c.imu),
+            "imu_samples_message_covariance": str(sum(c.message_covariance for c in stats.sources.values())),
+            "imu_samples_configured_std": str(sum(c.configured_std for c in stats.sources.values())),
             "buffered": str(aligner.buffered),
             "internal_errors": str(self.internal_errors),
         }

@@ -1,0 +1,110 @@
+"""Issue 8: estimates keep flowing through a total marker loss (full variant, full-body model).
+
+The same simulated session, every marker hidden for 2 s, replayed from two bags: one where the
+mocap bridge sends empty ``MarkerArray`` messages while nothing is visible (occluded frames
+stamped at arrival), and one where the marker source falls silent (no message at all; the
+pipeline's ``output_rate_hz`` takes over). Both must publish estimates through the gap, at the
+marker rate and at the output rate with their own stamps, and follow the truth there.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from biomech_ekf.bag import conversions as cv
+from biomech_ekf.bag import typestore as ts
+from biomech_ekf.bag.reader import iter_raw
+from biomech_ekf.bag.writer import BagWriter
+from biomech_ekf.cli.replay import ReplayResult, replay_bag
+from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline import PipelineConfig, Variant
+from biomech_ekf.simulation.bag_export import MARKER_TOPIC, write_session_bag
+from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
+
+GAP_START_S, GAP_S = 3.0, 2.0
+RATE_HZ = 100.0  # the simulated marker rate and the default output.rate_hz
+
+
+@pytest.fixture(scope="module")
+def session(full_body_model: BodyModel) -> SimulatedSession:
+    config = SimulationConfig(duration_s=6.5, seed=8, dropout_probability=0.0, gaps=(("all", GAP_START_S, GAP_S),))
+    return simulate_session(full_body_model, config)
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory: pytest.TempPathFactory, full_body_model: BodyModel, session: SimulatedSession):
+    """(silent bag, bag with empty MarkerArrays during the gap, stamps of the gap's frames)."""
+    root = tmp_path_factory.mktemp("marker_loss")
+    silent = write_session_bag(session, full_body_model, root / "silent")  # no message without a visible marker
+    gap_stamps = [f.stamp_s for f in session.marker_frames if not np.isfinite(f.positions_m).any()]
+    assert len(gap_stamps) == round(GAP_S * RATE_HZ)
+    empty = root / "empty"
+    items = [(log_ns, topic, msgtype, raw) for topic, msgtype, log_ns, raw in iter_raw(silent)]
+    nothing = ts.serialize(ts.message_class(ts.MARKER_ARRAY)(markers=[]))
+    items += [(cv.ns_from_seconds(t), MARKER_TOPIC, ts.MARKER_ARRAY, nothing) for t in gap_stamps]
+    items.sort(key=lambda item: item[0])
+    with BagWriter(empty) as bag:
+        for topic, msgtype in dict((topic, msgtype) for _, topic, msgtype, _ in items).items():
+            bag.add_topic(topic, msgtype)
+        for log_ns, topic, _, raw in items:
+            bag.write_raw(topic, log_ns, raw)
+    return silent, empty, np.array(gap_stamps)
+
+
+def _replay(path: Path, model: BodyModel, session: SimulatedSession, rate_hz: float = RATE_HZ) -> ReplayResult:
+    config = PipelineConfig(variant=Variant.FULL, output_rate_hz=rate_hz)
+    return replay_bag(path, model, config, session.gyro_biases)
+
+
+def _in_gap(times: np.ndarray) -> np.ndarray:
+    return (times >= GAP_START_S) & (times < GAP_START_S + GAP_S)
+
+
+def _gap_angle_rms_deg(model: BodyModel, session: SimulatedSession, series: TimeSeries) -> float:
+    truth = session.imu_truth  # at the IMU stamps, which include the marker stamps
+    reference = TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
+    result = score(series, reference, model.coordinate_kinds, model.coordinate_groups, mask=_in_gap(series.times_s))
+    assert result.samples == int(_in_gap(series.times_s).sum())  # every estimate in the gap was scored
+    return result.overall("position")
+
+
+def test_empty_marker_arrays_keep_the_estimates_at_the_marker_rate(
+    full_body_model: BodyModel, session: SimulatedSession, bags
+) -> None:
+    _, empty, gap_stamps = bags
+    result = _replay(empty, full_body_model, session)
+    stats = result.pipeline.stats
+    assert stats.arrival_stamped_frames == gap_stamps.size
+    assert stats.rate_estimates == 0  # a marker frame every 10 ms, empty or not: no IMU-stamped output
+    series = series_from_estimates(result.estimates)
+    np.testing.assert_allclose(series.times_s[_in_gap(series.times_s)], gap_stamps, atol=1e-9)
+    angle = _gap_angle_rms_deg(full_body_model, session, series)
+    assert angle <= 1.0, f"joint-angle RMS {angle:.2f}° through 2 s without any marker"
+
+
+def test_a_silent_marker_source_does_not_stop_the_output(
+    full_body_model: BodyModel, session: SimulatedSession, bags
+) -> None:
+    silent, _, gap_stamps = bags
+    result = _replay(silent, full_body_model, session)
+    stats = result.pipeline.stats
+    assert stats.arrival_stamped_frames == 0
+    series = series_from_estimates(result.estimates)
+    inside = series.times_s[_in_gap(series.times_s)]
+    assert stats.rate_estimates == inside.size
+    assert abs(inside.size - gap_stamps.size) <= 1  # at the output rate (100 Hz) ...
+    np.testing.assert_allclose(np.diff(inside), 1.0 / RATE_HZ, atol=1e-9)
+    # ... from the first IMU stamp more than a period after the last frame (200 Hz IMUs: 15 ms)
+    assert np.diff(series.times_s).max() <= 1.5 / RATE_HZ + 1e-6
+    imu_stamps = {round(s.stamp_s, 9) for s in session.imu_samples}
+    assert {round(t, 9) for t in inside} <= imu_stamps  # each at the stamp of its IMU update
+    angle = _gap_angle_rms_deg(full_body_model, session, series)
+    assert angle <= 1.0, f"joint-angle RMS {angle:.2f}° through 2 s of a silent marker source"
+
+    off = _replay(silent, full_body_model, session, rate_hz=0.0)  # output.rate_hz: 0 = the old behaviour
+    times = series_from_estimates(off.estimates).times_s
+    assert not _in_gap(times).any() and off.pipeline.stats.rate_estimates == 0
