@@ -46,7 +46,8 @@ def test_jerk_noise_is_the_integral_of_white_jerk() -> None:
 
 
 def _initialised_ekf(model: BodyModel, rng: np.random.Generator) -> MotionEKF:
-    ekf = MotionEKF(model, FilterConfig(marker_iterations=1))  # one linearisation: the textbook EKF
+    # One linearisation and plain Euler angles (no root chart re-centring): the textbook EKF.
+    ekf = MotionEKF(model, FilterConfig(marker_iterations=1, root_chart_threshold_deg=0.0))
     margin = 0.2  # rad or m: keep the state inside the joint limits, which the filter enforces
     z = np.clip(rng.normal(0, 0.3, model.n), model.lower_limits + margin, model.upper_limits - margin)
     ekf.initialise(0.0, z)

@@ -38,9 +38,13 @@ class ForcePlate:
 class InverseDynamics:
     """RNEA for one model, with the current external wrench of each force plate."""
 
-    def __init__(self, model: BodyModel, plates: tuple[ForcePlate, ...] = ()) -> None:
+    def __init__(
+        self, model: BodyModel, plates: tuple[ForcePlate, ...] = (), pin_model: pin.Model | None = None
+    ) -> None:
+        """``pin_model``: a copy of ``model.pin_model`` to compute on (the filter's root chart)."""
         self.model = model
-        self.data = model.create_data()
+        self.pin_model = model.pin_model if pin_model is None else pin_model
+        self.data = self.pin_model.createData()
         self.plates = {p.name: p for p in plates}
         for plate in plates:
             if plate.segment not in model.segments:
@@ -71,7 +75,7 @@ class InverseDynamics:
 
     def torques(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
         """Generalised forces τ (N for prismatic, N·m for revolute coordinates)."""
-        model, pm = self.model, self.model.pin_model
+        model, pm = self.model, self.pin_model
         q = model.q_from_z(z)
         if not self.plates:
             return pin.rnea(pm, self.data, q, zd, zdd).copy()

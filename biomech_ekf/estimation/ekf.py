@@ -55,6 +55,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from biomech_ekf.estimation.plant import ConstantAccelerationPlant
+from biomech_ekf.estimation.root_chart import ChartState, RootChart
 from biomech_ekf.model.body_model import (
     GROUP_JOINT,
     GROUP_ROOT_ROTATION,
@@ -101,6 +102,7 @@ class FilterConfig:
     initial_velocity_std: float = 1.0  # rad/s or m/s
     initial_acceleration_std: float = 10.0  # rad/s² or m/s²
     initial_position_std: float = 0.05  # rad or m, around the IK solution
+    root_chart_threshold_deg: float = 30.0  # re-centre the root chart past this angle (root_chart.py); 0 = none
 
     def jerk_psd(self, model: BodyModel) -> np.ndarray:
         """q_c per coordinate from its group."""
@@ -125,6 +127,7 @@ class FilterSnapshot:
     consistency: np.ndarray
     informed_s: np.ndarray
     informed_variance: np.ndarray
+    chart: ChartState | None = None  # the root chart's R_ref and last output (root_chart.py)
 
 
 @dataclass
@@ -149,7 +152,9 @@ class MotionEKF:
         self.model = model
         self.config = config
         self.n = model.n
-        self.measurement_model = measurement_model or MeasurementModel(model)
+        # A Pinocchio model copy of the filter's own: its root chart moves a joint placement.
+        self.measurement_model = measurement_model or MeasurementModel(model, pin_model=RootChart.model_copy(model))
+        self.chart = RootChart.build(model, self.measurement_model.pin_model, config.root_chart_threshold_deg)
         self._base_jerk_psd = config.jerk_psd(model)
         self.plant = ConstantAccelerationPlant(self._base_jerk_psd)
         self.x = np.zeros(3 * self.n)
@@ -193,6 +198,8 @@ class MotionEKF:
         )
         self.P = np.diag(std * std)
         self.time_s = float(time_s)
+        if self.chart is not None:  # z is in the model's convention: R_ref = identity
+            self.chart.reset(published=z[self.chart.indices])
         self._gated_streak[:] = 0
         self._imu_gated_streak[:] = 0
         self._reset_adaptation()
@@ -201,6 +208,8 @@ class MotionEKF:
     def reset(self) -> None:
         """Forget the state: the next initialisation starts afresh."""
         self.time_s = None
+        if self.chart is not None:  # the IK that initialises runs with R_ref = identity
+            self.chart.reset()
 
     def snapshot(self) -> FilterSnapshot:
         """Everything a later :meth:`restore` needs to continue from here."""
@@ -214,6 +223,7 @@ class MotionEKF:
             self._consistency.copy(),
             self._informed_s.copy(),
             self._informed_variance.copy(),
+            None if self.chart is None else self.chart.state(),
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -226,6 +236,14 @@ class MotionEKF:
         self._informed_s = snapshot.informed_s.copy()
         self._informed_variance = snapshot.informed_variance.copy()
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
+        if self.chart is not None:
+            self.chart.set_state(snapshot.chart)
+
+    def _recentre(self) -> None:
+        """Move the root chart's reference to the current orientation once its angles grow
+        (root_chart.py): pose, body angular velocity and acceleration are unchanged."""
+        if self.chart is not None and self.chart.needs_recentring(self.x):
+            self.x, self.P = self.chart.recentre(self.x, self.P)
 
     # ------------------------------------------------------------------ predict
     def predict(self, time_s: float) -> None:
@@ -247,6 +265,7 @@ class MotionEKF:
                 x = x * decay
                 P = P * np.outer(decay, decay)
             self.x, self.P = x, P
+            self._recentre()
             self._informed_s += dt
             self.time_s = float(time_s)
 
@@ -467,6 +486,7 @@ class MotionEKF:
         self._adapt_process_noise(dx, reduction)
         self._track_information(P.diagonal(), reduction)
         self.x, self.P = x, P
+        self._recentre()
         return True
 
     def _adapt_process_noise(self, dx: np.ndarray, reduction: np.ndarray) -> None:

@@ -63,10 +63,12 @@ class MeasurementModel:
     and Jacobians, which all come from that one kinematics pass.
     """
 
-    def __init__(self, model: BodyModel) -> None:
+    def __init__(self, model: BodyModel, pin_model: pin.Model | None = None) -> None:
+        """``pin_model``: a copy of ``model.pin_model`` to compute on (the filter's, whose root
+        chart moves a joint placement; see :mod:`biomech_ekf.estimation.root_chart`)."""
         self.model = model
-        self.pin_model = model.pin_model
-        self.data = model.create_data()
+        self.pin_model = model.pin_model if pin_model is None else pin_model
+        self.data = self.pin_model.createData()
         self.n = model.n
         pm = self.pin_model
         # Markers: index into model.markers of those with a known position, their parent joint

@@ -20,6 +20,7 @@ from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
+from biomech_ekf.estimation.root_chart import RootChart, published_state
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
 from biomech_ekf.model.body_model import BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -137,10 +138,11 @@ class Pipeline:
         if self.config.variant is Variant.FULL and not model.imus:
             raise ConfigError("variant 'full' needs IMUs, and the model has none; use variant 'markers'.")
         self.model = model
-        self.measurement_model = MeasurementModel(model)
+        # The filter's own Pinocchio model copy, shared with RNEA: its root chart moves a placement.
+        self.measurement_model = MeasurementModel(model, pin_model=RootChart.model_copy(model))
         self.ekf = MotionEKF(model, self.config.filter, self.measurement_model)
         previous = getattr(self, "dynamics", None)
-        self.dynamics = InverseDynamics(model, self.config.force_plates)
+        self.dynamics = InverseDynamics(model, self.config.force_plates, pin_model=self.measurement_model.pin_model)
         if previous is not None:  # a new calibration or noise setting keeps the latest plate wrenches
             self.dynamics.world_wrenches = previous.world_wrenches
         self.gyro_bias = np.zeros((len(model.imus), 3))
@@ -517,11 +519,15 @@ class Pipeline:
 
     # ------------------------------------------------------------------ output
     def _estimate(self, stamp_s: float, indices: np.ndarray, measured: np.ndarray) -> Estimate:
-        ekf, n = self.ekf, self.model.n
+        ekf = self.ekf
         z, zd, zdd = ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy()
         mm = self.measurement_model
         mm.update(z, zd, zdd)
         predicted = mm.marker_positions()
+        # The model's convention (the filter's root chart converted, torques in it), before a
+        # divergence below resets the chart.
+        out = published_state(ekf, self.dynamics.torques)
+        self._published_z = out.position
         if indices.size:
             residual = predicted[mm.placed_row[indices]] - measured
             rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
@@ -530,11 +536,11 @@ class Pipeline:
         return Estimate(
             stamp_s=stamp_s,
             coordinate_names=self.model.coordinate_names,
-            position=z,
-            velocity=zd,
-            acceleration=zdd,
-            effort=self.dynamics.torques(z, zd, zdd),
-            position_std=np.sqrt(np.diag(ekf.P)[:n]),
+            position=out.position,
+            velocity=out.velocity,
+            acceleration=out.acceleration,
+            effort=out.effort,
+            position_std=out.position_std,
             marker_labels=self._placed_labels,
             marker_positions_m=predicted if self.config.with_estimated_markers else np.zeros((0, 3)),
         )
@@ -553,7 +559,7 @@ class Pipeline:
                 f"marker residual {rms_m * 1000:.0f} mm for {self._divergent_frames} frames: "
                 "filter diverged, re-initialising",
             )
-            self._resume_near = self.ekf.z.copy()
+            self._resume_near = self._published_z.copy()  # the model's convention, as IK gives it
             self.ekf.reset()
             self.stats.resets += 1
             self.status_message = "diverged: re-initialising from the next marker frame"
