@@ -78,6 +78,10 @@ class OutputState:
     effort: np.ndarray
     position_std: np.ndarray
     singular: bool = False  # the output rates were computed with |cos b₂| held at min_cos
+    # The root's angular velocity and acceleration in its own (body) frame, rad/s and rad/s²:
+    # bounded where the published Euler rates are not (near the pole); None without a chart.
+    angular_velocity_body: np.ndarray | None = None
+    angular_acceleration_body: np.ndarray | None = None
 
 
 class RootChart:
@@ -359,7 +363,8 @@ class RootChart:
         if commit:
             self.published = b.copy()
             self.singular_outputs += int(singular)
-        return OutputState(position, velocity, acceleration, tau, np.sqrt(np.maximum(variance, 0.0)), singular)
+        std = np.sqrt(np.maximum(variance, 0.0))
+        return OutputState(position, velocity, acceleration, tau, std, singular, omega, alpha)
 
 
 def published_state(ekf: MotionEKF, torques: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> OutputState:
