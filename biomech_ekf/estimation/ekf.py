@@ -449,7 +449,9 @@ class MotionEKF:
 
     # ------------------------------------------------------------------ limits
     def _soft_limits(self) -> int:
-        """Pseudo-measurements ``z_j = limit`` (std ``joint_limit_std``) for coordinates past a limit.
+        """Pseudo-measurements ``z_j = limit`` (std ``joint_limit_std``) for unobserved coordinates
+        past a limit: where the data say nothing, the limit keeps the estimate physiological; where
+        they do, the data decide (a pull toward the limit there only adds lag and noise).
 
         Sequential scalar updates: ``K = P e_j / (P_jj + σ²)``, ``x += K (limit − z_j)``,
         ``P −= K P_j·``. Returns how many were applied.
@@ -458,7 +460,7 @@ class MotionEKF:
         if sigma <= 0.0:
             return 0
         z = self.z
-        past = np.flatnonzero((z < self._lower) | (z > self._upper))
+        past = np.flatnonzero(((z < self._lower) | (z > self._upper)) & self.unobserved)
         for j in past:
             limit = self._lower[j] if self.x[j] < self._lower[j] else self._upper[j]
             column = self.P[:, j].copy()
