@@ -20,9 +20,9 @@ from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
-from biomech_ekf.estimation.root_chart import RootChart, published_state
+from biomech_ekf.estimation.root_chart import OutputState, RootChart, published_state
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
-from biomech_ekf.model.body_model import BodyModel, ImuSpec
+from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
@@ -59,6 +59,12 @@ class PipelineConfig:
     init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
     divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
     divergence_frames: int = 10
+    # Physical bounds (rad or m per s, s²; N·m or N): an estimate beyond one, or non-finite, is
+    # never published; the filter re-initialises from the markers (counted, /diagnostics).
+    max_speed: float = 100.0  # |ż|, rad/s or m/s
+    max_acceleration: float = 1.0e4  # |z̈|, rad/s² or m/s²
+    max_joint_torque_nm: float = 1.0e4  # |τ| of the joint coordinates
+    max_root_residual: float = 1.0e5  # |τ| of the root coordinates (residual force N or moment N·m)
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
@@ -101,6 +107,7 @@ class PipelineStats:
     arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
     resets: int = 0
+    divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
     numerical_rejections: int = 0
     visible_markers: int = 0
     marker_nis_mean: float = float("nan")  # mean NIS / dof of the last marker update (≈ 1 when tuned)
@@ -157,6 +164,8 @@ class Pipeline:
         self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
         self._placed_labels = tuple(model.marker_labels[i] for i in self.measurement_model.placed_marker_indices)
         self._divergent_frames = 0
+        groups = np.array(model.coordinate_groups)
+        self._root = (groups == GROUP_ROOT_TRANSLATION) | (groups == GROUP_ROOT_ROTATION)
         self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
 
     def set_calibration(
@@ -292,7 +301,9 @@ class Pipeline:
             source, first = group[0]
             if isinstance(first, ImuSample):
                 if self._process_imus(group) and self._output_due(stamp_s):  # type: ignore[arg-type]
-                    estimates.append(self._rate_estimate(stamp_s))
+                    estimate = self._rate_estimate(stamp_s)
+                    if estimate is not None:
+                        estimates.append(estimate)
             elif isinstance(first, MarkerFrame):
                 self._last_marker_s = self._last_output_s = stamp_s
                 estimate = self._process_markers(source, first)
@@ -311,7 +322,7 @@ class Pipeline:
         period = 1.0 / rate
         return stamp_s - self._last_marker_s > period + 1e-6 and stamp_s - self._last_output_s >= period - 1e-6
 
-    def _rate_estimate(self, stamp_s: float) -> Estimate:
+    def _rate_estimate(self, stamp_s: float) -> Estimate | None:
         """The estimate at an IMU stamp (the filter is at it after the IMU update)."""
         self._last_output_s = stamp_s
         self.stats.rate_estimates += 1
@@ -518,7 +529,8 @@ class Pipeline:
         return covariance
 
     # ------------------------------------------------------------------ output
-    def _estimate(self, stamp_s: float, indices: np.ndarray, measured: np.ndarray) -> Estimate:
+    def _estimate(self, stamp_s: float, indices: np.ndarray, measured: np.ndarray) -> Estimate | None:
+        """The estimate to publish, or None when the state is not physical (then re-initialised)."""
         ekf = self.ekf
         z, zd, zdd = ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy()
         mm = self.measurement_model
@@ -528,6 +540,10 @@ class Pipeline:
         # divergence below resets the chart.
         out = published_state(ekf, self.dynamics.torques)
         self._published_z = out.position
+        implausible = self._implausible(out)
+        if implausible is not None:
+            self._diverged(*implausible)
+            return None
         if indices.size:
             residual = predicted[mm.placed_row[indices]] - measured
             rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
@@ -553,17 +569,37 @@ class Pipeline:
             if self.state is not FilterState.WAITING:
                 self.state = FilterState.RUNNING
         if self._divergent_frames >= self.config.divergence_frames:
-            self.state = FilterState.DIVERGED
-            self._warn_once(
-                f"diverged {self.stats.resets}",
-                f"marker residual {rms_m * 1000:.0f} mm for {self._divergent_frames} frames: "
-                "filter diverged, re-initialising",
-            )
+            self._diverged("marker residual", f"{rms_m * 1000:.0f} mm for {self._divergent_frames} frames")
+
+    def _implausible(self, out: OutputState) -> tuple[str, str] | None:
+        """(kind, detail) of why the state is not physical: non-finite, or beyond a bound; None if it is."""
+        cfg = self.config
+        values = (out.position, out.velocity, out.acceleration, out.effort, out.position_std)
+        if not all(np.isfinite(v).all() for v in values):
+            return "non-finite state", "NaN or inf in the estimate"
+        effort = np.abs(out.effort)
+        checks = (
+            ("speed", np.abs(out.velocity).max(initial=0.0), cfg.max_speed, "rad/s or m/s"),
+            ("acceleration", np.abs(out.acceleration).max(initial=0.0), cfg.max_acceleration, "rad/s² or m/s²"),
+            ("joint torque", effort[~self._root].max(initial=0.0), cfg.max_joint_torque_nm, "N·m"),
+            ("root residual", effort[self._root].max(initial=0.0), cfg.max_root_residual, "N or N·m"),
+        )
+        for kind, value, bound, unit in checks:
+            if value > bound:
+                return kind, f"{value:.3g} > {bound:g} {unit}"
+        return None
+
+    def _diverged(self, kind: str, detail: str) -> None:
+        """Re-initialise from the next marker frame near where the filter was; counted by kind."""
+        self.state = FilterState.DIVERGED
+        self.stats.divergences[kind] += 1
+        self._warn_once(f"diverged {kind}", f"{kind} {detail}: filter diverged, re-initialising (first of its kind)")
+        if np.isfinite(self._published_z).all():
             self._resume_near = self._published_z.copy()  # the model's convention, as IK gives it
-            self.ekf.reset()
-            self.stats.resets += 1
-            self.status_message = "diverged: re-initialising from the next marker frame"
-            self._divergent_frames = 0
+        self.ekf.reset()
+        self.stats.resets += 1
+        self.status_message = f"diverged ({kind} {detail}): re-initialising from the next marker frame"
+        self._divergent_frames = 0
 
 
 def _groups(released: list[tuple[str, Measurement]]) -> list[list[tuple[str, Measurement]]]:
