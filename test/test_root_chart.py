@@ -301,7 +301,7 @@ def tumbling(rigid_body_model: BodyModel) -> dict:
     return {"session": session, "runs": runs}
 
 
-def test_a_body_tumbling_through_pitch_90_is_tracked_only_with_the_chart(tumbling: dict) -> None:
+def test_a_body_tumbling_through_pitch_90_is_tracked_better_with_the_chart(tumbling: dict) -> None:
     truth = tumbling["session"].marker_truth
     assert np.degrees(np.abs(truth.z[:, 4]).max()) > 89.0 and np.abs(truth.zd[:, 3:]).max() > 200.0
     chart, plain = tumbling["runs"][30.0], tumbling["runs"][0.0]
@@ -310,7 +310,9 @@ def test_a_body_tumbling_through_pitch_90_is_tracked_only_with_the_chart(tumblin
     assert chart["pipeline"].ekf.chart.recentred > 20
     assert chart["error_deg"].max() < 1.0  # the first frames included (IK start at rest while it turns)
     assert chart["error_deg"][10:].max() < 0.5
-    assert plain["error_deg"].max() > 10.0 or plain["pipeline"].stats.resets > 0  # plain Euler angles fail
+    # Plain Euler angles near their pole: the adaptive process noise keeps them on track, but
+    # only with errors several times the chart's (and, before it, with re-initialisations).
+    assert plain["error_deg"][10:].max() > 2.0 * chart["error_deg"][10:].max()
 
 
 def test_published_angles_are_finite_and_continuous(tumbling: dict) -> None:

@@ -87,8 +87,8 @@ class FilterConfig:
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
     adaptive_process_noise_max: float = 1.0e4  # largest adaptive factor on a jerk density (1 = off)
     adaptation_gain: float = 0.1  # weight of one update in the averaged consistency ratio
-    unobserved_after_s: float = 0.05  # a coordinate no update informed for this long is unobserved
-    unobserved_decay_s: float = 0.3  # time constant of ż, z̈ decaying toward 0 while unobserved
+    unobserved_after_s: float = 0.02  # no update informed a coordinate for this long: unobserved (> marker period)
+    unobserved_decay_s: float = 0.05  # time constant of ż, z̈ decaying toward 0 while unobserved
     joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %: above it a marker is down-weighted
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer

@@ -578,9 +578,11 @@ class Pipeline:
         if not all(np.isfinite(v).all() for v in values):
             return "non-finite state", "NaN or inf in the estimate"
         effort = np.abs(out.effort)
+        # Rates in the filter's own coordinates: the root chart's are bounded where the published
+        # Euler rates are not (near the output convention's pole, see root_chart.py).
         checks = (
-            ("speed", np.abs(out.velocity).max(initial=0.0), cfg.max_speed, "rad/s or m/s"),
-            ("acceleration", np.abs(out.acceleration).max(initial=0.0), cfg.max_acceleration, "rad/s² or m/s²"),
+            ("speed", np.abs(self.ekf.zd).max(initial=0.0), cfg.max_speed, "rad/s or m/s"),
+            ("acceleration", np.abs(self.ekf.zdd).max(initial=0.0), cfg.max_acceleration, "rad/s² or m/s²"),
             ("joint torque", effort[~self._root].max(initial=0.0), cfg.max_joint_torque_nm, "N·m"),
             ("root residual", effort[self._root].max(initial=0.0), cfg.max_root_residual, "N or N·m"),
         )

@@ -1,0 +1,167 @@
+"""The mechanisms that keep the filter on motion nobody tuned it for (issue 8).
+
+A truth past the URDF limits, fast motion, gaps without IMUs, outliers that are not motion,
+numerically singular updates and non-physical states: each either tracked or refused and
+counted, with the default configuration.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biomech_ekf.bench.baselines import ekf_series
+from biomech_ekf.bench.stress import StressCase, simulate_case
+from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+from biomech_ekf.evaluation import TimeSeries, score
+from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
+from biomech_ekf.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
+
+BEYOND_LIMITS_RAD = np.radians(20.0)
+
+
+def _truth(session: SimulatedSession) -> TimeSeries:
+    t = session.marker_truth
+    return TimeSeries(t.times, session.coordinate_names, t.z, t.zd, t.zdd, t.tau)
+
+
+def _joint_rms_deg(model: BodyModel, series: TimeSeries, session: SimulatedSession, after_s: float) -> float:
+    result = score(
+        series, _truth(session), model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= after_s
+    )
+    return result.overall("position")
+
+
+@pytest.fixture(scope="module", params=[1.0, 2.0], ids=["1x", "2x"])
+def stress_session(request: pytest.FixtureRequest) -> tuple[float, BodyModel, SimulatedSession]:
+    """The stress suite's motion (every joint up to 0.9 rad, truth up to 20° past the limits)."""
+    case = StressCase("stress", default_model_file(), request.param, seed=3, beyond_limits_rad=BEYOND_LIMITS_RAD)
+    _, true_model, session = simulate_case(case, duration_s=7.0)
+    return request.param, true_model, session
+
+
+@pytest.mark.parametrize("variant", [Variant.FULL, Variant.MARKERS])
+def test_a_truth_past_the_joint_limits_is_tracked_without_reinitialisation(
+    stress_session: tuple[float, BodyModel, SimulatedSession], variant: Variant
+) -> None:
+    speed, model, session = stress_session
+    truth = session.marker_truth
+    joints = np.array([g == GROUP_JOINT for g in model.coordinate_groups])
+    past = ((truth.z < model.lower_limits) | (truth.z > model.upper_limits)) & joints
+    assert past.any(axis=1).mean() > 0.1, "the session must leave the URDF limits"
+    series, pipeline = ekf_series(model, session.marker_frames, session.imu_samples, variant, session.gyro_biases)
+    assert pipeline.stats.resets == 0
+    assert sum(pipeline.stats.gated_markers.values()) == 0, "no marker is an outlier here"
+    rms = _joint_rms_deg(model, series, session, after_s=3.0)
+    # Full fusion: the issue's bound; markers only: a causal filter at 1 mm, well under a degree.
+    assert rms <= (0.5 if variant is Variant.FULL else 1.0), f"{variant.value} {speed:g}×: {rms:.2f}°"
+    # ... and where the truth is past a limit, the estimate is there too (not clamped at the limit).
+    rows = np.searchsorted(truth.times, series.times_s)
+    error = np.abs(series.position - truth.z[rows])[past[rows]]
+    assert np.degrees(np.sqrt(np.mean(error**2))) < 2.0
+    torque_bound = 3.0 * np.abs(truth.tau[:, joints]).max()
+    assert np.abs(series.effort[:, joints]).max() < torque_bound
+
+
+def test_markers_only_gaps_stay_near_holding_the_last_pose(full_body_model: BodyModel) -> None:
+    """Four 1 s forearm gaps, no IMUs: velocity and acceleration of the unobserved coordinates
+    decay, so the estimate stays near its last pose; constant-acceleration extrapolation (the
+    decay switched off) goes far beyond it."""
+    starts = (3.5, 5.3, 7.1, 8.9)
+    gaps = tuple(("l_forearm", start, 1.0) for start in starts)
+    session = simulate_session(full_body_model, SimulationConfig(duration_s=11.0, seed=5, gaps=gaps))
+    index = full_body_model.segment_coordinates("l_forearm")
+    truth = session.marker_truth
+
+    def gap_rms(config: FilterConfig) -> tuple[float, float, MotionEKF]:
+        series, pipeline = ekf_series(
+            full_body_model, session.marker_frames, [], Variant.MARKERS, None, PipelineConfig(filter=config)
+        )
+        rows = np.searchsorted(truth.times, series.times_s)
+        estimate, hold = [], []
+        for start in starts:
+            inside = (series.times_s >= start) & (series.times_s < start + 1.0)
+            last = np.flatnonzero(series.times_s < start)[-1]
+            true_z = truth.z[rows[inside]][:, index]
+            estimate.append(series.position[inside][:, index] - true_z)
+            hold.append(series.position[last, index] - true_z)
+        rms = [float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (estimate, hold)]
+        return rms[0], rms[1], pipeline.ekf
+
+    decaying, holding, ekf = gap_rms(FilterConfig())
+    extrapolating, _, _ = gap_rms(FilterConfig(unobserved_after_s=np.inf))
+    # A causal filter extrapolates for the frames before it knows the markers are gone (≈ 20 ms
+    # and the decay's 50 ms): within 25 % of an oracle that holds the pose from the gap's start.
+    assert decaying <= 1.25 * holding, f"{np.degrees(decaying):.1f}° vs hold {np.degrees(holding):.1f}°"
+    assert extrapolating > 3.0 * holding
+    assert not ekf.unobserved.any(), "observed again after the gaps"
+
+
+def test_a_non_physical_estimate_is_never_published(full_body_model: BodyModel) -> None:
+    """With a torque bound below what gait needs, every estimate past it is withheld, the filter
+    re-initialises from the markers, and the reason is counted."""
+    session = simulate_session(full_body_model, SimulationConfig(duration_s=5.0, seed=6))
+    bound_nm = 20.0
+    config = PipelineConfig(max_joint_torque_nm=bound_nm)
+    series, pipeline = ekf_series(
+        full_body_model, session.marker_frames, session.imu_samples, Variant.FULL, session.gyro_biases, config
+    )
+    joints = np.array([g == GROUP_JOINT for g in full_body_model.coordinate_groups])
+    assert np.abs(session.marker_truth.tau[:, joints]).max() > bound_nm  # the bound is really crossed
+    assert np.abs(series.effort[:, joints]).max() <= bound_nm
+    assert pipeline.stats.divergences["joint torque"] > 0
+    assert pipeline.stats.resets == sum(pipeline.stats.divergences.values())
+    assert series.times_s.size < len(session.marker_frames)
+
+
+def _at_rest(model: BodyModel, config: FilterConfig | None = None) -> MotionEKF:
+    ekf = MotionEKF(model, config or FilterConfig())
+    z = model.neutral_z()
+    z[2] = 1.0
+    ekf.initialise(0.0, z)
+    return ekf
+
+
+def test_a_singular_imu_update_is_a_counted_rejection(rigid_body_model: BodyModel) -> None:
+    ekf = _at_rest(rigid_body_model)
+    ekf.P[:] = 0.0  # with zero noise below, every innovation covariance is exactly singular
+    before = ekf.x.copy()
+    report = ekf.update_imus(np.array([0]), np.zeros((1, 3)), np.zeros((1, 3)), np.zeros((1, 6, 6)))
+    assert report.rejected_numerics and report.used == 0
+    np.testing.assert_array_equal(ekf.x, before)
+
+
+def test_an_isolated_gyro_spike_is_rejected_a_sustained_rotation_is_weighted(rigid_body_model: BodyModel) -> None:
+    ekf = _at_rest(rigid_body_model)
+    noise = np.diag([0.01**2] * 3)[None]
+    ekf.predict(0.005)
+    ekf.update_imus(np.array([0]), np.zeros((1, 3)), None, noise)
+    fast = np.array([[0.0, 0.0, 8.0]])  # 8 rad/s out of nowhere: a spike until the next sample agrees
+    ekf.predict(0.010)
+    spike = ekf.update_imus(np.array([0]), fast, None, noise)
+    assert spike.gated == [0] and spike.used == 0
+    ekf.predict(0.015)
+    sustained = ekf.update_imus(np.array([0]), fast, None, noise)
+    assert sustained.gated == [] and sustained.used == 1 and sustained.downweighted == 1
+    assert ekf.zd[3] > 0.1  # the root yaw rate moved toward the measured rotation
+
+
+def test_a_swapped_marker_is_rejected_the_others_are_used(full_body_model: BodyModel) -> None:
+    model = full_body_model
+    ekf = _at_rest(model)
+    mm = ekf.measurement_model
+    mm.update(ekf.z, ekf.zd, ekf.zdd)
+    indices = mm.placed_marker_indices
+    positions = mm.marker_positions().copy()
+    std = np.full(indices.size, 0.002)
+    for k in range(1, 21):  # settle: a filter fresh from IK is too unsure to call anything an outlier
+        ekf.predict(0.01 * k)
+        assert ekf.update_markers(indices, positions, std).gated == []
+    swapped = int(np.flatnonzero([model.markers[i].segment == "r_thigh" for i in indices])[0])
+    positions[swapped] += np.array([0.0, 0.12, 0.0])  # a ghost 12 cm off, its segment's others fine
+    ekf.predict(0.21)
+    report = ekf.update_markers(indices, positions, std)
+    assert report.gated == [int(indices[swapped])]
+    assert report.used == indices.size - 1
