@@ -195,8 +195,6 @@ def test_output_is_the_model_convention_with_its_rates_and_torques(model: BodyMo
     tau_out = pin.rnea(shared, data, q_out, out.velocity, out.acceleration)
     np.testing.assert_allclose(out.effort, tau_out, atol=1e-8 * max(1.0, np.abs(tau_out).max()))
     assert float(out.effort @ out.velocity) == pytest.approx(float(tau_chart @ zd), rel=1e-9)  # same power
-    np.testing.assert_allclose(out.angular_velocity_body, data.v[6].angular, atol=1e-9)
-    np.testing.assert_allclose(out.angular_acceleration_body, data.a[6].angular, atol=1e-8)
 
 
 def test_output_at_gimbal_lock_is_finite_and_counted(rigid_body_model: BodyModel) -> None:

@@ -358,14 +358,12 @@ class MotionEKF:
         unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > cfg.gate_open_above_m**2
         weight = np.sqrt(threshold / np.maximum(nis, threshold))
         weight[unlocated] = 1.0
-        segment = self._marker_segment[marker_indices]
-        order = np.argsort(segment, kind="stable")
-        starts = np.flatnonzero(np.r_[True, segment[order][1:] != segment[order][:-1]])
-        median = np.empty_like(nis)
-        for start, stop in zip(starts, [*starts[1:], order.size], strict=True):
-            members = order[start:stop]
-            median[members] = np.median(nis[members])
-        outlier = ~unlocated & (nis > threshold) & (nis > cfg.outlier_ratio * median)
+        suspect = ~unlocated & (nis > threshold)
+        outlier = np.zeros_like(suspect)
+        if suspect.any():  # the median of a suspect's own segment (rare: only then computed)
+            segment = self._marker_segment[marker_indices]
+            for k in np.flatnonzero(suspect):
+                outlier[k] = nis[k] > cfg.outlier_ratio * np.median(nis[segment == segment[k]])
         streak = self._gated_streak
         relock = outlier & (streak[marker_indices] >= cfg.relock_frames)
         accepted = ~outlier | relock

@@ -11,7 +11,8 @@ coordinates ``a`` are Euler angles *relative to a reference rotation* ``R_ref``:
 of the Pinocchio model owned by the filter (the :class:`BodyModel` is not touched), so every
 Pinocchio computation on that copy (markers, IMUs, their Jacobians, RNEA) is in the chart.
 
-Re-centring (when any ``|a_i|`` exceeds ``threshold_rad``): ``R_ref ← R_ref E(a)``, ``a ← 0``,
+Re-centring (when the middle angle ``|a₂|`` exceeds ``threshold_rad``: the chain's conditioning
+is ``|cos a₂|`` alone, so the first and third angles may turn freely): ``R_ref ← R_ref E(a)``, ``a ← 0``,
 with the body-frame angular velocity ``ω = J(a) ȧ`` and acceleration ``α = J(a) ä + J̇(a, ȧ) ȧ``
 unchanged (``J`` the chain's LOCAL angular Jacobian)::
 
@@ -20,8 +21,8 @@ unchanged (``J`` the chain's LOCAL angular Jacobian)::
 and the covariance mapped by the Jacobian ``G`` of this map over the nine root-rotation state
 components (position, velocity and acceleration blocks; ``G`` has ``T = J(0)⁻¹ J(a)`` on its
 diagonal blocks, plus the cross terms of ȧ', ä' with respect to a and ȧ): ``P ← G P Gᵀ``. This is
-an error-state update on SO(3) in all but name: the chart coordinates stay within ±threshold of
-the identity, where the chain is as well-conditioned as a rotation vector. The root translation
+an error-state update on SO(3) in all but name: the middle chart angle stays within ±threshold,
+where the chain is well-conditioned. The root translation
 (three prismatic joints *before* the rotation chain, in the world frame) is unaffected.
 
 Output (:meth:`RootChart.output`): the model's own convention, the Euler angles ``b`` with
@@ -78,10 +79,6 @@ class OutputState:
     effort: np.ndarray
     position_std: np.ndarray
     singular: bool = False  # the output rates were computed with |cos b₂| held at min_cos
-    # The root's angular velocity and acceleration in its own (body) frame, rad/s and rad/s²:
-    # bounded where the published Euler rates are not (near the pole); None without a chart.
-    angular_velocity_body: np.ndarray | None = None
-    angular_acceleration_body: np.ndarray | None = None
 
 
 class RootChart:
@@ -91,7 +88,7 @@ class RootChart:
     revolute joints (in that order, orthogonal axes through one point, massless helper links).
     """
 
-    threshold_rad = math.radians(30.0)  # re-centre when any |a_i| exceeds this
+    threshold_rad = math.radians(30.0)  # re-centre when the middle angle |a₂| exceeds this
     min_cos = 1e-3  # output rates: |cos b₂| held at least at this (b₂ within 0.06° of ±90°)
 
     def __init__(self, model: BodyModel, pin_model: pin.Model, joints: list[int], axes: np.ndarray) -> None:
@@ -175,6 +172,7 @@ class RootChart:
     def set_reference(self, rotation: np.ndarray) -> None:
         """R_ref, written into the first rotation joint's placement of the filter's model copy."""
         self.reference = np.array(rotation, dtype=float)
+        self._identity = bool(np.array_equal(self.reference, np.eye(3)))  # output() is the state itself
         placement = pin.SE3(self._base_rotation @ self.reference, self._base_translation)
         self.pin_model.jointPlacements[self._joint] = placement
 
@@ -310,7 +308,7 @@ class RootChart:
         return new, G
 
     def needs_recentring(self, x: np.ndarray) -> bool:
-        return float(np.abs(x[self.indices]).max()) > self.threshold_rad
+        return abs(float(x[self.indices[1]])) > self.threshold_rad
 
     def recentre(self, x: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """R_ref ← R_ref E(a), a ← 0, rates mapped, P ← G P Gᵀ (new arrays)."""
@@ -334,6 +332,13 @@ class RootChart:
         """The estimate in the model's convention (see the module docstring); ``commit`` records
         the published angles for the unwrapping of the next output."""
         r = self.indices
+        if self._identity:
+            # Not re-centred since the initialisation: the chart's angles are the convention's,
+            # on its branch (|a₂| ≤ threshold < 90°) and continuous with the last output.
+            if commit:
+                self.published = z[r].copy()
+            std = np.sqrt(np.maximum(np.diag(P_zz), 0.0))
+            return OutputState(z, zd, zdd, np.array(effort, dtype=float), std)
         a, ad, add = z[r], zd[r], zdd[r]
         b = self.angles(self.reference @ self.rotation(a), near=self.published)
         if self.published is not None:
@@ -364,7 +369,7 @@ class RootChart:
             self.published = b.copy()
             self.singular_outputs += int(singular)
         std = np.sqrt(np.maximum(variance, 0.0))
-        return OutputState(position, velocity, acceleration, tau, std, singular, omega, alpha)
+        return OutputState(position, velocity, acceleration, tau, std, singular)
 
 
 def published_state(ekf: MotionEKF, torques: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> OutputState:
