@@ -31,18 +31,34 @@ fusion_node:
       root_rotation: 300.0
       # Jerk spectral density of the joint coordinates ((rad/s³)²/Hz). [runtime]
       joint: 1000.0
-      # Largest factor by which the jerk densities grow while markers disagree with the prediction (1 = off). [runtime]
-      adaptive_max_scale: 1000.0
+      # Largest factor by which a coordinate's jerk density grows while its corrections exceed what the filter expects (covariance matching; 1 = off). [runtime]
+      adaptive_max_scale: 10000.0
+      # Weight of one update in the averaged consistency of each coordinate (≈ 1 / updates averaged). [runtime]
+      adaptation_gain: 0.1
+      # A coordinate no update informed for this long is unobserved (s; must exceed the marker period). [runtime]
+      unobserved_after_s: 0.02
+      # Time constant of the velocity and acceleration of an unobserved coordinate decaying to 0 (s). [runtime]
+      unobserved_decay_s: 0.05
+    limits:
+      # Std (rad or m) of the soft URDF-limit pseudo-measurement on unobserved coordinates past a limit (0 = off). [runtime]
+      joint_std: 0.05
+    root_chart:
+      # Re-centre the root's Euler chart when its middle angle passes this (deg; 0 = plain Euler angles).
+      threshold_deg: 30.0
     gating:
-      # Per-marker NIS gate (χ²(3); 16.27 = 99.9 %). [runtime]
+      # Per-marker NIS (χ²(3); 16.27 = 99.9 %) above which a marker is down-weighted (Huber). [runtime]
       marker_chi2: 16.27
-      # Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %). [runtime]
+      # A marker above marker_chi2 and this × the median NIS of its segment's markers is rejected. [runtime]
+      outlier_ratio: 25.0
+      # Per-IMU NIS with accelerometers (χ²(6); 22.46 = 99.9 %) above which a sample is down-weighted; the first of a run beyond it is rejected as a spike. [runtime]
       imu_chi2: 22.46
-      # Per-IMU NIS gate of a gyro-only sample (χ²(3); 16.27 = 99.9 %). [runtime]
+      # As imu_chi2, for a gyro-only sample (χ²(3); 16.27 = 99.9 %). [runtime]
       gyro_chi2: 16.27
-      # A marker gated this many frames in a row is accepted again. [runtime]
+      # Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown). [runtime]
+      gyro_range_rad_s: 0.0
+      # A marker rejected this many frames in a row is accepted again. [runtime]
       relock_frames: 20
-      # Markers the filter predicts with a larger std (m) are not gated. [runtime]
+      # Markers the filter predicts with a larger std (m) are never rejected nor down-weighted. [runtime]
       open_above_m: 0.05
     alignment:
       # Longest a measurement waits for the other sources (s).
@@ -58,6 +74,19 @@ fusion_node:
     init:
       # Largest IK marker residual accepted for initialisation (m).
       max_rms_m: 0.02
+    divergence:
+      # Marker residual (m) that, held for divergence.frames frames, means diverged: re-initialise.
+      marker_rms_m: 0.05
+      # Frames the marker residual must stay above marker_rms_m.
+      frames: 10
+      # Largest |ż| (rad/s or m/s) of a state published; beyond: re-initialise.
+      max_speed: 100.0
+      # Largest |z̈| (rad/s² or m/s²) of a state published; beyond: re-initialise.
+      max_acceleration: 10000.0
+      # Largest joint torque (N·m) published; beyond: re-initialise.
+      max_joint_torque_nm: 10000.0
+      # Largest root residual (N or N·m) published; beyond: re-initialise.
+      max_root_residual: 100000.0
     markers:
       # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges).
       zero_is_occluded: false

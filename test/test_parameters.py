@@ -52,3 +52,18 @@ def test_gyro_gate_is_a_parameter() -> None:
     config = pipeline_config(check_values({"gating.gyro_chi2": 11.34, "gating.imu_chi2": 30.0}))
     assert config.filter.gate_chi2_gyro == 11.34
     assert config.filter.gate_chi2_imu == 30.0
+
+
+def test_the_parameter_defaults_are_the_dataclass_defaults() -> None:
+    """Defaults are written once (FilterConfig / PipelineConfig): the table maps onto them."""
+    import dataclasses
+
+    from biomech_ekf.estimation.ekf import FilterConfig
+    from biomech_ekf.pipeline.parameters import pipeline_config
+    from biomech_ekf.pipeline.pipeline import PipelineConfig
+
+    config = pipeline_config(check_values({}))
+    assert config.filter == FilterConfig()
+    defaults = PipelineConfig()
+    for field in dataclasses.fields(PipelineConfig):
+        assert getattr(config, field.name) == getattr(defaults, field.name), field.name

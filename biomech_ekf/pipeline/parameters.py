@@ -32,7 +32,12 @@ class Parameter:
     default: Any
     description: str
     runtime: bool = False  # noise-type parameters take effect while running
+    allow_zero: bool = False  # 0 is a meaning (off, unknown), not a mistake
 
+
+# Defaults of the filter and pipeline tunables are the dataclasses' own (written once, there).
+_F = FilterConfig()
+_P = PipelineConfig()
 
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model_file", "", "Model YAML (URDF + marker set + IMU set); empty = the default full-body model."),
@@ -42,38 +47,151 @@ PARAMETERS: tuple[Parameter, ...] = (
         "IMU calibration YAML from biomech-ekf calibrate / calibration_node; empty = model poses.",
     ),
     Parameter("variant", "full", "markers | gyro (markers + gyros) | full (markers + gyros + accelerometers)."),
-    Parameter("noise.marker_std_m", 0.002, "Marker position noise std (m).", True),
-    Parameter("noise.gyro_std_rad_s", 0.01, "Gyroscope noise std (rad/s) when the message gives no covariance.", True),
+    Parameter("noise.marker_std_m", _F.marker_std_m, "Marker position noise std (m).", True),
     Parameter(
-        "noise.accel_std_m_s2", 0.15, "Accelerometer noise std (m/s²) when the message gives no covariance.", True
+        "noise.gyro_std_rad_s",
+        _F.gyro_std_rad_s,
+        "Gyroscope noise std (rad/s) when the message gives no covariance.",
+        True,
     ),
     Parameter(
-        "noise.use_message_covariance", True, "Use a valid covariance from the Imu message over the std above.", True
+        "noise.accel_std_m_s2",
+        _F.accel_std_m_s2,
+        "Accelerometer noise std (m/s²) when the message gives no covariance.",
+        True,
+    ),
+    Parameter(
+        "noise.use_message_covariance",
+        _F.use_message_covariance,
+        "Use a valid covariance from the Imu message over the std above.",
+        True,
     ),
     Parameter("noise.marker_std_overrides", [""], "Per-marker std, entries 'LABEL=STD_M'.", True),
     Parameter("noise.imu_std_overrides", [""], "Per-IMU std, entries 'NAME=GYRO_STD_RAD_S,ACCEL_STD_M_S2'.", True),
     Parameter(
-        "process_noise.root_translation", 3.0e1, "Jerk spectral density of the root translation ((m/s³)²/Hz).", True
-    ),
-    Parameter("process_noise.root_rotation", 3.0e2, "Jerk spectral density of the root rotation ((rad/s³)²/Hz).", True),
-    Parameter("process_noise.joint", 1.0e3, "Jerk spectral density of the joint coordinates ((rad/s³)²/Hz).", True),
-    Parameter(
-        "process_noise.adaptive_max_scale",
-        1.0e3,
-        "Largest factor by which the jerk densities grow while markers disagree with the prediction (1 = off).",
+        "process_noise.root_translation",
+        _F.jerk_psd_root_translation,
+        "Jerk spectral density of the root translation ((m/s³)²/Hz).",
         True,
     ),
-    Parameter("gating.marker_chi2", 16.27, "Per-marker NIS gate (χ²(3); 16.27 = 99.9 %).", True),
-    Parameter("gating.imu_chi2", 22.46, "Per-IMU NIS gate with accelerometers (χ²(6); 22.46 = 99.9 %).", True),
-    Parameter("gating.gyro_chi2", 16.27, "Per-IMU NIS gate of a gyro-only sample (χ²(3); 16.27 = 99.9 %).", True),
-    Parameter("gating.relock_frames", 20, "A marker gated this many frames in a row is accepted again.", True),
-    Parameter("gating.open_above_m", 0.05, "Markers the filter predicts with a larger std (m) are not gated.", True),
+    Parameter(
+        "process_noise.root_rotation",
+        _F.jerk_psd_root_rotation,
+        "Jerk spectral density of the root rotation ((rad/s³)²/Hz).",
+        True,
+    ),
+    Parameter(
+        "process_noise.joint", _F.jerk_psd_joint, "Jerk spectral density of the joint coordinates ((rad/s³)²/Hz).", True
+    ),
+    Parameter(
+        "process_noise.adaptive_max_scale",
+        _F.adaptive_process_noise_max,
+        "Largest factor by which a coordinate's jerk density grows while its corrections exceed what the "
+        "filter expects (covariance matching; 1 = off).",
+        True,
+    ),
+    Parameter(
+        "process_noise.adaptation_gain",
+        _F.adaptation_gain,
+        "Weight of one update in the averaged consistency of each coordinate (≈ 1 / updates averaged).",
+        True,
+    ),
+    Parameter(
+        "process_noise.unobserved_after_s",
+        _F.unobserved_after_s,
+        "A coordinate no update informed for this long is unobserved (s; must exceed the marker period).",
+        True,
+    ),
+    Parameter(
+        "process_noise.unobserved_decay_s",
+        _F.unobserved_decay_s,
+        "Time constant of the velocity and acceleration of an unobserved coordinate decaying to 0 (s).",
+        True,
+    ),
+    Parameter(
+        "limits.joint_std",
+        _F.joint_limit_std,
+        "Std (rad or m) of the soft URDF-limit pseudo-measurement on unobserved coordinates past a limit (0 = off).",
+        True,
+        allow_zero=True,
+    ),
+    Parameter(
+        "root_chart.threshold_deg",
+        _F.root_chart_threshold_deg,
+        "Re-centre the root's Euler chart when its middle angle passes this (deg; 0 = plain Euler angles).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "gating.marker_chi2",
+        _F.gate_chi2_marker,
+        "Per-marker NIS (χ²(3); 16.27 = 99.9 %) above which a marker is down-weighted (Huber).",
+        True,
+    ),
+    Parameter(
+        "gating.outlier_ratio",
+        _F.outlier_ratio,
+        "A marker above marker_chi2 and this × the median NIS of its segment's markers is rejected.",
+        True,
+    ),
+    Parameter(
+        "gating.imu_chi2",
+        _F.gate_chi2_imu,
+        "Per-IMU NIS with accelerometers (χ²(6); 22.46 = 99.9 %) above which a sample is down-weighted; "
+        "the first of a run beyond it is rejected as a spike.",
+        True,
+    ),
+    Parameter(
+        "gating.gyro_chi2",
+        _F.gate_chi2_gyro,
+        "As imu_chi2, for a gyro-only sample (χ²(3); 16.27 = 99.9 %).",
+        True,
+    ),
+    Parameter(
+        "gating.gyro_range_rad_s",
+        _F.gyro_range_rad_s,
+        "Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown).",
+        True,
+        allow_zero=True,
+    ),
+    Parameter(
+        "gating.relock_frames", _F.relock_frames, "A marker rejected this many frames in a row is accepted again.", True
+    ),
+    Parameter(
+        "gating.open_above_m",
+        _F.gate_open_above_m,
+        "Markers the filter predicts with a larger std (m) are never rejected nor down-weighted.",
+        True,
+    ),
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
     Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
-    Parameter("init.max_rms_m", 0.02, "Largest IK marker residual accepted for initialisation (m)."),
+    Parameter("init.max_rms_m", _P.init_max_rms_m, "Largest IK marker residual accepted for initialisation (m)."),
+    Parameter(
+        "divergence.marker_rms_m",
+        _P.divergence_rms_m,
+        "Marker residual (m) that, held for divergence.frames frames, means diverged: re-initialise.",
+    ),
+    Parameter("divergence.frames", _P.divergence_frames, "Frames the marker residual must stay above marker_rms_m."),
+    Parameter(
+        "divergence.max_speed", _P.max_speed, "Largest |ż| (rad/s or m/s) of a state published; beyond: re-initialise."
+    ),
+    Parameter(
+        "divergence.max_acceleration",
+        _P.max_acceleration,
+        "Largest |z̈| (rad/s² or m/s²) of a state published; beyond: re-initialise.",
+    ),
+    Parameter(
+        "divergence.max_joint_torque_nm",
+        _P.max_joint_torque_nm,
+        "Largest joint torque (N·m) published; beyond: re-initialise.",
+    ),
+    Parameter(
+        "divergence.max_root_residual",
+        _P.max_root_residual,
+        "Largest root residual (N or N·m) published; beyond: re-initialise.",
+    ),
     Parameter(
         "markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."
     ),
@@ -82,12 +200,13 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("topics.imus", [""], "sensor_msgs/Imu topics; empty = 'imu/<name>' for every IMU of the model."),
     Parameter("qos_depth", 50, "SensorDataQoS history depth of every subscription."),
     Parameter("frames.world", "world", "Frame id of the mocap world (estimated markers are published in it)."),
-    Parameter("publish_rate_hz", 0.0, "JointState rate; 0 = one per marker frame processed."),
+    Parameter("publish_rate_hz", 0.0, "JointState rate; 0 = one per marker frame processed.", allow_zero=True),
     Parameter(
         "output.rate_hz",
-        100.0,
+        _P.output_rate_hz,
         "While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, "
         "at most rate_hz; 0 = off.",
+        allow_zero=True,
     ),
     Parameter(
         "force_plates.names",
@@ -155,7 +274,7 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             value = _float_text(value)  # YAML 1.1 (PyYAML) reads 1e5 as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be a finite number.")
-        if value < 0 or (value == 0 and spec.name not in ("publish_rate_hz", "output.rate_hz")):
+        if value < 0 or (value == 0 and not spec.allow_zero):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
         return type(default)(value)
     if isinstance(default, list):
@@ -213,6 +332,13 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         gate_chi2_gyro=values["gating.gyro_chi2"],
         relock_frames=int(values["gating.relock_frames"]),
         gate_open_above_m=values["gating.open_above_m"],
+        adaptation_gain=values["process_noise.adaptation_gain"],
+        unobserved_after_s=values["process_noise.unobserved_after_s"],
+        unobserved_decay_s=values["process_noise.unobserved_decay_s"],
+        joint_limit_std=values["limits.joint_std"],
+        root_chart_threshold_deg=values["root_chart.threshold_deg"],
+        outlier_ratio=values["gating.outlier_ratio"],
+        gyro_range_rad_s=values["gating.gyro_range_rad_s"],
     )
 
 
@@ -249,6 +375,12 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             history_length_s=values["alignment.history_length_s"],
         ),
         init_max_rms_m=values["init.max_rms_m"],
+        divergence_rms_m=values["divergence.marker_rms_m"],
+        divergence_frames=int(values["divergence.frames"]),
+        max_speed=values["divergence.max_speed"],
+        max_acceleration=values["divergence.max_acceleration"],
+        max_joint_torque_nm=values["divergence.max_joint_torque_nm"],
+        max_root_residual=values["divergence.max_root_residual"],
         output_rate_hz=values["output.rate_hz"],
         force_plates=plates,
         plate_by_source=by_topic,
