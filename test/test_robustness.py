@@ -12,6 +12,7 @@ import pytest
 
 from biomech_ekf.bench.baselines import ekf_series
 from biomech_ekf.bench.stress import StressCase, simulate_case
+from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
 from biomech_ekf.evaluation import TimeSeries, score
 from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
@@ -114,6 +115,9 @@ def test_a_non_physical_estimate_is_never_published(full_body_model: BodyModel) 
     assert pipeline.stats.divergences["joint torque"] > 0
     assert pipeline.stats.resets == sum(pipeline.stats.divergences.values())
     assert series.times_s.size < len(session.marker_frames)
+    # ... and the replay summary says so, with the cause.
+    summary = "\n".join(summary_lines(pipeline.stats))
+    assert f"reinitialised joint torque {pipeline.stats.divergences['joint torque']}" in summary
 
 
 def _at_rest(model: BodyModel, config: FilterConfig | None = None) -> MotionEKF:

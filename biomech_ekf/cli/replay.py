@@ -71,8 +71,9 @@ def replay_bag(
 
 def summary_lines(stats: PipelineStats) -> list[str]:
     """What the replay summary adds to its first line: per-IMU gated samples, the frames of a
-    total marker loss, the estimates of a silent marker source, and (once per IMU) where a
-    message covariance replaced the configured noise."""
+    total marker loss, the estimates of a silent marker source, every counter of the robust
+    filter (down-weighted, rejected, clamped, re-initialised by cause), and (once per IMU) where
+    a message covariance replaced the configured noise."""
     lines = []
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     if imus:
@@ -84,6 +85,8 @@ def summary_lines(stats: PipelineStats) -> list[str]:
         )
     if stats.rate_estimates:
         lines.append(f"estimates at IMU stamps while no marker frame came: {stats.rate_estimates} (output.rate_hz)")
+    robust = stats.robustness()
+    lines.append("robust filter: " + ", ".join(f"{name.replace('_', ' ')} {n}" for name, n in robust.items()))
     for c in imus:
         if c.message_covariance:
             lines.append(

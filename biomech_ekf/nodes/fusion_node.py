@@ -459,12 +459,12 @@ class FusionNode(Node):
             "silent_sources": ",".join(sorted(silent)),
             "clock_jumps": str(stats.clock_jumps),
             "resets": str(stats.resets),
-            "numerical_rejections": str(stats.numerical_rejections),
             "empty_marker_frames_stamped_at_arrival": str(stats.arrival_stamped_frames),
             "rate_estimates": str(stats.rate_estimates),
             "gated_imu_samples": ",".join(f"{c.imu}={c.gated}" for _, c in sorted(stats.sources.items()) if c.imu),
             "imu_samples_message_covariance": str(sum(c.message_covariance for c in stats.sources.values())),
             "imu_samples_configured_std": str(sum(c.configured_std for c in stats.sources.values())),
+            **{name: str(n) for name, n in stats.robustness().items()},
             "buffered": str(aligner.buffered),
             "internal_errors": str(self.internal_errors),
         }

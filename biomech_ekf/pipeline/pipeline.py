@@ -103,6 +103,8 @@ class PipelineStats:
     downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
     saturated_gyro_samples: int = 0  # gyro samples at the sensor range, rejected
     soft_limit_updates: int = 0  # coordinates pulled back toward a URDF limit (soft pseudo-measurement)
+    root_chart_recentrings: int = 0  # re-centrings of the root's Euler chart (root_chart.py)
+    singular_outputs: int = 0  # estimates published at the output convention's pole (rates held finite)
     late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
     arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
@@ -114,6 +116,24 @@ class PipelineStats:
     imu_nis_mean: float = float("nan")
     step_time_s: float = float("nan")  # wall time of the last filter step
     marker_rms_residual_m: float = float("nan")
+
+    def robustness(self) -> dict[str, int]:
+        """Every down-weighting, rejection, clamp and re-initialisation of the robust filter, by
+        name (the replay summary and /diagnostics show the same dictionary)."""
+        imu_sources = [c for c in self.sources.values() if c.imu]
+        counters = {
+            "markers_downweighted": self.downweighted_markers,
+            "markers_rejected_as_outliers": sum(self.gated_markers.values()),
+            "imu_samples_downweighted": self.downweighted_imu_samples,
+            "imu_samples_rejected": sum(c.gated for c in imu_sources),
+            "gyro_samples_saturated": self.saturated_gyro_samples,
+            "soft_limit_updates": self.soft_limit_updates,
+            "root_chart_recentrings": self.root_chart_recentrings,
+            "singular_outputs": self.singular_outputs,
+            "numerical_rejections": self.numerical_rejections,
+        }
+        counters.update({f"reinitialised_{kind.replace(' ', '_')}": n for kind, n in sorted(self.divergences.items())})
+        return counters
 
 
 class Pipeline:
@@ -539,6 +559,9 @@ class Pipeline:
         # The model's convention (the filter's root chart converted, torques in it), before a
         # divergence below resets the chart.
         out = published_state(ekf, self.dynamics.torques)
+        if ekf.chart is not None:
+            self.stats.root_chart_recentrings = ekf.chart.recentred
+            self.stats.singular_outputs = ekf.chart.singular_outputs
         self._published_z = out.position
         implausible = self._implausible(out)
         if implausible is not None:
