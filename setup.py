@@ -48,8 +48,9 @@ setup(
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=7", "ruff>=0.5", "setuptools>=64", "wheel", "catkin_pkg>=1.0"],
+        "test": ["pytest>=7", "ruff>=0.5", "setuptools>=64", "wheel", "catkin_pkg>=1.0", "ezc3d>=1.5"],
         "bench": ["biorbd"],
+        "lab": ["ezc3d>=1.5"],  # C3D import (biomech-ekf import FILE.c3d)
     },
     entry_points={
         "console_scripts": [

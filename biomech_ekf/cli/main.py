@@ -270,6 +270,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model")
     p.add_argument("--out-dir", required=True)
     p.set_defaults(run=cmd_export_model)
+
+    from biomech_ekf.lab_import.cli import add_parsers as add_lab_parsers
+
+    add_lab_parsers(sub)  # import, scale (real lab data)
     return parser
 
 

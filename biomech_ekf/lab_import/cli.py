@@ -1,0 +1,76 @@
+"""``biomech-ekf import`` and ``biomech-ekf scale``: the lab path's subcommands.
+
+``main.build_parser`` calls :func:`add_parsers`; errors are ``BiomechEkfError`` (exit 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from biomech_ekf.lab_import import import_files
+    from biomech_ekf.lab_import.bag_out import IMPORT_YAML, PLATES_YAML
+
+    path, recording = import_files(
+        args.files,
+        args.out,
+        up=args.up,
+        imu_map=args.imu_map,
+        loads_xml=args.loads,
+        allow_empty_markers=args.allow_empty_markers,
+        frame_id=args.frame_id,
+        storage=args.storage,
+    )
+    for note in recording.notes:
+        print(note)
+    extra = f", {path / PLATES_YAML} (replay --params)" if recording.plates else ""
+    print(f"wrote {path} and {path / IMPORT_YAML}{extra}")
+    return 0
+
+
+def cmd_scale(args: argparse.Namespace) -> int:
+    from biomech_ekf.lab_import.scaling import scale_from_bag
+
+    result = scale_from_bag(
+        args.static_bag,
+        args.markers,
+        mass_kg=args.mass,
+        out_dir=args.out,
+        height_m=args.height,
+        name=args.name,
+        window=args.window,
+    )
+    for line in result.summary_lines():
+        print(line)
+    print(f"wrote {result.model_file} (load it with --model {result.model_file})")
+    return 0
+
+
+def _window(text: str) -> tuple[float, float]:
+    try:
+        start, end = (float(v) for v in text.split(":"))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"'{text}' is not START:END in seconds") from exc
+    if not end > start:
+        raise argparse.ArgumentTypeError(f"window '{text}' ends before it starts")
+    return start, end
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    """Add ``import`` and ``scale`` to the ``biomech-ekf`` subcommands."""
+    p = sub.add_parser("import", help="lab files (TRC, C3D, OpenSim .mot GRF, IMU CSV) into a rosbag2")
+    p.add_argument("files", nargs="+", help=".trc, .c3d, .mot (ground reactions), .csv (IMU, needs --imu-map)")
+    p.add_argument("--out", required=True, help="output bag directory (must not exist)")
+    p.add_argument(
+        "--up",
+        choices=["y", "z"],
+        help="the lab's up axis (default: y for .trc/.mot as OpenSim writes them, z for .c3d); "
+        "a Y-up lab is rotated to the Z-up mocap frame",
+    )
+    p.add_argument("--imu-map", help="YAML column map of the IMU CSV files")
+    p.add_argument("--loads", help="OpenSim ExternalLoads XML of the .mot (default: <mot stem>.xml when present)")
+    p.add_argument("--allow-empty-markers", action="store_true", help="drop markers that are never visible")
+    p.add_argument("--frame-id", default="world", help="frame_id of the markers and wrenches (default world)")
+    p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
+    p.set_defaults(run=cmd_import)
