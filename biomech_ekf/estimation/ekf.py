@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import solve_triangular
@@ -63,6 +64,9 @@ from biomech_ekf.model.body_model import (
     BodyModel,
 )
 from biomech_ekf.observation.measurement_model import MeasurementModel
+
+if TYPE_CHECKING:
+    from biomech_ekf.estimation.smoother import FilterObserver
 
 #: Per-update factors of the adaptive jerk densities (see the module docstring).
 _ADAPT_UP, _ADAPT_DOWN = 1.25, 1.03
@@ -166,6 +170,8 @@ class MotionEKF:
         segment_ids = {name: k for k, name in enumerate(sorted({m.segment for m in model.markers}))}
         self._marker_segment = np.array([segment_ids[m.segment] for m in model.markers], dtype=int)
         self._reset_adaptation()
+        # Told of every transition the filter makes (the RTS smoother's recorder, smoother.py).
+        self.observer: FilterObserver | None = None
 
     def _reset_adaptation(self) -> None:
         n = self.n
@@ -204,12 +210,16 @@ class MotionEKF:
         self._imu_gated_streak[:] = 0
         self._reset_adaptation()
         self._informed_variance[:] = (std * std)[: 2 * n]
+        if self.observer is not None:
+            self.observer.on_initialise(self)
 
     def reset(self) -> None:
         """Forget the state: the next initialisation starts afresh."""
         self.time_s = None
         if self.chart is not None:  # the IK that initialises runs with R_ref = identity
             self.chart.reset()
+        if self.observer is not None:
+            self.observer.on_reset(self)
 
     def snapshot(self) -> FilterSnapshot:
         """Everything a later :meth:`restore` needs to continue from here."""
@@ -238,12 +248,17 @@ class MotionEKF:
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
         if self.chart is not None:
             self.chart.set_state(snapshot.chart)
+        if self.observer is not None:
+            self.observer.on_restore(self)
 
     def _recentre(self) -> None:
         """Move the root chart's reference to the current orientation once its angles grow
         (root_chart.py): pose, body angular velocity and acceleration are unchanged."""
         if self.chart is not None and self.chart.needs_recentring(self.x):
+            before = self.x, self.P
             self.x, self.P = self.chart.recentre(self.x, self.P)
+            if self.observer is not None:  # x ← g(x), P ← G P Gᵀ: a transition of its own
+                self.observer.on_recentre(self, *before)
 
     # ------------------------------------------------------------------ predict
     def predict(self, time_s: float) -> None:
@@ -257,6 +272,7 @@ class MotionEKF:
             x = self.plant.predict_state(self.x, dt)
             P = self.plant.predict_covariance(self.P, dt)
             unobserved = self.unobserved
+            decay = None
             if unobserved.any():
                 # F ← D F, D = diag(1, e^{−dt/τ}, e^{−dt/τ}) on the unobserved coordinates.
                 decay = np.ones(3 * self.n)
@@ -264,6 +280,8 @@ class MotionEKF:
                 decay[self.n :][np.tile(unobserved, 2)] = factor
                 x = x * decay
                 P = P * np.outer(decay, decay)
+            if self.observer is not None:  # x⁻ = D F x, P⁻ = D (F P Fᵀ + Q) D, before any re-centring
+                self.observer.on_predict(self, float(time_s), dt, decay, x, P)
             self.x, self.P = x, P
             self._recentre()
             self._informed_s += dt

@@ -1,0 +1,328 @@
+"""Rauch–Tung–Striebel smoothing over the EKF's own forward pass.
+
+The filter (:class:`~biomech_ekf.estimation.ekf.MotionEKF`) tells an observer (its ``observer``
+attribute, :class:`FilterObserver`) of every transition it makes; :class:`NodeRecorder` turns
+them into a chain of :class:`Node` s, one per distinct filter state, each with the transition
+that led to it:
+
+* a **plant** step (:class:`PlantTransition`): ``x⁻ = D F x``, ``F = f(dt) ⊗ I``, ``D`` the
+  decay of the unobserved coordinates' rates (ekf.py) — the ``F`` the filter used, and the
+  prior ``P⁻ = D (F P Fᵀ + Q) D`` exactly as the filter computed it (so the adaptive ``Q`` of
+  that step is in it, never recomputed);
+* a **chart** step (:class:`ChartTransition`): the root chart's re-centring ``x ← g(x)``,
+  ``P ← G P Gᵀ`` (root_chart.py), a deterministic transition with Jacobian ``G`` on the nine
+  root-rotation components and no noise. It happens after a prediction or after an update; either
+  way it gets a node of its own, at the same time, whose prior is the re-centred state.
+
+Updates (markers, IMUs, soft limits) change a node's posterior, not the chain. Every
+``initialise`` starts a new *piece*; a reset or re-initialisation ends one: pieces are smoothed
+independently.
+
+The backward pass (Rauch, Tung & Striebel 1965; Särkkä, "Bayesian Filtering and Smoothing",
+ch. 12), for node k with posterior ``(x_k, P_k)`` and the next node's transition ``A`` and prior
+``(x⁻, P⁻)``::
+
+    J_k = P_k Aᵀ (P⁻)⁻¹
+    x_k|N = x_k + J_k (x_k+1|N − x⁻)
+    P_k|N = P_k + J_k (P_k+1|N − P⁻) J_kᵀ
+
+(:func:`rts_gain`, :func:`rts_step`). ``P⁻`` is factorised after a diagonal scaling (the state
+mixes mm-level positions with 10 rad/s² accelerations: its raw condition number reaches 1e10). A
+chart step's gain is ``G⁻¹`` on its nine components: smoothing maps the later smoothed state back
+into the earlier chart to first order, which is what the filter's linearisation did forwards.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
+
+from biomech_ekf.estimation.plant import transition_block
+
+if TYPE_CHECKING:
+    from biomech_ekf.estimation.ekf import MotionEKF
+
+
+class FilterObserver(Protocol):
+    """What :class:`MotionEKF` calls (``ekf.observer``); every array passed is the filter's own."""
+
+    def on_initialise(self, ekf: MotionEKF) -> None: ...
+
+    def on_reset(self, ekf: MotionEKF) -> None: ...
+
+    def on_restore(self, ekf: MotionEKF) -> None: ...
+
+    def on_predict(
+        self, ekf: MotionEKF, time_s: float, dt_s: float, decay: np.ndarray | None, x: np.ndarray, P: np.ndarray
+    ) -> None:
+        """Called before ``ekf.x, ekf.P`` are replaced: they are the previous posterior; ``x, P``
+        the prior ``D F x``, ``D (F P Fᵀ + Q) D`` (before any re-centring)."""
+
+    def on_recentre(self, ekf: MotionEKF, x_before: np.ndarray, P_before: np.ndarray) -> None:
+        """Called after the chart re-centred: ``ekf.x, ekf.P`` the new state, the old ones given."""
+
+
+# ---------------------------------------------------------------------- transitions
+@dataclass(frozen=True)
+class PlantTransition:
+    """``A = D (f(dt) ⊗ I_n)``; ``decay`` the diagonal of D (None: identity)."""
+
+    dt_s: float
+    decay: np.ndarray | None = None
+
+    def left(self, M: np.ndarray) -> np.ndarray:
+        """A M for M (3n, m), blockwise (never a dense 3n×3n product)."""
+        n3 = M.shape[0]
+        blocks = M.reshape(3, n3 // 3, -1)
+        out = np.tensordot(transition_block(self.dt_s), blocks, axes=(1, 0)).reshape(n3, -1)
+        if self.decay is not None:
+            out *= self.decay[:, None]
+        return out
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        return self.left(x[:, None])[:, 0]
+
+    @property
+    def nbytes(self) -> int:
+        return 8 + (0 if self.decay is None else self.decay.nbytes)
+
+
+@dataclass(frozen=True)
+class ChartTransition:
+    """The root chart's re-centring, linearised: ``G`` (9×9) on the state components ``indices``."""
+
+    indices: np.ndarray
+    G: np.ndarray
+
+    def left(self, M: np.ndarray) -> np.ndarray:
+        out = np.array(M, dtype=float, copy=True)
+        out[self.indices] = self.G @ M[self.indices]
+        return out
+
+    @property
+    def nbytes(self) -> int:
+        return self.indices.nbytes + self.G.nbytes
+
+
+@dataclass(frozen=True)
+class MatrixTransition:
+    """A dense transition matrix (tests, and any linear model)."""
+
+    A: np.ndarray
+
+    def left(self, M: np.ndarray) -> np.ndarray:
+        return self.A @ M
+
+    @property
+    def nbytes(self) -> int:
+        return self.A.nbytes
+
+
+Transition = PlantTransition | ChartTransition | MatrixTransition
+
+
+@dataclass(eq=False)
+class Node:
+    """One filter state: the posterior ``(x, P)`` at ``time_s`` after every update there, and how
+    the filter got to it from the previous node (``transition`` and its prior; None for the
+    first node of a piece). ``reference``: the root chart's R_ref of x (None: no chart)."""
+
+    time_s: float
+    x: np.ndarray
+    P: np.ndarray
+    transition: Transition | None = None
+    x_prior: np.ndarray | None = None
+    P_prior: np.ndarray | None = None
+    reference: np.ndarray | None = None
+    gain: np.ndarray | None = None  # J of this node (to the next one), once computed
+    tag: object = None  # what the consumer attaches (e.g. the estimates made at this node)
+
+    @property
+    def nbytes(self) -> int:
+        arrays = (self.x, self.P, self.x_prior, self.P_prior, self.reference, self.gain)
+        size = sum(a.nbytes for a in arrays if a is not None)
+        # the prior and posterior share their arrays where no update came in between
+        if self.x_prior is self.x and self.P_prior is self.P:
+            size -= self.x.nbytes + self.P.nbytes
+        return size + (0 if self.transition is None else self.transition.nbytes)
+
+
+# ---------------------------------------------------------------------- the backward step
+def _solve_spd(S: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """S⁻¹ B for a symmetric positive definite S, after scaling S to unit diagonal."""
+    d = np.sqrt(np.abs(np.diagonal(S)))
+    d[d == 0.0] = 1.0
+    scale = 1.0 / d
+    scaled = S * np.outer(scale, scale)
+    try:
+        solved = cho_solve(cho_factor(scaled, lower=True, check_finite=False), B * scale[:, None], check_finite=False)
+    except LinAlgError:  # not numerically positive definite: least squares
+        solved = np.linalg.lstsq(scaled, B * scale[:, None], rcond=None)[0]
+    return solved * scale[:, None]
+
+
+def rts_gain(node: Node, following: Node) -> np.ndarray:
+    """``J = P Aᵀ (P⁻)⁻¹`` of ``node`` with the transition and prior of ``following``."""
+    assert following.transition is not None and following.P_prior is not None
+    AP = following.transition.left(node.P)  # A P = (P Aᵀ)ᵀ
+    return _solve_spd(following.P_prior, AP).T  # (P⁻⁻¹ A P)ᵀ = P Aᵀ P⁻⁻¹
+
+
+def rts_step(
+    node: Node,
+    following: Node,
+    x_smoothed: np.ndarray,
+    P_smoothed: np.ndarray | None,
+    cache_gain: bool = False,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The smoothed ``(x, P)`` of ``node`` from the smoothed state of ``following`` (P: None
+    for the mean alone). ``cache_gain`` keeps J on the node (the fixed-lag smoother reuses it)."""
+    J = node.gain
+    if J is None:
+        J = rts_gain(node, following)
+        if cache_gain:
+            node.gain = J
+    assert following.x_prior is not None and following.P_prior is not None
+    x = node.x + J @ (x_smoothed - following.x_prior)
+    if P_smoothed is None:
+        return x, None
+    P = node.P + J @ (P_smoothed - following.P_prior) @ J.T
+    return x, 0.5 * (P + P.T)
+
+
+def smooth_piece(
+    nodes: list[Node],
+    x_end: np.ndarray | None = None,
+    P_end: np.ndarray | None = None,
+    with_covariance: bool = True,
+):
+    """Yield ``(index, x_k|N, P_k|N)`` from the last node of ``nodes`` back to the first.
+
+    The last node's smoothed state is ``(x_end, P_end)`` when given (the smoothed state from
+    beyond the window), else its own posterior.
+    """
+    if not nodes:
+        return
+    last = nodes[-1]
+    x = last.x if x_end is None else x_end
+    P = (last.P if P_end is None else P_end) if with_covariance else None
+    yield len(nodes) - 1, x, P
+    for k in range(len(nodes) - 2, -1, -1):
+        x, P = rts_step(nodes[k], nodes[k + 1], x, P)
+        yield k, x, P
+
+
+# ---------------------------------------------------------------------- recording the filter
+class NodeRecorder:
+    """A :class:`FilterObserver` that records the filter's pass as pieces of :class:`Node` s.
+
+    ``nodes`` is the current piece; a finished piece is handed to ``on_piece(nodes)`` (default:
+    kept in ``pieces``). Arrays are copied when recorded (the filter may replace or reuse them).
+    :meth:`sync` brings the last node's posterior up to date (after updates).
+    """
+
+    def __init__(self, on_piece=None) -> None:
+        self.nodes: list[Node] = []
+        self.pieces: list[list[Node]] = []
+        self._on_piece = on_piece
+        self._source: tuple[np.ndarray, np.ndarray] | None = None  # the filter's arrays of the last posterior
+        self.recentrings = 0
+
+    # -- helpers
+    @staticmethod
+    def _reference(ekf: MotionEKF) -> np.ndarray | None:
+        return None if ekf.chart is None else ekf.chart.reference.copy()
+
+    def _set_posterior(self, x: np.ndarray, P: np.ndarray) -> None:
+        """The last node's posterior = (x, P) (copied unless these are the arrays recorded last)."""
+        if not self.nodes:
+            return
+        if self._source is not None and self._source[0] is x and self._source[1] is P:
+            return
+        node = self.nodes[-1]
+        node.x, node.P = x.copy(), P.copy()
+        self._source = (x, P)
+
+    def sync(self, ekf: MotionEKF) -> Node | None:
+        """The last node, its posterior the filter's current state (None: no piece open)."""
+        if not self.nodes or ekf.time_s is None:
+            return None
+        self._set_posterior(ekf.x, ekf.P)
+        return self.nodes[-1]
+
+    def start(self, ekf: MotionEKF) -> None:
+        """Open a piece at the filter's current state (it must be initialised)."""
+        self.close()
+        x, P = ekf.x.copy(), ekf.P.copy()
+        self.nodes = [Node(float(ekf.time_s), x, P, reference=self._reference(ekf))]  # type: ignore[arg-type]
+        self._source = (ekf.x, ekf.P)
+
+    def close(self) -> None:
+        """End the current piece (handed on)."""
+        if self.nodes:
+            piece, self.nodes = self.nodes, []
+            if self._on_piece is not None:
+                self._on_piece(piece)
+            else:
+                self.pieces.append(piece)
+        self._source = None
+
+    def _append(self, node: Node, x_source: np.ndarray, P_source: np.ndarray) -> None:
+        self.nodes.append(node)
+        self._source = (x_source, P_source)
+
+    # -- FilterObserver
+    def on_initialise(self, ekf: MotionEKF) -> None:
+        self.start(ekf)
+
+    def on_reset(self, ekf: MotionEKF) -> None:
+        self.close()
+
+    def on_restore(self, ekf: MotionEKF) -> None:
+        """Back to an earlier state (late data re-filtered, or a new calibration): the chain is cut
+        after the last node at that time in the same chart, which takes the restored state."""
+        if ekf.time_s is None:
+            self.close()
+            return
+        reference = self._reference(ekf)
+        for k in range(len(self.nodes) - 1, -1, -1):
+            node = self.nodes[k]
+            if node.time_s < ekf.time_s:
+                break
+            same_chart = (node.reference is None) == (reference is None) and (
+                reference is None or np.array_equal(node.reference, reference)
+            )
+            if node.time_s == ekf.time_s and same_chart:
+                del self.nodes[k + 1 :]
+                node.gain = None
+                self._source = None
+                self._set_posterior(ekf.x, ekf.P)
+                return
+        self.start(ekf)  # no such node: a piece of its own from the restored state
+
+    def on_predict(
+        self, ekf: MotionEKF, time_s: float, dt_s: float, decay: np.ndarray | None, x: np.ndarray, P: np.ndarray
+    ) -> None:
+        if not self.nodes:
+            self.start(ekf)
+        self._set_posterior(ekf.x, ekf.P)
+        prior_x, prior_P = x.copy(), P.copy()
+        transition = PlantTransition(dt_s, None if decay is None else decay.copy())
+        node = Node(time_s, prior_x, prior_P, transition, prior_x, prior_P, self.nodes[-1].reference)
+        self._append(node, x, P)
+
+    def on_recentre(self, ekf: MotionEKF, x_before: np.ndarray, P_before: np.ndarray) -> None:
+        if not self.nodes:
+            return
+        self._set_posterior(x_before, P_before)
+        chart = ekf.chart
+        assert chart is not None
+        _, G = chart.transform(x_before)  # the Jacobian recentre() applied (a function of x alone)
+        prior_x, prior_P = ekf.x.copy(), ekf.P.copy()
+        transition = ChartTransition(chart.state_indices.copy(), G)
+        node = Node(self.nodes[-1].time_s, prior_x, prior_P, transition, prior_x, prior_P, self._reference(ekf))
+        self._append(node, ekf.x, ekf.P)
+        self.recentrings += 1
