@@ -24,6 +24,10 @@ fusion_node:
       marker_std_overrides: [""]
       # Per-IMU std, entries 'NAME=GYRO_STD_RAD_S,ACCEL_STD_M_S2'. [runtime]
       imu_std_overrides: [""]
+      # Weight of one frame in the marker variance matched to the post-fit residuals (0 = the std as configured). [runtime]
+      marker_matching_gain: 0.02
+      # Smallest factor on the configured marker variance the matching may reach (it never raises it). [runtime]
+      marker_matching_min_scale: 0.1
     process_noise:
       # Jerk spectral density of the root translation ((m/s³)²/Hz). [runtime]
       root_translation: 30.0

@@ -1,16 +1,20 @@
 """The extended Kalman filter over ``x = [z, ż, z̈]`` with marker, gyroscope and accelerometer updates.
 
 Prediction: :class:`~biomech_ekf.estimation.plant.ConstantAccelerationPlant` (white jerk), with
-two additions that keep the plant honest on motion nobody tuned it for:
+two additions that keep the plant honest on motion nobody tuned it for (and a matched marker
+noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the configured std):
 
 * **adaptive process noise per coordinate** (covariance matching, Mehra 1972): after an update
   with correction ``Δx = K ν`` the filter expects ``E[Δx_j²] = P⁻_jj − P⁺_jj`` for every state
   component. The ratio ``r_j = Δx_j² / (P⁻_jj − P⁺_jj)`` (χ²(1), mean 1 when consistent) is
-  averaged per coordinate (exponential window of ``1/adaptation_gain`` updates); while the average
-  exceeds 2 the coordinate's jerk density grows ×1.25 per update (up to
-  ``adaptive_process_noise_max`` × the configured value), below 1 it decays ÷1.03 back to it.
-  The Kalman gain attributes each innovation to the coordinates that explain it, so a fast
-  foot raises the ankle's and knee's noise, not the trunk's;
+  averaged per coordinate (exponential window of ``1/adaptation_gain`` updates), and so is the
+  lag-1 product of the normalised corrections (window 5× longer: a consistent filter's
+  corrections are white, a lagging one's are correlated from one update to the next — the only
+  sign of lag on a weakly observed coordinate, whose single corrections are small). While either
+  is out of its band the coordinate's jerk density grows ×1.25 per update (up to
+  ``adaptive_process_noise_max`` × the configured value); while the ratio is below 1 it decays
+  ÷1.03 back to it. The Kalman gain attributes each innovation to the coordinates that explain
+  it, so a fast foot raises the ankle's and knee's noise, not the trunk's;
 * **bounded extrapolation**: a coordinate that no update has informed (neither its position nor
   its velocity block, see :meth:`MotionEKF._track_information`) for ``unobserved_after_s`` has its
   velocity and acceleration decay with time constant ``unobserved_decay_s`` (an integrated
@@ -91,6 +95,8 @@ class FilterConfig:
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
     adaptive_process_noise_max: float = 1.0e4  # largest adaptive factor on a jerk density (1 = off)
     adaptation_gain: float = 0.1  # weight of one update in the averaged consistency ratio
+    marker_noise_gain: float = 0.02  # weight of one frame in the matched marker variance (0 = fixed)
+    marker_noise_scale_min: float = 0.1  # smallest factor on the configured marker variances
     unobserved_after_s: float = 0.02  # no update informed a coordinate for this long: unobserved (> marker period)
     unobserved_decay_s: float = 0.05  # time constant of ż, z̈ decaying toward 0 while unobserved
     joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
@@ -132,6 +138,7 @@ class FilterSnapshot:
     informed_s: np.ndarray
     informed_variance: np.ndarray
     chart: ChartState | None = None  # the root chart's R_ref and last output (root_chart.py)
+    marker_noise_scale: float = 1.0
 
 
 @dataclass
@@ -176,8 +183,10 @@ class MotionEKF:
     def _reset_adaptation(self) -> None:
         n = self.n
         self.process_noise_scale = np.ones(n)  # adaptive factor on each jerk density
-        # Averaged r_j (row 0) and averaged signed correction Δx_j / √(P⁻_jj − P⁺_jj) (row 1).
-        self._consistency = np.vstack([np.ones(n), np.zeros(n)])
+        self.marker_noise_scale = 1.0  # matched factor on the marker variances (≤ 1)
+        # Per coordinate: averaged r_j (row 0), averaged lag-1 product of the normalised corrections
+        # Δx_j / √(P⁻_jj − P⁺_jj) (row 1), and the last normalised correction (row 2).
+        self._consistency = np.vstack([np.ones(n), np.zeros(n), np.zeros(n)])
         self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
         self._informed_variance = np.zeros(2 * n)  # var(z_j), var(ż_j) after that update
         self.plant.jerk_psd = self._base_jerk_psd.copy()
@@ -234,6 +243,7 @@ class MotionEKF:
             self._informed_s.copy(),
             self._informed_variance.copy(),
             None if self.chart is None else self.chart.state(),
+            self.marker_noise_scale,
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -245,6 +255,7 @@ class MotionEKF:
         self._consistency = snapshot.consistency.copy()
         self._informed_s = snapshot.informed_s.copy()
         self._informed_variance = snapshot.informed_variance.copy()
+        self.marker_noise_scale = snapshot.marker_noise_scale
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
         if self.chart is not None:
             self.chart.set_state(snapshot.chart)
@@ -315,7 +326,7 @@ class MotionEKF:
         predicted = mm.marker_positions()[rows]
         H = mm.marker_jacobian()[rows]  # (k, 3, n)
         innovation = positions_m - predicted
-        variance = std_m * std_m
+        variance = std_m * std_m * self.marker_noise_scale
         P_zz = self.P[:n, :n]
         HP = (H.reshape(-1, n) @ P_zz).reshape(-1, 3, n)
         S = HP @ H.transpose(0, 2, 1)  # per-marker 3×3 innovation covariances
@@ -363,7 +374,27 @@ class MotionEKF:
         if self._apply(dx, C @ solved[:, :n] @ C.T, report):
             report.used = int(accepted.sum())
             report.limited = self._soft_limits()
+            self._match_marker_noise(residual - H @ dx[:n], std_m[accepted], n)
         return report
+
+    def _match_marker_noise(self, post_fit: np.ndarray, configured_std_m: np.ndarray, n: int) -> None:
+        """Scale the marker variances down toward what the markers show (never above the configured).
+
+        The post-fit residuals of m = 3k marker rows after estimating n coordinates have
+        ``E Σ (e_r / σ_r)² ≈ (m − n) s`` (the least-squares degrees of freedom; the prior's
+        information makes it slightly conservative), so ``ŝ = Σ (e_r/σ_r)² / (m − n)`` is averaged
+        over frames (gain ``marker_noise_gain``) into ``marker_noise_scale`` ∈ [``marker_noise_scale_min``, 1].
+        A lab whose cameras are better than the configured std gets their real noise without
+        tuning; markers noisier than configured are left to the Huber weights.
+        """
+        cfg = self.config
+        dof = post_fit.size - n
+        if cfg.marker_noise_gain <= 0.0 or dof < n:
+            return
+        sample = float(np.sum((post_fit / np.repeat(configured_std_m, 3)) ** 2)) / dof
+        gain = cfg.marker_noise_gain
+        scale = (1.0 - gain) * self.marker_noise_scale + gain * sample
+        self.marker_noise_scale = min(max(scale, cfg.marker_noise_scale_min), 1.0)
 
     def _marker_weights(
         self, marker_indices: np.ndarray, nis: np.ndarray, S: np.ndarray, variance: np.ndarray
@@ -519,13 +550,16 @@ class MotionEKF:
             return
         normalised = np.where(informed, dx[:n] / np.sqrt(np.where(informed, expected, 1.0)), 0.0)
         gain = cfg.adaptation_gain
-        sample = np.vstack([normalised * normalised, normalised])
-        self._consistency = np.where(informed, (1.0 - gain) * self._consistency + gain * sample, self._consistency)
-        ratio, bias = self._consistency
-        # Too little process noise shows as corrections larger than expected (ratio) or, for a
-        # weakly observed coordinate that lags, as corrections of one sign (bias, whose average
-        # has std √(g / (2 − g)) ≈ 0.23 when consistent).
-        grow = informed & ((ratio > 2.0) | (np.abs(bias) > 3.0 * math.sqrt(gain / (2.0 - gain))))
+        slow = 0.2 * gain  # the autocorrelation needs a longer window to see a small lag
+        ratio, correlation, previous = self._consistency
+        ratio = np.where(informed, (1.0 - gain) * ratio + gain * normalised * normalised, ratio)
+        correlation = np.where(informed, (1.0 - slow) * correlation + slow * normalised * previous, correlation)
+        self._consistency = np.vstack([ratio, correlation, np.where(informed, normalised, previous)])
+        # Too little process noise shows as corrections larger than expected (ratio) or, where
+        # the filter lags a weakly observed coordinate, as corrections correlated from one update
+        # to the next (a consistent filter's are white: the average of ν_k ν_{k−1} has std
+        # √(s / (2 − s)) ≈ 0.1 when consistent).
+        grow = informed & ((ratio > 2.0) | (correlation > 3.0 * math.sqrt(slow / (2.0 - slow))))
         scale = self.process_noise_scale
         scale = np.where(grow, scale * _ADAPT_UP, scale)
         scale = np.where(informed & ~grow & (ratio < 1.0), scale / _ADAPT_DOWN, scale)

@@ -97,6 +97,19 @@ PARAMETERS: tuple[Parameter, ...] = (
         True,
     ),
     Parameter(
+        "noise.marker_matching_gain",
+        _F.marker_noise_gain,
+        "Weight of one frame in the marker variance matched to the post-fit residuals (0 = the std as configured).",
+        True,
+        allow_zero=True,
+    ),
+    Parameter(
+        "noise.marker_matching_min_scale",
+        _F.marker_noise_scale_min,
+        "Smallest factor on the configured marker variance the matching may reach (it never raises it).",
+        True,
+    ),
+    Parameter(
         "process_noise.unobserved_after_s",
         _F.unobserved_after_s,
         "A coordinate no update informed for this long is unobserved (s; must exceed the marker period).",
@@ -333,6 +346,8 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         relock_frames=int(values["gating.relock_frames"]),
         gate_open_above_m=values["gating.open_above_m"],
         adaptation_gain=values["process_noise.adaptation_gain"],
+        marker_noise_gain=values["noise.marker_matching_gain"],
+        marker_noise_scale_min=values["noise.marker_matching_min_scale"],
         unobserved_after_s=values["process_noise.unobserved_after_s"],
         unobserved_decay_s=values["process_noise.unobserved_decay_s"],
         joint_limit_std=values["limits.joint_std"],
