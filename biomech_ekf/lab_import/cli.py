@@ -74,3 +74,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frame-id", default="world", help="frame_id of the markers and wrenches (default world)")
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
     p.set_defaults(run=cmd_import)
+
+    p = sub.add_parser("scale", help="a subject-specific full-body model from a static trial bag")
+    p.add_argument("static_bag", help="bag of a static standing trial (biomech-ekf import)")
+    p.add_argument("--markers", required=True, help="marker map YAML (config/marker_maps/)")
+    p.add_argument("--mass", type=float, required=True, help="body mass, kg")
+    p.add_argument("--height", type=float, help="stature, m (default: from the markers)")
+    p.add_argument("--out", required=True, help="output folder: model YAML, URDF, markers.yaml, scaling.yaml")
+    p.add_argument("--name", default="subject", help="model name (default subject)")
+    p.add_argument("--window", type=_window, help="START:END (s from the bag start) of the still part (default all)")
+    p.set_defaults(run=cmd_scale)
