@@ -21,7 +21,7 @@ from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.cli.replay import ReplayResult, replay_bag
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.simulation.bag_export import MARKER_TOPIC, write_session_bag
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
@@ -96,10 +96,11 @@ def test_a_silent_marker_source_does_not_stop_the_output(
     series = series_from_estimates(result.estimates)
     inside = series.times_s[_in_gap(series.times_s)]
     assert stats.rate_estimates == inside.size
-    assert abs(inside.size - gap_stamps.size) <= 1  # at the output rate (100 Hz) ...
+    assert abs(inside.size - gap_stamps.size) <= 2  # at the output rate (100 Hz) ...
     np.testing.assert_allclose(np.diff(inside), 1.0 / RATE_HZ, atol=1e-9)
-    # ... from the first IMU stamp more than a period after the last frame (200 Hz IMUs: 15 ms)
-    assert np.diff(series.times_s).max() <= 1.5 / RATE_HZ + 1e-6
+    # ... from the first IMU stamp more than 1.5 marker periods after the last frame (200 Hz IMUs: 20 ms)
+    assert np.diff(series.times_s).max() <= 2.0 / RATE_HZ + 1e-6
+    assert np.diff(series.times_s).min() > 0.0  # never two estimates at one stamp
     imu_stamps = {round(s.stamp_s, 9) for s in session.imu_samples}
     assert {round(t, 9) for t in inside} <= imu_stamps  # each at the stamp of its IMU update
     angle = _gap_angle_rms_deg(full_body_model, session, series)
@@ -108,3 +109,20 @@ def test_a_silent_marker_source_does_not_stop_the_output(
     off = _replay(silent, full_body_model, session, rate_hz=0.0)  # output.rate_hz: 0 = the old behaviour
     times = series_from_estimates(off.estimates).times_s
     assert not _in_gap(times).any() and off.pipeline.stats.rate_estimates == 0
+
+
+def test_markers_slower_than_the_output_rate_are_the_only_output(full_body_model: BodyModel) -> None:
+    """A 60 Hz mocap with 200 Hz IMUs and output.rate_hz = 100: estimates at the marker stamps
+    only (no IMU-stamped ones in between, none twice at one stamp)."""
+    session = simulate_session(full_body_model, SimulationConfig(duration_s=4.0, seed=3, marker_rate_hz=60.0))
+    config = PipelineConfig(variant=Variant.FULL, output_rate_hz=RATE_HZ)
+    pipeline = Pipeline(full_body_model, config, session.gyro_biases)
+    estimates = []
+    for measurement in session.measurements:
+        estimates += pipeline.push(measurement, measurement.stamp_s)
+    estimates += pipeline.flush()
+    stamps = np.array([e.stamp_s for e in estimates])
+    assert pipeline.stats.rate_estimates == 0
+    assert np.all(np.diff(stamps) > 0.0)
+    marker_stamps = {round(f.stamp_s, 9) for f in session.marker_frames}
+    assert {round(t, 9) for t in stamps} <= marker_stamps

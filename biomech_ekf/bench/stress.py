@@ -29,7 +29,7 @@ excluded) of the angle (°), acceleration (°/s²) and torque (N·m); the root r
 per-coordinate RMS of its three angles) and root translation RMS (mm); the largest |τ| the
 method published on a joint (N·m; the truth's in the case line). Per EKF run, from
 ``pipeline.stats``: re-initialisations, gated markers (marker × frame), gated IMU samples,
-numerical rejections, relaxed frames ("-" when the pipeline does not count them); every other
+numerical rejections, down-weighted markers ("-" when the pipeline does not count them); every other
 non-zero integer counter of ``pipeline.stats`` is listed under the table. Per case: the share
 of joint-coordinate samples past the URDF limits after the onset (target ≈ 5 % at 1×) and the
 largest excursion, and the calibration errors (largest over the IMUs: orientation °, position
@@ -208,7 +208,7 @@ def _root_rotation_deg(result: Score) -> float:
 def pipeline_counters(pipeline: Pipeline, imu_sources: set[str]) -> dict[str, int]:
     """Gated markers (marker × frame) and gated IMU samples, plus every integer counter of
     ``pipeline.stats`` (re-initialisations ``resets``, ``numerical_rejections``,
-    ``relaxed_frames``, ... whichever the pipeline keeps)."""
+    ``downweighted_markers``, ... whichever the pipeline keeps)."""
     stats = pipeline.stats
     counters = {
         "gated_markers": sum(stats.gated_markers.values()),
@@ -251,7 +251,7 @@ def score_row(series: TimeSeries, truth: TimeSeries, model: BodyModel, mask_fn) 
     }
 
 
-COUNTERS = ("resets", "gated_markers", "gated_imu", "numerical_rejections", "relaxed_frames")
+COUNTERS = ("resets", "gated_markers", "gated_imu", "numerical_rejections", "downweighted_markers")
 _COLUMNS = (
     ("angle_deg", "angle °", ".2f"),
     ("acceleration_deg_s2", "acc °/s²", ".0f"),
@@ -260,7 +260,7 @@ _COLUMNS = (
     ("root_translation_mm", "root mm", ".1f"),
     ("max_abs_torque_nm", "max|τ|", ".0f"),
 )
-_COUNTER_HEADS = ("resets", "gated mk", "gated imu", "num rej", "relaxed")
+_COUNTER_HEADS = ("resets", "gated mk", "gated imu", "num rej", "dw mk")
 #: Integer fields of PipelineStats that are levels, not counts (left out of the extra counters).
 _LEVELS = ("visible_markers",)
 

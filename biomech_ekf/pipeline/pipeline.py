@@ -13,6 +13,7 @@ import time
 from collections import defaultdict, deque
 from dataclasses import dataclass, field
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
@@ -21,6 +22,7 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.estimation.root_chart import OutputState, RootChart, published_state
+from biomech_ekf.estimation.uncertainty import output_std
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -71,6 +73,9 @@ class PipelineConfig:
     # While no marker frame has come for longer than 1 / output_rate_hz (header stamps), an
     # estimate after an IMU update, at its stamp, at most one per 1 / output_rate_hz (0 = off).
     output_rate_hz: float = 100.0
+    # Fixed-lag RTS smoothing (pipeline/smoothing.py): each estimate published this long (stamp
+    # time) after its measurement, with its stamp, smoothed by what came since; 0 = off.
+    smoothing_lag_s: float = 0.0
 
 
 @dataclass
@@ -104,6 +109,7 @@ class PipelineStats:
     saturated_gyro_samples: int = 0  # gyro samples at the sensor range, rejected
     soft_limit_updates: int = 0  # coordinates pulled back toward a URDF limit (soft pseudo-measurement)
     root_chart_recentrings: int = 0  # re-centrings of the root's Euler chart (root_chart.py)
+    joint_chart_recentrings: int = 0  # re-centrings of the 3-DOF joints' Euler charts (root_chart.py)
     singular_outputs: int = 0  # estimates published at the output convention's pole (rates held finite)
     late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
     arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
@@ -129,6 +135,7 @@ class PipelineStats:
             "gyro_samples_saturated": self.saturated_gyro_samples,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
+            "joint_chart_recentrings": self.joint_chart_recentrings,
             "singular_outputs": self.singular_outputs,
             "numerical_rejections": self.numerical_rejections,
         }
@@ -155,7 +162,14 @@ class Pipeline:
         self._warned: set[str] = set()
         self._history: deque[_HistoryStep] = deque()
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
+        self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
+        # What every estimate goes through (pipeline/smoothing.py): fixed-lag, or replay --smooth.
+        self.smoother: Any = None
         self._set_model(model, gyro_bias_rad_s or {})
+        if self.config.smoothing_lag_s > 0.0:
+            from biomech_ekf.pipeline.smoothing import FixedLagSmoother
+
+            self.smoother = FixedLagSmoother(self, self.config.smoothing_lag_s)
 
     # ------------------------------------------------------------------ configuration
     def _set_model(self, model: BodyModel, gyro_bias_rad_s: dict[str, np.ndarray]) -> None:
@@ -165,7 +179,7 @@ class Pipeline:
         if self.config.variant is Variant.FULL and not model.imus:
             raise ConfigError("variant 'full' needs IMUs, and the model has none; use variant 'markers'.")
         self.model = model
-        # The filter's own Pinocchio model copy, shared with RNEA: its root chart moves a placement.
+        # The filter's own Pinocchio model copy, shared with RNEA: its charts move placements.
         self.measurement_model = MeasurementModel(model, pin_model=RootChart.model_copy(model))
         self.ekf = MotionEKF(model, self.config.filter, self.measurement_model)
         previous = getattr(self, "dynamics", None)
@@ -187,6 +201,8 @@ class Pipeline:
         groups = np.array(model.coordinate_groups)
         self._root = (groups == GROUP_ROOT_TRANSLATION) | (groups == GROUP_ROOT_ROTATION)
         self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
+        if self.smoother is not None:  # the new filter reports to the smoother too
+            self.smoother.attach(self)
 
     def set_calibration(
         self,
@@ -296,7 +312,8 @@ class Pipeline:
 
     def flush(self) -> list[Estimate]:
         """Process everything still buffered (end of a recording)."""
-        return self._process_released(self.aligner.flush())
+        estimates = self._process_released(self.aligner.flush())
+        return estimates if self.smoother is None else estimates + self.smoother.finish()
 
     def _reject(self, counters: SourceCounters, reason: str) -> list[Estimate]:
         counters.rejected += 1
@@ -312,7 +329,8 @@ class Pipeline:
     def _process_released(self, released: list[tuple[str, Measurement]]) -> list[Estimate]:
         """Process measurements in the order released; IMU samples sharing a stamp form one update."""
         estimates: list[Estimate] = []
-        for group in _groups(released):
+        groups = _groups(released)
+        for position, group in enumerate(groups):
             stamp_s = group[0][1].stamp_s
             if self.config.alignment.smooth_lagged_data:
                 self._history.append(self._snapshot(stamp_s, group))
@@ -320,27 +338,36 @@ class Pipeline:
                     self._history.popleft()
             source, first = group[0]
             if isinstance(first, ImuSample):
-                if self._process_imus(group) and self._output_due(stamp_s):  # type: ignore[arg-type]
+                following = groups[position + 1][0][1] if position + 1 < len(groups) else None
+                frame_follows = isinstance(following, MarkerFrame) and following.stamp_s == stamp_s
+                if self._process_imus(group) and not frame_follows and self._output_due(stamp_s):  # type: ignore[arg-type]
                     estimate = self._rate_estimate(stamp_s)
                     if estimate is not None:
                         estimates.append(estimate)
             elif isinstance(first, MarkerFrame):
+                if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
+                    interval = stamp_s - self._last_marker_s
+                    self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
                 self._last_marker_s = self._last_output_s = stamp_s
                 estimate = self._process_markers(source, first)
                 if estimate is not None:
                     estimates.append(estimate)
             else:
                 self._process_wrench(source, first)
-        return estimates
+        return estimates if self.smoother is None else self.smoother.release(estimates)
 
     def _output_due(self, stamp_s: float) -> bool:
-        """output_rate_hz: the marker source silent for longer than a period, the last estimate
-        a period ago (1 µs of slack: a marker frame due at this very stamp is not yet missing)."""
+        """output_rate_hz: the marker source silent for longer than 1.5 of its own frame periods
+        (and than an output period), the last estimate an output period ago. While marker frames
+        come, at whatever rate, the output is theirs alone."""
         rate = self.config.output_rate_hz
         if rate <= 0.0:
             return False
         period = 1.0 / rate
-        return stamp_s - self._last_marker_s > period + 1e-6 and stamp_s - self._last_output_s >= period - 1e-6
+        marker_period = self._marker_period_s  # unknown before two frames: the sensor timeout then
+        timeout = self.config.alignment.sensor_timeout_s
+        silent_after = max(period, 1.5 * marker_period if math.isfinite(marker_period) else timeout)
+        return stamp_s - self._last_marker_s > silent_after + 1e-6 and stamp_s - self._last_output_s >= period - 1e-6
 
     def _rate_estimate(self, stamp_s: float) -> Estimate | None:
         """The estimate at an IMU stamp (the filter is at it after the IMU update)."""
@@ -556,23 +583,20 @@ class Pipeline:
         mm = self.measurement_model
         mm.update(z, zd, zdd)
         predicted = mm.marker_positions()
-        # The model's convention (the filter's root chart converted, torques in it), before a
-        # divergence below resets the chart.
+        # The model's convention (the filter's charts converted, torques in it), before a
+        # divergence below resets the charts.
         out = published_state(ekf, self.dynamics.torques)
-        if ekf.chart is not None:
-            self.stats.root_chart_recentrings = ekf.chart.recentred
-            self.stats.singular_outputs = ekf.chart.singular_outputs
+        if ekf.charts:
+            self.stats.root_chart_recentrings = 0 if ekf.chart is None else ekf.chart.recentred
+            self.stats.joint_chart_recentrings = sum(c.recentred for c in ekf.charts.joints)
+            self.stats.singular_outputs = ekf.charts.singular_outputs
         self._published_z = out.position
         implausible = self._implausible(out)
         if implausible is not None:
             self._diverged(*implausible)
             return None
-        if indices.size:
-            residual = predicted[mm.placed_row[indices]] - measured
-            rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
-            self.stats.marker_rms_residual_m = rms
-            self._check_divergence(rms)
-        return Estimate(
+        velocity_std, effort_std = output_std(ekf.charts, self.dynamics, ekf.x, ekf.P, out)
+        estimate = Estimate(
             stamp_s=stamp_s,
             coordinate_names=self.model.coordinate_names,
             position=out.position,
@@ -582,7 +606,17 @@ class Pipeline:
             position_std=out.position_std,
             marker_labels=self._placed_labels,
             marker_positions_m=predicted if self.config.with_estimated_markers else np.zeros((0, 3)),
+            velocity_std=velocity_std,
+            effort_std=effort_std,
         )
+        if self.smoother is not None:  # before a divergence below ends the filter's piece
+            self.smoother.register(estimate)
+        if indices.size:
+            residual = predicted[mm.placed_row[indices]] - measured
+            rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
+            self.stats.marker_rms_residual_m = rms
+            self._check_divergence(rms)
+        return estimate
 
     def _check_divergence(self, rms_m: float) -> None:
         if rms_m > self.config.divergence_rms_m:
@@ -601,7 +635,7 @@ class Pipeline:
         if not all(np.isfinite(v).all() for v in values):
             return "non-finite state", "NaN or inf in the estimate"
         effort = np.abs(out.effort)
-        # Rates in the filter's own coordinates: the root chart's are bounded where the published
+        # Rates in the filter's own coordinates: the charts' are bounded where the published
         # Euler rates are not (near the output convention's pole, see root_chart.py).
         checks = (
             ("speed", np.abs(self.ekf.zd).max(initial=0.0), cfg.max_speed, "rad/s or m/s"),
