@@ -1,0 +1,287 @@
+"""Real gait against OpenSim: the Gait10dof18musc example (subject01), markers + force plates.
+
+The lab path end to end, as a user runs it (``biomech-ekf import``, ``scale``, ``replay``):
+
+1. import ``subject01_static.trc``, ``subject01_walk.trc`` and ``subject01_walk_grf.mot`` (Y up →
+   Z up; the two plates named and put on the feet by ``subject01_walk_grf.xml``: ``right`` on
+   ``calcn_r`` → ``r_foot``, ``left`` on ``calcn_l`` → ``l_foot``);
+2. scale the full-body template from the static trial with ``config/marker_maps/opensim_gait10dof.yaml``
+   (72.6 kg, the mass of OpenSim's scaled ``subject01.osim``);
+3. replay the walk, markers only, with the force plates, through the project's ``Pipeline`` with
+   the default configuration (the node's; causal); and the standard offline pipeline (per-frame
+   IK, 6 Hz zero-lag Butterworth, central differences, RNEA with the same plates) as a third line;
+4. compare with OpenSim's own ``subject01_walk_IK.mot`` and ``subject01_walk_ID.sto``: hip, knee
+   and ankle flexion angles and moments, both sides — RMS difference, Pearson correlation, a PNG
+   over the gait cycle — and the root residual force in % body weight.
+
+Sign conventions (OpenSim Gait10dof18musc → ours): ``hip_flexion_*`` + = flexion, same;
+``knee_angle_*`` + = *extension* (flexion is negative, range −120°..10°), ours
+``*_knee_flexion`` + = flexion: OpenSim's knee angle and knee moment are negated; ``ankle_angle_*``
++ = dorsiflexion, same as ``*_ankle_dorsiflexion``. Moments are generalised forces along each
+coordinate in both (N·m, + in the coordinate's positive direction: a hip flexor, a knee flexor
+(ours; OpenSim's knee moment is an extensor moment), an ankle dorsiflexor moment), divided by the
+body mass here. OpenSim's model is planar (pelvis tilt and translations, 1-DOF hips, knees, ankles,
+lumbar); ours is 3-D (34 DOF, arms dropped and lumped into the torso as OpenSim does); its hip
+centres come from OpenSim's scaled generic model, ours from Harrington et al. (2007).
+``run_opensim_gait(out_dir, data_dir=None)`` returns ``{"skipped": reason}`` when the data is absent.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The issue's targets: angles RMS ≤ 5°, r ≥ 0.95; moments RMS ≤ 0.15 N·m/kg, r ≥ 0.9.
+TARGETS = {"angle_rms_deg": 5.0, "angle_r": 0.95, "moment_rms_nm_kg": 0.15, "moment_r": 0.9}
+MASS_KG = 72.6  # subject01.osim: sum of its body masses
+GRAVITY = 9.80665
+JOINTS = ("hip", "knee", "ankle")
+SIDES = ("r", "l")
+OURS = {"hip": "hip_flexion", "knee": "knee_flexion", "ankle": "ankle_dorsiflexion"}
+#: OpenSim coordinate → (our coordinate, sign): ours = sign × OpenSim's.
+COORDINATES = {
+    f"{opensim}_{side}": (f"{side}_{ours}", sign)
+    for side in SIDES
+    for opensim, ours, sign in (
+        ("hip_flexion", "hip_flexion", 1.0),
+        ("knee_angle", "knee_flexion", -1.0),
+        ("ankle_angle", "ankle_dorsiflexion", 1.0),
+    )
+}
+#: The first and last seconds left out of the scores (the filter's start, filtfilt's ends).
+EDGE_S = 0.1
+
+
+def default_data_dir() -> Path:
+    """``$BIOMECH_EKF_OPENSIM_DIR``, else ``../shared/data/opensim_gait10dof`` beside the repository."""
+    env = os.environ.get("BIOMECH_EKF_OPENSIM_DIR")
+    if env:
+        return Path(env)
+    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "opensim_gait10dof"
+
+
+FILES = (
+    "subject01_static.trc",
+    "subject01_walk.trc",
+    "subject01_walk_grf.mot",
+    "subject01_walk_grf.xml",
+    "subject01_walk_IK.mot",
+    "subject01_walk_ID.sto",
+)
+
+
+def _table(path: Path) -> dict[str, np.ndarray]:
+    from biomech_ekf.lab_import.grf_mot import read_mot_table
+
+    _, columns, data = read_mot_table(path)
+    return {c: data[:, i] for i, c in enumerate(columns)}
+
+
+def _stats(ours: np.ndarray, reference: np.ndarray) -> dict[str, float]:
+    good = np.isfinite(ours) & np.isfinite(reference)
+    a, b = ours[good], reference[good]
+    return {
+        "rms": float(np.sqrt(np.mean((a - b) ** 2))),
+        "r": float(np.corrcoef(a, b)[0, 1]),
+        "bias": float(np.mean(a - b)),
+    }
+
+
+def _heel_strikes(times: np.ndarray, vertical_n: np.ndarray, threshold: float = 20.0) -> np.ndarray:
+    loaded = vertical_n > threshold
+    rising = np.flatnonzero(loaded[1:] & ~loaded[:-1]) + 1
+    return times[rising]
+
+
+def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) -> dict[str, Any]:
+    """The comparison; prints its tables, writes ``opensim_gait.png`` into ``out_dir``."""
+    from biomech_ekf.bag.reader import read_measurements
+    from biomech_ekf.bench.baselines import fill_gaps, lowpass_derivatives, marker_array, per_frame_ik
+    from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
+    from biomech_ekf.evaluation import series_from_estimates
+    from biomech_ekf.lab_import import import_files
+    from biomech_ekf.lab_import.bag_out import segment_of_body
+    from biomech_ekf.lab_import.scaling import scale_from_bag
+    from biomech_ekf.measurements import MarkerFrame, WrenchSample
+    from biomech_ekf.model.body_model import BodyModel
+    from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+
+    directory = Path(data_dir) if data_dir is not None else default_data_dir()
+    print("\n## Real gait vs OpenSim (Gait10dof18musc subject01: markers + 2 force plates)")
+    missing = [f for f in FILES if not (directory / f).is_file()]
+    if missing:
+        reason = f"OpenSim example data not found in {directory} (missing {', '.join(missing)}): skipped"
+        print(reason)
+        return {"skipped": reason}
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    root = Path(__file__).resolve().parents[2]
+    marker_map = root / "config" / "marker_maps" / "opensim_gait10dof.yaml"
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="opensim_gait_") as tmp:
+        tmp_path = Path(tmp)
+        static_bag, _ = import_files([directory / "subject01_static.trc"], tmp_path / "static")
+        walk_bag, recording = import_files(
+            [directory / "subject01_walk.trc", directory / "subject01_walk_grf.mot"], tmp_path / "walk"
+        )
+        scaled = scale_from_bag(static_bag, marker_map, mass_kg=MASS_KG, out_dir=out / "opensim_subject01")
+        model = BodyModel.load(scaled.model_file)
+        plates = tuple(
+            ForcePlate(p.name, segment_of_body(p.applied_to_body) or "", np.zeros(3), np.eye(3))
+            for p in recording.plates
+        )
+        topics = {f"/force_plate/{p.name}": p.name for p in recording.plates}
+        measurements = [m for _, m in read_measurements(walk_bag, "/markers", [], topics, require_imus=False)]
+    frames = [m for m in measurements if isinstance(m, MarkerFrame)]
+    wrenches = [m for m in measurements if isinstance(m, WrenchSample)]
+    prep_s = time.perf_counter() - started
+    # --- our filter, default configuration, markers only, plates on the feet
+    config = PipelineConfig(
+        variant=Variant.MARKERS, force_plates=plates, plate_by_source={p.name: p.name for p in plates}
+    )
+    pipeline = Pipeline(model, config)
+    order = sorted(range(len(measurements)), key=lambda i: (measurements[i].stamp_s, i))
+    started = time.perf_counter()
+    estimates = []
+    for i in order:
+        estimates += pipeline.push(measurements[i], measurements[i].stamp_s)
+    estimates += pipeline.flush()
+    ekf_s = time.perf_counter() - started
+    ekf = series_from_estimates(estimates)
+    # --- standard pipeline: IK, 6 Hz Butterworth, differences, RNEA with the plates at the frames
+    started = time.perf_counter()
+    times, markers = marker_array(model, frames)
+    z, known = per_frame_ik(model, markers)
+    zf, zd, zdd = lowpass_derivatives(times, fill_gaps(times, z, known))
+    dynamics = InverseDynamics(model, plates)
+    by_plate = {p.name: [w for w in wrenches if w.plate == p.name] for p in plates}
+    tau = np.zeros_like(zf)
+    for k, t in enumerate(times):
+        for name, samples in by_plate.items():
+            stamps = np.array([w.stamp_s for w in samples])
+            j = int(np.argmin(np.abs(stamps - t)))
+            dynamics.set_wrench(name, samples[j].force_n, samples[j].torque_nm)
+        tau[k] = dynamics.torques(zf[k], zd[k], zdd[k])
+    std_s = time.perf_counter() - started
+    # --- OpenSim's results on the same frames
+    ik = _table(directory / "subject01_walk_IK.mot")
+    idt = _table(directory / "subject01_walk_ID.sto")
+    mask = (times >= times[0] + EDGE_S) & (times <= times[-1] - EDGE_S)
+    lines = {
+        "ekf": (ekf.times_s, ekf.names, ekf.position, ekf.effort),
+        "ik_butterworth": (times, model.coordinate_names, zf, tau),
+    }
+    results: dict[str, Any] = {
+        "model": str(scaled.model_file),
+        "segment_lengths_m": scaled.lengths_m,
+        "estimates": len(estimates),
+        "frames": len(frames),
+        "targets": TARGETS,
+        "wall_s": {"import_scale": prep_s, "ekf": ekf_s, "ik_butterworth": std_s},
+    }
+    curves: dict[str, dict[str, np.ndarray]] = {"opensim": {}}
+    for method, (t_m, names, position, effort) in lines.items():
+        rows = {}
+        curves[method] = {}
+        for opensim_name, (ours, sign) in COORDINATES.items():
+            j = names.index(ours)
+            angle = np.degrees(np.interp(times, t_m, position[:, j]))
+            moment = np.interp(times, t_m, effort[:, j]) / MASS_KG
+            ref_angle = sign * np.interp(times, ik["time"], ik[opensim_name])
+            ref_moment = sign * np.interp(times, idt["time"], idt[f"{opensim_name}_moment"]) / MASS_KG
+            curves[method][ours] = np.stack([angle, moment])
+            curves["opensim"][ours] = np.stack([ref_angle, ref_moment])
+            a, m = _stats(angle[mask], ref_angle[mask]), _stats(moment[mask], ref_moment[mask])
+            rows[ours] = {
+                "angle_rms_deg": a["rms"],
+                "angle_r": a["r"],
+                "angle_bias_deg": a["bias"],
+                "moment_rms_nm_kg": m["rms"],
+                "moment_r": m["r"],
+                "moment_bias_nm_kg": m["bias"],
+            }
+        root_index = [names.index(n) for n in ("pelvis_tx", "pelvis_ty", "pelvis_tz")]
+        residual = np.linalg.norm(np.array([np.interp(times, t_m, effort[:, j]) for j in root_index]).T, axis=1)
+        bw = 100.0 * residual[mask] / (MASS_KG * GRAVITY)
+        results[method] = {
+            "joints": rows,
+            "root_residual_force_pct_bw": {"rms": float(np.sqrt(np.mean(bw**2))), "peak": float(bw.max())},
+        }
+    _print(results)
+    results["plot"] = str(_plot(out / "opensim_gait.png", times, curves, recording))
+    return results
+
+
+def _print(results: dict[str, Any]) -> None:
+    print(
+        f"scaled model: {results['model']}; {results['estimates']} estimates for {results['frames']} frames; "
+        f"RMS difference and correlation with OpenSim's IK / ID, t in [{EDGE_S}, end - {EDGE_S}] s"
+    )
+    print(f"{'method':15s} {'coordinate':20s} {'angle °':>8s} {'r':>6s} {'bias °':>7s} ", end="")
+    print(f"{'N·m/kg':>7s} {'r':>6s} {'bias':>6s}")
+    for method in ("ekf", "ik_butterworth"):
+        for name, row in results[method]["joints"].items():
+            print(
+                f"{method:15s} {name:20s} {row['angle_rms_deg']:8.2f} {row['angle_r']:6.3f} "
+                f"{row['angle_bias_deg']:7.2f} {row['moment_rms_nm_kg']:7.3f} {row['moment_r']:6.3f} "
+                f"{row['moment_bias_nm_kg']:6.3f}"
+            )
+        res = results[method]["root_residual_force_pct_bw"]
+        print(f"{method:15s} root residual force: {res['rms']:.1f} % BW RMS, {res['peak']:.1f} % BW peak")
+    t = results["targets"]
+    print(
+        f"targets: angles <= {t['angle_rms_deg']} deg RMS, r >= {t['angle_r']}; "
+        f"moments <= {t['moment_rms_nm_kg']} N·m/kg RMS, r >= {t['moment_r']}"
+    )
+
+
+def _plot(path: Path, times: np.ndarray, curves: dict[str, dict[str, np.ndarray]], recording: Any) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plates = {p.name: p for p in recording.plates}
+    style = {
+        "opensim": ("k", "-", "OpenSim IK/ID"),
+        "ekf": ("C0", "-", "EKF (markers + plates)"),
+        "ik_butterworth": ("C1", "--", "IK + 6 Hz Butterworth"),
+    }
+    fig, axes = plt.subplots(4, 3, figsize=(13, 12), sharex=True)
+    for r, side in enumerate(SIDES):
+        plate = plates["right" if side == "r" else "left"]
+        strikes = _heel_strikes(plate.times_s, plate.force_n[:, 2])
+        cycles = list(itertools.pairwise(strikes))
+        for c, joint in enumerate(JOINTS):
+            name = f"{side}_{OURS[joint]}"
+            for q in range(2):
+                ax = axes[2 * r + q, c]
+                for method, (color, ls, label) in style.items():
+                    values = curves[method][name][q]
+                    for n, (t0, t1) in enumerate(cycles):
+                        sel = (times >= t0) & (times <= t1)
+                        pct = 100.0 * (times[sel] - t0) / (t1 - t0)
+                        ax.plot(pct, values[sel], color=color, ls=ls, lw=1.2, label=label if n == 0 else None)
+                unit = "deg" if q == 0 else "N·m/kg"
+                ax.set_title(f"{name} {'angle' if q == 0 else 'moment'} ({unit})", fontsize=9)
+                ax.grid(alpha=0.3)
+                if 2 * r + q == 3:
+                    ax.set_xlabel("% gait cycle (heel strike to heel strike, from the plate)")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle("OpenSim Gait10dof18musc subject01: ours vs OpenSim (knee: + = flexion; OpenSim's negated)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+if __name__ == "__main__":
+    import sys
+
+    run_opensim_gait(sys.argv[1] if len(sys.argv) > 1 else "bench_results")
