@@ -49,6 +49,9 @@ fusion_node:
     root_chart:
       # Re-centre the root's Euler chart when its middle angle passes this (deg; 0 = plain Euler angles).
       threshold_deg: 30.0
+    joint_chart:
+      # Re-centre the Euler chart of a 3-DOF joint built as three revolutes (shoulders, hips, lumbar, neck) when its middle angle passes this (deg; 0 = plain Euler angles).
+      threshold_deg: 45.0
     gating:
       # Per-marker NIS (χ²(3); 16.27 = 99.9 %) above which a marker is down-weighted (Huber). [runtime]
       marker_chi2: 16.27
@@ -60,6 +63,10 @@ fusion_node:
       gyro_chi2: 16.27
       # Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown). [runtime]
       gyro_range_rad_s: 0.0
+      # A gyro axis at exactly its two previous values above this (rad/s) is clipped: sample rejected (0 = off).
+      clip_gyro_above_rad_s: 5.0
+      # An accelerometer axis at exactly its two previous values above this (m/s²) is clipped (0 = off).
+      clip_accel_above_m_s2: 50.0
       # A marker rejected this many frames in a row is accepted again. [runtime]
       relock_frames: 20
       # Markers the filter predicts with a larger std (m) are never rejected nor down-weighted. [runtime]
@@ -113,6 +120,17 @@ fusion_node:
       # (A silent marker source does not stop the output; with markers slower than rate_hz the
       # estimates between their frames are published too.)
       rate_hz: 100.0
+    smoothing:
+      # Fixed-lag RTS smoothing: each estimate published this long (stamp time) after its measurement, with its stamp, smoothed by the data of that lag (s; 0 = off: the filtered estimate at once).
+      # (Latency for accuracy, full body, markers only, 1 mm: 0.05 s divides the acceleration error
+      # by about 3; the std on joint_state_std shrinks with it. README "Smoothing".)
+      lag_s: 0.0
+      # replay --smooth: factor on every process_noise jerk density in the smoothed pass (no lag to fight; 1 = the filter's).
+      process_noise_scale: 0.1
+      # replay --smooth: a joint's jerk density × min(this / its mass-matrix diagonal at the neutral pose, 10) (kg·m²; 0 = unweighted).
+      inertia_reference_kg_m2: 0.2
+      # replay --smooth: keep the adaptive process noise in the smoothed pass.
+      adaptive_process_noise: false
     force_plates:
       # Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.
       names: [""]

@@ -127,7 +127,9 @@ def test_replay_summary_names_the_marker_loss_and_each_imu(
         assert "estimates at IMU stamps" not in printed
     else:
         assert "empty marker frames" not in printed
-        assert "estimates at IMU stamps while no marker frame came: 50 (output.rate_hz)" in printed
+        # 0.5 s without frames at 100 Hz: from the first IMU stamp 1.5 frame periods after the last frame
+        found = re.search(r"estimates at IMU stamps while no marker frame came: (\d+) \(output.rate_hz\)", printed)
+        assert found and 48 <= int(found.group(1)) <= 50
     covariance = (
         r"IMU body_imu: message covariance used for (\d+) of \1 samples \(noise.accel_std_m_s2, "
         r"noise.gyro_std_rad_s ignored\); set noise.use_message_covariance: false to override"

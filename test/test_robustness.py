@@ -7,6 +7,8 @@ counted, with the default configuration.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -169,3 +171,25 @@ def test_a_swapped_marker_is_rejected_the_others_are_used(full_body_model: BodyM
     report = ekf.update_markers(indices, positions, std)
     assert report.gated == [int(indices[swapped])]
     assert report.used == indices.size - 1
+
+
+def test_a_gyro_held_at_its_range_is_rejected_as_clipped(rigid_body_model: BodyModel) -> None:
+    """A box turning past an 8 rad/s gyro range for 0.3 s: the held samples are rejected and
+    counted, and the orientation stays with the markers and the good samples."""
+    model = rigid_body_model
+    session = simulate_session(model, SimulationConfig(duration_s=5.0, seed=7, still_s=1.0, speed_m_s=0.0))
+    range_rad_s = 0.8 * max(np.abs(s.angular_velocity_rad_s).max() for s in session.imu_samples)
+    assert range_rad_s > 1.0
+    clipped = [
+        dataclasses.replace(s, angular_velocity_rad_s=np.clip(s.angular_velocity_rad_s, -range_rad_s, range_rad_s))
+        for s in session.imu_samples
+    ]
+    held = sum(np.any(np.abs(s.angular_velocity_rad_s) >= range_rad_s) for s in clipped)
+    assert held > 5
+    config = PipelineConfig(clip_gyro_above_rad_s=0.5 * range_rad_s)
+    _, pipeline = ekf_series(model, session.marker_frames, clipped, Variant.GYRO, session.gyro_biases, config)
+    # every held sample from the third on (two equal values before are needed to call it clipped)
+    assert 0.5 * held <= pipeline.stats.saturated_imu_samples <= held
+    assert pipeline.stats.robustness()["imu_samples_clipped"] == pipeline.stats.saturated_imu_samples
+    assert pipeline.stats.resets == 0
+

@@ -21,6 +21,7 @@ from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.smoothing import SmoothingConfig
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 
 
@@ -38,6 +39,7 @@ class Parameter:
 # Defaults of the filter and pipeline tunables are the dataclasses' own (written once, there).
 _F = FilterConfig()
 _P = PipelineConfig()
+_S = SmoothingConfig()
 
 PARAMETERS: tuple[Parameter, ...] = (
     Parameter("model_file", "", "Model YAML (URDF + marker set + IMU set); empty = the default full-body model."),
@@ -135,6 +137,13 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "joint_chart.threshold_deg",
+        _F.joint_chart_threshold_deg,
+        "Re-centre the Euler chart of a 3-DOF joint built as three revolutes (shoulders, hips, lumbar, neck) "
+        "when its middle angle passes this (deg; 0 = plain Euler angles).",
+        allow_zero=True,
+    ),
+    Parameter(
         "gating.marker_chi2",
         _F.gate_chi2_marker,
         "Per-marker NIS (χ²(3); 16.27 = 99.9 %) above which a marker is down-weighted (Huber).",
@@ -164,6 +173,18 @@ PARAMETERS: tuple[Parameter, ...] = (
         _F.gyro_range_rad_s,
         "Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown).",
         True,
+        allow_zero=True,
+    ),
+    Parameter(
+        "gating.clip_gyro_above_rad_s",
+        _P.clip_gyro_above_rad_s,
+        "A gyro axis at exactly its two previous values above this (rad/s) is clipped: sample rejected (0 = off).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "gating.clip_accel_above_m_s2",
+        _P.clip_accel_above_m_s2,
+        "An accelerometer axis at exactly its two previous values above this (m/s²) is clipped (0 = off).",
         allow_zero=True,
     ),
     Parameter(
@@ -220,6 +241,31 @@ PARAMETERS: tuple[Parameter, ...] = (
         "While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, "
         "at most rate_hz; 0 = off.",
         allow_zero=True,
+    ),
+    Parameter(
+        "smoothing.lag_s",
+        _P.smoothing_lag_s,
+        "Fixed-lag RTS smoothing: each estimate published this long (stamp time) after its measurement, with its "
+        "stamp, smoothed by the data of that lag (s; 0 = off: the filtered estimate at once).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "smoothing.process_noise_scale",
+        _S.process_noise_scale,
+        "replay --smooth: factor on every process_noise jerk density in the smoothed pass (no lag to fight; 1 = the "
+        "filter's).",
+    ),
+    Parameter(
+        "smoothing.inertia_reference_kg_m2",
+        _S.inertia_reference_kg_m2,
+        "replay --smooth: a joint's jerk density × min(this / its mass-matrix diagonal at the neutral pose, 10) "
+        "(kg·m²; 0 = unweighted).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "smoothing.adaptive_process_noise",
+        _S.adaptive_process_noise,
+        "replay --smooth: keep the adaptive process noise in the smoothed pass.",
     ),
     Parameter(
         "force_plates.names",
@@ -352,6 +398,7 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         unobserved_decay_s=values["process_noise.unobserved_decay_s"],
         joint_limit_std=values["limits.joint_std"],
         root_chart_threshold_deg=values["root_chart.threshold_deg"],
+        joint_chart_threshold_deg=values["joint_chart.threshold_deg"],
         outlier_ratio=values["gating.outlier_ratio"],
         gyro_range_rad_s=values["gating.gyro_range_rad_s"],
     )
@@ -396,9 +443,21 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
         max_acceleration=values["divergence.max_acceleration"],
         max_joint_torque_nm=values["divergence.max_joint_torque_nm"],
         max_root_residual=values["divergence.max_root_residual"],
+        clip_gyro_above_rad_s=values["gating.clip_gyro_above_rad_s"],
+        clip_accel_above_m_s2=values["gating.clip_accel_above_m_s2"],
         output_rate_hz=values["output.rate_hz"],
         force_plates=plates,
         plate_by_source=by_topic,
+        smoothing_lag_s=values["smoothing.lag_s"],
+    )
+
+
+def smoothing_config(values: dict[str, Any]) -> SmoothingConfig:
+    """The smoothed pass's prior (``replay --smooth``) from checked parameter values."""
+    return SmoothingConfig(
+        process_noise_scale=values["smoothing.process_noise_scale"],
+        inertia_reference_kg_m2=values["smoothing.inertia_reference_kg_m2"],
+        adaptive_process_noise=values["smoothing.adaptive_process_noise"],
     )
 
 

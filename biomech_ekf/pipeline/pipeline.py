@@ -67,6 +67,10 @@ class PipelineConfig:
     max_acceleration: float = 1.0e4  # |z̈|, rad/s² or m/s²
     max_joint_torque_nm: float = 1.0e4  # |τ| of the joint coordinates
     max_root_residual: float = 1.0e5  # |τ| of the root coordinates (residual force N or moment N·m)
+    # A gyro (accelerometer) axis at exactly the value of its two previous samples above this
+    # magnitude is clipped at the sensor's range: the sample is rejected (0 = off).
+    clip_gyro_above_rad_s: float = 5.0
+    clip_accel_above_m_s2: float = 50.0
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
@@ -106,7 +110,8 @@ class PipelineStats:
     clock_jumps: int = 0
     downweighted_markers: int = 0  # marker observations used with a Huber weight < 1 (beyond the gate)
     downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
-    saturated_gyro_samples: int = 0  # gyro samples at the sensor range, rejected
+    saturated_gyro_samples: int = 0  # gyro samples at the configured range (gating.gyro_range_rad_s), rejected
+    saturated_imu_samples: int = 0  # IMU samples with an axis clipped (a value repeated exactly at speed)
     soft_limit_updates: int = 0  # coordinates pulled back toward a URDF limit (soft pseudo-measurement)
     root_chart_recentrings: int = 0  # re-centrings of the root's Euler chart (root_chart.py)
     joint_chart_recentrings: int = 0  # re-centrings of the 3-DOF joints' Euler charts (root_chart.py)
@@ -133,6 +138,7 @@ class PipelineStats:
             "imu_samples_downweighted": self.downweighted_imu_samples,
             "imu_samples_rejected": sum(c.gated for c in imu_sources),
             "gyro_samples_saturated": self.saturated_gyro_samples,
+            "imu_samples_clipped": self.saturated_imu_samples,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
@@ -198,6 +204,8 @@ class Pipeline:
         self._placed = np.array([m.position_m is not None for m in model.markers], dtype=bool)
         self._placed_labels = tuple(model.marker_labels[i] for i in self.measurement_model.placed_marker_indices)
         self._divergent_frames = 0
+        self._last_raw_imu = np.full((len(model.imus), 6), np.nan)  # clipping: the previous raw sample
+        self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
         groups = np.array(model.coordinate_groups)
         self._root = (groups == GROUP_ROOT_TRANSLATION) | (groups == GROUP_ROOT_ROTATION)
         self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
@@ -506,6 +514,10 @@ class Pipeline:
             if index in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
+            if self._clipped(index, sample):
+                self.stats.saturated_imu_samples += 1
+                self._reject(counters, "IMU sample clipped at the sensor range")
+                continue
             imus.append(index)
             samples.append(sample)
             sources.append(source)
@@ -539,6 +551,24 @@ class Pipeline:
             self.stats.sources[sources[imus.index(i)]].gated += 1
         self.stats.step_time_s = time.perf_counter() - started
         return True
+
+    def _clipped(self, index: int, sample: ImuSample) -> bool:
+        """A sample with an axis at exactly the value of its two previous samples, above the clip
+        thresholds: held at the sensor's range (a real signal at speed repeats to the last bit at
+        most once, at a peak, by quantisation)."""
+        cfg = self.config
+        raw = np.concatenate([sample.angular_velocity_rad_s, sample.linear_acceleration_m_s2])
+        repeated = raw == self._last_raw_imu[index]
+        self._imu_repeats[index] = np.where(repeated, self._imu_repeats[index] + 1, 0)
+        self._last_raw_imu[index] = raw
+        magnitude = np.abs(raw)
+        above = np.concatenate(
+            [
+                magnitude[:3] >= (cfg.clip_gyro_above_rad_s if cfg.clip_gyro_above_rad_s > 0.0 else np.inf),
+                magnitude[3:] >= (cfg.clip_accel_above_m_s2 if cfg.clip_accel_above_m_s2 > 0.0 else np.inf),
+            ]
+        )
+        return bool(np.any(above & (self._imu_repeats[index] >= 2)))
 
     def _imu_covariance(
         self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool, sources: list[str]
