@@ -68,3 +68,6 @@ class Estimate:
     position_std: np.ndarray  # sqrt(diag P_zz)
     marker_labels: tuple[str, ...] = ()
     marker_positions_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    # std of velocity and effort (estimation/uncertainty.py); empty when not computed
+    velocity_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    effort_std: np.ndarray = field(default_factory=lambda: np.zeros(0))

@@ -88,3 +88,166 @@ def test_linear_model_equals_textbook_rts(rigid_body_model: BodyModel, decay: bo
     # and smoothing did something: no variance above the filtered one, less in total
     assert np.all(np.diag(smoothed[30][1]) <= np.diag(Ps[30]) + 1e-15)
     assert np.trace(smoothed[30][1]) < np.trace(Ps[30])
+
+
+# ---------------------------------------------------------------------- through the Pipeline
+from biomech_ekf.evaluation import TimeSeries, series_from_estimates  # noqa: E402
+from biomech_ekf.measurements import MarkerFrame  # noqa: E402
+from biomech_ekf.observation.measurement_model import MeasurementModel  # noqa: E402
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant  # noqa: E402
+from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother  # noqa: E402
+
+
+def _run(model, frames, config, checkpoint_steps=256, between=None):
+    """The pipeline over ``frames`` (markers only) with a fixed-interval smoother: (filtered, smoothed, smoother)."""
+    pipeline = Pipeline(model, config)
+    smoother = FixedIntervalSmoother(pipeline, checkpoint_steps=checkpoint_steps)
+    filtered = []
+    for k, frame in enumerate(frames):
+        if between is not None:
+            between(k, pipeline)
+        filtered += pipeline.push(frame, frame.stamp_s)
+    filtered += pipeline.flush()
+    return filtered, smoother.smoothed(), smoother
+
+
+def _rotating_frames(model: BodyModel, seconds: float, seed: int = 0) -> tuple[list[MarkerFrame], TimeSeries]:
+    """A rigid body whose middle root angle swings ±70° (the chart re-centres), markers at 100 Hz, 1 mm."""
+    mm = MeasurementModel(model)
+    rng = np.random.default_rng(seed)
+    n = model.n
+    t = np.arange(0.0, seconds, 0.01)
+    w = 2 * np.pi * 0.4
+    z = np.zeros((t.size, n))
+    zd, zdd = np.zeros_like(z), np.zeros_like(z)
+    r = [i for i, g in enumerate(model.coordinate_groups) if g == "root_rotation"]
+    amplitude = np.array([0.6, 1.2, 0.8])
+    phase = np.array([0.0, 0.0, 1.0])
+    for k, j in enumerate(r):
+        z[:, j] = amplitude[k] * np.sin(w * t + phase[k]) * np.clip(t / 1.0, 0, 1) ** 3
+    z[:, 2] = 1.0
+    zd = np.gradient(z, t, axis=0)
+    zdd = np.gradient(zd, t, axis=0)
+    labels = model.marker_labels
+    frames = []
+    for k in range(t.size):
+        mm.update(z[k], zd[k], zdd[k])
+        positions = mm.marker_positions() + rng.normal(0.0, 0.001, (len(labels), 3))
+        frames.append(MarkerFrame(float(t[k]), labels, positions))
+    truth = TimeSeries(t, model.coordinate_names, z, zd, zdd, np.zeros_like(z))
+    return frames, truth
+
+
+def _rms(series: TimeSeries, truth: TimeSeries, columns, quantity="position", mask=None) -> float:
+    index = np.searchsorted(truth.times_s, series.times_s - 1e-9)
+    error = getattr(series, quantity)[:, columns] - getattr(truth, quantity)[index][:, columns]
+    if mask is not None:
+        error = error[mask(series.times_s)]
+    return float(np.sqrt(np.mean(error**2)))
+
+
+def test_chart_recentring_is_smoothed_through(rigid_body_model: BodyModel) -> None:
+    """The root chart re-centres many times (middle angle ±70°): the chart steps are transitions
+    of the chain (G), and the smoothed published angles beat the filtered ones; ignoring the chart
+    steps (G = I) would mix charts and be far off."""
+    frames, truth = _rotating_frames(rigid_body_model, 6.0)
+    config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001))
+    filtered, smoothed, smoother = _run(rigid_body_model, frames, config, checkpoint_steps=50)
+    assert smoother.stats.recentrings >= 3
+    r = [i for i, g in enumerate(rigid_body_model.coordinate_groups) if g == "root_rotation"]
+    late = lambda t: t > 1.5  # noqa: E731
+    f_pos = _rms(series_from_estimates(filtered), truth, r, mask=late)
+    s_pos = _rms(series_from_estimates(smoothed), truth, r, mask=late)
+    f_acc = _rms(series_from_estimates(filtered), truth, r, "acceleration", late)
+    s_acc = _rms(series_from_estimates(smoothed), truth, r, "acceleration", late)
+    assert s_pos < 0.8 * f_pos and s_acc < 0.5 * f_acc, (f_pos, s_pos, f_acc, s_acc)
+    # plain Euler angles (no chart; ±70° is still far from their pole): the same smoothed angles
+    plain = PipelineConfig(
+        variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001, root_chart_threshold_deg=0.0)
+    )
+    euler_filtered, euler, euler_smoother = _run(rigid_body_model, frames, plain, checkpoint_steps=50)
+    assert euler_smoother.stats.recentrings == 0
+    e_pos = _rms(series_from_estimates(euler), truth, r, mask=late)
+    e_filtered = _rms(series_from_estimates(euler_filtered), truth, r, mask=late)
+    # the charted filter is its own filter (its pass differs): the smoother gains as much on it
+    assert s_pos / f_pos < 1.25 * e_pos / e_filtered, (s_pos, f_pos, e_pos, e_filtered)
+    # a chain that ignores the re-centrings (a state in the new chart differenced with a prior in
+    # the old one) is far off: the chart step is needed
+    original = NodeRecorder.on_recentre
+    try:
+        NodeRecorder.on_recentre = lambda self, ekf, x, P: None  # type: ignore[method-assign]
+        _, naive, _ = _run(rigid_body_model, frames, config, checkpoint_steps=50)
+    finally:
+        NodeRecorder.on_recentre = original  # type: ignore[method-assign]
+    n_pos = _rms(series_from_estimates(naive), truth, r, mask=late)
+    assert n_pos > 3.0 * s_pos, (n_pos, s_pos)
+
+
+def test_segments_are_exact_and_memory_is_bounded(rigid_body_model: BodyModel) -> None:
+    """Checkpoint segments (re-filtered, checked bit for bit) give exactly the one-segment result;
+    what is kept grows with the recording only by the operation log and the checkpoints."""
+    frames, _ = _rotating_frames(rigid_body_model, 4.0, seed=1)
+    config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001))
+    _, whole, one = _run(rigid_body_model, frames, config, checkpoint_steps=10**6)
+    _, pieces, many = _run(rigid_body_model, frames, config, checkpoint_steps=40)
+    assert one.stats.segments == 1 and many.stats.segments >= 9
+    for a, b in zip(whole, pieces, strict=True):
+        assert a.stamp_s == b.stamp_s
+        np.testing.assert_allclose(b.position, a.position, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(b.acceleration, a.acceleration, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(b.position_std, a.position_std, rtol=1e-6)
+    n3 = 3 * rigid_body_model.n
+    node = 2 * n3 * n3 * 8  # prior + posterior covariance
+    stats = many.stats
+    # one segment: its steps (+ the chart steps in it) — not the recording
+    assert stats.peak_segment_bytes < (40 + 10) * node * 1.2
+    assert one.stats.peak_segment_bytes > 5 * stats.peak_segment_bytes
+    per_frame = (stats.log_bytes + stats.checkpoint_bytes) / len(frames)
+    assert per_frame < 0.5 * node, per_frame  # the log keeps the data, never a covariance per step
+
+
+def test_resets_split_the_recording_into_pieces(rigid_body_model: BodyModel) -> None:
+    """A reset ends a piece: what is smoothed before it does not depend on anything after it."""
+    frames, _ = _rotating_frames(rigid_body_model, 4.0, seed=2)
+    config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001))
+
+    def reset_at_200(k: int, pipeline: Pipeline) -> None:
+        if k == 200:
+            pipeline.reset("test")
+
+    _, smoothed, smoother = _run(rigid_body_model, frames, config, checkpoint_steps=64, between=reset_at_200)
+    assert smoother.stats.pieces == 2
+    _, first_part, _ = _run(rigid_body_model, frames[:200], config, checkpoint_steps=64)
+    before = [e for e in smoothed if e.stamp_s < frames[200].stamp_s]
+    assert len(before) == len(first_part)
+    for a, b in zip(before, first_part, strict=True):
+        np.testing.assert_allclose(a.position, b.position, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.acceleration, b.acceleration, rtol=0, atol=1e-9)
+    assert smoothed[-1].stamp_s == frames[-1].stamp_s  # the second piece is published too
+
+
+def test_fixed_lag_is_the_interval_smoother_of_the_pass_so_far(rigid_body_model: BodyModel) -> None:
+    """smoothing.lag_s: the estimate of stamp t comes when the filter reaches t + lag, with stamp t,
+    equal to the fixed-interval smoothing of the data up to t + lag."""
+    frames, _ = _rotating_frames(rigid_body_model, 3.0, seed=3)
+    lag = 0.05
+    config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001), smoothing_lag_s=lag)
+    pipeline = Pipeline(rigid_body_model, config)
+    released = {}
+    for frame in frames:
+        for estimate in pipeline.push(frame, frame.stamp_s):
+            assert estimate.stamp_s <= frame.stamp_s - lag + 1e-9
+            released[round(estimate.stamp_s, 6)] = (estimate, frame.stamp_s)
+    tail = pipeline.flush()
+    assert len(released) + len(tail) == len(frames)
+    stamps = sorted(released)
+    assert all(abs(released[s][1] - s - lag) < 0.011 for s in stamps)  # published ≈ lag late
+    k = 150
+    t = frames[k].stamp_s
+    reference_config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001))
+    _, interval, _ = _run(rigid_body_model, frames[: k + 6], reference_config)  # up to t + 50 ms
+    lagged = released[round(t, 6)][0]
+    reference = next(e for e in interval if abs(e.stamp_s - t) < 1e-9)
+    np.testing.assert_allclose(lagged.position, reference.position, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(lagged.acceleration, reference.acceleration, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(lagged.velocity_std, reference.velocity_std, rtol=1e-8)

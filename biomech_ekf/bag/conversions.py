@@ -294,6 +294,19 @@ def joint_state_msg(estimate: Estimate, frame_id: str = "") -> Any:
     )
 
 
+def joint_state_std_msg(estimate: Estimate, frame_id: str = "") -> Any:
+    """``sensor_msgs/JointState`` of an estimate's standard deviations (the ``joint_state_std``
+    topic): position = std of q, velocity = std of q̇, effort = std of τ (estimation/uncertainty.py)."""
+    return joint_state_truth_msg(
+        estimate.stamp_s,
+        estimate.coordinate_names,
+        estimate.position_std,
+        estimate.velocity_std if estimate.velocity_std.size else None,
+        estimate.effort_std if estimate.effort_std.size else None,
+        frame_id=frame_id,
+    )
+
+
 def joint_state_truth_msg(
     stamp_s: Stamp,
     names: Sequence[str],

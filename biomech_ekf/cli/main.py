@@ -94,6 +94,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         marker_topic=args.marker_topic,
         zero_is_occluded=values["markers.zero_is_occluded"],
         progress=not args.quiet,
+        smooth=parameters.smoothing_config(values) if args.smooth else None,
     )
     stats = result.pipeline.stats
     for warning in result.pipeline.warnings:
@@ -114,6 +115,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     )
     for line in summary_lines(stats):
         print(line)
+    if result.smoothing is not None:
+        print(result.smoothing.summary())
+        for note in result.smoothing.notes:
+            print(f"note: {note}")
     return 0
 
 
@@ -228,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", help="ROS 2 parameter YAML (config/fusion.yaml format)")
     p.add_argument("--marker-topic", default="/markers")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--smooth",
+        action="store_true",
+        help="fixed-interval RTS smoother over the pass: smoothed estimates on the same topics (smoothing.*)",
+    )
     p.set_defaults(run=cmd_replay)
 
     p = sub.add_parser("score", help="RMS errors of a replay against the truth of a simulated bag")

@@ -18,11 +18,18 @@ from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, PipelineStats, Variant
+from biomech_ekf.pipeline.smoothing import (
+    FixedIntervalSmoother,
+    SmoothingConfig,
+    SmoothingStats,
+    smoothing_pipeline_config,
+)
 
 #: Output topics, the same names the fusion node publishes on.
 JOINT_STATES = "/joint_states"
 JOINT_STATE_FULL = "/joint_state_full"
 ESTIMATED_MARKERS = "/estimated_markers"
+JOINT_STATE_STD = "/joint_state_std"
 
 
 @dataclass
@@ -31,6 +38,7 @@ class ReplayResult:
 
     estimates: list[Estimate]
     pipeline: Pipeline
+    smoothing: SmoothingStats | None = None  # replay --smooth: the estimates are the smoothed ones
 
 
 def replay_bag(
@@ -42,9 +50,20 @@ def replay_bag(
     imu_topics: list[str] | None = None,
     zero_is_occluded: bool = False,
     progress: bool = False,
+    smooth: SmoothingConfig | None = None,
 ) -> ReplayResult:
-    """Push every measurement of the bag into a Pipeline with arrival = its log time."""
+    """Push every measurement of the bag into a Pipeline with arrival = its log time.
+
+    ``smooth``: a fixed-interval RTS smoother over the pass (its filter per
+    :func:`~biomech_ekf.pipeline.smoothing.smoothing_pipeline_config`); the smoothed estimates
+    are returned, one per filtered estimate, with the same stamps.
+    """
+    smoother = None
+    if smooth is not None:
+        config = smoothing_pipeline_config(config, model, smooth)
     pipeline = Pipeline(model, config, gyro_bias_rad_s)
+    if smooth is not None:
+        smoother = FixedIntervalSmoother(pipeline)
     wrench_topics = {f"/{topic.lstrip('/')}": plate for topic, plate in config.plate_by_source.items()}
     with BagReader(bag_path) as bag:
         needs_imus = config.variant is not Variant.MARKERS
@@ -66,6 +85,9 @@ def replay_bag(
         ):
             estimates += pipeline.push(measurement, arrival_s)
         estimates += pipeline.flush()
+    if smoother is not None:
+        estimates = smoother.smoothed()
+        return ReplayResult(estimates, pipeline, smoother.stats)
     return ReplayResult(estimates, pipeline)
 
 
@@ -98,15 +120,17 @@ def summary_lines(stats: PipelineStats) -> list[str]:
 
 
 def write_estimates(path: str | Path, estimates: Iterable[Estimate], world_frame: str = "world") -> Path:
-    """Write the node's output topics (joint_states, joint_state_full, estimated_markers)."""
+    """Write the node's output topics (joint_states, joint_state_full, estimated_markers, joint_state_std)."""
     with BagWriter(path) as writer:
         writer.add_topic(JOINT_STATES, ts.JOINT_STATE)
         writer.add_topic(JOINT_STATE_FULL, ts.JOINT_TRAJECTORY)
         writer.add_topic(ESTIMATED_MARKERS, ts.MARKER_ARRAY)
+        writer.add_topic(JOINT_STATE_STD, ts.JOINT_STATE)
         for estimate in estimates:
             stamp = estimate.stamp_s
             writer.write(JOINT_STATES, stamp, cv.joint_state_msg(estimate))
             writer.write(JOINT_STATE_FULL, stamp, cv.joint_trajectory_msg(estimate))
+            writer.write(JOINT_STATE_STD, stamp, cv.joint_state_std_msg(estimate))
             if estimate.marker_positions_m.size:
                 writer.write(
                     ESTIMATED_MARKERS,

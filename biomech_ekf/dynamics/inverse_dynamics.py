@@ -79,6 +79,11 @@ class InverseDynamics:
         q = model.q_from_z(z)
         if not self.plates:
             return pin.rnea(pm, self.data, q, zd, zdd).copy()
+        return pin.rnea(pm, self.data, q, zd, zdd, self._external(q)).copy()
+
+    def _external(self, q: np.ndarray) -> pin.StdVec_Force:
+        """The plate wrenches in the local joint frames at configuration q."""
+        pm = self.pin_model
         pin.forwardKinematics(pm, self.data, q)
         external = pin.StdVec_Force()
         for _ in range(pm.njoints):
@@ -87,4 +92,16 @@ class InverseDynamics:
             joint = self._plate_joint[name]
             local = self.data.oMi[joint].actInv(pin.Force(wrench[:3], wrench[3:]))
             external[joint] = external[joint] + local
-        return pin.rnea(pm, self.data, q, zd, zdd, external).copy()
+        return external
+
+    def torque_jacobian(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
+        """``∂τ/∂[z, ż, z̈]`` (n × 3n) at the estimate (Pinocchio's RNEA derivatives; the plate
+        wrenches held fixed in their joints' frames, i.e. their moment arms' change with the pose
+        left out). For the torque uncertainty ``Σ_τ ≈ (∂τ/∂x) P (∂τ/∂x)ᵀ``."""
+        model, pm = self.model, self.pin_model
+        q = model.q_from_z(z)
+        if self.plates:
+            dq, dv, da = pin.computeRNEADerivatives(pm, self.data, q, zd, zdd, self._external(q))
+        else:
+            dq, dv, da = pin.computeRNEADerivatives(pm, self.data, q, zd, zdd)
+        return np.hstack([dq, dv, da])

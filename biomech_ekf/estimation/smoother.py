@@ -9,10 +9,12 @@ that led to it:
   decay of the unobserved coordinates' rates (ekf.py) — the ``F`` the filter used, and the
   prior ``P⁻ = D (F P Fᵀ + Q) D`` exactly as the filter computed it (so the adaptive ``Q`` of
   that step is in it, never recomputed);
-* a **chart** step (:class:`ChartTransition`): the root chart's re-centring ``x ← g(x)``,
-  ``P ← G P Gᵀ`` (root_chart.py), a deterministic transition with Jacobian ``G`` on the nine
-  root-rotation components and no noise. It happens after a prediction or after an update; either
-  way it gets a node of its own, at the same time, whose prior is the re-centred state.
+* a **chart** step (:class:`ChartTransition`): a re-centring of Euler charts ``x ← g(x)``,
+  ``P ← G P Gᵀ`` (root_chart.py), a deterministic transition with Jacobian ``G`` (block-diagonal:
+  one 9×9 block per re-centred chart, on its position, velocity and acceleration components) and
+  no noise. It happens after a prediction or after an update; either way it gets a node of its
+  own, at the same time, whose prior is the re-centred state. Which charts re-centred is read
+  from their reference rotations (changed since the previous node).
 
 Updates (markers, IMUs, soft limits) change a node's posterior, not the chain. Every
 ``initialise`` starts a new *piece*; a reset or re-initialisation ends one: pieces are smoothed
@@ -92,19 +94,19 @@ class PlantTransition:
 
 @dataclass(frozen=True)
 class ChartTransition:
-    """The root chart's re-centring, linearised: ``G`` (9×9) on the state components ``indices``."""
+    """Re-centrings, linearised: per re-centred chart, ``G`` (9×9) on its state components."""
 
-    indices: np.ndarray
-    G: np.ndarray
+    blocks: tuple[tuple[np.ndarray, np.ndarray], ...]  # (state indices, G)
 
     def left(self, M: np.ndarray) -> np.ndarray:
         out = np.array(M, dtype=float, copy=True)
-        out[self.indices] = self.G @ M[self.indices]
+        for indices, G in self.blocks:
+            out[indices] = G @ M[indices]
         return out
 
     @property
     def nbytes(self) -> int:
-        return self.indices.nbytes + self.G.nbytes
+        return sum(i.nbytes + G.nbytes for i, G in self.blocks)
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,8 @@ Transition = PlantTransition | ChartTransition | MatrixTransition
 class Node:
     """One filter state: the posterior ``(x, P)`` at ``time_s`` after every update there, and how
     the filter got to it from the previous node (``transition`` and its prior; None for the
-    first node of a piece). ``reference``: the root chart's R_ref of x (None: no chart)."""
+    first node of a piece). ``reference``: the charts' R_ref of x, (k, 3, 3) in the filter's
+    chart order (None: no chart)."""
 
     time_s: float
     x: np.ndarray
@@ -216,6 +219,26 @@ def smooth_piece(
 
 
 # ---------------------------------------------------------------------- recording the filter
+def filter_charts(ekf) -> list:
+    """The filter's Euler charts, in order (``ekf.charts``, or the single ``ekf.chart``)."""
+    charts = getattr(ekf, "charts", None)
+    if charts is not None:
+        return list(charts)
+    chart = getattr(ekf, "chart", None)
+    return [] if chart is None else [chart]
+
+
+def chart_references(ekf) -> np.ndarray | None:
+    """Every chart's R_ref, (k, 3, 3); None without charts."""
+    charts = filter_charts(ekf)
+    return np.array([c.reference for c in charts]) if charts else None
+
+
+def set_chart_references(ekf, references: np.ndarray | None) -> None:
+    for k, chart in enumerate(filter_charts(ekf)):
+        chart.set_reference(np.eye(3) if references is None else references[k])
+
+
 class NodeRecorder:
     """A :class:`FilterObserver` that records the filter's pass as pieces of :class:`Node` s.
 
@@ -234,7 +257,7 @@ class NodeRecorder:
     # -- helpers
     @staticmethod
     def _reference(ekf: MotionEKF) -> np.ndarray | None:
-        return None if ekf.chart is None else ekf.chart.reference.copy()
+        return chart_references(ekf)
 
     def _set_posterior(self, x: np.ndarray, P: np.ndarray) -> None:
         """The last node's posterior = (x, P) (copied unless these are the arrays recorded last)."""
@@ -318,11 +341,18 @@ class NodeRecorder:
         if not self.nodes:
             return
         self._set_posterior(x_before, P_before)
-        chart = ekf.chart
-        assert chart is not None
-        _, G = chart.transform(x_before)  # the Jacobian recentre() applied (a function of x alone)
+        before = self.nodes[-1].reference
+        references = self._reference(ekf)
+        blocks = []
+        for k, chart in enumerate(filter_charts(ekf)):
+            if before is None or not np.array_equal(before[k], chart.reference):
+                _, G = chart.transform(x_before)  # the Jacobian the re-centring applied (a function of x)
+                blocks.append((chart.state_indices.copy(), G))
+        if not blocks:
+            return
         prior_x, prior_P = ekf.x.copy(), ekf.P.copy()
-        transition = ChartTransition(chart.state_indices.copy(), G)
-        node = Node(self.nodes[-1].time_s, prior_x, prior_P, transition, prior_x, prior_P, self._reference(ekf))
+        node = Node(
+            self.nodes[-1].time_s, prior_x, prior_P, ChartTransition(tuple(blocks)), prior_x, prior_P, references
+        )
         self._append(node, ekf.x, ekf.P)
         self.recentrings += 1

@@ -1,0 +1,630 @@
+"""Smoothing in the pipeline: fixed-interval (``replay --smooth``) and fixed-lag (``smoothing.lag_s``).
+
+Both smooth the very pass the :class:`~biomech_ekf.pipeline.pipeline.Pipeline` made — same
+alignment, gating, soft limits, re-centrings and resets — with the RTS recursion of
+:mod:`biomech_ekf.estimation.smoother`, and publish what the filter would have published at the
+same stamps: positions, velocities, accelerations in the model's convention, torques by RNEA on
+the *smoothed* state (with the force-plate wrenches of that instant), estimated markers, and the
+standard deviations of q, q̇ and τ (:mod:`biomech_ekf.estimation.uncertainty`). A reset or
+re-initialisation ends a piece; each piece is smoothed on its own, from its last published
+estimate back (the filter state after it, which the pipeline refused, is not used).
+
+**Fixed interval** (:class:`FixedIntervalSmoother`). Storing the filter's covariance at every step
+would cost 2 × 102² × 8 B per step on the full body (one prior, one posterior; 300 steps/s with
+100 Hz markers and 200 Hz IMUs: 50 MB/s). Instead the forward pass keeps what the filter was
+*given* (an operation log: the stamps of its predictions, the marker and IMU data of each update,
+the initialisations and resets, in order) and a checkpoint of the complete filter state every
+``checkpoint_steps`` predictions. The backward pass then goes through the checkpoint segments
+from the last to the first: it restores a copy of the filter at the segment's checkpoint, replays
+the segment's operations (the filter is deterministic: the replay reproduces the forward pass
+bit for bit, which is checked at every checkpoint), recording every node, and runs the RTS
+recursion over the segment from the smoothed state at its end (which the later segment left).
+Memory: the log and the checkpoints (a few MB per minute, see :meth:`FixedIntervalSmoother.memory`)
+plus one segment of nodes; time: one more forward pass of the filter plus the backward steps.
+
+**Fixed lag** (:class:`FixedLagSmoother`). Live: the filter's nodes of the last ``lag_s`` are kept;
+an estimate is held back until the filter has reached ``stamp + lag_s``, then smoothed by the RTS
+recursion from the newest node back to it and published with its own stamp. Gains are computed
+once per node. A piece's remaining estimates are released (smoothed to its end) when it ends and at
+:meth:`Pipeline.flush`.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pinocchio as pin
+
+from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+from biomech_ekf.estimation.root_chart import published_state
+from biomech_ekf.estimation.smoother import (
+    ChartTransition,
+    Node,
+    NodeRecorder,
+    filter_charts,
+    rts_step,
+    set_chart_references,
+    smooth_piece,
+)
+from biomech_ekf.estimation.uncertainty import output_std
+from biomech_ekf.measurements import Estimate
+from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
+
+if TYPE_CHECKING:
+    from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig
+
+_NO_WRENCH: dict[str, np.ndarray] = {}
+
+
+# ---------------------------------------------------------------------- output
+class OutputConverter:
+    """A smoothed state (in the filter's charts at that node) → the :class:`Estimate` the pipeline
+    would have published. It holds a filter of its own (never run: its Pinocchio model copy and
+    charts, built exactly as the pipeline's filter builds them), RNEA and a measurement model on it."""
+
+    def __init__(self, pipeline: Pipeline) -> None:
+        model = pipeline.model
+        self.n = model.n
+        self.holder = MotionEKF(model, pipeline.config.filter)
+        self.measurement_model = self.holder.measurement_model
+        self.dynamics = InverseDynamics(model, pipeline.config.force_plates, pin_model=self.measurement_model.pin_model)
+        self.charts = filter_charts(self.holder)
+
+    def estimate(
+        self,
+        x: np.ndarray,
+        P: np.ndarray,
+        references: np.ndarray | None,
+        wrenches: dict[str, np.ndarray],
+        filtered: Estimate,
+    ) -> Estimate:
+        holder, n = self.holder, self.n
+        if wrenches:
+            self.dynamics.world_wrenches = wrenches
+        set_chart_references(holder, references)  # the filter's charts at that node, in the same order
+        for chart in self.charts:  # unwrapped next to the filtered estimate (the same branch)
+            chart.published = np.array(filtered.position[chart.indices], dtype=float)
+        holder.x, holder.P = x, P
+        out = published_state(holder, self.dynamics.torques)
+        velocity_std, effort_std = output_std(self.charts, self.dynamics, x, P, out)
+        markers = filtered.marker_positions_m
+        if markers.size:
+            self.measurement_model.update(x[:n], x[n : 2 * n], x[2 * n :])
+            markers = self.measurement_model.marker_positions().copy()
+        return Estimate(
+            stamp_s=filtered.stamp_s,
+            coordinate_names=filtered.coordinate_names,
+            position=out.position,
+            velocity=out.velocity,
+            acceleration=out.acceleration,
+            effort=out.effort,
+            position_std=out.position_std,
+            marker_labels=filtered.marker_labels,
+            marker_positions_m=markers,
+            velocity_std=velocity_std,
+            effort_std=effort_std,
+        )
+
+
+@dataclass
+class _Held:
+    """An estimate waiting for its smoothing, the node it was made at, the plate wrenches then."""
+
+    estimate: Estimate
+    node: Node
+    wrenches: dict[str, np.ndarray]
+
+
+def _wrenches(pipeline: Pipeline) -> dict[str, np.ndarray]:
+    return pipeline.dynamics.world_wrenches if pipeline.dynamics.plates else _NO_WRENCH
+
+
+# ---------------------------------------------------------------------- fixed lag
+class _LagRecorder(NodeRecorder):
+    """The recorder of the fixed-lag smoother: it hears of restores (the chain cut back)."""
+
+    def __init__(self, on_piece, on_cut) -> None:
+        super().__init__(on_piece)
+        self._on_cut = on_cut
+
+    def on_restore(self, ekf: MotionEKF) -> None:
+        super().on_restore(ekf)
+        self._on_cut()
+
+
+class FixedLagSmoother:
+    """``smoothing.lag_s`` > 0: each estimate published ``lag_s`` (stamp time) late, smoothed."""
+
+    def __init__(self, pipeline: Pipeline, lag_s: float) -> None:
+        self.lag_s = float(lag_s)
+        self.recorder = _LagRecorder(self._piece_ended, self._drop_cut)
+        self.held: deque[_Held] = deque()
+        self.ready: list[Estimate] = []
+        self.released = 0
+        self.passed_through = 0  # estimates without a node (published unsmoothed)
+        self.attach(pipeline)
+
+    def attach(self, pipeline: Pipeline) -> None:
+        """The pipeline made a new filter (start, new calibration or noise settings)."""
+        self.pipeline = pipeline
+        self.converter = OutputConverter(pipeline)
+        pipeline.ekf.observer = self.recorder
+
+    def register(self, estimate: Estimate) -> None:
+        node = self.recorder.sync(self.pipeline.ekf)
+        if node is None:
+            self.ready.append(estimate)
+            self.passed_through += 1
+            return
+        self.held.append(_Held(estimate, node, _wrenches(self.pipeline)))
+        self._release(estimate.stamp_s - self.lag_s, self.recorder.nodes)
+
+    def release(self, estimates: list[Estimate]) -> list[Estimate]:
+        """What to publish now (the estimates passed were registered one by one)."""
+        out, self.ready = self.ready, []
+        return out
+
+    def finish(self) -> list[Estimate]:
+        """End of the recording: every held estimate, smoothed to the last node."""
+        self._release(float("inf"), self.recorder.nodes)
+        return self.release([])
+
+    # -- internals
+    def _drop_cut(self) -> None:
+        """Estimates whose node a restore cut away (they are made again by the re-filtering)."""
+        alive = {id(n) for n in self.recorder.nodes}
+        self.held = deque(h for h in self.held if id(h.node) in alive)
+
+    def _piece_ended(self, nodes: list[Node]) -> None:
+        """A reset or re-initialisation: the piece's held estimates, smoothed to its last one."""
+        if self.held:
+            last = [k for k, node in enumerate(nodes) if node is self.held[-1].node]
+            self._release(float("inf"), nodes[: last[0] + 1] if last else nodes)
+        self.held.clear()
+
+    def _release(self, until_s: float, nodes: list[Node]) -> None:
+        """Publish the held estimates stamped ≤ ``until_s``, smoothed from the last of ``nodes``."""
+        if not self.held or self.held[0].estimate.stamp_s > until_s + 1e-9:
+            return
+        due: dict[int, list[_Held]] = {}
+        while self.held and self.held[0].estimate.stamp_s <= until_s + 1e-9:
+            held = self.held.popleft()
+            due.setdefault(id(held.node), []).append(held)
+        index = {id(node): k for k, node in enumerate(nodes)}
+        for key in [key for key in due if key not in index]:  # never lost: published as filtered
+            self.ready.extend(h.estimate for h in due.pop(key))
+            self.passed_through += 1
+        if not due:
+            return
+        first = min(index[key] for key in due)
+        x, P = nodes[-1].x, nodes[-1].P
+        out: list[Estimate] = []
+        for k in range(len(nodes) - 1, first - 1, -1):
+            if k < len(nodes) - 1:
+                x, P = rts_step(nodes[k], nodes[k + 1], x, P, cache_gain=True)
+            for held in reversed(due.get(id(nodes[k]), [])):
+                out.append(self.converter.estimate(x, P, nodes[k].reference, held.wrenches, held.estimate))
+        self.ready.extend(reversed(out))
+        self.released += len(out)
+        # keep the nodes from the oldest estimate still held (or just the last one)
+        keep_from = len(nodes) - 1
+        if self.held:
+            keep_from = index.get(id(self.held[0].node), keep_from)
+        if nodes is self.recorder.nodes and keep_from > 0:
+            del nodes[:keep_from]
+
+
+# ---------------------------------------------------------------------- the smoothed pass's prior
+@dataclass(frozen=True)
+class SmoothingConfig:
+    """The process noise of the forward pass that ``replay --smooth`` smooths (``smoothing.*``).
+
+    A causal filter needs jerk densities large enough not to lag; a smoother has no lag to fight
+    (the later data correct it), and its acceleration error grows with the jerk density
+    (≈ q^⅚ r^⅙ for white jerk q and marker noise r): it wants them smaller. And torques weigh the
+    accelerations by the mass matrix: a heavy coordinate's acceleration error costs far more than
+    a light one's. So the smoothed pass runs with every jerk density × ``process_noise_scale``, a
+    joint coordinate's further × min(``inertia_reference_kg_m2`` / M_jj, ``inertia_weight_max``)
+    (M_jj its diagonal of the mass matrix at the neutral pose: hips and lumbar get less, wrists
+    and ankles more), and without the adaptive process noise (which reacts to the correlated
+    corrections of a lagging causal filter) unless ``adaptive_process_noise``.
+    """
+
+    process_noise_scale: float = 0.1
+    inertia_reference_kg_m2: float = 0.2
+    inertia_weight_max: float = 10.0
+    adaptive_process_noise: bool = False
+
+
+@dataclass
+class SmoothingFilterConfig(FilterConfig):
+    """A FilterConfig whose jerk densities carry one factor per coordinate (``jerk_weights``)."""
+
+    jerk_weights: tuple[float, ...] | None = None
+
+    def jerk_psd(self, model: BodyModel) -> np.ndarray:
+        base = super().jerk_psd(model)
+        return base if self.jerk_weights is None else base * np.asarray(self.jerk_weights, dtype=float)
+
+
+def inertia_weights(model: BodyModel, reference_kg_m2: float, largest: float) -> np.ndarray:
+    """min(reference / M_jj, largest) for the revolute joint coordinates, 1 elsewhere."""
+    data = model.create_data()
+    M = pin.crba(model.pin_model, data, model.q_from_z(model.neutral_z()))
+    diagonal = np.diagonal(M).copy()
+    weights = np.ones(model.n)
+    for j, (group, kind) in enumerate(zip(model.coordinate_groups, model.coordinate_kinds, strict=True)):
+        if group == GROUP_JOINT and kind != "prismatic" and diagonal[j] > 0.0:
+            weights[j] = min(reference_kg_m2 / diagonal[j], largest)
+    return weights
+
+
+def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: SmoothingConfig) -> FilterConfig:
+    """The filter of the smoothed pass (see :class:`SmoothingConfig`)."""
+    values = {f.name: getattr(config, f.name) for f in dataclasses.fields(FilterConfig)}
+    scale = smoothing.process_noise_scale
+    for name in ("jerk_psd_root_translation", "jerk_psd_root_rotation", "jerk_psd_joint"):
+        values[name] = values[name] * scale
+    if not smoothing.adaptive_process_noise:
+        values["adaptive_process_noise_max"] = 1.0
+    weights = None
+    if smoothing.inertia_reference_kg_m2 > 0.0:
+        weights = tuple(
+            float(w) for w in inertia_weights(model, smoothing.inertia_reference_kg_m2, smoothing.inertia_weight_max)
+        )
+    return SmoothingFilterConfig(**values, jerk_weights=weights)
+
+
+def smoothing_pipeline_config(config: PipelineConfig, model: BodyModel, smoothing: SmoothingConfig) -> PipelineConfig:
+    """The pipeline of the smoothed pass: its filter (:func:`smoothing_filter_config`), no fixed lag."""
+    return dataclasses.replace(
+        config, filter=smoothing_filter_config(config.filter, model, smoothing), smoothing_lag_s=0.0
+    )
+
+
+# ---------------------------------------------------------------------- fixed interval
+#: MotionEKF attributes that are configuration or shared machinery, not filter state.
+_NOT_STATE = frozenset(
+    {
+        "model",
+        "config",
+        "n",
+        "measurement_model",
+        "chart",
+        "charts",
+        "recentred_chart",
+        "plant",
+        "observer",
+        "_lower",
+        "_upper",
+        "_marker_segment",
+        "_base_jerk_psd",
+    }
+)
+_OPS = ("predict", "update_markers", "update_imus", "initialise", "reset", "restore")
+
+
+@dataclass
+class _Checkpoint:
+    state: dict[str, Any]
+    jerk_psd: np.ndarray
+    chart: Any
+
+    @classmethod
+    def of(cls, ekf: MotionEKF) -> _Checkpoint:
+        state = {k: copy.deepcopy(v) for k, v in vars(ekf).items() if k not in _NOT_STATE and not callable(v)}
+        return cls(state, ekf.plant.jerk_psd.copy(), [c.state() for c in filter_charts(ekf)])
+
+    def restore(self, ekf: MotionEKF) -> None:
+        for key, value in self.state.items():
+            setattr(ekf, key, copy.deepcopy(value))
+        ekf.plant.jerk_psd = self.jerk_psd.copy()
+        for chart, state in zip(filter_charts(ekf), self.chart, strict=True):
+            chart.set_state(state)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(v.nbytes for v in self.state.values() if isinstance(v, np.ndarray)) + self.jerk_psd.nbytes
+
+
+@dataclass
+class _Entry:
+    position: int  # the estimate was made after ops[:position]
+    estimate: Estimate
+    wrenches: dict[str, np.ndarray]
+
+
+@dataclass
+class SmoothingStats:
+    """What the fixed-interval pass did and cost."""
+
+    estimates: int = 0
+    smoothed: int = 0
+    nodes: int = 0
+    pieces: int = 0
+    recentrings: int = 0
+    segments: int = 0
+    log_bytes: int = 0
+    checkpoint_bytes: int = 0
+    peak_segment_bytes: int = 0
+    recompute_s: float = 0.0
+    backward_s: float = 0.0
+    output_s: float = 0.0
+    recorded_s: float = 0.0  # stamp span of the recording
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def memory_bytes(self) -> int:
+        """Peak state memory: log + checkpoints + one segment of nodes."""
+        return self.log_bytes + self.checkpoint_bytes + self.peak_segment_bytes
+
+    def summary(self) -> str:
+        minutes = max(self.recorded_s / 60.0, 1e-9)
+        return (
+            f"smoothed {self.smoothed} of {self.estimates} estimates over {self.nodes} filter steps in "
+            f"{self.pieces} piece(s) ({self.recentrings} chart re-centrings); state memory "
+            f"{self.memory_bytes / 1e6:.1f} MB = log {self.log_bytes / 1e6:.1f} + checkpoints "
+            f"{self.checkpoint_bytes / 1e6:.1f} + one segment {self.peak_segment_bytes / 1e6:.1f} "
+            f"({(self.log_bytes + self.checkpoint_bytes) / 1e6 / minutes:.1f} MB per minute of recording "
+            "+ the segment); "
+            f"backward pass {self.recompute_s + self.backward_s + self.output_s:.1f} s (re-filtering "
+            f"{self.recompute_s:.1f}, RTS {self.backward_s:.1f}, outputs {self.output_s:.1f})"
+        )
+
+
+class FixedIntervalSmoother:
+    """``replay --smooth``: records the pipeline's pass; :meth:`smoothed` runs the backward pass.
+
+    Install with ``FixedIntervalSmoother(pipeline)`` before the first measurement; the pipeline
+    publishes its filtered estimates as usual meanwhile.
+    """
+
+    def __init__(self, pipeline: Pipeline, checkpoint_steps: int = 256) -> None:
+        if pipeline.config.alignment.smooth_lagged_data:
+            raise ConfigError(
+                "replay --smooth and alignment.smooth_lagged_data do not go together (the smoother already "
+                "uses every measurement); set alignment.smooth_lagged_data: false."
+            )
+        self.checkpoint_steps = int(checkpoint_steps)
+        self.ops: list[tuple] = []
+        self.entries: list[_Entry] = []
+        self.stats = SmoothingStats()
+        self._since_checkpoint = 0
+        self._ekf: MotionEKF | None = None
+        self._last_covariance: np.ndarray | None = None
+        self._repeated: dict[tuple, np.ndarray] = {}
+        self.pipeline = pipeline
+        pipeline.smoother = self
+        self.attach(pipeline)
+        self._initial = _Checkpoint.of(pipeline.ekf)
+
+    # -- the pipeline's protocol
+    def attach(self, pipeline: Pipeline) -> None:
+        ekf = pipeline.ekf
+        if self._ekf is not None and ekf is not self._ekf:
+            raise ConfigError("a smoothed replay cannot change the calibration or filter settings while it runs.")
+        self._ekf = ekf
+        ekf.observer = None  # (a fixed-lag smoother the pipeline made is replaced by this one)
+        for name in _OPS:
+            setattr(ekf, name, self._logged(name, getattr(type(ekf), name).__get__(ekf)))
+
+    def register(self, estimate: Estimate) -> None:
+        self.entries.append(_Entry(len(self.ops), estimate, _wrenches(self.pipeline)))
+
+    def release(self, estimates: list[Estimate]) -> list[Estimate]:
+        return estimates
+
+    def finish(self) -> list[Estimate]:
+        return []
+
+    # -- forward pass: the operation log
+    def _logged(self, name: str, method):
+        ops = self.ops
+
+        if name == "predict":
+
+            def predict(time_s: float) -> None:
+                ekf = self._ekf
+                if ekf.time_s is not None and float(time_s) > ekf.time_s:
+                    if self._since_checkpoint >= self.checkpoint_steps:
+                        ops.append(("checkpoint", _Checkpoint.of(ekf)))
+                        self._since_checkpoint = 0
+                    self._since_checkpoint += 1
+                ops.append(("predict", float(time_s)))
+                return method(time_s)
+
+            return predict
+        if name == "update_markers":
+
+            def update_markers(indices, positions, std):
+                ops.append(("update_markers", self._same(indices), np.array(positions), self._same(std)))
+                return method(indices, positions, std)
+
+            return update_markers
+        if name == "update_imus":
+
+            def update_imus(indices, gyro, accel, covariance):
+                covariance = np.asarray(covariance)
+                if self._last_covariance is not None and np.array_equal(covariance, self._last_covariance):
+                    stored = self._last_covariance  # the same noise sample after sample: stored once
+                else:
+                    stored = self._last_covariance = covariance.copy()
+                ops.append(
+                    (
+                        "update_imus",
+                        self._same(indices),
+                        np.array(gyro),
+                        None if accel is None else np.array(accel),
+                        stored,
+                    )
+                )
+                return method(indices, gyro, accel, covariance)
+
+            return update_imus
+        if name == "initialise":
+
+            def initialise(time_s: float, z: np.ndarray) -> None:
+                ops.append(("initialise", float(time_s), np.array(z)))
+                return method(time_s, z)
+
+            return initialise
+        if name == "reset":
+
+            def reset() -> None:
+                ops.append(("reset",))
+                return method()
+
+            return reset
+
+        def restore(snapshot) -> None:
+            ops.append(("restore", snapshot))
+            return method(snapshot)
+
+        return restore
+
+    def _same(self, array: np.ndarray) -> np.ndarray:
+        """A copy of ``array``, or the stored copy of an equal array (marker sets and noise repeat
+        frame after frame: stored once)."""
+        array = np.asarray(array)
+        key = (array.dtype.str, array.shape)
+        previous = self._repeated.get(key)
+        if previous is not None and np.array_equal(previous, array):
+            return previous
+        stored = self._repeated[key] = array.copy()
+        return stored
+
+    def memory(self) -> tuple[int, int]:
+        """(bytes of the operation log, bytes of the checkpoints) so far; shared arrays once."""
+        seen: set[int] = set()
+        log = checkpoints = 0
+        for op in self.ops:
+            if op[0] == "checkpoint":
+                checkpoints += op[1].nbytes
+                continue
+            for a in op[1:]:
+                if isinstance(a, np.ndarray) and id(a) not in seen:
+                    seen.add(id(a))
+                    log += a.nbytes
+            log += 8 * len(op)
+        return log, checkpoints
+
+    # -- backward pass
+    def _replica(self) -> MotionEKF:
+        pipeline = self.pipeline
+        model = pipeline.model
+        return MotionEKF(model, pipeline.config.filter)  # its own measurement model and Pinocchio copy
+
+    @staticmethod
+    def _run(ekf: MotionEKF, op: tuple) -> None:
+        kind = op[0]
+        if kind == "predict":
+            ekf.predict(op[1])
+        elif kind == "update_markers":
+            ekf.update_markers(op[1], op[2], op[3])
+        elif kind == "update_imus":
+            ekf.update_imus(op[1], op[2], op[3], op[4])
+        elif kind == "initialise":
+            ekf.initialise(op[1], op[2])
+        elif kind == "reset":
+            ekf.reset()
+        elif kind == "restore":
+            ekf.restore(op[1])
+
+    def smoothed(self) -> list[Estimate]:
+        """The smoothed estimates, one per filtered estimate, in the same order."""
+        stats = self.stats
+        ops, entries = self.ops, self.entries
+        stats.estimates = len(entries)
+        stats.log_bytes, stats.checkpoint_bytes = self.memory()
+        if entries:
+            stats.recorded_s = entries[-1].estimate.stamp_s - entries[0].estimate.stamp_s
+        starts = [0] + [k for k, op in enumerate(ops) if op[0] == "checkpoint"]
+        ends = [*starts[1:], len(ops)]
+        stats.segments = len(starts)
+        converter = OutputConverter(self.pipeline)
+        result: list[Estimate | None] = [None] * len(entries)
+        replica = self._replica()
+        positions = [e.position for e in entries]
+        carry: tuple[np.ndarray, np.ndarray] | None = None  # smoothed state at the next segment's start
+        for s in range(len(starts) - 1, -1, -1):
+            start, end = starts[s], ends[s]
+            final = s == len(starts) - 1
+            began = time.perf_counter()
+            recorder = NodeRecorder()
+            replica.observer = None
+            (self._initial if s == 0 else ops[start][1]).restore(replica)
+            replica.observer = recorder
+            if s > 0:
+                recorder.start(replica)
+            lo = int(np.searchsorted(positions, start, side="left"))
+            hi = int(np.searchsorted(positions, end, side="right" if final else "left"))
+            e = lo
+            tags: dict[int, list[int]] = {}  # id(node) → entry indices
+            for p in range(start + (1 if s > 0 else 0), end):
+                while e < hi and positions[e] <= p:
+                    node = recorder.sync(replica)
+                    if node is not None:
+                        tags.setdefault(id(node), []).append(e)
+                    e += 1
+                self._run(replica, ops[p])
+            while e < hi:
+                node = recorder.sync(replica)
+                if node is not None:
+                    tags.setdefault(id(node), []).append(e)
+                e += 1
+            recorder.sync(replica)
+            if not final:
+                check = ops[end][1].state
+                if not (np.array_equal(check["x"], replica.x) and np.array_equal(check["P"], replica.P)):
+                    raise RuntimeError(
+                        f"re-filtering segment {s} did not reproduce the forward pass (the filter has state "
+                        "the checkpoint does not copy)"
+                    )
+            open_piece = recorder.nodes
+            pieces = [*recorder.pieces, *([open_piece] if open_piece else [])]
+            stats.peak_segment_bytes = max(stats.peak_segment_bytes, sum(n.nbytes for p in pieces for n in p))
+            stats.recompute_s += time.perf_counter() - began
+            carry_out = None
+            for i in range(len(pieces) - 1, -1, -1):
+                piece = pieces[i]
+                is_open = piece is open_piece
+                tagged = [k for k, node in enumerate(piece) if id(node) in tags]
+                if is_open and final:
+                    last, x_end, P_end = len(piece) - 1, None, None
+                elif is_open and carry is not None:
+                    last, (x_end, P_end) = len(piece) - 1, carry
+                elif tagged:
+                    last, x_end, P_end = tagged[-1], None, None
+                else:
+                    continue
+                shared = int(s > 0 and i == 0)  # the first node is the previous segment's last
+                stats.nodes += last + 1 - shared
+                stats.recentrings += sum(isinstance(node.transition, ChartTransition) for node in piece[: last + 1])
+                began = time.perf_counter()
+                x0 = P0 = None
+                for k, x, P in smooth_piece(piece[: last + 1], x_end, P_end):
+                    for index in tags.get(id(piece[k]), ()):
+                        out_began = time.perf_counter()
+                        entry = entries[index]
+                        result[index] = converter.estimate(x, P, piece[k].reference, entry.wrenches, entry.estimate)
+                        stats.output_s += time.perf_counter() - out_began
+                    x0, P0 = x, P
+                stats.backward_s += time.perf_counter() - began
+                if s > 0 and i == 0:
+                    carry_out = (x0, P0)
+            carry = carry_out
+        stats.backward_s -= stats.output_s
+        stats.pieces = sum(op[0] == "initialise" for op in ops)
+        missing = [k for k, r in enumerate(result) if r is None]
+        if missing:
+            stats.notes.append(f"{len(missing)} estimates without a filter node: published as filtered")
+        stats.smoothed = len(entries) - len(missing)
+        return [r if r is not None else entries[k].estimate for k, r in enumerate(result)]
