@@ -131,6 +131,8 @@ fusion_node:
       inertia_reference_kg_m2: 0.2
       # replay --smooth: keep the adaptive process noise in the smoothed pass.
       adaptive_process_noise: false
+      # replay --smooth: time constant of the rates of a coordinate without markers in the smoothed pass (s).
+      unobserved_decay_s: 0.3
     force_plates:
       # Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.
       names: [""]

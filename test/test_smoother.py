@@ -251,3 +251,38 @@ def test_fixed_lag_is_the_interval_smoother_of_the_pass_so_far(rigid_body_model:
     np.testing.assert_allclose(lagged.position, reference.position, rtol=0, atol=1e-10)
     np.testing.assert_allclose(lagged.acceleration, reference.acceleration, rtol=0, atol=1e-7)
     np.testing.assert_allclose(lagged.velocity_std, reference.velocity_std, rtol=1e-8)
+
+
+def test_gap_is_bridged_from_both_ends(full_body_model: BodyModel) -> None:
+    """A 1 s gap of the left forearm's markers: the smoothed forearm angles inside the gap are
+    better than the causal ones, and the truth lies within ±2 std of the smoothed estimate most of
+    the time (inside the gap and outside)."""
+    from biomech_ekf.bench.baselines import standard_pipeline
+    from biomech_ekf.pipeline.smoothing import SmoothingConfig, smoothing_pipeline_config
+    from biomech_ekf.simulation.session import SimulationConfig, simulate_session
+
+    model = full_body_model
+    session = simulate_session(
+        model, SimulationConfig(duration_s=5.0, seed=4, include_cluster_markers=False, gaps=(("l_forearm", 2.5, 1.0),))
+    )
+    truth = session.marker_truth
+    truth = TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
+    config = PipelineConfig(variant=Variant.MARKERS)
+    causal, _, _ = _run(model, session.marker_frames, config)
+    _, smoothed, _ = _run(model, session.marker_frames, smoothing_pipeline_config(config, model, SmoothingConfig()))
+    gap = model.segment_coordinates("l_forearm")
+    inside = lambda t: (t >= 2.5) & (t < 3.5)  # noqa: E731
+    outside = lambda t: (t >= 0.5) & ((t < 2.5) | (t >= 4.0)) & (t < 4.5)  # noqa: E731
+    s = series_from_estimates(smoothed)
+    e_smooth = _rms(s, truth, gap, mask=inside)
+    e_causal = _rms(series_from_estimates(causal), truth, gap, mask=inside)
+    e_pipeline = _rms(standard_pipeline(model, session.marker_frames), truth, gap, mask=inside)
+    # (against the pipeline's interpolation it depends on the gait phase the gap hits: the
+    # benchmark's gap tables have the averages)
+    assert e_smooth < 0.8 * e_causal and e_smooth < 1.25 * e_pipeline, (e_smooth, e_causal, e_pipeline)
+    index = np.searchsorted(truth.times_s, s.times_s - 1e-9)
+    std = np.array([e.position_std for e in smoothed])
+    within = np.abs(s.position - truth.position[index]) <= 2.0 * std
+    joints = [i for i, g in enumerate(model.coordinate_groups) if g == "joint"]
+    assert 0.85 <= within[inside(s.times_s)][:, gap].mean() <= 1.0
+    assert 0.85 <= within[outside(s.times_s)][:, joints].mean() <= 1.0

@@ -268,6 +268,11 @@ PARAMETERS: tuple[Parameter, ...] = (
         "replay --smooth: keep the adaptive process noise in the smoothed pass.",
     ),
     Parameter(
+        "smoothing.unobserved_decay_s",
+        _S.unobserved_decay_s,
+        "replay --smooth: time constant of the rates of a coordinate without markers in the smoothed pass (s).",
+    ),
+    Parameter(
         "force_plates.names",
         [""],
         "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.",
@@ -458,6 +463,7 @@ def smoothing_config(values: dict[str, Any]) -> SmoothingConfig:
         process_noise_scale=values["smoothing.process_noise_scale"],
         inertia_reference_kg_m2=values["smoothing.inertia_reference_kg_m2"],
         adaptive_process_noise=values["smoothing.adaptive_process_noise"],
+        unobserved_decay_s=values["smoothing.unobserved_decay_s"],
     )
 
 

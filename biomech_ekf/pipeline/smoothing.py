@@ -235,13 +235,17 @@ class SmoothingConfig:
     joint coordinate's further × min(``inertia_reference_kg_m2`` / M_jj, ``inertia_weight_max``)
     (M_jj its diagonal of the mass matrix at the neutral pose: hips and lumbar get less, wrists
     and ankles more), and without the adaptive process noise (which reacts to the correlated
-    corrections of a lagging causal filter) unless ``adaptive_process_noise``.
+    corrections of a lagging causal filter) unless ``adaptive_process_noise``. A segment without
+    markers has its rates decay with ``unobserved_decay_s`` (the causal filter's 0.05 s keeps it
+    from flying away; the smoother has the data after the gap, and a longer memory of the
+    segment's motion bridges it better: 1 s forearm gap 3.8° → 2.8°).
     """
 
     process_noise_scale: float = 0.1
     inertia_reference_kg_m2: float = 0.2
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
+    unobserved_decay_s: float = 0.3
 
 
 @dataclass
@@ -275,6 +279,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         values[name] = values[name] * scale
     if not smoothing.adaptive_process_noise:
         values["adaptive_process_noise_max"] = 1.0
+    values["unobserved_decay_s"] = smoothing.unobserved_decay_s
     weights = None
     if smoothing.inertia_reference_kg_m2 > 0.0:
         weights = tuple(
