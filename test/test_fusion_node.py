@@ -448,3 +448,36 @@ def test_an_empty_marker_array_is_an_occluded_frame_at_the_node_clock(ros: rh.Ro
     assert imu["imu"] == "body_imu" and imu["gated"] == str(stats.sources[IMU_TOPIC].gated)
     assert imu["ignored_std"] == "noise.accel_std_m_s2,noise.gyro_std_rad_s"
     assert int(imu["message_covariance"]) == int(filt["imu_samples_message_covariance"])
+
+
+def test_fixed_lag_and_std_topic(ros: rh.RosSession, rigid_bag: Path) -> None:
+    """smoothing.lag_s: estimates come lag_s late with their own stamps, smoothed; joint_state_std
+    carries the std of q, q̇ and τ of each (finite, positive)."""
+    node = ros.fusion_node(model_file=RIGID, qos_depth=200, **{"smoothing.lag_s": 0.05})
+    probe = ros.node("probe")
+    joint_states = rh.Collector(probe, "/joint_states", ts.JOINT_STATE)
+    std = rh.Collector(probe, "/joint_state_std", ts.JOINT_STATE)
+    ros.start()
+    player = ros.add(BagPlayer(rigid_bag, SENSOR_TOPICS, context=ros.context), spin=False)
+    assert rh.wait_for_subscribers(player.publishers_by_topic.values())
+    assert rh.wait_until(lambda: node._pub_std.get_subscription_count())
+    player.play(rate=2.0)
+    rh.wait_until(lambda: len(std.items) >= 380, timeout_s=5.0)
+    assert node.pipeline.smoother is not None and node.pipeline.smoother.released >= 380
+    received = std.messages
+    assert len(received) >= 380
+    n = node.pipeline.model.n
+    for msg in received[50::50]:
+        assert list(msg.name) == list(node.pipeline.model.coordinate_names)
+        for values in (msg.position, msg.velocity, msg.effort):
+            values = np.asarray(values)
+            assert values.shape == (n,) and np.all(np.isfinite(values)) and np.all(values > 0.0)
+    truth = read_topic(rigid_bag, "/truth/joint_states")
+    truth_t = np.array([t for t, _ in truth])
+    truth_z = np.array([np.asarray(m.position) for _, m in truth])
+    states = joint_states.messages
+    times = np.array([cv.seconds_from_stamp(m.header.stamp) for m in states])
+    position = np.array([np.asarray(m.position) for m in states])
+    late = times >= 2.0
+    angles = [i for i, k in enumerate(node.pipeline.model.coordinate_kinds) if k != "prismatic"]
+    assert np.all(rh.angle_rms_deg(times[late], position[late], truth_t, truth_z, angles) < 1.0)

@@ -19,9 +19,10 @@ while a source is silent.
 Outputs: ``joint_states`` (``sensor_msgs/JointState``: z, ż, τ; per marker frame, or at
 ``publish_rate_hz`` from the latest estimate), ``joint_state_full`` (``trajectory_msgs/
 JointTrajectory``, one point with accelerations), ``estimated_markers`` (``MarkerArray`` in
-``frames.world``), ``/diagnostics`` at 1 Hz. Services ``~/reset`` and ``~/load_calibration``
-(``std_srvs/Trigger``). Noise parameters (``runtime`` in the table) change while running; the
-others are refused with the reason.
+``frames.world``), ``joint_state_std`` (``sensor_msgs/JointState``: std of z, ż, τ of what is
+published; fixed-lag smoothed with ``smoothing.lag_s`` > 0), ``/diagnostics`` at 1 Hz. Services
+``~/reset`` and ``~/load_calibration`` (``std_srvs/Trigger``). Noise parameters (``runtime`` in
+the table) change while running; the others are refused with the reason.
 
 Invalid parameters: :class:`~biomech_ekf.errors.ConfigError` from :class:`FusionNode`;
 ``main()`` logs the reason on one line and exits with code 2.
@@ -171,6 +172,7 @@ class FusionNode(Node):
         self._pub_joint_states = self.create_publisher(JointState, "joint_states", out)
         self._pub_full = self.create_publisher(JointTrajectory, "joint_state_full", out)
         self._pub_markers = self.create_publisher(MarkerArray, "estimated_markers", out)
+        self._pub_std = self.create_publisher(JointState, "joint_state_std", out)
         self._pub_diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", out)
 
         self.routes: dict[str, Route] = {}
@@ -368,6 +370,8 @@ class FusionNode(Node):
                 estimate.stamp_s, estimate.marker_labels, estimate.marker_positions_m, self.world_frame
             )
             self._pub_markers.publish(ts.serialize(msg))
+        if self._pub_std.get_subscription_count():
+            self._pub_std.publish(ts.serialize(cv.joint_state_std_msg(estimate)))
 
     def _on_publish_rate(self) -> None:
         estimate = self.latest_estimate
