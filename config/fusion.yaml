@@ -51,7 +51,7 @@ fusion_node:
       threshold_deg: 30.0
     joint_chart:
       # Re-centre the Euler chart of a 3-DOF joint built as three revolutes (shoulders, hips, lumbar, neck) when its middle angle passes this (deg; 0 = plain Euler angles).
-      threshold_deg: 45.0
+      threshold_deg: 60.0
     gating:
       # Per-marker NIS (χ²(3); 16.27 = 99.9 %) above which a marker is down-weighted (Huber). [runtime]
       marker_chi2: 16.27
@@ -125,8 +125,10 @@ fusion_node:
       # (Latency for accuracy, full body, markers only, 1 mm: 0.05 s divides the acceleration error
       # by about 3; the std on joint_state_std shrinks with it. README "Smoothing".)
       lag_s: 0.0
-      # replay --smooth: factor on every process_noise jerk density in the smoothed pass (no lag to fight; 1 = the filter's).
+      # replay --smooth: factor on the joints' process_noise jerk density in the smoothed pass (no lag to fight; 1 = the filter's).
       process_noise_scale: 0.1
+      # replay --smooth: factor on the root's process_noise jerk densities in the smoothed pass.
+      root_process_noise_scale: 0.01
       # replay --smooth: a joint's jerk density × min(this / its mass-matrix diagonal at the neutral pose, 10) (kg·m²; 0 = unweighted).
       inertia_reference_kg_m2: 0.2
       # replay --smooth: keep the adaptive process noise in the smoothed pass.

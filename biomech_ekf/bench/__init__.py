@@ -10,7 +10,10 @@
    (:mod:`.stress`; also ``python -m biomech_ekf.bench.stress [--quick]`` alone),
 6. real gait against OpenSim's IK and ID (Gait10dof18musc example, when present;
    :mod:`.opensim_gait`; also ``python -m biomech_ekf.bench.opensim_gait [OUT]`` alone),
-7. speed (step time vs model size, throughput).
+7. smoothing: the RTS smoother (``replay --smooth``, ``smoothing.lag_s``) against the pipeline and
+   the causal variants, all visible, segment gaps, BROAD gaps (:mod:`.smoothing`; also
+   ``python -m biomech_ekf.bench.smoothing [--quick]`` alone),
+8. speed (step time vs model size, throughput).
 
 PNGs go to ``out_dir`` (default ``bench_results/``); ``--quick`` (short sessions, fewer
 conditions) takes about three minutes on two cores, one of them the stress section. See
@@ -64,7 +67,7 @@ def run_benchmarks(
     broad_dir: str | Path | None = None,
 ) -> dict:
     """Run every experiment; returns (and writes to ``json_path``) their results."""
-    from biomech_ekf.bench import broad, experiments, opensim_gait, speed, stress
+    from biomech_ekf.bench import broad, experiments, opensim_gait, smoothing, speed, stress
     from biomech_ekf.runtime import limit_blas_threads
 
     limit_blas_threads()
@@ -80,6 +83,7 @@ def run_benchmarks(
         ("broad", lambda: broad.run_broad(quick, out, Path(broad_dir) if broad_dir else None)),
         ("stress", lambda: stress.run_stress(quick, out, Path(broad_dir) if broad_dir else None)),
         ("opensim_gait", lambda: opensim_gait.run_opensim_gait(out)),
+        ("smoothing", lambda: smoothing.run_smoothing(quick, out, Path(broad_dir) if broad_dir else None)),
         ("speed", lambda: speed.run_speed(quick, out)),
     ]
     for name, run in sections:

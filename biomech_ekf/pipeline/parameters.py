@@ -252,8 +252,13 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "smoothing.process_noise_scale",
         _S.process_noise_scale,
-        "replay --smooth: factor on every process_noise jerk density in the smoothed pass (no lag to fight; 1 = the "
-        "filter's).",
+        "replay --smooth: factor on the joints' process_noise jerk density in the smoothed pass (no lag to fight; "
+        "1 = the filter's).",
+    ),
+    Parameter(
+        "smoothing.root_process_noise_scale",
+        _S.root_process_noise_scale,
+        "replay --smooth: factor on the root's process_noise jerk densities in the smoothed pass.",
     ),
     Parameter(
         "smoothing.inertia_reference_kg_m2",
@@ -461,6 +466,7 @@ def smoothing_config(values: dict[str, Any]) -> SmoothingConfig:
     """The smoothed pass's prior (``replay --smooth``) from checked parameter values."""
     return SmoothingConfig(
         process_noise_scale=values["smoothing.process_noise_scale"],
+        root_process_noise_scale=values["smoothing.root_process_noise_scale"],
         inertia_reference_kg_m2=values["smoothing.inertia_reference_kg_m2"],
         adaptive_process_noise=values["smoothing.adaptive_process_noise"],
         unobserved_decay_s=values["smoothing.unobserved_decay_s"],

@@ -231,8 +231,10 @@ class SmoothingConfig:
     (the later data correct it), and its acceleration error grows with the jerk density
     (≈ q^⅚ r^⅙ for white jerk q and marker noise r): it wants them smaller. And torques weigh the
     accelerations by the mass matrix: a heavy coordinate's acceleration error costs far more than
-    a light one's. So the smoothed pass runs with every jerk density × ``process_noise_scale``, a
-    joint coordinate's further × min(``inertia_reference_kg_m2`` / M_jj, ``inertia_weight_max``)
+    a light one's. So the smoothed pass runs with the joints' jerk density × ``process_noise_scale``,
+    the root's × ``root_process_noise_scale`` (the heaviest coordinates: the whole body's mass and
+    the trunk's inertia on them), a joint coordinate's further × min(``inertia_reference_kg_m2`` /
+    M_jj, ``inertia_weight_max``)
     (M_jj its diagonal of the mass matrix at the neutral pose: hips and lumbar get less, wrists
     and ankles more), and without the adaptive process noise (which reacts to the correlated
     corrections of a lagging causal filter) unless ``adaptive_process_noise``. A segment without
@@ -242,6 +244,7 @@ class SmoothingConfig:
     """
 
     process_noise_scale: float = 0.1
+    root_process_noise_scale: float = 0.01
     inertia_reference_kg_m2: float = 0.2
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
@@ -274,9 +277,9 @@ def inertia_weights(model: BodyModel, reference_kg_m2: float, largest: float) ->
 def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: SmoothingConfig) -> FilterConfig:
     """The filter of the smoothed pass (see :class:`SmoothingConfig`)."""
     values = {f.name: getattr(config, f.name) for f in dataclasses.fields(FilterConfig)}
-    scale = smoothing.process_noise_scale
-    for name in ("jerk_psd_root_translation", "jerk_psd_root_rotation", "jerk_psd_joint"):
-        values[name] = values[name] * scale
+    values["jerk_psd_joint"] *= smoothing.process_noise_scale
+    values["jerk_psd_root_translation"] *= smoothing.root_process_noise_scale
+    values["jerk_psd_root_rotation"] *= smoothing.root_process_noise_scale
     if not smoothing.adaptive_process_noise:
         values["adaptive_process_noise_max"] = 1.0
     values["unobserved_decay_s"] = smoothing.unobserved_decay_s
