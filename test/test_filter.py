@@ -46,8 +46,9 @@ def test_jerk_noise_is_the_integral_of_white_jerk() -> None:
 
 
 def _initialised_ekf(model: BodyModel, rng: np.random.Generator) -> MotionEKF:
-    # One linearisation and plain Euler angles (no root chart re-centring): the textbook EKF.
-    ekf = MotionEKF(model, FilterConfig(marker_iterations=1, root_chart_threshold_deg=0.0))
+    # One linearisation and plain Euler angles (no chart re-centring): the textbook EKF.
+    config = FilterConfig(marker_iterations=1, root_chart_threshold_deg=0.0, joint_chart_threshold_deg=0.0)
+    ekf = MotionEKF(model, config)
     margin = 0.2  # rad or m: keep the state inside the joint limits, which the filter enforces
     z = np.clip(rng.normal(0, 0.3, model.n), model.lower_limits + margin, model.upper_limits - margin)
     ekf.initialise(0.0, z)

@@ -47,7 +47,9 @@ Joint limits are soft: a coordinate past its URDF limit gets the pseudo-measurem
 ``z_j = limit`` with std ``joint_limit_std`` (Simon 2010), which stops an unobserved coordinate
 from drifting through the limit but costs an observed one almost nothing (its markers weigh
 ~100× more), so a subject 20° past a limit is tracked, and no marker is ever gated because the
-estimate was clamped.
+estimate was clamped. The coordinates of a chain in a moved Euler chart (root_chart.py: the root,
+and a 3-DOF joint built as three revolutes) are Euler angles relative to a reference rotation,
+not the URDF's: its limits apply only while that reference is the identity.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 
 from biomech_ekf.estimation.plant import ConstantAccelerationPlant
-from biomech_ekf.estimation.root_chart import ChartState, RootChart
+from biomech_ekf.estimation.root_chart import ChartSet, ChartState, EulerChart
 from biomech_ekf.model.body_model import (
     GROUP_JOINT,
     GROUP_ROOT_ROTATION,
@@ -113,6 +115,7 @@ class FilterConfig:
     initial_acceleration_std: float = 10.0  # rad/s² or m/s²
     initial_position_std: float = 0.05  # rad or m, around the IK solution
     root_chart_threshold_deg: float = 30.0  # re-centre the root chart past this angle (root_chart.py); 0 = none
+    joint_chart_threshold_deg: float = 60.0  # the same for every 3-DOF joint built as an Euler chain; 0 = none
 
     def jerk_psd(self, model: BodyModel) -> np.ndarray:
         """q_c per coordinate from its group."""
@@ -139,6 +142,7 @@ class FilterSnapshot:
     informed_variance: np.ndarray
     chart: ChartState | None = None  # the root chart's R_ref and last output (root_chart.py)
     marker_noise_scale: float = 1.0
+    joint_charts: dict[str, ChartState] | None = None  # the joint charts' (by chart name)
 
 
 @dataclass
@@ -163,9 +167,13 @@ class MotionEKF:
         self.model = model
         self.config = config
         self.n = model.n
-        # A Pinocchio model copy of the filter's own: its root chart moves a joint placement.
-        self.measurement_model = measurement_model or MeasurementModel(model, pin_model=RootChart.model_copy(model))
-        self.chart = RootChart.build(model, self.measurement_model.pin_model, config.root_chart_threshold_deg)
+        # A Pinocchio model copy of the filter's own: its charts move joint placements.
+        self.measurement_model = measurement_model or MeasurementModel(model, pin_model=EulerChart.model_copy(model))
+        self.charts = ChartSet.build(
+            model, self.measurement_model.pin_model, config.root_chart_threshold_deg, config.joint_chart_threshold_deg
+        )
+        self.chart = self.charts.root  # the root's chart (None: none)
+        self.recentred_chart: EulerChart | None = None  # the chart of the last re-centring (observer)
         self._base_jerk_psd = config.jerk_psd(model)
         self.plant = ConstantAccelerationPlant(self._base_jerk_psd)
         self.x = np.zeros(3 * self.n)
@@ -213,8 +221,7 @@ class MotionEKF:
         )
         self.P = np.diag(std * std)
         self.time_s = float(time_s)
-        if self.chart is not None:  # z is in the model's convention: R_ref = identity
-            self.chart.reset(published=z[self.chart.indices])
+        self.charts.reset(published_z=z)  # z is in the model's convention: every R_ref = identity
         self._gated_streak[:] = 0
         self._imu_gated_streak[:] = 0
         self._reset_adaptation()
@@ -225,8 +232,7 @@ class MotionEKF:
     def reset(self) -> None:
         """Forget the state: the next initialisation starts afresh."""
         self.time_s = None
-        if self.chart is not None:  # the IK that initialises runs with R_ref = identity
-            self.chart.reset()
+        self.charts.reset()  # the IK that initialises runs with every R_ref = identity
         if self.observer is not None:
             self.observer.on_reset(self)
 
@@ -244,6 +250,7 @@ class MotionEKF:
             self._informed_variance.copy(),
             None if self.chart is None else self.chart.state(),
             self.marker_noise_scale,
+            joint_charts={c.name: c.state() for c in self.charts.joints},
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -257,17 +264,20 @@ class MotionEKF:
         self._informed_variance = snapshot.informed_variance.copy()
         self.marker_noise_scale = snapshot.marker_noise_scale
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
-        if self.chart is not None:
-            self.chart.set_state(snapshot.chart)
+        states = dict(snapshot.joint_charts or {})
+        if self.chart is not None and snapshot.chart is not None:
+            states[self.chart.name] = snapshot.chart
+        self.charts.set_state(states)
         if self.observer is not None:
             self.observer.on_restore(self)
 
     def _recentre(self) -> None:
-        """Move the root chart's reference to the current orientation once its angles grow
-        (root_chart.py): pose, body angular velocity and acceleration are unchanged."""
-        if self.chart is not None and self.chart.needs_recentring(self.x):
+        """Move a chart's reference to the current orientation of its chain once its middle
+        angle grows (root_chart.py): every pose, angular velocity and acceleration is unchanged."""
+        for chart in self.charts.due(self.x):
             before = self.x, self.P
-            self.x, self.P = self.chart.recentre(self.x, self.P)
+            self.x, self.P = chart.recentre(self.x, self.P)
+            self.recentred_chart = chart
             if self.observer is not None:  # x ← g(x), P ← G P Gᵀ: a transition of its own
                 self.observer.on_recentre(self, *before)
 
@@ -501,13 +511,17 @@ class MotionEKF:
         they do, the data decide (a pull toward the limit there only adds lag and noise).
 
         Sequential scalar updates: ``K = P e_j / (P_jj + σ²)``, ``x += K (limit − z_j)``,
-        ``P −= K P_j·``. Returns how many were applied.
+        ``P −= K P_j·``. Returns how many were applied. A charted chain's coordinates
+        (root_chart.py) only while its R_ref is the identity: the URDF limits are in the
+        convention's angles, which the chart's are then only.
         """
         sigma = self.config.joint_limit_std
         if sigma <= 0.0:
             return 0
         z = self.z
         past = np.flatnonzero(((z < self._lower) | (z > self._upper)) & self.unobserved)
+        if past.size and self.charts:
+            past = np.setdiff1d(past, self.charts.moving_indices())
         for j in past:
             limit = self._lower[j] if self.x[j] < self._lower[j] else self._upper[j]
             column = self.P[:, j].copy()

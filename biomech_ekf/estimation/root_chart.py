@@ -1,50 +1,72 @@
-"""A moving chart for the root orientation: Euler angles relative to a reference rotation.
+"""Moving charts for Euler chains: Euler angles relative to a reference rotation.
 
-The root's three revolute joints (a Tait–Bryan chain, e.g. Z-Y-X) are singular at a middle
-angle of ±90°: near it the Euler rates of a body turning at a few rad/s grow without bound, the
-linearisation breaks down and the filter diverges (issue 8). Here the filter's root rotation
-coordinates ``a`` are Euler angles *relative to a reference rotation* ``R_ref``::
+A ball joint built as three revolute joints (a Tait–Bryan chain, e.g. the root's Z-X-Y or a
+shoulder's flexion → abduction → rotation) is singular at a middle angle of ±90°: near it the
+Euler rates of a segment turning at a few rad/s grow without bound, the linearisation breaks
+down and the filter diverges (issue 8). Here the filter's coordinates ``a`` of such a chain are
+Euler angles *relative to a reference rotation* ``R_ref``::
 
-    R_root = R_ref · E(a),      E(a) = exp(a₁ k₁) exp(a₂ k₂) exp(a₃ k₃)
+    R_rel = R_ref · E(a),      E(a) = exp(a₁ k₁) exp(a₂ k₂) exp(a₃ k₃)
 
-``R_ref`` lives in the rotation of the first root-rotation joint's ``jointPlacements`` in a copy
-of the Pinocchio model owned by the filter (the :class:`BodyModel` is not touched), so every
-Pinocchio computation on that copy (markers, IMUs, their Jacobians, RNEA) is in the chart.
+``R_rel`` the rotation of the chain's last frame in its parent frame (the world, for the root).
+``R_ref`` lives in the rotation of the chain's first joint's ``jointPlacements`` in a copy of the
+Pinocchio model owned by the filter (composed with the URDF placement, whose translation from
+the parent is unchanged; the :class:`BodyModel` is not touched), so every Pinocchio computation
+on that copy (markers, IMUs, their Jacobians, RNEA) is in the chart.
+
+:class:`EulerChart` is one such chart; :meth:`EulerChart.build` finds the root's (3 prismatic
++ 3 revolute joints from the world), :meth:`EulerChart.build_joints` every other chain of three
+consecutive revolute joints with orthogonal axes through one point whose first two links are
+massless helpers with nothing else attached (the full-body model's hips, lumbar, neck and
+shoulders). :class:`ChartSet` is the filter's collection of them.
 
 Re-centring (when the middle angle ``|a₂|`` exceeds ``threshold_rad``: the chain's conditioning
 is ``|cos a₂|`` alone, so the first and third angles may turn freely): ``R_ref ← R_ref E(a)``, ``a ← 0``,
-with the body-frame angular velocity ``ω = J(a) ȧ`` and acceleration ``α = J(a) ä + J̇(a, ȧ) ȧ``
-unchanged (``J`` the chain's LOCAL angular Jacobian)::
+with the angular velocity ``ω = J(a) ȧ`` and acceleration ``α = J(a) ä + J̇(a, ȧ) ȧ`` of the
+chain's last frame relative to its parent, in its own frame, unchanged (``J`` the chain's LOCAL
+angular Jacobian; for the root the body-frame angular velocity)::
 
     ȧ' = J(0)⁻¹ J(a) ȧ,      ä' = J(0)⁻¹ (α − J̇(0, ȧ') ȧ')
 
-and the covariance mapped by the Jacobian ``G`` of this map over the nine root-rotation state
+and the covariance mapped by the Jacobian ``G`` of this map over the chain's nine state
 components (position, velocity and acceleration blocks; ``G`` has ``T = J(0)⁻¹ J(a)`` on its
 diagonal blocks, plus the cross terms of ȧ', ä' with respect to a and ȧ): ``P ← G P Gᵀ``. This is
 an error-state update on SO(3) in all but name: the middle chart angle stays within ±threshold,
-where the chain is well-conditioned. The root translation
-(three prismatic joints *before* the rotation chain, in the world frame) is unaffected.
+where the chain is well-conditioned. Nothing else moves: the root translation (three prismatic
+joints *before* the rotation chain, in the world frame), the parent segment and the child's
+subtree are unaffected.
 
-Output (:meth:`RootChart.output`): the model's own convention, the Euler angles ``b`` with
-``E(b) = R_ref E(a)``, middle angle in [−90°, 90°], first and third unwrapped continuously from the
-previous published value. Their rates ``ḃ = J(b)⁻¹ ω`` are singular at ``b₂ = ±90°`` (gimbal lock
-of the *output* convention only): where ``|cos b₂| < min_cos`` the rates are computed with
-``|cos b₂|`` held at ``min_cos`` (finite, but not the true rates) and the output is counted in
-``singular_outputs``. Generalised forces: ``τ_out = Tᵀ τ_chart`` with ``T = J(a)⁻¹ J(b)``
-(``ȧ = T ḃ``), finite everywhere.
+Output (:meth:`EulerChart.output`, :meth:`ChartSet.output`): the model's own convention, the
+Euler angles ``b`` with ``E(b) = R_ref E(a)``, first and third unwrapped continuously from the
+previous published value (a revolute one with finite limits wrapped back inside them). The
+middle angle's branch: ``[−90°, 90°]`` for the root and for a joint whose middle limits lie
+within it; a joint whose middle limits reach beyond ±90° (the shoulders' abduction, up to 178°)
+takes, of the two solutions ``(b₁, b₂, b₃)`` and ``(b₁ + π, π − b₂, b₃ + π)`` whose middle angle
+is inside those limits, the one nearer the previous published angles (continuity; the first
+comes from the initialisation's IK), unless its first or third angle is more than
+``branch_margin_rad`` (30°) beyond its limits and the other's is not: an arm raised sideways
+over the horizontal is published with abduction > 90°, as the URDF's range has it, not as
+abduction < 90° with flexion and rotation turned by 180° (a switch of branch is a jump of the
+published angles, near the pole where they swing anyway; a subject less than 30° beyond a limit
+never switches). Their rates ``ḃ = J(b)⁻¹ ω`` are singular at
+``cos b₂ = 0`` (gimbal lock of the *output* convention only): where ``|cos b₂| < min_cos`` the
+rates are computed with ``|cos b₂|`` held at ``min_cos`` (finite, but not the true rates) and the
+output is counted in ``singular_outputs``. Generalised forces: ``τ_out = Tᵀ τ_chart`` with
+``T = J(a)⁻¹ J(b)`` (``ȧ = T ḃ``), finite everywhere. While ``R_ref`` = identity the chart's
+angles are the convention's and the output is the state itself (no computation).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
-from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel
+from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel
 
 if TYPE_CHECKING:
     from biomech_ekf.estimation.ekf import MotionEKF
@@ -66,7 +88,7 @@ class ChartState:
     """What a snapshot needs of the chart: the reference rotation and the last published angles."""
 
     reference: np.ndarray  # R_ref (3×3)
-    published: np.ndarray | None  # last published root angles (output convention), for unwrapping
+    published: np.ndarray | None  # last published angles of the chain (output convention), for unwrapping
 
 
 @dataclass(frozen=True)
@@ -81,15 +103,56 @@ class OutputState:
     singular: bool = False  # the output rates were computed with |cos b₂| held at min_cos
 
 
-class RootChart:
-    """The moving reference frame of the root's Euler chain (see the module docstring).
+def _chain_axes(model: BodyModel, pin_model: pin.Model, chain: Sequence[int]) -> np.ndarray | None:
+    """The axes k₁, k₂, k₃ (rows) of three joints forming an Euler chain, or None.
 
-    Build with :meth:`build`, which returns None for a model whose root is not 3 prismatic + 3
-    revolute joints (in that order, orthogonal axes through one point, massless helper links).
+    An Euler chain: each joint the parent of the next, each a 1-DOF rotation (revolute or
+    continuous), the second and third placed at the first's frame (axes through one point, no
+    offset rotation), the first two links massless with nothing else attached (helper links),
+    and the three axes orthogonal (Tait–Bryan).
+    """
+    first, second, third = chain
+    if pin_model.parents[second] != first or pin_model.parents[third] != second:
+        return None
+    for joint in chain:
+        if pin_model.joints[joint].nv != 1 or model.coordinate_kinds[pin_model.joints[joint].idx_v] == "prismatic":
+            return None
+    for joint in chain[1:]:  # the axes meet in one point, the helper frames are aligned
+        placement = pin_model.jointPlacements[joint]
+        offset = max(np.abs(placement.translation).max(), np.abs(placement.rotation - np.eye(3)).max())
+        if offset > _TOLERANCE:
+            return None
+    for joint in chain[:2]:  # massless intermediate links, nothing else attached to them
+        if pin_model.inertias[joint].mass > 0.0:
+            return None
+        if any(pin_model.parents[j] == joint for j in range(1, pin_model.njoints) if j not in chain):
+            return None
+    axes = []
+    data = pin_model.createData()
+    q = model.q_from_z(model.neutral_z())
+    pin.computeJointJacobians(pin_model, data, q)
+    for joint in chain:
+        column = pin.getJointJacobian(pin_model, data, third, _LOCAL)[:, pin_model.joints[joint].idx_v]
+        if np.abs(column[:3]).max() > _TOLERANCE:
+            return None
+        axes.append(column[3:] / np.linalg.norm(column[3:]))
+    axes_array = np.array(axes)
+    if np.abs(axes_array @ axes_array.T - np.eye(3)).max() > 1e-6:
+        return None  # not three orthogonal axes (Tait–Bryan)
+    return axes_array
+
+
+class EulerChart:
+    """The moving reference frame of one Euler chain (see the module docstring).
+
+    Build with :meth:`build` (the root's chart, or None for a model whose root is not 3 prismatic
+    + 3 revolute joints) or :meth:`build_joints` (every other Euler chain of the model).
     """
 
     threshold_rad = math.radians(30.0)  # re-centre when the middle angle |a₂| exceeds this
     min_cos = 1e-3  # output rates: |cos b₂| held at least at this (b₂ within 0.06° of ±90°)
+    # A joint's output leaves the nearer branch only where that is this far beyond a limit (module docstring).
+    branch_margin_rad = math.radians(30.0)
 
     def __init__(self, model: BodyModel, pin_model: pin.Model, joints: list[int], axes: np.ndarray) -> None:
         self.model = model
@@ -97,6 +160,8 @@ class RootChart:
         n = model.n
         self.indices = np.array([pin_model.joints[j].idx_v for j in joints], dtype=int)
         self.state_indices = np.concatenate([self.indices, n + self.indices, 2 * n + self.indices])
+        self.name = str(pin_model.names[joints[0]])  # the chain's first joint
+        self.is_root = model.coordinate_groups[int(self.indices[0])] == GROUP_ROOT_ROTATION
         self._joint = joints[0]
         base = pin_model.jointPlacements[self._joint]
         self._base_rotation = base.rotation.copy()
@@ -109,7 +174,11 @@ class RootChart:
         self._J0_inv = np.linalg.inv(self.jacobian(np.zeros(3)))
         lower, upper = model.lower_limits[self.indices], model.upper_limits[self.indices]
         self._out_lower, self._out_upper = lower, upper
-        self.reference = np.eye(3)
+        # The output's middle angle beyond ±90° where the middle joint's limits reach there (joints
+        # only: the root's convention is [−90°, 90°]); the branch is then chosen by continuity.
+        beyond = lower[1] < -math.pi / 2 - 1e-6 or upper[1] > math.pi / 2 + 1e-6
+        self.continuous_branch = bool(not self.is_root and np.isfinite(lower[1]) and np.isfinite(upper[1]) and beyond)
+        self.set_reference(np.eye(3))
         self.published: np.ndarray | None = None
         self.recentred = 0  # how many re-centrings
         self.singular_outputs = 0  # outputs whose rates were held at min_cos
@@ -117,13 +186,13 @@ class RootChart:
     # ------------------------------------------------------------------ construction
     @staticmethod
     def model_copy(model: BodyModel) -> pin.Model:
-        """A copy of the model's Pinocchio model for one filter (its chart moves a placement)."""
+        """A copy of the model's Pinocchio model for one filter (its charts move placements)."""
         return pin.Model(model.pin_model)
 
     @classmethod
-    def build(cls, model: BodyModel, pin_model: pin.Model, threshold_deg: float = 30.0) -> RootChart | None:
-        """The chart on ``pin_model`` (a copy owned by the filter), re-centred past ``threshold_deg``;
-        None where it does not apply (``threshold_deg`` ≤ 0: plain Euler angles, as before)."""
+    def build(cls, model: BodyModel, pin_model: pin.Model, threshold_deg: float = 30.0) -> EulerChart | None:
+        """The root's chart on ``pin_model`` (a copy owned by the filter), re-centred past
+        ``threshold_deg``; None where it does not apply (``threshold_deg`` ≤ 0: plain Euler angles)."""
         if pin_model is model.pin_model or not threshold_deg > 0.0:
             return None  # never move the reference frame of the shared model
         groups = np.array(model.coordinate_groups)
@@ -139,42 +208,52 @@ class RootChart:
             if pin_model.parents[joint] != previous:
                 return None
         kinds = [model.coordinate_kinds[pin_model.joints[j].idx_v] for j in chain]
-        if kinds[:3] != ["prismatic"] * 3 or any(k == "prismatic" for k in kinds[3:]):
+        if kinds[:3] != ["prismatic"] * 3:
             return None
-        rotations = chain[3:]
-        for joint in rotations[1:]:  # the axes meet in one point, the helper frames are aligned
-            placement = pin_model.jointPlacements[joint]
-            offset = max(np.abs(placement.translation).max(), np.abs(placement.rotation - np.eye(3)).max())
-            if offset > _TOLERANCE:
-                return None
-        for joint in rotations[:2]:  # massless intermediate links, nothing else attached to them
-            if pin_model.inertias[joint].mass > 0.0:
-                return None
-            if any(pin_model.parents[j] == joint for j in range(1, pin_model.njoints) if j not in chain):
-                return None
-        axes = []
-        data = pin_model.createData()
-        q = model.q_from_z(model.neutral_z())
-        pin.computeJointJacobians(pin_model, data, q)
-        for joint in rotations:
-            column = pin.getJointJacobian(pin_model, data, joint, _LOCAL)[:, pin_model.joints[joint].idx_v]
-            if np.abs(column[:3]).max() > _TOLERANCE:
-                return None
-            axes.append(column[3:] / np.linalg.norm(column[3:]))
-        axes = np.array(axes)
-        if np.abs(axes @ axes.T - np.eye(3)).max() > 1e-6:
-            return None  # not three orthogonal axes (Tait–Bryan)
-        chart = cls(model, pin_model, rotations, axes)
+        axes = _chain_axes(model, pin_model, chain[3:])
+        if axes is None:
+            return None
+        chart = cls(model, pin_model, chain[3:], axes)
         chart.threshold_rad = math.radians(threshold_deg)
         return chart
 
+    @classmethod
+    def build_joints(cls, model: BodyModel, pin_model: pin.Model, threshold_deg: float = 30.0) -> list[EulerChart]:
+        """A chart for every Euler chain among the joint coordinates (not the root), in joint
+        order, re-centred past ``threshold_deg``; none for ``threshold_deg`` ≤ 0 (plain Euler
+        angles) or on the shared model."""
+        if pin_model is model.pin_model or not threshold_deg > 0.0:
+            return []
+        charts: list[EulerChart] = []
+        joint = 1
+        while joint + 2 < pin_model.njoints:
+            chain = [joint, joint + 1, joint + 2]
+            in_joints = all(
+                pin_model.joints[j].nv == 1 and model.coordinate_groups[pin_model.joints[j].idx_v] == GROUP_JOINT
+                for j in chain
+            )
+            axes = _chain_axes(model, pin_model, chain) if in_joints else None
+            if axes is None:
+                joint += 1
+                continue
+            chart = cls(model, pin_model, chain, axes)
+            chart.threshold_rad = math.radians(threshold_deg)
+            charts.append(chart)
+            joint += 3
+        return charts
+
     # ------------------------------------------------------------------ reference
     def set_reference(self, rotation: np.ndarray) -> None:
-        """R_ref, written into the first rotation joint's placement of the filter's model copy."""
+        """R_ref, written into the first joint's placement of the filter's model copy."""
         self.reference = np.array(rotation, dtype=float)
         self._identity = bool(np.array_equal(self.reference, np.eye(3)))  # output() is the state itself
         placement = pin.SE3(self._base_rotation @ self.reference, self._base_translation)
         self.pin_model.jointPlacements[self._joint] = placement
+
+    @property
+    def identity(self) -> bool:
+        """R_ref = identity: the chart's angles are the model convention's."""
+        return self._identity
 
     def reset(self, published: np.ndarray | None = None) -> None:
         """R_ref = identity (initialisation: z then is in the model's own convention)."""
@@ -227,7 +306,7 @@ class RootChart:
         return J, np.array([d1, d2, self._zero]).T
 
     def _jacobian_batch(self, a: np.ndarray, ad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-        """J(a) (B, 3, 3), body-frame ω = J ȧ; and J̇(a, ȧ) if ȧ is given."""
+        """J(a) (B, 3, 3), ω = J ȧ; and J̇(a, ȧ) if ȧ is given."""
         _, R2, R3 = self._rotations(a)
         k1, k2, k3 = self.axes
         R2t_k1 = np.einsum("bji,j->bi", R2, k1)  # R₂ᵀ k₁
@@ -245,7 +324,8 @@ class RootChart:
         return J, Jd
 
     def jacobian(self, a: np.ndarray) -> np.ndarray:
-        """J(a) (3, 3): body-frame angular velocity ω = J(a) ȧ of the chain's last frame."""
+        """J(a) (3, 3): angular velocity ω = J(a) ȧ of the chain's last frame relative to its
+        parent, in its own frame."""
         return self._jacobians(np.asarray(a, dtype=float))[0]
 
     def jacobian_rate(self, a: np.ndarray, ad: np.ndarray) -> np.ndarray:
@@ -273,6 +353,71 @@ class RootChart:
         b3 = math.atan2(s * float(k2 @ R3k1), float(k1 @ R3k1))
         return np.array([b1, b2, b3])
 
+    def convention_angles(self, R: np.ndarray) -> np.ndarray:
+        """The published angles of E(b) = R: first and third unwrapped from the last published
+        angles (inside finite limits), the middle angle on the convention's branch (module
+        docstring)."""
+        previous = self.published
+        principal = self.angles(R, near=previous)
+        if not self.continuous_branch:
+            return self._unwrap(principal)
+        lower, upper = self._out_lower[1], self._out_upper[1]
+        candidates = [principal] if lower <= principal[1] <= upper else []
+        alternative = np.array([principal[0] + math.pi, math.pi - principal[1], principal[2] + math.pi])
+        alternative[[0, 2]] = _wrap(alternative[[0, 2]])
+        for middle in (alternative[1], alternative[1] - 2.0 * math.pi):
+            if lower <= middle <= upper:
+                alternative[1] = middle
+                candidates.append(alternative)
+                break
+        if not candidates:
+            return self._unwrap(principal)
+        candidates = [self._unwrap(b) for b in candidates]
+        if previous is not None:  # the nearer first
+            candidates.sort(key=lambda b: float(np.abs(b - previous).sum()))
+        # ... unless it is far beyond a first or third angle's limit and the other is not
+        if len(candidates) == 2 and self._excess(candidates[0]) > self.branch_margin_rad >= self._excess(candidates[1]):
+            return candidates[1]
+        return candidates[0]
+
+    def _unwrap(self, b: np.ndarray) -> np.ndarray:
+        """b with its first and third angles unwrapped from the last published ones where that
+        stays inside their limits (else as they are, in (−π, π])."""
+        previous = self.published
+        if previous is not None:
+            for i in (0, 2):
+                unwrapped = previous[i] + _wrap(b[i] - previous[i])
+                if self._out_lower[i] <= unwrapped <= self._out_upper[i]:
+                    b[i] = unwrapped
+        return b
+
+    def _excess(self, b: np.ndarray) -> float:
+        """How far (rad) the first or third angle of b is beyond its limits (0: inside)."""
+        below = self._out_lower[[0, 2]] - b[[0, 2]]
+        above = b[[0, 2]] - self._out_upper[[0, 2]]
+        return float(max(0.0, below.max(), above.max()))
+
+    def _held(self, b: np.ndarray) -> tuple[np.ndarray, bool]:
+        """b with |cos b₂| held at least at ``min_cos`` on its own side of the pole (for the
+        rates), and whether it was held."""
+        c = math.cos(b[1])
+        if abs(c) >= self.min_cos:
+            return b, False
+        held = b.copy()
+        m = self.min_cos
+        held[1] = math.atan2(math.copysign(math.sqrt(1.0 - m * m), math.sin(b[1])), math.copysign(m, c))
+        return held, True
+
+    def output_maps(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T, B) at chart angles a and published angles b: published rates δḃ = T δȧ (with
+        |cos b₂| held at ``min_cos``) and generalised forces τ_out = B τ_chart."""
+        J_a = self._jacobians(a)[0]
+        held, singular = self._held(b)
+        J_b = self._jacobians(held)[0]
+        T = np.linalg.solve(J_b, J_a)
+        exact_J_b = J_b if not singular else self._jacobians(b)[0]
+        return T, exact_J_b.T @ np.linalg.inv(J_a).T
+
     # ------------------------------------------------------------------ re-centring
     def _map(self, a0: np.ndarray, states: np.ndarray) -> np.ndarray:
         """The re-centring map, batched: (B, 9) chart states [a, ȧ, ä] → the same in the chart
@@ -297,7 +442,7 @@ class RootChart:
         return np.hstack([new_a, new_ad, new_add])
 
     def transform(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(new root-rotation state (9,), G (9, 9)) of re-centring at the state x."""
+        """(new chain state (9,), G (9, 9)) of re-centring at the state x."""
         s0 = x[self.state_indices]
         step = 1e-6 * np.maximum(1.0, np.abs(s0))
         batch = np.vstack([s0, s0 + np.diag(step), s0 - np.diag(step)])
@@ -331,57 +476,167 @@ class RootChart:
     ) -> OutputState:
         """The estimate in the model's convention (see the module docstring); ``commit`` records
         the published angles for the unwrapping of the next output."""
-        r = self.indices
         if self._identity:
             # Not re-centred since the initialisation: the chart's angles are the convention's,
-            # on its branch (|a₂| ≤ threshold < 90°) and continuous with the last output.
+            # on its branch and continuous with the last output.
             if commit:
-                self.published = z[r].copy()
+                self.published = z[self.indices]
             std = np.sqrt(np.maximum(np.diag(P_zz), 0.0))
             return OutputState(z, zd, zdd, np.array(effort, dtype=float), std)
+        position, velocity, acceleration = z.copy(), zd.copy(), zdd.copy()
+        tau = np.array(effort, dtype=float)
+        variance = np.diag(P_zz).copy()
+        singular = self._convert(z, zd, zdd, P_zz, (position, velocity, acceleration, tau, variance), commit)
+        return OutputState(position, velocity, acceleration, tau, np.sqrt(np.maximum(variance, 0.0)), singular)
+
+    def _convert(
+        self,
+        z: np.ndarray,
+        zd: np.ndarray,
+        zdd: np.ndarray,
+        P_zz: np.ndarray,
+        out: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+        commit: bool,
+    ) -> bool:
+        """This chain's entries of ``out`` = (position, velocity, acceleration, effort, variance)
+        converted to the model's convention in place; True where the rates were held."""
+        position, velocity, acceleration, tau, variance = out
+        r = self.indices
         a, ad, add = z[r], zd[r], zdd[r]
-        b = self.angles(self.reference @ self.rotation(a), near=self.published)
-        if self.published is not None:
-            for i in (0, 2):
-                unwrapped = self.published[i] + _wrap(b[i] - self.published[i])
-                if self._out_lower[i] <= unwrapped <= self._out_upper[i]:
-                    b[i] = unwrapped
+        b = self.convention_angles(self.reference @ self.rotation(a))
         J_a, Jd_a = self._jacobians(a, ad)
         omega = J_a @ ad
         alpha = J_a @ add + Jd_a @ ad  # type: ignore[operator]
-        singular = abs(math.cos(b[1])) < self.min_cos
-        b_rates = b.copy()
-        if singular:
-            b_rates[1] = math.copysign(math.acos(self.min_cos), b[1])
+        b_rates, singular = self._held(b)
         J_b = self._jacobians(b_rates)[0]
         J_b_inv = np.linalg.inv(J_b)
         bd = J_b_inv @ omega
         bdd = J_b_inv @ (alpha - self._jacobians(b_rates, bd)[1] @ bd)  # type: ignore[operator]
-        position, velocity, acceleration = z.copy(), zd.copy(), zdd.copy()
         position[r], velocity[r], acceleration[r] = b, bd, bdd
-        tau = np.array(effort, dtype=float)
         exact_J_b = J_b if not singular else self._jacobians(b)[0]
         tau[r] = exact_J_b.T @ (np.linalg.inv(J_a).T @ tau[r])  # τ_out = Tᵀ τ, T = J(a)⁻¹ J(b)
         T = J_b_inv @ J_a  # δb = J(b)⁻¹ J(a) δa
-        variance = np.diag(P_zz).copy()
         variance[r] = np.einsum("ij,jk,ik->i", T, P_zz[np.ix_(r, r)], T)
         if commit:
             self.published = b.copy()
             self.singular_outputs += int(singular)
-        std = np.sqrt(np.maximum(variance, 0.0))
-        return OutputState(position, velocity, acceleration, tau, std, singular)
+        return singular
+
+
+#: The root's chart was the first; it is one EulerChart among the others now.
+RootChart = EulerChart
+
+
+class ChartSet:
+    """The filter's Euler charts: the root's (if any) first, then the joints' in joint order."""
+
+    def __init__(self, charts: Sequence[EulerChart] = ()) -> None:
+        self.charts = tuple(charts)
+        self.root = next((c for c in self.charts if c.is_root), None)
+        self.joints = tuple(c for c in self.charts if not c.is_root)
+        self.by_name = {c.name: c for c in self.charts}
+        self._middle = np.array([c.indices[1] for c in self.charts], dtype=int)
+        self._threshold = np.array([c.threshold_rad for c in self.charts])
+
+    @classmethod
+    def build(
+        cls, model: BodyModel, pin_model: pin.Model, root_threshold_deg: float = 30.0, joint_threshold_deg: float = 30.0
+    ) -> ChartSet:
+        """The root's chart and every joint's (:meth:`EulerChart.build`, :meth:`EulerChart.build_joints`)."""
+        root = EulerChart.build(model, pin_model, root_threshold_deg)
+        joints = EulerChart.build_joints(model, pin_model, joint_threshold_deg)
+        return cls(([] if root is None else [root]) + joints)
+
+    def __iter__(self) -> Iterator[EulerChart]:
+        return iter(self.charts)
+
+    def __len__(self) -> int:
+        return len(self.charts)
+
+    def __bool__(self) -> bool:
+        return bool(self.charts)
+
+    # ------------------------------------------------------------------ filter hooks
+    def due(self, x: np.ndarray) -> list[EulerChart]:
+        """The charts whose middle angle in x passed their threshold (to re-centre)."""
+        if not self.charts:
+            return []
+        beyond = np.abs(x[self._middle]) > self._threshold
+        if not beyond.any():
+            return []
+        return [c for c, due in zip(self.charts, beyond, strict=True) if due]
+
+    def moving_indices(self) -> np.ndarray:
+        """Coordinates of the charts whose R_ref is not the identity (not the convention's)."""
+        moving = [c.indices for c in self.charts if not c.identity]
+        return np.concatenate(moving) if moving else np.zeros(0, dtype=int)
+
+    def reset(self, published_z: np.ndarray | None = None) -> None:
+        """Every R_ref = identity; ``published_z``: the model-convention pose (initialisation)."""
+        for c in self.charts:
+            c.reset(None if published_z is None else published_z[c.indices])
+
+    def state(self) -> dict[str, ChartState]:
+        return {c.name: c.state() for c in self.charts}
+
+    def set_state(self, states: Mapping[str, ChartState] | None) -> None:
+        """Every chart from ``states`` (by name); a chart not in it is reset."""
+        states = states or {}
+        for c in self.charts:
+            c.set_state(states.get(c.name))
+
+    def references(self) -> np.ndarray | None:
+        """Every R_ref, (k, 3, 3) in chart order; None without charts."""
+        return np.array([c.reference for c in self.charts]) if self.charts else None
+
+    def set_references(self, references: np.ndarray | None) -> None:
+        """Every R_ref from :meth:`references` (None: identity)."""
+        for k, c in enumerate(self.charts):
+            c.set_reference(np.eye(3) if references is None else references[k])
+
+    def set_published(self, position: np.ndarray) -> None:
+        """The last published angles of every chart from a published position vector."""
+        for c in self.charts:
+            c.published = np.array(position[c.indices], dtype=float)
+
+    @property
+    def recentred(self) -> int:
+        return sum(c.recentred for c in self.charts)
+
+    @property
+    def singular_outputs(self) -> int:
+        return sum(c.singular_outputs for c in self.charts)
+
+    # ------------------------------------------------------------------ output
+    def output(
+        self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, effort: np.ndarray, P_zz: np.ndarray, commit: bool = True
+    ) -> OutputState:
+        """The estimate in the model's convention, every chart converted (:meth:`EulerChart.output`).
+        While every R_ref is the identity: the state itself."""
+        moving = [c for c in self.charts if not c.identity]
+        if commit:
+            for c in self.charts:
+                if c.identity:
+                    c.published = z[c.indices]
+        if not moving:
+            return OutputState(z, zd, zdd, np.array(effort, dtype=float), np.sqrt(np.maximum(np.diag(P_zz), 0.0)))
+        position, velocity, acceleration = z.copy(), zd.copy(), zdd.copy()
+        tau = np.array(effort, dtype=float)
+        variance = np.diag(P_zz).copy()
+        out = (position, velocity, acceleration, tau, variance)
+        singular = False
+        for c in moving:
+            singular |= c._convert(z, zd, zdd, P_zz, out, commit)
+        return OutputState(position, velocity, acceleration, tau, np.sqrt(np.maximum(variance, 0.0)), singular)
 
 
 def published_state(ekf: MotionEKF, torques: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> OutputState:
     """The filter's current estimate in the model's convention, torques included.
 
-    ``torques(z, ż, z̈)`` is RNEA on the filter's model copy (in the chart); without a chart the
-    estimate is returned as it is.
+    ``torques(z, ż, z̈)`` is RNEA on the filter's model copy (in its charts); without a chart
+    away from the identity the estimate is returned as it is.
     """
     z, zd, zdd = ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy()
     n = z.size
     effort = torques(z, zd, zdd)
-    chart = ekf.chart
-    if chart is None:
-        return OutputState(z, zd, zdd, effort, np.sqrt(np.diag(ekf.P)[:n]))
-    return chart.output(z, zd, zdd, effort, ekf.P[:n, :n])
+    return ekf.charts.output(z, zd, zdd, effort, ekf.P[:n, :n])

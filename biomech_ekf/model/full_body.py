@@ -53,7 +53,9 @@ lumbar_rotation, neck_r.   +Z                   turns to the left
 =========================  ===================  ============================================
 
 The shoulder shares the flexion-abduction-rotation order of the hip; its gimbal lock is at
-90° abduction (T-pose), not met in walking. Limits (URDF ``<limit>``) are physiological ranges
+90° abduction (T-pose). The filter keeps every such 3-DOF joint in an Euler chart of its own
+(:mod:`biomech_ekf.estimation.root_chart`), so the lock is only that of the published angles.
+Limits (URDF ``<limit>``) are physiological ranges
 widened enough for walking, running and daily activities.
 
 Segments and masses
