@@ -122,8 +122,8 @@ fusion_node:
       rate_hz: 100.0
     smoothing:
       # Fixed-lag RTS smoothing: each estimate published this long (stamp time) after its measurement, with its stamp, smoothed by the data of that lag (s; 0 = off: the filtered estimate at once).
-      # (Latency for accuracy, full body, markers only, 1 mm: 0.05 s divides the acceleration error
-      # by about 3; the std on joint_state_std shrinks with it. README "Smoothing".)
+      # (Latency for accuracy, full body, markers only: 0.05 s halves the acceleration error, 1 mm
+      # 280 -> 140 deg/s², and the angle error; torques stay causal-like. README "Smoothing".)
       lag_s: 0.0
       # replay --smooth: factor on the joints' process_noise jerk density in the smoothed pass (no lag to fight; 1 = the filter's).
       process_noise_scale: 0.1
