@@ -61,9 +61,14 @@ def main() -> int:
             print(
                 f"{variant.value:<9}{_ms(result['marker_steps']):>18}{imu:>18}{result['realtime']:>11.1f}{replay_rt:>17.1f}"
             )
+        for variant in (Variant.MARKERS, Variant.FULL):  # without the std of q̇ and τ (output.std: false)
+            result = time_variant(model, session, variant, PipelineConfig(with_std=False))
+            imu = _ms(result["imu_steps"]) if variant is not Variant.MARKERS else "-"
+            name = f"{variant.value}*"
+            print(f"{name:<9}{_ms(result['marker_steps']):>18}{imu:>18}{result['realtime']:>11.1f}{'-':>17}")
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    print("(median / p99 per call; × RT: simulated seconds per wall second)")
+    print("(median / p99 per call; × RT: simulated seconds per wall second; *: output.std false)")
     return 0
 
 

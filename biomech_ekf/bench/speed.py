@@ -16,6 +16,7 @@ per call on this process's ``perf_counter``:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -48,11 +49,10 @@ def _timed(method, sink: list[float]):
     return wrapper
 
 
-def time_variant(model: BodyModel, session, variant: Variant) -> dict:
+def time_variant(model: BodyModel, session, variant: Variant, config: PipelineConfig | None = None) -> dict:
     """Step times (s) of marker frames and IMU batches, and the throughput × real time."""
-    pipeline = Pipeline(
-        model, PipelineConfig(variant=variant), session.gyro_biases if variant is not Variant.MARKERS else None
-    )
+    config = dataclasses.replace(config or PipelineConfig(), variant=variant)
+    pipeline = Pipeline(model, config, session.gyro_biases if variant is not Variant.MARKERS else None)
     marker_steps: list[float] = []
     imu_steps: list[float] = []
     pipeline._process_markers = _timed(pipeline._process_markers, marker_steps)  # type: ignore[method-assign]

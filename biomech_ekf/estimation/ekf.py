@@ -414,11 +414,11 @@ class MotionEKF:
         threshold = cfg.gate_chi2_marker
         # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
         # judged on a linearisation: its innovation is mostly the curvature the linear model lacks.
-        unlocated = np.trace(S, axis1=1, axis2=2) - 3.0 * variance > cfg.gate_open_above_m**2
+        unlocated = S[:, 0, 0] + S[:, 1, 1] + S[:, 2, 2] - 3.0 * variance > cfg.gate_open_above_m**2
         weight = np.sqrt(threshold / np.maximum(nis, threshold))
         weight[unlocated] = 1.0
         suspect = ~unlocated & (nis > threshold)
-        outlier = np.zeros_like(suspect)
+        outlier = np.zeros(suspect.shape, dtype=bool)
         if suspect.any():  # the median of a suspect's own segment (rare: only then computed)
             segment = self._marker_segment[marker_indices]
             for k in np.flatnonzero(suspect):
@@ -557,30 +557,27 @@ class MotionEKF:
         cfg = self.config
         if cfg.adaptive_process_noise_max <= 1.0:
             return
-        n = self.n
-        expected = reduction[:n]
-        informed = expected > 1e-300
-        if not informed.any():
+        mask = reduction[: self.n] > 1e-300
+        informed = slice(0, self.n) if mask.all() else np.flatnonzero(mask)  # a marker update informs all
+        if not mask.any():
             return
-        normalised = np.where(informed, dx[:n] / np.sqrt(np.where(informed, expected, 1.0)), 0.0)
+        normalised = dx[informed] / np.sqrt(reduction[informed])
         gain = cfg.adaptation_gain
         slow = 0.2 * gain  # the autocorrelation needs a longer window to see a small lag
-        ratio, correlation, previous = self._consistency
-        ratio = np.where(informed, (1.0 - gain) * ratio + gain * normalised * normalised, ratio)
-        correlation = np.where(informed, (1.0 - slow) * correlation + slow * normalised * previous, correlation)
-        self._consistency = np.vstack([ratio, correlation, np.where(informed, normalised, previous)])
+        ratio, correlation, previous = self._consistency[:, informed]
+        ratio += gain * (normalised * normalised - ratio)
+        correlation += slow * (normalised * previous - correlation)
+        self._consistency[:, informed] = ratio, correlation, normalised
         # Too little process noise shows as corrections larger than expected (ratio) or, where
         # the filter lags a weakly observed coordinate, as corrections correlated from one update
         # to the next (a consistent filter's are white: the average of ν_k ν_{k−1} has std
         # √(s / (2 − s)) ≈ 0.1 when consistent).
-        grow = informed & ((ratio > 2.0) | (correlation > 3.0 * math.sqrt(slow / (2.0 - slow))))
-        scale = self.process_noise_scale
-        scale = np.where(grow, scale * _ADAPT_UP, scale)
-        scale = np.where(informed & ~grow & (ratio < 1.0), scale / _ADAPT_DOWN, scale)
-        scale = np.clip(scale, 1.0, cfg.adaptive_process_noise_max)
-        if not np.array_equal(scale, self.process_noise_scale):
-            self.process_noise_scale = scale
-            self.plant.jerk_psd = self._base_jerk_psd * scale
+        grow = (ratio > 2.0) | (correlation > 3.0 * math.sqrt(slow / (2.0 - slow)))
+        scale = self.process_noise_scale[informed]
+        factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
+        self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
+        self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), cfg.adaptive_process_noise_max)
+        self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 
     def _track_information(self, posterior_variance: np.ndarray, reduction: np.ndarray) -> None:
         """Which coordinates this update informed: those whose position or velocity variance it

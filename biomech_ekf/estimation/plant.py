@@ -51,12 +51,18 @@ class ConstantAccelerationPlant:
         return (transition_block(dt_s) @ x.reshape(3, self.n)).ravel()
 
     def predict_covariance(self, P: np.ndarray, dt_s: float) -> np.ndarray:
-        """P⁻ = F P Fᵀ + Q, blockwise."""
+        """P⁻ = F P Fᵀ + Q, blockwise.
+
+        With ``f`` upper triangular (1, dt, dt²/2 / 1, dt / 1), ``F P`` is three axpy's on the
+        block rows and ``(F P) Fᵀ`` three on the block columns: ~6 passes over P, no products.
+        """
         n = self.n
-        f = transition_block(dt_s)
-        blocks = P.reshape(3, n, 3, n)
-        blocks = np.tensordot(f, blocks, axes=(1, 0))  # [a, i, c, j]
-        blocks = np.tensordot(blocks, f, axes=(2, 1))  # [a, i, j, b]
-        predicted = np.ascontiguousarray(blocks.transpose(0, 1, 3, 2)).reshape(3 * n, 3 * n)
+        half = 0.5 * dt_s * dt_s
+        # In place on one copy, each block updated before the blocks it reads are.
+        predicted = P.copy()
+        predicted[:n] += dt_s * predicted[n : 2 * n] + half * predicted[2 * n :]  # rows: P₀ + dt P₁ + dt²/2 P₂
+        predicted[n : 2 * n] += dt_s * predicted[2 * n :]  # P₁ + dt P₂
+        predicted[:, :n] += dt_s * predicted[:, n : 2 * n] + half * predicted[:, 2 * n :]  # columns likewise
+        predicted[:, n : 2 * n] += dt_s * predicted[:, 2 * n :]
         predicted.flat[self._diag_index] += np.outer(jerk_noise_block(dt_s).ravel(), self.jerk_psd).ravel()
         return predicted

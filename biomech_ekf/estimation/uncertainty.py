@@ -49,14 +49,14 @@ def output_std(
     n = x.size // 3
     z, zd, zdd = x[:n], x[n : 2 * n], x[2 * n :]
     jacobian = dynamics.torque_jacobian(z, zd, zdd)  # (n, 3n)
-    tau_cov = jacobian @ P @ jacobian.T
+    JP = jacobian @ P  # one GEMM: only diagonals (and 3×3 blocks) of Σ_τ = J P Jᵀ are needed
     var_v = np.diagonal(P)[n : 2 * n].copy()
-    var_tau = np.diagonal(tau_cov).copy()
+    var_tau = np.einsum("ij,ij->i", JP, jacobian)
     for chart in charts or ():
         if getattr(chart, "identity", False) or np.array_equal(chart.reference, np.eye(3)):
             continue  # the chart's angles are the convention's (EulerChart.identity: no 3×3 compare)
         r = chart.indices
         T, B = _maps(chart, z[r], out.position[r])
         var_v[r] = np.einsum("ij,jk,ik->i", T, P[np.ix_(n + r, n + r)], T)
-        var_tau[r] = np.einsum("ij,jk,ik->i", B, tau_cov[np.ix_(r, r)], B)
+        var_tau[r] = np.einsum("ij,jk,ik->i", B, JP[r] @ jacobian[r].T, B)
     return np.sqrt(np.maximum(var_v, 0.0)), np.sqrt(np.maximum(var_tau, 0.0))

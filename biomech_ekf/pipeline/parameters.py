@@ -236,6 +236,11 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("frames.world", "world", "Frame id of the mocap world (estimated markers are published in it)."),
     Parameter("publish_rate_hz", 0.0, "JointState rate; 0 = one per marker frame processed.", allow_zero=True),
     Parameter(
+        "output.std",
+        _P.with_std,
+        "Publish the std of every coordinate's q, q̇ and τ on joint_state_std (q̇, τ: linearised, ≈ 50 µs a frame).",
+    ),
+    Parameter(
         "output.rate_hz",
         _P.output_rate_hz,
         "While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, "
@@ -456,6 +461,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
         clip_gyro_above_rad_s=values["gating.clip_gyro_above_rad_s"],
         clip_accel_above_m_s2=values["gating.clip_accel_above_m_s2"],
         output_rate_hz=values["output.rate_hz"],
+        with_std=values["output.std"],
         force_plates=plates,
         plate_by_source=by_topic,
         smoothing_lag_s=values["smoothing.lag_s"],

@@ -74,6 +74,7 @@ class PipelineConfig:
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
+    with_std: bool = True  # std of q̇ and τ in each estimate (linearised RNEA: ≈ 50 µs a frame, full body)
     # While no marker frame has come for longer than 1 / output_rate_hz (header stamps), an
     # estimate after an IMU update, at its stamp, at most one per 1 / output_rate_hz (0 = off).
     output_rate_hz: float = 100.0
@@ -514,10 +515,6 @@ class Pipeline:
             if index in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
-            if self._clipped(index, sample):
-                self.stats.saturated_imu_samples += 1
-                self._reject(counters, "IMU sample clipped at the sensor range")
-                continue
             imus.append(index)
             samples.append(sample)
             sources.append(source)
@@ -528,6 +525,11 @@ class Pipeline:
         finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
         for k in np.flatnonzero(~finite):
             self._reject(self.stats.sources[sources[k]], "non-finite IMU sample")
+        clipped = self._clipped(np.array(imus), gyro, accel) & finite
+        for k in np.flatnonzero(clipped):
+            self.stats.saturated_imu_samples += 1
+            self._reject(self.stats.sources[sources[k]], "IMU sample clipped at the sensor range")
+        finite &= ~clipped
         if not finite.all():
             keep = np.flatnonzero(finite)
             imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
@@ -552,23 +554,19 @@ class Pipeline:
         self.stats.step_time_s = time.perf_counter() - started
         return True
 
-    def _clipped(self, index: int, sample: ImuSample) -> bool:
-        """A sample with an axis at exactly the value of its two previous samples, above the clip
+    def _clipped(self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> np.ndarray:
+        """Per sample: an axis at exactly the value of its IMU's two previous samples, above the clip
         thresholds: held at the sensor's range (a real signal at speed repeats to the last bit at
         most once, at a peak, by quantisation)."""
         cfg = self.config
-        raw = np.concatenate([sample.angular_velocity_rad_s, sample.linear_acceleration_m_s2])
-        repeated = raw == self._last_raw_imu[index]
-        self._imu_repeats[index] = np.where(repeated, self._imu_repeats[index] + 1, 0)
-        self._last_raw_imu[index] = raw
-        magnitude = np.abs(raw)
-        above = np.concatenate(
-            [
-                magnitude[:3] >= (cfg.clip_gyro_above_rad_s if cfg.clip_gyro_above_rad_s > 0.0 else np.inf),
-                magnitude[3:] >= (cfg.clip_accel_above_m_s2 if cfg.clip_accel_above_m_s2 > 0.0 else np.inf),
-            ]
+        raw = np.hstack([gyro_rad_s, accel_m_s2])
+        repeats = np.where(raw == self._last_raw_imu[imus], self._imu_repeats[imus] + 1, 0)
+        self._imu_repeats[imus] = repeats
+        self._last_raw_imu[imus] = raw
+        threshold = np.array(
+            [cfg.clip_gyro_above_rad_s or np.inf] * 3 + [cfg.clip_accel_above_m_s2 or np.inf] * 3
         )
-        return bool(np.any(above & (self._imu_repeats[index] >= 2)))
+        return np.any((np.abs(raw) >= threshold) & (repeats >= 2), axis=1)
 
     def _imu_covariance(
         self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool, sources: list[str]
@@ -625,7 +623,10 @@ class Pipeline:
         if implausible is not None:
             self._diverged(*implausible)
             return None
-        velocity_std, effort_std = output_std(ekf.charts, self.dynamics, ekf.x, ekf.P, out)
+        if self.config.with_std:
+            velocity_std, effort_std = output_std(ekf.charts, self.dynamics, ekf.x, ekf.P, out)
+        else:
+            velocity_std = effort_std = np.zeros(0)
         estimate = Estimate(
             stamp_s=stamp_s,
             coordinate_names=self.model.coordinate_names,
