@@ -7,14 +7,11 @@ noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the config
 * **adaptive process noise per coordinate** (covariance matching, Mehra 1972): after an update
   with correction ``Δx = K ν`` the filter expects ``E[Δx_j²] = P⁻_jj − P⁺_jj`` for every state
   component. The ratio ``r_j = Δx_j² / (P⁻_jj − P⁺_jj)`` (χ²(1), mean 1 when consistent) is
-  averaged per coordinate (exponential window of ``1/adaptation_gain`` updates), and so is the
-  lag-1 product of the normalised corrections (window 5× longer: a consistent filter's
-  corrections are white, a lagging one's are correlated from one update to the next — the only
-  sign of lag on a weakly observed coordinate, whose single corrections are small). While either
-  is out of its band the coordinate's jerk density grows ×1.25 per update (up to
-  ``adaptive_process_noise_max`` × the configured value); while the ratio is below 1 it decays
-  ÷1.03 back to it. The Kalman gain attributes each innovation to the coordinates that explain
-  it, so a fast foot raises the ankle's and knee's noise, not the trunk's;
+  averaged per coordinate (exponential window of ``1/adaptation_gain`` updates). While the
+  average exceeds 2 the coordinate's jerk density grows ×1.25 per update (up to
+  ``adaptive_process_noise_max`` × the configured value); below 1 it decays ÷1.03 back to it.
+  The Kalman gain attributes each innovation to the coordinates that explain it, so a fast foot
+  raises the ankle's and knee's noise, not the trunk's;
 * **bounded extrapolation**: a coordinate that no update has informed (neither its position nor
   its velocity block, see :meth:`MotionEKF._track_information`) for ``unobserved_after_s`` has its
   velocity and acceleration decay with time constant ``unobserved_decay_s`` (an integrated
@@ -192,9 +189,7 @@ class MotionEKF:
         n = self.n
         self.process_noise_scale = np.ones(n)  # adaptive factor on each jerk density
         self.marker_noise_scale = 1.0  # matched factor on the marker variances (≤ 1)
-        # Per coordinate: averaged r_j (row 0), averaged lag-1 product of the normalised corrections
-        # Δx_j / √(P⁻_jj − P⁺_jj) (row 1), and the last normalised correction (row 2).
-        self._consistency = np.vstack([np.ones(n), np.zeros(n), np.zeros(n)])
+        self._consistency = np.ones(n)  # per coordinate: the averaged r_j (see the module docstring)
         self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
         self._informed_variance = np.zeros(2 * n)  # var(z_j), var(ż_j) after that update
         self.plant.jerk_psd = self._base_jerk_psd.copy()
@@ -562,17 +557,10 @@ class MotionEKF:
         if not mask.any():
             return
         normalised = dx[informed] / np.sqrt(reduction[informed])
-        gain = cfg.adaptation_gain
-        slow = 0.2 * gain  # the autocorrelation needs a longer window to see a small lag
-        ratio, correlation, previous = self._consistency[:, informed]
-        ratio += gain * (normalised * normalised - ratio)
-        correlation += slow * (normalised * previous - correlation)
-        self._consistency[:, informed] = ratio, correlation, normalised
-        # Too little process noise shows as corrections larger than expected (ratio) or, where
-        # the filter lags a weakly observed coordinate, as corrections correlated from one update
-        # to the next (a consistent filter's are white: the average of ν_k ν_{k−1} has std
-        # √(s / (2 − s)) ≈ 0.1 when consistent).
-        grow = (ratio > 2.0) | (correlation > 3.0 * math.sqrt(slow / (2.0 - slow)))
+        ratio = self._consistency[informed]
+        ratio += cfg.adaptation_gain * (normalised * normalised - ratio)
+        self._consistency[informed] = ratio
+        grow = ratio > 2.0
         scale = self.process_noise_scale[informed]
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
