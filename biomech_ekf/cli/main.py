@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from biomech_ekf.cli.arguments import window_argument
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import parameters
@@ -21,17 +22,6 @@ from biomech_ekf.pipeline.pipeline import PipelineConfig
 
 def _model(path: str | None) -> BodyModel:
     return BodyModel.load(path or parameters.default_model_file())
-
-
-def _window(text: str) -> tuple[float, float]:
-    """'START:END' in seconds from the start of the bag."""
-    try:
-        start, end = (float(v) for v in text.split(":"))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"'{text}' is not START:END in seconds") from exc
-    if not end > start:
-        raise argparse.ArgumentTypeError(f"window '{text}' ends before it starts")
-    return start, end
 
 
 def _gap(text: str) -> tuple[str, float, float]:
@@ -250,8 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("calibrate", help="IMU-in-segment poses and gyro biases from a bag")
     p.add_argument("bag")
-    p.add_argument("--static", type=_window, required=True, help="START:END (s from the bag start), subject still")
-    p.add_argument("--functional", type=_window, help="START:END of a movement, for IMUs without clusters")
+    p.add_argument(
+        "--static", type=window_argument, required=True, help="START:END (s from the bag start), subject still"
+    )
+    p.add_argument("--functional", type=window_argument, help="START:END of a movement, for IMUs without clusters")
     p.add_argument("--out", required=True, help="calibration YAML to write")
     p.add_argument("--model")
     p.set_defaults(run=cmd_calibrate)

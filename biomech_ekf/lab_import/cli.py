@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from biomech_ekf.cli.arguments import window_argument
+
 
 def cmd_import(args: argparse.Namespace) -> int:
     from biomech_ekf.lab_import import import_files
@@ -47,16 +49,6 @@ def cmd_scale(args: argparse.Namespace) -> int:
     return 0
 
 
-def _window(text: str) -> tuple[float, float]:
-    try:
-        start, end = (float(v) for v in text.split(":"))
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"'{text}' is not START:END in seconds") from exc
-    if not end > start:
-        raise argparse.ArgumentTypeError(f"window '{text}' ends before it starts")
-    return start, end
-
-
 def add_parsers(sub: argparse._SubParsersAction) -> None:
     """Add ``import`` and ``scale`` to the ``biomech-ekf`` subcommands."""
     p = sub.add_parser("import", help="lab files (TRC, C3D, OpenSim .mot GRF, IMU CSV) into a rosbag2")
@@ -82,5 +74,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--height", type=float, help="stature, m (default: from the markers)")
     p.add_argument("--out", required=True, help="output folder: model YAML, URDF, markers.yaml, scaling.yaml")
     p.add_argument("--name", default="subject", help="model name (default subject)")
-    p.add_argument("--window", type=_window, help="START:END (s from the bag start) of the still part (default all)")
+    p.add_argument(
+        "--window", type=window_argument, help="START:END (s from the bag start) of the still part (default all)"
+    )
     p.set_defaults(run=cmd_scale)

@@ -475,19 +475,7 @@ def _write_model(
     out.mkdir(parents=True, exist_ok=True)
     urdf = fb._urdf(name, segments, geo, mass_kg)
     (out / f"{name}.urdf").write_text(urdf, encoding="utf-8")
-    imus = {}
-    for seg in segments:
-        if seg.imu is None:
-            continue
-        position, normal, along = seg.imu
-        imu_name = f"{seg.name}_imu"
-        imus[imu_name] = {
-            "segment": seg.name,
-            "position_m": [float(v) for v in position],
-            "orientation_xyzw": fb._quaternion_xyzw(normal, along),
-            "frame_id": imu_name,
-            "cluster": {f"{imu_name}_{key}": list(pos) for key, pos in fb._CLUSTER_M.items()},
-        }
+    imus = fb.imu_entries(segments)
     (out / "markers.yaml").write_text(yaml.safe_dump({"markers": markers}, sort_keys=False), encoding="utf-8")
     (out / "imus.yaml").write_text(yaml.safe_dump({"imus": imus}, sort_keys=False), encoding="utf-8")
     model_file = out / f"{name}.yaml"

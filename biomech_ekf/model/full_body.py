@@ -244,8 +244,14 @@ def full_body_description(
         for seg in kept
         for label, pos in seg.markers.items()
     }
+    return ModelDescription(name=name, urdf_xml=urdf, markers=markers, imus=imu_entries(kept), source=source)
+
+
+def imu_entries(segments) -> dict[str, dict]:
+    """The IMU set of the template's segments (model-file form): one IMU per segment that has a
+    mounting, named ``<segment>_imu``, with its 3-marker cluster."""
     imus = {}
-    for seg in kept:
+    for seg in segments:
         if seg.imu is None:
             continue
         position, normal, along = seg.imu
@@ -257,7 +263,7 @@ def full_body_description(
             "frame_id": imu_name,
             "cluster": {f"{imu_name}_{key}": list(pos) for key, pos in _CLUSTER_M.items()},
         }
-    return ModelDescription(name=name, urdf_xml=urdf, markers=markers, imus=imus, source=source)
+    return imus
 
 
 # ---------------------------------------------------------------------- the body
