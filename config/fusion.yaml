@@ -46,6 +46,10 @@ fusion_node:
     limits:
       # Std (rad or m) of the soft URDF-limit pseudo-measurement on unobserved coordinates past a limit (0 = off). [runtime]
       joint_std: 0.05
+      # A coordinate this far (rad) past a URDF limit is pulled back to it even while observed. [runtime]
+      margin_rad: 0.5
+      # Std (rad) of a weak neutral-posture prior in each marker update (holds what markers cannot fix; 0 = off). [runtime]
+      posture_prior_std_rad: 1.0
     root_chart:
       # Re-centre the root's Euler chart when its middle angle passes this (deg; 0 = plain Euler angles).
       threshold_deg: 30.0

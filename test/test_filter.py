@@ -46,8 +46,10 @@ def test_jerk_noise_is_the_integral_of_white_jerk() -> None:
 
 
 def _initialised_ekf(model: BodyModel, rng: np.random.Generator) -> MotionEKF:
-    # One linearisation and plain Euler angles (no chart re-centring): the textbook EKF.
-    config = FilterConfig(marker_iterations=1, root_chart_threshold_deg=0.0, joint_chart_threshold_deg=0.0)
+    # The textbook EKF over plain Euler angles and the markers alone (no chart, no posture prior).
+    config = FilterConfig(
+        marker_iterations=1, root_chart_threshold_deg=0.0, joint_chart_threshold_deg=0.0, posture_prior_std_rad=0.0
+    )
     ekf = MotionEKF(model, config)
     margin = 0.2  # rad or m: keep the state inside the joint limits, which the filter enforces
     z = np.clip(rng.normal(0, 0.3, model.n), model.lower_limits + margin, model.upper_limits - margin)

@@ -94,7 +94,7 @@ def test_markers_only_gaps_stay_near_holding_the_last_pose(full_body_model: Body
         return rms[0], rms[1], pipeline.ekf
 
     decaying, holding, ekf = gap_rms(FilterConfig())
-    extrapolating, _, _ = gap_rms(FilterConfig(unobserved_after_s=np.inf))
+    extrapolating, _, _ = gap_rms(FilterConfig(unobserved_after_s=np.inf, posture_prior_std_rad=0.0))
     # A causal filter extrapolates for the frames before it knows the markers are gone (≈ 20 ms
     # and the decay's 50 ms): within 25 % of an oracle that holds the pose from the gap's start.
     assert decaying <= 1.25 * holding, f"{np.degrees(decaying):.1f}° vs hold {np.degrees(holding):.1f}°"
@@ -193,3 +193,22 @@ def test_a_gyro_held_at_its_range_is_rejected_as_clipped(rigid_body_model: BodyM
     assert pipeline.stats.robustness()["imu_samples_clipped"] == pipeline.stats.saturated_imu_samples
     assert pipeline.stats.resets == 0
 
+
+
+def test_rotations_one_marker_per_segment_cannot_fix_stay_bounded(full_body_model: BodyModel) -> None:
+    """Markers only, one marker on each limb segment: the rotations about the segments' long axes
+    are unobservable. The weak posture prior and the far-limit pull hold them; without, they wander."""
+    from biomech_ekf.bench.experiments import minimal_marker_labels, reduce_frames
+
+    model = full_body_model
+    session = simulate_session(model, SimulationConfig(duration_s=6.0, seed=9))
+    frames = reduce_frames(session.marker_frames, minimal_marker_labels(model), 1.0)
+
+    def run(config: FilterConfig) -> tuple[float, int]:
+        series, pipeline = ekf_series(model, frames, [], Variant.MARKERS, None, PipelineConfig(filter=config))
+        return _joint_rms_deg(model, series, session, after_s=1.5), pipeline.stats.resets
+
+    held, resets = run(FilterConfig())
+    wandering, _ = run(FilterConfig(posture_prior_std_rad=0.0, joint_limit_std=0.0))
+    assert resets == 0
+    assert held < wandering, f"{held:.1f}° with the prior and limits, {wandering:.1f}° without"

@@ -99,6 +99,8 @@ class FilterConfig:
     unobserved_after_s: float = 0.02  # no update informed a coordinate for this long: unobserved (> marker period)
     unobserved_decay_s: float = 0.05  # time constant of ż, z̈ decaying toward 0 while unobserved
     joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
+    joint_limit_margin_rad: float = 0.5  # beyond a limit by more than this (~29°), pulled back even if observed
+    posture_prior_std_rad: float = 1.0  # each marker update's weak prior on neutral joint angles (0 = none)
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %: above it a marker is down-weighted
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer
     gate_chi2_gyro: float = 16.27  # χ²(3) at 99.9 %: one gyro-only IMU sample (gyro variant)
@@ -179,6 +181,13 @@ class MotionEKF:
         self._gated_streak = np.zeros(len(model.markers), dtype=int)
         self._imu_gated_streak = np.zeros(len(model.imus), dtype=int)
         self._lower, self._upper = model.lower_limits, model.upper_limits
+        # The posture prior of every marker update (see update_markers): neutral joint angles (0,
+        # within the limits), a weak pull that only coordinates the markers cannot fix feel.
+        self._diagonal = np.arange(self.n)
+        self._posture = np.clip(model.neutral_z(), self._lower, self._upper)
+        joints = np.array([g == GROUP_JOINT for g in model.coordinate_groups])
+        std = config.posture_prior_std_rad
+        self._posture_weight = np.where(joints, 1.0 / (std * std), 0.0) if std > 0.0 and joints.any() else None
         segment_ids = {name: k for k, name in enumerate(sorted({m.segment for m in model.markers}))}
         self._marker_segment = np.array([segment_ids[m.segment] for m in model.markers], dtype=int)
         self._reset_adaptation()
@@ -354,6 +363,9 @@ class MotionEKF:
         C = self.P[:, :n]
         prior_z = self.z.copy()
         offset = np.zeros(n)  # z_i − z⁻ of the current linearisation point
+        # Not on an unobserved coordinate: repeated each frame while its variance grows, the prior
+        # would pull it to the neutral pose within a gap (there the decay holds it instead).
+        posture_weight = None if self._posture_weight is None else self._posture_weight * ~self.unobserved
         try:
             for iteration in range(self.config.marker_iterations):
                 if iteration:
@@ -366,6 +378,9 @@ class MotionEKF:
                 Hw = H * row_weight[:, None]
                 information = Hw.T @ H  # Λ = H_zᵀ R⁻¹ H_z
                 b = Hw.T @ residual
+                if posture_weight is not None:  # posture prior z_j = z̄_j: Λ += σ_p⁻², b += σ_p⁻² (z̄ − z⁻)
+                    information[self._diagonal, self._diagonal] += posture_weight
+                    b += posture_weight * (self._posture - prior_z)
                 M = np.eye(n) + information @ P_zz
                 solved = np.linalg.solve(M, np.column_stack([information, b]))
                 dx = C @ solved[:, n]
@@ -503,22 +518,29 @@ class MotionEKF:
     def _soft_limits(self) -> int:
         """Pseudo-measurements ``z_j = limit`` (std ``joint_limit_std``) for unobserved coordinates
         past a limit: where the data say nothing, the limit keeps the estimate physiological; where
-        they do, the data decide (a pull toward the limit there only adds lag and noise).
+        they do, the data decide (a pull toward the limit there only adds lag and noise). A
+        coordinate more than ``joint_limit_margin_rad`` past a limit, observed or not (a rotation
+        one marker per segment cannot fix), is pulled back to that margin.
 
         Sequential scalar updates: ``K = P e_j / (P_jj + σ²)``, ``x += K (limit − z_j)``,
         ``P −= K P_j·``. Returns how many were applied. A charted chain's coordinates
         (root_chart.py) only while its R_ref is the identity: the URDF limits are in the
         convention's angles, which the chart's are then only.
         """
-        sigma = self.config.joint_limit_std
+        sigma, margin = self.config.joint_limit_std, self.config.joint_limit_margin_rad
         if sigma <= 0.0:
             return 0
         z = self.z
-        past = np.flatnonzero(((z < self._lower) | (z > self._upper)) & self.unobserved)
+        lower, upper = self._lower - margin, self._upper + margin
+        far = (z < lower) | (z > upper)  # beyond what a subject reaches, observed or not
+        past = np.flatnonzero((((z < self._lower) | (z > self._upper)) & self.unobserved) | far)
         if past.size and self.charts:
             past = np.setdiff1d(past, self.charts.moving_indices())
         for j in past:
-            limit = self._lower[j] if self.x[j] < self._lower[j] else self._upper[j]
+            if far[j]:  # back to the edge of the tolerated band, not to the limit
+                limit = lower[j] if self.x[j] < lower[j] else upper[j]
+            else:
+                limit = self._lower[j] if self.x[j] < self._lower[j] else self._upper[j]
             column = self.P[:, j].copy()
             gain = column / (column[j] + sigma * sigma)
             self.x = self.x + gain * (limit - self.x[j])

@@ -131,6 +131,19 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "limits.margin_rad",
+        _F.joint_limit_margin_rad,
+        "A coordinate this far (rad) past a URDF limit is pulled back to it even while observed.",
+        True,
+    ),
+    Parameter(
+        "limits.posture_prior_std_rad",
+        _F.posture_prior_std_rad,
+        "Std (rad) of a weak neutral-posture prior in each marker update (holds what markers cannot fix; 0 = off).",
+        True,
+        allow_zero=True,
+    ),
+    Parameter(
         "root_chart.threshold_deg",
         _F.root_chart_threshold_deg,
         "Re-centre the root's Euler chart when its middle angle passes this (deg; 0 = plain Euler angles).",
@@ -412,6 +425,8 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         unobserved_after_s=values["process_noise.unobserved_after_s"],
         unobserved_decay_s=values["process_noise.unobserved_decay_s"],
         joint_limit_std=values["limits.joint_std"],
+        joint_limit_margin_rad=values["limits.margin_rad"],
+        posture_prior_std_rad=values["limits.posture_prior_std_rad"],
         root_chart_threshold_deg=values["root_chart.threshold_deg"],
         joint_chart_threshold_deg=values["joint_chart.threshold_deg"],
         outlier_ratio=values["gating.outlier_ratio"],
