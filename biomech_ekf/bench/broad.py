@@ -17,9 +17,10 @@ Marker gaps of 1, 2, 5 and 10 s (all virtual markers dropped) are placed in the 
 phase, 8 s apart. Scored: orientation error (angle of q_estᵀ q_opt, deg) and position error
 (mm) on the marker stamps inside the gaps, and over the movement phase outside the gaps.
 
-Filter tuning: the default process noise is set for whole-body gait; a hand-held box turns and
-shakes far faster (BROAD: up to 7.7 rad/s, 5 g, 3.8 m/s), and with the defaults the filters lag
-the fast-translation trial. :data:`BROAD_FILTER` raises the root jerk spectral densities to
+Filter tuning: a hand-held box turns and shakes far faster than gait (BROAD: up to 7.7 rad/s,
+5 g, 3.8 m/s). The default filter adapts its process noise per coordinate and holds both trials
+within 1° (the stress suite's Stress B table); this experiment keeps the settings it was first
+measured with, for comparison across runs. :data:`BROAD_FILTER` raises the root jerk spectral densities to
 1e5 ((m/s³)²/Hz and (rad/s³)²/Hz) and sets the noise to what the data shows: marker std the
 simulated 1 mm; gyro std 0.1 rad/s, the RMS difference between the gyro and the optical angular
 velocity (the optical and inertial streams are offset by 1–2 samples, 3.5–7 ms, which at
