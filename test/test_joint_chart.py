@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from jacobian_check import assert_jacobians_match_central_differences
 from scipy.spatial.transform import Rotation
 
 from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
@@ -20,7 +21,6 @@ from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.simulation import SimulationConfig, simulate_session
 from biomech_ekf.simulation.motion import Motion
 
-EPS = 1e-6
 BALL_JOINTS = [
     "l_hip_flexion",
     "lumbar_flexion",
@@ -134,12 +134,6 @@ def test_recentring_a_joint_chart_keeps_every_marker_segment_motion_and_imu_read
         np.testing.assert_allclose(G[3 * block : 3 * block + 3, 3 * block : 3 * block + 3], T, atol=1e-7)
 
 
-def _stacked(mm: MeasurementModel, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
-    mm.update(z, zd, zdd, imu_derivatives=True)
-    h, *_ = mm.imu_jacobians(np.arange(len(mm.model.imus)), with_accel=True)
-    return np.concatenate([mm.marker_positions().ravel(), h.ravel()])
-
-
 def test_jacobians_match_central_differences_with_a_shoulder_reference(full_body_model: BodyModel) -> None:
     model = full_body_model
     rng = np.random.default_rng(7)
@@ -149,26 +143,7 @@ def test_jacobians_match_central_differences_with_a_shoulder_reference(full_body
     charts.by_name["r_hip_flexion"].set_reference(pin.exp3(np.array([0.2, -0.4, 0.6])))
     n = model.n
     state = [rng.normal(0, 0.3, n), rng.normal(0, 2.0, n), rng.normal(0, 10.0, n)]
-    mm.update(*state, imu_derivatives=True)
-    _, H_z, H_zd, H_zdd = mm.imu_jacobians(np.arange(len(model.imus)), with_accel=True)
-    H_marker = mm.marker_jacobian().reshape(-1, n)
-    k = H_marker.shape[0]
-    analytic = [
-        np.vstack([H_marker, H_z.reshape(-1, n)]),
-        np.vstack([np.zeros((k, n)), H_zd.reshape(-1, n)]),
-        np.vstack([np.zeros((k, n)), H_zdd.reshape(-1, n)]),
-    ]
-    for which in range(3):
-        columns = []
-        for j in range(n):
-            plus = [s.copy() for s in state]
-            minus = [s.copy() for s in state]
-            plus[which][j] += EPS
-            minus[which][j] -= EPS
-            columns.append((_stacked(mm, *plus) - _stacked(mm, *minus)) / (2 * EPS))
-        numeric = np.array(columns).T
-        error = np.abs(numeric - analytic[which]).max() / max(1.0, float(np.abs(numeric).max()))
-        assert error < 1e-6, f"block {which}: max relative error {error:.2e}"
+    assert_jacobians_match_central_differences(mm, state)
 
 
 def _check_output_against_the_shared_model(

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from jacobian_check import assert_jacobians_match_central_differences
 
 from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
 from biomech_ekf.estimation.root_chart import RootChart
@@ -17,7 +18,6 @@ from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.simulation import SimulationConfig, simulate_session
 
 _LOCAL = pin.ReferenceFrame.LOCAL
-EPS = 1e-6
 
 
 @pytest.fixture(params=["rigid_body_model", "full_body_model"])
@@ -136,38 +136,13 @@ def _kinematics_at(mm: MeasurementModel, chart: RootChart, x: np.ndarray, refere
     return out
 
 
-def _stacked(mm: MeasurementModel, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
-    mm.update(z, zd, zdd, imu_derivatives=True)
-    h, *_ = mm.imu_jacobians(np.arange(len(mm.model.imus)), with_accel=True)
-    return np.concatenate([mm.marker_positions().ravel(), h.ravel()])
-
-
 def test_jacobians_match_central_differences_with_a_reference_rotation(model: BodyModel) -> None:
     rng = np.random.default_rng(7)
     chart, mm = _chart(model)
     chart.set_reference(pin.exp3(np.array([0.4, 1.3, -0.8])))  # the model's pitch alone would be near 90°
     n = model.n
     state = [rng.normal(0, 0.4, n), rng.normal(0, 2.0, n), rng.normal(0, 10.0, n)]
-    mm.update(*state, imu_derivatives=True)
-    _, H_z, H_zd, H_zdd = mm.imu_jacobians(np.arange(len(model.imus)), with_accel=True)
-    H_marker = mm.marker_jacobian().reshape(-1, n)
-    k = H_marker.shape[0]
-    analytic = [
-        np.vstack([H_marker, H_z.reshape(-1, n)]),
-        np.vstack([np.zeros((k, n)), H_zd.reshape(-1, n)]),
-        np.vstack([np.zeros((k, n)), H_zdd.reshape(-1, n)]),
-    ]
-    for which in range(3):
-        columns = []
-        for j in range(n):
-            plus = [s.copy() for s in state]
-            minus = [s.copy() for s in state]
-            plus[which][j] += EPS
-            minus[which][j] -= EPS
-            columns.append((_stacked(mm, *plus) - _stacked(mm, *minus)) / (2 * EPS))
-        numeric = np.array(columns).T
-        error = np.abs(numeric - analytic[which]).max() / max(1.0, float(np.abs(numeric).max()))
-        assert error < 1e-6, f"block {which}: max relative error {error:.2e}"
+    assert_jacobians_match_central_differences(mm, state)
 
 
 def test_output_is_the_model_convention_with_its_rates_and_torques(model: BodyModel) -> None:
