@@ -35,7 +35,13 @@ from typing import Any
 
 import numpy as np
 
-from biomech_ekf.lab_import.records import LabFileError, MarkerTrajectories, PlateSeries, length_scale
+from biomech_ekf.lab_import.records import (
+    LabFileError,
+    MarkerTrajectories,
+    PlateSeries,
+    drop_never_visible,
+    length_scale,
+)
 
 _COMPUTED_POINT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
 
@@ -119,15 +125,7 @@ def _markers(c3d: Any, src: str, allow_empty: bool) -> MarkerTrajectories | None
     if len(set(names)) != len(names):
         dup = sorted({n for n in names if names.count(n) > 1})
         raise LabFileError(f"{src}: marker labels {dup} occur twice; every marker needs its own label.")
-    never = [names[i] for i in np.flatnonzero(occluded.all(axis=0))]
-    if never:
-        if not allow_empty:
-            raise LabFileError(
-                f"{src}: marker(s) {', '.join(never)} are never visible; remove them or import with "
-                "--allow-empty-markers to drop them."
-            )
-        idx = [i for i, n in enumerate(names) if n not in never]
-        names, xyz = [names[i] for i in idx], xyz[:, idx]
+    names, xyz = drop_never_visible(src, names, xyz, allow_empty)
     times = (_first_frame(c3d) + np.arange(xyz.shape[0])) / rate
     return MarkerTrajectories(src, tuple(names), times, xyz, rate)
 

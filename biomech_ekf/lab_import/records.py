@@ -77,6 +77,23 @@ def regular_times(times: np.ndarray, rate_hz: float | None, source: str) -> tupl
     return grid, float(rate_hz)
 
 
+def drop_never_visible(
+    source: str, labels: list[str], positions_m: np.ndarray, allow_empty: bool
+) -> tuple[list[str], np.ndarray]:
+    """(labels, positions) without the markers that are NaN in every frame: refused with their
+    names unless ``allow_empty`` (``--allow-empty-markers``), then dropped."""
+    never = [labels[i] for i in np.flatnonzero(np.isnan(positions_m).any(axis=2).all(axis=0))]
+    if not never:
+        return labels, positions_m
+    if not allow_empty:
+        raise LabFileError(
+            f"{source}: marker(s) {', '.join(never)} are never visible; remove them or import with "
+            "--allow-empty-markers to drop them."
+        )
+    keep = [i for i, label in enumerate(labels) if label not in never]
+    return [labels[i] for i in keep], positions_m[:, keep]
+
+
 @dataclass
 class MarkerTrajectories:
     """Labelled marker positions: ``positions_m[k, i]`` of ``labels[i]`` at ``times_s[k]``; NaN =

@@ -22,7 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-from biomech_ekf.lab_import.records import LabFileError, MarkerTrajectories, length_scale, regular_times
+from biomech_ekf.lab_import.records import (
+    LabFileError,
+    MarkerTrajectories,
+    drop_never_visible,
+    length_scale,
+    regular_times,
+)
 
 
 def _cells(line: str) -> list[str]:
@@ -105,16 +111,7 @@ def read_trc(path: str | Path, *, allow_empty_markers: bool = False) -> MarkerTr
     positions = data[:, 2:].reshape(len(rows), k, 3) * scale
     occluded = ~np.all(np.isfinite(positions), axis=2)
     positions[occluded] = np.nan
-    never = [labels[i] for i in np.flatnonzero(occluded.all(axis=0))]
-    if never:
-        if not allow_empty_markers:
-            raise LabFileError(
-                f"{src}: marker(s) {', '.join(never)} are never visible (no coordinate in any row); "
-                "remove them or import with --allow-empty-markers to drop them."
-            )
-        keep = [i for i, lb in enumerate(labels) if lb not in never]
-        labels = [labels[i] for i in keep]
-        positions = positions[:, keep]
+    labels, positions = drop_never_visible(src, list(labels), positions, allow_empty_markers)
     return MarkerTrajectories(src, tuple(labels), times, positions, rate)
 
 
