@@ -144,7 +144,7 @@ def ekf_series(
     config = config or PipelineConfig()
     config.variant = variant
     pipeline = Pipeline(model, config, gyro_bias if variant is not Variant.MARKERS else None)
-    items = list(frames) if variant is Variant.MARKERS else [*frames, *imu_samples]
+    items: list[MarkerFrame | ImuSample] = list(frames) if variant is Variant.MARKERS else [*frames, *imu_samples]
     order = sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i))
     estimates = []
     for i in order:

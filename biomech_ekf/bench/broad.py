@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -56,7 +57,7 @@ RATE_HZ = 285.714
 MARKER_EVERY = 3
 GAP_LENGTHS_S = (1.0, 2.0, 5.0, 10.0)
 GAP_SPACING_S = 8.0
-BROAD_FILTER = dict(
+BROAD_FILTER: dict[str, Any] = dict(
     marker_std_m=0.001,
     gyro_std_rad_s=0.1,
     accel_std_m_s2=1.0,
@@ -93,7 +94,7 @@ def broad_model() -> BodyModel:
     return BodyModel(dataclasses.replace(description, imus=imus, name="broad_rigid_body"))
 
 
-def load_trial(path: Path) -> dict[str, np.ndarray]:
+def load_trial(path: Path) -> dict[str, Any]:
     from scipy.io import loadmat
 
     data = loadmat(str(path), squeeze_me=True)
@@ -238,7 +239,7 @@ def run_broad(
     header += f"{'gaps mm':>10}{'no-gap °':>10}{'no-gap mm':>11}{'resets':>8}"
     rows = []
     printed = False
-    curves = {}
+    curves: dict[tuple[str, str], Any] = {}
     for path in files:
         trial = load_trial(path)
         bias = still_gyro_bias(trial)
@@ -276,7 +277,7 @@ def run_broad(
             for length, s, e in gaps:
                 in_gap[length] |= (series.times_s >= s) & (series.times_s < e)
             any_gap = np.any(list(in_gap.values()), axis=0)
-            row = {
+            row: dict[str, Any] = {
                 "trial": path.stem,
                 "method": variant.value,
                 "gap_orientation_deg": {g: _rms(angle[in_gap[g]]) for g in lengths},

@@ -62,9 +62,11 @@ class Context:
     def create(cls, quick: bool, out_dir: Path, model_path: Path | None = None) -> Context:
         model = BodyModel.load(model_path or default_model_file())
         out_dir.mkdir(parents=True, exist_ok=True)
+        loaded: BiorbdModel | None
         try:
-            loaded: BiorbdModel | None = load_biorbd_model(model)
-            reason = f"bioMod checked: markers within {loaded.max_marker_error_m:.1e} m of ours at 5 random poses"
+            biorbd_model = load_biorbd_model(model)
+            reason = f"bioMod checked: markers within {biorbd_model.max_marker_error_m:.1e} m of ours at 5 random poses"
+            loaded = biorbd_model
         except BiorbdUnavailable as exc:
             loaded, reason = None, f"biorbd baseline skipped: {exc}"
         print(reason)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -238,7 +239,7 @@ def gaps(model: BodyModel, quick: bool, out_dir: Path, seed: int = 1) -> dict:
         def mask(t: np.ndarray, s: float = start, e: float = start + length) -> np.ndarray:
             return (t >= s) & (t < e)
 
-        curves = {}
+        curves: dict[str, Any] = {}
         for method in _methods(quick):
             if method in ("gyro", "smoothed gyro"):
                 continue
@@ -358,7 +359,7 @@ def broad_gaps(quick: bool, broad_dir: Path | None = None) -> dict:
                 for length, s, e in schedule:
                     in_gap[length] |= (series.times_s >= s) & (series.times_s < e)
                 any_gap = np.any(list(in_gap.values()), axis=0)
-                row = {
+                row: dict[str, Any] = {
                     "trial": path.stem,
                     "method": name,
                     "gap_orientation_deg": {g: broad._rms(angle[in_gap[g]]) for g in lengths},
@@ -388,7 +389,7 @@ def run_smoothing(quick: bool, out_dir: Path, broad_dir: Path | None = None, mod
     """Every smoothing table (``biomech-ekf bench``; alone: ``python -m biomech_ekf.bench.smoothing``)."""
     model = BodyModel.load(model_path or default_model_file())
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = {"lag_s": LAG_S, "smoothing": dataclasses.asdict(SmoothingConfig())}
+    results: dict[str, Any] = {"lag_s": LAG_S, "smoothing": dataclasses.asdict(SmoothingConfig())}
     results["all_visible"] = all_visible(model, quick)
     results["gaps"] = gaps(model, quick, out_dir)
     results["broad"] = broad_gaps(quick, broad_dir)

@@ -52,6 +52,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -293,7 +294,7 @@ def run_case(case: StressCase, duration_s: float) -> tuple[dict, list[dict]]:
     calibrated, gyro_bias, errors = calibrate(nominal, true_model, session)
     fraction, excursion_rad = beyond_limits(session)
     truth = _truth_series(session)
-    summary = {
+    summary: dict[str, Any] = {
         "case": case.label,
         "model": nominal.name,
         "speed_factor": case.speed_factor,

@@ -462,13 +462,13 @@ class MotionEKF:
         mm = self.measurement_model
         mm.update(self.z, self.zd, self.zdd, imu_derivatives=True)
         h, H_z, H_zd, H_zdd = mm.imu_jacobians(imu_indices, with_accel)
-        measured = np.hstack([gyro_rad_s, accel_m_s2]) if with_accel else gyro_rad_s
+        measured = gyro_rad_s if accel_m_s2 is None else np.hstack([gyro_rad_s, accel_m_s2])
         innovation = (measured - h).reshape(-1)
         width = 3 * n if with_accel else 2 * n  # gyros do not touch z̈
         H = np.empty((count * d, width))
         H[:, :n] = H_z.reshape(-1, n)
         H[:, n : 2 * n] = H_zd.reshape(-1, n)
-        if with_accel:
+        if H_zdd is not None:  # with accelerometers
             H[:, 2 * n :] = H_zdd.reshape(-1, n)
         HP = H @ self.P[:width, :]  # (m, 3n)
         S = HP[:, :width] @ H.T

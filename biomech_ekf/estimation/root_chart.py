@@ -433,11 +433,13 @@ class EulerChart:
         b3 = np.arctan2(-s * (Rtk1 @ k2), Rtk1 @ k1)
         new_a = np.stack([b1, b2, b3], axis=1)
         J, Jd = self._jacobian_batch(a, ad)
+        assert Jd is not None  # ȧ given
         omega = np.einsum("bij,bj->bi", J, ad)
         alpha = np.einsum("bij,bj->bi", J, add) + np.einsum("bij,bj->bi", Jd, ad)
         J_new, _ = self._jacobian_batch(new_a)
         new_ad = np.linalg.solve(J_new, omega[..., None])[..., 0]
         _, Jd_new = self._jacobian_batch(new_a, new_ad)
+        assert Jd_new is not None
         new_add = np.linalg.solve(J_new, (alpha - np.einsum("bij,bj->bi", Jd_new, new_ad))[..., None])[..., 0]
         return np.hstack([new_a, new_ad, new_add])
 

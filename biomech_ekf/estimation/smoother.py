@@ -315,8 +315,10 @@ class NodeRecorder:
             node = self.nodes[k]
             if node.time_s < ekf.time_s:
                 break
-            same_chart = (node.reference is None) == (reference is None) and (
-                reference is None or np.array_equal(node.reference, reference)
+            same_chart = (
+                node.reference is None
+                if reference is None
+                else node.reference is not None and np.array_equal(node.reference, reference)
             )
             if node.time_s == ekf.time_s and same_chart:
                 del self.nodes[k + 1 :]

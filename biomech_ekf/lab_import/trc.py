@@ -94,7 +94,7 @@ def read_trc(path: str | Path, *, allow_empty_markers: bool = False) -> MarkerTr
         raise LabFileError(f"{src}: the header says NumFrames {declared_frames} but the file has {len(rows)} rows.")
     data = np.full((len(rows), 2 + 3 * k), np.nan)
     for r, cells in enumerate(rows):
-        number = cells.pop()
+        line_number = cells.pop()
         for c, cell in enumerate(cells):
             cell = cell.strip()
             if not cell:
@@ -103,7 +103,7 @@ def read_trc(path: str | Path, *, allow_empty_markers: bool = False) -> MarkerTr
                 data[r, c] = float(cell)
             except ValueError:
                 what = "Frame#" if c == 0 else "Time" if c == 1 else f"{labels[(c - 2) // 3]} {'XYZ'[(c - 2) % 3]}"
-                raise LabFileError(f"{src}: line {number}, column {what}: '{cell}' is not a number.") from None
+                raise LabFileError(f"{src}: line {line_number}, column {what}: '{cell}' is not a number.") from None
     if np.isnan(data[:, 1]).any():
         r = int(np.flatnonzero(np.isnan(data[:, 1]))[0])
         raise LabFileError(f"{src}: data row {r + 1} has no time.")

@@ -580,7 +580,7 @@ def _urdf(name: str, segments: list[_Segment], geo: Geometry, mass_kg: float) ->
                 ElementTree.SubElement(
                     element,
                     "limit",
-                    lower=_num(joint.lower),
+                    lower=_num(joint.lower),  # type: ignore[arg-type]  # set for every bounded joint
                     upper=_num(joint.upper),  # type: ignore[arg-type]
                     effort=_num(_EFFORT if joint.kind == "revolute" else 1e6),
                     velocity=_num(_VELOCITY),

@@ -101,7 +101,7 @@ class MeasurementModel:
         self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
         self._derivatives_ready = False
-        self._marker_cache = None
+        self._marker_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ kinematics
     def update(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, imu_derivatives: bool = False) -> None:
@@ -120,7 +120,7 @@ class MeasurementModel:
             pin.forwardKinematics(pm, data, q, zd, zdd)
         pin.computeJointJacobians(pm, data, q)
         self._derivatives_ready = imu_derivatives
-        self._marker_cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._marker_cache = None
 
     # ------------------------------------------------------------------ markers
     def _marker_offsets(self) -> tuple[np.ndarray, np.ndarray]:

@@ -205,11 +205,13 @@ class FixedLagSmoother:
         if not due:
             return
         first = min(index[key] for key in due)
-        x, P = nodes[-1].x, nodes[-1].P
+        x: np.ndarray = nodes[-1].x
+        P: np.ndarray | None = nodes[-1].P
         out: list[Estimate] = []
         for k in range(len(nodes) - 1, first - 1, -1):
             if k < len(nodes) - 1:
                 x, P = rts_step(nodes[k], nodes[k + 1], x, P, cache_gain=True)
+            assert P is not None  # rts_step carries the covariance it is given
             for held in reversed(due.get(id(nodes[k]), [])):
                 out.append(self.converter.estimate(x, P, nodes[k].reference, held.wrenches, held.estimate))
         self.ready.extend(reversed(out))
@@ -441,6 +443,7 @@ class FixedIntervalSmoother:
 
             def predict(time_s: float) -> None:
                 ekf = self._ekf
+                assert ekf is not None  # attach() came first
                 if ekf.time_s is not None and float(time_s) > ekf.time_s:
                     if self._since_checkpoint >= self.checkpoint_steps:
                         ops.append(("checkpoint", _Checkpoint.of(ekf)))
@@ -627,6 +630,7 @@ class FixedIntervalSmoother:
                     x0, P0 = x, P
                 stats.backward_s += time.perf_counter() - began
                 if s > 0 and i == 0:
+                    assert x0 is not None and P0 is not None  # the piece has its shared first node
                     carry_out = (x0, P0)
             carry = carry_out
         stats.backward_s -= stats.output_s
