@@ -131,6 +131,10 @@ fusion_node:
       # (Latency for accuracy, full body, markers only: 0.05 s halves the acceleration error, 1 mm
       # 280 -> 140 deg/s², and the angle error; torques stay causal-like. README "Smoothing".)
       lag_s: 0.0
+      # With smoothing.lag_s > 0: factor on every process_noise jerk density of the forward filter (the lag corrects its lag; smaller densities, smoother accelerations; 1 = the causal filter's).
+      # (Markers only, 50 ms: 0.3 took the gait's acceleration error from 200 to 171 deg/s² at
+      # 3 mm, 120 to 97 at 1 mm; fast stress motion 170 -> 181, against 475 causal.)
+      lag_process_noise_scale: 0.3
       # replay --smooth: factor on the joints' process_noise jerk density in the smoothed pass (no lag to fight; 1 = the filter's).
       process_noise_scale: 0.1
       # replay --smooth: factor on the root's process_noise jerk densities in the smoothed pass.

@@ -95,7 +95,7 @@ from biomech_ekf.evaluation import TimeSeries, series_from_estimates  # noqa: E4
 from biomech_ekf.measurements import MarkerFrame  # noqa: E402
 from biomech_ekf.observation.measurement_model import MeasurementModel  # noqa: E402
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant  # noqa: E402
-from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother  # noqa: E402
+from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother, fixed_lag_filter_config  # noqa: E402
 
 
 def _run(model, frames, config, checkpoint_steps=256, between=None):
@@ -228,11 +228,20 @@ def test_resets_split_the_recording_into_pieces(rigid_body_model: BodyModel) -> 
 
 def test_fixed_lag_is_the_interval_smoother_of_the_pass_so_far(rigid_body_model: BodyModel) -> None:
     """smoothing.lag_s: the estimate of stamp t comes when the filter reaches t + lag, with stamp t,
-    equal to the fixed-interval smoothing of the data up to t + lag."""
+    equal to the fixed-interval smoothing of the data up to t + lag by a filter whose jerk
+    densities are × smoothing.lag_process_noise_scale."""
     frames, _ = _rotating_frames(rigid_body_model, 3.0, seed=3)
     lag = 0.05
-    config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001), smoothing_lag_s=lag)
+    causal = FilterConfig(marker_std_m=0.001)
+    config = PipelineConfig(variant=Variant.MARKERS, filter=causal, smoothing_lag_s=lag)
     pipeline = Pipeline(rigid_body_model, config)
+    scale = config.smoothing_lag_process_noise_scale
+    assert 0.0 < scale < 1.0
+    forward = pipeline.ekf.config
+    assert forward.jerk_psd_joint == causal.jerk_psd_joint * scale
+    assert forward.jerk_psd_root_rotation == causal.jerk_psd_root_rotation * scale
+    assert forward.jerk_psd_root_translation == causal.jerk_psd_root_translation * scale
+    assert pipeline.config.filter is causal  # the user's settings stay as given
     released = {}
     for frame in frames:
         for estimate in pipeline.push(frame, frame.stamp_s):
@@ -244,7 +253,7 @@ def test_fixed_lag_is_the_interval_smoother_of_the_pass_so_far(rigid_body_model:
     assert all(abs(released[s][1] - s - lag) < 0.011 for s in stamps)  # published ≈ lag late
     k = 150
     t = frames[k].stamp_s
-    reference_config = PipelineConfig(variant=Variant.MARKERS, filter=FilterConfig(marker_std_m=0.001))
+    reference_config = PipelineConfig(variant=Variant.MARKERS, filter=fixed_lag_filter_config(causal, scale))
     _, interval, _ = _run(rigid_body_model, frames[: k + 6], reference_config)  # up to t + 50 ms
     lagged = released[round(t, 6)][0]
     reference = next(e for e in interval if abs(e.stamp_s - t) < 1e-9)

@@ -268,6 +268,12 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "smoothing.lag_process_noise_scale",
+        _P.smoothing_lag_process_noise_scale,
+        "With smoothing.lag_s > 0: factor on every process_noise jerk density of the forward filter (the lag "
+        "corrects its lag; smaller densities, smoother accelerations; 1 = the causal filter's).",
+    ),
+    Parameter(
         "smoothing.process_noise_scale",
         _S.process_noise_scale,
         "replay --smooth: factor on the joints' process_noise jerk density in the smoothed pass (no lag to fight; "
@@ -480,6 +486,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
         force_plates=plates,
         plate_by_source=by_topic,
         smoothing_lag_s=values["smoothing.lag_s"],
+        smoothing_lag_process_noise_scale=values["smoothing.lag_process_noise_scale"],
     )
 
 

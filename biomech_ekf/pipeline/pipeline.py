@@ -81,6 +81,9 @@ class PipelineConfig:
     # Fixed-lag RTS smoothing (pipeline/smoothing.py): each estimate published this long (stamp
     # time) after its measurement, with its stamp, smoothed by what came since; 0 = off.
     smoothing_lag_s: float = 0.0
+    # With a fixed lag, the forward filter's jerk densities × this: the lag's data correct the
+    # filter's lag, and the smoothed acceleration error grows with the jerk density (≈ q^⅚ r^⅙).
+    smoothing_lag_process_noise_scale: float = 0.3
 
 
 @dataclass
@@ -188,7 +191,7 @@ class Pipeline:
         self.model = model
         # The filter's own Pinocchio model copy, shared with RNEA: its charts move placements.
         self.measurement_model = MeasurementModel(model, pin_model=RootChart.model_copy(model))
-        self.ekf = MotionEKF(model, self.config.filter, self.measurement_model)
+        self.ekf = MotionEKF(model, self._filter_config(), self.measurement_model)
         previous = getattr(self, "dynamics", None)
         self.dynamics = InverseDynamics(model, self.config.force_plates, pin_model=self.measurement_model.pin_model)
         if previous is not None:  # a new calibration or noise setting keeps the latest plate wrenches
@@ -227,6 +230,14 @@ class Pipeline:
             model = model.with_marker_positions(marker_positions_m)
         self._set_model(model, gyro_bias_rad_s)
         self.ekf.restore(snapshot)
+
+    def _filter_config(self) -> FilterConfig:
+        """The filter's settings: ``config.filter``, its jerk densities scaled for a fixed lag."""
+        if self.config.smoothing_lag_s <= 0.0:
+            return self.config.filter
+        from biomech_ekf.pipeline.smoothing import fixed_lag_filter_config
+
+        return fixed_lag_filter_config(self.config.filter, self.config.smoothing_lag_process_noise_scale)
 
     def set_filter_config(self, config: FilterConfig) -> None:
         """New noise settings take effect at the next step."""

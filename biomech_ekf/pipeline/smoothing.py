@@ -293,6 +293,17 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
     return SmoothingFilterConfig(**values, jerk_weights=weights)
 
 
+def fixed_lag_filter_config(config: FilterConfig, process_noise_scale: float) -> FilterConfig:
+    """The forward filter of the fixed-lag smoother: every jerk density × ``process_noise_scale``
+    (``smoothing.lag_process_noise_scale``; the adaptive noise still raises them on fast motion)."""
+    return dataclasses.replace(
+        config,
+        jerk_psd_joint=config.jerk_psd_joint * process_noise_scale,
+        jerk_psd_root_translation=config.jerk_psd_root_translation * process_noise_scale,
+        jerk_psd_root_rotation=config.jerk_psd_root_rotation * process_noise_scale,
+    )
+
+
 def smoothing_pipeline_config(config: PipelineConfig, model: BodyModel, smoothing: SmoothingConfig) -> PipelineConfig:
     """The pipeline of the smoothed pass: its filter (:func:`smoothing_filter_config`), no fixed lag."""
     return dataclasses.replace(
