@@ -97,3 +97,19 @@ def test_marker_positions_follow_the_segment_pose(rigid_body_model: BodyModel) -
     local = np.array([m.position_m for m in rigid_body_model.markers])
     yaw = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(mm.marker_positions(), local @ yaw.T + z[:3], atol=1e-12)
+
+
+def test_positions_only_pass_gives_the_same_markers_and_no_stale_jacobian(full_body_model: BodyModel) -> None:
+    """update_positions (what an estimate needs) = update's marker positions; the Jacobians it did
+    not compute are refused rather than read stale."""
+    rng = np.random.default_rng(5)
+    n = full_body_model.n
+    mm = MeasurementModel(full_body_model)
+    z = 0.3 * rng.standard_normal(n)
+    mm.update(z, rng.standard_normal(n), rng.standard_normal(n))
+    full = mm.marker_positions().copy()
+    mm.update(np.zeros(n), np.zeros(n), np.zeros(n))  # elsewhere, Jacobians ready
+    mm.update_positions(z)
+    np.testing.assert_array_equal(mm.marker_positions(), full)
+    with pytest.raises(RuntimeError, match="update"):
+        mm.marker_jacobian()

@@ -94,14 +94,15 @@ class InverseDynamics:
             external[joint] = external[joint] + local
         return external
 
-    def torque_jacobian(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> np.ndarray:
-        """``∂τ/∂[z, ż, z̈]`` (n × 3n) at the estimate (Pinocchio's RNEA derivatives; the plate
-        wrenches held fixed in their joints' frames, i.e. their moment arms' change with the pose
-        left out). For the torque uncertainty ``Σ_τ ≈ (∂τ/∂x) P (∂τ/∂x)ᵀ``."""
+    def torques_and_jacobian(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(τ, ∂τ/∂[z, ż, z̈])`` ((n,), (n, 3n)) at the estimate from one pass of Pinocchio's
+        RNEA derivatives, which computes τ on the way (the plate wrenches held fixed in their
+        joints' frames, i.e. their moment arms' change with the pose left out). For the torque
+        uncertainty ``Σ_τ ≈ (∂τ/∂x) P (∂τ/∂x)ᵀ``."""
         model, pm = self.model, self.pin_model
         q = model.q_from_z(z)
         if self.plates:
             dq, dv, da = pin.computeRNEADerivatives(pm, self.data, q, zd, zdd, self._external(q))
         else:
             dq, dv, da = pin.computeRNEADerivatives(pm, self.data, q, zd, zdd)
-        return np.hstack([dq, dv, da])
+        return self.data.tau.copy(), np.hstack([dq, dv, da])

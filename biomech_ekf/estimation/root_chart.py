@@ -59,7 +59,7 @@ angles are the convention's and the output is the state itself (no computation).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -632,13 +632,12 @@ class ChartSet:
         return OutputState(position, velocity, acceleration, tau, np.sqrt(np.maximum(variance, 0.0)), singular)
 
 
-def published_state(ekf: MotionEKF, torques: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]) -> OutputState:
+def published_state(ekf: MotionEKF, effort: np.ndarray) -> OutputState:
     """The filter's current estimate in the model's convention, torques included.
 
-    ``torques(z, ż, z̈)`` is RNEA on the filter's model copy (in its charts); without a chart
+    ``effort``: RNEA at the filter's state on its model copy (in its charts); without a chart
     away from the identity the estimate is returned as it is.
     """
     z, zd, zdd = ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy()
     n = z.size
-    effort = torques(z, zd, zdd)
     return ekf.charts.output(z, zd, zdd, effort, ekf.P[:n, :n])

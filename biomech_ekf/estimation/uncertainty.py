@@ -8,7 +8,7 @@ For a state ``x = [z, ż, z̈]`` with covariance ``P`` (filtered or smoothed), i
   dependence on the angles, ``∂T/∂a · ȧ``, left out: first order in ``δa · ȧ``);
 * ``std(τ)``: RNEA linearised at the estimate, ``Σ_τ = (∂τ/∂x) P (∂τ/∂x)ᵀ`` with
   ``∂τ/∂x = [∂τ/∂z, ∂τ/∂ż, M(z)]`` from Pinocchio's RNEA derivatives
-  (:meth:`InverseDynamics.torque_jacobian`): the acceleration uncertainty through the mass
+  (:meth:`InverseDynamics.torques_and_jacobian`): the acceleration uncertainty through the mass
   matrix, plus the velocity (Coriolis) and pose (gravity, inertia) terms, all correlations of P
   included. Approximations: first order (the torque's curvature left out); force-plate wrenches
   exact and moving with their segment in the linearisation; the root's residual mapped to the
@@ -22,7 +22,6 @@ import math
 
 import numpy as np
 
-from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
 from biomech_ekf.estimation.root_chart import OutputState
 
 
@@ -40,15 +39,16 @@ def _maps(chart, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def output_std(
-    charts, dynamics: InverseDynamics, x: np.ndarray, P: np.ndarray, out: OutputState
+    charts, torque_jacobian: np.ndarray, x: np.ndarray, P: np.ndarray, out: OutputState
 ) -> tuple[np.ndarray, np.ndarray]:
     """(std of the published velocities, std of the published generalised forces).
 
-    ``charts``: the filter's Euler charts (``ekf.charts`` or ``[ekf.chart]``; None or empty: none).
+    ``charts``: the filter's Euler charts (``ekf.charts`` or ``[ekf.chart]``; None or empty: none);
+    ``torque_jacobian``: ∂τ/∂x (n, 3n) at x (:meth:`InverseDynamics.torques_and_jacobian`).
     """
     n = x.size // 3
-    z, zd, zdd = x[:n], x[n : 2 * n], x[2 * n :]
-    jacobian = dynamics.torque_jacobian(z, zd, zdd)  # (n, 3n)
+    z = x[:n]
+    jacobian = torque_jacobian
     JP = jacobian @ P  # one GEMM: only diagonals (and 3×3 blocks) of Σ_τ = J P Jᵀ are needed
     var_v = np.diagonal(P)[n : 2 * n].copy()
     var_tau = np.einsum("ij,ij->i", JP, jacobian)

@@ -101,6 +101,7 @@ class MeasurementModel:
         self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
         self._derivatives_ready = False
+        self._jacobians_ready = False
         self._marker_cache: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ kinematics
@@ -120,6 +121,14 @@ class MeasurementModel:
             pin.forwardKinematics(pm, data, q, zd, zdd)
         pin.computeJointJacobians(pm, data, q)
         self._derivatives_ready = imu_derivatives
+        self._jacobians_ready = True
+        self._marker_cache = None
+
+    def update_positions(self, z: np.ndarray) -> None:
+        """Placements only at z (zeroth-order kinematics): enough for :meth:`marker_positions`;
+        the Jacobians need :meth:`update` again."""
+        pin.forwardKinematics(self.pin_model, self.data, self.model.q_from_z(z))
+        self._derivatives_ready = self._jacobians_ready = False
         self._marker_cache = None
 
     # ------------------------------------------------------------------ markers
@@ -142,7 +151,9 @@ class MeasurementModel:
         return origins[self._marker_slot] + offsets
 
     def marker_jacobian(self) -> np.ndarray:
-        """∂h_m/∂z for every placed marker: (k, 3, n)."""
+        """∂h_m/∂z for every placed marker: (k, 3, n). Requires :meth:`update`."""
+        if not self._jacobians_ready:
+            raise RuntimeError("marker_jacobian needs update() first (update_positions computes no Jacobian)")
         _, offsets = self._marker_offsets()
         joint_jacobians = np.array(
             [pin.getJointJacobian(self.pin_model, self.data, j, _LWA) for j in self._marker_joints]

@@ -618,13 +618,18 @@ class Pipeline:
     def _estimate(self, stamp_s: float, indices: np.ndarray, measured: np.ndarray) -> Estimate | None:
         """The estimate to publish, or None when the state is not physical (then re-initialised)."""
         ekf = self.ekf
-        z, zd, zdd = ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy()
+        z, zd, zdd = ekf.z, ekf.zd, ekf.zdd
         mm = self.measurement_model
-        mm.update(z, zd, zdd)
+        mm.update_positions(z)
         predicted = mm.marker_positions()
+        # One RNEA pass: the torques, and with output.std their Jacobian for the std of τ.
+        if self.config.with_std:
+            effort, torque_jacobian = self.dynamics.torques_and_jacobian(z, zd, zdd)
+        else:
+            effort = self.dynamics.torques(z, zd, zdd)
         # The model's convention (the filter's charts converted, torques in it), before a
         # divergence below resets the charts.
-        out = published_state(ekf, self.dynamics.torques)
+        out = published_state(ekf, effort)
         if ekf.charts:
             self.stats.root_chart_recentrings = 0 if ekf.chart is None else ekf.chart.recentred
             self.stats.joint_chart_recentrings = sum(c.recentred for c in ekf.charts.joints)
@@ -635,7 +640,7 @@ class Pipeline:
             self._diverged(*implausible)
             return None
         if self.config.with_std:
-            velocity_std, effort_std = output_std(ekf.charts, self.dynamics, ekf.x, ekf.P, out)
+            velocity_std, effort_std = output_std(ekf.charts, torque_jacobian, ekf.x, ekf.P, out)
         else:
             velocity_std = effort_std = np.zeros(0)
         estimate = Estimate(

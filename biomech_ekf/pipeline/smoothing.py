@@ -93,11 +93,12 @@ class OutputConverter:
         for chart in self.charts:  # unwrapped next to the filtered estimate (the same branch)
             chart.published = np.array(filtered.position[chart.indices], dtype=float)
         holder.x, holder.P = x, P
-        out = published_state(holder, self.dynamics.torques)
-        velocity_std, effort_std = output_std(self.charts, self.dynamics, x, P, out)
+        effort, torque_jacobian = self.dynamics.torques_and_jacobian(x[:n], x[n : 2 * n], x[2 * n :])
+        out = published_state(holder, effort)
+        velocity_std, effort_std = output_std(self.charts, torque_jacobian, x, P, out)
         markers = filtered.marker_positions_m
         if markers.size:
-            self.measurement_model.update(x[:n], x[n : 2 * n], x[2 * n :])
+            self.measurement_model.update_positions(x[:n])
             markers = self.measurement_model.marker_positions().copy()
         return Estimate(
             stamp_s=filtered.stamp_s,
