@@ -481,3 +481,77 @@ def test_fixed_lag_and_std_topic(ros: rh.RosSession, rigid_bag: Path) -> None:
     late = times >= 2.0
     angles = [i for i, k in enumerate(node.pipeline.model.coordinate_kinds) if k != "prismatic"]
     assert np.all(rh.angle_rms_deg(times[late], position[late], truth_t, truth_z, angles) < 1.0)
+
+
+# --- one calibration rule: node start, ~/load_calibration and replay -----------------------------
+
+
+def _marker_placing_calibration(model, path: Path, shift_m: float = 0.004) -> Path:
+    """A calibration of the rigid body that moves the IMU and places marker RB1 ``shift_m`` off
+    its nominal position (computed for another model name: one warning to show)."""
+    from biomech_ekf.calibration.calibration_file import (
+        Calibration,
+        ImuCalibration,
+        MarkerPlacement,
+        save_calibration,
+    )
+
+    spec = model.imus[0]
+    marker = model.markers[model.marker_index["RB1"]]
+    calibration = Calibration(
+        model_name="rigid_body_elsewhere",
+        imus=[
+            ImuCalibration(
+                spec.name,
+                spec.segment,
+                np.asarray(spec.position_m) + 0.002,
+                np.asarray(spec.orientation_xyzw),
+                np.array([0.002, -0.001, 0.0]),
+                "static-cluster",
+            )
+        ],
+        markers={"RB1": MarkerPlacement("RB1", marker.segment, np.asarray(marker.position_m) + shift_m)},
+    )
+    return save_calibration(calibration, path)
+
+
+def test_replay_equals_the_live_node_for_a_calibration_that_places_markers(
+    ros: rh.RosSession, rigid_bag: Path, rigid_body_model, raw_messages, tmp_path: Path, capsys
+) -> None:
+    from biomech_ekf.cli.main import main as cli_main
+    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+
+    calibration = _marker_placing_calibration(rigid_body_model, tmp_path / "calibration.yaml")
+    node = direct_node(ros, calibration_file=str(calibration))
+    rb1 = node.pipeline.model.markers[node.pipeline.model.marker_index["RB1"]].position_m
+    nominal = rigid_body_model.markers[rigid_body_model.marker_index["RB1"]].position_m
+    np.testing.assert_allclose(rb1, np.asarray(nominal) + 0.004)  # the node placed the marker
+    assert sum("rigid_body_elsewhere" in w for w in node.logged_warnings) == 1
+    feed_until(node, raw_messages, end_s=1e9)
+    live = node.collected + node.pipeline.flush()
+
+    out = tmp_path / "replayed"
+    args = ["replay", str(rigid_bag), "--out", str(out), "--model", RIGID, "--calibration", str(calibration)]
+    assert cli_main([*args, "--quiet"]) == 0
+    offline = series_from_trajectory_topic(out, JOINT_STATE_FULL)
+    assert len(live) == len(offline.times_s) == 400
+    np.testing.assert_array_equal([e.stamp_s for e in live], offline.times_s)
+    np.testing.assert_allclose([e.position for e in live], offline.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([e.velocity for e in live], offline.velocity, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([e.effort for e in live], offline.effort, rtol=0, atol=1e-6)
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning: ")]
+    assert sum("rigid_body_elsewhere" in w for w in warnings) == 1  # replay shows the calibration's warnings
+
+
+def test_load_calibration_service_places_markers_too(ros: rh.RosSession, rigid_body_model, tmp_path: Path) -> None:
+    """~/load_calibration re-reads calibration_file and applies it as the start does, markers included."""
+    path = _marker_placing_calibration(rigid_body_model, tmp_path / "calibration.yaml", shift_m=0.0)
+    node = direct_node(ros, calibration_file=str(path))
+    _marker_placing_calibration(rigid_body_model, path, shift_m=0.006)  # recalibrated on disk
+    response = node._on_load_calibration(Trigger.Request(), Trigger.Response())
+    assert response.success, response.message
+    model = node.pipeline.model
+    nominal = rigid_body_model.markers[rigid_body_model.marker_index["RB1"]].position_m
+    np.testing.assert_allclose(model.markers[model.marker_index["RB1"]].position_m, np.asarray(nominal) + 0.006)
+    np.testing.assert_allclose(node.pipeline.gyro_bias[0], [0.002, -0.001, 0.0])
+    assert "1 markers placed" in response.message

@@ -172,7 +172,8 @@ def calibrate(
         for e in calibration.imus
     ]
     worst = np.max(np.array(errors), axis=0)
-    return calibration.apply(nominal), calibration.gyro_bias, CalibrationErrors(*(float(x) for x in worst))
+    calibrated, gyro_bias, _ = calibration.apply(nominal)
+    return calibrated, gyro_bias, CalibrationErrors(*(float(x) for x in worst))
 
 
 def beyond_limits(session: SimulatedSession) -> tuple[float, float]:

@@ -7,7 +7,7 @@ Typical use::
     calib = combine(model, static)                      # or with a functional result
     save_calibration(calib, "calibration.yaml")
     calib = load_calibration("calibration.yaml", model)
-    pipeline.set_calibration(calib.imu_specs(model), calib.gyro_bias)
+    calibrated_model, gyro_bias, warnings = calib.apply(model)   # what the node and replay run
 
 or all at once from a recording: :func:`calibrate_bag`.
 """

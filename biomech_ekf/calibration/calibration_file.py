@@ -35,7 +35,7 @@ import datetime as _dt
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -101,6 +101,14 @@ class MarkerPlacement:
     position_m: np.ndarray
 
 
+class AppliedCalibration(NamedTuple):
+    """What :meth:`Calibration.apply` returns: unpack as ``model, gyro_bias, warnings``."""
+
+    model: BodyModel  # the calibrated model: IMU poses and placed markers
+    gyro_bias: dict[str, np.ndarray]  # IMU name -> gyro bias (rad/s, IMU frame), for the Pipeline
+    warnings: list[str]  # to log / print where the calibration is applied
+
+
 @dataclass
 class Calibration:
     """A complete calibration of a model's IMUs (and unplaced markers)."""
@@ -152,12 +160,15 @@ class Calibration:
     def marker_positions(self) -> dict[str, np.ndarray]:
         return {label: np.asarray(p.position_m, dtype=float).copy() for label, p in self.markers.items()}
 
-    def apply(self, model: BodyModel) -> BodyModel:
-        """The model with the calibrated IMU poses and placed markers."""
+    def apply(self, model: BodyModel) -> AppliedCalibration:
+        """The one way a calibration is used (node start, ``~/load_calibration``, ``replay``,
+        ``demo``): ``model`` with the calibrated IMU poses and the placed markers, the gyro
+        biases, and the warnings to show (the file's, then each IMU's, named)."""
         calibrated = model.with_imus(self.imu_specs(model))
         if self.markers:
             calibrated = calibrated.with_marker_positions(self.marker_positions)
-        return calibrated
+        warnings = [*self.warnings, *(f"IMU '{e.name}': {w}" for e in self.imus for w in e.warnings)]
+        return AppliedCalibration(calibrated, self.gyro_bias, warnings)
 
     def summary(self) -> str:
         """One screen of text: per IMU method, pose, bias, gravity angle and flags."""

@@ -123,7 +123,10 @@ def _calibrate(model: BodyModel, bag: Path, session, out_dir: Path) -> tuple[Bod
         f"calibrated from the still window {start:.1f}-{end:.1f} s: {calibration_path} "
         f"(largest gyro bias error {bias_error:.4f} rad/s)"
     )
-    return model.with_imus(calibration.imu_specs(model)), calibration.gyro_bias
+    calibrated, gyro_bias, warnings = calibration.apply(model)
+    for warning in warnings:
+        print(f"warning: {warning}")
+    return calibrated, gyro_bias
 
 
 def _print_table(results: list[VariantResult], duration_s: float, gap_coordinates: list[str]) -> None:

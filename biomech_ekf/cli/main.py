@@ -73,9 +73,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if calibration_file:
         from biomech_ekf.calibration.calibration_file import load_calibration
 
-        calibration = load_calibration(calibration_file, model)
-        model = model.with_imus(calibration.imu_specs(model))
-        gyro_bias = calibration.gyro_bias
+        model, gyro_bias, warnings = load_calibration(calibration_file, model).apply(model)
+        for warning in warnings:
+            print(f"warning: {warning}", file=sys.stderr)
     result = replay_bag(
         args.bag,
         model,

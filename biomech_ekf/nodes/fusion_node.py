@@ -57,6 +57,7 @@ from visualization_msgs.msg import MarkerArray
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.fast_cdr import marker_array_view
+from biomech_ekf.calibration.calibration_file import load_calibration
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import Estimate, Measurement
 from biomech_ekf.model.body_model import BodyModel
@@ -102,18 +103,6 @@ class Route:
     decode: Callable[[bytes], Any]  # CDR bytes → message (or a view with the fields convert reads)
 
 
-def load_calibration(path: str, model: BodyModel) -> Any:
-    """The :class:`~biomech_ekf.calibration.calibration_file.Calibration` of a calibration YAML."""
-    try:
-        from biomech_ekf.calibration.calibration_file import load_calibration as loader
-    except ImportError as exc:
-        raise ConfigError(
-            f"calibration_file = '{path}' is set, but this install has no calibration loader "
-            "(biomech_ekf.calibration.calibration_file); leave calibration_file empty."
-        ) from exc
-    return loader(path, model)
-
-
 class FusionNode(Node):
     """The fusion node; raises ConfigError / ModelError for parameters it cannot start with."""
 
@@ -157,12 +146,11 @@ class FusionNode(Node):
         self.values = check_values(parameter_values(self))
         config = pipeline_config(self.values)
         model_file = self.values["model_file"] or str(default_model_file())
-        model = BodyModel.load(model_file)
+        model = self.base_model = BodyModel.load(model_file)
         bias: dict[str, Any] = {}
         if self.values["calibration_file"]:
-            calibration = load_calibration(self.values["calibration_file"], model)
-            model, bias = calibration.apply(model), calibration.gyro_bias
-            for warning in calibration.warnings:
+            model, bias, warnings = load_calibration(self.values["calibration_file"], model).apply(model)
+            for warning in warnings:
                 self._warn(warning)
         self.pipeline = Pipeline(model, config, bias)
         self.model_file = model_file
@@ -500,21 +488,22 @@ class FusionNode(Node):
             response.message = "calibration_file is empty: nothing to load"
             return response
         try:
+            calibration = load_calibration(path, self.base_model)
+            model, bias, warnings = calibration.apply(self.base_model)  # as at start, from the model file
+            placed = {m.label: m.position_m for m in model.placed_markers()}
             with self._lock:
-                calibration = load_calibration(path, self.pipeline.model)
-                imus = calibration.imu_specs(self.pipeline.model)
-                self.pipeline.set_calibration(imus, calibration.gyro_bias)
-            for warning in calibration.warnings:
+                self.pipeline.set_calibration(model.imus, bias, placed)
+            for warning in warnings:
                 self._warn(warning)
-            if calibration.markers:
-                self._warn(f"{path}: marker placements are applied at the next start only (IMUs applied now)")
         except Exception as exc:  # the service reports every failure, the node keeps running
             response.success = False
             response.message = f"calibration {path} not loaded: {exc}"
             self.get_logger().error(response.message)
             return response
         response.success = True
-        response.message = f"calibration {path} loaded ({len(imus)} IMUs)"
+        response.message = (
+            f"calibration {path} loaded ({len(calibration.imus)} IMUs, {len(calibration.markers)} markers placed)"
+        )
         self.get_logger().info(response.message)
         return response
 
