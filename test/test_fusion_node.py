@@ -555,3 +555,27 @@ def test_load_calibration_service_places_markers_too(ros: rh.RosSession, rigid_b
     np.testing.assert_allclose(model.markers[model.marker_index["RB1"]].position_m, np.asarray(nominal) + 0.006)
     np.testing.assert_allclose(node.pipeline.gyro_bias[0], [0.002, -0.001, 0.0])
     assert "1 markers placed" in response.message
+
+
+def test_an_imu_configured_by_topic_is_matched_by_topic(ros: rh.RosSession, raw_messages, tmp_path: Path) -> None:
+    """``topic: imu/custom`` (relative, as a model file writes it): the node subscribes to
+    /imu/custom and its samples, whatever their frame_id, are that IMU's."""
+    model_dir = Path(RIGID).parent
+    text = (model_dir / "rigid_body.yaml").read_text(encoding="utf-8")
+    text = text.replace("urdf: rigid_body.urdf", f"urdf: {model_dir / 'rigid_body.urdf'}")
+    text = text.replace("    frame_id: body_imu\n", "    frame_id: body_imu\n    topic: imu/custom\n")
+    model_file = tmp_path / "rigid_custom_topic.yaml"
+    model_file.write_text(text, encoding="utf-8")
+    node = ros.fusion_node(spin=False, model_file=str(model_file), use_sim_time=True)
+    assert "/imu/custom" in node.subscriptions_by_topic
+    for topic, _, log_ns, raw in raw_messages:
+        t = log_ns / 1e9
+        if t >= 1.0:
+            break
+        if topic == IMU_TOPIC:  # on the configured topic, with a frame_id the model does not know
+            rh.feed(node, "/imu/custom", restamp(raw, ts.IMU, t, frame_id="imu_link"), t)
+        else:
+            rh.feed(node, topic, raw, t)
+    stats = node.pipeline.stats
+    assert dict(stats.unknown_imus) == {}
+    assert stats.sources["/imu/custom"].imu == "body_imu" and stats.sources["/imu/custom"].processed >= 190

@@ -116,7 +116,7 @@ class BodyModel:
         self.marker_index = {label: i for i, label in enumerate(self.marker_labels)}
         self.imu_names = tuple(s.name for s in self.imus)
         self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
-        self.imu_by_topic = {s.topic: i for i, s in enumerate(self.imus) if s.topic}
+        self.imu_by_topic = imus_by_topic(self.imus)
 
     @property
     def cluster_labels(self) -> frozenset[str]:
@@ -372,7 +372,7 @@ class BodyModel:
             self._segment_frame(f"IMU '{spec.name}'", spec.segment)
         clone.imu_names = tuple(s.name for s in clone.imus)
         clone.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(clone.imus)}
-        clone.imu_by_topic = {s.topic: i for i, s in enumerate(clone.imus) if s.topic}
+        clone.imu_by_topic = imus_by_topic(clone.imus)
         return clone
 
     def with_marker_positions(self, positions_m: dict[str, np.ndarray]) -> BodyModel:
@@ -391,6 +391,17 @@ class BodyModel:
     def placed_markers(self) -> tuple[MarkerSpec, ...]:
         """Markers whose position in the segment is known."""
         return tuple(m for m in self.markers if m.position_m is not None)
+
+
+def topic_key(topic: str) -> str:
+    """An IMU topic as samples carry it in ``ImuSample.source``: absolute (``imu/x`` → ``/imu/x``),
+    as the node's resolved subscriptions and a bag's topics are named."""
+    return "/" + topic.lstrip("/")
+
+
+def imus_by_topic(imus: tuple[ImuSpec, ...]) -> dict[str, int]:
+    """``topic_key(topic)`` → index of each IMU configured with a ``topic`` (``imu_by_topic``)."""
+    return {topic_key(s.topic): i for i, s in enumerate(imus) if s.topic}
 
 
 # ---------------------------------------------------------------------- files
