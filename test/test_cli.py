@@ -121,7 +121,7 @@ def test_replay_summary_names_the_marker_loss_and_each_imu(
     out = tmp_path / "out"
     assert main(["replay", str(bag), "--out", str(out), "--model", RIGID, "--variant", "full", "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "gated IMU samples: body_imu " in printed
+    assert "gated_imu_samples=body_imu=" in printed
     if empty:
         assert "empty marker frames stamped at arrival: 50 " in printed
         assert "estimates at IMU stamps" not in printed

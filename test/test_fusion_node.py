@@ -9,6 +9,7 @@ accuracy run, a burst, the services, /diagnostics) go through DDS in one process
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import subprocess
 import sys
 import time
@@ -24,8 +25,9 @@ from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import iter_raw, read_topic
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.nodes.fusion_node import ERROR, OK, WARN, FusionNode, main
+from biomech_ekf.nodes.fusion_node import FusionNode, main
 from biomech_ekf.nodes.player_node import BagPlayer
+from biomech_ekf.pipeline.diagnostics import ERROR, OK, WARN
 from biomech_ekf.pipeline.parameters import PARAMETERS, check_values, pipeline_config, read_parameter_file
 from biomech_ekf.pipeline.pipeline import FilterState
 
@@ -579,3 +581,36 @@ def test_an_imu_configured_by_topic_is_matched_by_topic(ros: rh.RosSession, raw_
     stats = node.pipeline.stats
     assert dict(stats.unknown_imus) == {}
     assert stats.sources["/imu/custom"].imu == "body_imu" and stats.sources["/imu/custom"].processed >= 190
+
+
+# --- /diagnostics and the replay summary: the same counters --------------------------------------
+
+
+def _summary_statuses(printed: str, prefix: str = "replay: ") -> dict[str, dict[str, str]]:
+    """{status name without prefix: {key: value}} of the diagnostics part of a replay summary."""
+    lines = printed.splitlines()
+    found = {}
+    for head, body in itertools.pairwise(lines):
+        if head.startswith(prefix) and body.startswith("  "):
+            name = head[len(prefix) :].split(" [", 1)[0]
+            found[name] = dict(item.partition("=")[::2] for item in body.strip().split("; "))
+    return found
+
+
+def test_the_replay_summary_shows_every_counter_of_the_diagnostics(
+    ros: rh.RosSession, rigid_bag: Path, raw_messages, tmp_path: Path, capsys
+) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=1e9)
+    node.pipeline.flush()
+    live = {name.removeprefix("fusion_node: "): values for name, _, _, values in node.diagnostic_statuses()}
+    from biomech_ekf.cli.main import main as cli_main
+
+    assert cli_main(["replay", str(rigid_bag), "--out", str(tmp_path / "out"), "--model", RIGID, "--quiet"]) == 0
+    summary = _summary_statuses(capsys.readouterr().out)
+    assert set(summary) == set(live) == {"source markers", f"source {IMU_TOPIC}", "filter"}
+    for name, values in live.items():
+        assert set(values) <= set(summary[name]), (name, set(values) - set(summary[name]))
+        for key, value in values.items():  # the same data, the same counts
+            if key not in ("rate_hz", "step_time_ms", "invalid", "invalid_messages"):
+                assert summary[name][key] == value, (name, key)

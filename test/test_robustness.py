@@ -118,8 +118,8 @@ def test_a_non_physical_estimate_is_never_published(full_body_model: BodyModel) 
     assert pipeline.stats.resets == sum(pipeline.stats.divergences.values())
     assert series.times_s.size < len(session.marker_frames)
     # ... and the replay summary says so, with the cause.
-    summary = "\n".join(summary_lines(pipeline.stats))
-    assert f"reinitialised joint torque {pipeline.stats.divergences['joint torque']}" in summary
+    summary = "\n".join(summary_lines(pipeline))
+    assert f"reinitialised_joint_torque={pipeline.stats.divergences['joint torque']}" in summary
 
 
 def _at_rest(model: BodyModel, config: FilterConfig | None = None) -> MotionEKF:

@@ -103,7 +103,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
         f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
     )
-    for line in summary_lines(stats):
+    duration_s = result.estimates[-1].stamp_s - result.estimates[0].stamp_s
+    for line in summary_lines(result.pipeline, duration_s=duration_s):
         print(line)
     if result.smoothing is not None:
         print(result.smoothing.summary())

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,7 +17,8 @@ from biomech_ekf.errors import BagError
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.pipeline import Pipeline, PipelineConfig, PipelineStats, Variant
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant, diagnostics
+from biomech_ekf.pipeline.diagnostics import InputCounters
 from biomech_ekf.pipeline.smoothing import (
     FixedIntervalSmoother,
     SmoothingConfig,
@@ -91,15 +92,17 @@ def replay_bag(
     return ReplayResult(estimates, pipeline)
 
 
-def summary_lines(stats: PipelineStats) -> list[str]:
-    """What the replay summary adds to its first line: per-IMU gated samples, the frames of a
-    total marker loss, the estimates of a silent marker source, every counter of the robust
-    filter (down-weighted, rejected, clamped, re-initialised by cause), and (once per IMU) where
-    a message covariance replaced the configured noise."""
+def summary_lines(
+    pipeline: Pipeline, invalid_messages: Mapping[str, int] | None = None, duration_s: float | None = None
+) -> list[str]:
+    """What the replay summary adds to its first line: the frames of a total marker loss, the
+    estimates of a silent marker source, (once per IMU) where a message covariance replaced the
+    configured noise, then every status and counter the node's ``/diagnostics`` has
+    (:mod:`biomech_ekf.pipeline.diagnostics`), rates as means over ``duration_s``.
+    ``invalid_messages``: source → messages the reader could not decode or convert (None: "not
+    counted")."""
+    stats = pipeline.stats
     lines = []
-    imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
-    if imus:
-        lines.append("gated IMU samples: " + ", ".join(f"{c.imu} {c.gated}" for c in imus))
     if stats.arrival_stamped_frames:
         lines.append(
             f"empty marker frames stamped at arrival: {stats.arrival_stamped_frames} (no marker visible; "
@@ -107,8 +110,7 @@ def summary_lines(stats: PipelineStats) -> list[str]:
         )
     if stats.rate_estimates:
         lines.append(f"estimates at IMU stamps while no marker frame came: {stats.rate_estimates} (output.rate_hz)")
-    robust = stats.robustness()
-    lines.append("robust filter: " + ", ".join(f"{name.replace('_', ' ')} {n}" for name, n in robust.items()))
+    imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
         if c.message_covariance:
             lines.append(
@@ -116,6 +118,11 @@ def summary_lines(stats: PipelineStats) -> list[str]:
                 f"{c.message_covariance + c.configured_std} samples ({', '.join(sorted(c.ignored_std))} ignored); "
                 "set noise.use_message_covariance: false to override"
             )
+    rates = (
+        {name: c.received / duration_s for name, c in stats.sources.items()} if duration_s and duration_s > 0 else {}
+    )
+    inputs = InputCounters(rates_hz=rates, invalid_messages=invalid_messages)
+    lines += diagnostics.summary_lines(diagnostics.statuses(pipeline, None, inputs, prefix="replay"))
     return lines
 
 

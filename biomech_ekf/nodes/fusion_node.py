@@ -73,6 +73,8 @@ from biomech_ekf.nodes.ros_common import (
     run_node,
     sensor_qos,
 )
+from biomech_ekf.pipeline import diagnostics
+from biomech_ekf.pipeline.diagnostics import DiagnosticEntry, InputCounters
 from biomech_ekf.pipeline.parameters import (
     PARAMETERS,
     check_values,
@@ -80,13 +82,11 @@ from biomech_ekf.pipeline.parameters import (
     filter_config,
     pipeline_config,
 )
-from biomech_ekf.pipeline.pipeline import FilterState, Pipeline, Variant
+from biomech_ekf.pipeline.pipeline import Pipeline, Variant
 
 NODE_NAME = "fusion_node"
 POLL_RATE_HZ = 50.0
 DIAGNOSTICS_PERIOD_S = 1.0
-
-OK, WARN, ERROR, STALE = 0, 1, 2, 3
 
 _TABLE = {p.name: p for p in PARAMETERS}
 _RUNTIME = frozenset(p.name for p in PARAMETERS if p.runtime)
@@ -307,12 +307,7 @@ class FusionNode(Node):
 
     def _invalid(self, route: Route, exc: Exception) -> None:
         with self._lock:
-            counters = self.pipeline.stats.sources[route.source]
-            counters.received += 1
-            counters.rejected += 1
-            self.pipeline.stats.rejections["invalid message"] += 1
-            count = self.invalid_messages.get(route.source, 0) + 1
-            self.invalid_messages[route.source] = count
+            count = diagnostics.record_invalid(self.pipeline.stats, self.invalid_messages, route.source)
         if count == 1 or count % 1000 == 0:
             self._warn(f"{route.topic}: invalid {route.msgtype} ignored ({count} so far): {exc}")
 
@@ -376,92 +371,20 @@ class FusionNode(Node):
         self._rate_counts = {name: c.received for name, c in sources.items()}
         self._rate_time = now
 
-    def diagnostic_statuses(self, now: float | None = None) -> list[cv.DiagnosticEntry]:
+    def diagnostic_statuses(self, now: float | None = None) -> list[DiagnosticEntry]:
         """(name, level, message, values) of every source and of the filter."""
         with self._lock:
             return self._statuses(now_s(self) if now is None else now)
 
-    def _statuses(self, now: float) -> list[cv.DiagnosticEntry]:
-        pipeline = self.pipeline
-        stats = pipeline.stats
-        aligner = pipeline.aligner
-        timeout = pipeline.config.alignment.sensor_timeout_s
-        silent = set(aligner.silent_sources(now))
-        expected = [r.source for r in self.routes.values()]
-        names = list(dict.fromkeys([*expected, *sorted(stats.sources)]))
-        entries: list[cv.DiagnosticEntry] = []
-        prefix = self.get_name()
-        for name in names:
-            counters = stats.sources.get(name)
-            if name not in expected and (counters is None or counters.received == 0):
-                continue  # a key the pipeline counted under without a message on it
-            state = aligner.sources.get(name)
-            level, message = OK, "ok"
-            if counters is None or counters.received == 0:
-                level, message = WARN, "no message received yet"
-            elif name in silent and state is not None:
-                level, message = WARN, f"silent for {now - state.last_arrival_s:.1f} s (sensor_timeout_s {timeout:g} s)"
-            elif counters.rejected and counters.rejected >= counters.processed:
-                level, message = WARN, f"{counters.rejected} of {counters.received} messages rejected"
-            c = counters
-            values = {
-                "rate_hz": f"{self._rates.get(name, 0.0):.1f}",
-                "received": str(c.received if c else 0),
-                "processed": str(c.processed if c else 0),
-                "late": str(c.late if c else 0),
-                "rejected": str(c.rejected if c else 0),
-                "gated": str(c.gated if c else 0),
-                "invalid": str(self.invalid_messages.get(name, 0)),
-                "last_stamp_s": f"{c.last_stamp_s:.6f}" if c else "nan",
-            }
-            if c is not None and c.imu:  # an IMU source: its model IMU and which noise its samples used
-                values["imu"] = c.imu
-                values["message_covariance"] = str(c.message_covariance)
-                values["configured_std"] = str(c.configured_std)
-                if c.ignored_std:
-                    values["ignored_std"] = ",".join(sorted(c.ignored_std))
-            entries.append((f"{prefix}: source {name}", level, message, values))
-
-        level = {FilterState.RUNNING: OK, FilterState.WAITING: WARN, FilterState.DIVERGED: ERROR}[pipeline.state]
-        notes: list[str] = []
-        if silent:
-            notes.append(f"silent sources: {', '.join(sorted(silent))}")
-        if stats.unknown_imus:
-            notes.append(f"unknown IMU frame_ids: {', '.join(sorted(stats.unknown_imus))}")
-        if stats.unknown_labels:
-            notes.append(f"{len(stats.unknown_labels)} unknown marker labels")
-        new_jumps = stats.clock_jumps - self._reported_jumps
-        if new_jumps > 0:
-            notes.append(f"time jumped backwards ({stats.clock_jumps} clock jumps so far): filter reset")
-        if notes:
-            level = max(level, WARN)
-        message = "; ".join([pipeline.status_message, *notes])
-        values = {
-            "state": pipeline.state.value,
-            "status_message": pipeline.status_message,
-            "variant": pipeline.config.variant.value,
-            "model": pipeline.model.name,
-            "visible_markers": str(stats.visible_markers),
-            "marker_nis_mean": f"{stats.marker_nis_mean:.3f}",
-            "imu_nis_mean": f"{stats.imu_nis_mean:.3f}",
-            "marker_rms_residual_mm": f"{stats.marker_rms_residual_m * 1000.0:.2f}",
-            "step_time_ms": f"{stats.step_time_s * 1000.0:.3f}",
-            "unknown_labels": str(sum(stats.unknown_labels.values())),
-            "unknown_imus": str(sum(stats.unknown_imus.values())),
-            "silent_sources": ",".join(sorted(silent)),
-            "clock_jumps": str(stats.clock_jumps),
-            "resets": str(stats.resets),
-            "empty_marker_frames_stamped_at_arrival": str(stats.arrival_stamped_frames),
-            "rate_estimates": str(stats.rate_estimates),
-            "gated_imu_samples": ",".join(f"{c.imu}={c.gated}" for _, c in sorted(stats.sources.items()) if c.imu),
-            "imu_samples_message_covariance": str(sum(c.message_covariance for c in stats.sources.values())),
-            "imu_samples_configured_std": str(sum(c.configured_std for c in stats.sources.values())),
-            **{name: str(n) for name, n in stats.robustness().items()},
-            "buffered": str(aligner.buffered),
-            "internal_errors": str(self.internal_errors),
-        }
-        entries.append((f"{prefix}: filter", level, message, values))
-        return entries
+    def _statuses(self, now: float) -> list[DiagnosticEntry]:
+        inputs = InputCounters(
+            expected_sources=[r.source for r in self.routes.values()],
+            rates_hz=self._rates,
+            invalid_messages=self.invalid_messages,
+            internal_errors=self.internal_errors,
+            reported_clock_jumps=self._reported_jumps,
+        )
+        return diagnostics.statuses(self.pipeline, now, inputs, prefix=self.get_name())
 
     def _on_diagnostics(self) -> None:
         now = now_s(self)
