@@ -23,10 +23,8 @@ def rigid_body_model() -> BodyModel:
 
 @pytest.fixture(scope="session")
 def full_body_model() -> BodyModel:
-    path = MODELS / "full_body.yaml"
-    if not path.is_file():
-        pytest.skip("config/models/full_body.yaml not written yet")
-    return BodyModel.load(path)
+    """The shipped full-body model: it must load (a lost or broken file fails, never skips)."""
+    return BodyModel.load(MODELS / "full_body.yaml")
 
 
 # --- ROS node tests (test/ros_harness.py; rclpy is imported only when these fixtures are used) ---

@@ -59,7 +59,7 @@ class RosSession:
         if executor == "single":
             self.executor: Any = SingleThreadedExecutor(context=self.context)
         else:
-            from biomech_ekf.nodes.fusion_node import make_executor
+            from biomech_ekf.nodes.executor import make_executor
 
             self.executor = make_executor(self.context, executor)
         self.nodes: list[Node] = []
@@ -92,7 +92,7 @@ class RosSession:
         return self
 
     def _spin(self) -> None:
-        from biomech_ekf.nodes.fusion_node import spin
+        from biomech_ekf.nodes.executor import spin
 
         with contextlib.suppress(Exception):  # shutdown races end the spin
             spin(self.executor, self.context, self._stopping.is_set)

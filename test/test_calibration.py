@@ -388,11 +388,9 @@ def test_calibrate_bag_static_and_functional(model: BodyModel, tmp_path: Path) -
     assert calib.functional_window_s is not None
 
 
-@pytest.mark.skipif(not (ROOT / "config" / "models" / "full_body.yaml").is_file(), reason="no full-body model")
-def test_full_body_static_cluster_calibration() -> None:
-    full = BodyModel.load(ROOT / "config" / "models" / "full_body.yaml")
-    if not all(len(s.cluster_m) >= 3 for s in full.imus):
-        pytest.skip("the full-body model has IMUs without a 3-marker cluster")
+def test_full_body_static_cluster_calibration(full_body_model: BodyModel) -> None:
+    full = full_body_model
+    assert all(len(s.cluster_m) >= 3 for s in full.imus), "every shipped full-body IMU has a 3-marker cluster"
     rng = np.random.default_rng(5)
     true_specs = []
     for spec in full.imus:

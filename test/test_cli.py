@@ -140,3 +140,47 @@ def test_replay_summary_names_the_marker_loss_and_each_imu(
     again = ["replay", str(bag), "--out", str(tmp_path / "o2"), "--model", RIGID, "--quiet", "--params", str(params)]
     assert main(again) == 0
     assert "message covariance used" not in capsys.readouterr().out
+
+
+def test_force_plates_through_the_pipeline(tmp_path: Path) -> None:
+    """replay --params with a force plate: its wrenches reach the Pipeline's inverse dynamics, and
+    the residual at the root of a body the plate carries vanishes (without the plate, it is m g)."""
+    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.model.body_model import BodyModel
+    from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
+
+    model = BodyModel.load(RIGID)
+    config = SimulationConfig(duration_s=2.0, still_s=0.5, force_plates=True, force_plate_segments={"plate": "body"})
+    bag = write_session_bag(simulate_session(model, config), model, tmp_path / "plates")
+    params = tmp_path / "plates.yaml"
+    params.write_text(
+        "fusion_node:\n  ros__parameters:\n    force_plates:\n      names: [plate]\n"
+        "      plate: {topic: force_plate/plate, segment: body}\n"
+    )
+    vertical = {}
+    for name, extra in (("with", ["--params", str(params)]), ("without", [])):
+        out = tmp_path / f"out_{name}"
+        assert main(["replay", str(bag), "--out", str(out), "--model", RIGID, "--quiet", *extra]) == 0
+        series = series_from_trajectory_topic(out, JOINT_STATE_FULL)
+        settled = series.times_s >= 0.5
+        vertical[name] = np.abs(series.effort[settled, series.names.index("root_tz")])
+    weight = sum(i.mass for i in model.pin_model.inertias) * 9.81
+    assert np.median(vertical["without"]) > 0.8 * weight  # the root carries the weight ...
+    assert np.median(vertical["with"]) < 0.1 * weight  # ... unless the plate does
+
+
+def test_demo_runs_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``biomech-ekf demo`` (short): simulate, calibrate, the three variants, the table, the plot."""
+    assert main(["demo", "--out-dir", str(tmp_path), "--duration", "3"]) == 0
+    printed = capsys.readouterr().out
+    rows = {
+        line.split()[0]: line.split()[1:]
+        for line in printed.splitlines()
+        if line.split()[:1] in (["markers"], ["gyro"], ["full"])
+    }
+    assert set(rows) == {"markers", "gyro", "full"}
+    for variant, values in rows.items():
+        angle_deg = float(values[0])
+        assert 0.0 < angle_deg < 2.0, (variant, values)  # every variant tracks the joints
+    for name in ("calibration.yaml", "demo.png", "estimates_markers", "estimates_gyro", "estimates_full"):
+        assert (tmp_path / name).exists(), name

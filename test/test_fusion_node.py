@@ -163,17 +163,9 @@ def test_live_equals_offline_replay(ros: rh.RosSession, rigid_bag: Path, rigid_b
     node = direct_node(ros)
     feed_until(node, raw_messages, end_s=1e9)
     live = node.collected + node.pipeline.flush()
-    try:
-        from biomech_ekf.cli.replay import replay_bag
+    from biomech_ekf.cli.replay import replay_bag
 
-        offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
-    except ImportError:  # the replay module not there: the same pushes by hand
-        from biomech_ekf.bag.reader import read_measurements
-        from biomech_ekf.pipeline.pipeline import Pipeline
-
-        pipeline = Pipeline(rigid_body_model, pipeline_config(default_values()))
-        offline = [e for t, m in read_measurements(rigid_bag, imu_topics=None) for e in pipeline.push(m, t)]
-        offline += pipeline.flush()
+    offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
     assert len(live) == len(offline) == 400
     for a, b in zip(live, offline, strict=True):
         assert a.stamp_s == b.stamp_s
@@ -614,3 +606,16 @@ def test_the_replay_summary_shows_every_counter_of_the_diagnostics(
         for key, value in values.items():  # the same data, the same counts
             if key not in ("rate_hz", "step_time_ms", "invalid", "invalid_messages"):
                 assert summary[name][key] == value, (name, key)
+
+
+def test_executor_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+
+    from biomech_ekf.nodes.executor import EXECUTOR_ENV, make_executor
+
+    with rh.RosSession() as ros:
+        monkeypatch.setenv(EXECUTOR_ENV, "single")
+        assert isinstance(make_executor(ros.context), SingleThreadedExecutor)
+        monkeypatch.setenv(EXECUTOR_ENV, "threads")
+        with pytest.raises(ConfigError, match="use 'events' or 'single'"):
+            make_executor(ros.context)

@@ -36,8 +36,7 @@ def rigid() -> BodyModel:
 
 
 def _full_body() -> BodyModel:
-    if not FULL_BODY.is_file():
-        pytest.skip("config/models/full_body.yaml is not there yet")
+    """The shipped full-body model: it must load (a lost file fails, never skips)."""
     return BodyModel.load(FULL_BODY)
 
 

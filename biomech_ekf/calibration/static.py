@@ -544,7 +544,6 @@ def combine(model: BodyModel, static: StaticResult, functional: object | None = 
             R_seg = static.segment_rotations[entry.segment]
             accel = static.mean_accel[entry.name]
             updated.gravity_angle_deg = angle_deg(accel, (R_seg @ entry.rotation).T @ UP)
-            updated.warnings = old.warnings[:0] + updated.warnings
             calib.imus[by_name[entry.name]] = updated
         else:
             calib.imus.append(updated)

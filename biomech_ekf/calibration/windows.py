@@ -33,13 +33,6 @@ class CalibrationWindow:
     marker_frames: list[MarkerFrame] = field(default_factory=list)
     imu_samples: list[ImuSample] = field(default_factory=list)
 
-    @property
-    def marker_span_s(self) -> float:
-        """Time between the first and the last marker frame (0 with fewer than two)."""
-        if len(self.marker_frames) < 2:
-            return 0.0
-        return self.marker_frames[-1].stamp_s - self.marker_frames[0].stamp_s
-
     def describe(self) -> str:
         return (
             f"window {self.start_s:.2f}..{self.end_s:.2f} s: {len(self.marker_frames)} marker frames, "

@@ -353,10 +353,6 @@ class BodyModel:
                 break
         return sorted(coordinates)
 
-    def segment_mask(self, segment: str) -> np.ndarray:
-        """Boolean mask over markers: True for markers on ``segment``."""
-        return np.array([m.segment == segment for m in self.markers], dtype=bool)
-
     # ------------------------------------------------------------------ variants
     def with_imus(self, imus: tuple[ImuSpec, ...]) -> BodyModel:
         """A copy with another IMU set (after calibration): names must be the model's own."""
@@ -426,15 +422,6 @@ def _vector(source: str, where: str, key: str, value: Any, size: int) -> np.ndar
     if not np.all(np.isfinite(array)):
         raise ModelError(f"{source}: {where} {key} = {value!r} holds a non-finite number; give finite values.")
     return array
-
-
-def _read_yaml(path: Path, what: str) -> Any:
-    if not path.is_file():
-        raise ModelError(f"{what} file {path} does not exist; check the path (relative to the model file).")
-    try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ModelError(f"{path}: not valid YAML ({exc}).") from exc
 
 
 def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, dict[str, Any]]:

@@ -27,7 +27,7 @@ the table) change while running; the others are refused with the reason.
 Invalid parameters: :class:`~biomech_ekf.errors.ConfigError` from :class:`FusionNode`;
 ``main()`` logs the reason on one line and exits with code 2.
 
-``main()`` spins rclpy's ``EventsExecutor`` (see :func:`make_executor` and :func:`spin`;
+``main()`` spins rclpy's ``EventsExecutor`` (see :mod:`biomech_ekf.nodes.executor`;
 ``BIOMECH_EKF_EXECUTOR=single`` for the SingleThreadedExecutor).
 """
 
@@ -42,11 +42,9 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu, JointState
@@ -61,6 +59,7 @@ from biomech_ekf.calibration.calibration_file import load_calibration
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import Estimate, Measurement
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.nodes.executor import make_executor, spin
 from biomech_ekf.nodes.ros_common import (
     NS_PER_S,
     declare_plate_parameters,
@@ -261,7 +260,7 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ input
     def _callback(self, route: Route) -> Callable[[bytes], None]:
-        """The subscription callback of ``route``: :meth:`on_raw` with its look-ups bound once.
+        """The subscription callback of ``route``: decode, convert, push, deliver.
 
         2700 messages/s on the full-body model: everything that does not change per message (the
         clock, the converter, the bound methods) is resolved here, not in the callback.
@@ -288,22 +287,6 @@ class FusionNode(Node):
                     deliver(estimates)
 
         return on_message
-
-    def on_raw(self, route: Route, raw: bytes) -> None:
-        """One serialized message of ``route`` (what its subscription callback does)."""
-        arrival = now_s(self)
-        try:
-            measurement = route.convert(route.decode(raw), arrival)
-        except Exception as exc:  # a bad message never stops the node: counted and logged
-            self._invalid(route, exc)
-            return
-        with self._lock:
-            try:
-                estimates = self.pipeline.push(measurement, arrival)
-            except Exception as exc:
-                self._internal_error(exc)
-                return
-            self._deliver(estimates)
 
     def _invalid(self, route: Route, exc: Exception) -> None:
         with self._lock:
@@ -453,55 +436,6 @@ class FusionNode(Node):
             self.values = values
         self.get_logger().info("filter settings changed: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
-
-
-#: ``BIOMECH_EKF_EXECUTOR=single`` runs main() on rclpy's SingleThreadedExecutor instead.
-EXECUTOR_ENV = "BIOMECH_EKF_EXECUTOR"
-SPIN_SLICE_S = 1.0
-
-
-def make_executor(context: Any = None, kind: str | None = None) -> Any:
-    """rclpy's ``EventsExecutor`` (``kind`` "events", the default), else a SingleThreadedExecutor.
-
-    The SingleThreadedExecutor costs about 120 µs of CPU per message in Python (wait set rebuilt,
-    ready entities sorted out, a task per callback): 0.33 of a core at the full body's 2700
-    messages/s. The EventsExecutor dispatches from the rmw listener callbacks in C++ (about 30 µs
-    per message; idle, 0.02 instead of 0.08 of a core). ``kind`` defaults to the environment
-    variable ``BIOMECH_EKF_EXECUTOR`` ("single" selects the SingleThreadedExecutor); an rclpy
-    without the EventsExecutor falls back to the SingleThreadedExecutor.
-    """
-    import os
-
-    kind = (kind or os.environ.get(EXECUTOR_ENV) or "events").strip().lower()
-    if kind == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
-        except ImportError:
-            pass
-        else:
-            return EventsExecutor(context=context)
-    elif kind != "single":
-        raise ConfigError(f"{EXECUTOR_ENV} = {kind!r}: use 'events' or 'single'")
-    return SingleThreadedExecutor(context=context)
-
-
-def spin(executor: Any, context: Any = None, stopped: Callable[[], bool] | None = None) -> None:
-    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down or ``stopped()`` is true.
-
-    Jazzy's EventsExecutor (rclpy 7.1) dispatches nothing when spun *without* a timeout
-    (``spin()``, ``spin_once()``, ``spin_until_future_complete(f)``): it busy-waits and holds the
-    GIL, so the node receives nothing, its timers never fire and SIGINT is ignored. Spun in
-    slices with a timeout it works, hence the loop (its own SIGINT / SIGTERM handler ends the
-    slice and shuts the context down).
-    """
-    from rclpy.task import Future
-
-    if isinstance(executor, SingleThreadedExecutor):
-        executor.spin()
-        return
-    context = context or rclpy.get_default_context()
-    while context.ok() and not (stopped is not None and stopped()):
-        executor.spin_until_future_complete(Future(), SPIN_SLICE_S)
 
 
 def main(args: list[str] | None = None) -> None:

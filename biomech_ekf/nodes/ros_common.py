@@ -130,11 +130,6 @@ def now_s(node: Node) -> float:
     return seconds_from_time(node.get_clock().now())
 
 
-def time_from_seconds(seconds: float) -> Time:
-    """rclpy ``Time`` of float seconds (nanosecond resolution)."""
-    return Time(nanoseconds=round(seconds * NS_PER_S))
-
-
 # --- message classes ------------------------------------------------------------------------------
 
 
