@@ -12,6 +12,7 @@ import dataclasses
 import itertools
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -619,3 +620,44 @@ def test_executor_choice(monkeypatch: pytest.MonkeyPatch) -> None:
         monkeypatch.setenv(EXECUTOR_ENV, "threads")
         with pytest.raises(ConfigError, match="use 'events' or 'single'"):
             make_executor(ros.context)
+
+
+# --- play --wait-subscribers --------------------------------------------------------------------
+
+
+def test_player_waits_for_the_subscribers_and_none_of_the_start_is_lost(ros: rh.RosSession, rigid_bag: Path) -> None:
+    from biomech_ekf.nodes.player_node import SubscriberTimeoutError
+
+    player = ros.add(BagPlayer(rigid_bag, ["/markers"], context=ros.context), spin=False)
+    started = time.monotonic()
+    with pytest.raises(SubscriberTimeoutError, match=r"0 subscription.* on /markers after 0.2 s"):
+        player.wait_for_subscribers(1, timeout_s=0.2)
+    assert time.monotonic() - started < 2.0
+    probe = ros.node("late_subscriber")
+    ros.start()
+
+    def subscribe_late() -> None:
+        time.sleep(0.3)
+        frames.append(rh.Collector(probe, "/markers", ts.MARKER_ARRAY))
+
+    frames: list[rh.Collector] = []
+    late = threading.Thread(target=subscribe_late)
+    late.start()
+    assert player.wait_for_subscribers(1, timeout_s=10.0) == 1
+    late.join()
+    assert player.play(rate=8.0) == 400
+    collector = frames[0]
+    assert collector.wait_for(400, timeout_s=5.0), len(collector.items)
+    first = cv.seconds_from_stamp(collector.messages[0].markers[0].header.stamp)
+    assert first == cv.seconds_from_stamp(
+        ts.deserialize(next(iter_raw(rigid_bag, ["/markers"]))[3], ts.MARKER_ARRAY).markers[0].header.stamp
+    )
+
+
+def test_play_without_subscribers_exits_2_with_the_reason(rigid_bag: Path, capsys) -> None:
+    from biomech_ekf.cli.main import main as cli_main
+
+    code = cli_main(["play", str(rigid_bag), "--wait-subscribers", "2", "--wait-timeout", "0.2"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--wait-subscribers 2: 0 subscription(s) on /markers after 0.2 s" in err[0]

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from biomech_ekf.cli.arguments import window_argument
+from biomech_ekf.cli.arguments import add_wait_arguments, window_argument
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import parameters
@@ -159,7 +159,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def cmd_play(args: argparse.Namespace) -> int:
     from biomech_ekf.nodes.player_node import play_bag
 
-    play_bag(args.bag, rate=args.rate, loop=args.loop, clock=args.clock)
+    play_bag(
+        args.bag,
+        rate=args.rate,
+        loop=args.loop,
+        clock=args.clock,
+        marker_topic=args.marker_topic,
+        wait_subscribers=args.wait_subscribers,
+        wait_timeout_s=args.wait_timeout,
+    )
     return 0
 
 
@@ -254,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0)
     p.add_argument("--loop", action="store_true")
     p.add_argument("--clock", action="store_true", help="publish /clock")
+    p.add_argument("--marker-topic", default="/markers", help="the marker topic --wait-subscribers watches")
+    add_wait_arguments(p)
     p.set_defaults(run=cmd_play)
 
     p = sub.add_parser("demo", help="simulate, replay with the three variants, score, plot")

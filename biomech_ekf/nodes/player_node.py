@@ -10,6 +10,11 @@ and at least every 10 ms of bag time, for nodes running with ``use_sim_time``.
 their messages are decoded with the rosbags type store, converted to
 ``visualization_msgs/MarkerArray`` and published on ``--marker-topic`` (default ``/markers``).
 Topics of other types without an installed Python package are skipped with a warning.
+
+Start: ``--wait-subscribers N`` waits until N subscriptions (the fusion node, a recorder, ...)
+have matched the publisher of ``--marker-topic`` before the first message, for at most
+``--wait-timeout`` seconds (then exit code 2 with the reason); without it, play starts after a
+fixed :data:`DISCOVERY_PAUSE_S`, and the first messages may reach no one.
 """
 
 from __future__ import annotations
@@ -31,11 +36,17 @@ from rclpy.utilities import remove_ros_args
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import BagReader, iter_raw
+from biomech_ekf.cli.arguments import DISCOVERY_PAUSE_S, WAIT_TIMEOUT_S, add_wait_arguments
 from biomech_ekf.errors import BiomechEkfError
 from biomech_ekf.nodes.ros_common import rclpy_message_class, reliable_qos
 
 CLOCK = "rosgraph_msgs/msg/Clock"
 CLOCK_PERIOD_S = 0.01
+WAIT_PERIOD_S = 0.01
+
+
+class SubscriberTimeoutError(BiomechEkfError):
+    """``--wait-subscribers``: not enough subscriptions matched the marker topic in time."""
 
 
 def _mocap4r2_to_marker_array(raw: bytes) -> bytes:
@@ -96,6 +107,7 @@ class BagPlayer(Node):
                 continue
             self._routes[topic] = (publisher(msg_class, topic), None)
         self.topics = sorted(self._routes)
+        self.marker_topic = marker_topic
         self._clock_pub = self.create_publisher(rclpy_message_class(CLOCK), "/clock", qos) if clock else None
         self._clock_class = ts.message_class(CLOCK)
         self.published = 0
@@ -105,6 +117,27 @@ class BagPlayer(Node):
     @property
     def publishers_by_topic(self) -> dict[str, Any]:
         return {topic: pub for topic, (pub, _) in self._routes.items()}
+
+    def wait_for_subscribers(self, count: int, timeout_s: float = WAIT_TIMEOUT_S) -> int:
+        """Wait until ``count`` subscriptions have matched the marker topic's publisher; returns
+        how many did. SubscriberTimeoutError after ``timeout_s`` (or when the bag publishes nothing on
+        the marker topic), naming the topic and what to do."""
+        topic = self.resolve_topic_name(self.marker_topic)
+        publisher = next((pub for pub, _ in self._routes.values() if pub.topic_name == topic), None)
+        if publisher is None:
+            raise SubscriberTimeoutError(
+                f"--wait-subscribers: this bag publishes nothing on {self.marker_topic} (topics: "
+                f"{', '.join(self.topics)}); give the marker topic with --marker-topic"
+            )
+        deadline = time.monotonic() + timeout_s
+        while (matched := publisher.get_subscription_count()) < count:
+            if time.monotonic() >= deadline or not self.context.ok():
+                raise SubscriberTimeoutError(
+                    f"--wait-subscribers {count}: {matched} subscription(s) on {self.marker_topic} after "
+                    f"{timeout_s:g} s; start the subscribers (same ROS_DOMAIN_ID) or lower the count"
+                )
+            time.sleep(WAIT_PERIOD_S)
+        return matched
 
     def publish_clock(self, ns: int) -> None:
         if self._clock_pub is not None:
@@ -193,15 +226,24 @@ def play_bag(
     clock: bool = False,
     topics: Iterable[str] | None = None,
     marker_topic: str = "/markers",
+    wait_subscribers: int = 0,
+    wait_timeout_s: float = WAIT_TIMEOUT_S,
 ) -> int:
-    """Play a bag (what ``biomech-ekf play`` and ``play`` run); returns the messages published."""
+    """Play a bag (what ``biomech-ekf play`` and ``play`` run); returns the messages published.
+
+    ``wait_subscribers`` > 0: first wait for that many subscriptions on ``marker_topic``
+    (:meth:`BagPlayer.wait_for_subscribers`); else a fixed discovery pause."""
     owns = not rclpy.ok()
     if owns:
         rclpy.init()
     player: BagPlayer | None = None
     try:
         player = BagPlayer(bag_path, topics, clock=clock, marker_topic=marker_topic)
-        time.sleep(0.5)  # let discovery match the subscribers before the first message
+        if wait_subscribers > 0:
+            matched = player.wait_for_subscribers(wait_subscribers, wait_timeout_s)
+            player.get_logger().info(f"{matched} subscription(s) on {marker_topic}")
+        else:
+            time.sleep(DISCOVERY_PAUSE_S)  # let discovery match the subscribers before the first message
         player.get_logger().info(
             f"playing {bag_path} at rate {rate:g}{' in a loop' if loop else ''}"
             f"{' with /clock' if clock else ''}: {', '.join(player.topics)}"
@@ -226,10 +268,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--clock", action="store_true", help="publish /clock with the log time")
     parser.add_argument("--topics", nargs="+", default=None, help="topics to play (default all)")
     parser.add_argument("--marker-topic", default="/markers", help="MarkerArray topic for mocap4r2 markers")
+    add_wait_arguments(parser)
     args = parser.parse_args(remove_ros_args(["play", *argv])[1:])
     rclpy.init(args=["play", *argv])
     try:
-        play_bag(args.bag, args.rate, args.loop, args.clock, args.topics, args.marker_topic)
+        play_bag(
+            args.bag,
+            args.rate,
+            args.loop,
+            args.clock,
+            args.topics,
+            args.marker_topic,
+            args.wait_subscribers,
+            args.wait_timeout,
+        )
     except (BiomechEkfError, ValueError) as exc:
         get_logger("play").fatal(str(exc))
         sys.exit(2)
