@@ -1,9 +1,11 @@
 """The calibration node: collect a still window live, calibrate the IMUs, write the YAML.
 
-Inputs as the fusion node (SensorDataQoS, ``raw=True``, decoded with the package's rosbags type
-store and converted by :mod:`biomech_ekf.bag.conversions`): ``topics.markers``
-(``visualization_msgs/MarkerArray``) and ``topics.imus`` (default ``imu/<name>`` or the model's
-``topic`` per IMU).
+Inputs as the fusion node (SensorDataQoS, ``raw=True``, decoded and converted along the same
+:func:`~biomech_ekf.msgs.routes.route`): ``topics.markers`` (``visualization_msgs/MarkerArray``)
+and ``topics.imus`` (default ``imu/<name>`` or the model's ``topic`` per IMU). A message that
+cannot be decoded or converted is counted per topic (:attr:`CalibrationNode.invalid_messages`)
+and logged with the count. An empty MarkerArray (no marker visible) has no capture stamp: it is
+counted (:attr:`CalibrationNode.empty_marker_frames`), logged once, and not collected.
 
 Trigger: the ``~/calibrate`` service (``std_srvs/Trigger``), or at start-up when ``duration_s``
 > 0. The window is the ``duration_s`` (service: ``duration_s`` if > 0, else
@@ -26,12 +28,9 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Imu
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-from visualization_msgs.msg import MarkerArray
 
-from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.calibration import (
     Calibration,
@@ -44,9 +43,10 @@ from biomech_ekf.calibration import (
     save_calibration,
 )
 from biomech_ekf.errors import BiomechEkfError, ConfigError
-from biomech_ekf.measurements import Measurement
+from biomech_ekf.measurements import MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.nodes.ros_common import run_node, sensor_qos
+from biomech_ekf.msgs import routes
+from biomech_ekf.nodes.ros_common import now_s, rclpy_message_class, run_node, sensor_qos
 from biomech_ekf.pipeline.parameters import default_model_file
 
 NODE_NAME = "calibration_node"
@@ -103,20 +103,12 @@ class CalibrationNode(Node):
         self._pub = self.create_publisher(String, "~/result", result_qos())
         depth = int(self.values["qos_depth"])
         zero = bool(self.values["markers.zero_is_occluded"])
-        self._subscribe(
-            MarkerArray,
-            self.values["topics.markers"],
-            ts.MARKER_ARRAY,
-            lambda m: cv.marker_frame_from_marker_array(m, zero),
-            depth,
-            inputs,
-        )
+        self.invalid_messages: dict[str, int] = {}
+        self.empty_marker_frames = 0
+        self._subscribe(self.values["topics.markers"], ts.MARKER_ARRAY, depth, inputs, zero_is_occluded=zero)
         imu_topics = [t for t in (self.values["topics.imus"] or []) if t] or [s.input_topic for s in self.model.imus]
         for topic in imu_topics:
-            resolved = self.resolve_topic_name(topic)
-            self._subscribe(
-                Imu, topic, ts.IMU, lambda m, t=resolved: cv.imu_sample_from_imu(m, source=t), depth, inputs
-            )
+            self._subscribe(topic, ts.IMU, depth, inputs)
         self.create_timer(0.1, self._on_timer, callback_group=inputs)
         self.create_service(Trigger, "~/calibrate", self._on_calibrate, callback_group=ReentrantCallbackGroup())
         self.get_logger().info(
@@ -126,18 +118,28 @@ class CalibrationNode(Node):
         if float(self.values["duration_s"]) > 0.0:
             self.start()
 
-    def _subscribe(self, msg_class: Any, topic: str, msgtype: str, convert: Any, depth: int, group: Any) -> None:
+    def _subscribe(self, topic: str, msgtype: str, depth: int, group: Any, **options: Any) -> None:
+        resolved = self.resolve_topic_name(topic)
+        route = routes.route(resolved, msgtype, **options)
+
         def callback(raw: bytes) -> None:
             try:
-                measurement = convert(ts.deserialize(raw, msgtype))
-            except Exception as exc:  # a bad message never stops the node
-                self.get_logger().warning(f"{topic}: invalid {msgtype} ignored: {exc}", throttle_duration_sec=5.0)
+                measurement = route.measurement(raw, now_s(self))
+            except Exception as exc:  # a bad message never stops the node: counted and logged
+                count = self.invalid_messages[resolved] = self.invalid_messages.get(resolved, 0) + 1
+                self.get_logger().warning(
+                    f"{resolved}: invalid {msgtype} ignored ({count} so far): {exc}", throttle_duration_sec=5.0
+                )
+                return
+            if isinstance(measurement, MarkerFrame) and measurement.stamped_at_arrival:
+                self.empty_marker_frames += 1
+                if self.empty_marker_frames == 1:
+                    self.get_logger().warning(f"{resolved}: empty MarkerArray (no marker visible): not collected")
                 return
             self.add(measurement)
 
-        resolved = self.resolve_topic_name(topic)
         self.subscriptions_by_topic[resolved] = self.create_subscription(
-            msg_class, resolved, callback, sensor_qos(depth), raw=True, callback_group=group
+            rclpy_message_class(msgtype), resolved, callback, sensor_qos(depth), raw=True, callback_group=group
         )
 
     # ------------------------------------------------------------------ collection

@@ -1,7 +1,7 @@
 """The live fusion node: subscriptions → ONE :class:`~biomech_ekf.pipeline.pipeline.Pipeline` → outputs.
 
-Inputs (SensorDataQoS, depth ``qos_depth``; every message taken as CDR bytes, ``raw=True``, and
-decoded with the rosbags type store exactly as the offline replay decodes a bag):
+Inputs (SensorDataQoS, depth ``qos_depth``; every message taken as CDR bytes, ``raw=True``,
+decoded, converted and counted along its route, :func:`biomech_ekf.msgs.routes.route`):
 
 - ``topics.markers``: ``visualization_msgs/MarkerArray``; an empty one (no marker visible) is an
   occluded frame stamped with its arrival time, so the estimate goes on through a total marker loss;
@@ -38,27 +38,25 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
-from biomech_ekf.bag.fast_cdr import marker_array_view
 from biomech_ekf.calibration.calibration_file import load_calibration
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.measurements import Estimate, Measurement
+from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import routes
+from biomech_ekf.msgs.routes import Route
 from biomech_ekf.nodes.executor import make_executor, spin
 from biomech_ekf.nodes.ros_common import (
     NS_PER_S,
@@ -68,6 +66,7 @@ from biomech_ekf.nodes.ros_common import (
     parameter_names_overridden,
     parameter_values,
     plain_value,
+    rclpy_message_class,
     reliable_qos,
     run_node,
     sensor_qos,
@@ -89,17 +88,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 
 _TABLE = {p.name: p for p in PARAMETERS}
 _RUNTIME = frozenset(p.name for p in PARAMETERS if p.runtime)
-
-
-@dataclass(frozen=True)
-class Route:
-    """One input: the topic, its message type name, the pipeline source key and the converter."""
-
-    topic: str
-    msgtype: str
-    source: str
-    convert: Callable[[Any, float], Measurement]  # (message, arrival s) → measurement
-    decode: Callable[[bytes], Any]  # CDR bytes → message (or a view with the fields convert reads)
 
 
 class FusionNode(Node):
@@ -187,72 +175,34 @@ class FusionNode(Node):
     def _create_inputs(self, config: Any) -> None:
         depth = int(self.values["qos_depth"])
         zero = bool(self.values["markers.zero_is_occluded"])
-        self._subscribe(
-            MarkerArray,
-            self.values["topics.markers"],
-            ts.MARKER_ARRAY,
-            lambda topic: "markers",
-            lambda topic: lambda m, t: cv.marker_frame_from_marker_array(m, zero, arrival_s=t),
-            depth,
-            decode=marker_array_view,  # 3× faster than the generic deserialiser, same fields
-        )
+        self._subscribe(self.values["topics.markers"], ts.MARKER_ARRAY, depth, zero_is_occluded=zero)
         if self.values["topics.mocap4r2_markers"]:
-            try:
-                from mocap4r2_msgs.msg import Markers
-            except ImportError:
-                self._warn(
-                    f"topics.mocap4r2_markers = '{self.values['topics.mocap4r2_markers']}' but the "
-                    "mocap4r2_msgs package is not installed: that input is off"
-                )
-            else:
-                self._subscribe(
-                    Markers,
-                    self.values["topics.mocap4r2_markers"],
-                    ts.MOCAP4R2_MARKERS,
-                    lambda topic: "markers",
-                    lambda topic: lambda m, t: cv.marker_frame_from_mocap4r2(m, zero),
-                    depth,
-                )
+            self._subscribe(self.values["topics.mocap4r2_markers"], ts.MOCAP4R2_MARKERS, depth, zero_is_occluded=zero)
         model = self.pipeline.model
         imu_topics = self.values["topics.imus"] or [spec.input_topic for spec in model.imus]
         if config.variant is Variant.MARKERS:
             imu_topics = []  # as the offline replay: a markers-only filter takes no IMU input
         for topic in imu_topics:
-            self._subscribe(
-                Imu,
-                topic,
-                ts.IMU,
-                lambda topic: topic,
-                lambda topic: lambda m, t: cv.imu_sample_from_imu(m, source=topic),
-                depth,
-            )
+            self._subscribe(topic, ts.IMU, depth)
         for topic, plate in config.plate_by_source.items():
             self._subscribe(
-                WrenchStamped,
-                self.values.get(f"force_plates.{plate}.topic") or topic,
-                ts.WRENCH_STAMPED,
-                lambda topic, plate=plate: f"wrench:{plate}",
-                lambda topic, plate=plate: lambda m, t: cv.wrench_sample_from_wrench_stamped(m, plate),
-                depth,
+                self.values.get(f"force_plates.{plate}.topic") or topic, ts.WRENCH_STAMPED, depth, plate=plate
             )
 
-    def _subscribe(
-        self,
-        msg_class: Any,
-        topic: str,
-        msgtype: str,
-        source: Callable[[str], str],
-        convert: Callable[[str], Callable[[Any, float], Measurement]],
-        depth: int,
-        decode: Callable[[bytes], Any] | None = None,
-    ) -> None:
+    def _subscribe(self, topic: str, msgtype: str, depth: int, **options: Any) -> None:
+        """Subscribe (raw CDR) to ``topic`` along its :func:`~biomech_ekf.msgs.routes.route`."""
         resolved = self.resolve_topic_name(topic)
         if resolved in self.routes:
             self._warn(f"topic {resolved} is configured twice: subscribed once")
             return
-        route = Route(
-            resolved, msgtype, source(resolved), convert(resolved), decode or partial(ts.deserialize, msgtype=msgtype)
-        )
+        try:
+            msg_class = rclpy_message_class(msgtype)
+        except ImportError as exc:
+            self._warn(
+                f"{resolved} [{msgtype}]: no Python package for this type is installed ({exc}): that input is off"
+            )
+            return
+        route = routes.route(resolved, msgtype, **options)
         self.routes[resolved] = route
         self.subscriptions_by_topic[resolved] = self.create_subscription(
             msg_class, resolved, self._callback(route), sensor_qos(depth), raw=True
