@@ -9,8 +9,10 @@ accuracy run, a burst, the services, /diagnostics) go through DDS in one process
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -24,8 +26,9 @@ from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import iter_raw, read_topic
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.nodes.fusion_node import ERROR, OK, WARN, FusionNode, main
+from biomech_ekf.nodes.fusion_node import FusionNode, main
 from biomech_ekf.nodes.player_node import BagPlayer
+from biomech_ekf.pipeline.diagnostics import ERROR, OK, WARN
 from biomech_ekf.pipeline.parameters import PARAMETERS, check_values, pipeline_config, read_parameter_file
 from biomech_ekf.pipeline.pipeline import FilterState
 
@@ -161,17 +164,9 @@ def test_live_equals_offline_replay(ros: rh.RosSession, rigid_bag: Path, rigid_b
     node = direct_node(ros)
     feed_until(node, raw_messages, end_s=1e9)
     live = node.collected + node.pipeline.flush()
-    try:
-        from biomech_ekf.cli.replay import replay_bag
+    from biomech_ekf.cli.replay import replay_bag
 
-        offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
-    except ImportError:  # the replay module not there: the same pushes by hand
-        from biomech_ekf.bag.reader import read_measurements
-        from biomech_ekf.pipeline.pipeline import Pipeline
-
-        pipeline = Pipeline(rigid_body_model, pipeline_config(default_values()))
-        offline = [e for t, m in read_measurements(rigid_bag, imu_topics=None) for e in pipeline.push(m, t)]
-        offline += pipeline.flush()
+    offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
     assert len(live) == len(offline) == 400
     for a, b in zip(live, offline, strict=True):
         assert a.stamp_s == b.stamp_s
@@ -481,3 +476,188 @@ def test_fixed_lag_and_std_topic(ros: rh.RosSession, rigid_bag: Path) -> None:
     late = times >= 2.0
     angles = [i for i, k in enumerate(node.pipeline.model.coordinate_kinds) if k != "prismatic"]
     assert np.all(rh.angle_rms_deg(times[late], position[late], truth_t, truth_z, angles) < 1.0)
+
+
+# --- one calibration rule: node start, ~/load_calibration and replay -----------------------------
+
+
+def _marker_placing_calibration(model, path: Path, shift_m: float = 0.004) -> Path:
+    """A calibration of the rigid body that moves the IMU and places marker RB1 ``shift_m`` off
+    its nominal position (computed for another model name: one warning to show)."""
+    from biomech_ekf.calibration.calibration_file import (
+        Calibration,
+        ImuCalibration,
+        MarkerPlacement,
+        save_calibration,
+    )
+
+    spec = model.imus[0]
+    marker = model.markers[model.marker_index["RB1"]]
+    calibration = Calibration(
+        model_name="rigid_body_elsewhere",
+        imus=[
+            ImuCalibration(
+                spec.name,
+                spec.segment,
+                np.asarray(spec.position_m) + 0.002,
+                np.asarray(spec.orientation_xyzw),
+                np.array([0.002, -0.001, 0.0]),
+                "static-cluster",
+            )
+        ],
+        markers={"RB1": MarkerPlacement("RB1", marker.segment, np.asarray(marker.position_m) + shift_m)},
+    )
+    return save_calibration(calibration, path)
+
+
+def test_replay_equals_the_live_node_for_a_calibration_that_places_markers(
+    ros: rh.RosSession, rigid_bag: Path, rigid_body_model, raw_messages, tmp_path: Path, capsys
+) -> None:
+    from biomech_ekf.cli.main import main as cli_main
+    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+
+    calibration = _marker_placing_calibration(rigid_body_model, tmp_path / "calibration.yaml")
+    node = direct_node(ros, calibration_file=str(calibration))
+    rb1 = node.pipeline.model.markers[node.pipeline.model.marker_index["RB1"]].position_m
+    nominal = rigid_body_model.markers[rigid_body_model.marker_index["RB1"]].position_m
+    np.testing.assert_allclose(rb1, np.asarray(nominal) + 0.004)  # the node placed the marker
+    assert sum("rigid_body_elsewhere" in w for w in node.logged_warnings) == 1
+    feed_until(node, raw_messages, end_s=1e9)
+    live = node.collected + node.pipeline.flush()
+
+    out = tmp_path / "replayed"
+    args = ["replay", str(rigid_bag), "--out", str(out), "--model", RIGID, "--calibration", str(calibration)]
+    assert cli_main([*args, "--quiet"]) == 0
+    offline = series_from_trajectory_topic(out, JOINT_STATE_FULL)
+    assert len(live) == len(offline.times_s) == 400
+    np.testing.assert_array_equal([e.stamp_s for e in live], offline.times_s)
+    np.testing.assert_allclose([e.position for e in live], offline.position, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([e.velocity for e in live], offline.velocity, rtol=0, atol=1e-9)
+    np.testing.assert_allclose([e.effort for e in live], offline.effort, rtol=0, atol=1e-6)
+    warnings = [line for line in capsys.readouterr().err.splitlines() if line.startswith("warning: ")]
+    assert sum("rigid_body_elsewhere" in w for w in warnings) == 1  # replay shows the calibration's warnings
+
+
+def test_load_calibration_service_places_markers_too(ros: rh.RosSession, rigid_body_model, tmp_path: Path) -> None:
+    """~/load_calibration re-reads calibration_file and applies it as the start does, markers included."""
+    path = _marker_placing_calibration(rigid_body_model, tmp_path / "calibration.yaml", shift_m=0.0)
+    node = direct_node(ros, calibration_file=str(path))
+    _marker_placing_calibration(rigid_body_model, path, shift_m=0.006)  # recalibrated on disk
+    response = node._on_load_calibration(Trigger.Request(), Trigger.Response())
+    assert response.success, response.message
+    model = node.pipeline.model
+    nominal = rigid_body_model.markers[rigid_body_model.marker_index["RB1"]].position_m
+    np.testing.assert_allclose(model.markers[model.marker_index["RB1"]].position_m, np.asarray(nominal) + 0.006)
+    np.testing.assert_allclose(node.pipeline.gyro_bias[0], [0.002, -0.001, 0.0])
+    assert "1 markers placed" in response.message
+
+
+def test_an_imu_configured_by_topic_is_matched_by_topic(ros: rh.RosSession, raw_messages, tmp_path: Path) -> None:
+    """``topic: imu/custom`` (relative, as a model file writes it): the node subscribes to
+    /imu/custom and its samples, whatever their frame_id, are that IMU's."""
+    model_dir = Path(RIGID).parent
+    text = (model_dir / "rigid_body.yaml").read_text(encoding="utf-8")
+    text = text.replace("urdf: rigid_body.urdf", f"urdf: {model_dir / 'rigid_body.urdf'}")
+    text = text.replace("    frame_id: body_imu\n", "    frame_id: body_imu\n    topic: imu/custom\n")
+    model_file = tmp_path / "rigid_custom_topic.yaml"
+    model_file.write_text(text, encoding="utf-8")
+    node = ros.fusion_node(spin=False, model_file=str(model_file), use_sim_time=True)
+    assert "/imu/custom" in node.subscriptions_by_topic
+    for topic, _, log_ns, raw in raw_messages:
+        t = log_ns / 1e9
+        if t >= 1.0:
+            break
+        if topic == IMU_TOPIC:  # on the configured topic, with a frame_id the model does not know
+            rh.feed(node, "/imu/custom", restamp(raw, ts.IMU, t, frame_id="imu_link"), t)
+        else:
+            rh.feed(node, topic, raw, t)
+    stats = node.pipeline.stats
+    assert dict(stats.unknown_imus) == {}
+    assert stats.sources["/imu/custom"].imu == "body_imu" and stats.sources["/imu/custom"].processed >= 190
+
+
+# --- /diagnostics and the replay summary: the same counters --------------------------------------
+
+
+def _summary_statuses(printed: str, prefix: str = "replay: ") -> dict[str, dict[str, str]]:
+    """{status name without prefix: {key: value}} of the diagnostics part of a replay summary."""
+    lines = printed.splitlines()
+    found = {}
+    for head, body in itertools.pairwise(lines):
+        if head.startswith(prefix) and body.startswith("  "):
+            name = head[len(prefix) :].split(" [", 1)[0]
+            found[name] = dict(item.partition("=")[::2] for item in body.strip().split("; "))
+    return found
+
+
+def test_the_replay_summary_shows_every_counter_of_the_diagnostics(
+    ros: rh.RosSession, rigid_bag: Path, raw_messages, tmp_path: Path, capsys
+) -> None:
+    node = direct_node(ros)
+    feed_until(node, raw_messages, end_s=1e9)
+    node.pipeline.flush()
+    live = {name.removeprefix("fusion_node: "): values for name, _, _, values in node.diagnostic_statuses()}
+    from biomech_ekf.cli.main import main as cli_main
+
+    assert cli_main(["replay", str(rigid_bag), "--out", str(tmp_path / "out"), "--model", RIGID, "--quiet"]) == 0
+    summary = _summary_statuses(capsys.readouterr().out)
+    assert set(summary) == set(live) == {"source markers", f"source {IMU_TOPIC}", "filter"}
+    for name, values in live.items():
+        assert set(values) <= set(summary[name]), (name, set(values) - set(summary[name]))
+        for key, value in values.items():  # the same data, the same counts
+            if key not in ("rate_hz", "step_time_ms", "invalid", "invalid_messages"):
+                assert summary[name][key] == value, (name, key)
+
+
+def test_executor_choice(monkeypatch: pytest.MonkeyPatch) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+
+    from biomech_ekf.nodes.executor import EXECUTOR_ENV, make_executor
+
+    with rh.RosSession() as ros:
+        monkeypatch.setenv(EXECUTOR_ENV, "single")
+        assert isinstance(make_executor(ros.context), SingleThreadedExecutor)
+        monkeypatch.setenv(EXECUTOR_ENV, "threads")
+        with pytest.raises(ConfigError, match="use 'events' or 'single'"):
+            make_executor(ros.context)
+
+
+# --- play --wait-subscribers --------------------------------------------------------------------
+
+
+def test_player_waits_for_the_subscribers_and_none_of_the_start_is_lost(ros: rh.RosSession, rigid_bag: Path) -> None:
+    from biomech_ekf.nodes.player_node import SubscriberTimeoutError
+
+    player = ros.add(BagPlayer(rigid_bag, ["/markers"], context=ros.context), spin=False)
+    started = time.monotonic()
+    with pytest.raises(SubscriberTimeoutError, match=r"0 subscription.* on /markers after 0.2 s"):
+        player.wait_for_subscribers(1, timeout_s=0.2)
+    assert time.monotonic() - started < 2.0
+    probe = ros.node("late_subscriber")
+    ros.start()
+
+    def subscribe_late() -> None:
+        time.sleep(0.3)
+        frames.append(rh.Collector(probe, "/markers", ts.MARKER_ARRAY))
+
+    frames: list[rh.Collector] = []
+    late = threading.Thread(target=subscribe_late)
+    late.start()
+    assert player.wait_for_subscribers(1, timeout_s=10.0) == 1
+    late.join()
+    assert player.play(rate=4.0) == 400
+    collector = frames[0]
+    collector.wait_for(400, timeout_s=5.0)
+    assert len(collector.items) >= 390  # reliable on localhost: (almost) nothing lost under load ...
+    first = cv.seconds_from_stamp(collector.messages[0].markers[0].header.stamp)
+    bag_first = ts.deserialize(next(iter_raw(rigid_bag, ["/markers"]))[3], ts.MARKER_ARRAY)
+    assert first == cv.seconds_from_stamp(bag_first.markers[0].header.stamp)  # ... and never the start
+
+
+def test_play_without_subscribers_exits_2_with_the_reason(rigid_bag: Path, capsys) -> None:
+    from biomech_ekf.cli.main import main as cli_main
+
+    code = cli_main(["play", str(rigid_bag), "--wait-subscribers", "2", "--wait-timeout", "0.2"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--wait-subscribers 2: 0 subscription(s) on /markers after 0.2 s" in err[0]

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from biomech_ekf.cli.arguments import window_argument
+from biomech_ekf.cli.arguments import add_wait_arguments, window_argument
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import parameters
@@ -73,9 +73,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if calibration_file:
         from biomech_ekf.calibration.calibration_file import load_calibration
 
-        calibration = load_calibration(calibration_file, model)
-        model = model.with_imus(calibration.imu_specs(model))
-        gyro_bias = calibration.gyro_bias
+        model, gyro_bias, warnings = load_calibration(calibration_file, model).apply(model)
+        for warning in warnings:
+            print(f"warning: {warning}", file=sys.stderr)
     result = replay_bag(
         args.bag,
         model,
@@ -103,7 +103,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
         f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
     )
-    for line in summary_lines(stats):
+    duration_s = result.estimates[-1].stamp_s - result.estimates[0].stamp_s
+    for line in summary_lines(result.pipeline, duration_s=duration_s):
         print(line)
     if result.smoothing is not None:
         print(result.smoothing.summary())
@@ -158,7 +159,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def cmd_play(args: argparse.Namespace) -> int:
     from biomech_ekf.nodes.player_node import play_bag
 
-    play_bag(args.bag, rate=args.rate, loop=args.loop, clock=args.clock)
+    play_bag(
+        args.bag,
+        rate=args.rate,
+        loop=args.loop,
+        clock=args.clock,
+        marker_topic=args.marker_topic,
+        wait_subscribers=args.wait_subscribers,
+        wait_timeout_s=args.wait_timeout,
+    )
     return 0
 
 
@@ -253,6 +262,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=1.0)
     p.add_argument("--loop", action="store_true")
     p.add_argument("--clock", action="store_true", help="publish /clock")
+    p.add_argument("--marker-topic", default="/markers", help="the marker topic --wait-subscribers watches")
+    add_wait_arguments(p)
     p.set_defaults(run=cmd_play)
 
     p = sub.add_parser("demo", help="simulate, replay with the three variants, score, plot")

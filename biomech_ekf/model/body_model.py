@@ -116,7 +116,7 @@ class BodyModel:
         self.marker_index = {label: i for i, label in enumerate(self.marker_labels)}
         self.imu_names = tuple(s.name for s in self.imus)
         self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
-        self.imu_by_topic = {s.topic: i for i, s in enumerate(self.imus) if s.topic}
+        self.imu_by_topic = imus_by_topic(self.imus)
 
     @property
     def cluster_labels(self) -> frozenset[str]:
@@ -353,10 +353,6 @@ class BodyModel:
                 break
         return sorted(coordinates)
 
-    def segment_mask(self, segment: str) -> np.ndarray:
-        """Boolean mask over markers: True for markers on ``segment``."""
-        return np.array([m.segment == segment for m in self.markers], dtype=bool)
-
     # ------------------------------------------------------------------ variants
     def with_imus(self, imus: tuple[ImuSpec, ...]) -> BodyModel:
         """A copy with another IMU set (after calibration): names must be the model's own."""
@@ -372,7 +368,7 @@ class BodyModel:
             self._segment_frame(f"IMU '{spec.name}'", spec.segment)
         clone.imu_names = tuple(s.name for s in clone.imus)
         clone.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(clone.imus)}
-        clone.imu_by_topic = {s.topic: i for i, s in enumerate(clone.imus) if s.topic}
+        clone.imu_by_topic = imus_by_topic(clone.imus)
         return clone
 
     def with_marker_positions(self, positions_m: dict[str, np.ndarray]) -> BodyModel:
@@ -391,6 +387,17 @@ class BodyModel:
     def placed_markers(self) -> tuple[MarkerSpec, ...]:
         """Markers whose position in the segment is known."""
         return tuple(m for m in self.markers if m.position_m is not None)
+
+
+def topic_key(topic: str) -> str:
+    """An IMU topic as samples carry it in ``ImuSample.source``: absolute (``imu/x`` → ``/imu/x``),
+    as the node's resolved subscriptions and a bag's topics are named."""
+    return "/" + topic.lstrip("/")
+
+
+def imus_by_topic(imus: tuple[ImuSpec, ...]) -> dict[str, int]:
+    """``topic_key(topic)`` → index of each IMU configured with a ``topic`` (``imu_by_topic``)."""
+    return {topic_key(s.topic): i for i, s in enumerate(imus) if s.topic}
 
 
 # ---------------------------------------------------------------------- files
@@ -415,15 +422,6 @@ def _vector(source: str, where: str, key: str, value: Any, size: int) -> np.ndar
     if not np.all(np.isfinite(array)):
         raise ModelError(f"{source}: {where} {key} = {value!r} holds a non-finite number; give finite values.")
     return array
-
-
-def _read_yaml(path: Path, what: str) -> Any:
-    if not path.is_file():
-        raise ModelError(f"{what} file {path} does not exist; check the path (relative to the model file).")
-    try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ModelError(f"{path}: not valid YAML ({exc}).") from exc
 
 
 def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, dict[str, Any]]:

@@ -1,7 +1,7 @@
 """The live fusion node: subscriptions → ONE :class:`~biomech_ekf.pipeline.pipeline.Pipeline` → outputs.
 
-Inputs (SensorDataQoS, depth ``qos_depth``; every message taken as CDR bytes, ``raw=True``, and
-decoded with the rosbags type store exactly as the offline replay decodes a bag):
+Inputs (SensorDataQoS, depth ``qos_depth``; every message taken as CDR bytes, ``raw=True``,
+decoded, converted and counted along its route, :func:`biomech_ekf.msgs.routes.route`):
 
 - ``topics.markers``: ``visualization_msgs/MarkerArray``; an empty one (no marker visible) is an
   occluded frame stamped with its arrival time, so the estimate goes on through a total marker loss;
@@ -27,7 +27,7 @@ the table) change while running; the others are refused with the reason.
 Invalid parameters: :class:`~biomech_ekf.errors.ConfigError` from :class:`FusionNode`;
 ``main()`` logs the reason on one line and exits with code 2.
 
-``main()`` spins rclpy's ``EventsExecutor`` (see :func:`make_executor` and :func:`spin`;
+``main()`` spins rclpy's ``EventsExecutor`` (see :mod:`biomech_ekf.nodes.executor`;
 ``BIOMECH_EKF_EXECUTOR=single`` for the SingleThreadedExecutor).
 """
 
@@ -38,28 +38,26 @@ import math
 import threading
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from functools import partial
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import Imu, JointState
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
-from biomech_ekf.bag.fast_cdr import marker_array_view
+from biomech_ekf.calibration.calibration_file import load_calibration
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.measurements import Estimate, Measurement
+from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import routes
+from biomech_ekf.msgs.routes import Route
+from biomech_ekf.nodes.executor import make_executor, spin
 from biomech_ekf.nodes.ros_common import (
     NS_PER_S,
     declare_plate_parameters,
@@ -68,10 +66,13 @@ from biomech_ekf.nodes.ros_common import (
     parameter_names_overridden,
     parameter_values,
     plain_value,
+    rclpy_message_class,
     reliable_qos,
     run_node,
     sensor_qos,
 )
+from biomech_ekf.pipeline import diagnostics
+from biomech_ekf.pipeline.diagnostics import DiagnosticEntry, InputCounters
 from biomech_ekf.pipeline.parameters import (
     PARAMETERS,
     check_values,
@@ -79,39 +80,14 @@ from biomech_ekf.pipeline.parameters import (
     filter_config,
     pipeline_config,
 )
-from biomech_ekf.pipeline.pipeline import FilterState, Pipeline, Variant
+from biomech_ekf.pipeline.pipeline import Pipeline, Variant
 
 NODE_NAME = "fusion_node"
 POLL_RATE_HZ = 50.0
 DIAGNOSTICS_PERIOD_S = 1.0
 
-OK, WARN, ERROR, STALE = 0, 1, 2, 3
-
 _TABLE = {p.name: p for p in PARAMETERS}
 _RUNTIME = frozenset(p.name for p in PARAMETERS if p.runtime)
-
-
-@dataclass(frozen=True)
-class Route:
-    """One input: the topic, its message type name, the pipeline source key and the converter."""
-
-    topic: str
-    msgtype: str
-    source: str
-    convert: Callable[[Any, float], Measurement]  # (message, arrival s) → measurement
-    decode: Callable[[bytes], Any]  # CDR bytes → message (or a view with the fields convert reads)
-
-
-def load_calibration(path: str, model: BodyModel) -> Any:
-    """The :class:`~biomech_ekf.calibration.calibration_file.Calibration` of a calibration YAML."""
-    try:
-        from biomech_ekf.calibration.calibration_file import load_calibration as loader
-    except ImportError as exc:
-        raise ConfigError(
-            f"calibration_file = '{path}' is set, but this install has no calibration loader "
-            "(biomech_ekf.calibration.calibration_file); leave calibration_file empty."
-        ) from exc
-    return loader(path, model)
 
 
 class FusionNode(Node):
@@ -157,12 +133,11 @@ class FusionNode(Node):
         self.values = check_values(parameter_values(self))
         config = pipeline_config(self.values)
         model_file = self.values["model_file"] or str(default_model_file())
-        model = BodyModel.load(model_file)
+        model = self.base_model = BodyModel.load(model_file)
         bias: dict[str, Any] = {}
         if self.values["calibration_file"]:
-            calibration = load_calibration(self.values["calibration_file"], model)
-            model, bias = calibration.apply(model), calibration.gyro_bias
-            for warning in calibration.warnings:
+            model, bias, warnings = load_calibration(self.values["calibration_file"], model).apply(model)
+            for warning in warnings:
                 self._warn(warning)
         self.pipeline = Pipeline(model, config, bias)
         self.model_file = model_file
@@ -200,72 +175,34 @@ class FusionNode(Node):
     def _create_inputs(self, config: Any) -> None:
         depth = int(self.values["qos_depth"])
         zero = bool(self.values["markers.zero_is_occluded"])
-        self._subscribe(
-            MarkerArray,
-            self.values["topics.markers"],
-            ts.MARKER_ARRAY,
-            lambda topic: "markers",
-            lambda topic: lambda m, t: cv.marker_frame_from_marker_array(m, zero, arrival_s=t),
-            depth,
-            decode=marker_array_view,  # 3× faster than the generic deserialiser, same fields
-        )
+        self._subscribe(self.values["topics.markers"], ts.MARKER_ARRAY, depth, zero_is_occluded=zero)
         if self.values["topics.mocap4r2_markers"]:
-            try:
-                from mocap4r2_msgs.msg import Markers
-            except ImportError:
-                self._warn(
-                    f"topics.mocap4r2_markers = '{self.values['topics.mocap4r2_markers']}' but the "
-                    "mocap4r2_msgs package is not installed: that input is off"
-                )
-            else:
-                self._subscribe(
-                    Markers,
-                    self.values["topics.mocap4r2_markers"],
-                    ts.MOCAP4R2_MARKERS,
-                    lambda topic: "markers",
-                    lambda topic: lambda m, t: cv.marker_frame_from_mocap4r2(m, zero),
-                    depth,
-                )
+            self._subscribe(self.values["topics.mocap4r2_markers"], ts.MOCAP4R2_MARKERS, depth, zero_is_occluded=zero)
         model = self.pipeline.model
         imu_topics = self.values["topics.imus"] or [spec.input_topic for spec in model.imus]
         if config.variant is Variant.MARKERS:
             imu_topics = []  # as the offline replay: a markers-only filter takes no IMU input
         for topic in imu_topics:
-            self._subscribe(
-                Imu,
-                topic,
-                ts.IMU,
-                lambda topic: topic,
-                lambda topic: lambda m, t: cv.imu_sample_from_imu(m, source=topic),
-                depth,
-            )
+            self._subscribe(topic, ts.IMU, depth)
         for topic, plate in config.plate_by_source.items():
             self._subscribe(
-                WrenchStamped,
-                self.values.get(f"force_plates.{plate}.topic") or topic,
-                ts.WRENCH_STAMPED,
-                lambda topic, plate=plate: f"wrench:{plate}",
-                lambda topic, plate=plate: lambda m, t: cv.wrench_sample_from_wrench_stamped(m, plate),
-                depth,
+                self.values.get(f"force_plates.{plate}.topic") or topic, ts.WRENCH_STAMPED, depth, plate=plate
             )
 
-    def _subscribe(
-        self,
-        msg_class: Any,
-        topic: str,
-        msgtype: str,
-        source: Callable[[str], str],
-        convert: Callable[[str], Callable[[Any, float], Measurement]],
-        depth: int,
-        decode: Callable[[bytes], Any] | None = None,
-    ) -> None:
+    def _subscribe(self, topic: str, msgtype: str, depth: int, **options: Any) -> None:
+        """Subscribe (raw CDR) to ``topic`` along its :func:`~biomech_ekf.msgs.routes.route`."""
         resolved = self.resolve_topic_name(topic)
         if resolved in self.routes:
             self._warn(f"topic {resolved} is configured twice: subscribed once")
             return
-        route = Route(
-            resolved, msgtype, source(resolved), convert(resolved), decode or partial(ts.deserialize, msgtype=msgtype)
-        )
+        try:
+            msg_class = rclpy_message_class(msgtype)
+        except ImportError as exc:
+            self._warn(
+                f"{resolved} [{msgtype}]: no Python package for this type is installed ({exc}): that input is off"
+            )
+            return
+        route = routes.route(resolved, msgtype, **options)
         self.routes[resolved] = route
         self.subscriptions_by_topic[resolved] = self.create_subscription(
             msg_class, resolved, self._callback(route), sensor_qos(depth), raw=True
@@ -273,7 +210,7 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ input
     def _callback(self, route: Route) -> Callable[[bytes], None]:
-        """The subscription callback of ``route``: :meth:`on_raw` with its look-ups bound once.
+        """The subscription callback of ``route``: decode, convert, push, deliver.
 
         2700 messages/s on the full-body model: everything that does not change per message (the
         clock, the converter, the bound methods) is resolved here, not in the callback.
@@ -301,30 +238,9 @@ class FusionNode(Node):
 
         return on_message
 
-    def on_raw(self, route: Route, raw: bytes) -> None:
-        """One serialized message of ``route`` (what its subscription callback does)."""
-        arrival = now_s(self)
-        try:
-            measurement = route.convert(route.decode(raw), arrival)
-        except Exception as exc:  # a bad message never stops the node: counted and logged
-            self._invalid(route, exc)
-            return
-        with self._lock:
-            try:
-                estimates = self.pipeline.push(measurement, arrival)
-            except Exception as exc:
-                self._internal_error(exc)
-                return
-            self._deliver(estimates)
-
     def _invalid(self, route: Route, exc: Exception) -> None:
         with self._lock:
-            counters = self.pipeline.stats.sources[route.source]
-            counters.received += 1
-            counters.rejected += 1
-            self.pipeline.stats.rejections["invalid message"] += 1
-            count = self.invalid_messages.get(route.source, 0) + 1
-            self.invalid_messages[route.source] = count
+            count = diagnostics.record_invalid(self.pipeline.stats, self.invalid_messages, route.source)
         if count == 1 or count % 1000 == 0:
             self._warn(f"{route.topic}: invalid {route.msgtype} ignored ({count} so far): {exc}")
 
@@ -388,92 +304,20 @@ class FusionNode(Node):
         self._rate_counts = {name: c.received for name, c in sources.items()}
         self._rate_time = now
 
-    def diagnostic_statuses(self, now: float | None = None) -> list[cv.DiagnosticEntry]:
+    def diagnostic_statuses(self, now: float | None = None) -> list[DiagnosticEntry]:
         """(name, level, message, values) of every source and of the filter."""
         with self._lock:
             return self._statuses(now_s(self) if now is None else now)
 
-    def _statuses(self, now: float) -> list[cv.DiagnosticEntry]:
-        pipeline = self.pipeline
-        stats = pipeline.stats
-        aligner = pipeline.aligner
-        timeout = pipeline.config.alignment.sensor_timeout_s
-        silent = set(aligner.silent_sources(now))
-        expected = [r.source for r in self.routes.values()]
-        names = list(dict.fromkeys([*expected, *sorted(stats.sources)]))
-        entries: list[cv.DiagnosticEntry] = []
-        prefix = self.get_name()
-        for name in names:
-            counters = stats.sources.get(name)
-            if name not in expected and (counters is None or counters.received == 0):
-                continue  # a key the pipeline counted under without a message on it
-            state = aligner.sources.get(name)
-            level, message = OK, "ok"
-            if counters is None or counters.received == 0:
-                level, message = WARN, "no message received yet"
-            elif name in silent and state is not None:
-                level, message = WARN, f"silent for {now - state.last_arrival_s:.1f} s (sensor_timeout_s {timeout:g} s)"
-            elif counters.rejected and counters.rejected >= counters.processed:
-                level, message = WARN, f"{counters.rejected} of {counters.received} messages rejected"
-            c = counters
-            values = {
-                "rate_hz": f"{self._rates.get(name, 0.0):.1f}",
-                "received": str(c.received if c else 0),
-                "processed": str(c.processed if c else 0),
-                "late": str(c.late if c else 0),
-                "rejected": str(c.rejected if c else 0),
-                "gated": str(c.gated if c else 0),
-                "invalid": str(self.invalid_messages.get(name, 0)),
-                "last_stamp_s": f"{c.last_stamp_s:.6f}" if c else "nan",
-            }
-            if c is not None and c.imu:  # an IMU source: its model IMU and which noise its samples used
-                values["imu"] = c.imu
-                values["message_covariance"] = str(c.message_covariance)
-                values["configured_std"] = str(c.configured_std)
-                if c.ignored_std:
-                    values["ignored_std"] = ",".join(sorted(c.ignored_std))
-            entries.append((f"{prefix}: source {name}", level, message, values))
-
-        level = {FilterState.RUNNING: OK, FilterState.WAITING: WARN, FilterState.DIVERGED: ERROR}[pipeline.state]
-        notes: list[str] = []
-        if silent:
-            notes.append(f"silent sources: {', '.join(sorted(silent))}")
-        if stats.unknown_imus:
-            notes.append(f"unknown IMU frame_ids: {', '.join(sorted(stats.unknown_imus))}")
-        if stats.unknown_labels:
-            notes.append(f"{len(stats.unknown_labels)} unknown marker labels")
-        new_jumps = stats.clock_jumps - self._reported_jumps
-        if new_jumps > 0:
-            notes.append(f"time jumped backwards ({stats.clock_jumps} clock jumps so far): filter reset")
-        if notes:
-            level = max(level, WARN)
-        message = "; ".join([pipeline.status_message, *notes])
-        values = {
-            "state": pipeline.state.value,
-            "status_message": pipeline.status_message,
-            "variant": pipeline.config.variant.value,
-            "model": pipeline.model.name,
-            "visible_markers": str(stats.visible_markers),
-            "marker_nis_mean": f"{stats.marker_nis_mean:.3f}",
-            "imu_nis_mean": f"{stats.imu_nis_mean:.3f}",
-            "marker_rms_residual_mm": f"{stats.marker_rms_residual_m * 1000.0:.2f}",
-            "step_time_ms": f"{stats.step_time_s * 1000.0:.3f}",
-            "unknown_labels": str(sum(stats.unknown_labels.values())),
-            "unknown_imus": str(sum(stats.unknown_imus.values())),
-            "silent_sources": ",".join(sorted(silent)),
-            "clock_jumps": str(stats.clock_jumps),
-            "resets": str(stats.resets),
-            "empty_marker_frames_stamped_at_arrival": str(stats.arrival_stamped_frames),
-            "rate_estimates": str(stats.rate_estimates),
-            "gated_imu_samples": ",".join(f"{c.imu}={c.gated}" for _, c in sorted(stats.sources.items()) if c.imu),
-            "imu_samples_message_covariance": str(sum(c.message_covariance for c in stats.sources.values())),
-            "imu_samples_configured_std": str(sum(c.configured_std for c in stats.sources.values())),
-            **{name: str(n) for name, n in stats.robustness().items()},
-            "buffered": str(aligner.buffered),
-            "internal_errors": str(self.internal_errors),
-        }
-        entries.append((f"{prefix}: filter", level, message, values))
-        return entries
+    def _statuses(self, now: float) -> list[DiagnosticEntry]:
+        inputs = InputCounters(
+            expected_sources=[r.source for r in self.routes.values()],
+            rates_hz=self._rates,
+            invalid_messages=self.invalid_messages,
+            internal_errors=self.internal_errors,
+            reported_clock_jumps=self._reported_jumps,
+        )
+        return diagnostics.statuses(self.pipeline, now, inputs, prefix=self.get_name())
 
     def _on_diagnostics(self) -> None:
         now = now_s(self)
@@ -500,21 +344,22 @@ class FusionNode(Node):
             response.message = "calibration_file is empty: nothing to load"
             return response
         try:
+            calibration = load_calibration(path, self.base_model)
+            model, bias, warnings = calibration.apply(self.base_model)  # as at start, from the model file
+            placed = {m.label: m.position_m for m in model.placed_markers()}
             with self._lock:
-                calibration = load_calibration(path, self.pipeline.model)
-                imus = calibration.imu_specs(self.pipeline.model)
-                self.pipeline.set_calibration(imus, calibration.gyro_bias)
-            for warning in calibration.warnings:
+                self.pipeline.set_calibration(model.imus, bias, placed)
+            for warning in warnings:
                 self._warn(warning)
-            if calibration.markers:
-                self._warn(f"{path}: marker placements are applied at the next start only (IMUs applied now)")
         except Exception as exc:  # the service reports every failure, the node keeps running
             response.success = False
             response.message = f"calibration {path} not loaded: {exc}"
             self.get_logger().error(response.message)
             return response
         response.success = True
-        response.message = f"calibration {path} loaded ({len(imus)} IMUs)"
+        response.message = (
+            f"calibration {path} loaded ({len(calibration.imus)} IMUs, {len(calibration.markers)} markers placed)"
+        )
         self.get_logger().info(response.message)
         return response
 
@@ -541,55 +386,6 @@ class FusionNode(Node):
             self.values = values
         self.get_logger().info("filter settings changed: " + ", ".join(f"{k} = {v!r}" for k, v in changes.items()))
         return SetParametersResult(successful=True)
-
-
-#: ``BIOMECH_EKF_EXECUTOR=single`` runs main() on rclpy's SingleThreadedExecutor instead.
-EXECUTOR_ENV = "BIOMECH_EKF_EXECUTOR"
-SPIN_SLICE_S = 1.0
-
-
-def make_executor(context: Any = None, kind: str | None = None) -> Any:
-    """rclpy's ``EventsExecutor`` (``kind`` "events", the default), else a SingleThreadedExecutor.
-
-    The SingleThreadedExecutor costs about 120 µs of CPU per message in Python (wait set rebuilt,
-    ready entities sorted out, a task per callback): 0.33 of a core at the full body's 2700
-    messages/s. The EventsExecutor dispatches from the rmw listener callbacks in C++ (about 30 µs
-    per message; idle, 0.02 instead of 0.08 of a core). ``kind`` defaults to the environment
-    variable ``BIOMECH_EKF_EXECUTOR`` ("single" selects the SingleThreadedExecutor); an rclpy
-    without the EventsExecutor falls back to the SingleThreadedExecutor.
-    """
-    import os
-
-    kind = (kind or os.environ.get(EXECUTOR_ENV) or "events").strip().lower()
-    if kind == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
-        except ImportError:
-            pass
-        else:
-            return EventsExecutor(context=context)
-    elif kind != "single":
-        raise ConfigError(f"{EXECUTOR_ENV} = {kind!r}: use 'events' or 'single'")
-    return SingleThreadedExecutor(context=context)
-
-
-def spin(executor: Any, context: Any = None, stopped: Callable[[], bool] | None = None) -> None:
-    """Spin ``executor`` until ``context`` (default: rclpy's) shuts down or ``stopped()`` is true.
-
-    Jazzy's EventsExecutor (rclpy 7.1) dispatches nothing when spun *without* a timeout
-    (``spin()``, ``spin_once()``, ``spin_until_future_complete(f)``): it busy-waits and holds the
-    GIL, so the node receives nothing, its timers never fire and SIGINT is ignored. Spun in
-    slices with a timeout it works, hence the loop (its own SIGINT / SIGTERM handler ends the
-    slice and shuts the context down).
-    """
-    from rclpy.task import Future
-
-    if isinstance(executor, SingleThreadedExecutor):
-        executor.spin()
-        return
-    context = context or rclpy.get_default_context()
-    while context.ok() and not (stopped is not None and stopped()):
-        executor.spin_until_future_complete(Future(), SPIN_SLICE_S)
 
 
 def main(args: list[str] | None = None) -> None:
