@@ -36,6 +36,13 @@ _REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevolute
 _PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
 _CONTINUOUS = ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned")
 
+#: Largest total mass (kg) of a model: above it the URDF masses are not kilograms (grams?).
+MAX_TOTAL_MASS_KG = 250.0
+#: Largest distance (m) of a marker or IMU from its segment's origin: beyond, millimetres?
+MAX_OFFSET_M = 2.0
+#: The keys a model file may have (anything else is a typo the loader would ignore).
+MODEL_KEYS = ("name", "urdf", "template", "subject", "markers", "imus")
+
 #: Coordinate groups, each with its own process-noise spectral density.
 GROUP_ROOT_TRANSLATION = "root_translation"
 GROUP_ROOT_ROTATION = "root_rotation"
@@ -103,6 +110,7 @@ class BodyModel:
         self.name = description.name
         self.source = description.source
         self.urdf_xml = description.urdf_xml
+        _check_masses(self.source, _urdf_link_masses(self.source, description.urdf_xml))
         try:
             self.pin_model: pin.Model = pin.buildModelFromXML(description.urdf_xml)
         except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
@@ -113,10 +121,24 @@ class BodyModel:
         self.markers = tuple(self._parse_markers(description.markers))
         self.imus = tuple(self._parse_imus(description.imus))
         self.marker_labels = tuple(m.label for m in self.markers)
+        self._check_cluster_labels()
         self.marker_index = {label: i for i, label in enumerate(self.marker_labels)}
         self.imu_names = tuple(s.name for s in self.imus)
         self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
         self.imu_by_topic = {s.topic: i for i, s in enumerate(self.imus) if s.topic}
+
+    def _check_cluster_labels(self) -> None:
+        """A cluster marker must not share a label with a skin marker or another cluster's marker:
+        the filter would fit the IMU-case marker to the skin marker's position (resets)."""
+        owner = {label: f"model marker '{label}'" for label in self.marker_labels}
+        for spec in self.imus:
+            for label in spec.cluster_m:
+                if label in owner:
+                    raise ModelError(
+                        f"{self.source}: IMU '{spec.name}' cluster marker '{label}' has the label of {owner[label]}; "
+                        "every marker label must be unique: rename one of them."
+                    )
+                owner[label] = f"IMU '{spec.name}' cluster marker '{label}'"
 
     @property
     def cluster_labels(self) -> frozenset[str]:
@@ -228,7 +250,7 @@ class BodyModel:
 
     def _massive_links(self) -> dict[str, int]:
         """Link name -> Pinocchio frame id, for URDF links that carry mass (segments)."""
-        masses = _urdf_link_masses(self.urdf_xml)
+        masses = _urdf_link_masses(self.source, self.urdf_xml)
         model = self.pin_model
         return {
             frame.name: frame_id
@@ -262,7 +284,7 @@ class BodyModel:
                 MarkerSpec(
                     label=str(label),
                     segment=entry["segment"],
-                    position_m=None if position is None else _vector(self.source, where, "position_m", position, 3),
+                    position_m=None if position is None else _offset(self.source, where, "position_m", position),
                 )
             )
         return markers
@@ -289,14 +311,14 @@ class BodyModel:
                 )
             frame_ids[frame_id] = str(name)
             cluster = {
-                str(label): _vector(self.source, f"{where} cluster marker '{label}'", "position", pos, 3)
+                str(label): _offset(self.source, f"{where} cluster marker '{label}'", "position", pos)
                 for label, pos in (entry.get("cluster") or {}).items()
             }
             imus.append(
                 ImuSpec(
                     name=str(name),
                     segment=entry["segment"],
-                    position_m=_vector(self.source, where, "position_m", entry.get("position_m", [0, 0, 0]), 3),
+                    position_m=_offset(self.source, where, "position_m", entry.get("position_m", [0, 0, 0])),
                     orientation_xyzw=quaternion / norm,
                     frame_id=frame_id,
                     topic=entry.get("topic"),
@@ -394,15 +416,49 @@ class BodyModel:
 
 
 # ---------------------------------------------------------------------- files
-def _urdf_link_masses(urdf_xml: str) -> dict[str, float]:
+def _urdf_link_masses(source: str, urdf_xml: str) -> dict[str, float]:
     """Mass (kg) of every URDF link that declares one."""
-    root = ElementTree.fromstring(urdf_xml)
+    try:
+        root = ElementTree.fromstring(urdf_xml)
+    except ElementTree.ParseError as exc:
+        raise ModelError(f"{source}: the URDF is not valid XML ({exc}); fix the URDF.") from exc
     masses = {}
     for link in root.iter("link"):
         mass = link.find("inertial/mass")
         if mass is not None:
-            masses[link.get("name", "")] = float(mass.get("value", "0"))
+            name = link.get("name", "")
+            try:
+                masses[name] = float(mass.get("value", "0"))
+            except ValueError as exc:
+                raise ModelError(f"{source}: URDF link '{name}' mass {mass.get('value')!r} is not a number.") from exc
     return masses
+
+
+def _check_masses(source: str, masses: dict[str, float]) -> None:
+    """Every link mass finite and ≥ 0, the total at most :data:`MAX_TOTAL_MASS_KG` (URDF masses are kg)."""
+    bad = {name: m for name, m in masses.items() if not (math.isfinite(m) and m >= 0.0)}
+    if bad:
+        listed = ", ".join(f"'{name}' {m:g} kg" for name, m in sorted(bad.items()))
+        raise ModelError(f"{source}: URDF link masses must be finite and ≥ 0 kg; {listed}: fix the URDF.")
+    total = sum(masses.values())
+    if total > MAX_TOTAL_MASS_KG:
+        heaviest = max(masses, key=masses.__getitem__)
+        raise ModelError(
+            f"{source}: the URDF links weigh {total:g} kg in total (heaviest '{heaviest}' {masses[heaviest]:g} kg), "
+            f"more than the {MAX_TOTAL_MASS_KG:g} kg of any subject: URDF masses are in kg (grams?); fix the URDF."
+        )
+
+
+def _offset(source: str, where: str, key: str, value: Any) -> np.ndarray:
+    """A position in a segment or IMU frame (m): 3 finite numbers within :data:`MAX_OFFSET_M`."""
+    array = _vector(source, where, key, value, 3)
+    distance = float(np.linalg.norm(array))
+    if distance > MAX_OFFSET_M:
+        raise ModelError(
+            f"{source}: {where} {key} = {value!r} is {distance:g} m from the frame origin (more than "
+            f"{MAX_OFFSET_M:g} m): positions are in metres (millimetres?)."
+        )
+    return array
 
 
 def _vector(source: str, where: str, key: str, value: Any, size: int) -> np.ndarray:
@@ -417,11 +473,19 @@ def _vector(source: str, where: str, key: str, value: Any, size: int) -> np.ndar
     return array
 
 
+def _read_text(path: Path, source: str) -> str:
+    """A file's text; ModelError for a file that is not UTF-8 text (a binary file)."""
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{source}: {path} is not a text (UTF-8) file ({exc.reason} at byte {exc.start}).") from exc
+
+
 def _read_yaml(path: Path, what: str) -> Any:
     if not path.is_file():
         raise ModelError(f"{what} file {path} does not exist; check the path (relative to the model file).")
     try:
-        return yaml.safe_load(path.read_text(encoding="utf-8"))
+        return yaml.safe_load(_read_text(path, str(path)))
     except yaml.YAMLError as exc:
         raise ModelError(f"{path}: not valid YAML ({exc}).") from exc
 
@@ -437,7 +501,7 @@ def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, di
             raise ModelError(
                 f"{source}: {key} file {path} does not exist; check the path (relative to the model file)."
             )
-        loader = _UniqueKeyLoader(path.read_text(encoding="utf-8"))
+        loader = _UniqueKeyLoader(_read_text(path, source))
         try:
             value = loader.get_single_data()
         except (yaml.YAMLError, ModelError) as exc:  # ModelError: a duplicate label
@@ -473,8 +537,7 @@ def read_model_description(path: str | Path) -> ModelDescription:
     source = str(path)
     if not path.is_file():
         raise ModelError(f"model file {path} does not exist; pass an existing model YAML (see config/models/).")
-    text = path.read_text(encoding="utf-8")
-    loader = _UniqueKeyLoader(text)
+    loader = _UniqueKeyLoader(_read_text(path, source))
     try:
         raw = loader.get_single_data()
     except ModelError as exc:
@@ -485,6 +548,12 @@ def read_model_description(path: str | Path) -> ModelDescription:
         loader.dispose()
     if not isinstance(raw, dict):
         raise ModelError(f"{source}: a model file is a mapping with urdf (or template), markers and imus.")
+    unknown = sorted(str(k) for k in raw if k not in MODEL_KEYS)
+    if unknown:
+        raise ModelError(
+            f"{source}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}; "
+            f"a model file has: {', '.join(MODEL_KEYS)}."
+        )
     base = path.parent
     name = str(raw.get("name", path.stem))
     if "template" in raw:
@@ -517,7 +586,7 @@ def read_model_description(path: str | Path) -> ModelDescription:
         )
     return ModelDescription(
         name=name,
-        urdf_xml=urdf_path.read_text(encoding="utf-8"),
+        urdf_xml=_read_text(urdf_path, source),
         markers=_labelled_set(base, source, "markers", raw.get("markers")),
         imus=_labelled_set(base, source, "imus", raw.get("imus")),
         source=source,

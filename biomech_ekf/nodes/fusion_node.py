@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import gc
 import math
+import sys
 import threading
 from collections import deque
 from collections.abc import Callable
@@ -47,6 +48,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import WrenchStamped
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu, JointState
@@ -77,6 +79,7 @@ from biomech_ekf.pipeline.parameters import (
     check_values,
     default_model_file,
     filter_config,
+    load_parameter_yaml,
     pipeline_config,
 )
 from biomech_ekf.pipeline.pipeline import FilterState, Pipeline, Variant
@@ -592,8 +595,23 @@ def spin(executor: Any, context: Any = None, stopped: Callable[[], bool] | None 
         executor.spin_until_future_complete(Future(), SPIN_SLICE_S)
 
 
+def params_file_arguments(argv: list[str]) -> list[str]:
+    """The files named by ``--params-file FILE`` on a node command line."""
+    return [argv[i + 1] for i, token in enumerate(argv[:-1]) if token == "--params-file"]
+
+
 def main(args: list[str] | None = None) -> None:
-    """Console script ``fusion_node``: exit code 2 when the parameters cannot be used."""
+    """Console script ``fusion_node``: exit code 2 when the parameters cannot be used.
+
+    Every ``--params-file`` is read first: ``rclpy.init`` would refuse a missing, binary or
+    invalid-YAML file with an RCLError traceback; here it is one log line naming the file.
+    """
+    try:
+        for path in params_file_arguments(sys.argv if args is None else args):
+            load_parameter_yaml(path)
+    except ConfigError as exc:
+        get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
+        sys.exit(2)
     # gc.freeze before spinning: everything allocated so far (rclpy, numpy, scipy, the type
     # store, the model) lives as long as the process; out of the cyclic GC, a full collection
     # takes < 1 ms instead of ~50 ms (a 50 ms stall of a 2700 msg/s input).

@@ -317,17 +317,30 @@ def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dict[str, Any]:
-    """Parameters of ``node_name`` (or ``/**``) in a ROS 2 parameter YAML, flattened."""
+def load_parameter_yaml(path: str | Path) -> dict[str, Any]:
+    """The mapping of a ROS 2 parameter YAML file; ConfigError (one line) when the file is missing,
+    not UTF-8 text (a binary file), not YAML, or not a mapping of node names (what ``rclpy.init``
+    would refuse with an RCLError traceback)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"parameter file {path} does not exist.")
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a text (UTF-8) file ({exc.reason} at byte {exc.start}); give a YAML file."
+        ) from exc
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc}).") from exc
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())}).") from exc
     if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected '{node_name}: ros__parameters: {{...}}'.")
+        raise ConfigError(f"{path}: expected 'NODE_NAME: ros__parameters: {{...}}' (see config/fusion.yaml).")
+    return raw
+
+
+def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dict[str, Any]:
+    """Parameters of ``node_name`` (or ``/**``) in a ROS 2 parameter YAML, flattened."""
+    path = Path(path)
+    raw = load_parameter_yaml(path)
     section = raw.get(node_name) or raw.get(f"/{node_name}") or raw.get("/**") or {}
     params = section.get("ros__parameters") if isinstance(section, dict) else None
     if params is None:
@@ -361,6 +374,9 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             value = _float_text(value)  # YAML 1.1 (PyYAML) reads 1e5 as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be a finite number.")
+        if isinstance(default, int) and not isinstance(value, int):
+            # int(0.5) would be 0 (relock_frames 0 = gating off): a count is written as an integer.
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be a whole number (write it as {default}).")
         if value < 0 or (value == 0 and not spec.allow_zero):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
         return type(default)(value)
