@@ -4,11 +4,12 @@ that is shown, instead of a traceback or a silently wrong result."""
 from __future__ import annotations
 
 import shutil
+import struct
 from pathlib import Path
 
 import pytest
 
-from biomech_ekf.errors import ConfigError, ModelError
+from biomech_ekf.errors import BagError, ConfigError, ModelError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline.parameters import check_values, read_parameter_file
 
@@ -141,3 +142,128 @@ def test_a_binary_model_file_is_a_model_error(tmp_path: Path) -> None:
     (path.parent / "rigid_body.urdf").write_bytes(bytes(range(128, 256)))
     with pytest.raises(ModelError, match=r"rigid_body\.urdf is not a text"):
         BodyModel.load(path)
+
+
+# ---------------------------------------------------------------------- bags and the CLI
+@pytest.fixture(scope="module")
+def mcap_bag(tmp_path_factory: pytest.TempPathFactory, rigid_body_model: BodyModel) -> Path:
+    """A 2 s simulated rigid-body session as an mcap bag (markers, one IMU, truth)."""
+    from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
+
+    session = simulate_session(rigid_body_model, SimulationConfig(duration_s=2.0, still_s=0.5, onset_s=0.5, seed=3))
+    return write_session_bag(session, rigid_body_model, tmp_path_factory.mktemp("mcap") / "bag", storage="mcap")
+
+
+def _break_first_message_length(mcap: Path) -> None:
+    """Set the length of the first Message record of the first (uncompressed) chunk to 2⁶⁴ − 1,
+    what rosbags' mcap reader turns into an OverflowError while iterating."""
+    data = bytearray(mcap.read_bytes())
+    pos = 8  # past the magic
+    while data[pos] != 0x06:  # records: opcode (1 byte), length (uint64), body; 0x06 = Chunk
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    body = pos + 9  # start time, end time, uncompressed size (3 × uint64), CRC (uint32), compression
+    struct.pack_into("<I", data, body + 24, 0)  # CRC 0: not checked
+    assert struct.unpack_from("<I", data, body + 28)[0] == 0, "the chunk is compressed"
+    record = body + 32 + 8  # past the empty compression string and the records' length
+    while data[record] != 0x05:  # 0x05 = Message
+        record += 9 + struct.unpack_from("<Q", data, record + 1)[0]
+    struct.pack_into("<Q", data, record + 1, 2**64 - 1)
+    mcap.write_bytes(bytes(data))
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str], code: int, *fragments: str) -> str:
+    err = capsys.readouterr().err
+    assert code == 2, err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+def test_a_damaged_mcap_bag_is_one_line_not_an_overflow_traceback(
+    tmp_path: Path, mcap_bag: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from biomech_ekf.bag.reader import BagReader
+    from biomech_ekf.cli.main import main
+
+    damaged = tmp_path / "damaged"
+    shutil.copytree(mcap_bag, damaged)
+    _break_first_message_length(next(damaged.glob("*.mcap")))
+    with BagReader(damaged) as bag, pytest.raises(BagError, match=r"is damaged .*OverflowError") as info:
+        list(bag.read_measurements(imu_topics=None))
+    assert isinstance(info.value.__cause__, OverflowError)
+    code = main(["replay", str(damaged), "--out", str(tmp_path / "out"), "--model", str(RIGID), "--quiet"])
+    _one_line_error(capsys, code, "is damaged")
+
+
+def _copy_bag(source: Path, target: Path, skip: tuple[str, ...] = (), empty: tuple[str, ...] = ()) -> Path:
+    """``source`` without the messages of ``skip`` (their topics stay, empty) plus empty Imu topics."""
+    from biomech_ekf.bag import typestore as ts
+    from biomech_ekf.bag.reader import BagReader
+    from biomech_ekf.bag.writer import BagWriter
+
+    with BagReader(source) as bag, BagWriter(target) as writer:
+        for topic, msgtype in bag.contents.topic_types.items():
+            writer.add_topic(topic, msgtype)
+        for topic in empty:
+            writer.add_topic(topic, ts.IMU)
+        for topic, _, log_ns, raw in bag.iter_raw():
+            if topic not in skip:
+                writer.write_raw(topic, log_ns, raw)
+    return target
+
+
+def test_imu_topics_without_messages_in_a_full_replay(
+    tmp_path: Path, mcap_bag: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Every IMU topic empty: refused (the full variant would run on markers alone); one empty
+    topic among others: a warning in the replay's output."""
+    from biomech_ekf.cli.main import main
+
+    silent = _copy_bag(mcap_bag, tmp_path / "silent", skip=("/imu/body_imu",))
+    code = main(["replay", str(silent), "--out", str(tmp_path / "o1"), "--model", str(RIGID), "--quiet"])
+    _one_line_error(capsys, code, "IMU topics", "hold no message", "/imu/body_imu: 0 msgs", "--variant markers")
+
+    spare = _copy_bag(mcap_bag, tmp_path / "spare", empty=("/imu/spare",))
+    code = main(["replay", str(spare), "--out", str(tmp_path / "o2"), "--model", str(RIGID), "--quiet"])
+    assert code == 0
+    assert "warning: IMU topic /imu/spare holds no message" in capsys.readouterr().err
+
+
+def test_replay_takes_model_file_from_params_and_score_takes_a_truth_topic(
+    tmp_path: Path, mcap_bag: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """replay --params used the default full body whatever model_file said (a missing path
+    too); with stderr not a terminal (captured here) no progress bar is drawn; score reads the
+    truth from --truth-topic."""
+    from biomech_ekf.cli.main import main
+
+    missing = _params(tmp_path, f"    model_file: {tmp_path / 'nowhere.yaml'}\n", "missing.yaml")
+    code = main(["replay", str(mcap_bag), "--out", str(tmp_path / "o0"), "--params", str(missing)])
+    _one_line_error(capsys, code, "nowhere.yaml does not exist")
+
+    params = _params(tmp_path, f"    model_file: {RIGID}\n    variant: markers\n")
+    out = tmp_path / "out"
+    assert main(["replay", str(mcap_bag), "--out", str(out), "--params", str(params)]) == 0  # progress on
+    captured = capsys.readouterr()
+    assert "estimates (markers)" in captured.out
+    assert "replay markers" not in captured.err and "msg/s" not in captured.err, captured.err
+
+    # The estimates scored against themselves: zero error, read from the topic named.
+    assert main(["score", str(out), str(out), "--truth-topic", "/joint_state_full", "--model", str(RIGID)]) == 0
+    table = capsys.readouterr().out
+    assert "root translation           0.00 mm" in table
+    code = main(["score", str(out), str(out), "--truth-topic", "/joint_states", "--model", str(RIGID)])
+    _one_line_error(capsys, code, "/joint_states", "no trajectory_msgs/JointTrajectory topic")
+
+
+def test_export_model_cli_writes_a_model_file_that_loads(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from biomech_ekf.cli.main import main
+
+    assert main(["export-model", "--model", str(RIGID), "--out-dir", str(tmp_path / "x")]) == 0
+    assert f"wrote {tmp_path / 'x' / 'rigid_body.yaml'}" in capsys.readouterr().out
+    again = BodyModel.load(tmp_path / "x" / "rigid_body.yaml")
+    assert again.marker_labels == BodyModel.load(RIGID).marker_labels
+    code = main(["export-model", "--model", str(tmp_path / "x" / "rigid_body.yaml"), "--out-dir", str(tmp_path / "x")])
+    _one_line_error(capsys, code, "would overwrite the model file")

@@ -261,10 +261,9 @@ def test_continuous_joint_maps(which: str, request: pytest.FixtureRequest) -> No
 
 def test_export_writes_a_loadable_file_based_model(tmp_path: Path, full_body: BodyModel) -> None:
     paths = export_model(MODELS / "full_body.yaml", tmp_path / "out")
-    assert [p.name for p in paths] == ["full_body.urdf", "markers.yaml", "imus.yaml"]
-    model_file = tmp_path / "out" / "model.yaml"
-    model_file.write_text("urdf: full_body.urdf\nmarkers: markers.yaml\nimus: imus.yaml\n", encoding="utf-8")
-    again = BodyModel.load(model_file)
+    assert [p.name for p in paths] == ["full_body.urdf", "markers.yaml", "imus.yaml", "full_body.yaml"]
+    again = BodyModel.load(paths[-1])  # the model file written beside the URDF
+    assert again.name == full_body.name
     assert again.coordinate_names == full_body.coordinate_names
     assert again.marker_labels == full_body.marker_labels and again.imu_names == full_body.imu_names
     for a, b in zip(again.markers, full_body.markers, strict=True):

@@ -16,6 +16,8 @@ none of these can decode is "unknown"; needing it raises BagError.
 
 from __future__ import annotations
 
+import sqlite3
+import struct
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -26,6 +28,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.interfaces import Connection, MessageDefinitionFormat
+from rosbags.rosbag2 import ReaderError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores
 from rosbags.typesys.store import Typestore
@@ -34,6 +37,20 @@ from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import BagError, MeasurementError
 from biomech_ekf.measurements import MarkerFrame, Measurement
+
+#: What the storage readers raise on a damaged file (rosbags' mcap reader: ReaderError for a
+#: truncated record, OverflowError for a record length past any file size; sqlite3: DatabaseError).
+STORAGE_ERRORS = (
+    AnyReaderError,
+    ReaderError,
+    OverflowError,
+    OSError,
+    ValueError,
+    KeyError,
+    EOFError,
+    struct.error,
+    sqlite3.DatabaseError,
+)
 
 #: Median absolute marker coordinate above which coordinates look like millimetres.
 MILLIMETRE_THRESHOLD = 50.0
@@ -119,13 +136,15 @@ class BagReader:
             for t, m in bag.read_measurements(imu_topics=None): ...
 
     ``rejected`` counts, per topic, the messages :meth:`read_measurements` skipped because they
-    were invalid (MeasurementError); ``last_rejection`` keeps the latest reason per topic.
+    were invalid (MeasurementError); ``last_rejection`` keeps the latest reason per topic;
+    ``warnings`` names the selected IMU topics that hold no message.
     """
 
     def __init__(self, bag_path: str | Path) -> None:
         self.path = _resolve_bag_path(bag_path)
         self.rejected: Counter[str] = Counter()
         self.last_rejection: dict[str, str] = {}
+        self.warnings: list[str] = []  # what read_measurements found worth telling (empty IMU topics)
         self._reader: AnyReader | None = None
         self._decoders: dict[int, Callable[[bytes], Any] | None] = {}
         self._contents: BagContents | None = None
@@ -139,7 +158,7 @@ class BagReader:
         try:
             reader = AnyReader([self.path], default_typestore=ts.jazzy_store())
             reader.open()
-        except (AnyReaderError, OSError, ValueError, KeyError) as err:
+        except STORAGE_ERRORS as err:
             raise BagError(f"cannot open bag {str(self.path)!r}: {err}") from err
         self._reader = reader
         self._decoders = {c.id: self._make_decoder(c) for c in reader.connections}
@@ -237,6 +256,21 @@ class BagReader:
         assert self._contents is not None
         return self._contents
 
+    def _messages(self, connections: list[Connection]) -> Iterator[tuple[Connection, int, bytes]]:
+        """``AnyReader.messages`` with a damaged file reported as BagError (no traceback)."""
+        records = self.reader.messages(connections=connections)
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except STORAGE_ERRORS as err:
+                raise BagError(
+                    f"bag {str(self.path)!r} is damaged and cannot be read on ({type(err).__name__}: {err}); "
+                    "re-record or repair it (mcap recover, ros2 bag reindex)"
+                ) from err
+            yield record
+
     def _connections(self, topics: Iterable[str]) -> list[Connection]:
         wanted = set(topics)
         return [c for c in self.reader.connections if c.topic in wanted]
@@ -270,9 +304,10 @@ class BagReader:
         (None: no markers). ``imu_topics``: None takes every ``sensor_msgs/Imu`` topic; each
         sample's ``source`` is its topic. ``wrench_topics``: topic → plate name
         (``geometry_msgs/WrenchStamped``). ``require_imus``: BagError when no IMU topic is
-        selected. ``check_units``: :func:`check_marker_units` on the first frame with visible
-        markers (BagError during iteration). The topics are checked (present, right type,
-        decodable) at the call, before iterating. Invalid messages are skipped and counted in :attr:`rejected`.
+        selected or every selected one is empty (an empty one among others: :attr:`warnings`).
+        ``check_units``: :func:`check_marker_units` on the first frame with visible markers
+        (BagError during iteration). The topics are checked (present, right type, decodable)
+        at the call, before iterating. Invalid messages are skipped and counted in :attr:`rejected`.
         An empty MarkerArray (no marker visible) is a frame without labels stamped with its log
         time (``stamped_at_arrival``, see :func:`~biomech_ekf.bag.conversions.marker_frame_from_marker_array`).
         """
@@ -294,6 +329,13 @@ class BagReader:
         for topic in imus:
             self._require_topic(topic, (ts.IMU,), "IMU")
             plan[topic] = lambda m, t, topic=topic: cv.imu_sample_from_imu(m, source=topic)
+        empty = [topic for topic in imus if contents.topics[topic].count == 0]
+        if require_imus and len(empty) == len(imus):
+            raise BagError(
+                f"this model variant needs IMUs but the IMU topics of bag {str(self.path)!r} hold no message "
+                f"({', '.join(empty)}: 0 msgs); record the IMUs or replay with --variant markers"
+            )
+        self.warnings += [f"IMU topic {topic} holds no message: that IMU is not fused" for topic in empty]
         for topic, plate in (wrench_topics or {}).items():
             self._require_topic(topic, (ts.WRENCH_STAMPED,), "wrench")
             plan[topic] = lambda m, t, plate=plate: cv.wrench_sample_from_wrench_stamped(m, plate)
@@ -308,7 +350,7 @@ class BagReader:
         units_checked = not check_units
         if not plan:
             return
-        for conn, log_ns, raw in self.reader.messages(connections=self._connections(plan)):
+        for conn, log_ns, raw in self._messages(self._connections(plan)):
             log_s = log_ns / cv.NS_PER_S
             try:
                 measurement = plan[conn.topic](self.deserialize(conn, raw), log_s)
@@ -344,7 +386,7 @@ class BagReader:
     def _iter_raw(self, conns: list[Connection]) -> Iterator[tuple[str, str, int, bytes]]:
         if not conns:
             return
-        for conn, log_ns, raw in self.reader.messages(connections=conns):
+        for conn, log_ns, raw in self._messages(conns):
             yield conn.topic, conn.msgtype, int(log_ns), bytes(raw)
 
     def read_topic(self, topic: str) -> list[tuple[float, Any]]:
@@ -360,7 +402,7 @@ class BagReader:
         if not summary.known:
             raise BagError(self._unknown_message(topic, summary.msgtype))
         out: list[tuple[float, Any]] = []
-        for conn, log_ns, raw in self.reader.messages(connections=self._connections([topic])):
+        for conn, log_ns, raw in self._messages(self._connections([topic])):
             try:
                 msg = self.deserialize(conn, raw)
             except SerdeError as err:

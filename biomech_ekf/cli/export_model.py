@@ -1,8 +1,8 @@
-"""Export a model (file- or template-based) as URDF + markers.yaml + imus.yaml.
+"""Export a model (file- or template-based) as URDF + markers.yaml + imus.yaml + NAME.yaml.
 
 The URDF serves robot_state_publisher / RViz; the two YAML files are in the loader's format
-(:mod:`biomech_ekf.model.body_model`), so a model file ``urdf: NAME.urdf, markers: markers.yaml,
-imus: imus.yaml`` next to them loads the same model. Usage::
+(:mod:`biomech_ekf.model.body_model`), and the model file ``NAME.yaml`` beside them (``urdf:
+NAME.urdf, markers: markers.yaml, imus: imus.yaml``) loads the same model. Usage::
 
     python -m biomech_ekf.cli.export_model config/models/full_body.yaml OUT_DIR
 """
@@ -15,19 +15,26 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+import yaml
 
-from biomech_ekf.errors import BiomechEkfError
+from biomech_ekf.errors import BiomechEkfError, ModelError
 from biomech_ekf.model.body_model import BodyModel, ImuSpec, MarkerSpec, read_model_description
 
 
 def export_model(model_path: str | Path, out_dir: str | Path) -> list[Path]:
-    """Write ``<name>.urdf``, ``markers.yaml`` and ``imus.yaml`` of a model; return the paths.
+    """Write ``<name>.urdf``, ``markers.yaml``, ``imus.yaml`` and the model file ``<name>.yaml``
+    loading them; return the paths (the model file last).
 
     The model is loaded (and so validated) first; raises :class:`ModelError` if it cannot be.
     """
     description = read_model_description(model_path)
     model = BodyModel(description)
     out = Path(out_dir)
+    model_path_out = out / f"{model.name}.yaml"
+    if model_path_out.resolve() == Path(model_path).resolve():
+        raise ModelError(
+            f"exporting into {out} would overwrite the model file {model_path} itself; choose another folder."
+        )
     out.mkdir(parents=True, exist_ok=True)
     header = f"# Exported from {Path(model_path).name} (model '{model.name}') by biomech_ekf.cli.export_model.\n"
     urdf_path = out / f"{model.name}.urdf"
@@ -36,7 +43,9 @@ def export_model(model_path: str | Path, out_dir: str | Path) -> list[Path]:
     markers_path.write_text(header + markers_yaml(model.markers), encoding="utf-8")
     imus_path = out / "imus.yaml"
     imus_path.write_text(header + imus_yaml(model.imus), encoding="utf-8")
-    return [urdf_path, markers_path, imus_path]
+    entries = {"name": model.name, "urdf": urdf_path.name, "markers": markers_path.name, "imus": imus_path.name}
+    model_path_out.write_text(header + yaml.safe_dump(entries, sort_keys=False), encoding="utf-8")
+    return [urdf_path, markers_path, imus_path, model_path_out]
 
 
 def markers_yaml(markers: Iterable[MarkerSpec]) -> str:

@@ -66,8 +66,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from biomech_ekf.cli.replay import replay_bag, summary_lines, write_estimates
 
-    model = _model(args.model)
     config, values = _pipeline_config(args.params, args.variant)
+    model = _model(args.model or values["model_file"])  # as the node: --params model_file, under --model
     gyro_bias = {}
     calibration_file = args.calibration or values["calibration_file"]
     if calibration_file:
@@ -119,7 +119,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 
     model = _model(args.model)
     estimate = series_from_trajectory_topic(args.out_bag, JOINT_STATE_FULL)
-    truth = series_from_trajectory_topic(args.truth_bag, TRUTH_FULL_TOPIC)
+    truth = series_from_trajectory_topic(args.truth_bag, args.truth_topic or TRUTH_FULL_TOPIC)
     unknown = sorted(set(estimate.names) - set(model.coordinate_names))
     if unknown:
         raise ConfigError(f"estimates name coordinates {unknown[:5]} the model has not; pass the model used (--model).")
@@ -234,6 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out_bag")
     p.add_argument("truth_bag")
     p.add_argument("--model")
+    p.add_argument(
+        "--truth-topic",
+        help="trajectory_msgs/JointTrajectory topic of the truth bag (default /truth/joint_state_full)",
+    )
     p.add_argument("--skip-s", type=float, default=0.5, help="ignore the first seconds (convergence)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.set_defaults(run=cmd_score)
@@ -268,7 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--broad-dir", help="folder of the BROAD .mat trials (default: ../shared/data/broad, if present)")
     p.set_defaults(run=cmd_bench)
 
-    p = sub.add_parser("export-model", help="write a model's URDF, markers.yaml and imus.yaml")
+    p = sub.add_parser(
+        "export-model", help="write a model's URDF, markers.yaml, imus.yaml and the model YAML loading them"
+    )
     p.add_argument("--model")
     p.add_argument("--out-dir", required=True)
     p.set_defaults(run=cmd_export_model)

@@ -80,11 +80,13 @@ def replay_bag(
             if topic == marker_topic or (needs_imus and summary.msgtype == ts.IMU) or topic in wrench_topics
         )
         estimates: list[Estimate] = []
+        # disable=None: no bar when stderr is not a terminal (a log file, a pipe, CI).
         for arrival_s, measurement in tqdm(
-            stream, total=total, disable=not progress, unit="msg", desc=f"replay {config.variant.value}"
+            stream, total=total, disable=None if progress else True, unit="msg", desc=f"replay {config.variant.value}"
         ):
             estimates += pipeline.push(measurement, arrival_s)
         estimates += pipeline.flush()
+        pipeline.warnings += bag.warnings
     if smoother is not None:
         estimates = smoother.smoothed()
         return ReplayResult(estimates, pipeline, smoother.stats)
@@ -146,6 +148,8 @@ def series_from_trajectory_topic(bag_path: str | Path, topic: str) -> TimeSeries
         messages = bag.read_topic(topic)
     if not messages:
         raise BagError(f"topic {topic} of {bag_path} holds no message.")
+    if not hasattr(messages[0][1], "points"):
+        raise BagError(f"topic {topic} of {bag_path} is no trajectory_msgs/JointTrajectory topic; give one.")
     names = tuple(messages[0][1].joint_names)
 
     def column(field: str) -> np.ndarray:
