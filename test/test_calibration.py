@@ -131,8 +131,8 @@ def test_silent_imu_is_named(model: BodyModel) -> None:
 
 def test_short_window_and_unknown_labels(model: BodyModel) -> None:
     _, session = _session(model, "x180")
-    window = collect_window(session.measurements, 0.0, 0.5)
-    with pytest.raises(CalibrationError, match=r"too short: marker frames span 0\.50 s"):
+    window = collect_window(session.measurements, 0.0, 0.3)  # below StaticConfig.min_duration_s
+    with pytest.raises(CalibrationError, match=r"too short: its marker frames span 0\.30 s"):
         calibrate_static(model, window.marker_frames, window.imu_samples)
     window = collect_window(session.measurements, *STATIC)
     renamed = [replace(f, labels=tuple(f"X{label}" for label in f.labels)) for f in window.marker_frames]

@@ -7,6 +7,7 @@ import shutil
 import struct
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from biomech_ekf.errors import BagError, ConfigError, ModelError
@@ -267,3 +268,103 @@ def test_export_model_cli_writes_a_model_file_that_loads(tmp_path: Path, capsys:
     assert again.marker_labels == BodyModel.load(RIGID).marker_labels
     code = main(["export-model", "--model", str(tmp_path / "x" / "rigid_body.yaml"), "--out-dir", str(tmp_path / "x")])
     _one_line_error(capsys, code, "would overwrite the model file")
+
+
+# ---------------------------------------------------------------------- calibration
+@pytest.fixture(scope="module")
+def still_session(rigid_body_model: BodyModel):
+    """3 s of a rigid body standing still (markers with cluster, one IMU)."""
+    from biomech_ekf.simulation import SimulationConfig, simulate_session
+
+    config = SimulationConfig(duration_s=3.0, still_s=3.0, onset_s=0.5, seed=5, dropout_probability=0.0)
+    return simulate_session(rigid_body_model, config)
+
+
+@pytest.fixture(scope="module")
+def still_bag(tmp_path_factory: pytest.TempPathFactory, still_session, rigid_body_model: BodyModel) -> Path:
+    from biomech_ekf.simulation import write_session_bag
+
+    return write_session_bag(still_session, rigid_body_model, tmp_path_factory.mktemp("still") / "bag")
+
+
+def test_an_imu_sending_nan_is_not_reported_as_sending_nothing(
+    tmp_path: Path, still_session, still_bag: Path, rigid_body_model: BodyModel
+) -> None:
+    import dataclasses
+
+    from biomech_ekf.calibration import calibrate_bag, calibrate_static
+    from biomech_ekf.errors import CalibrationError
+    from biomech_ekf.simulation import write_session_bag
+
+    nan = [dataclasses.replace(s, angular_velocity_rad_s=np.full(3, np.nan)) for s in still_session.imu_samples]
+    with pytest.raises(CalibrationError, match=r"sent no finite samples \(\d+ with NaN/inf gyro") as info:
+        calibrate_static(rigid_body_model, still_session.marker_frames, nan)
+    assert "sent nothing" not in str(info.value)
+
+    bag = write_session_bag(dataclasses.replace(still_session, imu_samples=nan), rigid_body_model, tmp_path / "nan")
+    with pytest.raises(CalibrationError, match=r"/imu/body_imu: \d+ messages rejected .*non-finite gyro"):
+        calibrate_bag(bag, rigid_body_model, static=(0.2, 2.2))
+
+
+def test_calibrate_accepts_a_window_from_the_bag_end_and_quotes_it(
+    tmp_path: Path, still_bag: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """argparse took '-2:-1' for an option ('expected one argument')."""
+    from biomech_ekf.cli.main import main
+
+    out = tmp_path / "calibration.yaml"
+    assert main(["calibrate", str(still_bag), "--static", "-2.5:-0.5", "--out", str(out), "--model", str(RIGID)]) == 0
+    assert out.is_file()
+    # A window past the bag: the message quotes it as typed, from the bag start and in stamps.
+    code = main(["calibrate", str(still_bag), "--static", "-9:-8", "--out", str(out), "--model", str(RIGID)])
+    _one_line_error(capsys, code, "'-9:-8' (-6.00..-5.00 s from the bag start, stamps", "holds no measurement")
+
+
+def test_a_short_static_window_is_used_with_a_warning_quoting_it(still_bag: Path, rigid_body_model: BodyModel) -> None:
+    """A 0.7 s still phase, and optical data starting late in the window, were refused (< 1 s)."""
+    from biomech_ekf.calibration import calibrate_bag
+    from biomech_ekf.calibration.windows import TimeWindow
+    from biomech_ekf.errors import CalibrationError
+
+    calibration = calibrate_bag(still_bag, rigid_body_model, static=TimeWindow.parse("1:1.7"))
+    assert any(
+        "static window '1:1.7' (1.00..1.70 s from the bag start" in w and "is short" in w for w in calibration.warnings
+    )
+    with pytest.raises(CalibrationError, match=r"window '1:1.3' .* too short: its marker frames span 0.30 s"):
+        calibrate_bag(still_bag, rigid_body_model, static=TimeWindow.parse("1:1.3"))
+
+
+def test_late_optical_data_shorten_the_window_with_a_warning(
+    tmp_path: Path, still_bag: Path, rigid_body_model: BodyModel
+) -> None:
+    from biomech_ekf.bag import typestore as ts
+    from biomech_ekf.bag.reader import BagReader
+    from biomech_ekf.bag.writer import BagWriter
+    from biomech_ekf.calibration import calibrate_bag
+
+    late = tmp_path / "late"
+    with BagReader(still_bag) as bag, BagWriter(late) as writer:
+        for topic, msgtype in bag.contents.topic_types.items():
+            writer.add_topic(topic, msgtype)
+        for topic, msgtype, log_ns, raw in bag.iter_raw():
+            if msgtype != ts.MARKER_ARRAY or log_ns >= 1_300_000_000:  # the mocap starts at 1.3 s
+                writer.write_raw(topic, log_ns, raw)
+    calibration = calibrate_bag(late, rigid_body_model, static=(0.0, 2.0))
+    warning = next(w for w in calibration.warnings if "is short" in w)
+    assert "'0:2' (0.00..2.00 s from the bag start" in warning and "stamps 1.300.." in warning
+
+
+def test_a_window_in_header_stamps_or_from_the_end_resolves_on_the_header_clock() -> None:
+    from biomech_ekf.calibration.windows import TimeWindow
+    from biomech_ekf.errors import CalibrationError
+
+    # A live bag: log times 1.7e9 + 0..60 s, header stamps 0.05 s earlier.
+    start, end, offset = 1.7e9, 1.7e9 + 60.0, -0.05
+    assert TimeWindow.parse("1:3").resolve(start, end, offset) == pytest.approx((1.7e9 + 0.95, 1.7e9 + 2.95))
+    assert TimeWindow.parse("-3:-1").resolve(start, end, offset) == pytest.approx((1.7e9 + 56.95, 1.7e9 + 58.95))
+    absolute = TimeWindow.parse(f"{1.7e9 + 10}:{1.7e9 + 12}").resolve(start, end, offset)
+    assert absolute == pytest.approx((1.7e9 + 10, 1.7e9 + 12))
+    with pytest.raises(CalibrationError, match="ends before it starts"):
+        TimeWindow.parse("50:-20").resolve(start, end, offset)
+    with pytest.raises(CalibrationError, match="ends before it starts"):
+        TimeWindow.parse("-1:-2")

@@ -53,7 +53,7 @@ from biomech_ekf.calibration.calibration_file import (
     quaternion_xyzw,
     rotation_from_xyzw,
 )
-from biomech_ekf.calibration.windows import ImuData, split_imu_samples, stack_markers
+from biomech_ekf.calibration.windows import ImuData, nonfinite_counts, split_imu_samples, stack_markers
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.measurements import ImuSample, MarkerFrame
@@ -68,7 +68,8 @@ HEADINGS = ("segment", "message")
 class StaticConfig:
     """Limits of the static calibration (units in the names)."""
 
-    min_duration_s: float = 1.0
+    min_duration_s: float = 0.5  # marker frames spanning less: refused
+    recommended_duration_s: float = 1.0  # less than this (a short still phase, late optical data): a warning
     max_marker_motion_m: float = 0.005
     max_gyro_std_rad_s: float = 0.02
     smoothing_s: float = 0.1  # moving average applied to marker tracks before the motion test
@@ -225,9 +226,12 @@ def calibrate_static(
     imu_samples: list[ImuSample],
     config: StaticConfig | None = None,
     imus: tuple[str, ...] | None = None,
+    window_label: str | None = None,
 ) -> StaticResult:
     """Calibrate the IMUs (``imus``: names, default all) from a still window; see the module
-    docstring. CalibrationError, with the numbers, for anything that makes the result unusable."""
+    docstring. CalibrationError, with the numbers, for anything that makes the result unusable.
+    ``window_label``: the window as the user gave it, quoted in the messages (default: the
+    stamps of its marker frames)."""
     cfg = config or StaticConfig()
     cfg.validate()
     selected = list(model.imu_names if imus is None else imus)
@@ -240,14 +244,21 @@ def calibrate_static(
     if not frames:
         raise CalibrationError("static calibration: the window holds no marker frame; is the mocap streaming?")
     start_s, end_s = frames[0].stamp_s, frames[-1].stamp_s
-    window = f"{start_s:.2f}..{end_s:.2f} s"
+    window = window_label or f"{start_s:.2f}..{end_s:.2f} s"
     span = end_s - start_s
+    frames_text = f"its marker frames span {span:.2f} s ({len(frames)} frames, stamps {start_s:.3f}..{end_s:.3f} s)"
     if span < cfg.min_duration_s:
         raise CalibrationError(
-            f"static calibration: the window is too short: marker frames span {span:.2f} s ({len(frames)} frames, "
-            f"{window}); stand still for at least {cfg.min_duration_s:.1f} s."
+            f"static calibration: the window {window} is too short: {frames_text}; stand still for at least "
+            f"{cfg.recommended_duration_s:.1f} s (a shorter window of at least {cfg.min_duration_s:.1f} s of marker "
+            "frames is used with a warning)."
         )
     warnings: list[str] = []
+    if span < cfg.recommended_duration_s:
+        warnings.append(
+            f"the static window {window} is short: {frames_text}, less than the {cfg.recommended_duration_s:.1f} s "
+            "recommended (a short still phase, or optical data starting late); biases and poses are less precise"
+        )
 
     # --- labels: model markers, then the selected IMUs' cluster markers
     model_labels = list(model.marker_labels)
@@ -308,19 +319,23 @@ def calibrate_static(
             + ", ".join(f"'{k}' ({v})" for k, v in sorted(unknown_frames.items()))
         )
     silent = []
+    nonfinite = nonfinite_counts(model, imu_samples)
     for name in selected:
         index = model.imu_names.index(name)
         count = data[index].count if index in data else 0
         if count < cfg.min_imu_samples:
             spec = model.imus[index]
+            sent = "nothing" if count == 0 else f"only {count} samples"
+            if nonfinite.get(index):
+                finite = "no" if count == 0 else f"only {count}"
+                sent = f"{finite} finite samples ({nonfinite[index]} with NaN/inf gyro or accelerometer)"
             silent.append(
-                f"IMU '{name}' (frame_id '{spec.frame_id}'{f', topic {spec.topic}' if spec.topic else ''}) sent "
-                f"{'nothing' if count == 0 else f'only {count} samples'}"
+                f"IMU '{name}' (frame_id '{spec.frame_id}'{f', topic {spec.topic}' if spec.topic else ''}) sent {sent}"
             )
     if silent:
         raise CalibrationError(
-            f"static calibration, window {window}: {'; '.join(silent)}; check that it streams and that its "
-            "frame_id / topic match the model's IMU set."
+            f"static calibration, window {window}: {'; '.join(silent)}; check that it streams valid readings and "
+            "that its frame_id / topic match the model's IMU set."
         )
     gyro_std = {}
     for name in selected:

@@ -24,6 +24,67 @@ if TYPE_CHECKING:
     from biomech_ekf.calibration.calibration_file import Calibration
 
 
+@dataclass(frozen=True)
+class TimeWindow:
+    """A window as the user gives it (``biomech-ekf calibrate --static START:END``), in seconds.
+
+    Each value ≥ 0 counts from the bag start, a negative one from the bag end (``-2:-1``: from
+    2 s to 1 s before the end); a value beyond the bag's duration that lies within the bag's
+    header stamps is an absolute stamp (the clock the calibration file records its window in).
+    ``text`` is the window as typed, quoted in every message about it.
+    """
+
+    start_s: float
+    end_s: float
+    text: str = ""
+
+    @classmethod
+    def parse(cls, text: str) -> TimeWindow:
+        """``START:END``; CalibrationError for anything else or an empty window."""
+        try:
+            start, end = (float(v) for v in text.split(":"))
+        except ValueError as exc:
+            raise CalibrationError(f"'{text}' is not START:END in seconds") from exc
+        window = cls(start, end, text)
+        if not (math.isfinite(start) and math.isfinite(end)):
+            raise CalibrationError(f"window '{text}' holds a non-finite time")
+        if (start < 0) == (end < 0) and not end > start:
+            raise CalibrationError(f"window '{text}' ends before it starts")
+        return window
+
+    @property
+    def quoted(self) -> str:
+        return self.text or f"{self.start_s:g}:{self.end_s:g}"
+
+    def resolve(self, start_log_s: float, end_log_s: float, offset_s: float) -> tuple[float, float]:
+        """(start, end) on the header clock of a bag whose log times span ``start_log_s`` ..
+        ``end_log_s`` and whose header stamps are log time + ``offset_s``."""
+        duration = end_log_s - start_log_s
+        first, last = start_log_s + offset_s, end_log_s + offset_s
+
+        def stamp(t: float) -> float:
+            if t < 0.0:
+                return end_log_s + t + offset_s
+            if t > duration and first <= t <= last:
+                return t  # absolute
+            return start_log_s + t + offset_s
+
+        start, end = stamp(self.start_s), stamp(self.end_s)
+        if not end > start:
+            raise CalibrationError(
+                f"window '{self.quoted}' is stamps {start:.3f}..{end:.3f} s in this bag ({duration:.2f} s long, "
+                f"stamps {first:.3f}..{last:.3f} s): it ends before it starts."
+            )
+        return start, end
+
+    def describe(self, start_stamp_s: float, end_stamp_s: float, bag_start_stamp_s: float) -> str:
+        """The window as typed, with what it is from the bag start and on the header clock."""
+        return (
+            f"'{self.quoted}' ({start_stamp_s - bag_start_stamp_s:.2f}..{end_stamp_s - bag_start_stamp_s:.2f} s "
+            f"from the bag start, stamps {start_stamp_s:.3f}..{end_stamp_s:.3f} s)"
+        )
+
+
 @dataclass
 class CalibrationWindow:
     """The marker frames and IMU samples of one window (stamps in seconds, header clock)."""
@@ -162,6 +223,20 @@ def split_imu_samples(model: BodyModel, samples: Iterable[ImuSample]) -> tuple[d
     return out, unknown
 
 
+def nonfinite_counts(model: BodyModel, samples: Iterable[ImuSample]) -> dict[int, int]:
+    """Per model IMU index, the samples :func:`split_imu_samples` drops for a non-finite (NaN,
+    inf) gyro or accelerometer reading: an IMU that sent only those did send something."""
+    counts: dict[int, int] = {}
+    for sample in samples:
+        index = imu_index(model, sample)
+        finite = np.all(np.isfinite(sample.angular_velocity_rad_s)) and np.all(
+            np.isfinite(sample.linear_acceleration_m_s2)
+        )
+        if index is not None and not finite:
+            counts[index] = counts.get(index, 0) + 1
+    return counts
+
+
 def stack_markers(frames: list[MarkerFrame], labels: Iterable[str]) -> tuple[np.ndarray, np.ndarray, set[str]]:
     """(T,) stamps, (T, L, 3) positions of ``labels`` (NaN: occluded or absent), and the labels
     present in the frames but not in ``labels``."""
@@ -184,8 +259,8 @@ def stack_markers(frames: list[MarkerFrame], labels: Iterable[str]) -> tuple[np.
 def calibrate_bag(
     bag_path: str | Path,
     model: BodyModel,
-    static: tuple[float, float] = (0.0, 2.0),
-    functional: tuple[float, float] | None = None,
+    static: TimeWindow | tuple[float, float] = (0.0, 2.0),
+    functional: TimeWindow | tuple[float, float] | None = None,
     out: str | Path | None = None,
     marker_topic: str = "/markers",
     imu_topics: list[str] | None = None,
@@ -195,48 +270,68 @@ def calibrate_bag(
     """Calibrate from a rosbag2 recording and (with ``out``) write the calibration YAML.
 
     ``static`` and ``functional`` are (start, end) in seconds **relative to the bag start**
-    (the first message's log time, mapped to the header clock through the first marker frame).
+    (the first message's log time, mapped to the header clock through the first message), negative
+    from the bag end, or absolute header stamps: see :class:`TimeWindow`. Messages quote a window
+    as typed, from the bag start and in stamps. A topic's rejected messages (a NaN IMU, say) are
+    named in the error of a calibration that lacks them, else in the calibration's warnings.
     The static window gives the gyro biases, the cluster-based IMU poses, the IMU-orientation
     or gravity-based orientations of IMUs without clusters, and the placement of unplaced
     markers; the functional window (optional) gives orientation and lever arm of the IMUs the
     static window could not calibrate from clusters (see :func:`combine`).
     """
-    from biomech_ekf.bag.reader import bag_contents, read_measurements
+    from biomech_ekf.bag.reader import BagReader
     from biomech_ekf.calibration.calibration_file import save_calibration
     from biomech_ekf.calibration.functional import FunctionalConfig, calibrate_functional
     from biomech_ekf.calibration.static import StaticConfig, calibrate_static, combine
 
-    contents = bag_contents(bag_path)
-    start_log_s = contents.start_ns / 1e9
-    items = list(read_measurements(bag_path, marker_topic=marker_topic, imu_topics=imu_topics))
+    with BagReader(bag_path) as bag:
+        contents = bag.contents
+        items = list(bag.read_measurements(marker_topic=marker_topic, imu_topics=imu_topics))
+        rejected = [
+            f"{topic}: {count} messages rejected ({bag.last_rejection[topic]})"
+            for topic, count in sorted(bag.rejected.items())
+        ]
     if not items:
-        raise CalibrationError(f"bag {bag_path}: no marker or IMU message on {marker_topic} / IMU topics.")
+        raise CalibrationError(
+            f"bag {bag_path}: no usable marker or IMU message on {marker_topic} / IMU topics"
+            + (f" ({'; '.join(rejected)})." if rejected else ".")
+        )
+    start_log_s, end_log_s = contents.start_ns / 1e9, contents.end_ns / 1e9
     # Header stamps may differ from log times (live recordings): relative times are taken on
     # the log clock and converted with the offset of the first message.
     offset = items[0][1].stamp_s - items[0][0]
     # Empty MarkerArrays (frames without labels, stamped at arrival) carry nothing to calibrate from.
     measurements = [m for _, m in items if not (isinstance(m, MarkerFrame) and m.stamped_at_arrival)]
 
-    def window(span: tuple[float, float], what: str) -> CalibrationWindow:
-        start, end = (start_log_s + float(t) + offset for t in span)
+    def window(span: TimeWindow | tuple[float, float], what: str) -> tuple[CalibrationWindow, str]:
+        spec = span if isinstance(span, TimeWindow) else TimeWindow(float(span[0]), float(span[1]))
+        start, end = spec.resolve(start_log_s, end_log_s, offset)
+        quoted = spec.describe(start, end, start_log_s + offset)
         result = collect_window(measurements, start, end)
         if not result.marker_frames and not result.imu_samples:
             raise CalibrationError(
-                f"bag {bag_path}: the {what} window {span[0]:.2f}..{span[1]:.2f} s (from the bag start) "
-                f"holds no measurement; the bag lasts {(contents.end_ns - contents.start_ns) / 1e9:.2f} s."
+                f"bag {bag_path}: the {what} window {quoted} holds no measurement; the bag lasts "
+                f"{end_log_s - start_log_s:.2f} s (stamps {start_log_s + offset:.3f}..{end_log_s + offset:.3f} s)."
             )
-        return result
+        return result, quoted
 
-    static_window = window(static, "static")
-    static_result = calibrate_static(
-        model,
-        static_window.marker_frames,
-        static_window.imu_samples,
-        static_config if isinstance(static_config, StaticConfig) else None,
-    )
+    static_window, static_quoted = window(static, "static")
+    try:
+        static_result = calibrate_static(
+            model,
+            static_window.marker_frames,
+            static_window.imu_samples,
+            static_config if isinstance(static_config, StaticConfig) else None,
+            window_label=static_quoted,
+        )
+    except CalibrationError as exc:
+        if rejected:
+            raise CalibrationError(f"{exc} Rejected in the bag: {'; '.join(rejected)}.") from exc
+        raise
+    static_result.warnings += [f"rejected in the bag: {note}" for note in rejected]
     functional_result = None
     if functional is not None:
-        functional_window = window(functional, "functional")
+        functional_window, _ = window(functional, "functional")
         calibrated_model = static_result.apply_markers(model)
         functional_result = calibrate_functional(
             calibrated_model,

@@ -3,6 +3,15 @@
 from __future__ import annotations
 
 import argparse
+import re
+from collections.abc import Sequence
+
+from biomech_ekf.calibration.windows import TimeWindow
+from biomech_ekf.errors import CalibrationError
+
+#: Options whose value is a window; ``-2:-1`` (from the bag end) must reach them as a value.
+WINDOW_OPTIONS = ("--static", "--functional")
+_WINDOW_TEXT = re.compile(r"^-?[0-9.eE+-]*:-?[0-9.eE+-]*$")
 
 
 def window_argument(text: str) -> tuple[float, float]:
@@ -14,3 +23,24 @@ def window_argument(text: str) -> tuple[float, float]:
     if not end > start:
         raise argparse.ArgumentTypeError(f"window '{text}' ends before it starts")
     return start, end
+
+
+def calibration_window_argument(text: str) -> TimeWindow:
+    """'START:END' in seconds from the bag start; negative from the bag end; or header stamps
+    (see :class:`~biomech_ekf.calibration.windows.TimeWindow`)."""
+    try:
+        return TimeWindow.parse(text)
+    except CalibrationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def join_negative_windows(argv: Sequence[str]) -> list[str]:
+    """``--static -2:-1`` → ``--static=-2:-1``: argparse takes a value starting with '-' that is
+    no plain negative number for an option, and would refuse the window."""
+    out: list[str] = []
+    for token in argv:
+        if out and out[-1] in WINDOW_OPTIONS and token.startswith("-") and _WINDOW_TEXT.match(token):
+            out[-1] = f"{out[-1]}={token}"
+        else:
+            out.append(token)
+    return out

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from biomech_ekf.cli.arguments import window_argument
+from biomech_ekf.cli.arguments import calibration_window_argument, join_negative_windows
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import parameters
@@ -245,9 +245,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="IMU-in-segment poses and gyro biases from a bag")
     p.add_argument("bag")
     p.add_argument(
-        "--static", type=window_argument, required=True, help="START:END (s from the bag start), subject still"
+        "--static",
+        type=calibration_window_argument,
+        required=True,
+        help="START:END, subject still: s from the bag start, negative from its end (-2:-1), or header stamps",
     )
-    p.add_argument("--functional", type=window_argument, help="START:END of a movement, for IMUs without clusters")
+    p.add_argument(
+        "--functional", type=calibration_window_argument, help="START:END of a movement, for IMUs without clusters"
+    )
     p.add_argument("--out", required=True, help="calibration YAML to write")
     p.add_argument("--model")
     p.set_defaults(run=cmd_calibrate)
@@ -286,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(join_negative_windows(sys.argv[1:] if argv is None else argv))
     try:
         return args.run(args)
     except BiomechEkfError as exc:

@@ -66,6 +66,14 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "static.max_marker_motion_m": (0.005, "Largest marker motion in the still window (m)."),
     "static.max_gyro_std_rad_s": (0.02, "Largest gyro spread in the still window (rad/s)."),
     "static.heading": ("segment", "IMUs without cluster: 'segment' (gravity + model heading) or 'message'."),
+    "static.min_duration_s": (
+        StaticConfig.min_duration_s,
+        "Marker frames of the still window spanning less: refused (s).",
+    ),
+    "static.recommended_duration_s": (
+        StaticConfig.recommended_duration_s,
+        "Marker frames of the still window spanning less: a warning (s).",
+    ),
 }
 
 
@@ -190,6 +198,8 @@ class CalibrationNode(Node):
             max_marker_motion_m=float(self.values["static.max_marker_motion_m"]),
             max_gyro_std_rad_s=float(self.values["static.max_gyro_std_rad_s"]),
             heading=str(self.values["static.heading"]),
+            min_duration_s=float(self.values["static.min_duration_s"]),
+            recommended_duration_s=float(self.values["static.recommended_duration_s"]),
         )
         self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
         movement = float(self.values["functional_duration_s"])
