@@ -103,6 +103,27 @@ def test_installed_fusion_node_runs_from_the_prefix(prefix: Path) -> None:
     assert "variant 'bogus' is unknown" in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_the_installed_package_finds_its_config_without_the_ament_index(prefix: Path, tmp_path: Path) -> None:
+    """A pip-style install (no ament index, another sys.prefix): config/ is found in PREFIX/share
+    from the installed package's own location, for the default model and the bench's data files."""
+    site = next(prefix.glob("lib/python*/site-packages"))
+    env = {k: v for k, v in os.environ.items() if k != "AMENT_PREFIX_PATH"}
+    env["PYTHONPATH"] = str(site)
+    probe = (
+        "from biomech_ekf.pipeline.parameters import config_dir, default_model_file\n"
+        "from biomech_ekf.bench.speed import model_files\n"
+        "from biomech_ekf.model.body_model import BodyModel\n"
+        "print(config_dir())\n"
+        "print((config_dir() / 'marker_maps' / 'opensim_gait10dof.yaml').is_file())\n"
+        "print(all(BodyModel.load(path).n > 0 for path in model_files().values()))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == [str(prefix / "share" / "biomech_ekf" / "config"), "True", "True"]
+
+
 def test_package_xml_is_a_valid_ament_python_manifest() -> None:
     """colcon builds a package as ament_python only when catkin_pkg validates its manifest."""
     from catkin_pkg.package import parse_package

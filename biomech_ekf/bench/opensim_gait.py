@@ -111,18 +111,21 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
     from biomech_ekf.measurements import MarkerFrame, WrenchSample
     from biomech_ekf.model.body_model import BodyModel
     from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+    from biomech_ekf.pipeline.parameters import config_dir
 
     directory = Path(data_dir) if data_dir is not None else default_data_dir()
     print("\n## Real gait vs OpenSim (Gait10dof18musc subject01: markers + 2 force plates)")
     missing = [f for f in FILES if not (directory / f).is_file()]
     if missing:
-        reason = f"OpenSim example data not found in {directory} (missing {', '.join(missing)}): skipped"
+        reason = (
+            f"OpenSim example data not found in {directory} (missing {', '.join(missing)}; set "
+            "BIOMECH_EKF_OPENSIM_DIR): skipped"
+        )
         print(reason)
         return {"skipped": reason}
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    root = Path(__file__).resolve().parents[2]
-    marker_map = root / "config" / "marker_maps" / "opensim_gait10dof.yaml"
+    marker_map = config_dir() / "marker_maps" / "opensim_gait10dof.yaml"
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="opensim_gait_") as tmp:
         tmp_path = Path(tmp)
