@@ -481,15 +481,6 @@ def _read_text(path: Path, source: str) -> str:
         raise ModelError(f"{source}: {path} is not a text (UTF-8) file ({exc.reason} at byte {exc.start}).") from exc
 
 
-def _read_yaml(path: Path, what: str) -> Any:
-    if not path.is_file():
-        raise ModelError(f"{what} file {path} does not exist; check the path (relative to the model file).")
-    try:
-        return yaml.safe_load(_read_text(path, str(path)))
-    except yaml.YAMLError as exc:
-        raise ModelError(f"{path}: not valid YAML ({exc}).") from exc
-
-
 def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, dict[str, Any]]:
     """A marker or IMU set given inline or as a file; duplicate labels are refused."""
     if value is None:
