@@ -3,6 +3,7 @@ that is shown, instead of a traceback or a silently wrong result."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import struct
 from pathlib import Path
@@ -56,7 +57,35 @@ def test_replay_and_node_agree_on_2e_3(tmp_path: Path) -> None:
             check_values({"divergence.frames": values["divergence.frames"]})
 
 
-@pytest.mark.parametrize("kind", ["invalid", "binary", "missing"])
+@pytest.mark.parametrize(
+    ("body", "reason"),
+    [
+        ("  ros__parameters: 5\n", "'fusion_node/ros__parameters' must be a mapping"),
+        ("  other: 1\n  ros__parameters: {}\n", "'fusion_node/other' holds a value where a node is due"),
+        ("  ros__parameters:\n    force_plates:\n      l.origin_m: [0.1, 0, 0]\n", "of one type"),
+        ("  ros__parameters:\n    topics:\n      imus: [[a], [b]]\n", "must be numbers, strings or booleans"),
+    ],
+)
+def test_parameter_files_rcl_refuses_are_refused_with_the_reason(tmp_path: Path, body: str, reason: str) -> None:
+    """rclpy.init raises an RCLError traceback for these (checked by hand with rclpy); replay read them."""
+    path = tmp_path / "params.yaml"
+    path.write_text("fusion_node:\n" + body, encoding="utf-8")
+    with pytest.raises(ConfigError, match=re.escape(reason)):
+        read_parameter_file(path)
+
+
+def test_parameter_files_rcl_reads_are_still_read(tmp_path: Path) -> None:
+    path = tmp_path / "params.yaml"
+    path.write_text(
+        "/**:\n  ros__parameters:\n    topics:\n      imus: [a, b]\n"
+        "ns:\n  fusion_node:\n    ros__parameters: {}\n"
+        "fusion_node:\n  ros__parameters:\n    noise:\n      imu_std_overrides: ['x=1e-2,0.1']\n",
+        encoding="utf-8",
+    )
+    assert read_parameter_file(path) == {"noise.imu_std_overrides": ["x=1e-2,0.1"]}
+
+
+@pytest.mark.parametrize("kind", ["invalid", "binary", "missing", "structure"])
 def test_fusion_node_checks_its_params_file_before_rclpy_init(
     tmp_path: Path, kind: str, capfd: pytest.CaptureFixture[str]
 ) -> None:
@@ -66,6 +95,8 @@ def test_fusion_node_checks_its_params_file_before_rclpy_init(
 
     if kind == "invalid":
         path = _params(tmp_path, "    variant: [unclosed\n")
+    elif kind == "structure":
+        path = _params(tmp_path, "    topics:\n      imus: [1, a]\n")
     elif kind == "binary":
         path = _binary(tmp_path, "params.yaml")
     else:

@@ -334,7 +334,42 @@ def load_parameter_yaml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())}).") from exc
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: expected 'NODE_NAME: ros__parameters: {{...}}' (see config/fusion.yaml).")
+    _check_node_sections(path, raw, "")
     return raw
+
+
+def _check_node_sections(path: Path, mapping: dict[Any, Any], namespace: str) -> None:
+    """What rcl's parameter-file parser refuses: a value where a node (or namespace) mapping is
+    due, ``ros__parameters`` that is no mapping, a list of mixed types or of lists/mappings."""
+    for key, value in mapping.items():
+        name = f"{namespace}{key}"
+        if key == "ros__parameters":
+            if not isinstance(value, dict):
+                raise ConfigError(f"{path}: '{name}' must be a mapping of parameter names to values.")
+            for parameter, item in flatten(value).items():
+                if isinstance(item, list):
+                    _check_list(path, parameter, item)
+        elif not isinstance(value, dict):
+            raise ConfigError(
+                f"{path}: '{name}' holds a value where a node is due; write 'NODE_NAME: ros__parameters: {{...}}'."
+            )
+        else:
+            _check_node_sections(path, value, f"{name}/")
+
+
+def _check_list(path: Path, name: str, items: list[Any]) -> None:
+    """A list parameter: every element a bool, an int, a float or a string, all of one type (rcl)."""
+    kinds = set()
+    for item in items:
+        if isinstance(item, str) and isinstance(_float_text(item), float):
+            item = float(item)  # 1e5: a double to rcl, a string to PyYAML
+        if not isinstance(item, (bool, int, float, str)):
+            raise ConfigError(
+                f"{path}: parameter {name} = {items!r}: list elements must be numbers, strings or booleans."
+            )
+        kinds.add(type(item))
+    if len(kinds) > 1:
+        raise ConfigError(f"{path}: parameter {name} = {items!r}: every element of a list must be of one type.")
 
 
 def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dict[str, Any]:
