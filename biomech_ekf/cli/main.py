@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from biomech_ekf.cli.arguments import add_wait_arguments, window_argument
+from biomech_ekf.cli.arguments import add_wait_arguments, calibration_window_argument, join_negative_windows
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import parameters
@@ -66,8 +66,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     from biomech_ekf.cli.replay import replay_bag, summary_lines, write_estimates
 
-    model = _model(args.model)
     config, values = _pipeline_config(args.params, args.variant)
+    model = _model(args.model or values["model_file"])  # as the node: --params model_file, under --model
     gyro_bias = {}
     calibration_file = args.calibration or values["calibration_file"]
     if calibration_file:
@@ -120,7 +120,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 
     model = _model(args.model)
     estimate = series_from_trajectory_topic(args.out_bag, JOINT_STATE_FULL)
-    truth = series_from_trajectory_topic(args.truth_bag, TRUTH_FULL_TOPIC)
+    truth = series_from_trajectory_topic(args.truth_bag, args.truth_topic or TRUTH_FULL_TOPIC)
     unknown = sorted(set(estimate.names) - set(model.coordinate_names))
     if unknown:
         raise ConfigError(f"estimates name coordinates {unknown[:5]} the model has not; pass the model used (--model).")
@@ -243,6 +243,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("out_bag")
     p.add_argument("truth_bag")
     p.add_argument("--model")
+    p.add_argument(
+        "--truth-topic",
+        help="trajectory_msgs/JointTrajectory topic of the truth bag (default /truth/joint_state_full)",
+    )
     p.add_argument("--skip-s", type=float, default=0.5, help="ignore the first seconds (convergence)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.set_defaults(run=cmd_score)
@@ -250,9 +254,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="IMU-in-segment poses and gyro biases from a bag")
     p.add_argument("bag")
     p.add_argument(
-        "--static", type=window_argument, required=True, help="START:END (s from the bag start), subject still"
+        "--static",
+        type=calibration_window_argument,
+        required=True,
+        help="START:END, subject still: s from the bag start, negative from its end (-2:-1), or header stamps",
     )
-    p.add_argument("--functional", type=window_argument, help="START:END of a movement, for IMUs without clusters")
+    p.add_argument(
+        "--functional", type=calibration_window_argument, help="START:END of a movement, for IMUs without clusters"
+    )
     p.add_argument("--out", required=True, help="calibration YAML to write")
     p.add_argument("--model")
     p.set_defaults(run=cmd_calibrate)
@@ -279,7 +288,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--broad-dir", help="folder of the BROAD .mat trials (default: ../shared/data/broad, if present)")
     p.set_defaults(run=cmd_bench)
 
-    p = sub.add_parser("export-model", help="write a model's URDF, markers.yaml and imus.yaml")
+    p = sub.add_parser(
+        "export-model", help="write a model's URDF, markers.yaml, imus.yaml and the model YAML loading them"
+    )
     p.add_argument("--model")
     p.add_argument("--out-dir", required=True)
     p.set_defaults(run=cmd_export_model)
@@ -291,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(join_negative_windows(sys.argv[1:] if argv is None else argv))
     try:
         return args.run(args)
     except BiomechEkfError as exc:

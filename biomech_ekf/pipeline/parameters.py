@@ -323,17 +323,65 @@ def flatten(mapping: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     return flat
 
 
-def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dict[str, Any]:
-    """Parameters of ``node_name`` (or ``/**``) in a ROS 2 parameter YAML, flattened."""
+def load_parameter_yaml(path: str | Path) -> dict[str, Any]:
+    """The mapping of a ROS 2 parameter YAML file; ConfigError (one line) when the file is missing,
+    not UTF-8 text (a binary file), not YAML, or not a mapping of node names (what ``rclpy.init``
+    would refuse with an RCLError traceback)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"parameter file {path} does not exist.")
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+    except UnicodeDecodeError as exc:
+        raise ConfigError(
+            f"{path}: not a text (UTF-8) file ({exc.reason} at byte {exc.start}); give a YAML file."
+        ) from exc
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc}).") from exc
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(exc).split())}).") from exc
     if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected '{node_name}: ros__parameters: {{...}}'.")
+        raise ConfigError(f"{path}: expected 'NODE_NAME: ros__parameters: {{...}}' (see config/fusion.yaml).")
+    _check_node_sections(path, raw, "")
+    return raw
+
+
+def _check_node_sections(path: Path, mapping: dict[Any, Any], namespace: str) -> None:
+    """What rcl's parameter-file parser refuses: a value where a node (or namespace) mapping is
+    due, ``ros__parameters`` that is no mapping, a list of mixed types or of lists/mappings."""
+    for key, value in mapping.items():
+        name = f"{namespace}{key}"
+        if key == "ros__parameters":
+            if not isinstance(value, dict):
+                raise ConfigError(f"{path}: '{name}' must be a mapping of parameter names to values.")
+            for parameter, item in flatten(value).items():
+                if isinstance(item, list):
+                    _check_list(path, parameter, item)
+        elif not isinstance(value, dict):
+            raise ConfigError(
+                f"{path}: '{name}' holds a value where a node is due; write 'NODE_NAME: ros__parameters: {{...}}'."
+            )
+        else:
+            _check_node_sections(path, value, f"{name}/")
+
+
+def _check_list(path: Path, name: str, items: list[Any]) -> None:
+    """A list parameter: every element a bool, an int, a float or a string, all of one type (rcl)."""
+    kinds = set()
+    for item in items:
+        if isinstance(item, str) and isinstance(_float_text(item), float):
+            item = float(item)  # 1e5: a double to rcl, a string to PyYAML
+        if not isinstance(item, (bool, int, float, str)):
+            raise ConfigError(
+                f"{path}: parameter {name} = {items!r}: list elements must be numbers, strings or booleans."
+            )
+        kinds.add(type(item))
+    if len(kinds) > 1:
+        raise ConfigError(f"{path}: parameter {name} = {items!r}: every element of a list must be of one type.")
+
+
+def read_parameter_file(path: str | Path, node_name: str = "fusion_node") -> dict[str, Any]:
+    """Parameters of ``node_name`` (or ``/**``) in a ROS 2 parameter YAML, flattened."""
+    path = Path(path)
+    raw = load_parameter_yaml(path)
     section = raw.get(node_name) or raw.get(f"/{node_name}") or raw.get("/**") or {}
     params = section.get("ros__parameters") if isinstance(section, dict) else None
     if params is None:
@@ -367,6 +415,9 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             value = _float_text(value)  # YAML 1.1 (PyYAML) reads 1e5 as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be a finite number.")
+        if isinstance(default, int) and not isinstance(value, int):
+            # int(0.5) would be 0 (relock_frames 0 = gating off): a count is written as an integer.
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be a whole number (write it as {default}).")
         if value < 0 or (value == 0 and not spec.allow_zero):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
         return type(default)(value)
@@ -506,18 +557,35 @@ def with_variant(config: PipelineConfig, variant: str | None) -> PipelineConfig:
     return config if variant is None else replace(config, variant=Variant.parse(variant))
 
 
-def default_model_file() -> Path:
-    """The default full-body model shipped with the package (source tree or install share/)."""
+def config_dir() -> Path:
+    """The package's ``config/`` folder (models, marker maps, fusion.yaml), wherever it is installed.
+
+    Looked for in the source tree (a checkout, an editable install), the ament index (a colcon
+    install), ``share/biomech_ekf/config`` of the prefix the package is installed in (``pip
+    install``, ``--prefix``, ``--user``, ``setup.py install``: ``setup.py`` installs config/ there
+    as data_files), and of ``sys.prefix``.
+    """
     here = Path(__file__).resolve()
-    candidates = [here.parents[2] / "config" / "models" / "full_body.yaml"]
+    candidates = [here.parents[2] / "config"]
     try:
         from ament_index_python.packages import get_package_share_directory
 
-        candidates.append(Path(get_package_share_directory("biomech_ekf")) / "config" / "models" / "full_body.yaml")
+        candidates.append(Path(get_package_share_directory("biomech_ekf")) / "config")
     except Exception:  # not a ROS install, or the package is not in the ament index
         pass
-    candidates.append(Path(sys.prefix) / "share" / "biomech_ekf" / "config" / "models" / "full_body.yaml")
+    # PREFIX/lib/pythonX.Y/site-packages/biomech_ekf/pipeline/parameters.py → PREFIX/share/biomech_ekf
+    if len(here.parents) > 5:
+        candidates.append(here.parents[5] / "share" / "biomech_ekf" / "config")
+    candidates.append(Path(sys.prefix) / "share" / "biomech_ekf" / "config")
     for candidate in candidates:
-        if candidate.is_file():
+        if (candidate / "models" / "full_body.yaml").is_file():
             return candidate
-    raise ConfigError("the default model config/models/full_body.yaml is not installed; pass a model file.")
+    raise ConfigError(
+        "the package's config/ folder (config/models/full_body.yaml) is not installed beside it; "
+        f"looked in {', '.join(str(c) for c in candidates)}; reinstall biomech_ekf or pass a model file."
+    )
+
+
+def default_model_file() -> Path:
+    """The default full-body model shipped with the package (see :func:`config_dir`)."""
+    return config_dir() / "models" / "full_body.yaml"
