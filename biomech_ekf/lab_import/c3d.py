@@ -18,14 +18,18 @@ own axes, the six (type 3: eight) channels give the load *on the plate*:
 * type 3 (Kistler, 8 channels ``fx12 fx34 fy14 fy23 fz1 fz2 fz3 fz4``; ``ORIGIN`` = (a, b, az0)):
   ``F = (fx12 + fx34, fy14 + fy23, Σfz)``, ``Mx = b (fz1 + fz2 − fz3 − fz4)``,
   ``My = a (−fz1 + fz2 + fz3 − fz4)``, ``Mz = b (−fx12 + fx34) + a (fy14 − fy23)`` about the
-  sensor plane centre, then ``+ F × (0, 0, az0)`` to the surface.
+  sensor plane centre, then ``+ F × (0, 0, az0)`` to the surface (``az0`` taken negative, the
+  sensor plane below the surface in the z-down plate axes, whatever its sign in the file). Sensor
+  *i* sits at (+a, +b), (−a, +b), (−a, −b), (+a, −b), z = −az0: these are Σ rᵢ × fᵢ.
 
 Plate axes in the lab from ``CORNERS`` (corner *i* in quadrant *i* of the plate frame): x along
 ``c1 − c2``, y along ``c1 − c4`` made orthogonal, z = x × y; the surface centre is the corners'
-mean. ``FORCE_PLATFORM:ZERO`` (first, last point frame, 1-based) gives a baseline that is
-subtracted when it is a valid range. The wrench written is the reaction on the foot (minus the
-load on the plate), in lab axes, about the lab origin: ``M_O = c × F + M_c``. Moment channels
-are scaled by their ``ANALOG:UNITS`` (``Nmm`` → N·m; no unit: N times the POINT unit).
+mean. ``FORCE_PLATFORM:ZERO`` (first, last point frame, 1-based, counted from the first frame
+stored; ``0 N`` read as ``1 N`` as the standard says) gives a per-channel baseline, the mean over
+those frames, that is subtracted when it is a range (``0 0``, first > last: none). The wrench
+written is the reaction on the foot (minus the load on the plate), in lab axes, about the lab
+origin: ``M_O = c × F + M_c``. Moment channels are scaled by their ``ANALOG:UNITS`` (``Nmm`` →
+N·m; no unit: N times the POINT unit).
 """
 
 from __future__ import annotations
@@ -163,6 +167,17 @@ def _force_scale(unit: str, where: str) -> float:
     raise LabFileError(f"{where}: unknown force unit '{unit}' (known: N).")
 
 
+def _zero_range(value: Any) -> tuple[int, int] | tuple[None, None]:
+    """FORCE_PLATFORM:ZERO as (first, last) 1-based point frames, or (None, None) for no baseline:
+    ``0 0`` (and anything not a range: first > last, not two values). The standard reads ``0 N``
+    as ``1 N`` (there is no frame 0)."""
+    zero = np.asarray(value if value is not None else [], dtype=int).reshape(-1)
+    if zero.size != 2:
+        return None, None
+    first, last = max(int(zero[0]), 1), int(zero[1])
+    return (first, last) if first <= last else (None, None)
+
+
 def _plates(c3d: Any, src: str) -> list[PlateSeries]:
     used = int(np.asarray(_param(c3d, "FORCE_PLATFORM", "USED", [0])).reshape(-1)[0] or 0)
     if used == 0:
@@ -185,7 +200,7 @@ def _plates(c3d: Any, src: str) -> list[PlateSeries]:
     corners = np.asarray(_param(c3d, "FORCE_PLATFORM", "CORNERS", []), dtype=float)
     origins = np.asarray(_param(c3d, "FORCE_PLATFORM", "ORIGIN", []), dtype=float)
     cal = np.asarray(_param(c3d, "FORCE_PLATFORM", "CAL_MATRIX", []), dtype=float)
-    zero = np.asarray(_param(c3d, "FORCE_PLATFORM", "ZERO", [0, 0]), dtype=int).reshape(-1)
+    zero_first, zero_last = _zero_range(_param(c3d, "FORCE_PLATFORM", "ZERO", [0, 0]))
     if types.size < used or channels.ndim != 2 or channels.shape[1] < used:
         raise LabFileError(f"{src}: FORCE_PLATFORM:TYPE/CHANNEL describe fewer plates than USED = {used}.")
     if corners.size < 12 * used or origins.size < 3 * used:
@@ -202,15 +217,20 @@ def _plates(c3d: Any, src: str) -> list[PlateSeries]:
         n_ch = 8 if kind == 3 else 6
         if kind not in (1, 2, 3, 4):
             raise LabFileError(f"{where}: type {kind} is not supported (types 1-4 are).")
+        if channels.shape[0] < n_ch:
+            raise LabFileError(
+                f"{where}: type {kind} needs {n_ch} FORCE_PLATFORM:CHANNEL entries per plate; "
+                f"the file gives {channels.shape[0]}."
+            )
         idx = channels[:n_ch, p] - 1
-        if channels.shape[0] < n_ch or np.any(idx < 0) or np.any(idx >= analogs.shape[0]):
+        if np.any(idx < 0) or np.any(idx >= analogs.shape[0]):
             raise LabFileError(
                 f"{where}: FORCE_PLATFORM:CHANNEL {channels[:n_ch, p].tolist()} names a missing analog channel "
                 f"(the file has {analogs.shape[0]})."
             )
         raw = analogs[idx].T.copy()  # (samples, n_ch)
-        if zero.size == 2 and 1 <= zero[0] <= zero[1]:
-            lo, hi = (zero[0] - 1) * per_frame, min(zero[1] * per_frame, samples)
+        if zero_first is not None:
+            lo, hi = (zero_first - 1) * per_frame, min(zero_last * per_frame, samples)
             if hi > lo:
                 raw -= raw[lo:hi].mean(axis=0)
         units = [analog_units[i] if i < len(analog_units) else "" for i in idx]
