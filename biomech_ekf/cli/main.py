@@ -56,6 +56,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         motion_style=args.motion,
         speed_factor=args.speed_factor,
         beyond_limits_rad=math.radians(args.beyond_limits_deg),
+        marker_placement_m=args.marker_placement_mm / 1000.0,
+        segment_scale_fraction=args.segment_scale_pct / 100.0,
+        soft_tissue_m=args.soft_tissue_mm / 1000.0,
     )
     session = simulate_session(model, config)
     path = write_session_bag(session, model, args.out, storage=args.storage)
@@ -210,6 +213,24 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="the truth may go this far past the URDF joint limits (default 0)",
+    )
+    p.add_argument(
+        "--marker-placement-mm",
+        type=float,
+        default=0.0,
+        help="the subject's markers sit this far (RMS, mm) off the model's positions (default 0)",
+    )
+    p.add_argument(
+        "--segment-scale-pct",
+        type=float,
+        default=0.0,
+        help="the subject's segment lengths differ from the model's by up to ±this %% (default 0)",
+    )
+    p.add_argument(
+        "--soft-tissue-mm",
+        type=float,
+        default=0.0,
+        help="soft-tissue artefact RMS, mm (×1.8 thigh, ×1.4 shank; IMU straps 30 %%; default 0)",
     )
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
     p.set_defaults(run=cmd_simulate)

@@ -52,10 +52,11 @@ def _floats(values: Any) -> list[float]:
 
 
 def truth_document(session: SimulatedSession, model: BodyModel) -> dict[str, Any]:
-    """The ground truth without a message, as plain YAML-able data."""
+    """The ground truth without a message, as plain YAML-able data (IMU poses: the subject's)."""
     config = session.config
     imus = {}
-    for spec, topic in zip(model.imus, session.imu_topics, strict=True):
+    subject = session.subject if session.subject is not None else model
+    for spec, topic in zip(subject.imus, session.imu_topics, strict=True):
         imus[spec.name] = {
             "segment": spec.segment,
             "position_m": _floats(spec.position_m),
@@ -64,8 +65,14 @@ def truth_document(session: SimulatedSession, model: BodyModel) -> dict[str, Any
             "topic": topic,
             "gyro_bias_rad_s": _floats(session.gyro_biases.get(spec.name, np.zeros(3))),
         }
+    mismatch = {
+        "marker_placement_m": float(config.marker_placement_m),
+        "segment_scale_fraction": float(config.segment_scale_fraction),
+        "soft_tissue_m": float(config.soft_tissue_m),
+    }
     return {
         "model": session.model_name,
+        **({"subject": mismatch} if any(mismatch.values()) else {}),
         "world_frame": config.world_frame,
         "coordinate_names": list(session.coordinate_names),
         "imus": imus,

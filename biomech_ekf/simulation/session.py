@@ -40,9 +40,10 @@ import pinocchio as pin
 
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement, WrenchSample
-from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
+from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.simulation.motion import Motion
+from biomech_ekf.simulation.subject import SoftTissue, perturbed_subject, soft_tissue
 
 _WORLD = pin.ReferenceFrame.WORLD
 
@@ -65,8 +66,12 @@ class SimulationConfig:
     ``"gait"``, ``"generic"`` or ``"stress"``), ``start_pose``, ``amplitude_scale``,
     ``speed_factor`` (multiplies every oscillation frequency) and ``beyond_limits_rad`` (how far
     past the URDF joint limits the truth may go) configure the :class:`Motion` (unless one is
-    passed to :func:`simulate_session`). Every random stream (motion, biases, noises, dropouts, the
-    ``"half"`` gaps) derives from ``seed``, each independently of the others.
+    passed to :func:`simulate_session`). ``marker_placement_m`` (RMS marker placement error),
+    ``segment_scale_fraction`` (segment lengths within ±this share) and ``soft_tissue_m``
+    (soft-tissue artefact RMS) make the subject differ from the model
+    (:mod:`biomech_ekf.simulation.subject`); all 0: the subject is the model. Every random
+    stream (motion, biases, noises, dropouts, the ``"half"`` gaps, the subject, the soft
+    tissue) derives from ``seed``, each independently of the others.
     """
 
     duration_s: float = 10.0
@@ -94,6 +99,9 @@ class SimulationConfig:
     amplitude_scale: float = 1.0
     speed_factor: float = 1.0
     beyond_limits_rad: float = 0.0
+    marker_placement_m: float = 0.0
+    segment_scale_fraction: float = 0.0
+    soft_tissue_m: float = 0.0
     seed: int = 0
 
     def validate(self) -> None:
@@ -116,10 +124,17 @@ class SimulationConfig:
             "gyro_bias_rad_s",
             "amplitude_scale",
             "beyond_limits_rad",
+            "marker_placement_m",
+            "soft_tissue_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"simulation: {name} = {value} must be >= 0.")
+        if not 0.0 <= self.segment_scale_fraction < 0.5:
+            raise ConfigError(
+                f"simulation: segment_scale_fraction = {self.segment_scale_fraction} must be in [0, 0.5) "
+                "(0.05: segment lengths within ±5 %)."
+            )
         if not 0.0 <= self.dropout_probability < 1.0:
             raise ConfigError(f"simulation: dropout_probability = {self.dropout_probability} must be in [0, 1).")
         for gap in self.gaps:
@@ -147,7 +162,11 @@ class SimulatedSession:
     ``wrench_times`` (P,), ``wrenches`` {plate: (P, 6) force then moment, world frame about the
     world origin}; ``marker_truth_m`` (T, k, 3): the noise-free marker positions of
     ``marker_labels``; ``gaps``: (label set, start_s, end_s), a frame at t is occluded for
-    start ≤ t < end; ``still_window``: (start_s, end_s) of the motionless standing.
+    start ≤ t < end; ``still_window``: (start_s, end_s) of the motionless standing;
+    ``subject``: the model the truth was simulated on (the given model unless the config makes
+    the subject differ, :mod:`biomech_ekf.simulation.subject`; its IMUs are the true IMU poses);
+    ``soft_tissue_m`` (T, k, 3): the part of ``marker_truth_m`` that is soft-tissue artefact
+    (skin motion, and the strap motion of the cluster markers; world frame; (0, k, 3) without).
     """
 
     model_name: str
@@ -170,6 +189,8 @@ class SimulatedSession:
     wrench_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wrenches: dict[str, np.ndarray] = field(default_factory=dict)
     motion: Motion | None = None
+    subject: BodyModel | None = None
+    soft_tissue_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
 
     @property
     def measurements(self) -> list[Measurement]:
@@ -287,6 +308,50 @@ def plate_wrenches(
     return np.array(taus).reshape(len(z), model.n), np.array(wrenches).reshape(len(z), len(plates), 6)
 
 
+def _strap_placement(spec: ImuSpec, translation_m: np.ndarray, rotation_rad: np.ndarray) -> pin.SE3:
+    """The IMU's pose in its segment with its strap moved: (exp(θ) A̅_s, r̅_s + d)."""
+    return pin.SE3(pin.exp3(rotation_rad) @ spec.rotation, np.asarray(spec.position_m, dtype=float) + translation_m)
+
+
+class _Straps:
+    """Gyro and accelerometer of IMUs whose strap moves on the segment (soft tissue).
+
+    The IMU pose in its segment is ``(E A̅_s, r̅_s + d)`` with ``E = exp(θ)``, ``d`` and ``θ``
+    linear in z (:class:`~biomech_ekf.simulation.subject.SoftTissue`), so ḋ, d̈, θ̇ are exact.
+    With the segment frame's LOCAL velocity ``(v, ω)`` and spatial acceleration ``(a, α)``, the
+    point ``r = r̅_s + d`` has the classical acceleration (segment frame)
+    ``a + ω×v + α×r + ω×(ω×r) + 2 ω×ḋ + d̈``; the accelerometer reads it minus gravity, in the
+    IMU frame; the gyro reads ``(E A̅_s)ᵀ ω + A̅_sᵀ J_r(θ) θ̇`` (J_r the right Jacobian of exp,
+    ``pin.Jexp3``).
+    """
+
+    def __init__(self, model: BodyModel, tissue: SoftTissue, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray) -> None:
+        self.model = model
+        self.frames = [model.segments[spec.segment] for spec in model.imus]
+        self.d = tissue.strap_translation_m(z)
+        self.theta = tissue.strap_rotation_rad(z)
+        self.dd, self.thetad = tissue.strap_rates(zd)
+        self.ddd = tissue.strap_rates(zdd)[0]
+        self.gravity = np.asarray(model.pin_model.gravity.linear, dtype=float)
+
+    def readings(self, measure: MeasurementModel, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(gyro (s, 3), accel (s, 3)) at sample k, after ``measure.update`` at that sample."""
+        pm, data = self.model.pin_model, measure.data
+        gyro, accel = [], []
+        for s, (spec, frame) in enumerate(zip(self.model.imus, self.frames, strict=True)):
+            velocity = pin.getFrameVelocity(pm, data, frame, pin.LOCAL)
+            acceleration = pin.getFrameAcceleration(pm, data, frame, pin.LOCAL)
+            rotation = data.oMi[pm.frames[frame].parentJoint].rotation @ pm.frames[frame].placement.rotation
+            v, w, a, alpha = velocity.linear, velocity.angular, acceleration.linear, acceleration.angular
+            r = np.asarray(spec.position_m, dtype=float) + self.d[k, s]
+            point = a + np.cross(w, v) + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
+            point = point + 2.0 * np.cross(w, self.dd[k, s]) + self.ddd[k, s]
+            imu_rotation = pin.exp3(self.theta[k, s]) @ spec.rotation
+            accel.append(imu_rotation.T @ (point - rotation.T @ self.gravity))
+            gyro.append(imu_rotation.T @ w + spec.rotation.T @ (pin.Jexp3(self.theta[k, s]) @ self.thetad[k, s]))
+        return np.array(gyro), np.array(accel)
+
+
 def _resolve_gaps(
     config: SimulationConfig,
     model: BodyModel,
@@ -329,10 +394,13 @@ def simulate_session(
     motion configured in ``config``."""
     config = SimulationConfig() if config is None else config
     config.validate()
-    streams = np.random.SeedSequence(config.seed).spawn(7)
-    motion_rng, bias_rng, marker_rng, dropout_rng, gyro_rng, accel_rng, gap_rng = (
+    streams = np.random.SeedSequence(config.seed).spawn(9)
+    motion_rng, bias_rng, marker_rng, dropout_rng, gyro_rng, accel_rng, gap_rng, subject_rng, tissue_rng = (
         np.random.default_rng(s) for s in streams
     )
+    if config.segment_scale_fraction > 0.0 or config.marker_placement_m > 0.0:
+        # from here on ``model`` is the subject: truth and sensors come from it
+        model = perturbed_subject(model, config.segment_scale_fraction, config.marker_placement_m, subject_rng).model
     if motion is None:
         motion = Motion(
             model,
@@ -371,9 +439,10 @@ def simulate_session(
     placed = [model.markers[i] for i in measure.placed_marker_indices]
     labels = [m.label for m in placed]
     segment_of = {m.label: m.segment for m in placed}
-    clusters: list[tuple[int, pin.SE3, np.ndarray]] = []  # (joint, joint→IMU placement, point)
+    # (joint, joint→IMU placement, IMU index, point)
+    clusters: list[tuple[int, pin.SE3, int, np.ndarray]] = []
     if config.include_cluster_markers:
-        for spec in model.imus:
+        for s, spec in enumerate(model.imus):
             frame = pm.frames[model.segments[spec.segment]]
             placement = frame.placement * spec.placement
             for label, point in spec.cluster_m.items():
@@ -381,22 +450,41 @@ def simulate_session(
                     raise ConfigError(f"simulation: cluster marker {label!r} is also a model marker.")
                 labels.append(label)
                 segment_of[label] = spec.segment
-                clusters.append((int(frame.parentJoint), placement, np.asarray(point, dtype=float)))
+                clusters.append((int(frame.parentJoint), placement, s, np.asarray(point, dtype=float)))
     labels_t = tuple(labels)
     gaps = _resolve_gaps(config, model, labels_t, segment_of, gap_rng)
 
     # --- truth at the marker stamps
     t_markers = _stamps(config.marker_rate_hz, config.duration_s)
     z, zd, zdd = motion(t_markers)
+    tissue = None
+    if config.soft_tissue_m > 0.0:
+        steady = t_markers >= motion.still_s + motion.onset_s
+        z_start = motion(np.zeros(1))[0][0]
+        z_steady = z[steady] if steady.any() else z
+        tissue = soft_tissue(model, [m.segment for m in placed], z_start, z_steady, config.soft_tissue_m, tissue_rng)
+        skin = tissue.marker_displacements_m(z)
+        strap_d, strap_theta = tissue.strap_translation_m(z), tissue.strap_rotation_rad(z)
+        marker_joints = [int(pm.frames[model.segments[m.segment]].parentJoint) for m in placed]
+        marker_frame_rotations = np.array([pm.frames[model.segments[m.segment]].placement.rotation for m in placed])
+        imu_frames = [pm.frames[model.segments[spec.segment]].placement for spec in model.imus]
     tau_m = np.empty_like(z)
     truth_m = np.empty((len(t_markers), len(labels_t), 3))
+    tissue_m = np.zeros_like(truth_m) if tissue is not None else np.zeros((0, len(labels_t), 3))
     same_plate_stamps = config.force_plate_rate_hz is None
     marker_wrenches = np.zeros((len(t_markers), len(plates), 6))
     for k, t in enumerate(t_markers):
         measure.update(z[k], zd[k], zdd[k])
         positions = measure.marker_positions()
+        extra = [(measure.data.oMi[j] * placement).act(p) for j, placement, _, p in clusters]
+        if tissue is not None:
+            joint_rotations = np.array([measure.data.oMi[j].rotation for j in marker_joints]).reshape(-1, 3, 3)
+            skin_world = np.einsum("kab,kbc,kc->ka", joint_rotations, marker_frame_rotations, skin[k])
+            strap = [_strap_placement(spec, strap_d[k, s], strap_theta[k, s]) for s, spec in enumerate(model.imus)]
+            strapped = [(measure.data.oMi[j] * imu_frames[s] * strap[s]).act(p) for j, _, s, p in clusters]
+            tissue_m[k] = np.vstack([skin_world, np.array(strapped).reshape(-1, 3) - np.array(extra).reshape(-1, 3)])
+            positions, extra = positions + skin_world, strapped
         if clusters:
-            extra = [(measure.data.oMi[j] * placement).act(p) for j, placement, p in clusters]
             positions = np.vstack([positions, np.array(extra)])
         truth_m[k] = positions
         tau_m[k], marker_wrenches[k] = dynamics(float(t), z[k], zd[k], zdd[k])
@@ -421,9 +509,12 @@ def simulate_session(
     tau_i = np.empty_like(zi)
     gyro = np.empty((len(t_imu), n_imu, 3))
     accel = np.empty((len(t_imu), n_imu, 3))
+    straps = _Straps(model, tissue, zi, zdi, zddi) if tissue is not None and n_imu else None
     for k, t in enumerate(t_imu):
         measure.update(zi[k], zdi[k], zddi[k])
-        if n_imu:
+        if straps is not None:
+            gyro[k], accel[k] = straps.readings(measure, k)
+        elif n_imu:
             gyro[k] = measure.gyro()
             accel[k] = measure.accel()
         tau_i[k] = dynamics(float(t), zi[k], zdi[k], zddi[k])[0]
@@ -496,4 +587,6 @@ def simulate_session(
         wrench_times=t_plates,
         wrenches={plate: plate_array[:, p].copy() for p, plate in enumerate(plates)},
         motion=motion,
+        subject=model,
+        soft_tissue_m=tissue_m,
     )
