@@ -37,21 +37,31 @@ Joint centres (static pose, lab frame, m):
 
 Segment frames (the template's: origin at the proximal joint centre, Z up the long axis, Y to
 the left, X forward): pelvis from the ASIS (Y) and the sacrum (X in their plane, towards the
-mid-ASIS), origin at the hip-centre mid-point; thigh Z from knee to hip centre, Y along the
-epicondyle axis; shank the thigh frame turned about the knee axis to point at the ankle centre
-(the 1-DOF knee hinge), the ankle centre wherever it is in it; foot the shank frame turned about
-the ankle axis until X is along the heel → toe markers (zero inversion in the static pose); torso
-from the acromia; upper arm and forearm as thigh and shank. Every segment length is a joint
-centre distance; each segment's CoM offset and inertia scale with it (inertia as length²);
-masses are de Leva's fractions of the subject's mass (the template's). Every marker of the map
-is then placed on its segment from the static pose (mean positions), IMUs as in the template,
-scaled with their segment. The model written is a plain URDF model file (``BodyModel.load``).
+mid-ASIS) turned about Y by the map's ``hip_regression_tilt_deg`` (the regression's frame; for
+the project's own marker set the template's pelvis frame), origin at the hip-centre mid-point;
+thigh Z from knee to hip centre, Y along the epicondyle axis; shank the thigh frame turned about
+the knee axis to point at the ankle centre (the 1-DOF knee hinge), the ankle centre wherever it
+is in it; foot the shank frame turned about the ankle axis until X is along the heel → toe
+markers (zero inversion in the static pose); torso from the acromia; upper arm and forearm as
+thigh and shank. Every segment length is a joint centre distance; each segment's CoM offset and
+inertia scale with it (inertia as length²); masses are de Leva's fractions of the subject's mass
+(the template's). Every marker of the map is then placed on its segment from the static pose
+(mean positions), IMUs as in the template, scaled with their segment. The model written is a
+plain URDF model file (``BodyModel.load``).
+
+Landmark frames inherit every landmark's placement error (10 mm on markers 10 cm apart tilts a
+frame by several degrees, a constant offset of the joint angles). When the static posture is
+known (``reference_pose``, e.g. ``{}``: the template's neutral stance, as an IMU N-pose or
+OpenSim's marker placement with locked coordinates assume), the markers are placed instead in
+the segment frames of that posture (:func:`place_in_reference_pose`): the joint angles of the
+static trial are then the reference by construction, however the markers were stuck on.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -241,11 +251,18 @@ def scale_from_bag(
     height_m: float | None = None,
     name: str = "subject",
     window: tuple[float, float] | None = None,
+    reference_pose: Mapping[str, float] | None = None,
 ) -> ScaledModel:
     """Scale the full-body template to the static trial of ``static_bag``; write ``out_dir``."""
     mapping = marker_map if isinstance(marker_map, MarkerMap) else read_marker_map(marker_map)
     return scale_model(
-        mean_static_markers(static_bag, window), mapping, mass_kg=mass_kg, out_dir=out_dir, height_m=height_m, name=name
+        mean_static_markers(static_bag, window),
+        mapping,
+        mass_kg=mass_kg,
+        out_dir=out_dir,
+        height_m=height_m,
+        name=name,
+        reference_pose=reference_pose,
     )
 
 
@@ -257,8 +274,14 @@ def scale_model(
     out_dir: str | Path,
     height_m: float | None = None,
     name: str = "subject",
+    reference_pose: Mapping[str, float] | None = None,
 ) -> ScaledModel:
-    """Scale from mean static marker positions (label → lab position, Z up, m)."""
+    """Scale from mean static marker positions (label → lab position, Z up, m).
+
+    ``reference_pose``: the subject stood in this posture (joint coordinate → rad, the others
+    0; ``{}``: the template's neutral stance) during the static trial; the markers are then
+    placed in the segment frames of that posture (:func:`place_in_reference_pose`) instead of
+    the landmark frames. None (default): landmark frames."""
     if not (math.isfinite(mass_kg) and 20.0 <= mass_kg <= 250.0):
         raise LabFileError(f"subject mass {mass_kg} kg is outside 20..250 kg; give --mass in kg.")
 
@@ -281,9 +304,12 @@ def scale_model(
     back = at("sacrum", False)
     if back is None:
         back = 0.5 * (at("r_psis") + at("l_psis"))
-    hjc, pelvis_r, pelvis_dims = hip_centres(
+    hjc, asis_psis_r, pelvis_dims = hip_centres(
         at("r_asis"), at("l_asis"), back, mapping.hip_regression, mapping.regression_tilt_deg
     )
+    # the pelvis segment frame is the regression's: the template's standing pelvis frame when the
+    # map's markers are the template's (tilt 9.46°), the ASIS-PSIS frame for a real set (tilt 0)
+    pelvis_r = asis_psis_r @ rot_y(-math.radians(mapping.regression_tilt_deg))
     pelvis_o = 0.5 * (hjc["l"] + hjc["r"])
     floor_z = min(float(at(f"{s}_heel")[2]) for s, _ in SIDES) - 0.02  # the heel marker's centre ~2 cm up
     # --- stature: given, or from the head-top marker, or from the hip height (template ratio)
@@ -423,6 +449,9 @@ def scale_model(
         origin, rotation = frames[seg_name]
         placed[label] = {"segment": seg_name, "position_m": [float(v) for v in rotation.T @ (static[label] - origin)]}
     model_file = _write_model(out_dir, name, kept, geo, mass_kg, placed, mapping, H, lengths, centres, pelvis_dims)
+    if reference_pose is not None:
+        placed = place_in_reference_pose(model_file, static, placed, reference_pose)
+        model_file = _write_model(out_dir, name, kept, geo, mass_kg, placed, mapping, H, lengths, centres, pelvis_dims)
     rms = _static_fit_mm(model_file, static)
     report = Path(out_dir) / "scaling.yaml"
     doc = yaml.safe_load(report.read_text(encoding="utf-8"))
@@ -439,6 +468,51 @@ def scale_model(
         placed=sorted(placed),
         unplaced=sorted(unplaced),
     )
+
+
+def place_in_reference_pose(
+    model_file: Path,
+    static: dict[str, np.ndarray],
+    placed: dict[str, dict[str, Any]],
+    reference_pose: Mapping[str, float],
+) -> dict[str, dict[str, Any]]:
+    """Marker placements when the static trial's posture is known (an N-pose calibration, or
+    OpenSim's marker placement with the coordinates locked): every joint coordinate is fixed
+    at ``reference_pose`` (others 0), the root pose is the least-squares fit of the
+    landmark-placed markers ``placed`` of ``model_file`` to the static positions, and each
+    marker is placed at its static position in its segment frame of that pose,
+    ``p = A_iᵀ (ȳ − r_i)``. Landmark placement errors then bend no segment frame: the joint
+    angles are zero (the reference) in the static pose, as the subject's were."""
+    import pinocchio as pin
+
+    from biomech_ekf.estimation.initialisation import levenberg_marquardt, solve_ik
+    from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
+    from biomech_ekf.observation.measurement_model import MeasurementModel
+
+    model = BodyModel.load(model_file)
+    joints = np.array([g == GROUP_JOINT for g in model.coordinate_groups])
+    unknown = sorted(k for k in reference_pose if k not in model.coordinate_names)
+    if unknown or any(not joints[model.coordinate_index(k)] for k in reference_pose if k not in unknown):
+        raise LabFileError(
+            f"reference pose: {unknown or sorted(reference_pose)} are not joint coordinates of the scaled model; "
+            f"use joint names such as {', '.join(model.coordinate_names[i] for i in np.flatnonzero(joints)[:3])}."
+        )
+    mm = MeasurementModel(model)
+    indices = np.array([i for i, m in enumerate(model.markers) if m.label in static and m.position_m is not None])
+    positions = np.array([static[model.markers[i].label] for i in indices])
+    z = solve_ik(model, mm, indices, positions).z
+    z[joints] = 0.0
+    for coordinate, value in reference_pose.items():
+        z[model.coordinate_index(coordinate)] = float(value)
+    z, _ = levenberg_marquardt(mm, mm.placed_row[indices], positions, z, ~joints, 100)
+    data = model.create_data()
+    pin.framesForwardKinematics(model.pin_model, data, model.q_from_z(z))
+    out = {}
+    for label, entry in placed.items():
+        pose = data.oMf[model.segments[entry["segment"]]]
+        local = pose.rotation.T @ (static[label] - pose.translation)
+        out[label] = {"segment": entry["segment"], "position_m": [float(v) for v in local]}
+    return out
 
 
 def _lump(target: Any, part: Any, offset: np.ndarray) -> None:
