@@ -35,10 +35,12 @@ small rotation ``θ_s = C_s (z − z₀)`` (rotation vector, segment frame) of R
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from xml.etree import ElementTree
 
 import numpy as np
+import pinocchio as pin
 
 from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel, ModelDescription
 
@@ -247,3 +249,13 @@ def soft_tissue(
         strap_translation_maps=_random_maps(rng, strap_masks, dz, strap_targets),
         strap_rotation_maps=_random_maps(rng, strap_masks, dz, strap_targets / STRAP_LEVER_M),
     )
+
+
+def joint_centre_distances_m(model: BodyModel, pairs: Sequence[tuple[str, str]]) -> np.ndarray:
+    """Distance (m) between the frame origins (joint centres) of each (segment, segment) pair at
+    the neutral pose: e.g. (thigh, shank) is the thigh length, hip to knee centre."""
+    pm = model.pin_model
+    data = model.create_data()
+    pin.framesForwardKinematics(pm, data, model.q_from_z(model.neutral_z()))
+    origin = {s: data.oMf[f].translation for s, f in model.segments.items()}
+    return np.array([np.linalg.norm(origin[a] - origin[b]) for a, b in pairs])
