@@ -13,7 +13,10 @@
 7. smoothing: the RTS smoother (``replay --smooth``, ``smoothing.lag_s``) against the pipeline and
    the causal variants, all visible, segment gaps, BROAD gaps (:mod:`.smoothing`; also
    ``python -m biomech_ekf.bench.smoothing [--quick]`` alone),
-8. speed (step time vs model size, throughput).
+8. speed (step time vs model size, throughput),
+9. mismatch: a simulated subject unlike the model (marker placement, segment lengths, soft
+   tissue), with the nominal model and after ``scale`` from its stand (:mod:`.mismatch`; also
+   ``python -m biomech_ekf.bench.mismatch [--quick]`` alone).
 
 PNGs go to ``out_dir`` (default ``bench_results/``); ``--quick`` (short sessions, fewer
 conditions) takes about three minutes on two cores, one of them the stress section. See
@@ -67,7 +70,7 @@ def run_benchmarks(
     broad_dir: str | Path | None = None,
 ) -> dict:
     """Run every experiment; returns (and writes to ``json_path``) their results."""
-    from biomech_ekf.bench import broad, experiments, opensim_gait, smoothing, speed, stress
+    from biomech_ekf.bench import broad, experiments, mismatch, opensim_gait, smoothing, speed, stress
     from biomech_ekf.runtime import limit_blas_threads
 
     limit_blas_threads()
@@ -85,6 +88,7 @@ def run_benchmarks(
         ("opensim_gait", lambda: opensim_gait.run_opensim_gait(out)),
         ("smoothing", lambda: smoothing.run_smoothing(quick, out, Path(broad_dir) if broad_dir else None)),
         ("speed", lambda: speed.run_speed(quick, out)),
+        ("mismatch", lambda: mismatch.run_mismatch(quick, out)),
     ]
     for name, run in sections:
         section_start = time.perf_counter()

@@ -9,13 +9,16 @@ session: :data:`STILL_S` s of still standing (the static trial), a 1 s onset, th
 (:class:`~biomech_ekf.simulation.motion.Motion`, the default style), 1 mm marker noise, 1 %
 dropouts, IMU noise and biases as the simulator's defaults.
 
-Each case is processed with two models:
+Each case is processed with three models:
 
 * ``nominal``: the default model as shipped;
 * ``scaled``: ``biomech-ekf scale`` (:func:`~biomech_ekf.lab_import.scaling.scale_model`, marker
   map ``config/marker_maps/plug_in_gait_full_body.yaml``, the subject's 75 kg, stature from the
   markers) on the mean marker positions of the still stand: segment lengths from joint-centre
-  distances, every marker placed from the static pose.
+  distances, every marker placed from the static pose in the landmark frames;
+* ``ref``: the same with the still stand as the reference posture (``reference_pose={}``: the
+  subject stood in the template's neutral stance, as the simulated one does), markers placed in
+  that posture's segment frames (:func:`~biomech_ekf.lab_import.scaling.place_in_reference_pose`).
 
 With each model: the static calibration (:func:`~biomech_ekf.calibration.static.calibrate_static`
 over the still stand less 0.2 s at each end) and its error against the subject's true IMU poses
@@ -30,7 +33,8 @@ joint-centre distances) against the subject's, and the IK marker residual (mm pe
 on the subject's bone-fixed markers (no noise, no soft tissue) at :data:`IK_FRAMES` moving frames.
 
 Cases: ``all`` (10 mm placement, ±5 % lengths, 10 mm soft tissue: the issue's subject); full mode
-adds ``none`` (the subject is the model) and ``sta`` (soft tissue only).
+adds ``none`` (the subject is the model), ``sta`` (soft tissue only) and ``all-rs`` (``all`` with
+rigid IMU straps: the skin moves the markers but not the IMUs).
 
 ``python -m biomech_ekf.bench.mismatch [--quick]`` prints the table (quick: the ``all`` case,
 8 s); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``mismatch``.
@@ -61,7 +65,7 @@ from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
-from biomech_ekf.simulation.subject import joint_centre_distances_m
+from biomech_ekf.simulation.subject import STRAP_FRACTION, joint_centre_distances_m
 
 STILL_S = 3.0
 CALIBRATION_TRIM_S = 0.2
@@ -93,6 +97,7 @@ class MismatchCase:
     marker_placement_m: float
     segment_scale_fraction: float
     soft_tissue_m: float
+    strap_fraction: float = STRAP_FRACTION
     seed: int = 1
 
 
@@ -101,7 +106,12 @@ def mismatch_cases(quick: bool) -> list[MismatchCase]:
     everything = MismatchCase("all", 0.010, 0.05, 0.010)
     if quick:
         return [everything]
-    return [MismatchCase("none", 0.0, 0.0, 0.0), MismatchCase("sta", 0.0, 0.0, 0.010), everything]
+    return [
+        MismatchCase("none", 0.0, 0.0, 0.0),
+        MismatchCase("sta", 0.0, 0.0, 0.010),
+        everything,
+        MismatchCase("all-rs", 0.010, 0.05, 0.010, strap_fraction=0.0),
+    ]
 
 
 def marker_map_file() -> Path:
@@ -121,6 +131,7 @@ def simulate_case(case: MismatchCase, duration_s: float) -> tuple[BodyModel, Sim
         marker_placement_m=case.marker_placement_m,
         segment_scale_fraction=case.segment_scale_fraction,
         soft_tissue_m=case.soft_tissue_m,
+        strap_fraction=case.strap_fraction,
     )
     return nominal, simulate_session(mounted, config)
 
@@ -322,9 +333,10 @@ def run_mismatch(quick: bool, out_dir: Path | None = None) -> dict:
             rows += run_case(case, duration_s, work_dir)
     print(
         "(cases: none = the subject is the model; sta = 10 mm soft tissue only; all = 10 mm placement, "
-        "±5 % lengths, 10 mm soft tissue. len mm: RMS segment-length error; IK mm: IK residual on the "
-        "subject's bone-fixed markers; cal: static calibration vs the true IMU poses, largest and RMS over "
-        "the IMUs; joint RMS, root excluded)"
+        "±5 % lengths, 10 mm soft tissue; all-rs = all with rigid IMU straps. models: scaled = scale, landmark "
+        "frames; ref = scale with the stand as reference posture. len mm: RMS segment-length error; "
+        "IK mm: IK residual on the subject's bone-fixed markers; cal: static calibration vs the true IMU "
+        "poses, largest and RMS over the IMUs; joint RMS, root excluded)"
     )
     return {"duration_s": duration_s, "rows": rows}
 

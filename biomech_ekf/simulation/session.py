@@ -43,7 +43,13 @@ from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement, Wrench
 from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.simulation.motion import Motion
-from biomech_ekf.simulation.subject import SoftTissue, perturbed_subject, soft_tissue
+from biomech_ekf.simulation.subject import (
+    STRAP_FRACTION,
+    STRAP_ROTATION_RAD_PER_M,
+    SoftTissue,
+    perturbed_subject,
+    soft_tissue,
+)
 
 _WORLD = pin.ReferenceFrame.WORLD
 
@@ -68,7 +74,8 @@ class SimulationConfig:
     past the URDF joint limits the truth may go) configure the :class:`Motion` (unless one is
     passed to :func:`simulate_session`). ``marker_placement_m`` (RMS marker placement error),
     ``segment_scale_fraction`` (segment lengths within ±this share) and ``soft_tissue_m``
-    (soft-tissue artefact RMS) make the subject differ from the model
+    (soft-tissue artefact RMS; ``strap_fraction`` and ``strap_rotation_rad_per_m`` size the IMU
+    straps' share of it) make the subject differ from the model
     (:mod:`biomech_ekf.simulation.subject`); all 0: the subject is the model. Every random
     stream (motion, biases, noises, dropouts, the ``"half"`` gaps, the subject, the soft
     tissue) derives from ``seed``, each independently of the others.
@@ -102,6 +109,8 @@ class SimulationConfig:
     marker_placement_m: float = 0.0
     segment_scale_fraction: float = 0.0
     soft_tissue_m: float = 0.0
+    strap_fraction: float = STRAP_FRACTION
+    strap_rotation_rad_per_m: float = STRAP_ROTATION_RAD_PER_M
     seed: int = 0
 
     def validate(self) -> None:
@@ -126,6 +135,8 @@ class SimulationConfig:
             "beyond_limits_rad",
             "marker_placement_m",
             "soft_tissue_m",
+            "strap_fraction",
+            "strap_rotation_rad_per_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -462,7 +473,16 @@ def simulate_session(
         steady = t_markers >= motion.still_s + motion.onset_s
         z_start = motion(np.zeros(1))[0][0]
         z_steady = z[steady] if steady.any() else z
-        tissue = soft_tissue(model, [m.segment for m in placed], z_start, z_steady, config.soft_tissue_m, tissue_rng)
+        tissue = soft_tissue(
+            model,
+            [m.segment for m in placed],
+            z_start,
+            z_steady,
+            config.soft_tissue_m,
+            tissue_rng,
+            config.strap_fraction,
+            config.strap_rotation_rad_per_m,
+        )
         skin = tissue.marker_displacements_m(z)
         strap_d, strap_theta = tissue.strap_translation_m(z), tissue.strap_rotation_rad(z)
         marker_joints = [int(pm.frames[model.segments[m.segment]].parentJoint) for m in placed]

@@ -26,9 +26,10 @@ of the joint angles' departure from the start pose ``z₀`` (so the static stand
 static trial is where markers are placed). ``A_m`` is scaled so that the RMS of ``|s_m|`` over
 the steady motion (marker stamps from ``still_s + onset_s``) is ``soft_tissue_m`` × 1.8 on
 thighs, × 1.4 on shanks, × 1 elsewhere. The IMU straps move too, less: translation
-``d_s = B_s (z − z₀)`` scaled to :data:`STRAP_FRACTION` of their segment's marker RMS, and a
-small rotation ``θ_s = C_s (z − z₀)`` (rotation vector, segment frame) of RMS
-``|d_s|_RMS / STRAP_LEVER_M`` rad. Since the maps are linear, the derivatives are exact:
+``d_s = B_s (z − z₀)`` scaled to ``strap_fraction`` (default :data:`STRAP_FRACTION`) of their
+segment's marker RMS, and a small rotation ``θ_s = C_s (z − z₀)`` (rotation vector, segment
+frame) of RMS ``strap_rotation_rad_per_m`` × ``|d_s|_RMS`` (default
+:data:`STRAP_ROTATION_RAD_PER_M`). Since the maps are linear, the derivatives are exact:
 ``ḋ = B ż``, ``d̈ = B z̈``, ``θ̇ = C ż``.
 """
 
@@ -49,8 +50,8 @@ THIGH_GAIN = 1.8
 SHANK_GAIN = 1.4
 #: IMU strap translation RMS as a share of its segment's marker STA RMS.
 STRAP_FRACTION = 0.3
-#: Lever (m) turning the strap translation RMS into its rotation RMS (rad): 3 mm → 1.7°.
-STRAP_LEVER_M = 0.1
+#: Strap rotation RMS (rad) per metre of strap translation RMS: 3 mm → 0.03 rad = 1.7°.
+STRAP_ROTATION_RAD_PER_M = 10.0
 
 _THIGH = re.compile(r"thigh|femur", re.IGNORECASE)
 _SHANK = re.compile(r"shank|tibia|shin", re.IGNORECASE)
@@ -233,6 +234,8 @@ def soft_tissue(
     z_motion: np.ndarray,
     soft_tissue_m: float,
     rng: np.random.Generator,
+    strap_fraction: float = STRAP_FRACTION,
+    strap_rotation_rad_per_m: float = STRAP_ROTATION_RAD_PER_M,
 ) -> SoftTissue:
     """Draw the STA of the markers on ``marker_segments`` and of ``model``'s IMU straps,
     scaled on the poses ``z_motion`` (T, n) (see the module docstring)."""
@@ -242,12 +245,12 @@ def soft_tissue(
     marker_masks = np.array([adjacent[s] for s in marker_segments]).reshape(len(marker_segments), model.n)
     strap_segments = [spec.segment for spec in model.imus]
     strap_masks = np.array([adjacent[s] for s in strap_segments]).reshape(len(strap_segments), model.n)
-    strap_targets = STRAP_FRACTION * np.array([soft_tissue_m * segment_gain(s) for s in strap_segments])
+    strap_targets = strap_fraction * np.array([soft_tissue_m * segment_gain(s) for s in strap_segments])
     return SoftTissue(
         z0=np.asarray(z0, dtype=float).copy(),
         marker_maps=_random_maps(rng, marker_masks, dz, marker_targets),
         strap_translation_maps=_random_maps(rng, strap_masks, dz, strap_targets),
-        strap_rotation_maps=_random_maps(rng, strap_masks, dz, strap_targets / STRAP_LEVER_M),
+        strap_rotation_maps=_random_maps(rng, strap_masks, dz, strap_targets * strap_rotation_rad_per_m),
     )
 
 
