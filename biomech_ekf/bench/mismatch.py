@@ -34,7 +34,9 @@ on the subject's bone-fixed markers (no noise, no soft tissue) at :data:`IK_FRAM
 
 Cases: ``all`` (10 mm placement, ±5 % lengths, 10 mm soft tissue: the issue's subject); full mode
 adds ``none`` (the subject is the model), ``sta`` (soft tissue only) and ``all-rs`` (``all`` with
-rigid IMU straps: the skin moves the markers but not the IMUs).
+rigid IMU straps: the skin moves the markers but not the IMUs) and ``all-st`` (``all`` with the
+subject standing 3° RMS per joint off the neutral stance during the static trial: what ``ref``
+then inherits).
 
 ``python -m biomech_ekf.bench.mismatch [--quick]`` prints the table (quick: the ``all`` case,
 8 s); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``mismatch``.
@@ -60,7 +62,7 @@ from biomech_ekf.calibration.windows import collect_window
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.lab_import.scaling import read_marker_map, scale_model
-from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
@@ -98,6 +100,7 @@ class MismatchCase:
     segment_scale_fraction: float
     soft_tissue_m: float
     strap_fraction: float = STRAP_FRACTION
+    stance_rms_deg: float = 0.0  # the stand's joint angles: N(0, this) off the neutral stance
     seed: int = 1
 
 
@@ -111,6 +114,7 @@ def mismatch_cases(quick: bool) -> list[MismatchCase]:
         MismatchCase("sta", 0.0, 0.0, 0.010),
         everything,
         MismatchCase("all-rs", 0.010, 0.05, 0.010, strap_fraction=0.0),
+        MismatchCase("all-st", 0.010, 0.05, 0.010, stance_rms_deg=3.0),
     ]
 
 
@@ -123,6 +127,8 @@ def simulate_case(case: MismatchCase, duration_s: float) -> tuple[BodyModel, Sim
     """(the nominal model, the subject's session; ``session.subject`` holds the true model)."""
     nominal = BodyModel.load(default_model_file())
     mounted = nominal.with_imus(perturbed_imus(nominal, np.random.default_rng(1000 + case.seed)))
+    joints = [n for n, g in zip(nominal.coordinate_names, nominal.coordinate_groups, strict=True) if g == GROUP_JOINT]
+    stance = np.random.default_rng(2000 + case.seed).normal(0.0, math.radians(case.stance_rms_deg), len(joints))
     config = SimulationConfig(
         duration_s=duration_s,
         seed=case.seed,
@@ -132,6 +138,7 @@ def simulate_case(case: MismatchCase, duration_s: float) -> tuple[BodyModel, Sim
         segment_scale_fraction=case.segment_scale_fraction,
         soft_tissue_m=case.soft_tissue_m,
         strap_fraction=case.strap_fraction,
+        start_pose=dict(zip(joints, stance.tolist(), strict=True)) if case.stance_rms_deg > 0.0 else None,
     )
     return nominal, simulate_session(mounted, config)
 
@@ -244,7 +251,7 @@ _METHOD_COLUMNS = (
 
 
 def _header() -> str:
-    text = f"{'case':<6}{'model':<8}" + "".join(f"{head:>9}" for _, head, _ in _COLUMNS)
+    text = f"{'case':<8}{'model':<8}" + "".join(f"{head:>9}" for _, head, _ in _COLUMNS)
     text += f"  {'method':<9}" + "".join(f"{head:>10}" for _, head, _ in _METHOD_COLUMNS) + f"{'resets':>8}"
     return text + "\n" + "-" * len(text)
 
@@ -255,9 +262,9 @@ def _format(value: float, spec: str, width: int) -> str:
 
 def _format_row(row: dict, first: bool) -> str:
     if first:
-        text = f"{row['case']:<6}{row['model']:<8}" + "".join(_format(row[k], s, 9) for k, _, s in _COLUMNS)
+        text = f"{row['case']:<8}{row['model']:<8}" + "".join(_format(row[k], s, 9) for k, _, s in _COLUMNS)
     else:
-        text = " " * (14 + 9 * len(_COLUMNS))
+        text = " " * (16 + 9 * len(_COLUMNS))
     text += f"  {row['method']:<9}"
     if "error" in row:
         return text + row["error"]
@@ -333,7 +340,8 @@ def run_mismatch(quick: bool, out_dir: Path | None = None) -> dict:
             rows += run_case(case, duration_s, work_dir)
     print(
         "(cases: none = the subject is the model; sta = 10 mm soft tissue only; all = 10 mm placement, "
-        "±5 % lengths, 10 mm soft tissue; all-rs = all with rigid IMU straps. models: scaled = scale, landmark "
+        "±5 % lengths, 10 mm soft tissue; all-rs = all with rigid IMU straps; all-st = all, the stand 3° RMS "
+        "per joint off neutral. models: scaled = scale, landmark "
         "frames; ref = scale with the stand as reference posture. len mm: RMS segment-length error; "
         "IK mm: IK residual on the subject's bone-fixed markers; cal: static calibration vs the true IMU "
         "poses, largest and RMS over the IMUs; joint RMS, root excluded)"
