@@ -269,3 +269,11 @@ def test_config_rejects_bad_mismatch() -> None:
     ):
         with pytest.raises(ConfigError, match=field):
             dataclasses.replace(SimulationConfig(), **{field: value}).validate()
+
+
+def test_reference_pose_names_joint_coordinates(misplaced: dict, tmp_path: Path) -> None:
+    from biomech_ekf.lab_import.records import LabFileError
+
+    for pose in ({"l_knee_flex": 0.1}, {"pelvis_tz": 0.0}):
+        with pytest.raises(LabFileError, match="not joint coordinates"):
+            mismatch.scaled_model(misplaced["session"], tmp_path, pose)
