@@ -3,6 +3,8 @@
 - :class:`Motion`: smooth physiological motion of any body model, analytic ż and z̈;
 - :func:`simulate_session`: markers, IMUs and force plates through the filter's own sensor
   models, plus the truth (z, ż, z̈, τ, gyro biases, gaps, still window);
+- :mod:`.subject`: a subject unlike the model (segment lengths, marker placement, soft-tissue
+  artefact with moving IMU straps), through :class:`SimulationConfig`;
 - :func:`write_session_bag`: the session as a rosbag2 with ground-truth topics and a YAML.
 """
 
