@@ -277,3 +277,16 @@ def test_reference_pose_names_joint_coordinates(misplaced: dict, tmp_path: Path)
     for pose in ({"l_knee_flex": 0.1}, {"pelvis_tz": 0.0}):
         with pytest.raises(LabFileError, match="not joint coordinates"):
             mismatch.scaled_model(misplaced["session"], tmp_path, pose)
+
+
+def test_bench_calibration_finds_the_strapped_imus() -> None:
+    """The bench's static calibration (the one every mismatch row runs on) returns the calibrated
+    model, its gyro biases and errors against the subject's true IMU poses; with placement error
+    and skin artefact but the stand free of artefact, within a few degrees."""
+    case = mismatch.MismatchCase("all", 0.010, 0.05, 0.010)
+    nominal, session = mismatch.simulate_case(case, mismatch.STILL_S + 0.5)
+    calibrated, gyro_bias, errors = mismatch.calibrate(nominal, session)
+    assert isinstance(calibrated, BodyModel)
+    assert set(gyro_bias) == set(calibrated.imu_names)
+    assert np.isfinite([errors.max_deg, errors.max_mm]).all()
+    assert errors.max_deg < 20.0  # the nominal model: the landmark frames inherit the misplaced markers

@@ -200,7 +200,7 @@ def calibrate(
     rms = np.sqrt(np.mean(errors**2, axis=0))
     worst = errors.max(axis=0)
     return (
-        calibration.apply(model),
+        calibration.apply(model).model,
         calibration.gyro_bias,
         CalibrationErrors(float(worst[0]), float(worst[1]), float(rms[0]), float(rms[1])),
     )
