@@ -244,12 +244,16 @@ def test_pipeline_resets_on_a_backwards_clock_jump(rigid_body_model: BodyModel) 
     for frame in frames:
         pipeline.push(frame, frame.stamp_s)
     pipeline.flush()
-    looped = frames[0]
-    estimates = pipeline.push(looped, 3.0)
+    # The stamps start again from 0 (arrival goes on): the jump is confirmed by the third such
+    # frame in a row (alignment.jump_confirm_messages); the two before it are rejected as late.
+    estimates = []
+    for k, looped in enumerate(frames[:3]):
+        estimates += pipeline.push(looped, 3.0 + 0.01 * k)
     estimates += pipeline.flush()
     assert pipeline.stats.clock_jumps == 1
     assert pipeline.stats.resets == 1
-    assert estimates and estimates[0].stamp_s == 0.0
+    assert pipeline.stats.stamp_jumps_rejected == 2
+    assert estimates and estimates[0].stamp_s == frames[2].stamp_s
 
 
 def test_a_new_calibration_places_open_markers_without_a_restart(rigid_body_model: BodyModel) -> None:

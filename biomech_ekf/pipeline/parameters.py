@@ -212,6 +212,12 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
     Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
+    Parameter(
+        "alignment.jump_confirm_messages",
+        AlignmentConfig().jump_confirm_messages,
+        "Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by "
+        "sensor_timeout_s) that make a clock jump (reset); fewer are rejected as late.",
+    ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
     Parameter("init.max_rms_m", _P.init_max_rms_m, "Largest IK marker residual accepted for initialisation (m)."),
@@ -463,6 +469,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             max_delay_s=values["alignment.max_delay_s"],
             sensor_timeout_s=values["alignment.sensor_timeout_s"],
             clock_jump_s=values["alignment.clock_jump_s"],
+            jump_confirm_messages=int(values["alignment.jump_confirm_messages"]),
             smooth_lagged_data=values["alignment.smooth_lagged_data"],
             history_length_s=values["alignment.history_length_s"],
         ),

@@ -109,6 +109,9 @@ class PipelineStats:
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     clock_jumps: int = 0
+    stamp_jumps_rejected: int = 0  # messages whose stamp jumped, rejected as late (a jump not confirmed)
+    duplicates: int = 0  # messages equal to their sender's previous one (same stamp, same content), dropped
+    frozen_stamps: int = 0  # messages with new content at their sender's previous stamp, rejected
     downweighted_markers: int = 0  # marker observations used with a Huber weight < 1 (beyond the gate)
     downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
     saturated_gyro_samples: int = 0  # gyro samples at the configured range (gating.gyro_range_rad_s), rejected
@@ -145,6 +148,9 @@ class PipelineStats:
             "joint_chart_recentrings": self.joint_chart_recentrings,
             "singular_outputs": self.singular_outputs,
             "numerical_rejections": self.numerical_rejections,
+            "stamp_jumps_rejected": self.stamp_jumps_rejected,
+            "duplicate_messages_dropped": self.duplicates,
+            "frozen_stamps_rejected": self.frozen_stamps,
         }
         counters.update({f"reinitialised_{kind.replace(' ', '_')}": n for kind, n in sorted(self.divergences.items())})
         return counters
@@ -170,6 +176,7 @@ class Pipeline:
         self._history: deque[_HistoryStep] = deque()
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
+        self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
         # What every estimate goes through (pipeline/smoothing.py): fixed-lag, or replay --smooth.
         self.smoother: Any = None
         self._set_model(model, gyro_bias_rad_s or {})
@@ -266,6 +273,8 @@ class Pipeline:
         stamp = measurement.stamp_s
         if not math.isfinite(stamp):
             return self._reject(counters, "non-finite stamp")
+        if self._repeats_stamp(source, measurement, counters):
+            return []
         # The estimate of a marker frame includes every IMU sample of its own stamp.
         last = isinstance(measurement, MarkerFrame)
         result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
@@ -273,17 +282,48 @@ class Pipeline:
             self.stats.clock_jumps += 1
             self._warn_once(
                 f"clock jump {self.stats.clock_jumps}",
-                f"time jumped backwards (stamp {stamp:.3f} s, filter at {self.aligner.released_until_s:.3f} s): "
-                "filter reset",
+                f"time jumped {result.stamp_jump} (stamp {stamp:.3f} s, filter at "
+                f"{self.aligner.released_until_s:.3f} s): filter reset",
             )
-            self.reset("clock jumped backwards")
+            self.reset(f"clock jumped {result.stamp_jump}")
             result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
+        elif result.stamp_jump:
+            self.stats.stamp_jumps_rejected += 1
+            self._warn_once(
+                f"stamp jump {source}",
+                f"source '{source}': stamp {stamp:.3f} s jumped {result.stamp_jump} from its previous "
+                f"{self.aligner.sources[source].last_stamp_s:.3f} s: rejected as late unless its next messages "
+                "agree (then a clock jump)",
+            )
         if result.late:
             counters.late += 1
             if self.config.alignment.smooth_lagged_data and self._history and stamp >= self._history[0].stamp_s:
                 return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _repeats_stamp(self, source: str, measurement: Measurement, counters: SourceCounters) -> bool:
+        """True (counted) when the measurement has its sender's previous stamp: the same content is
+        a duplicate (processed once); new content means the sender's stamps stand still (its clock
+        or driver is broken): rejected, never filtered at one instant twice."""
+        key = (source, measurement.frame_id) if isinstance(measurement, ImuSample) else (source, "")
+        previous = self._last_input.get(key)
+        self._last_input[key] = measurement
+        if previous is None or previous.stamp_s != measurement.stamp_s:
+            return False
+        if _same_content(previous, measurement):
+            self.stats.duplicates += 1
+            self._reject(counters, "duplicate message")
+            return True
+        self.stats.frozen_stamps += 1
+        self._reject(counters, "stamp of the previous message repeated")
+        self._warn_once(
+            f"frozen stamps {key}",
+            f"source '{source}{'/' + key[1] if key[1] else ''}': new data stamped {measurement.stamp_s:.3f} s like "
+            "its previous message: its stamps stand still, such messages are rejected (fix the sender's clock "
+            "or header stamps)",
+        )
+        return True
 
     def _replay_from(self, stamp_s: float, source: str, measurement: Measurement) -> list[Estimate]:
         """robot_localization's smooth_lagged_data: go back to the state before ``stamp_s``,
@@ -718,6 +758,21 @@ class _HistoryStep:
     filter: FilterSnapshot
     wrenches: dict[str, np.ndarray]
     flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
+
+
+def _same_content(a: Measurement, b: Measurement) -> bool:
+    """Two measurements of one sender carry the same data (a duplicated message)."""
+    if isinstance(a, MarkerFrame) and isinstance(b, MarkerFrame):
+        return a.labels == b.labels and np.array_equal(a.positions_m, b.positions_m, equal_nan=True)
+    if isinstance(a, ImuSample) and isinstance(b, ImuSample):
+        return np.array_equal(a.angular_velocity_rad_s, b.angular_velocity_rad_s, equal_nan=True) and np.array_equal(
+            a.linear_acceleration_m_s2, b.linear_acceleration_m_s2, equal_nan=True
+        )
+    if isinstance(a, WrenchSample) and isinstance(b, WrenchSample):
+        return np.array_equal(a.force_n, b.force_n, equal_nan=True) and np.array_equal(
+            a.torque_nm, b.torque_nm, equal_nan=True
+        )
+    return False
 
 
 def _valid_covariance(covariance: np.ndarray | None) -> bool:

@@ -4,9 +4,14 @@ Filtering uses header stamps, never arrival time. A measurement is released once
 *active* source has reached its stamp, or ``max_delay_s`` after it arrived, whichever comes
 first. A source is active while it has sent something within ``sensor_timeout_s`` (of arrival
 time); a silent source stops holding the others back. A measurement older than what was
-already released is *late*: it is rejected and counted, never reordered silently. A stamp more
-than ``clock_jump_s`` behind the released time is a backwards clock jump (a looped bag,
-``use_sim_time``): the caller is told, so it can reset.
+already released is *late*: it is rejected and counted, never reordered silently.
+
+Clock jumps: the arrival clock going back by more than ``clock_jump_s`` (a looped bag,
+``use_sim_time``) is one at once. A source's own stamps jumping, back by more than
+``clock_jump_s`` or ahead of its arrival time by more than ``sensor_timeout_s``, is one only once
+``jump_confirm_messages`` of its messages in a row agree: until then each is rejected as late (a
+single message stamped 0 or a century ahead must not reset the filter). The caller is told of a
+confirmed jump, so it can reset.
 """
 
 from __future__ import annotations
@@ -30,12 +35,17 @@ class AlignmentConfig:
     clock_jump_s: float = 1.0
     smooth_lagged_data: bool = False  # insert late measurements by re-filtering from history
     history_length_s: float = 0.5  # how far back smooth_lagged_data reaches
+    jump_confirm_messages: int = 3  # messages of a source in a row past a jump that make it a clock jump
 
     def __post_init__(self) -> None:
         for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
             value = getattr(self, name)
             if not value > 0.0:
                 raise ConfigError(f"alignment {name} = {value}: must be a positive number of seconds.")
+        if self.jump_confirm_messages < 1:
+            raise ConfigError(
+                f"alignment jump_confirm_messages = {self.jump_confirm_messages}: must be at least 1 message."
+            )
 
 
 @dataclass
@@ -44,7 +54,8 @@ class PushResult(Generic[T]):
 
     released: list[tuple[str, T]] = field(default_factory=list)
     late: bool = False
-    clock_jump: bool = False
+    clock_jump: bool = False  # a confirmed jump: the caller resets
+    stamp_jump: str = ""  # "backwards" or "forwards" when the stamp jumped (confirmed or rejected as late)
 
 
 @dataclass
@@ -55,6 +66,7 @@ class SourceState:
     last_arrival_s: float = float("-inf")
     received: int = 0
     late: int = 0
+    jumped: int = 0  # messages in a row past a stamp jump, not yet confirmed
 
 
 class TimeAligner(Generic[T]):
@@ -76,6 +88,7 @@ class TimeAligner(Generic[T]):
         for state in self.sources.values():
             state.last_stamp_s = float("-inf")
             state.last_arrival_s = float("-inf")
+            state.jumped = 0
 
     @property
     def buffered(self) -> int:
@@ -92,12 +105,26 @@ class TimeAligner(Generic[T]):
         result: PushResult[T] = PushResult()
         state = self.sources.setdefault(source, SourceState())
         state.received += 1
-        # A jump is the arrival clock going back, or a source's own stamps going back: a source
-        # merely lagging behind the others (overload, transport delay) is late, not a jump.
-        jump = self.config.clock_jump_s
-        if arrival_s < self.now_s - jump or stamp_s < state.last_stamp_s - jump:
-            result.clock_jump = True
+        # A jump is the arrival clock going back, or a source's own stamps jumping (confirmed by
+        # the source's next messages): a source merely lagging behind the others (overload,
+        # transport delay) is late, not a jump.
+        cfg = self.config
+        if arrival_s < self.now_s - cfg.clock_jump_s:
+            result.clock_jump, result.stamp_jump = True, "backwards"
             return result
+        if stamp_s < state.last_stamp_s - cfg.clock_jump_s:
+            result.stamp_jump = "backwards"
+        elif stamp_s - state.last_stamp_s > arrival_s - state.last_arrival_s + cfg.sensor_timeout_s:
+            result.stamp_jump = "forwards"
+        if result.stamp_jump:
+            state.jumped += 1
+            if state.jumped >= cfg.jump_confirm_messages:
+                result.clock_jump = True
+            else:
+                state.late += 1
+                result.late = True
+            return result
+        state.jumped = 0
         if stamp_s < self.released_until_s:
             state.late += 1
             result.late = True

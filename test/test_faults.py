@@ -1,0 +1,177 @@
+"""The fault suite of the input (issue 12): faults a recording or a live stream can carry.
+
+Each case injects one fault into a short simulated session (full-body model, or the rigid body)
+and pushes it through the Pipeline the node and ``replay`` run, arrival = the true time. Each
+asserts the outcome: a counted rejection shown by the replay summary (``summary_lines``), no
+needless re-initialisation, and the joint angles back under 1° RMS within 0.5 s of the fault's
+end (against the simulation truth).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import pytest
+
+from biomech_ekf.cli.replay import summary_lines
+from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
+from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
+from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
+
+FAULT_START_S, FAULT_END_S, DURATION_S = 2.0, 3.0, 5.0
+SETTLE_S = 0.5  # the estimate must be back within this of the fault's end
+BOUND_DEG = 1.0
+
+Arrivals = list[tuple[float, Measurement]]
+
+
+@pytest.fixture(scope="module")
+def gait(full_body_model: BodyModel) -> SimulatedSession:
+    config = SimulationConfig(duration_s=DURATION_S, seed=4, still_s=0.5, onset_s=0.5)
+    return simulate_session(full_body_model, config)
+
+
+@pytest.fixture(scope="module")
+def box(rigid_body_model: BodyModel) -> SimulatedSession:
+    config = SimulationConfig(duration_s=DURATION_S, seed=4, still_s=0.5, onset_s=0.5)
+    return simulate_session(rigid_body_model, config)
+
+
+def _arrivals(
+    session: SimulatedSession,
+    frames: Sequence[MarkerFrame] | None = None,
+    imus: Sequence[ImuSample] | None = None,
+) -> Arrivals:
+    """The session's measurements in stamp order, each arriving at its (true) stamp."""
+    items: list[Measurement] = [*(session.marker_frames if frames is None else frames)]
+    items += session.imu_samples if imus is None else imus
+    order = sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i))
+    return [(items[i].stamp_s, items[i]) for i in order]
+
+
+def _run(
+    model: BodyModel, session: SimulatedSession, arrivals: Arrivals, config: PipelineConfig | None = None
+) -> tuple[list[Estimate], Pipeline]:
+    pipeline = Pipeline(model, config or PipelineConfig(variant=Variant.FULL), session.gyro_biases)
+    estimates: list[Estimate] = []
+    for arrival_s, measurement in arrivals:
+        estimates += pipeline.push(measurement, arrival_s)
+    estimates += pipeline.flush()
+    return estimates, pipeline
+
+
+def _in_fault(stamp_s: float) -> bool:
+    return FAULT_START_S <= stamp_s < FAULT_END_S
+
+
+def _rms_deg(
+    model: BodyModel, session: SimulatedSession, estimates: list[Estimate], after_s: float, before_s: float = np.inf
+) -> float:
+    """Joint-angle RMS (deg) of the estimates stamped in [after_s, before_s); for a model without
+    joints (the rigid body), the root rotation's."""
+    truth = session.imu_truth  # at every IMU stamp, which include the marker stamps
+    reference = TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
+    series = series_from_estimates(estimates)
+    mask = (series.times_s >= after_s) & (series.times_s < before_s)
+    assert mask.sum() > 10, "estimates to score"
+    result = score(series, reference, model.coordinate_kinds, model.coordinate_groups, mask=mask)
+    assert result.samples == int(mask.sum())
+    overall = result.overall("position")
+    if np.isfinite(overall):
+        return overall
+    rotation = np.array([g == GROUP_ROOT_ROTATION for g in model.coordinate_groups])
+    return float(np.sqrt(np.mean(result.rms["position"][rotation] ** 2)))
+
+
+def _settled(
+    model: BodyModel, session: SimulatedSession, estimates: list[Estimate], end_s: float = FAULT_END_S
+) -> None:
+    rms = _rms_deg(model, session, estimates, end_s + SETTLE_S)
+    assert rms < BOUND_DEG, f"{rms:.2f}° RMS from {SETTLE_S} s after the fault"
+
+
+def _shown(pipeline: Pipeline, counter: str) -> int:
+    """The robustness counter, as the replay summary (and /diagnostics) shows it."""
+    value = pipeline.stats.robustness()[counter]
+    assert f"{counter.replace('_', ' ')} {value}" in "\n".join(summary_lines(pipeline.stats))
+    return value
+
+
+def _restamp(arrivals: Arrivals, stamp: Callable[[float, Measurement], float]) -> Arrivals:
+    return [(t, dataclasses.replace(m, stamp_s=stamp(t, m))) for t, m in arrivals]
+
+
+# --------------------------------------------------------------------------- clocks and stamps
+def test_every_stamp_zero_is_refused_not_filtered(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """A sender whose stamps stand still (every header stamp 0): its messages after the first are
+    rejected and counted, with a warning saying so; no reset, no estimates all stamped 0."""
+    arrivals = _restamp(_arrivals(gait), lambda t, m: 0.0)
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    assert pipeline.stats.resets == 0
+    assert len(estimates) <= 1
+    senders = 1 + len(full_body_model.imus)  # one marker source, one per IMU: each first message taken
+    assert _shown(pipeline, "frozen_stamps_rejected") == len(arrivals) - senders
+    assert any("stamps stand still" in w and "'markers'" in w for w in pipeline.warnings)
+
+
+def test_stamps_standing_still_for_a_while(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """Every stamp 0 for 1 s mid-session: nothing is filtered at stamp 0, and the estimate is back
+    after the fault."""
+    arrivals = _restamp(_arrivals(gait), lambda t, m: 0.0 if _in_fault(t) else m.stamp_s)
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    assert np.all(np.diff([e.stamp_s for e in estimates]) > 0.0)  # none filtered at stamp 0 again
+    assert _shown(pipeline, "frozen_stamps_rejected") > 0.9 * sum(_in_fault(t) for t, _ in arrivals)
+    _settled(full_body_model, gait, estimates)
+
+
+def test_a_forward_clock_jump_resets_like_a_backward_one(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """Every stamp 100 s ahead from 2 s on (arrival goes on): a clock jump, one reset, not a
+    100 s prediction (which diverged)."""
+    jump_s = 100.0
+    arrivals = _restamp(_arrivals(gait), lambda t, m: m.stamp_s + (jump_s if t >= FAULT_START_S else 0.0))
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    stats = pipeline.stats
+    assert stats.clock_jumps == 1 and stats.resets == 1
+    assert not stats.divergences, dict(stats.divergences)
+    assert any("jumped forwards" in w for w in pipeline.warnings)
+    assert _shown(pipeline, "stamp_jumps_rejected") > 0  # before the jump was confirmed
+    back = [dataclasses.replace(e, stamp_s=e.stamp_s - jump_s) if e.stamp_s > jump_s else e for e in estimates]
+    _settled(full_body_model, gait, back, end_s=FAULT_START_S)
+
+
+def test_one_imu_sample_stamped_zero_is_late_not_a_reset(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    arrivals = _arrivals(gait)
+    k = next(
+        k
+        for k, (t, m) in enumerate(arrivals)
+        if t >= FAULT_START_S and isinstance(m, ImuSample) and m.frame_id == "l_thigh_imu"
+    )
+    arrivals[k] = (arrivals[k][0], dataclasses.replace(arrivals[k][1], stamp_s=0.0))
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    assert pipeline.stats.resets == 0 and pipeline.stats.clock_jumps == 0
+    assert _shown(pipeline, "stamp_jumps_rejected") == 1
+    assert pipeline.stats.sources[arrivals[k][1].source].late == 1
+    assert len(estimates) == len(gait.marker_frames)
+    _settled(full_body_model, gait, estimates, end_s=FAULT_START_S)
+
+
+def test_duplicate_marker_frames_are_processed_and_published_once(
+    full_body_model: BodyModel, gait: SimulatedSession
+) -> None:
+    arrivals: Arrivals = []
+    duplicated = 0
+    for t, m in _arrivals(gait):
+        arrivals.append((t, m))
+        if isinstance(m, MarkerFrame) and _in_fault(t):
+            arrivals.append((t + 0.001, m))  # the same frame again, 1 ms later
+            duplicated += 1
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    stamps = [e.stamp_s for e in estimates]
+    assert len(stamps) == len(set(stamps)) == len(gait.marker_frames)
+    assert _shown(pipeline, "duplicate_messages_dropped") == duplicated
+    assert pipeline.stats.sources["markers"].processed == len(gait.marker_frames)
+    _settled(full_body_model, gait, estimates)
