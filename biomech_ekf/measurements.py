@@ -10,13 +10,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+#: Median absolute marker coordinate above which coordinates look like millimetres.
+MILLIMETRE_THRESHOLD = 50.0
+
 
 @dataclass(frozen=True)
 class MarkerFrame:
     """One mocap frame: labelled marker positions; NaN rows are occluded markers.
 
     A frame without labels is a total occlusion; ``stamped_at_arrival`` marks one whose stamp is
-    its arrival time (an empty ``MarkerArray`` carries no header stamp).
+    its arrival time (an empty ``MarkerArray`` carries no header stamp). ``ambiguous_labels``:
+    labels the message carried more than once, dropped from the frame (the pipeline counts them).
     """
 
     stamp_s: float
@@ -25,6 +29,7 @@ class MarkerFrame:
     frame_id: str = ""
     source: str = "markers"
     stamped_at_arrival: bool = False
+    ambiguous_labels: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pytest
 
+from biomech_ekf.bag import conversions as cv
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
@@ -174,4 +175,100 @@ def test_duplicate_marker_frames_are_processed_and_published_once(
     assert len(stamps) == len(set(stamps)) == len(gait.marker_frames)
     assert _shown(pipeline, "duplicate_messages_dropped") == duplicated
     assert pipeline.stats.sources["markers"].processed == len(gait.marker_frames)
+    _settled(full_body_model, gait, estimates)
+
+
+# --------------------------------------------------------------------------- marker content
+def _fault_frames(session: SimulatedSession, change: Callable[[MarkerFrame], MarkerFrame]) -> list[MarkerFrame]:
+    return [change(f) if _in_fault(f.stamp_s) else f for f in session.marker_frames]
+
+
+def _with_rows(frame: MarkerFrame, change: Callable[[np.ndarray], None]) -> MarkerFrame:
+    positions = frame.positions_m.copy()
+    change(positions)
+    return dataclasses.replace(frame, positions_m=positions)
+
+
+@pytest.mark.parametrize("which", ["gait", "box"])
+def test_a_marker_at_the_origin_is_rejected_as_impossible(
+    full_body_model: BodyModel, rigid_body_model: BodyModel, gait: SimulatedSession, box: SimulatedSession, which: str
+) -> None:
+    """One marker at exactly (0, 0, 0) for 1 s (a driver's placeholder for a lost marker): never
+    used, counted, no re-initialisation, an estimate at every frame, accurate through the fault."""
+    model, session = (full_body_model, gait) if which == "gait" else (rigid_body_model, box)
+
+    def zero(rows: np.ndarray) -> None:
+        rows[0] = 0.0
+
+    frames = _fault_frames(session, lambda f: _with_rows(f, zero))
+    estimates, pipeline = _run(model, session, _arrivals(session, frames))
+    assert pipeline.stats.resets == 0
+    assert len(estimates) == len(frames)
+    assert _shown(pipeline, "markers_at_origin_rejected") == sum(_in_fault(f.stamp_s) for f in frames)
+    assert any("(0, 0, 0)" in w and session.marker_frames[0].labels[0] in w for w in pipeline.warnings)
+    assert _rms_deg(model, session, estimates, FAULT_START_S, FAULT_END_S) < BOUND_DEG
+    _settled(model, session, estimates)
+
+
+@pytest.mark.parametrize(("which", "pair"), [("gait", ("LKNE", "RKNE")), ("box", ("RB1", "RB2"))])
+def test_two_swapped_labels_are_rejected_as_a_swap(
+    full_body_model: BodyModel,
+    rigid_body_model: BodyModel,
+    gait: SimulatedSession,
+    box: SimulatedSession,
+    which: str,
+    pair: tuple[str, str],
+) -> None:
+    """Two labels swapped for 1 s: each of the two is where the other should be; both rejected
+    (not re-locked after gating.relock_frames), counted, no re-initialisation."""
+    model, session = (full_body_model, gait) if which == "gait" else (rigid_body_model, box)
+    i, j = (session.marker_frames[0].labels.index(label) for label in pair)
+
+    def swap(rows: np.ndarray) -> None:
+        rows[[i, j]] = rows[[j, i]]
+
+    frames = _fault_frames(session, lambda f: _with_rows(f, swap))
+    estimates, pipeline = _run(model, session, _arrivals(session, frames))
+    assert pipeline.stats.resets == 0
+    assert len(estimates) == len(frames)
+    swapped_frames = sum(_in_fault(f.stamp_s) for f in frames)
+    assert _shown(pipeline, "markers_rejected_as_swapped") >= 2 * (swapped_frames - 2)
+    assert _rms_deg(model, session, estimates, FAULT_START_S, FAULT_END_S) < BOUND_DEG
+    _settled(model, session, estimates)
+
+
+def test_marker_frames_in_millimetres_are_rejected_and_named(
+    full_body_model: BodyModel, gait: SimulatedSession
+) -> None:
+    """The mocap switches to millimetres for 1 s: those frames are rejected with a warning that
+    names the unit, counted; the IMUs carry the estimate (at output.rate_hz) meanwhile."""
+    frames = _fault_frames(gait, lambda f: dataclasses.replace(f, positions_m=1000.0 * f.positions_m))
+    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, frames))
+    assert pipeline.stats.resets == 0
+    in_mm = sum(_in_fault(f.stamp_s) for f in frames)
+    assert _shown(pipeline, "millimetre_frames_rejected") == in_mm
+    assert pipeline.stats.rejections["marker coordinates in millimetres"] == in_mm
+    assert sum("millimetres" in w for w in pipeline.warnings) == 1
+    assert sum(_in_fault(e.stamp_s) for e in estimates) >= in_mm - 2  # the output goes on
+    _settled(full_body_model, gait, estimates)
+
+
+def test_a_ghost_repeating_a_label_drops_that_label_only(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """A ghost carrying a label already in the frame, for 1 s, through the MarkerArray reader the
+    node and replay use: the ambiguous label is dropped (counted), the frame's other markers used."""
+    label = "LKNE"
+    frames = []
+    for f in gait.marker_frames:
+        labels, positions = list(f.labels), f.positions_m
+        if _in_fault(f.stamp_s):
+            labels.append(label)
+            positions = np.vstack([positions, positions[labels.index(label)] + [0.0, 0.15, 0.0]])
+        frames.append(cv.marker_frame_from_marker_array(cv.marker_array_msg(f.stamp_s, labels, positions, "world")))
+    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, frames))
+    ghosted = sum(_in_fault(f.stamp_s) for f in frames)
+    assert len(estimates) == len(frames)
+    assert _shown(pipeline, "ambiguous_labels_dropped") == ghosted
+    assert pipeline.stats.ambiguous_labels == {label: ghosted}
+    assert pipeline.stats.resets == 0
+    assert _rms_deg(full_body_model, gait, estimates, FAULT_START_S, FAULT_END_S) < BOUND_DEG
     _settled(full_body_model, gait, estimates)

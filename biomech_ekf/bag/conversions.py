@@ -102,10 +102,20 @@ def _header(stamp_s: Stamp, frame_id: str) -> Any:
 # --- readers ----------------------------------------------------------------------------------
 
 
-def _check_unique(labels: Sequence[str], what: str) -> None:
-    if len(set(labels)) != len(labels):
-        dup = sorted(k for k, n in Counter(labels).items() if n > 1)
-        raise MeasurementError(f"{what}: marker labels {dup} occur more than once; every marker needs its own label")
+def _unambiguous(labels: list[str], positions: np.ndarray, what: str) -> tuple[list[str], np.ndarray, tuple[str, ...]]:
+    """(labels, positions, ambiguous labels) without every marker of a label that occurs more than
+    once (a ghost repeating a label: which one is the marker cannot be told). MeasurementError
+    when no marker is left."""
+    if len(set(labels)) == len(labels):
+        return labels, positions, ()
+    ambiguous = tuple(sorted(k for k, n in Counter(labels).items() if n > 1))
+    keep = [i for i, label in enumerate(labels) if label not in ambiguous]
+    if not keep:
+        raise MeasurementError(
+            f"{what}: marker labels {list(ambiguous)} occur more than once and no other marker is left; "
+            "every marker needs its own label"
+        )
+    return [labels[i] for i in keep], positions[keep], ambiguous
 
 
 def _occlude(positions: np.ndarray, zero_is_occluded: bool) -> np.ndarray:
@@ -122,8 +132,9 @@ def marker_frame_from_marker_array(
 ) -> MarkerFrame:
     """MarkerFrame of a ``visualization_msgs/MarkerArray`` (one marker per label).
 
-    - label: ``ns``; ``text`` when ``ns`` is empty; ``str(id)`` when both are empty. Labels
-      must be unique (else MeasurementError).
+    - label: ``ns``; ``text`` when ``ns`` is empty; ``str(id)`` when both are empty. Every
+      marker of a label that occurs more than once is dropped, the label listed in
+      ``ambiguous_labels`` (MeasurementError when no marker is left).
     - position: ``pose.position`` (metres, frame ``header.frame_id``).
     - occluded (NaN row): a non-finite coordinate, ``action`` DELETE (2) or DELETEALL (3), and
       exactly (0, 0, 0) when ``zero_is_occluded`` (drivers that write zeros for lost markers).
@@ -156,12 +167,13 @@ def marker_frame_from_marker_array(
                     f"MarkerArray mixes frames: marker {labels[-1]!r} is in "
                     f"{m.header.frame_id!r}, the first marker in {frame_id!r}"
                 )
-    _check_unique(labels, "MarkerArray")
+    labels, positions, ambiguous = _unambiguous(labels, positions, "MarkerArray")
     return MarkerFrame(
         stamp_s=seconds_from_stamp(first.stamp),
         labels=tuple(labels),
         positions_m=_occlude(positions, zero_is_occluded),
         frame_id=frame_id,
+        ambiguous_labels=ambiguous,
     )
 
 
@@ -171,7 +183,7 @@ def marker_frame_from_mocap4r2(msg: Any, zero_is_occluded: bool = False) -> Mark
     Label: ``marker_name``; ``str(marker_index)`` when ``id_type`` is USE_INDEX or the name is
     empty. Position: ``translation`` (metres). Stamp and frame_id from the message header.
     Occlusion as in :func:`marker_frame_from_marker_array` (non-finite, or (0, 0, 0) when
-    ``zero_is_occluded``). Duplicate labels raise MeasurementError.
+    ``zero_is_occluded``). Duplicate labels as in :func:`marker_frame_from_marker_array`.
     """
     labels: list[str] = []
     positions = np.empty((len(msg.markers), 3))
@@ -181,12 +193,13 @@ def marker_frame_from_mocap4r2(msg: Any, zero_is_occluded: bool = False) -> Mark
         labels.append(str(int(m.marker_index)) if use_index else name)
         t = m.translation
         positions[i] = (t.x, t.y, t.z)
-    _check_unique(labels, "mocap4r2_msgs/Markers")
+    labels, positions, ambiguous = _unambiguous(labels, positions, "mocap4r2_msgs/Markers")
     return MarkerFrame(
         stamp_s=seconds_from_stamp(msg.header.stamp),
         labels=tuple(labels),
         positions_m=_occlude(positions, zero_is_occluded),
         frame_id=str(msg.header.frame_id),
+        ambiguous_labels=ambiguous,
     )
 
 

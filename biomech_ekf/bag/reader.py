@@ -33,10 +33,7 @@ from rosbags.typesys.store import Typestore
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import BagError, MeasurementError
-from biomech_ekf.measurements import MarkerFrame, Measurement
-
-#: Median absolute marker coordinate above which coordinates look like millimetres.
-MILLIMETRE_THRESHOLD = 50.0
+from biomech_ekf.measurements import MILLIMETRE_THRESHOLD, MarkerFrame, Measurement
 
 
 @dataclass(frozen=True)

@@ -152,6 +152,7 @@ class UpdateReport:
     gated: list[int] = field(default_factory=list)  # indices (markers or IMUs) rejected as outliers
     downweighted: int = 0  # used with a Huber weight < 1
     saturated: int = 0  # gyro samples at the sensor's range, rejected
+    swapped: int = 0  # of the gated markers: in a pair each at the other's predicted place (labels swapped)
     nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rejected_numerics: bool = False
     limited: int = 0  # soft joint-limit pseudo-measurements applied
@@ -351,8 +352,9 @@ class MotionEKF:
             report.rejected_numerics = True
             return report
         report.nis = nis
-        accepted, weight = self._marker_weights(marker_indices, nis, S, variance)
+        accepted, weight, swapped = self._marker_weights(marker_indices, nis, S, variance, positions_m, predicted)
         report.gated = marker_indices[~accepted].tolist()
+        report.swapped = int(swapped.sum())
         report.downweighted = int(np.sum(accepted & (weight < 1.0)))
         if not accepted.any():
             return report
@@ -417,9 +419,19 @@ class MotionEKF:
         self.marker_noise_scale = min(max(scale, cfg.marker_noise_scale_min), 1.0)
 
     def _marker_weights(
-        self, marker_indices: np.ndarray, nis: np.ndarray, S: np.ndarray, variance: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """(accepted, Huber weight) per visible marker; updates the rejection streaks."""
+        self,
+        marker_indices: np.ndarray,
+        nis: np.ndarray,
+        S: np.ndarray,
+        variance: np.ndarray,
+        positions_m: np.ndarray,
+        predicted_m: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(accepted, Huber weight, swapped) per visible marker; updates the rejection streaks.
+
+        Swapped: two suspects each measured where the other is predicted (two labels swapped by
+        the mocap): rejected however long it lasts (never re-locked), whatever their segments'
+        other markers say (two of a rigid body's four swapped make its median suspect too)."""
         cfg = self.config
         threshold = cfg.gate_chi2_marker
         # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
@@ -429,15 +441,17 @@ class MotionEKF:
         weight[unlocated] = 1.0
         suspect = ~unlocated & (nis > threshold)
         outlier = np.zeros(suspect.shape, dtype=bool)
+        swapped = np.zeros(suspect.shape, dtype=bool)
         if suspect.any():  # the median of a suspect's own segment (rare: only then computed)
             segment = self._marker_segment[marker_indices]
             for k in np.flatnonzero(suspect):
                 outlier[k] = nis[k] > cfg.outlier_ratio * np.median(nis[segment == segment[k]])
+            swapped = _swapped_pairs(np.flatnonzero(suspect), suspect.size, S, positions_m, predicted_m, threshold)
         streak = self._gated_streak
         relock = outlier & (streak[marker_indices] >= cfg.relock_frames)
-        accepted = ~outlier | relock
+        accepted = (~outlier | relock) & ~swapped
         streak[marker_indices] = np.where(accepted, 0, streak[marker_indices] + 1)
-        return accepted, weight
+        return accepted, weight, swapped
 
     # ------------------------------------------------------------------ IMUs
     def update_imus(
@@ -599,3 +613,20 @@ class MotionEKF:
         self._informed_variance = np.where(informed_blocks, posterior_variance[: 2 * n], self._informed_variance)
         informed = informed_blocks[:n] | informed_blocks[n:]
         self._informed_s[informed] = 0.0
+
+
+def _swapped_pairs(
+    suspects: np.ndarray, count: int, S: np.ndarray, positions_m: np.ndarray, predicted_m: np.ndarray, gate: float
+) -> np.ndarray:
+    """(count,) bool: the suspects in a pair (k, l) with k measured within the gate of l's
+    prediction and l within k's (each NIS with the innovation covariance of the prediction)."""
+    swapped = np.zeros(count, dtype=bool)
+    if suspects.size < 2:
+        return swapped
+    cross = positions_m[suspects][:, None, :] - predicted_m[suspects][None, :, :]  # k measured − l predicted
+    covariance = np.broadcast_to(S[suspects][None], (suspects.size, *S[suspects].shape))
+    cross_nis = np.einsum("kli,kli->kl", cross, np.linalg.solve(covariance, cross[..., None])[..., 0])
+    fits = cross_nis < gate
+    np.fill_diagonal(fits, False)
+    swapped[suspects[np.any(fits & fits.T, axis=1)]] = True
+    return swapped

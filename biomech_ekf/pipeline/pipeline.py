@@ -23,7 +23,14 @@ from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.estimation.root_chart import OutputState, RootChart, published_state
 from biomech_ekf.estimation.uncertainty import output_std
-from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
+from biomech_ekf.measurements import (
+    MILLIMETRE_THRESHOLD,
+    Estimate,
+    ImuSample,
+    MarkerFrame,
+    Measurement,
+    WrenchSample,
+)
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
@@ -108,10 +115,14 @@ class PipelineStats:
     unknown_imus: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    ambiguous_labels: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # label → frames dropping it
+    markers_at_origin: int = 0  # marker observations at exactly (0, 0, 0), rejected as impossible
+    millimetre_frames: int = 0  # marker frames whose coordinates look like millimetres, rejected
     clock_jumps: int = 0
     stamp_jumps_rejected: int = 0  # messages whose stamp jumped, rejected as late (a jump not confirmed)
     duplicates: int = 0  # messages equal to their sender's previous one (same stamp, same content), dropped
     frozen_stamps: int = 0  # messages with new content at their sender's previous stamp, rejected
+    swapped_markers: int = 0  # of the rejected markers: in a pair whose labels are swapped (each at the other's place)
     downweighted_markers: int = 0  # marker observations used with a Huber weight < 1 (beyond the gate)
     downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
     saturated_gyro_samples: int = 0  # gyro samples at the configured range (gating.gyro_range_rad_s), rejected
@@ -139,6 +150,7 @@ class PipelineStats:
         counters = {
             "markers_downweighted": self.downweighted_markers,
             "markers_rejected_as_outliers": sum(self.gated_markers.values()),
+            "markers_rejected_as_swapped": self.swapped_markers,
             "imu_samples_downweighted": self.downweighted_imu_samples,
             "imu_samples_rejected": sum(c.gated for c in imu_sources),
             "gyro_samples_saturated": self.saturated_gyro_samples,
@@ -148,6 +160,9 @@ class PipelineStats:
             "joint_chart_recentrings": self.joint_chart_recentrings,
             "singular_outputs": self.singular_outputs,
             "numerical_rejections": self.numerical_rejections,
+            "markers_at_origin_rejected": self.markers_at_origin,
+            "ambiguous_labels_dropped": sum(self.ambiguous_labels.values()),
+            "millimetre_frames_rejected": self.millimetre_frames,
             "stamp_jumps_rejected": self.stamp_jumps_rejected,
             "duplicate_messages_dropped": self.duplicates,
             "frozen_stamps_rejected": self.frozen_stamps,
@@ -289,11 +304,11 @@ class Pipeline:
             result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
         elif result.stamp_jump:
             self.stats.stamp_jumps_rejected += 1
+            previous = self.aligner.sources[source].last_stamp_s
             self._warn_once(
                 f"stamp jump {source}",
-                f"source '{source}': stamp {stamp:.3f} s jumped {result.stamp_jump} from its previous "
-                f"{self.aligner.sources[source].last_stamp_s:.3f} s: rejected as late unless its next messages "
-                "agree (then a clock jump)",
+                f"source '{source}': stamp {stamp:.3f} s after {previous:.3f} s (a step of {stamp - previous:+.3f} s): "
+                "rejected as late, until its next messages confirm a clock jump",
             )
         if result.late:
             counters.late += 1
@@ -394,6 +409,8 @@ class Pipeline:
                     if estimate is not None:
                         estimates.append(estimate)
             elif isinstance(first, MarkerFrame):
+                if self._in_millimetres(source, first):
+                    continue  # the IMUs go on alone (output_rate_hz) as through any marker gap
                 if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
                     interval = stamp_s - self._last_marker_s
                     self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
@@ -440,15 +457,58 @@ class Pipeline:
         counters.processed += 1
         counters.last_stamp_s = sample.stamp_s
 
+    def _in_millimetres(self, source: str, frame: MarkerFrame) -> bool:
+        """True (rejected, counted, warned once) when the frame's coordinates look like millimetres:
+        the median absolute visible coordinate above MILLIMETRE_THRESHOLD (50 m: no capture volume)."""
+        values = np.abs(np.asarray(frame.positions_m, dtype=float))
+        finite = np.isfinite(values)
+        if not np.any(values > MILLIMETRE_THRESHOLD, where=finite):
+            return False
+        median = float(np.median(values[finite]))
+        if median <= MILLIMETRE_THRESHOLD:
+            return False
+        self.stats.millimetre_frames += 1
+        self._reject(self.stats.sources[source], "marker coordinates in millimetres")
+        self._warn_once(
+            "millimetres",
+            f"marker frame at {frame.stamp_s:.3f} s: coordinates look like millimetres (median |x| = {median:.0f}); "
+            "they must be metres: such frames are rejected (fix the mocap driver's unit setting)",
+        )
+        return True
+
     def _marker_rows(self, frame: MarkerFrame) -> tuple[np.ndarray, np.ndarray]:
-        """Model marker indices and positions of the frame's visible, known, placed markers."""
+        """Model marker indices and positions of the frame's visible, known, placed markers.
+
+        A marker at exactly (0, 0, 0) is impossible (the world origin to the last bit: a driver's
+        placeholder for a lost marker) and rejected; labels the message repeated were dropped
+        (``ambiguous_labels``): both counted."""
         rows, indices, unknown = self._label_map(frame.labels)
         for label in unknown:
             self.stats.unknown_labels[label] += 1
             self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
+        for label in frame.ambiguous_labels:
+            self.stats.ambiguous_labels[label] += 1
+            self._warn_once(
+                f"ambiguous {label}",
+                f"marker label '{label}' came more than once in one frame (a ghost?): those markers are dropped",
+            )
         positions = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)[rows]
         visible = np.isfinite(positions).all(axis=1) & self._placed[indices]
+        at_origin = ~np.any(positions, axis=1)
+        if at_origin.any():
+            self._at_origin(frame, indices[at_origin])
+            visible &= ~at_origin
         return indices[visible], positions[visible]
+
+    def _at_origin(self, frame: MarkerFrame, indices: np.ndarray) -> None:
+        self.stats.markers_at_origin += int(indices.size)
+        for i in indices:
+            label = self.model.marker_labels[i]
+            self._warn_once(
+                f"origin {label}",
+                f"marker '{label}' at exactly (0, 0, 0) at {frame.stamp_s:.3f} s: rejected as impossible (a driver's "
+                "placeholder for a lost marker? markers.zero_is_occluded: true treats it as occluded)",
+            )
 
     def _label_map(self, labels: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         """(rows of the frame, their model marker indices, unknown labels) of a label tuple.
@@ -489,9 +549,13 @@ class Pipeline:
                 counters.gated += len(report.gated)
                 for i in report.gated:
                     self.stats.gated_markers[self.model.marker_labels[i]] += 1
+                self.stats.swapped_markers += report.swapped
                 self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
                 self.stats.downweighted_markers += report.downweighted
                 self.stats.soft_limit_updates += report.limited
+                if report.gated:  # the residual that means divergence is the accepted markers'
+                    used = ~np.isin(indices, report.gated)
+                    indices, positions = indices[used], positions[used]
         counters.processed += 1
         estimate = self._estimate(frame.stamp_s, indices, positions)
         self.stats.step_time_s = time.perf_counter() - started
@@ -603,9 +667,7 @@ class Pipeline:
         repeats = np.where(raw == self._last_raw_imu[imus], self._imu_repeats[imus] + 1, 0)
         self._imu_repeats[imus] = repeats
         self._last_raw_imu[imus] = raw
-        threshold = np.array(
-            [cfg.clip_gyro_above_rad_s or np.inf] * 3 + [cfg.clip_accel_above_m_s2 or np.inf] * 3
-        )
+        threshold = np.array([cfg.clip_gyro_above_rad_s or np.inf] * 3 + [cfg.clip_accel_above_m_s2 or np.inf] * 3)
         return np.any((np.abs(raw) >= threshold) & (repeats >= 2), axis=1)
 
     def _imu_covariance(
