@@ -67,10 +67,12 @@ fusion_node:
       gyro_chi2: 16.27
       # Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown). [runtime]
       gyro_range_rad_s: 0.0
-      # A gyro axis at exactly its two previous values above this (rad/s) is clipped: sample rejected (0 = off).
+      # A gyro axis above this (rad/s) at a standard full scale (500-4000 deg/s), or at exactly its two previous values (then at that value too), is clipped: sample rejected (0 = off).
       clip_gyro_above_rad_s: 5.0
-      # An accelerometer axis at exactly its two previous values above this (m/s²) is clipped (0 = off).
+      # An accelerometer axis above this (m/s²) at a standard full scale (8-32 g), or at exactly its two previous values (then at that value too), is clipped (0 = off).
       clip_accel_above_m_s2: 50.0
+      # An IMU's samples this long after one of its clipped samples are the burst's too: rejected (s; 0 = off).
+      clip_holdoff_s: 0.05
       # A marker rejected this many frames in a row is accepted again. [runtime]
       relock_frames: 20
       # Markers the filter predicts with a larger std (m) are never rejected nor down-weighted. [runtime]

@@ -272,3 +272,63 @@ def test_a_ghost_repeating_a_label_drops_that_label_only(full_body_model: BodyMo
     assert pipeline.stats.resets == 0
     assert _rms_deg(full_body_model, gait, estimates, FAULT_START_S, FAULT_END_S) < BOUND_DEG
     _settled(full_body_model, gait, estimates)
+
+
+# --------------------------------------------------------------------------- IMU content
+GYRO_RANGE_RAD_S, ACCEL_RANGE_M_S2 = np.radians(2000.0), 16.0 * 9.80665  # ±2000 °/s, ±16 g
+
+
+def _clip_at_int16_range(values: np.ndarray, full_scale: float) -> np.ndarray:
+    """A reading of an int16 sensor at ± full_scale: −full_scale ... (1 − 2⁻¹⁵) full_scale."""
+    return np.clip(values, -full_scale, (1.0 - 2.0**-15) * full_scale)
+
+
+def test_a_burst_clipped_at_the_sensor_range_is_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """A 0.2 s shock on the right shank IMU, gyro and accelerometer clipped at ±2000 °/s and ±16 g
+    (a 30 Hz oscillation 1.5× the range on top of the motion): the clipped samples and those
+    between them are dropped, counted; no re-initialisation, back within 0.5 s."""
+    burst_s = 0.2
+    imus = []
+    for sample in gait.imu_samples:
+        t = sample.stamp_s - FAULT_START_S
+        if sample.frame_id == "r_shank_imu" and 0.0 <= t < burst_s:
+            shock = 1.5 * np.sin(2.0 * np.pi * 30.0 * t)
+            sample = dataclasses.replace(
+                sample,
+                angular_velocity_rad_s=_clip_at_int16_range(
+                    sample.angular_velocity_rad_s + shock * GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S
+                ),
+                linear_acceleration_m_s2=_clip_at_int16_range(
+                    sample.linear_acceleration_m_s2 + shock * ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2
+                ),
+            )
+        imus.append(sample)
+    in_burst = sum(s.frame_id == "r_shank_imu" and 0.0 <= s.stamp_s - FAULT_START_S < burst_s for s in imus)
+    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
+    assert pipeline.stats.resets == 0
+    clipped, between = _shown(pipeline, "imu_samples_clipped"), _shown(pipeline, "imu_samples_in_clipped_bursts")
+    # about half at the range (a 1.5× oscillation), the others between them: all but its first sample or two
+    assert clipped > in_burst / 3 and clipped + between >= in_burst - 2
+    assert len(estimates) == len(gait.marker_frames)
+    _settled(full_body_model, gait, estimates, end_s=FAULT_START_S + burst_s)
+
+
+def test_a_range_seen_held_clips_the_next_hold_from_its_first_sample(
+    rigid_body_model: BodyModel, box: SimulatedSession
+) -> None:
+    """A gyro of a non-standard range (7 rad/s) held there twice, 10 samples each: the first hold
+    is known from its third sample (two equal before it), the second from its first (the range
+    is then known)."""
+    holds = ((2.0, 2.05), (2.5, 2.55))
+    imus = []
+    for sample in box.imu_samples:
+        if any(a <= sample.stamp_s < b for a, b in holds):
+            gyro = sample.angular_velocity_rad_s.copy()
+            gyro[0] = 7.0
+            sample = dataclasses.replace(sample, angular_velocity_rad_s=gyro)
+        imus.append(sample)
+    held = [sum(a <= s.stamp_s < b for s in imus) for a, b in holds]
+    assert held == [10, 10]
+    config = PipelineConfig(variant=Variant.FULL, clip_holdoff_s=0.0)
+    _, pipeline = _run(rigid_body_model, box, _arrivals(box, imus=imus), config)
+    assert _shown(pipeline, "imu_samples_clipped") == (held[0] - 2) + held[1]

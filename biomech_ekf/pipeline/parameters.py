@@ -191,13 +191,21 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "gating.clip_gyro_above_rad_s",
         _P.clip_gyro_above_rad_s,
-        "A gyro axis at exactly its two previous values above this (rad/s) is clipped: sample rejected (0 = off).",
+        "A gyro axis above this (rad/s) at a standard full scale (500-4000 deg/s), or at exactly its two previous "
+        "values (then at that value too), is clipped: sample rejected (0 = off).",
         allow_zero=True,
     ),
     Parameter(
         "gating.clip_accel_above_m_s2",
         _P.clip_accel_above_m_s2,
-        "An accelerometer axis at exactly its two previous values above this (m/s²) is clipped (0 = off).",
+        "An accelerometer axis above this (m/s²) at a standard full scale (8-32 g), or at exactly its two previous "
+        "values (then at that value too), is clipped (0 = off).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "gating.clip_holdoff_s",
+        _P.clip_holdoff_s,
+        "An IMU's samples this long after one of its clipped samples are the burst's too: rejected (s; 0 = off).",
         allow_zero=True,
     ),
     Parameter(
@@ -482,6 +490,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
         max_root_residual=values["divergence.max_root_residual"],
         clip_gyro_above_rad_s=values["gating.clip_gyro_above_rad_s"],
         clip_accel_above_m_s2=values["gating.clip_accel_above_m_s2"],
+        clip_holdoff_s=values["gating.clip_holdoff_s"],
         output_rate_hz=values["output.rate_hz"],
         with_std=values["output.std"],
         force_plates=plates,

@@ -36,6 +36,11 @@ from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
 
+#: Standard full scales of MEMS gyroscopes and accelerometers (a sample at one is clipped).
+GYRO_FULL_SCALES_RAD_S = np.radians([250.0, 500.0, 1000.0, 2000.0, 4000.0])
+ACCEL_FULL_SCALES_M_S2 = 9.80665 * np.array([2.0, 4.0, 8.0, 16.0, 32.0])
+FULL_SCALE_TOLERANCE = 1e-3  # relative: 2⁻¹⁵ of an int16 reading, unit conversions (g = 9.81 or 9.80665)
+
 
 class Variant(str, Enum):
     """Which sensors enter the filter."""
@@ -78,6 +83,7 @@ class PipelineConfig:
     # magnitude is clipped at the sensor's range: the sample is rejected (0 = off).
     clip_gyro_above_rad_s: float = 5.0
     clip_accel_above_m_s2: float = 50.0
+    clip_holdoff_s: float = 0.05  # an IMU's samples this long after one of its clipped ones are rejected too
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
@@ -126,7 +132,8 @@ class PipelineStats:
     downweighted_markers: int = 0  # marker observations used with a Huber weight < 1 (beyond the gate)
     downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
     saturated_gyro_samples: int = 0  # gyro samples at the configured range (gating.gyro_range_rad_s), rejected
-    saturated_imu_samples: int = 0  # IMU samples with an axis clipped (a value repeated exactly at speed)
+    saturated_imu_samples: int = 0  # IMU samples with an axis clipped (at a full scale, or repeated exactly at speed)
+    clipped_burst_samples: int = 0  # IMU samples within gating.clip_holdoff_s after a clipped one, rejected
     soft_limit_updates: int = 0  # coordinates pulled back toward a URDF limit (soft pseudo-measurement)
     root_chart_recentrings: int = 0  # re-centrings of the root's Euler chart (root_chart.py)
     joint_chart_recentrings: int = 0  # re-centrings of the 3-DOF joints' Euler charts (root_chart.py)
@@ -155,6 +162,7 @@ class PipelineStats:
             "imu_samples_rejected": sum(c.gated for c in imu_sources),
             "gyro_samples_saturated": self.saturated_gyro_samples,
             "imu_samples_clipped": self.saturated_imu_samples,
+            "imu_samples_in_clipped_bursts": self.clipped_burst_samples,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
@@ -229,6 +237,13 @@ class Pipeline:
         self._divergent_frames = 0
         self._last_raw_imu = np.full((len(model.imus), 6), np.nan)  # clipping: the previous raw sample
         self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
+        self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
+        self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
+        clip = (self.config.clip_gyro_above_rad_s or np.inf, self.config.clip_accel_above_m_s2 or np.inf)
+        self._clip_threshold = np.repeat(clip, 3)  # per axis: gyro x y z, accelerometer x y z
+        self._full_scales = np.vstack(
+            [np.tile(GYRO_FULL_SCALES_RAD_S, (3, 1)), np.tile(ACCEL_FULL_SCALES_M_S2, (3, 1))]
+        )
         groups = np.array(model.coordinate_groups)
         self._root = (groups == GROUP_ROOT_TRANSLATION) | (groups == GROUP_ROOT_ROTATION)
         self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
@@ -629,11 +644,16 @@ class Pipeline:
         finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
         for k in np.flatnonzero(~finite):
             self._reject(self.stats.sources[sources[k]], "non-finite IMU sample")
-        clipped = self._clipped(np.array(imus), gyro, accel) & finite
+        clipped, in_burst = self._clipped(np.array(imus), gyro, accel, samples[0].stamp_s)
+        clipped &= finite
+        in_burst &= finite
         for k in np.flatnonzero(clipped):
             self.stats.saturated_imu_samples += 1
             self._reject(self.stats.sources[sources[k]], "IMU sample clipped at the sensor range")
-        finite &= ~clipped
+        for k in np.flatnonzero(in_burst):
+            self.stats.clipped_burst_samples += 1
+            self._reject(self.stats.sources[sources[k]], "IMU sample in a clipped burst")
+        finite &= ~clipped & ~in_burst
         if not finite.all():
             keep = np.flatnonzero(finite)
             imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
@@ -658,17 +678,38 @@ class Pipeline:
         self.stats.step_time_s = time.perf_counter() - started
         return True
 
-    def _clipped(self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> np.ndarray:
-        """Per sample: an axis at exactly the value of its IMU's two previous samples, above the clip
-        thresholds: held at the sensor's range (a real signal at speed repeats to the last bit at
-        most once, at a peak, by quantisation)."""
+    def _clipped(
+        self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, stamp_s: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(clipped, in a burst) per sample. Clipped at the sensor's range: an axis above the clip
+        thresholds
+
+        - at a standard full scale (±250 … 4000 °/s, ±2 … 32 g, within FULL_SCALE_TOLERANCE:
+          an int16 reading at its end is 1 − 2⁻¹⁵ of it);
+        - or at exactly the value of its IMU's two previous samples (held at a range of another
+          value: a real signal at speed repeats to the last bit at most once, at a peak, by
+          quantisation); that value is then the IMU's range, every later sample at it clipped;
+
+        In a burst: not clipped, but within gating.clip_holdoff_s after a clipped sample of its
+        IMU (a burst's samples between its clipped ones are the burst, not the segment's motion).
+        """
         cfg = self.config
         raw = np.hstack([gyro_rad_s, accel_m_s2])
+        magnitude = np.abs(raw)
         repeats = np.where(raw == self._last_raw_imu[imus], self._imu_repeats[imus] + 1, 0)
         self._imu_repeats[imus] = repeats
         self._last_raw_imu[imus] = raw
-        threshold = np.array([cfg.clip_gyro_above_rad_s or np.inf] * 3 + [cfg.clip_accel_above_m_s2 or np.inf] * 3)
-        return np.any((np.abs(raw) >= threshold) & (repeats >= 2), axis=1)
+        above = magnitude >= self._clip_threshold
+        held = above & (repeats >= 2)
+        if held.any():  # the level it is held at, per IMU and axis kind (gyro, accelerometer)
+            level = np.where(held, magnitude, np.inf).reshape(-1, 2, 3).min(axis=2)
+            self._clip_level[imus] = np.minimum(self._clip_level[imus], level)
+        at_level = magnitude >= (1.0 - FULL_SCALE_TOLERANCE) * np.repeat(self._clip_level[imus], 3, axis=1)
+        full_scale = np.abs(magnitude[..., None] / self._full_scales - 1.0) <= FULL_SCALE_TOLERANCE
+        clipped = np.any(above & (held | at_level | full_scale.any(axis=2)), axis=1)
+        in_burst = ~clipped & (stamp_s - self._last_clipped_s[imus] <= cfg.clip_holdoff_s)
+        self._last_clipped_s[imus[clipped]] = stamp_s
+        return clipped, in_burst
 
     def _imu_covariance(
         self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool, sources: list[str]
