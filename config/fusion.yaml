@@ -106,6 +106,17 @@ fusion_node:
       max_joint_torque_nm: 10000.0
       # Largest root residual (N or N·m) published; beyond: re-initialise.
       max_root_residual: 100000.0
+    imu_check:
+      # Window (s) over which each IMU's rate of turn is compared with every IMU segment's (from its markers); an IMU matching another segment much better than its own is dropped, warned once (0 = off).
+      window_s: 1.0
+      # Time (s) between the markers' fits of the segments' orientations (the baseline of their rates).
+      interval_s: 0.1
+      # An IMU is dropped when its error against its own segment exceeds this times that against another's.
+      ratio: 3.0
+      # ... and exceeds this mean error (rad/s): below it, no IMU is ever dropped.
+      min_error_rad_s: 0.5
+      # A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).
+      max_fit_rms_m: 0.01
     markers:
       # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges).
       zero_is_occluded: false

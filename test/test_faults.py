@@ -332,3 +332,32 @@ def test_a_range_seen_held_clips_the_next_hold_from_its_first_sample(
     config = PipelineConfig(variant=Variant.FULL, clip_holdoff_s=0.0)
     _, pipeline = _run(rigid_body_model, box, _arrivals(box, imus=imus), config)
     assert _shown(pipeline, "imu_samples_clipped") == (held[0] - 2) + held[1]
+
+
+def test_two_swapped_imus_are_named_and_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """The shank IMUs swapped all session (frame_id and topic): each turns at the other shank's
+    rate, which the markers show; both are reported by name and dropped (the healthy ones, the
+    pelvis's among them, kept), and the estimate is back under 1° within 0.5 s."""
+    pair = {"l_shank_imu": "r_shank_imu", "r_shank_imu": "l_shank_imu"}
+    topic = {s.frame_id: s.source for s in gait.imu_samples}
+    imus = [
+        dataclasses.replace(s, frame_id=pair[s.frame_id], source=topic[pair[s.frame_id]]) if s.frame_id in pair else s
+        for s in gait.imu_samples
+    ]
+    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
+    dropped = pipeline.stats.dropped_imus
+    assert set(dropped) == set(pair), dropped
+    assert _shown(pipeline, "imus_dropped_as_disagreeing") == 2
+    assert _shown(pipeline, "imu_samples_of_dropped_imus") > 0
+    for name in pair:
+        assert sum(w.startswith(f"IMU '{name}'") and "dropped" in w for w in pipeline.warnings) == 1
+    when = max(dropped.values())
+    assert when < FAULT_START_S
+    _settled(full_body_model, gait, estimates, end_s=when)
+
+
+def test_a_healthy_session_drops_no_imu(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait))
+    assert pipeline.stats.dropped_imus == {}
+    assert pipeline.stats.resets == 0
+    _settled(full_body_model, gait, estimates, end_s=0.0)

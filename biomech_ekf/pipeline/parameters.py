@@ -20,6 +20,7 @@ import yaml
 from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig
+from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.smoothing import SmoothingConfig
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
@@ -254,6 +255,33 @@ PARAMETERS: tuple[Parameter, ...] = (
         "Largest root residual (N or N·m) published; beyond: re-initialise.",
     ),
     Parameter(
+        "imu_check.window_s",
+        _P.imu_check.window_s,
+        "Window (s) over which each IMU's rate of turn is compared with every IMU segment's (from its markers); "
+        "an IMU matching another segment much better than its own is dropped, warned once (0 = off).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "imu_check.interval_s",
+        _P.imu_check.interval_s,
+        "Time (s) between the markers' fits of the segments' orientations (the baseline of their rates).",
+    ),
+    Parameter(
+        "imu_check.ratio",
+        _P.imu_check.ratio,
+        "An IMU is dropped when its error against its own segment exceeds this times that against another's.",
+    ),
+    Parameter(
+        "imu_check.min_error_rad_s",
+        _P.imu_check.min_error_rad_s,
+        "... and exceeds this mean error (rad/s): below it, no IMU is ever dropped.",
+    ),
+    Parameter(
+        "imu_check.max_fit_rms_m",
+        _P.imu_check.max_fit_rms_m,
+        "A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).",
+    ),
+    Parameter(
         "markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."
     ),
     Parameter("topics.markers", "markers", "visualization_msgs/MarkerArray input topic."),
@@ -480,6 +508,13 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             jump_confirm_messages=int(values["alignment.jump_confirm_messages"]),
             smooth_lagged_data=values["alignment.smooth_lagged_data"],
             history_length_s=values["alignment.history_length_s"],
+        ),
+        imu_check=ImuCheckConfig(
+            window_s=values["imu_check.window_s"],
+            interval_s=values["imu_check.interval_s"],
+            ratio=values["imu_check.ratio"],
+            min_error_rad_s=values["imu_check.min_error_rad_s"],
+            max_fit_rms_m=values["imu_check.max_fit_rms_m"],
         ),
         init_max_rms_m=values["init.max_rms_m"],
         divergence_rms_m=values["divergence.marker_rms_m"],

@@ -33,6 +33,7 @@ from biomech_ekf.measurements import (
 )
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
 
@@ -70,6 +71,8 @@ class PipelineConfig:
     variant: Variant = Variant.FULL
     filter: FilterConfig = field(default_factory=FilterConfig)
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    # An IMU measuring another segment's rates than its own (while the markers track) is dropped.
+    imu_check: ImuCheckConfig = field(default_factory=ImuCheckConfig)
     init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
     divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
     divergence_frames: int = 10
@@ -140,6 +143,8 @@ class PipelineStats:
     singular_outputs: int = 0  # estimates published at the output convention's pole (rates held finite)
     late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
     arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
+    dropped_imus: dict[str, float] = field(default_factory=dict)  # IMU → stamp it was dropped (disagreeing)
+    dropped_imu_samples: int = 0  # samples of dropped IMUs, rejected
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
@@ -163,6 +168,8 @@ class PipelineStats:
             "gyro_samples_saturated": self.saturated_gyro_samples,
             "imu_samples_clipped": self.saturated_imu_samples,
             "imu_samples_in_clipped_bursts": self.clipped_burst_samples,
+            "imus_dropped_as_disagreeing": len(self.dropped_imus),
+            "imu_samples_of_dropped_imus": self.dropped_imu_samples,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
@@ -239,6 +246,9 @@ class Pipeline:
         self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
         self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
         self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
+        # A new calibration (a new model) admits every IMU again.
+        self._imu_check = ImuDisagreement(model, self.config.imu_check)
+        self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
         clip = (self.config.clip_gyro_above_rad_s or np.inf, self.config.clip_accel_above_m_s2 or np.inf)
         self._clip_threshold = np.repeat(clip, 3)  # per axis: gyro x y z, accelerometer x y z
         self._full_scales = np.vstack(
@@ -552,6 +562,8 @@ class Pipeline:
         indices, positions = self._marker_rows(frame)
         self.stats.visible_markers = int(indices.size)
         counters.last_stamp_s = frame.stamp_s
+        for found in self._imu_check.add_markers(frame.stamp_s, indices, positions):
+            self._drop_imu(found, frame.stamp_s)
         if not self.ekf.initialised:
             if not self._try_initialise(frame.stamp_s, indices, positions, near=self._resume_near):
                 counters.processed += 1
@@ -634,6 +646,10 @@ class Pipeline:
             if index in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
+            if self._dropped_imus[index]:
+                self.stats.dropped_imu_samples += 1
+                self._reject(counters, "IMU dropped: it disagrees with its segment")
+                continue
             imus.append(index)
             samples.append(sample)
             sources.append(source)
@@ -675,8 +691,23 @@ class Pipeline:
         self.stats.saturated_gyro_samples += report.saturated
         for i in report.gated:
             self.stats.sources[sources[imus.index(i)]].gated += 1
+        self._imu_check.add_imus(index, gyro - self.gyro_bias[index])
         self.stats.step_time_s = time.perf_counter() - started
         return True
+
+    def _drop_imu(self, found: Disagreement, stamp_s: float) -> None:
+        """Stop using an IMU that measures another segment's rates (until a new calibration)."""
+        self._dropped_imus[found.imu] = True
+        spec, other = self.model.imus[found.imu], self.model.imus[found.matches]
+        self.stats.dropped_imus[spec.name] = stamp_s
+        self._warn_once(
+            f"dropped {spec.name}",
+            f"IMU '{spec.name}' (frame_id '{spec.frame_id}') disagrees with its segment '{spec.segment}': its "
+            f"rate of turn is {found.own_error_rad_s:.2f} rad/s off the segment's markers' on average over "
+            f"{self.config.imu_check.window_s:g} s, {found.matching_error_rad_s:.2f} rad/s off segment "
+            f"'{other.segment}' (IMU '{other.name}'): swapped frame_ids or topics? It is dropped from {stamp_s:.3f} s "
+            "(check the IMU mapping; a new calibration admits it again)",
+        )
 
     def _clipped(
         self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, stamp_s: float

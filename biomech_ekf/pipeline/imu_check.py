@@ -1,0 +1,156 @@
+"""Which IMU keeps disagreeing with its segment (swapped frame_ids or topics, an IMU on another segment).
+
+The rate at which an IMU turns is its segment's whatever the IMU's mounting (a rotation leaves the
+magnitude of an angular velocity unchanged), so it can be checked without trusting the
+calibration, and without the filter (which a wrong IMU drags along): each segment's orientation is
+fitted to its visible markers (Kabsch) every ``interval_s``, the angle it turned through since the
+previous fit over the interval is the segment's rate, and the mean magnitude of each IMU's
+bias-corrected gyro over the same interval is the IMU's. A segment counts only while its markers
+fit it (RMS residual within ``max_fit_rms_m``: the markers track).
+
+Over each ``window_s`` the mean ``|rate of IMU i − rate of the segment of IMU j|`` is averaged for
+every pair. An IMU whose error against its own segment exceeds ``min_error_rad_s`` and ``ratio``
+times its error against another IMU's segment measures that segment, not its own: it is reported.
+The test is specific: a healthy IMU matches its own segment best however wrong the others are, so
+one bad IMU cannot take the healthy ones with it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.model.body_model import BodyModel
+
+
+@dataclass(frozen=True)
+class ImuCheckConfig:
+    """Tunables of the disagreement test (s, rad/s, m)."""
+
+    window_s: float = 1.0  # stamp time over which the errors are averaged; 0 = off
+    interval_s: float = 0.1  # time between the markers' segment fits (the rates' baseline)
+    ratio: float = 3.0  # own-segment error over the best other segment's that reports an IMU
+    min_error_rad_s: float = 0.5  # own-segment mean error below which an IMU is never reported
+    max_fit_rms_m: float = 0.01  # a segment's markers fit it within this: they track
+
+    def __post_init__(self) -> None:
+        valid = (
+            self.window_s >= 0.0
+            and self.interval_s > 0.0
+            and self.ratio > 1.0
+            and self.min_error_rad_s > 0.0
+            and self.max_fit_rms_m > 0.0
+        )
+        if not valid:
+            raise ConfigError(
+                f"imu_check: window_s {self.window_s} must be >= 0 s, interval_s {self.interval_s} > 0 s, "
+                f"ratio {self.ratio} > 1, min_error_rad_s {self.min_error_rad_s} > 0 and max_fit_rms_m "
+                f"{self.max_fit_rms_m} > 0."
+            )
+
+
+@dataclass(frozen=True)
+class Disagreement:
+    """An IMU whose measured rates are another IMU's segment's rather than its own."""
+
+    imu: int
+    matches: int  # the IMU whose segment's rates it measures
+    own_error_rad_s: float  # mean |rate − segment rate| against its own segment over the window
+    matching_error_rad_s: float  # ... against the segment it matches
+
+
+class ImuDisagreement:
+    """The segments' rates from their markers, the IMUs' from their gyros, and the window's errors."""
+
+    def __init__(self, model: BodyModel, config: ImuCheckConfig) -> None:
+        self.config = config
+        segments = sorted({spec.segment for spec in model.imus})
+        self._imu_segment = np.array([segments.index(spec.segment) for spec in model.imus], dtype=int)
+        members = [
+            [k for k, m in enumerate(model.markers) if m.segment == s and m.position_m is not None] for s in segments
+        ]
+        width = max((len(m) for m in members), default=0)
+        self._marker = np.full((len(segments), width), -1, dtype=int)  # model marker index, -1 = padding
+        self._local = np.zeros((len(segments), width, 3))  # the markers in their segment's frame
+        for s, indices in enumerate(members):
+            self._marker[s, : len(indices)] = indices
+            self._local[s, : len(indices)] = [model.markers[k].position_m for k in indices]
+        self._marker_count = len(model.markers)
+        count = len(model.imus)
+        self._rate_sum = np.zeros(count)
+        self._rate_samples = np.zeros(count)
+        self._orientation = np.tile(np.eye(3), (len(segments), 1, 1))
+        self._fitted = np.zeros(len(segments), dtype=bool)
+        self._fit_s = -math.inf
+        self._error = np.zeros((count, count))
+        self._samples = np.zeros((count, count))
+        self._window_start_s = math.nan
+
+    def add_imus(self, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
+        """Bias-corrected gyro samples (s, 3) of the IMUs ``imus``."""
+        self._rate_sum[imus] += np.linalg.norm(gyro_rad_s, axis=1)
+        self._rate_samples[imus] += 1.0
+
+    def add_markers(self, stamp_s: float, indices: np.ndarray, positions_m: np.ndarray) -> list[Disagreement]:
+        """A marker frame's visible markers (model indices, world positions); at the end of a
+        window, the IMUs found disagreeing (then a new window starts)."""
+        if self.config.window_s <= 0.0 or stamp_s - self._fit_s < self.config.interval_s:
+            return []
+        orientation, fitted = self._fit(indices, positions_m)
+        interval_s = stamp_s - self._fit_s
+        both = fitted & self._fitted
+        cosine = (np.einsum("sji,sji->s", self._orientation, orientation) - 1.0) / 2.0
+        segment_rate = np.arccos(np.clip(cosine, -1.0, 1.0)) / interval_s
+        measured = self._rate_samples > 0.0
+        imu_rate = np.where(measured, self._rate_sum / np.maximum(self._rate_samples, 1.0), 0.0)
+        pairs = measured[:, None] & both[self._imu_segment][None, :]
+        self._error += np.where(pairs, np.abs(imu_rate[:, None] - segment_rate[self._imu_segment][None, :]), 0.0)
+        self._samples += pairs
+        self._rate_sum[:] = 0.0
+        self._rate_samples[:] = 0.0
+        self._orientation, self._fitted, self._fit_s = orientation, fitted, stamp_s
+        if math.isnan(self._window_start_s):
+            self._window_start_s = stamp_s
+        if stamp_s - self._window_start_s < self.config.window_s:
+            return []
+        return self._verdict()
+
+    def _fit(self, indices: np.ndarray, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S, 3, 3) orientation of each IMU segment from its visible markers (weighted Kabsch),
+        and whether it is fitted (at least 3 markers, RMS residual within max_fit_rms_m)."""
+        world = np.full((self._marker_count + 1, 3), np.nan)  # the last row: padding
+        world[indices] = positions_m
+        measured = world[self._marker]  # (S, M, 3)
+        weight = np.isfinite(measured).all(axis=2).astype(float)
+        measured = np.nan_to_num(measured)
+        total = np.maximum(weight.sum(axis=1), 1.0)[:, None]
+        local_centre = np.einsum("sm,smi->si", weight, self._local) / total
+        world_centre = np.einsum("sm,smi->si", weight, measured) / total
+        local = (self._local - local_centre[:, None]) * weight[..., None]
+        cross = np.einsum("smi,smj->sij", local, measured - world_centre[:, None])
+        u, _, vt = np.linalg.svd(cross)
+        sign = np.sign(np.linalg.det(np.einsum("sji,skj->sik", vt, u)))
+        vt[:, 2] *= sign[:, None]
+        rotation = np.einsum("sji,skj->sik", vt, u)  # V Uᵀ: local → world
+        residual = np.einsum("sij,smj->smi", rotation, self._local - local_centre[:, None]) - (
+            measured - world_centre[:, None]
+        )
+        rms = np.sqrt(np.einsum("sm,smi,smi->s", weight, residual, residual) / total[:, 0])
+        return rotation, (weight.sum(axis=1) >= 3.0) & (rms <= self.config.max_fit_rms_m)
+
+    def _verdict(self) -> list[Disagreement]:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = np.where(self._samples > 0.0, self._error / self._samples, np.inf)
+        own = np.diag(mean).copy()
+        np.fill_diagonal(mean, np.inf)
+        best = mean.argmin(axis=1)
+        best_error = mean[np.arange(best.size), best]
+        cfg = self.config
+        found = np.flatnonzero(np.isfinite(own) & (own > cfg.min_error_rad_s) & (own > cfg.ratio * best_error))
+        self._error[:] = 0.0
+        self._samples[:] = 0.0
+        self._window_start_s = math.nan
+        return [Disagreement(int(i), int(best[i]), float(own[i]), float(best_error[i])) for i in found]
