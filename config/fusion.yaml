@@ -118,7 +118,7 @@ fusion_node:
       # A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).
       max_fit_rms_m: 0.01
     markers:
-      # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges).
+      # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.
       zero_is_occluded: false
     topics:
       # visualization_msgs/MarkerArray input topic.

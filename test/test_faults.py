@@ -283,15 +283,12 @@ def _clip_at_int16_range(values: np.ndarray, full_scale: float) -> np.ndarray:
     return np.clip(values, -full_scale, (1.0 - 2.0**-15) * full_scale)
 
 
-def test_a_burst_clipped_at_the_sensor_range_is_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
-    """A 0.2 s shock on the right shank IMU, gyro and accelerometer clipped at ±2000 °/s and ±16 g
-    (a 30 Hz oscillation 1.5× the range on top of the motion): the clipped samples and those
-    between them are dropped, counted; no re-initialisation, back within 0.5 s."""
-    burst_s = 0.2
-    imus = []
-    for sample in gait.imu_samples:
-        t = sample.stamp_s - FAULT_START_S
-        if sample.frame_id == "r_shank_imu" and 0.0 <= t < burst_s:
+def _burst(samples: Sequence[ImuSample], frame_id: str, start_s: float, length_s: float) -> list[ImuSample]:
+    """A shock on one IMU: a 30 Hz oscillation 1.5× the range on top of the motion, clipped."""
+    out = []
+    for sample in samples:
+        t = sample.stamp_s - start_s
+        if sample.frame_id == frame_id and 0.0 <= t < length_s:
             shock = 1.5 * np.sin(2.0 * np.pi * 30.0 * t)
             sample = dataclasses.replace(
                 sample,
@@ -302,7 +299,16 @@ def test_a_burst_clipped_at_the_sensor_range_is_dropped(full_body_model: BodyMod
                     sample.linear_acceleration_m_s2 + shock * ACCEL_RANGE_M_S2, ACCEL_RANGE_M_S2
                 ),
             )
-        imus.append(sample)
+        out.append(sample)
+    return out
+
+
+def test_a_burst_clipped_at_the_sensor_range_is_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """A 0.2 s shock on the right shank IMU, gyro and accelerometer clipped at ±2000 °/s and ±16 g
+    (a 30 Hz oscillation 1.5× the range on top of the motion): the clipped samples and those
+    between them are dropped, counted; no re-initialisation, back within 0.5 s."""
+    burst_s = 0.2
+    imus = _burst(gait.imu_samples, "r_shank_imu", FAULT_START_S, burst_s)
     in_burst = sum(s.frame_id == "r_shank_imu" and 0.0 <= s.stamp_s - FAULT_START_S < burst_s for s in imus)
     estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
     assert pipeline.stats.resets == 0
@@ -334,16 +340,24 @@ def test_a_range_seen_held_clips_the_next_hold_from_its_first_sample(
     assert _shown(pipeline, "imu_samples_clipped") == (held[0] - 2) + held[1]
 
 
+SHANKS = {"l_shank_imu": "r_shank_imu", "r_shank_imu": "l_shank_imu"}
+
+
+def _swapped_imus(session: SimulatedSession, pair: dict[str, str]) -> list[ImuSample]:
+    """The samples with the IMUs of ``pair`` swapped (frame_id and topic)."""
+    topic = {s.frame_id: s.source for s in session.imu_samples}
+    return [
+        dataclasses.replace(s, frame_id=pair[s.frame_id], source=topic[pair[s.frame_id]]) if s.frame_id in pair else s
+        for s in session.imu_samples
+    ]
+
+
 def test_two_swapped_imus_are_named_and_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
     """The shank IMUs swapped all session (frame_id and topic): each turns at the other shank's
     rate, which the markers show; both are reported by name and dropped (the healthy ones, the
     pelvis's among them, kept), and the estimate is back under 1° within 0.5 s."""
-    pair = {"l_shank_imu": "r_shank_imu", "r_shank_imu": "l_shank_imu"}
-    topic = {s.frame_id: s.source for s in gait.imu_samples}
-    imus = [
-        dataclasses.replace(s, frame_id=pair[s.frame_id], source=topic[pair[s.frame_id]]) if s.frame_id in pair else s
-        for s in gait.imu_samples
-    ]
+    pair = SHANKS
+    imus = _swapped_imus(gait, pair)
     estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
     dropped = pipeline.stats.dropped_imus
     assert set(dropped) == set(pair), dropped
@@ -361,3 +375,42 @@ def test_a_healthy_session_drops_no_imu(full_body_model: BodyModel, gait: Simula
     assert pipeline.stats.dropped_imus == {}
     assert pipeline.stats.resets == 0
     _settled(full_body_model, gait, estimates, end_s=0.0)
+
+
+def test_after_a_clock_jump_back_the_imu_checks_start_afresh(
+    rigid_body_model: BodyModel, box: SimulatedSession
+) -> None:
+    """A looped recording (the stamps start again, arrival goes on) with a clipped burst: the
+    second pass drops the burst's samples as the first did, no more (a burst hold-off or a
+    segment fit from before the jump does not reach into the new clock's past)."""
+    imus = _burst(box.imu_samples, "body_imu", FAULT_START_S, 0.2)
+    once = _arrivals(box, imus=imus)
+    pipeline = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.FULL), box.gyro_biases)
+    counts = []
+    for shift_s in (0.0, DURATION_S):
+        estimates: list[Estimate] = []
+        for arrival_s, measurement in once:
+            estimates += pipeline.push(measurement, arrival_s + shift_s)
+        estimates += pipeline.flush()
+        stats = pipeline.stats
+        counts.append((stats.saturated_imu_samples, stats.clipped_burst_samples))
+    assert pipeline.stats.clock_jumps == 1
+    (clipped, between), (clipped_twice, between_twice) = counts
+    assert clipped > 0 and between > 0
+    assert (clipped_twice, between_twice) == (2 * clipped, 2 * between)
+    _settled(rigid_body_model, box, estimates, end_s=FAULT_START_S + 0.2)
+
+
+def test_swapped_imus_are_found_after_a_clock_jump_back(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """A healthy pass, then the stamps start again (looped recording) with the shank IMUs
+    swapped: found on the new clock (the segment fits of the old one forgotten at the reset)."""
+    pipeline = Pipeline(full_body_model, PipelineConfig(variant=Variant.FULL), gait.gyro_biases)
+    for shift_s, arrivals in ((0.0, _arrivals(gait)), (DURATION_S, _arrivals(gait, imus=_swapped_imus(gait, SHANKS)))):
+        for arrival_s, measurement in arrivals:
+            pipeline.push(measurement, arrival_s + shift_s)
+        pipeline.flush()
+        if not shift_s:
+            assert pipeline.stats.dropped_imus == {}
+    assert pipeline.stats.clock_jumps == 1
+    assert set(pipeline.stats.dropped_imus) == set(SHANKS)
+    assert max(pipeline.stats.dropped_imus.values()) < FAULT_START_S  # stamps of the second pass

@@ -89,6 +89,16 @@ class ImuDisagreement:
         self._samples = np.zeros((count, count))
         self._window_start_s = math.nan
 
+    def restart(self) -> None:
+        """Forget the window and the last fit (the filter was reset: its clock may have jumped)."""
+        self._rate_sum[:] = 0.0
+        self._rate_samples[:] = 0.0
+        self._fitted[:] = False
+        self._fit_s = -math.inf
+        self._error[:] = 0.0
+        self._samples[:] = 0.0
+        self._window_start_s = math.nan
+
     def add_imus(self, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
         """Bias-corrected gyro samples (s, 3) of the IMUs ``imus``."""
         self._rate_sum[imus] += np.linalg.norm(gyro_rad_s, axis=1)

@@ -282,7 +282,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         "A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).",
     ),
     Parameter(
-        "markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."
+        "markers.zero_is_occluded",
+        False,
+        "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.",
     ),
     Parameter("topics.markers", "markers", "visualization_msgs/MarkerArray input topic."),
     Parameter("topics.mocap4r2_markers", "", "mocap4r2_msgs/Markers input topic (empty = off; needs mocap4r2_msgs)."),

@@ -292,6 +292,8 @@ class Pipeline:
         self.status_message = f"{reason}: waiting for the next marker frame"
         self.stats.resets += 1
         self._last_marker_s = self._last_output_s = -math.inf
+        self._last_clipped_s[:] = -np.inf  # stamps before a clock jump say nothing of those after it
+        self._imu_check.restart()
 
     # ------------------------------------------------------------------ input
     @staticmethod
