@@ -67,10 +67,12 @@ fusion_node:
       gyro_chi2: 16.27
       # Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown). [runtime]
       gyro_range_rad_s: 0.0
-      # A gyro axis at exactly its two previous values above this (rad/s) is clipped: sample rejected (0 = off).
+      # A gyro axis above this (rad/s) at a standard full scale (500-4000 deg/s), or at exactly its two previous values (then at that value too), is clipped: sample rejected (0 = off).
       clip_gyro_above_rad_s: 5.0
-      # An accelerometer axis at exactly its two previous values above this (m/s²) is clipped (0 = off).
+      # An accelerometer axis above this (m/s²) at a standard full scale (8-32 g), or at exactly its two previous values (then at that value too), is clipped (0 = off).
       clip_accel_above_m_s2: 50.0
+      # An IMU's samples this long after one of its clipped samples are the burst's too: rejected (s; 0 = off).
+      clip_holdoff_s: 0.05
       # A marker rejected this many frames in a row is accepted again. [runtime]
       relock_frames: 20
       # Markers the filter predicts with a larger std (m) are never rejected nor down-weighted. [runtime]
@@ -82,6 +84,8 @@ fusion_node:
       sensor_timeout_s: 0.5
       # A stamp this far behind the filter time is a clock jump: reset (s).
       clock_jump_s: 1.0
+      # Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by sensor_timeout_s) that make a clock jump (reset); fewer are rejected as late.
+      jump_confirm_messages: 3
       # Insert a late measurement by re-filtering from history.
       smooth_lagged_data: false
       # How far back smooth_lagged_data reaches (s).
@@ -102,8 +106,19 @@ fusion_node:
       max_joint_torque_nm: 10000.0
       # Largest root residual (N or N·m) published; beyond: re-initialise.
       max_root_residual: 100000.0
+    imu_check:
+      # Window (s) over which each IMU's rate of turn is compared with every IMU segment's (from its markers); an IMU matching another segment much better than its own is dropped, warned once (0 = off).
+      window_s: 1.0
+      # Time (s) between the markers' fits of the segments' orientations (the baseline of their rates).
+      interval_s: 0.1
+      # An IMU is dropped when its error against its own segment exceeds this times that against another's.
+      ratio: 3.0
+      # ... and exceeds this mean error (rad/s): below it, no IMU is ever dropped.
+      min_error_rad_s: 0.5
+      # A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).
+      max_fit_rms_m: 0.01
     markers:
-      # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges).
+      # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.
       zero_is_occluded: false
     topics:
       # visualization_msgs/MarkerArray input topic.

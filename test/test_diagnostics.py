@@ -3,6 +3,7 @@ generically from the pipeline's counters."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -45,13 +46,15 @@ def test_every_rejection_reason_and_invalid_message_is_shown(rigid_body_model: B
     stamp = pipeline.aligner.released_until_s + 0.001
     sample = ImuSample(stamp, "body_imu", np.zeros(3), np.array([0.0, 0.0, 9.81]), source="/imu/body_imu")
     pipeline.push(sample, stamp)
-    pipeline.push(sample, stamp)  # the same IMU twice at one stamp
+    pipeline.push(sample, stamp)  # the same message again: a duplicate, dropped once
+    pipeline.push(dataclasses.replace(sample, source="/imu/body_imu_copy"), stamp)  # the same IMU twice at one stamp
     pipeline.push(ImuSample(stamp, "ghost", np.zeros(3), np.zeros(3), source="/imu/ghost"), stamp)
     pipeline.flush()
     invalid: dict[str, int] = {}
     assert diagnostics.record_invalid(pipeline.stats, invalid, "markers") == 1
     values = _filter_values(pipeline, invalid_messages=invalid)
     assert values["rejected_duplicate_imu_sample_at_one_stamp"] == "1"
+    assert values["duplicate_messages_dropped"] == "1"
     assert values["rejected_unknown_imu"] == "1" and values["unknown_imus"] == "1"
     assert values["rejected_invalid_message"] == "1" and values["invalid_messages"] == "1"
     summary = "\n".join(summary_lines(pipeline, invalid))

@@ -36,7 +36,7 @@ from rosbags.typesys.store import Typestore
 from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import BagError, MeasurementError
-from biomech_ekf.measurements import MarkerFrame, Measurement
+from biomech_ekf.measurements import MILLIMETRE_THRESHOLD, MarkerFrame, Measurement
 
 #: What the storage readers raise on a damaged file (rosbags' mcap reader: ReaderError for a
 #: truncated record, OverflowError for a record length past any file size; sqlite3: DatabaseError).
@@ -51,9 +51,6 @@ STORAGE_ERRORS = (
     struct.error,
     sqlite3.DatabaseError,
 )
-
-#: Median absolute marker coordinate above which coordinates look like millimetres.
-MILLIMETRE_THRESHOLD = 50.0
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ import yaml
 from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig
+from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.smoothing import SmoothingConfig
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
@@ -191,13 +192,21 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "gating.clip_gyro_above_rad_s",
         _P.clip_gyro_above_rad_s,
-        "A gyro axis at exactly its two previous values above this (rad/s) is clipped: sample rejected (0 = off).",
+        "A gyro axis above this (rad/s) at a standard full scale (500-4000 deg/s), or at exactly its two previous "
+        "values (then at that value too), is clipped: sample rejected (0 = off).",
         allow_zero=True,
     ),
     Parameter(
         "gating.clip_accel_above_m_s2",
         _P.clip_accel_above_m_s2,
-        "An accelerometer axis at exactly its two previous values above this (m/s²) is clipped (0 = off).",
+        "An accelerometer axis above this (m/s²) at a standard full scale (8-32 g), or at exactly its two previous "
+        "values (then at that value too), is clipped (0 = off).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "gating.clip_holdoff_s",
+        _P.clip_holdoff_s,
+        "An IMU's samples this long after one of its clipped samples are the burst's too: rejected (s; 0 = off).",
         allow_zero=True,
     ),
     Parameter(
@@ -212,6 +221,12 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
     Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
+    Parameter(
+        "alignment.jump_confirm_messages",
+        AlignmentConfig().jump_confirm_messages,
+        "Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by "
+        "sensor_timeout_s) that make a clock jump (reset); fewer are rejected as late.",
+    ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
     Parameter("init.max_rms_m", _P.init_max_rms_m, "Largest IK marker residual accepted for initialisation (m)."),
@@ -240,7 +255,36 @@ PARAMETERS: tuple[Parameter, ...] = (
         "Largest root residual (N or N·m) published; beyond: re-initialise.",
     ),
     Parameter(
-        "markers.zero_is_occluded", False, "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges)."
+        "imu_check.window_s",
+        _P.imu_check.window_s,
+        "Window (s) over which each IMU's rate of turn is compared with every IMU segment's (from its markers); "
+        "an IMU matching another segment much better than its own is dropped, warned once (0 = off).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "imu_check.interval_s",
+        _P.imu_check.interval_s,
+        "Time (s) between the markers' fits of the segments' orientations (the baseline of their rates).",
+    ),
+    Parameter(
+        "imu_check.ratio",
+        _P.imu_check.ratio,
+        "An IMU is dropped when its error against its own segment exceeds this times that against another's.",
+    ),
+    Parameter(
+        "imu_check.min_error_rad_s",
+        _P.imu_check.min_error_rad_s,
+        "... and exceeds this mean error (rad/s): below it, no IMU is ever dropped.",
+    ),
+    Parameter(
+        "imu_check.max_fit_rms_m",
+        _P.imu_check.max_fit_rms_m,
+        "A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).",
+    ),
+    Parameter(
+        "markers.zero_is_occluded",
+        False,
+        "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.",
     ),
     Parameter("topics.markers", "markers", "visualization_msgs/MarkerArray input topic."),
     Parameter("topics.mocap4r2_markers", "", "mocap4r2_msgs/Markers input topic (empty = off; needs mocap4r2_msgs)."),
@@ -520,8 +564,16 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             max_delay_s=values["alignment.max_delay_s"],
             sensor_timeout_s=values["alignment.sensor_timeout_s"],
             clock_jump_s=values["alignment.clock_jump_s"],
+            jump_confirm_messages=int(values["alignment.jump_confirm_messages"]),
             smooth_lagged_data=values["alignment.smooth_lagged_data"],
             history_length_s=values["alignment.history_length_s"],
+        ),
+        imu_check=ImuCheckConfig(
+            window_s=values["imu_check.window_s"],
+            interval_s=values["imu_check.interval_s"],
+            ratio=values["imu_check.ratio"],
+            min_error_rad_s=values["imu_check.min_error_rad_s"],
+            max_fit_rms_m=values["imu_check.max_fit_rms_m"],
         ),
         init_max_rms_m=values["init.max_rms_m"],
         divergence_rms_m=values["divergence.marker_rms_m"],
@@ -532,6 +584,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
         max_root_residual=values["divergence.max_root_residual"],
         clip_gyro_above_rad_s=values["gating.clip_gyro_above_rad_s"],
         clip_accel_above_m_s2=values["gating.clip_accel_above_m_s2"],
+        clip_holdoff_s=values["gating.clip_holdoff_s"],
         output_rate_hz=values["output.rate_hz"],
         with_std=values["output.std"],
         force_plates=plates,

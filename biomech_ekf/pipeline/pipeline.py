@@ -23,11 +23,24 @@ from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.estimation.root_chart import OutputState, RootChart, published_state
 from biomech_ekf.estimation.uncertainty import output_std
-from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement, WrenchSample
+from biomech_ekf.measurements import (
+    MILLIMETRE_THRESHOLD,
+    Estimate,
+    ImuSample,
+    MarkerFrame,
+    Measurement,
+    WrenchSample,
+)
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
+
+#: Standard full scales of MEMS gyroscopes and accelerometers (a sample at one is clipped).
+GYRO_FULL_SCALES_RAD_S = np.radians([250.0, 500.0, 1000.0, 2000.0, 4000.0])
+ACCEL_FULL_SCALES_M_S2 = 9.80665 * np.array([2.0, 4.0, 8.0, 16.0, 32.0])
+FULL_SCALE_TOLERANCE = 1e-3  # relative: 2⁻¹⁵ of an int16 reading, unit conversions (g = 9.81 or 9.80665)
 
 
 class Variant(str, Enum):
@@ -58,6 +71,8 @@ class PipelineConfig:
     variant: Variant = Variant.FULL
     filter: FilterConfig = field(default_factory=FilterConfig)
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    # An IMU measuring another segment's rates than its own (while the markers track) is dropped.
+    imu_check: ImuCheckConfig = field(default_factory=ImuCheckConfig)
     init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
     divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
     divergence_frames: int = 10
@@ -71,6 +86,7 @@ class PipelineConfig:
     # magnitude is clipped at the sensor's range: the sample is rejected (0 = off).
     clip_gyro_above_rad_s: float = 5.0
     clip_accel_above_m_s2: float = 50.0
+    clip_holdoff_s: float = 0.05  # an IMU's samples this long after one of its clipped ones are rejected too
     force_plates: tuple[ForcePlate, ...] = ()
     plate_by_source: dict[str, str] = field(default_factory=dict)  # wrench source → plate name
     with_estimated_markers: bool = True
@@ -111,17 +127,27 @@ class PipelineStats:
     unknown_imus: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    ambiguous_labels: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # label → frames dropping it
+    markers_at_origin: int = 0  # marker observations at exactly (0, 0, 0), rejected as impossible
+    millimetre_frames: int = 0  # marker frames whose coordinates look like millimetres, rejected
     clock_jumps: int = 0
+    stamp_jumps_rejected: int = 0  # messages whose stamp jumped, rejected as late (a jump not confirmed)
+    duplicates: int = 0  # messages equal to their sender's previous one (same stamp, same content), dropped
+    frozen_stamps: int = 0  # messages with new content at their sender's previous stamp, rejected
+    swapped_markers: int = 0  # of the rejected markers: in a pair whose labels are swapped (each at the other's place)
     downweighted_markers: int = 0  # marker observations used with a Huber weight < 1 (beyond the gate)
     downweighted_imu_samples: int = 0  # IMU samples used with a Huber weight < 1
     saturated_gyro_samples: int = 0  # gyro samples at the configured range (gating.gyro_range_rad_s), rejected
-    saturated_imu_samples: int = 0  # IMU samples with an axis clipped (a value repeated exactly at speed)
+    saturated_imu_samples: int = 0  # IMU samples with an axis clipped (at a full scale, or repeated exactly at speed)
+    clipped_burst_samples: int = 0  # IMU samples within gating.clip_holdoff_s after a clipped one, rejected
     soft_limit_updates: int = 0  # coordinates pulled back toward a URDF limit (soft pseudo-measurement)
     root_chart_recentrings: int = 0  # re-centrings of the root's Euler chart (root_chart.py)
     joint_chart_recentrings: int = 0  # re-centrings of the 3-DOF joints' Euler charts (root_chart.py)
     singular_outputs: int = 0  # estimates published at the output convention's pole (rates held finite)
     late_replayed: int = 0  # late measurements inserted by smooth_lagged_data
     arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
+    dropped_imus: dict[str, float] = field(default_factory=dict)  # IMU → stamp it was dropped (disagreeing)
+    dropped_imu_samples: int = 0  # samples of dropped IMUs, rejected
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
@@ -139,15 +165,25 @@ class PipelineStats:
         counters = {
             "markers_downweighted": self.downweighted_markers,
             "markers_rejected_as_outliers": sum(self.gated_markers.values()),
+            "markers_rejected_as_swapped": self.swapped_markers,
             "imu_samples_downweighted": self.downweighted_imu_samples,
             "imu_samples_rejected": sum(c.gated for c in imu_sources),
             "gyro_samples_saturated": self.saturated_gyro_samples,
             "imu_samples_clipped": self.saturated_imu_samples,
+            "imu_samples_in_clipped_bursts": self.clipped_burst_samples,
+            "imus_dropped_as_disagreeing": len(self.dropped_imus),
+            "imu_samples_of_dropped_imus": self.dropped_imu_samples,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
             "singular_outputs": self.singular_outputs,
             "numerical_rejections": self.numerical_rejections,
+            "markers_at_origin_rejected": self.markers_at_origin,
+            "ambiguous_labels_dropped": sum(self.ambiguous_labels.values()),
+            "millimetre_frames_rejected": self.millimetre_frames,
+            "stamp_jumps_rejected": self.stamp_jumps_rejected,
+            "duplicate_messages_dropped": self.duplicates,
+            "frozen_stamps_rejected": self.frozen_stamps,
         }
         counters.update({f"reinitialised_{kind.replace(' ', '_')}": n for kind, n in sorted(self.divergences.items())})
         return counters
@@ -173,6 +209,7 @@ class Pipeline:
         self._history: deque[_HistoryStep] = deque()
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
+        self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
         # What every estimate goes through (pipeline/smoothing.py): fixed-lag, or replay --smooth.
         self.smoother: Any = None
         self._set_model(model, gyro_bias_rad_s or {})
@@ -210,6 +247,16 @@ class Pipeline:
         self._divergent_frames = 0
         self._last_raw_imu = np.full((len(model.imus), 6), np.nan)  # clipping: the previous raw sample
         self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
+        self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
+        self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
+        # A new calibration (a new model) admits every IMU again.
+        self._imu_check = ImuDisagreement(model, self.config.imu_check)
+        self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
+        clip = (self.config.clip_gyro_above_rad_s or np.inf, self.config.clip_accel_above_m_s2 or np.inf)
+        self._clip_threshold = np.repeat(clip, 3)  # per axis: gyro x y z, accelerometer x y z
+        self._full_scales = np.vstack(
+            [np.tile(GYRO_FULL_SCALES_RAD_S, (3, 1)), np.tile(ACCEL_FULL_SCALES_M_S2, (3, 1))]
+        )
         groups = np.array(model.coordinate_groups)
         self._root = (groups == GROUP_ROOT_TRANSLATION) | (groups == GROUP_ROOT_ROTATION)
         self._resume_near: np.ndarray | None = None  # where the filter was before a re-initialisation
@@ -256,6 +303,8 @@ class Pipeline:
         self.status_message = f"{reason}: waiting for the next marker frame"
         self.stats.resets += 1
         self._last_marker_s = self._last_output_s = -math.inf
+        self._last_clipped_s[:] = -np.inf  # stamps before a clock jump say nothing of those after it
+        self._imu_check.restart()
 
     # ------------------------------------------------------------------ input
     @staticmethod
@@ -277,6 +326,8 @@ class Pipeline:
         stamp = measurement.stamp_s
         if not math.isfinite(stamp):
             return self._reject(counters, "non-finite stamp")
+        if self._repeats_stamp(source, measurement, counters):
+            return []
         # The estimate of a marker frame includes every IMU sample of its own stamp.
         last = isinstance(measurement, MarkerFrame)
         result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
@@ -284,17 +335,48 @@ class Pipeline:
             self.stats.clock_jumps += 1
             self._warn_once(
                 f"clock jump {self.stats.clock_jumps}",
-                f"time jumped backwards (stamp {stamp:.3f} s, filter at {self.aligner.released_until_s:.3f} s): "
-                "filter reset",
+                f"time jumped {result.stamp_jump} (stamp {stamp:.3f} s, filter at "
+                f"{self.aligner.released_until_s:.3f} s): filter reset",
             )
-            self.reset("clock jumped backwards")
+            self.reset(f"clock jumped {result.stamp_jump}")
             result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
+        elif result.stamp_jump:
+            self.stats.stamp_jumps_rejected += 1
+            previous = self.aligner.sources[source].last_stamp_s
+            self._warn_once(
+                f"stamp jump {source}",
+                f"source '{source}': stamp {stamp:.3f} s after {previous:.3f} s (a step of {stamp - previous:+.3f} s): "
+                "rejected as late, until its next messages confirm a clock jump",
+            )
         if result.late:
             counters.late += 1
             if self.config.alignment.smooth_lagged_data and self._history and stamp >= self._history[0].stamp_s:
                 return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _repeats_stamp(self, source: str, measurement: Measurement, counters: SourceCounters) -> bool:
+        """True (counted) when the measurement has its sender's previous stamp: the same content is
+        a duplicate (processed once); new content means the sender's stamps stand still (its clock
+        or driver is broken): rejected, never filtered at one instant twice."""
+        key = (source, measurement.frame_id) if isinstance(measurement, ImuSample) else (source, "")
+        previous = self._last_input.get(key)
+        self._last_input[key] = measurement
+        if previous is None or previous.stamp_s != measurement.stamp_s:
+            return False
+        if _same_content(previous, measurement):
+            self.stats.duplicates += 1
+            self._reject(counters, "duplicate message")
+            return True
+        self.stats.frozen_stamps += 1
+        self._reject(counters, "stamp of the previous message repeated")
+        self._warn_once(
+            f"frozen stamps {key}",
+            f"source '{source}{'/' + key[1] if key[1] else ''}': new data stamped {measurement.stamp_s:.3f} s like "
+            "its previous message: its stamps stand still, such messages are rejected (fix the sender's clock "
+            "or header stamps)",
+        )
+        return True
 
     def _replay_from(self, stamp_s: float, source: str, measurement: Measurement) -> list[Estimate]:
         """robot_localization's smooth_lagged_data: go back to the state before ``stamp_s``,
@@ -365,6 +447,8 @@ class Pipeline:
                     if estimate is not None:
                         estimates.append(estimate)
             elif isinstance(first, MarkerFrame):
+                if self._in_millimetres(source, first):
+                    continue  # the IMUs go on alone (output_rate_hz) as through any marker gap
                 if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
                     interval = stamp_s - self._last_marker_s
                     self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
@@ -411,15 +495,58 @@ class Pipeline:
         counters.processed += 1
         counters.last_stamp_s = sample.stamp_s
 
+    def _in_millimetres(self, source: str, frame: MarkerFrame) -> bool:
+        """True (rejected, counted, warned once) when the frame's coordinates look like millimetres:
+        the median absolute visible coordinate above MILLIMETRE_THRESHOLD (50 m: no capture volume)."""
+        values = np.abs(np.asarray(frame.positions_m, dtype=float))
+        finite = np.isfinite(values)
+        if not np.any(values > MILLIMETRE_THRESHOLD, where=finite):
+            return False
+        median = float(np.median(values[finite]))
+        if median <= MILLIMETRE_THRESHOLD:
+            return False
+        self.stats.millimetre_frames += 1
+        self._reject(self.stats.sources[source], "marker coordinates in millimetres")
+        self._warn_once(
+            "millimetres",
+            f"marker frame at {frame.stamp_s:.3f} s: coordinates look like millimetres (median |x| = {median:.0f}); "
+            "they must be metres: such frames are rejected (fix the mocap driver's unit setting)",
+        )
+        return True
+
     def _marker_rows(self, frame: MarkerFrame) -> tuple[np.ndarray, np.ndarray]:
-        """Model marker indices and positions of the frame's visible, known, placed markers."""
+        """Model marker indices and positions of the frame's visible, known, placed markers.
+
+        A marker at exactly (0, 0, 0) is impossible (the world origin to the last bit: a driver's
+        placeholder for a lost marker) and rejected; labels the message repeated were dropped
+        (``ambiguous_labels``): both counted."""
         rows, indices, unknown = self._label_map(frame.labels)
         for label in unknown:
             self.stats.unknown_labels[label] += 1
             self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
+        for label in frame.ambiguous_labels:
+            self.stats.ambiguous_labels[label] += 1
+            self._warn_once(
+                f"ambiguous {label}",
+                f"marker label '{label}' came more than once in one frame (a ghost?): those markers are dropped",
+            )
         positions = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)[rows]
         visible = np.isfinite(positions).all(axis=1) & self._placed[indices]
+        at_origin = ~np.any(positions, axis=1)
+        if at_origin.any():
+            self._at_origin(frame, indices[at_origin])
+            visible &= ~at_origin
         return indices[visible], positions[visible]
+
+    def _at_origin(self, frame: MarkerFrame, indices: np.ndarray) -> None:
+        self.stats.markers_at_origin += int(indices.size)
+        for i in indices:
+            label = self.model.marker_labels[i]
+            self._warn_once(
+                f"origin {label}",
+                f"marker '{label}' at exactly (0, 0, 0) at {frame.stamp_s:.3f} s: rejected as impossible (a driver's "
+                "placeholder for a lost marker? markers.zero_is_occluded: true treats it as occluded)",
+            )
 
     def _label_map(self, labels: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
         """(rows of the frame, their model marker indices, unknown labels) of a label tuple.
@@ -448,6 +575,8 @@ class Pipeline:
         indices, positions = self._marker_rows(frame)
         self.stats.visible_markers = int(indices.size)
         counters.last_stamp_s = frame.stamp_s
+        for found in self._imu_check.add_markers(frame.stamp_s, indices, positions):
+            self._drop_imu(found, frame.stamp_s)
         if not self.ekf.initialised:
             if not self._try_initialise(frame.stamp_s, indices, positions, near=self._resume_near):
                 counters.processed += 1
@@ -460,9 +589,13 @@ class Pipeline:
                 counters.gated += len(report.gated)
                 for i in report.gated:
                     self.stats.gated_markers[self.model.marker_labels[i]] += 1
+                self.stats.swapped_markers += report.swapped
                 self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
                 self.stats.downweighted_markers += report.downweighted
                 self.stats.soft_limit_updates += report.limited
+                if report.gated:  # the residual that means divergence is the accepted markers'
+                    used = ~np.isin(indices, report.gated)
+                    indices, positions = indices[used], positions[used]
         counters.processed += 1
         estimate = self._estimate(frame.stamp_s, indices, positions)
         self.stats.step_time_s = time.perf_counter() - started
@@ -526,6 +659,10 @@ class Pipeline:
             if index in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
+            if self._dropped_imus[index]:
+                self.stats.dropped_imu_samples += 1
+                self._reject(counters, "IMU dropped: it disagrees with its segment")
+                continue
             imus.append(index)
             samples.append(sample)
             sources.append(source)
@@ -536,11 +673,16 @@ class Pipeline:
         finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
         for k in np.flatnonzero(~finite):
             self._reject(self.stats.sources[sources[k]], "non-finite IMU sample")
-        clipped = self._clipped(np.array(imus), gyro, accel) & finite
+        clipped, in_burst = self._clipped(np.array(imus), gyro, accel, samples[0].stamp_s)
+        clipped &= finite
+        in_burst &= finite
         for k in np.flatnonzero(clipped):
             self.stats.saturated_imu_samples += 1
             self._reject(self.stats.sources[sources[k]], "IMU sample clipped at the sensor range")
-        finite &= ~clipped
+        for k in np.flatnonzero(in_burst):
+            self.stats.clipped_burst_samples += 1
+            self._reject(self.stats.sources[sources[k]], "IMU sample in a clipped burst")
+        finite &= ~clipped & ~in_burst
         if not finite.all():
             keep = np.flatnonzero(finite)
             imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
@@ -562,22 +704,56 @@ class Pipeline:
         self.stats.saturated_gyro_samples += report.saturated
         for i in report.gated:
             self.stats.sources[sources[imus.index(i)]].gated += 1
+        self._imu_check.add_imus(index, gyro - self.gyro_bias[index])
         self.stats.step_time_s = time.perf_counter() - started
         return True
 
-    def _clipped(self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> np.ndarray:
-        """Per sample: an axis at exactly the value of its IMU's two previous samples, above the clip
-        thresholds: held at the sensor's range (a real signal at speed repeats to the last bit at
-        most once, at a peak, by quantisation)."""
+    def _drop_imu(self, found: Disagreement, stamp_s: float) -> None:
+        """Stop using an IMU that measures another segment's rates (until a new calibration)."""
+        self._dropped_imus[found.imu] = True
+        spec, other = self.model.imus[found.imu], self.model.imus[found.matches]
+        self.stats.dropped_imus[spec.name] = stamp_s
+        self._warn_once(
+            f"dropped {spec.name}",
+            f"IMU '{spec.name}' (frame_id '{spec.frame_id}') disagrees with its segment '{spec.segment}': its "
+            f"rate of turn is {found.own_error_rad_s:.2f} rad/s off the segment's markers' on average over "
+            f"{self.config.imu_check.window_s:g} s, {found.matching_error_rad_s:.2f} rad/s off segment "
+            f"'{other.segment}' (IMU '{other.name}'): swapped frame_ids or topics? It is dropped from {stamp_s:.3f} s "
+            "(check the IMU mapping; a new calibration admits it again)",
+        )
+
+    def _clipped(
+        self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, stamp_s: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(clipped, in a burst) per sample. Clipped at the sensor's range: an axis above the clip
+        thresholds
+
+        - at a standard full scale (±250 … 4000 °/s, ±2 … 32 g, within FULL_SCALE_TOLERANCE:
+          an int16 reading at its end is 1 − 2⁻¹⁵ of it);
+        - or at exactly the value of its IMU's two previous samples (held at a range of another
+          value: a real signal at speed repeats to the last bit at most once, at a peak, by
+          quantisation); that value is then the IMU's range, every later sample at it clipped;
+
+        In a burst: not clipped, but within gating.clip_holdoff_s after a clipped sample of its
+        IMU (a burst's samples between its clipped ones are the burst, not the segment's motion).
+        """
         cfg = self.config
         raw = np.hstack([gyro_rad_s, accel_m_s2])
+        magnitude = np.abs(raw)
         repeats = np.where(raw == self._last_raw_imu[imus], self._imu_repeats[imus] + 1, 0)
         self._imu_repeats[imus] = repeats
         self._last_raw_imu[imus] = raw
-        threshold = np.array(
-            [cfg.clip_gyro_above_rad_s or np.inf] * 3 + [cfg.clip_accel_above_m_s2 or np.inf] * 3
-        )
-        return np.any((np.abs(raw) >= threshold) & (repeats >= 2), axis=1)
+        above = magnitude >= self._clip_threshold
+        held = above & (repeats >= 2)
+        if held.any():  # the level it is held at, per IMU and axis kind (gyro, accelerometer)
+            level = np.where(held, magnitude, np.inf).reshape(-1, 2, 3).min(axis=2)
+            self._clip_level[imus] = np.minimum(self._clip_level[imus], level)
+        at_level = magnitude >= (1.0 - FULL_SCALE_TOLERANCE) * np.repeat(self._clip_level[imus], 3, axis=1)
+        full_scale = np.abs(magnitude[..., None] / self._full_scales - 1.0) <= FULL_SCALE_TOLERANCE
+        clipped = np.any(above & (held | at_level | full_scale.any(axis=2)), axis=1)
+        in_burst = ~clipped & (stamp_s - self._last_clipped_s[imus] <= cfg.clip_holdoff_s)
+        self._last_clipped_s[imus[clipped]] = stamp_s
+        return clipped, in_burst
 
     def _imu_covariance(
         self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool, sources: list[str]
@@ -734,6 +910,21 @@ class _HistoryStep:
     filter: FilterSnapshot
     wrenches: dict[str, np.ndarray]
     flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
+
+
+def _same_content(a: Measurement, b: Measurement) -> bool:
+    """Two measurements of one sender carry the same data (a duplicated message)."""
+    if isinstance(a, MarkerFrame) and isinstance(b, MarkerFrame):
+        return a.labels == b.labels and np.array_equal(a.positions_m, b.positions_m, equal_nan=True)
+    if isinstance(a, ImuSample) and isinstance(b, ImuSample):
+        return np.array_equal(a.angular_velocity_rad_s, b.angular_velocity_rad_s, equal_nan=True) and np.array_equal(
+            a.linear_acceleration_m_s2, b.linear_acceleration_m_s2, equal_nan=True
+        )
+    if isinstance(a, WrenchSample) and isinstance(b, WrenchSample):
+        return np.array_equal(a.force_n, b.force_n, equal_nan=True) and np.array_equal(
+            a.torque_nm, b.torque_nm, equal_nan=True
+        )
+    return False
 
 
 def _valid_covariance(covariance: np.ndarray | None) -> bool:
