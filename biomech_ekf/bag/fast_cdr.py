@@ -1,4 +1,5 @@
-"""A field-skipping reader of Jazzy ``visualization_msgs/MarkerArray`` CDR bytes, for the live node.
+"""Field-skipping readers of Jazzy ``visualization_msgs/MarkerArray`` and ``sensor_msgs/Imu`` CDR
+bytes, for the live node and the bag reader (replay).
 
 A mocap frame of 47 markers is ~20 kB of CDR with a dozen fields per marker that the
 conversion never reads (texture, mesh, colours, ...). Building every field with the generic
@@ -12,6 +13,14 @@ to its size relative to the start of the data; a string is a uint32 length (with
 and the bytes; a sequence is a uint32 count and the elements. The layout is Jazzy's
 ``Marker`` (with ``texture``, ``uv_coordinates``, ``mesh_file``); big-endian data is decoded
 by the typestore instead.
+
+``sensor_msgs/Imu`` has no optional field to skip, but its 37 doubles after the header are
+contiguous: :func:`imu_view` reads them with one ``struct`` call (the generic deserialiser
+builds seven nested objects and three NumPy arrays per sample; 13 IMUs at 200 Hz are 2600
+samples a second).
+
+The bag reader uses these views only for topics whose recorded definition is Jazzy's (same
+RIHS01 hash); other layouts go through the generic deserialiser.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ _U32 = struct.Struct("<I").unpack_from
 _STAMP = struct.Struct("<iI").unpack_from
 _ID_TYPE_ACTION = struct.Struct("<iii").unpack_from
 _POINT = struct.Struct("<3d").unpack_from
+_IMU_BODY = struct.Struct("<37d")  # orientation 4, its covariance 9, gyro 3 + 9, accelerometer 3 + 9
 _LITTLE_ENDIAN = 1  # second byte of the encapsulation header: 0x0001 = CDR_LE
 
 
@@ -36,6 +46,13 @@ _Point = namedtuple("_Point", "x y z")
 _Pose = namedtuple("_Pose", "position")
 _Marker = namedtuple("_Marker", "header ns id action pose text")
 _MarkerArray = namedtuple("_MarkerArray", "markers")
+_Quaternion = namedtuple("_Quaternion", "x y z w")
+_Vector3 = namedtuple("_Vector3", "x y z")
+_Imu = namedtuple(
+    "_Imu",
+    "header orientation orientation_covariance angular_velocity angular_velocity_covariance "
+    "linear_acceleration linear_acceleration_covariance",
+)
 
 
 def marker_array_view(raw: bytes | memoryview) -> Any:
@@ -92,3 +109,29 @@ def marker_array_view(raw: bytes | memoryview) -> Any:
     if offset > len(data):
         raise ValueError(f"a visualization_msgs/MarkerArray of {len(data)} bytes is truncated")
     return _MarkerArray(markers)
+
+
+def imu_view(raw: bytes | memoryview) -> Any:
+    """The fields of an Imu that :func:`~biomech_ekf.bag.conversions.imu_sample_from_imu` reads
+    (covariances as 9-tuples; a typestore message if big-endian). ValueError if truncated."""
+    if len(raw) < 8 or raw[1] != _LITTLE_ENDIAN:
+        return ts.deserialize(bytes(raw), ts.IMU)
+    data = bytes(raw)
+    base = 4
+    try:
+        sec, nanosec = _STAMP(data, base)
+        length = _U32(data, base + 8)[0]
+        frame_id = data[base + 12 : base + 11 + length].decode("utf-8") if length > 1 else ""
+        offset = base + ((12 + length + 7) & ~7)  # the doubles are 8-aligned from the data start
+        v = _IMU_BODY.unpack_from(data, offset)
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise ValueError(f"a sensor_msgs/msg/Imu of {len(data)} bytes is truncated or corrupt: {exc}") from exc
+    return _Imu(
+        _Header(_Stamp(sec, nanosec), frame_id),
+        _Quaternion(*v[0:4]),
+        v[4:13],
+        _Vector3(*v[13:16]),
+        v[16:25],
+        _Vector3(*v[25:28]),
+        v[28:37],
+    )

@@ -64,7 +64,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import replay_bag, summary_lines, write_estimates
+    from biomech_ekf.cli.replay import replay_bag, summary_lines
 
     model = _model(args.model)
     config, values = _pipeline_config(args.params, args.variant)
@@ -85,11 +85,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
         zero_is_occluded=values["markers.zero_is_occluded"],
         progress=not args.quiet,
         smooth=parameters.smoothing_config(values) if args.smooth else None,
+        out=args.out,
+        estimated_markers=not args.no_estimated_markers,
     )
     stats = result.pipeline.stats
     for warning in result.pipeline.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    if not result.estimates:
+    if not result.count:
         unknown = sorted(stats.unknown_labels)
         if unknown and not any(label in model.marker_index for label in unknown):
             raise BiomechEkfError(
@@ -97,9 +99,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 f"the model's marker set ({', '.join(model.marker_labels[:6])}, ...): wrong model (--model)?"
             )
         raise BiomechEkfError(f"no estimate produced: {result.pipeline.status_message}")
-    write_estimates(args.out, result.estimates)
     print(
-        f"wrote {args.out}: {len(result.estimates)} estimates ({config.variant.value}); "
+        f"wrote {args.out}: {result.count} estimates ({config.variant.value}); "
         f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
         f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
     )
@@ -227,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--smooth",
         action="store_true",
         help="fixed-interval RTS smoother over the pass: smoothed estimates on the same topics (smoothing.*)",
+    )
+    p.add_argument(
+        "--no-estimated-markers", action="store_true", help="do not write /estimated_markers (a faster, smaller bag)"
     )
     p.set_defaults(run=cmd_replay)
 

@@ -1,16 +1,23 @@
-"""Offline replay: a rosbag2 through the same Pipeline the live node runs, into an output bag."""
+"""Offline replay: a rosbag2 through the same Pipeline the live node runs, into an output bag.
+
+With an output path, :func:`replay_bag` streams every estimate into the bag as the pipeline
+makes it (:class:`EstimateWriter`; memory stays bounded however long the recording), except with
+``--smooth``, whose smoothed estimates exist only once the pass is over.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import shutil
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
 
 import numpy as np
 from tqdm import tqdm
 
-from biomech_ekf.bag import conversions as cv
 from biomech_ekf.bag import typestore as ts
+from biomech_ekf.bag.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
 from biomech_ekf.bag.reader import BagReader
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.errors import BagError
@@ -34,11 +41,16 @@ JOINT_STATE_STD = "/joint_state_std"
 
 @dataclass
 class ReplayResult:
-    """Estimates of a replay and the pipeline that made them (for its counters)."""
+    """Estimates of a replay and the pipeline that made them (for its counters).
+
+    ``estimates`` is empty when they were streamed into an output bag; ``count`` is the number of
+    estimates either way.
+    """
 
     estimates: list[Estimate]
     pipeline: Pipeline
     smoothing: SmoothingStats | None = None  # replay --smooth: the estimates are the smoothed ones
+    count: int = 0
 
 
 def replay_bag(
@@ -51,12 +63,18 @@ def replay_bag(
     zero_is_occluded: bool = False,
     progress: bool = False,
     smooth: SmoothingConfig | None = None,
+    out: str | Path | None = None,
+    estimated_markers: bool = True,
 ) -> ReplayResult:
     """Push every measurement of the bag into a Pipeline with arrival = its log time.
 
     ``smooth``: a fixed-interval RTS smoother over the pass (its filter per
     :func:`~biomech_ekf.pipeline.smoothing.smoothing_pipeline_config`); the smoothed estimates
     are returned, one per filtered estimate, with the same stamps.
+
+    ``out``: write the estimates into this new bag (:class:`EstimateWriter`; ``estimated_markers``
+    False leaves that topic out) as they come instead of returning them. A replay that fails or
+    produces no estimate leaves no output bag.
     """
     smoother = None
     if smooth is not None:
@@ -64,31 +82,65 @@ def replay_bag(
     pipeline = Pipeline(model, config, gyro_bias_rad_s)
     if smooth is not None:
         smoother = FixedIntervalSmoother(pipeline)
-    wrench_topics = {f"/{topic.lstrip('/')}": plate for topic, plate in config.plate_by_source.items()}
-    with BagReader(bag_path) as bag:
-        needs_imus = config.variant is not Variant.MARKERS
-        stream = bag.read_measurements(
-            marker_topic,
-            imu_topics=imu_topics if needs_imus else [],
-            wrench_topics=wrench_topics,
-            zero_is_occluded=zero_is_occluded,
-            require_imus=needs_imus,
-        )
-        total = sum(
-            summary.count
-            for topic, summary in bag.contents.topics.items()
-            if topic == marker_topic or (needs_imus and summary.msgtype == ts.IMU) or topic in wrench_topics
-        )
-        estimates: list[Estimate] = []
-        for arrival_s, measurement in tqdm(
-            stream, total=total, disable=not progress, unit="msg", desc=f"replay {config.variant.value}"
-        ):
-            estimates += pipeline.push(measurement, arrival_s)
-        estimates += pipeline.flush()
+    writer = EstimateWriter(out, estimated_markers=estimated_markers) if out is not None else None
+    estimates: list[Estimate] = []
+    sink: Callable[[Estimate], None] = estimates.append
     if smoother is not None:
-        estimates = smoother.smoothed()
-        return ReplayResult(estimates, pipeline, smoother.stats)
-    return ReplayResult(estimates, pipeline)
+        sink = _smoothed_later
+    elif writer is not None:
+        sink = writer.write
+    wrench_topics = _wrench_topics(config)
+    count = 0
+    try:
+        with BagReader(bag_path) as bag:
+            needs_imus = config.variant is not Variant.MARKERS
+            stream = bag.read_measurements(
+                marker_topic,
+                imu_topics=imu_topics if needs_imus else [],
+                wrench_topics=wrench_topics,
+                zero_is_occluded=zero_is_occluded,
+                require_imus=needs_imus,
+            )
+            total = sum(
+                summary.count
+                for topic, summary in bag.contents.topics.items()
+                if topic == marker_topic or (needs_imus and summary.msgtype == ts.IMU) or topic in wrench_topics
+            )
+            for arrival_s, measurement in tqdm(
+                stream, total=total, disable=not progress, unit="msg", desc=f"replay {config.variant.value}"
+            ):
+                for estimate in pipeline.push(measurement, arrival_s):
+                    sink(estimate)
+                    count += 1
+            for estimate in pipeline.flush():
+                sink(estimate)
+                count += 1
+        smoothing = None
+        if smoother is not None:
+            estimates, smoothing = smoother.smoothed(), smoother.stats
+            count = len(estimates)
+            if writer is not None:
+                for estimate in estimates:
+                    writer.write(estimate)
+                estimates = []
+        if writer is not None:
+            if count:
+                writer.close()
+            else:
+                writer.discard()
+    except BaseException:
+        if writer is not None:
+            writer.discard()
+        raise
+    return ReplayResult(estimates, pipeline, smoothing, count)
+
+
+def _smoothed_later(estimate: Estimate) -> None:
+    """Where a smoothed replay's filtered estimates go: nowhere (the smoother keeps what it needs)."""
+
+
+def _wrench_topics(config: PipelineConfig) -> dict[str, str]:
+    return {f"/{topic.lstrip('/')}": plate for topic, plate in config.plate_by_source.items()}
 
 
 def summary_lines(stats: PipelineStats) -> list[str]:
@@ -119,24 +171,98 @@ def summary_lines(stats: PipelineStats) -> list[str]:
     return lines
 
 
-def write_estimates(path: str | Path, estimates: Iterable[Estimate], world_frame: str = "world") -> Path:
+class EstimateWriter:
+    """The node's output topics of a stream of estimates into a new bag (joint_states,
+    joint_state_full, estimated_markers unless ``estimated_markers`` is False, joint_state_std).
+
+    The CDR bytes come from :mod:`~biomech_ekf.bag.cdr_templates` (the same bytes as serialising
+    the messages of :mod:`~biomech_ekf.bag.conversions`). Use as a context manager, or call
+    :meth:`close` (finish the bag) or :meth:`discard` (remove it).
+    """
+
+    def __init__(self, path: str | Path, world_frame: str = "world", estimated_markers: bool = True) -> None:
+        self.path = Path(path)
+        self._bag = BagWriter(self.path)
+        self._created = False
+        self.world_frame = world_frame
+        self.estimated_markers = estimated_markers
+        self.count = 0
+        self._encoders: tuple[JointStateEncoder, JointTrajectoryEncoder, JointStateEncoder] | None = None
+        self._markers = MarkerArrayEncoder(world_frame)
+
+    def open(self) -> EstimateWriter:
+        """Create the bag and its topics (idempotent)."""
+        if not self._created:
+            self._bag.open()
+            self._created = True
+            self._bag.add_topic(JOINT_STATES, ts.JOINT_STATE)
+            self._bag.add_topic(JOINT_STATE_FULL, ts.JOINT_TRAJECTORY)
+            if self.estimated_markers:
+                self._bag.add_topic(ESTIMATED_MARKERS, ts.MARKER_ARRAY)
+            self._bag.add_topic(JOINT_STATE_STD, ts.JOINT_STATE)
+        return self
+
+    def write(self, estimate: Estimate) -> None:
+        """Write one estimate on every output topic at log time = its stamp."""
+        self.open()
+        names = tuple(estimate.coordinate_names)
+        if self._encoders is None or self._encoders[0].names != names:
+            self._encoders = (JointStateEncoder(names), JointTrajectoryEncoder(names), JointStateEncoder(names))
+        joint_states, full, std = self._encoders
+        stamp, bag = estimate.stamp_s, self._bag
+        bag.write_raw(
+            JOINT_STATES, stamp, joint_states.encode(stamp, estimate.position, estimate.velocity, estimate.effort)
+        )
+        bag.write_raw(
+            JOINT_STATE_FULL,
+            stamp,
+            full.encode(stamp, estimate.position, estimate.velocity, estimate.acceleration, estimate.effort),
+        )
+        bag.write_raw(
+            JOINT_STATE_STD, stamp, std.encode(stamp, estimate.position_std, estimate.velocity_std, estimate.effort_std)
+        )
+        if self.estimated_markers and estimate.marker_positions_m.size:
+            bag.write_raw(
+                ESTIMATED_MARKERS,
+                stamp,
+                self._markers.encode(stamp, estimate.marker_labels, estimate.marker_positions_m),
+            )
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the bag (index and metadata.yaml); idempotent."""
+        self.open()
+        self._bag.close()
+
+    def discard(self) -> None:
+        """Abort the bag and remove what this writer created of it."""
+        self._bag.abort()
+        if self._created:
+            shutil.rmtree(self.path, ignore_errors=True)
+            self._created = False
+
+    def __enter__(self) -> EstimateWriter:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.discard()
+
+
+def write_estimates(
+    path: str | Path, estimates: Iterable[Estimate], world_frame: str = "world", estimated_markers: bool = True
+) -> Path:
     """Write the node's output topics (joint_states, joint_state_full, estimated_markers, joint_state_std)."""
-    with BagWriter(path) as writer:
-        writer.add_topic(JOINT_STATES, ts.JOINT_STATE)
-        writer.add_topic(JOINT_STATE_FULL, ts.JOINT_TRAJECTORY)
-        writer.add_topic(ESTIMATED_MARKERS, ts.MARKER_ARRAY)
-        writer.add_topic(JOINT_STATE_STD, ts.JOINT_STATE)
+    with EstimateWriter(path, world_frame, estimated_markers) as writer:
         for estimate in estimates:
-            stamp = estimate.stamp_s
-            writer.write(JOINT_STATES, stamp, cv.joint_state_msg(estimate))
-            writer.write(JOINT_STATE_FULL, stamp, cv.joint_trajectory_msg(estimate))
-            writer.write(JOINT_STATE_STD, stamp, cv.joint_state_std_msg(estimate))
-            if estimate.marker_positions_m.size:
-                writer.write(
-                    ESTIMATED_MARKERS,
-                    stamp,
-                    cv.marker_array_msg(stamp, estimate.marker_labels, estimate.marker_positions_m, world_frame),
-                )
+            writer.write(estimate)
     return Path(path)
 
 
