@@ -1,4 +1,4 @@
-"""``biomech-ekf``: simulate, replay, score, calibrate, play, demo, bench, export-model.
+"""``biomech-ekf``: simulate, replay, batch, score, calibrate, play, demo, bench, export-model.
 
 User errors (a bag without the needed topics, millimetre markers, unknown labels, a broken
 parameter file, ...) print one line naming the problem and exit with code 2, no traceback.
@@ -111,6 +111,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
         for note in result.smoothing.notes:
             print(f"note: {note}")
     return 0
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from biomech_ekf.pipeline.batch import FAILED, BatchOptions, run_batch, summary_table
+
+    options = BatchOptions(
+        model_file=args.model,
+        params_file=args.params,
+        variant=args.variant,
+        marker_topic=args.marker_topic,
+        estimated_markers=not args.no_estimated_markers,
+    )
+    rows, ignored = run_batch(args.bag_dir, args.out, options, args.jobs, args.ray, progress=not args.quiet)
+    if ignored:
+        print(f"not rosbag2 recordings, ignored: {', '.join(p.name for p in ignored)}")
+    print(summary_table(rows))
+    return 1 if any(r.status == FAILED for r in rows) else 0
 
 
 def cmd_score(args: argparse.Namespace) -> int:
@@ -233,6 +250,19 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-estimated-markers", action="store_true", help="do not write /estimated_markers (a faster, smaller bag)"
     )
     p.set_defaults(run=cmd_replay)
+
+    p = sub.add_parser("batch", help="replay every bag of a folder in parallel (process pool or Ray); a summary table")
+    p.add_argument("bag_dir", help="folder whose subfolders are rosbag2 recordings")
+    p.add_argument("--out", required=True, help="output folder: one bag per input bag, finished ones are skipped")
+    p.add_argument("--jobs", type=int, help="parallel replays (default: the number of CPUs)")
+    p.add_argument("--ray", metavar="ADDRESS", help="run as Ray tasks: a cluster address, or 'local' (extra [cluster])")
+    p.add_argument("--model")
+    p.add_argument("--variant", choices=["markers", "gyro", "full"])
+    p.add_argument("--params", help="ROS 2 parameter YAML (config/fusion.yaml format)")
+    p.add_argument("--marker-topic", default="/markers")
+    p.add_argument("--no-estimated-markers", action="store_true", help="do not write /estimated_markers")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_batch)
 
     p = sub.add_parser("score", help="RMS errors of a replay against the truth of a simulated bag")
     p.add_argument("out_bag")
