@@ -192,16 +192,19 @@ def _one_line(exc: BaseException) -> str:
 Progress = Callable[[BagSummary], None]
 
 
-def run_pool(jobs: Sequence[BatchJob], workers: int, on_done: Progress) -> list[BagSummary]:
+def run_pool(
+    jobs: Sequence[BatchJob], workers: int, on_done: Progress, task: Callable[[BatchJob], BagSummary] = run_job
+) -> list[BagSummary]:
     """The jobs in a pool of ``workers`` spawned processes (one BLAS thread each), in job order.
 
-    Jobs lost to a worker that died are run again in a pool of their own, so that only the
-    bag that kills its worker fails (with that as its error).
+    ``task`` runs one job in a worker (a module-level function, so it pickles). Jobs lost to a
+    worker that died are run again in a pool of their own, so that only the bag that kills its
+    worker fails (with that as its error).
     """
     results: dict[int, BagSummary] = {}
-    lost = _pool_round(dict(enumerate(jobs)), workers, results, on_done)
+    lost = _pool_round(dict(enumerate(jobs)), workers, task, results, on_done)
     for index in lost:  # again, one per pool: a second death is that bag's own
-        again = _pool_round({index: jobs[index]}, 1, results, on_done)
+        again = _pool_round({index: jobs[index]}, 1, task, results, on_done)
         for i in again:
             summary = BagSummary(jobs[i].bag.name, FAILED, error="the worker process died replaying this bag")
             results[i] = summary
@@ -210,13 +213,17 @@ def run_pool(jobs: Sequence[BatchJob], workers: int, on_done: Progress) -> list[
 
 
 def _pool_round(
-    jobs: dict[int, BatchJob], workers: int, results: dict[int, BagSummary], on_done: Progress
+    jobs: dict[int, BatchJob],
+    workers: int,
+    task: Callable[[BatchJob], BagSummary],
+    results: dict[int, BagSummary],
+    on_done: Progress,
 ) -> list[int]:
     """Run ``jobs`` (index → job) in one pool; the indices lost to a dead worker."""
     lost: list[int] = []
     context = get_context("spawn")
     with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=context, initializer=limit_threads) as pool:
-        futures: dict[Future[BagSummary], int] = {pool.submit(run_job, job): i for i, job in jobs.items()}
+        futures: dict[Future[BagSummary], int] = {pool.submit(task, job): i for i, job in jobs.items()}
         pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
