@@ -91,6 +91,15 @@ def test_a_batch_replays_every_bag_and_a_corrupt_one_fails_alone(
     assert not (out / f"corrupt{PARTIAL_SUFFIX}").exists()
 
 
+def test_a_bad_model_file_stops_the_batch_with_one_line(
+    bag_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["batch", str(bag_dir), "--out", str(tmp_path / "o"), "--model", str(tmp_path / "none.yaml")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("biomech-ekf batch: error:") and "none.yaml" in err and "\n" not in err
+    assert not (tmp_path / "o").exists()
+
+
 def test_an_unfinished_output_is_reported_not_overwritten(bag_dir: Path, tmp_path: Path) -> None:
     (tmp_path / "a").mkdir()  # e.g. an old replay's directory without metadata.yaml
     job = BatchJob(bag_dir / "a", tmp_path / "a", BatchOptions(model_file=str(MODEL_FILE)))

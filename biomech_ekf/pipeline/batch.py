@@ -303,8 +303,10 @@ def run_batch(
     out_root = Path(out_dir).expanduser()
     if out_root.resolve() in {b.resolve() for b in bags}:
         raise ConfigError(f"the output folder {str(out_root)!r} is one of the input bags; choose another --out")
+    options = options or BatchOptions()
+    _setup(options)  # a bad model or parameter file stops the batch here, with its one-line error
     out_root.mkdir(parents=True, exist_ok=True)
-    every = plan_jobs(bags, out_root, options or BatchOptions())
+    every = plan_jobs(bags, out_root, options)
     rows: dict[str, BagSummary] = {j.bag.name: BagSummary(j.bag.name, SKIPPED) for j in every if is_finished(j.out)}
     todo = [j for j in every if j.bag.name not in rows]
     workers = min(jobs or os.cpu_count() or 1, max(1, len(todo)))
