@@ -77,13 +77,18 @@ class _Builder:
 
 
 def _stamp_bytes(stamp_s: float) -> bytes:
-    """``builtin_interfaces/Time`` bytes of ``stamp_s`` (as :func:`~biomech_ekf.bag.conversions.stamp_from_seconds`)."""
-    sec, nanosec = cv.sec_nanosec_from_ns(cv.ns_from_seconds(stamp_s))
-    return _STAMP.pack(sec, nanosec)
+    """``builtin_interfaces/Time`` bytes of ``stamp_s`` (:func:`~biomech_ekf.bag.conversions.stamp_from_seconds`)."""
+    stamp = cv.stamp_from_seconds(stamp_s)
+    return _STAMP.pack(stamp.sec, stamp.nanosec)
 
 
 def _f64_bytes(values: ArrayLike | None, n: int, what: str) -> bytes:
-    return cv.float64_array(values, n, what).astype("<f8", copy=False).tobytes()
+    """Little-endian float64 bytes of ``values`` (None: none); like the message builders, an
+    array must hold 0 or ``n`` values (ValueError)."""
+    a = np.zeros(0) if values is None else np.asarray(values, dtype="<f8").reshape(-1)
+    if a.size not in (0, n):
+        raise ValueError(f"{what} has {a.size} values, expected {n}")
+    return a.tobytes()
 
 
 @dataclass(frozen=True)

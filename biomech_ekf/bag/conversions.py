@@ -51,19 +51,12 @@ def _cls(msgtype: str) -> Any:
 # --- time -------------------------------------------------------------------------------------
 
 
-def sec_nanosec_from_ns(ns: int) -> tuple[int, int]:
-    """(``sec``, ``nanosec``) of ``builtin_interfaces/Time`` for an integer number of nanoseconds
-    (exact; ValueError if the seconds do not fit int32)."""
+def stamp_from_ns(ns: int) -> Any:
+    """``builtin_interfaces/Time`` of an integer number of nanoseconds (exact)."""
     ns = int(ns)
     sec, nanosec = divmod(ns, NS_PER_S)  # floor division: nanosec always in [0, 1e9)
     if not _INT32_MIN <= sec <= _INT32_MAX:
         raise ValueError(f"time {ns} ns does not fit builtin_interfaces/Time (int32 seconds)")
-    return sec, nanosec
-
-
-def stamp_from_ns(ns: int) -> Any:
-    """``builtin_interfaces/Time`` of an integer number of nanoseconds (exact)."""
-    sec, nanosec = sec_nanosec_from_ns(ns)
     return _cls(ts.TIME)(sec=sec, nanosec=nanosec)
 
 
@@ -272,8 +265,7 @@ def wrench_sample_from_wrench_stamped(msg: Any, plate: str) -> WrenchSample:
 # --- builders ---------------------------------------------------------------------------------
 
 
-def float64_array(values: ArrayLike | None, n: int | None = None, what: str = "") -> np.ndarray:
-    """A contiguous float64 vector of ``values`` (empty for None); ValueError unless it holds 0 or ``n`` values."""
+def _f64(values: ArrayLike | None, n: int | None = None, what: str = "") -> np.ndarray:
     a = np.zeros(0) if values is None else np.asarray(values, dtype=np.float64).reshape(-1)
     if n is not None and a.size not in (0, n):
         raise ValueError(f"{what} has {a.size} values, expected {n}")
@@ -332,9 +324,9 @@ def joint_state_truth_msg(
     return _cls(ts.JOINT_STATE)(
         header=_header(stamp_s, frame_id),
         name=[str(x) for x in names],
-        position=float64_array(position, n, "position"),
-        velocity=float64_array(velocity, n, "velocity"),
-        effort=float64_array(effort, n, "effort"),
+        position=_f64(position, n, "position"),
+        velocity=_f64(velocity, n, "velocity"),
+        effort=_f64(effort, n, "effort"),
     )
 
 
@@ -355,10 +347,10 @@ def joint_trajectory_truth_msg(
     """
     n = len(names)
     point = _cls(ts.JOINT_TRAJECTORY_POINT)(
-        positions=float64_array(position, n, "position"),
-        velocities=float64_array(velocity, n, "velocity"),
-        accelerations=float64_array(acceleration, n, "acceleration"),
-        effort=float64_array(effort, n, "effort"),
+        positions=_f64(position, n, "position"),
+        velocities=_f64(velocity, n, "velocity"),
+        accelerations=_f64(acceleration, n, "acceleration"),
+        effort=_f64(effort, n, "effort"),
         time_from_start=_cls(ts.DURATION)(sec=0, nanosec=0),
     )
     return _cls(ts.JOINT_TRAJECTORY)(
