@@ -16,7 +16,7 @@ by the typestore instead.
 
 ``sensor_msgs/Imu`` has no optional field to skip, but its 37 doubles after the header are
 contiguous: :func:`imu_view` reads them with one ``struct`` call (the generic deserialiser
-builds seven nested objects and three NumPy arrays per sample; 13 IMUs at 200 Hz are 2600
+builds six objects and three NumPy arrays per sample; 13 IMUs at 200 Hz are 2600
 samples a second).
 
 The bag reader uses these views only for topics whose recorded definition is Jazzy's (same
