@@ -142,6 +142,32 @@ def test_replay_summary_names_the_marker_loss_and_each_imu(
     assert "message covariance used" not in capsys.readouterr().out
 
 
+def test_replay_counts_the_messages_it_could_not_read(
+    simulated_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An IMU message with NaN and a corrupt MarkerArray: skipped, and counted in the summary under
+    their sources as the node's /diagnostics counts them (invalid messages, rejections)."""
+    from biomech_ekf.bag.reader import iter_raw
+
+    bag = tmp_path / "bad"
+    nan_imu = ts.serialize(cv.imu_msg(1.0, "body_imu", (np.nan, 0, 0), (0, 0, 9.8)))
+    broken = {"/imu/body_imu": nan_imu, "/markers": b"\x00\x01\x00\x00\xff"}
+    seen: set[str] = set()
+    with BagWriter(bag) as writer:
+        for topic, msgtype, log_ns, raw in iter_raw(simulated_bag):
+            if topic not in writer.topics:
+                writer.add_topic(topic, msgtype)
+            if topic in broken and topic not in seen and log_ns > 2e9:
+                seen.add(topic)
+                raw = broken[topic]
+            writer.write_raw(topic, log_ns, raw)
+    assert seen == set(broken)
+    out = tmp_path / "out"
+    assert main(["replay", str(bag), "--out", str(out), "--model", RIGID, "--variant", "full", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "rejected_invalid_message=2; invalid_messages=2;" in printed  # was "invalid_messages=not counted"
+
+
 def test_force_plates_through_the_pipeline(tmp_path: Path) -> None:
     """replay --params with a force plate: its wrenches reach the Pipeline's inverse dynamics, and
     the residual at the root of a body the plate carries vanishes (without the plate, it is m g)."""

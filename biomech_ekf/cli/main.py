@@ -1,4 +1,4 @@
-"""``biomech-ekf``: simulate, replay, score, calibrate, play, demo, bench, export-model.
+"""``biomech-ekf``: simulate, replay, batch, score, calibrate, play, demo, bench, export-model.
 
 User errors (a bag without the needed topics, millimetre markers, unknown labels, a broken
 parameter file, ...) print one line naming the problem and exit with code 2, no traceback.
@@ -67,7 +67,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import replay_bag, summary_lines, write_estimates
+    from biomech_ekf.cli.replay import replay_bag, summary_lines
 
     config, values = _pipeline_config(args.params, args.variant)
     model = _model(args.model or values["model_file"])  # as the node: --params model_file, under --model
@@ -88,11 +88,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
         zero_is_occluded=values["markers.zero_is_occluded"],
         progress=not args.quiet,
         smooth=parameters.smoothing_config(values) if args.smooth else None,
+        out=args.out,
+        estimated_markers=not args.no_estimated_markers,
     )
     stats = result.pipeline.stats
     for warning in result.pipeline.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    if not result.estimates:
+    if not result.count:
         unknown = sorted(stats.unknown_labels)
         if unknown and not any(label in model.marker_index for label in unknown):
             raise BiomechEkfError(
@@ -100,20 +102,35 @@ def cmd_replay(args: argparse.Namespace) -> int:
                 f"the model's marker set ({', '.join(model.marker_labels[:6])}, ...): wrong model (--model)?"
             )
         raise BiomechEkfError(f"no estimate produced: {result.pipeline.status_message}")
-    write_estimates(args.out, result.estimates)
     print(
-        f"wrote {args.out}: {len(result.estimates)} estimates ({config.variant.value}); "
+        f"wrote {args.out}: {result.count} estimates ({config.variant.value}); "
         f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
         f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
     )
-    duration_s = result.estimates[-1].stamp_s - result.estimates[0].stamp_s
-    for line in summary_lines(result.pipeline, duration_s=duration_s):
+    for line in summary_lines(result.pipeline, result.invalid_messages, duration_s=result.span_s):
         print(line)
     if result.smoothing is not None:
         print(result.smoothing.summary())
         for note in result.smoothing.notes:
             print(f"note: {note}")
     return 0
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from biomech_ekf.pipeline.batch import FAILED, BatchOptions, run_batch, summary_table
+
+    options = BatchOptions(
+        model_file=args.model,
+        params_file=args.params,
+        variant=args.variant,
+        marker_topic=args.marker_topic,
+        estimated_markers=not args.no_estimated_markers,
+    )
+    rows, ignored = run_batch(args.bag_dir, args.out, options, args.jobs, args.ray, progress=not args.quiet)
+    if ignored:
+        print(f"not rosbag2 recordings, ignored: {', '.join(p.name for p in ignored)}")
+    print(summary_table(rows))
+    return 1 if any(r.status == FAILED for r in rows) else 0
 
 
 def cmd_score(args: argparse.Namespace) -> int:
@@ -258,7 +275,23 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="fixed-interval RTS smoother over the pass: smoothed estimates on the same topics (smoothing.*)",
     )
+    p.add_argument(
+        "--no-estimated-markers", action="store_true", help="do not write /estimated_markers (a faster, smaller bag)"
+    )
     p.set_defaults(run=cmd_replay)
+
+    p = sub.add_parser("batch", help="replay every bag of a folder in parallel (process pool or Ray); a summary table")
+    p.add_argument("bag_dir", help="folder whose subfolders are rosbag2 recordings")
+    p.add_argument("--out", required=True, help="output folder: one bag per input bag, finished ones are skipped")
+    p.add_argument("--jobs", type=int, help="parallel replays (default: the number of CPUs)")
+    p.add_argument("--ray", metavar="ADDRESS", help="run as Ray tasks: a cluster address, or 'local' (extra [cluster])")
+    p.add_argument("--model")
+    p.add_argument("--variant", choices=["markers", "gyro", "full"])
+    p.add_argument("--params", help="ROS 2 parameter YAML (config/fusion.yaml format)")
+    p.add_argument("--marker-topic", default="/markers")
+    p.add_argument("--no-estimated-markers", action="store_true", help="do not write /estimated_markers")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_batch)
 
     p = sub.add_parser("score", help="RMS errors of a replay against the truth of a simulated bag")
     p.add_argument("out_bag")
