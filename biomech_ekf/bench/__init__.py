@@ -23,11 +23,12 @@ conditions) takes about three minutes on two cores, one of them the stress secti
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
 
-import numpy as np
+from biomech_ekf.bench.results import jsonable
 
 __all__ = ["run_benchmarks"]
 
@@ -41,23 +42,7 @@ def _machine() -> str:
                 break
     except OSError:
         pass
-    import os
-
     return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
-
-
-def _jsonable(value):
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.floating, float)):
-        return None if not np.isfinite(value) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def run_benchmarks(
@@ -95,6 +80,6 @@ def run_benchmarks(
     print(f"\nbenchmarks done in {results['wall_s']:.0f} s")
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(_jsonable(results), indent=1), encoding="utf-8")
+        Path(json_path).write_text(json.dumps(jsonable(results), indent=1), encoding="utf-8")
         print(f"results: {json_path}")
     return results

@@ -32,6 +32,7 @@ import numpy as np
 from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
 from biomech_ekf.bench.experiments import UNITS, rms_row, truth_series
+from biomech_ekf.bench.results import jsonable
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import QUANTITIES, TimeSeries, series_from_estimates
 from biomech_ekf.measurements import Estimate
@@ -420,6 +421,4 @@ if __name__ == "__main__":
     if args.json:
         import json
 
-        from biomech_ekf.bench import _jsonable
-
-        Path(args.json).write_text(json.dumps(_jsonable(result), indent=1), encoding="utf-8")
+        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")

@@ -59,6 +59,7 @@ import pinocchio as pin
 
 from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
+from biomech_ekf.bench.results import jsonable
 from biomech_ekf.calibration import calibrate_static, collect_window
 from biomech_ekf.calibration.calibration_file import quaternion_xyzw
 from biomech_ekf.calibration.static import rotation_angle_deg
@@ -381,7 +382,6 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m biomech_ekf.bench.stress [--quick] [--out DIR] [--broad-dir DIR] [--json FILE]``."""
-    from biomech_ekf.bench import _jsonable
     from biomech_ekf.runtime import limit_blas_threads
 
     parser = argparse.ArgumentParser(prog="python -m biomech_ekf.bench.stress", description=__doc__.splitlines()[0])
@@ -396,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result["wall_s"] = time.perf_counter() - started
     print(f"\nstress suite done in {result['wall_s']:.0f} s")
     if args.json:
-        Path(args.json).write_text(json.dumps(_jsonable(result), indent=1), encoding="utf-8")
+        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")
     return 0
 
 
