@@ -22,10 +22,9 @@ from biomech_ekf.calibration import (
     load_calibration,
     save_calibration,
 )
-from biomech_ekf.calibration.calibration_file import quaternion_xyzw
 from biomech_ekf.calibration.functional import solve_wahba
-from biomech_ekf.calibration.static import fit_rigid, rotation_angle_deg
 from biomech_ekf.errors import CalibrationError
+from biomech_ekf.geometry import fit_rigid, quaternion_xyzw, rotation_angle_deg
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig, Variant

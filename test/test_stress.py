@@ -10,9 +10,9 @@ import pytest
 
 from biomech_ekf.bench import stress
 from biomech_ekf.bench.broad import run_broad
-from biomech_ekf.calibration.static import rotation_angle_deg
 from biomech_ekf.cli.main import build_parser
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.geometry import rotation_angle_deg
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline.parameters import default_model_file
 from biomech_ekf.simulation import Motion, SimulationConfig, simulate_session

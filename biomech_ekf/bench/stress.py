@@ -61,10 +61,9 @@ from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
 from biomech_ekf.bench.results import jsonable
 from biomech_ekf.calibration import calibrate_static, collect_window
-from biomech_ekf.calibration.calibration_file import quaternion_xyzw
-from biomech_ekf.calibration.static import rotation_angle_deg
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import Score, TimeSeries, score
+from biomech_ekf.geometry import quaternion_xyzw, rotation_angle_deg
 from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, BodyModel, ImuSpec
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file

@@ -19,14 +19,10 @@ from biomech_ekf.calibration.calibration_file import (
     load_calibration,
     save_calibration,
 )
+from biomech_ekf.calibration.from_bag import calibrate_bag
 from biomech_ekf.calibration.functional import FunctionalConfig, FunctionalResult, calibrate_functional
 from biomech_ekf.calibration.static import StaticConfig, StaticResult, calibrate_static, combine, fit_rigid
-from biomech_ekf.calibration.windows import (
-    CalibrationWindow,
-    WindowCollector,
-    calibrate_bag,
-    collect_window,
-)
+from biomech_ekf.calibration.windows import CalibrationWindow, WindowCollector, collect_window
 
 __all__ = [
     "Calibration",

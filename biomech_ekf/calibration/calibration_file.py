@@ -42,6 +42,8 @@ import pinocchio as pin
 import yaml
 
 from biomech_ekf.errors import CalibrationError
+from biomech_ekf.geometry import quaternion_xyzw as quaternion_xyzw  # re-exported
+from biomech_ekf.geometry import rotation_from_xyzw
 from biomech_ekf.model.body_model import BodyModel, ImuSpec
 
 FORMAT = "biomech_ekf_calibration"
@@ -51,19 +53,6 @@ VERSION = 1
 def now_iso() -> str:
     """The current time, ISO 8601 with the UTC offset."""
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix."""
-    q = pin.Quaternion(np.asarray(rotation, dtype=float))
-    q.normalize()
-    xyzw = np.array([q.x, q.y, q.z, q.w])
-    return -xyzw if xyzw[3] < 0 else xyzw
-
-
-def rotation_from_xyzw(xyzw: np.ndarray) -> np.ndarray:
-    x, y, z, w = np.asarray(xyzw, dtype=float) / np.linalg.norm(xyzw)
-    return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
 
 @dataclass

@@ -34,14 +34,15 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pinocchio as pin
 
-from biomech_ekf.calibration.calibration_file import ImuCalibration, quaternion_xyzw
+from biomech_ekf.calibration.calibration_file import ImuCalibration
 from biomech_ekf.calibration.windows import split_imu_samples
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.estimation.initialisation import solve_ik
+from biomech_ekf.geometry import quaternion_xyzw, skew
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.observation.measurement_model import MeasurementModel, skew
+from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig, Variant
 
 _LOCAL = pin.ReferenceFrame.LOCAL
@@ -167,13 +168,13 @@ def blended_kinematics(
 ) -> SegmentKinematics:
     """Segment kinematics at ``at`` of the forward and backward passes, blended with weights that
     ramp in over ``edge_s`` from each pass's start (see step 1 of the module docstring)."""
-    (fs, *forward), (bs, *backward) = passes
+    (fs, fz, fzd, fzdd), (bs, bz, bzd, bzdd) = passes
     lo, hi = max(fs[0], bs[0]), min(fs[-1], bs[-1])
     edge = max(edge_s, 1e-6)
     w_f = np.clip((at - lo) / edge, 0.0, 1.0)[:, None] + 1e-6
     w_b = np.clip((hi - at) / edge, 0.0, 1.0)[:, None] + 1e-6
-    kf = segment_kinematics(model, segment, fs, *forward, at)
-    kb = segment_kinematics(model, segment, bs, *backward, at)
+    kf = segment_kinematics(model, segment, fs, fz, fzd, fzdd, at)
+    kb = segment_kinematics(model, segment, bs, bz, bzd, bzdd, at)
 
     def blend(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return (w_f * a + w_b * b) / (w_f + w_b)

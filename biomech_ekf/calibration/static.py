@@ -40,22 +40,19 @@ From the window's marker frames and IMU samples:
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
 
-from biomech_ekf.calibration.calibration_file import (
-    Calibration,
-    ImuCalibration,
-    MarkerPlacement,
-    quaternion_xyzw,
-    rotation_from_xyzw,
-)
+from biomech_ekf.calibration.calibration_file import Calibration, ImuCalibration, MarkerPlacement
+from biomech_ekf.calibration.functional import FunctionalResult
 from biomech_ekf.calibration.windows import ImuData, nonfinite_counts, split_imu_samples, stack_markers
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.estimation.initialisation import solve_ik
+from biomech_ekf.geometry import angle_deg, mean_quaternion, quaternion_xyzw, rotation_between, rotation_from_xyzw
+from biomech_ekf.geometry import fit_rigid as fit_rigid  # re-exported (biomech_ekf.calibration)
+from biomech_ekf.geometry import rotation_angle_deg as rotation_angle_deg  # re-exported
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -132,67 +129,12 @@ class StaticResult:
 
 
 def _copy(entry: ImuCalibration) -> ImuCalibration:
-    from dataclasses import replace
-
     return replace(
         entry,
         residuals=dict(entry.residuals),
         ill_conditioned=list(entry.ill_conditioned),
         warnings=list(entry.warnings),
     )
-
-
-# ---------------------------------------------------------------------- geometry helpers
-def fit_rigid(local: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Kabsch/Horn: rotation R and translation t minimising Σ |R pₖ + t − yₖ|² ; and the RMS
-    residual (m)."""
-    local = np.asarray(local, dtype=float)
-    measured = np.asarray(measured, dtype=float)
-    cl, cm = local.mean(axis=0), measured.mean(axis=0)
-    H = (local - cl).T @ (measured - cm)
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    t = cm - R @ cl
-    residual = measured - (local @ R.T + t)
-    return R, t, float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
-
-
-def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation taking direction ``a`` onto direction ``b``."""
-    a = np.asarray(a, dtype=float) / np.linalg.norm(a)
-    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        perpendicular = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return pin.exp3(np.pi * perpendicular / np.linalg.norm(perpendicular))
-    return pin.exp3(axis / s * math.atan2(s, c))
-
-
-def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    """Angle between two vectors (degrees)."""
-    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-    return float(np.degrees(math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b))))
-
-
-def rotation_angle_deg(R: np.ndarray) -> float:
-    """Angle of a rotation matrix (degrees)."""
-    return float(np.degrees(np.linalg.norm(pin.log3(np.asarray(R, dtype=float)))))
-
-
-def mean_quaternion(quats_xyzw: np.ndarray) -> np.ndarray | None:
-    """Sign-aligned mean of unit quaternions (rows, x y z w; NaN rows ignored); None if none."""
-    q = np.asarray(quats_xyzw, dtype=float)
-    q = q[np.all(np.isfinite(q), axis=1)]
-    if not len(q):
-        return None
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    q = np.where((q @ q[0])[:, None] < 0.0, -q, q)
-    mean = q.mean(axis=0)
-    return mean / np.linalg.norm(mean)
 
 
 def _smoothed(stamps: np.ndarray, track: np.ndarray, smoothing_s: float) -> np.ndarray:
@@ -294,7 +236,7 @@ def calibrate_static(
     usable = fraction >= cfg.min_visible_fraction
     means = np.full((len(labels), 3), np.nan)
     motion = np.zeros(len(labels))
-    for col in np.flatnonzero(usable):
+    for col in np.flatnonzero(usable).tolist():
         means[col] = np.nanmean(tracks[:, col], axis=0)
         smooth = _smoothed(stamps, tracks[:, col], cfg.smoothing_s)
         deviation = np.linalg.norm(smooth - means[col], axis=1)
@@ -382,15 +324,15 @@ def calibrate_static(
 
     # --- markers without a position
     markers: dict[str, MarkerPlacement] = {}
-    unplaced_unseen = []
-    for i, spec in enumerate(model.markers):
-        if spec.position_m is not None:
+    unplaced_unseen: list[str] = []
+    for i, marker in enumerate(model.markers):
+        if marker.position_m is not None:
             continue
         if not usable[i]:
-            unplaced_unseen.append(spec.label)
+            unplaced_unseen.append(marker.label)
             continue
-        pose = segment_pose[spec.segment]
-        markers[spec.label] = MarkerPlacement(spec.label, spec.segment, pose.actInv(means[i]))
+        pose = segment_pose[marker.segment]
+        markers[marker.label] = MarkerPlacement(marker.label, marker.segment, pose.actInv(means[i]))
     if unplaced_unseen:
         warnings.append(f"markers {_names(unplaced_unseen)} have no position and were not seen: they stay unplaced")
 
@@ -540,16 +482,13 @@ def _imu_static(
 
 
 # ---------------------------------------------------------------------- static + functional
-def combine(model: BodyModel, static: StaticResult, functional: object | None = None) -> Calibration:
+def combine(model: BodyModel, static: StaticResult, functional: FunctionalResult | None = None) -> Calibration:
     """The calibration record: static results, with the IMUs of a functional result replaced by
     the functional orientation and lever arm (gyro bias stays the static one); their gravity
     angle is re-evaluated on the static window with the functional orientation."""
     calib = static.calibration()
     if functional is None:
         return calib
-    from biomech_ekf.calibration.functional import FunctionalResult
-
-    assert isinstance(functional, FunctionalResult)
     by_name = {e.name: i for i, e in enumerate(calib.imus)}
     for entry in functional.imus:
         updated = _copy(entry)

@@ -66,6 +66,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
+from biomech_ekf.geometry import skew
 from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel
 
 if TYPE_CHECKING:
@@ -73,10 +74,6 @@ if TYPE_CHECKING:
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 _TOLERANCE = 1e-9
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -168,7 +165,7 @@ class EulerChart:
         self._base_translation = base.translation.copy()
         self.axes = axes  # (3, 3): k₁, k₂, k₃ as rows
         self._sign = float(np.dot(axes[0], np.cross(axes[1], axes[2])))  # ±1 for a Tait–Bryan chain
-        self._K = np.array([_skew(k) for k in axes])
+        self._K = skew(np.asarray(axes, dtype=float))
         self._K2 = self._K @ self._K
         self._eye, self._zero = np.eye(3), np.zeros(3)
         self._J0_inv = np.linalg.inv(self.jacobian(np.zeros(3)))

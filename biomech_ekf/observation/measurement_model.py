@@ -30,19 +30,11 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from biomech_ekf.geometry import skew
 from biomech_ekf.model.body_model import BodyModel
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-
-
-def skew(vectors: np.ndarray) -> np.ndarray:
-    """[v]× for each row of a (k, 3) array: (k, 3, 3), so that [v]× u = v × u."""
-    out = np.zeros((vectors.shape[0], 3, 3))
-    out[:, 0, 1], out[:, 0, 2] = -vectors[:, 2], vectors[:, 1]
-    out[:, 1, 0], out[:, 1, 2] = vectors[:, 2], -vectors[:, 0]
-    out[:, 2, 0], out[:, 2, 1] = -vectors[:, 1], vectors[:, 0]
-    return out
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -1,0 +1,84 @@
+"""Rotation helpers shared by calibration, the benchmarks and the tests: quaternions (x, y, z, w)
+to and from rotation matrices, angles, rigid fits, the skew matrix (ROS-free, numpy + Pinocchio)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pinocchio as pin
+
+
+def quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w), w >= 0, of a rotation matrix."""
+    q = pin.Quaternion(np.asarray(rotation, dtype=float))
+    q.normalize()
+    xyzw = np.array([q.x, q.y, q.z, q.w])
+    return -xyzw if xyzw[3] < 0 else xyzw
+
+
+def rotation_from_xyzw(xyzw: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion (x, y, z, w), normalised first."""
+    x, y, z, w = np.asarray(xyzw, dtype=float) / np.linalg.norm(xyzw)
+    return pin.Quaternion(w, x, y, z).toRotationMatrix()
+
+
+def mean_quaternion(quats_xyzw: np.ndarray) -> np.ndarray | None:
+    """Sign-aligned mean of unit quaternions (rows, x y z w; NaN rows ignored); None if none."""
+    q = np.asarray(quats_xyzw, dtype=float)
+    q = q[np.all(np.isfinite(q), axis=1)]
+    if not len(q):
+        return None
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where((q @ q[0])[:, None] < 0.0, -q, q)
+    mean = q.mean(axis=0)
+    return mean / np.linalg.norm(mean)
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking direction ``a`` onto direction ``b``."""
+    a = np.asarray(a, dtype=float) / np.linalg.norm(a)
+    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(a @ b)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perpendicular = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return pin.exp3(np.pi * perpendicular / np.linalg.norm(perpendicular))
+    return pin.exp3(axis / s * math.atan2(s, c))
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """Angle between two vectors (degrees)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return float(np.degrees(math.atan2(np.linalg.norm(np.cross(a, b)), float(a @ b))))
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a rotation matrix (degrees)."""
+    return float(np.degrees(np.linalg.norm(pin.log3(np.asarray(R, dtype=float)))))
+
+
+def fit_rigid(local: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Kabsch/Horn: rotation R and translation t minimising Σ |R pₖ + t − yₖ|² ; and the RMS
+    residual (m)."""
+    local = np.asarray(local, dtype=float)
+    measured = np.asarray(measured, dtype=float)
+    cl, cm = local.mean(axis=0), measured.mean(axis=0)
+    H = (local - cl).T @ (measured - cm)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
+    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    t = cm - R @ cl
+    residual = measured - (local @ R.T + t)
+    return R, t, float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+
+def skew(vectors: np.ndarray) -> np.ndarray:
+    """[v]× for each row of a (k, 3) array: (k, 3, 3), so that [v]× u = v × u."""
+    out = np.zeros((vectors.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -vectors[:, 2], vectors[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = vectors[:, 2], -vectors[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -vectors[:, 1], vectors[:, 0]
+    return out
