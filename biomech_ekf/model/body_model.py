@@ -15,88 +15,57 @@ markers fixed on the IMU case, positions in the IMU frame, for static calibratio
 The independent coordinates ``z`` are the URDF's 1-DOF joints in Pinocchio's velocity order, so
 ``z``, ``ż`` and ``z̈`` all have ``nv`` entries. A ``continuous`` joint has two configuration
 numbers in Pinocchio (cos, sin) and one angle here; :meth:`BodyModel.q_from_z` maps between them.
+
+Layout (a DAG): :mod:`~biomech_ekf.model.description` holds what a model file says
+(:class:`ModelDescription`, :class:`MarkerSpec`, :class:`ImuSpec`);
+:mod:`~biomech_ekf.model.model_file` reads and validates a file (expanding templates of
+:mod:`~biomech_ekf.model.templates`); :mod:`~biomech_ekf.model.resources` finds the shipped
+``config/``; this module builds the Pinocchio-backed :class:`BodyModel` on them and re-exports
+the names above.
 """
 
 from __future__ import annotations
 
-import math
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
-from xml.etree import ElementTree
 
 import numpy as np
 import pinocchio as pin
-import yaml
 
 from biomech_ekf.errors import ModelError
+from biomech_ekf.model.description import ImuSpec, MarkerSpec, ModelDescription, imus_by_topic, topic_key
+from biomech_ekf.model.model_file import (
+    check_link_masses,
+    finite_vector,
+    position_offset,
+    read_model_description,
+    urdf_link_masses,
+)
+
+__all__ = [
+    "GROUP_JOINT",
+    "GROUP_ROOT_ROTATION",
+    "GROUP_ROOT_TRANSLATION",
+    "BodyModel",
+    "ImuSpec",
+    "MarkerSpec",
+    "ModelDescription",
+    "imus_by_topic",
+    "read_model_description",
+    "topic_key",
+]
 
 _REVOLUTE = ("JointModelRX", "JointModelRY", "JointModelRZ", "JointModelRevoluteUnaligned")
 _PRISMATIC = ("JointModelPX", "JointModelPY", "JointModelPZ", "JointModelPrismaticUnaligned")
 _CONTINUOUS = ("JointModelRUBX", "JointModelRUBY", "JointModelRUBZ", "JointModelRevoluteUnboundedUnaligned")
 
-#: Largest total mass (kg) of a model: above it the URDF masses are not kilograms (grams?).
-MAX_TOTAL_MASS_KG = 250.0
-#: Largest distance (m) of a marker or IMU from its segment's origin: beyond, millimetres?
-MAX_OFFSET_M = 2.0
-#: The keys a model file may have (anything else is a typo the loader would ignore).
-MODEL_KEYS = ("name", "urdf", "template", "subject", "markers", "imus")
 
 #: Coordinate groups, each with its own process-noise spectral density.
 GROUP_ROOT_TRANSLATION = "root_translation"
 GROUP_ROOT_ROTATION = "root_rotation"
 GROUP_JOINT = "joint"
-
-
-@dataclass(frozen=True)
-class MarkerSpec:
-    """One skin marker: ``label`` on URDF link ``segment``, at ``position_m`` in its frame."""
-
-    label: str
-    segment: str
-    position_m: np.ndarray | None  # None: to be placed by static calibration
-
-
-@dataclass(frozen=True)
-class ImuSpec:
-    """One IMU on link ``segment``: pose (r̅_s, A̅_s) of the IMU frame in the segment frame."""
-
-    name: str
-    segment: str
-    position_m: np.ndarray
-    orientation_xyzw: np.ndarray
-    frame_id: str
-    topic: str | None = None
-    cluster_m: dict[str, np.ndarray] = field(default_factory=dict)
-
-    @property
-    def rotation(self) -> np.ndarray:
-        """A̅_s: rotation matrix from IMU frame to segment frame."""
-        x, y, z, w = self.orientation_xyzw
-        return pin.Quaternion(w, x, y, z).toRotationMatrix()
-
-    @property
-    def input_topic(self) -> str:
-        """The Imu topic this IMU is heard on: its ``topic``, else ``imu/<name>`` (relative, as
-        ROS resolves it in the node's namespace)."""
-        return self.topic or f"imu/{self.name}"
-
-    @property
-    def placement(self) -> pin.SE3:
-        """The IMU pose in its segment frame as an SE3."""
-        return pin.SE3(self.rotation, np.asarray(self.position_m, dtype=float))
-
-
-@dataclass(frozen=True)
-class ModelDescription:
-    """What a model file resolves to before Pinocchio sees it (templates produce the same)."""
-
-    name: str
-    urdf_xml: str
-    markers: dict[str, dict[str, Any]]
-    imus: dict[str, dict[str, Any]]
-    source: str  # for error messages: the file or template it came from
 
 
 class BodyModel:
@@ -110,7 +79,7 @@ class BodyModel:
         self.name = description.name
         self.source = description.source
         self.urdf_xml = description.urdf_xml
-        _check_masses(self.source, _urdf_link_masses(self.source, description.urdf_xml))
+        check_link_masses(self.source, urdf_link_masses(self.source, description.urdf_xml))
         try:
             self.pin_model: pin.Model = pin.buildModelFromXML(description.urdf_xml)
         except Exception as exc:  # Pinocchio raises plain RuntimeError/ValueError
@@ -250,7 +219,7 @@ class BodyModel:
 
     def _massive_links(self) -> dict[str, int]:
         """Link name -> Pinocchio frame id, for URDF links that carry mass (segments)."""
-        masses = _urdf_link_masses(self.source, self.urdf_xml)
+        masses = urdf_link_masses(self.source, self.urdf_xml)
         model = self.pin_model
         return {
             frame.name: frame_id
@@ -284,7 +253,9 @@ class BodyModel:
                 MarkerSpec(
                     label=str(label),
                     segment=entry["segment"],
-                    position_m=None if position is None else _offset(self.source, where, "position_m", position),
+                    position_m=None
+                    if position is None
+                    else position_offset(self.source, where, "position_m", position),
                 )
             )
         return markers
@@ -297,7 +268,9 @@ class BodyModel:
             if not isinstance(entry, dict):
                 raise ModelError(f"{self.source}: {where} must be a mapping with segment, position_m, ...")
             self._segment_frame(where, entry.get("segment"))
-            quaternion = _vector(self.source, where, "orientation_xyzw", entry.get("orientation_xyzw", [0, 0, 0, 1]), 4)
+            quaternion = finite_vector(
+                self.source, where, "orientation_xyzw", entry.get("orientation_xyzw", [0, 0, 0, 1]), 4
+            )
             norm = float(np.linalg.norm(quaternion))
             if not 0.9 < norm < 1.1:
                 raise ModelError(
@@ -311,14 +284,14 @@ class BodyModel:
                 )
             frame_ids[frame_id] = str(name)
             cluster = {
-                str(label): _offset(self.source, f"{where} cluster marker '{label}'", "position", pos)
+                str(label): position_offset(self.source, f"{where} cluster marker '{label}'", "position", pos)
                 for label, pos in (entry.get("cluster") or {}).items()
             }
             imus.append(
                 ImuSpec(
                     name=str(name),
                     segment=entry["segment"],
-                    position_m=_offset(self.source, where, "position_m", entry.get("position_m", [0, 0, 0])),
+                    position_m=position_offset(self.source, where, "position_m", entry.get("position_m", [0, 0, 0])),
                     orientation_xyzw=quaternion / norm,
                     frame_id=frame_id,
                     topic=entry.get("topic"),
@@ -409,183 +382,3 @@ class BodyModel:
     def placed_markers(self) -> tuple[MarkerSpec, ...]:
         """Markers whose position in the segment is known."""
         return tuple(m for m in self.markers if m.position_m is not None)
-
-
-def topic_key(topic: str) -> str:
-    """An IMU topic as samples carry it in ``ImuSample.source``: absolute (``imu/x`` → ``/imu/x``),
-    as the node's resolved subscriptions and a bag's topics are named."""
-    return "/" + topic.lstrip("/")
-
-
-def imus_by_topic(imus: tuple[ImuSpec, ...]) -> dict[str, int]:
-    """``topic_key(topic)`` → index of each IMU configured with a ``topic`` (``imu_by_topic``)."""
-    return {topic_key(s.topic): i for i, s in enumerate(imus) if s.topic}
-
-
-# ---------------------------------------------------------------------- files
-def _urdf_link_masses(source: str, urdf_xml: str) -> dict[str, float]:
-    """Mass (kg) of every URDF link that declares one."""
-    try:
-        root = ElementTree.fromstring(urdf_xml)
-    except ElementTree.ParseError as exc:
-        raise ModelError(f"{source}: the URDF is not valid XML ({exc}); fix the URDF.") from exc
-    masses = {}
-    for link in root.iter("link"):
-        mass = link.find("inertial/mass")
-        if mass is not None:
-            name = link.get("name", "")
-            try:
-                masses[name] = float(mass.get("value", "0"))
-            except ValueError as exc:
-                raise ModelError(f"{source}: URDF link '{name}' mass {mass.get('value')!r} is not a number.") from exc
-    return masses
-
-
-def _check_masses(source: str, masses: dict[str, float]) -> None:
-    """Every link mass finite and ≥ 0, the total at most :data:`MAX_TOTAL_MASS_KG` (URDF masses are kg)."""
-    bad = {name: m for name, m in masses.items() if not (math.isfinite(m) and m >= 0.0)}
-    if bad:
-        listed = ", ".join(f"'{name}' {m:g} kg" for name, m in sorted(bad.items()))
-        raise ModelError(f"{source}: URDF link masses must be finite and ≥ 0 kg; {listed}: fix the URDF.")
-    total = sum(masses.values())
-    if total > MAX_TOTAL_MASS_KG:
-        heaviest = max(masses, key=masses.__getitem__)
-        raise ModelError(
-            f"{source}: the URDF links weigh {total:g} kg in total (heaviest '{heaviest}' {masses[heaviest]:g} kg), "
-            f"more than the {MAX_TOTAL_MASS_KG:g} kg of any subject: URDF masses are in kg (grams?); fix the URDF."
-        )
-
-
-def _offset(source: str, where: str, key: str, value: Any) -> np.ndarray:
-    """A position in a segment or IMU frame (m): 3 finite numbers within :data:`MAX_OFFSET_M`."""
-    array = _vector(source, where, key, value, 3)
-    distance = float(np.linalg.norm(array))
-    if distance > MAX_OFFSET_M:
-        raise ModelError(
-            f"{source}: {where} {key} = {value!r} is {distance:g} m from the frame origin (more than "
-            f"{MAX_OFFSET_M:g} m): positions are in metres (millimetres?)."
-        )
-    return array
-
-
-def _vector(source: str, where: str, key: str, value: Any, size: int) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=float).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise ModelError(f"{source}: {where} {key} = {value!r} is not a list of {size} numbers.") from exc
-    if array.size != size:
-        raise ModelError(f"{source}: {where} {key} has {array.size} numbers; give {size}.")
-    if not np.all(np.isfinite(array)):
-        raise ModelError(f"{source}: {where} {key} = {value!r} holds a non-finite number; give finite values.")
-    return array
-
-
-def _read_text(path: Path, source: str) -> str:
-    """A file's text; ModelError for a file that is not UTF-8 text (a binary file)."""
-    try:
-        return path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as exc:
-        raise ModelError(f"{source}: {path} is not a text (UTF-8) file ({exc.reason} at byte {exc.start}).") from exc
-
-
-def _labelled_set(base: Path, source: str, key: str, value: Any) -> dict[str, dict[str, Any]]:
-    """A marker or IMU set given inline or as a file; duplicate labels are refused."""
-    if value is None:
-        return {}
-    if isinstance(value, str):
-        path = base / value
-        text_source = str(path)
-        if not path.is_file():
-            raise ModelError(
-                f"{source}: {key} file {path} does not exist; check the path (relative to the model file)."
-            )
-        loader = _UniqueKeyLoader(_read_text(path, source))
-        try:
-            value = loader.get_single_data()
-        except (yaml.YAMLError, ModelError) as exc:  # ModelError: a duplicate label
-            raise ModelError(f"{text_source}: {exc}") from exc
-        finally:
-            loader.dispose()
-        if isinstance(value, dict) and key in value and len(value) == 1:
-            value = value[key]
-    if not isinstance(value, dict):
-        raise ModelError(f"{source}: {key} must map each label to its entry.")
-    return {str(k): v for k, v in value.items()}
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that refuses a mapping with the same key twice (a duplicate marker label)."""
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise ModelError(
-                    f"line {key_node.start_mark.line + 1}: label '{key}' appears twice; every marker "
-                    "label and IMU name must be unique."
-                )
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-def read_model_description(path: str | Path) -> ModelDescription:
-    """Resolve a model YAML file into URDF text and marker / IMU entries."""
-    path = Path(path)
-    source = str(path)
-    if not path.is_file():
-        raise ModelError(f"model file {path} does not exist; pass an existing model YAML (see config/models/).")
-    loader = _UniqueKeyLoader(_read_text(path, source))
-    try:
-        raw = loader.get_single_data()
-    except ModelError as exc:
-        raise ModelError(f"{source}: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise ModelError(f"{source}: not valid YAML ({exc}).") from exc
-    finally:
-        loader.dispose()
-    if not isinstance(raw, dict):
-        raise ModelError(f"{source}: a model file is a mapping with urdf (or template), markers and imus.")
-    unknown = sorted(str(k) for k in raw if k not in MODEL_KEYS)
-    if unknown:
-        raise ModelError(
-            f"{source}: unknown key{'s' if len(unknown) > 1 else ''} {', '.join(repr(k) for k in unknown)}; "
-            f"a model file has: {', '.join(MODEL_KEYS)}."
-        )
-    base = path.parent
-    name = str(raw.get("name", path.stem))
-    if "template" in raw:
-        from biomech_ekf.model.templates import build_template
-
-        subject = raw.get("subject") or {}
-        try:
-            mass_kg = float(subject.get("mass_kg", 75.0))
-            height_m = float(subject.get("height_m", 1.75))
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"{source}: subject mass_kg and height_m must be numbers.") from exc
-        if not (math.isfinite(mass_kg) and 20.0 <= mass_kg <= 250.0):
-            raise ModelError(f"{source}: subject mass_kg = {mass_kg} is outside 20..250 kg; give the mass in kg.")
-        if not (math.isfinite(height_m) and 0.8 <= height_m <= 2.5):
-            raise ModelError(f"{source}: subject height_m = {height_m} is outside 0.8..2.5 m; give the height in m.")
-        described = build_template(str(raw["template"]), mass_kg=mass_kg, height_m=height_m, source=source)
-        markers = described.markers
-        imus = described.imus
-        if "markers" in raw:
-            markers = _labelled_set(base, source, "markers", raw["markers"])
-        if "imus" in raw:
-            imus = _labelled_set(base, source, "imus", raw["imus"])
-        return ModelDescription(name, described.urdf_xml, markers, imus, source)
-    if "urdf" not in raw:
-        raise ModelError(f"{source}: give 'urdf: FILE' (relative to the model file) or 'template: full_body'.")
-    urdf_path = base / str(raw["urdf"])
-    if not urdf_path.is_file():
-        raise ModelError(
-            f"{source}: urdf file {urdf_path} does not exist; check the path (relative to the model file)."
-        )
-    return ModelDescription(
-        name=name,
-        urdf_xml=_read_text(urdf_path, source),
-        markers=_labelled_set(base, source, "markers", raw.get("markers")),
-        imus=_labelled_set(base, source, "imus", raw.get("imus")),
-        source=source,
-    )

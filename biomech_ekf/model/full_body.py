@@ -103,7 +103,7 @@ import pinocchio as pin
 
 from biomech_ekf.errors import ModelError
 from biomech_ekf.model import anthropometry as anth
-from biomech_ekf.model.body_model import ModelDescription
+from biomech_ekf.model.description import ModelDescription
 
 SEGMENTS = (
     "pelvis",

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from biomech_ekf.errors import ModelError
-from biomech_ekf.model.body_model import ModelDescription
+from biomech_ekf.model.description import ModelDescription
 from biomech_ekf.model.full_body import full_body_description
 
 #: name -> builder(mass_kg, height_m, source)
