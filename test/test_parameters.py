@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 import pytest
 
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.pipeline.parameters import check_values, pipeline_config, read_parameter_file
+from biomech_ekf.pipeline.parameters import (
+    PARAMETERS,
+    PASSED_TO_CONFIG,
+    check_values,
+    pipeline_config,
+    read_parameter_file,
+)
 
 
 def _file(tmp_path: Path, body: str) -> Path:
@@ -67,3 +74,13 @@ def test_the_parameter_defaults_are_the_dataclass_defaults() -> None:
     defaults = PipelineConfig()
     for field in dataclasses.fields(PipelineConfig):
         assert getattr(config, field.name) == getattr(defaults, field.name), field.name
+
+
+def test_every_passed_parameter_is_declared_and_defaults_to_its_config_field() -> None:
+    """PASSED_TO_CONFIG names declared parameters and real fields, whose defaults they share."""
+    declared = {p.name: p for p in PARAMETERS}
+    for name, (config, field) in PASSED_TO_CONFIG.items():
+        assert name in declared, name
+        defaults = {f.name: f.default for f in fields(config)}
+        assert field in defaults, (name, config.__name__, field)
+        assert declared[name].default == defaults[field], (name, field)

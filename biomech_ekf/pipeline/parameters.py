@@ -456,39 +456,69 @@ def _overrides(name: str, entries: list[str], width: int) -> dict[str, tuple[flo
     return parsed
 
 
+#: The parameters handed unchanged to a config field: name -> (config class, field).
+#: :func:`filter_config`, :func:`pipeline_config` and :func:`smoothing_config` pass these and
+#: convert the others (overrides, counts, the variant, force plates, the alignment).
+PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
+    "noise.marker_std_m": (FilterConfig, "marker_std_m"),
+    "noise.gyro_std_rad_s": (FilterConfig, "gyro_std_rad_s"),
+    "noise.accel_std_m_s2": (FilterConfig, "accel_std_m_s2"),
+    "noise.use_message_covariance": (FilterConfig, "use_message_covariance"),
+    "process_noise.root_translation": (FilterConfig, "jerk_psd_root_translation"),
+    "process_noise.root_rotation": (FilterConfig, "jerk_psd_root_rotation"),
+    "process_noise.joint": (FilterConfig, "jerk_psd_joint"),
+    "process_noise.adaptive_max_scale": (FilterConfig, "adaptive_process_noise_max"),
+    "gating.marker_chi2": (FilterConfig, "gate_chi2_marker"),
+    "gating.imu_chi2": (FilterConfig, "gate_chi2_imu"),
+    "gating.gyro_chi2": (FilterConfig, "gate_chi2_gyro"),
+    "gating.open_above_m": (FilterConfig, "gate_open_above_m"),
+    "process_noise.adaptation_gain": (FilterConfig, "adaptation_gain"),
+    "noise.marker_matching_gain": (FilterConfig, "marker_noise_gain"),
+    "noise.marker_matching_min_scale": (FilterConfig, "marker_noise_scale_min"),
+    "process_noise.unobserved_after_s": (FilterConfig, "unobserved_after_s"),
+    "process_noise.unobserved_decay_s": (FilterConfig, "unobserved_decay_s"),
+    "limits.joint_std": (FilterConfig, "joint_limit_std"),
+    "limits.margin_rad": (FilterConfig, "joint_limit_margin_rad"),
+    "limits.posture_prior_std_rad": (FilterConfig, "posture_prior_std_rad"),
+    "root_chart.threshold_deg": (FilterConfig, "root_chart_threshold_deg"),
+    "joint_chart.threshold_deg": (FilterConfig, "joint_chart_threshold_deg"),
+    "gating.outlier_ratio": (FilterConfig, "outlier_ratio"),
+    "gating.gyro_range_rad_s": (FilterConfig, "gyro_range_rad_s"),
+    "init.max_rms_m": (PipelineConfig, "init_max_rms_m"),
+    "divergence.marker_rms_m": (PipelineConfig, "divergence_rms_m"),
+    "divergence.max_speed": (PipelineConfig, "max_speed"),
+    "divergence.max_acceleration": (PipelineConfig, "max_acceleration"),
+    "divergence.max_joint_torque_nm": (PipelineConfig, "max_joint_torque_nm"),
+    "divergence.max_root_residual": (PipelineConfig, "max_root_residual"),
+    "gating.clip_gyro_above_rad_s": (PipelineConfig, "clip_gyro_above_rad_s"),
+    "gating.clip_accel_above_m_s2": (PipelineConfig, "clip_accel_above_m_s2"),
+    "output.rate_hz": (PipelineConfig, "output_rate_hz"),
+    "output.std": (PipelineConfig, "with_std"),
+    "smoothing.lag_s": (PipelineConfig, "smoothing_lag_s"),
+    "smoothing.lag_process_noise_scale": (PipelineConfig, "smoothing_lag_process_noise_scale"),
+    "smoothing.process_noise_scale": (SmoothingConfig, "process_noise_scale"),
+    "smoothing.root_process_noise_scale": (SmoothingConfig, "root_process_noise_scale"),
+    "smoothing.inertia_reference_kg_m2": (SmoothingConfig, "inertia_reference_kg_m2"),
+    "smoothing.adaptive_process_noise": (SmoothingConfig, "adaptive_process_noise"),
+    "smoothing.unobserved_decay_s": (SmoothingConfig, "unobserved_decay_s"),
+}
+
+
+def _passed(values: dict[str, Any], config: type) -> dict[str, Any]:
+    """The keyword arguments of ``config`` that :data:`PASSED_TO_CONFIG` takes from ``values``."""
+    return {field: values[name] for name, (owner, field) in PASSED_TO_CONFIG.items() if owner is config}
+
+
 def filter_config(values: dict[str, Any]) -> FilterConfig:
     """FilterConfig from checked parameter values."""
     markers = _overrides("noise.marker_std_overrides", values["noise.marker_std_overrides"], 1)
     imus = _overrides("noise.imu_std_overrides", values["noise.imu_std_overrides"], 2)
     return FilterConfig(
-        marker_std_m=values["noise.marker_std_m"],
-        gyro_std_rad_s=values["noise.gyro_std_rad_s"],
-        accel_std_m_s2=values["noise.accel_std_m_s2"],
-        use_message_covariance=values["noise.use_message_covariance"],
+        **_passed(values, FilterConfig),
         marker_std_overrides_m={k: v[0] for k, v in markers.items()},
         gyro_std_overrides_rad_s={k: v[0] for k, v in imus.items()},
         accel_std_overrides_m_s2={k: v[1] for k, v in imus.items()},
-        jerk_psd_root_translation=values["process_noise.root_translation"],
-        jerk_psd_root_rotation=values["process_noise.root_rotation"],
-        jerk_psd_joint=values["process_noise.joint"],
-        adaptive_process_noise_max=values["process_noise.adaptive_max_scale"],
-        gate_chi2_marker=values["gating.marker_chi2"],
-        gate_chi2_imu=values["gating.imu_chi2"],
-        gate_chi2_gyro=values["gating.gyro_chi2"],
         relock_frames=int(values["gating.relock_frames"]),
-        gate_open_above_m=values["gating.open_above_m"],
-        adaptation_gain=values["process_noise.adaptation_gain"],
-        marker_noise_gain=values["noise.marker_matching_gain"],
-        marker_noise_scale_min=values["noise.marker_matching_min_scale"],
-        unobserved_after_s=values["process_noise.unobserved_after_s"],
-        unobserved_decay_s=values["process_noise.unobserved_decay_s"],
-        joint_limit_std=values["limits.joint_std"],
-        joint_limit_margin_rad=values["limits.margin_rad"],
-        posture_prior_std_rad=values["limits.posture_prior_std_rad"],
-        root_chart_threshold_deg=values["root_chart.threshold_deg"],
-        joint_chart_threshold_deg=values["joint_chart.threshold_deg"],
-        outlier_ratio=values["gating.outlier_ratio"],
-        gyro_range_rad_s=values["gating.gyro_range_rad_s"],
     )
 
 
@@ -515,6 +545,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
     """PipelineConfig from checked parameter values."""
     plates, by_topic = force_plates(values)
     return PipelineConfig(
+        **_passed(values, PipelineConfig),
         variant=Variant.parse(values["variant"]),
         filter=filter_config(values),
         alignment=AlignmentConfig(
@@ -524,33 +555,15 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             smooth_lagged_data=values["alignment.smooth_lagged_data"],
             history_length_s=values["alignment.history_length_s"],
         ),
-        init_max_rms_m=values["init.max_rms_m"],
-        divergence_rms_m=values["divergence.marker_rms_m"],
         divergence_frames=int(values["divergence.frames"]),
-        max_speed=values["divergence.max_speed"],
-        max_acceleration=values["divergence.max_acceleration"],
-        max_joint_torque_nm=values["divergence.max_joint_torque_nm"],
-        max_root_residual=values["divergence.max_root_residual"],
-        clip_gyro_above_rad_s=values["gating.clip_gyro_above_rad_s"],
-        clip_accel_above_m_s2=values["gating.clip_accel_above_m_s2"],
-        output_rate_hz=values["output.rate_hz"],
-        with_std=values["output.std"],
         force_plates=plates,
         plate_by_source=by_topic,
-        smoothing_lag_s=values["smoothing.lag_s"],
-        smoothing_lag_process_noise_scale=values["smoothing.lag_process_noise_scale"],
     )
 
 
 def smoothing_config(values: dict[str, Any]) -> SmoothingConfig:
     """The smoothed pass's prior (``replay --smooth``) from checked parameter values."""
-    return SmoothingConfig(
-        process_noise_scale=values["smoothing.process_noise_scale"],
-        root_process_noise_scale=values["smoothing.root_process_noise_scale"],
-        inertia_reference_kg_m2=values["smoothing.inertia_reference_kg_m2"],
-        adaptive_process_noise=values["smoothing.adaptive_process_noise"],
-        unobserved_decay_s=values["smoothing.unobserved_decay_s"],
-    )
+    return SmoothingConfig(**_passed(values, SmoothingConfig))
 
 
 def with_variant(config: PipelineConfig, variant: str | None) -> PipelineConfig:
