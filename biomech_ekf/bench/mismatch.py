@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
+from biomech_ekf.bench.results import jsonable
 from biomech_ekf.bench.stress import perturbed_imus, pipeline_counters, score_row
 from biomech_ekf.calibration.static import calibrate_static, rotation_angle_deg
 from biomech_ekf.calibration.windows import collect_window
@@ -351,7 +352,6 @@ def run_mismatch(quick: bool, out_dir: Path | None = None) -> dict:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m biomech_ekf.bench.mismatch [--quick] [--out DIR] [--json FILE]``."""
-    from biomech_ekf.bench import _jsonable
     from biomech_ekf.runtime import limit_blas_threads
 
     parser = argparse.ArgumentParser(prog="python -m biomech_ekf.bench.mismatch", description=__doc__.splitlines()[0])
@@ -365,7 +365,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result["wall_s"] = time.perf_counter() - started
     print(f"\nmismatch bench done in {result['wall_s']:.0f} s")
     if args.json:
-        Path(args.json).write_text(json.dumps(_jsonable(result), indent=1), encoding="utf-8")
+        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")
     return 0
 
 

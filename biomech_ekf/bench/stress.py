@@ -59,11 +59,11 @@ import pinocchio as pin
 
 from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
+from biomech_ekf.bench.results import jsonable
 from biomech_ekf.calibration import calibrate_static, collect_window
-from biomech_ekf.calibration.calibration_file import quaternion_xyzw
-from biomech_ekf.calibration.static import rotation_angle_deg
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import Score, TimeSeries, score
+from biomech_ekf.geometry import quaternion_xyzw, rotation_angle_deg
 from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, BodyModel, ImuSpec
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
@@ -381,7 +381,6 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m biomech_ekf.bench.stress [--quick] [--out DIR] [--broad-dir DIR] [--json FILE]``."""
-    from biomech_ekf.bench import _jsonable
     from biomech_ekf.runtime import limit_blas_threads
 
     parser = argparse.ArgumentParser(prog="python -m biomech_ekf.bench.stress", description=__doc__.splitlines()[0])
@@ -396,7 +395,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result["wall_s"] = time.perf_counter() - started
     print(f"\nstress suite done in {result['wall_s']:.0f} s")
     if args.json:
-        Path(args.json).write_text(json.dumps(_jsonable(result), indent=1), encoding="utf-8")
+        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")
     return 0
 
 
