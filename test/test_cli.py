@@ -131,8 +131,8 @@ def test_replay_summary_names_the_marker_loss_and_each_imu(
         found = re.search(r"estimates at IMU stamps while no marker frame came: (\d+) \(output.rate_hz\)", printed)
         assert found and 48 <= int(found.group(1)) <= 50
     covariance = (
-        r"IMU body_imu: message covariance used for (\d+) of \1 samples \(noise.accel_std_m_s2, "
-        r"noise.gyro_std_rad_s ignored\); set noise.use_message_covariance: false to override"
+        r"IMU body_imu: message covariance used for (\d+) of \1 samples, raised to the configured noise.\* std "
+        r"\(its floor\) on \1; noise.use_message_covariance: false uses the configured stds only"
     )
     assert re.search(covariance, printed) and printed.count("message covariance used") == 1  # once per IMU
     params = tmp_path / "params.yaml"

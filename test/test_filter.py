@@ -362,3 +362,24 @@ def test_process_noise_adapts_to_a_motion_faster_than_the_defaults_allow(rigid_b
             assert pipeline.ekf.process_noise_scale.max() > 10.0
     assert errors[1.0e3] < 0.5 * errors[1.0]
     assert np.degrees(errors[1.0e3]) < 0.5
+
+
+def test_message_covariance_is_used_above_the_configured_floor(rigid_body_model: BodyModel) -> None:
+    """Σ = Σ_msg + diag(max(0, σ_cfg² − diag Σ_msg)): a message variance below the configured std
+    is raised to it, one above it kept, the correlations kept; counted per source."""
+    config = PipelineConfig(filter=FilterConfig(gyro_std_rad_s=0.01, accel_std_m_s2=0.15))
+    pipeline = Pipeline(rigid_body_model, config)
+    gyro_cov = np.array([[1e-6, 5e-7, 0.0], [5e-7, 4e-4, 0.0], [0.0, 0.0, 1e-6]])  # y above 0.01², x/z below
+    accel_cov = np.diag([0.04, 0.04, 0.04])  # every axis above 0.15² = 0.0225
+    sample = ImuSample(0.0, "body_imu", np.zeros(3), np.zeros(3), gyro_cov, accel_cov, source="/imu/body_imu")
+    plain = ImuSample(0.0, "body_imu", np.zeros(3), np.zeros(3), source="/imu/body_imu")
+    covariance = pipeline._imu_covariance(np.array([0, 0]), [sample, plain], True, ["/imu/body_imu"] * 2)
+    np.testing.assert_allclose(np.diag(covariance[0, :3, :3]), [1e-4, 4e-4, 1e-4])
+    assert covariance[0, 0, 1] == covariance[0, 1, 0] == 5e-7
+    np.testing.assert_allclose(covariance[0, 3:, 3:], accel_cov)
+    np.testing.assert_allclose(np.diag(covariance[1]), [1e-4] * 3 + [0.0225] * 3)
+    counters = pipeline.stats.sources["/imu/body_imu"]
+    assert (counters.message_covariance, counters.raised_to_floor, counters.configured_std) == (1, 1, 1)
+    off = Pipeline(rigid_body_model, PipelineConfig(filter=FilterConfig(use_message_covariance=False)))
+    covariance = off._imu_covariance(np.array([0]), [sample], True, ["/imu/body_imu"])
+    np.testing.assert_allclose(np.diag(covariance[0]), [1e-4] * 3 + [0.0225] * 3)

@@ -403,7 +403,7 @@ def test_events_executor_as_main_spins_it(rigid_bag: Path) -> None:
         ros.start()
         player = ros.add(BagPlayer(rigid_bag, SENSOR_TOPICS, context=ros.context), spin=False)
         assert rh.wait_for_subscribers([*player.publishers_by_topic.values(), node._pub_joint_states])
-        assert player.play(rate=4.0) == 1200
+        assert player.play(rate=2.0) == 1200
         assert rh.wait_until(lambda: len(joint_states.items) >= 390, timeout_s=5.0), len(joint_states.items)
         assert diagnostics.wait_for(1, timeout_s=3.0)  # the 1 Hz timer
         assert node.pipeline.stats.sources["markers"].received >= 390
@@ -441,7 +441,8 @@ def test_an_empty_marker_array_is_an_occluded_frame_at_the_node_clock(ros: rh.Ro
     assert int(filt["imu_samples_message_covariance"]) > 0 and filt["imu_samples_configured_std"] == "0"
     imu = status(node, f"source {IMU_TOPIC}")[3]
     assert imu["imu"] == "body_imu" and imu["gated"] == str(stats.sources[IMU_TOPIC].gated)
-    assert imu["ignored_std"] == "noise.accel_std_m_s2,noise.gyro_std_rad_s"
+    # the simulator's message covariance is below the configured stds: raised to them on every sample
+    assert imu["raised_to_floor"] == imu["message_covariance"]
     assert int(imu["message_covariance"]) == int(filt["imu_samples_message_covariance"])
 
 

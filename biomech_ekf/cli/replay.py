@@ -190,8 +190,8 @@ def summary_lines(
         if c.message_covariance:
             lines.append(
                 f"IMU {c.imu}: message covariance used for {c.message_covariance} of "
-                f"{c.message_covariance + c.configured_std} samples ({', '.join(sorted(c.ignored_std))} ignored); "
-                "set noise.use_message_covariance: false to override"
+                f"{c.message_covariance + c.configured_std} samples, raised to the configured noise.* std (its floor) "
+                f"on {c.raised_to_floor}; noise.use_message_covariance: false uses the configured stds only"
             )
     rates = (
         {name: c.received / duration_s for name, c in stats.sources.items()} if duration_s and duration_s > 0 else {}

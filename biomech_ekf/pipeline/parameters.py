@@ -55,19 +55,19 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "noise.gyro_std_rad_s",
         _F.gyro_std_rad_s,
-        "Gyroscope noise std (rad/s) when the message gives no covariance.",
+        "Gyroscope noise std (rad/s); the floor of a message covariance.",
         True,
     ),
     Parameter(
         "noise.accel_std_m_s2",
         _F.accel_std_m_s2,
-        "Accelerometer noise std (m/s²) when the message gives no covariance.",
+        "Accelerometer noise std (m/s²); the floor of a message covariance.",
         True,
     ),
     Parameter(
         "noise.use_message_covariance",
         _F.use_message_covariance,
-        "Use a valid covariance from the Imu message over the std above.",
+        "Use a valid Imu message covariance, its variances raised to the stds above where below (a floor).",
         True,
     ),
     Parameter("noise.marker_std_overrides", [""], "Per-marker std, entries 'LABEL=STD_M'.", True),

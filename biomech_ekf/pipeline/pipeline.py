@@ -113,9 +113,9 @@ class SourceCounters:
     gated: int = 0
     last_stamp_s: float = float("nan")
     imu: str = ""  # the model IMU of an IMU source
-    message_covariance: int = 0  # IMU samples whose message covariance replaced the configured std
+    message_covariance: int = 0  # IMU samples with a valid message covariance (used above the configured floor)
     configured_std: int = 0  # IMU samples with the configured std only
-    ignored_std: set[str] = field(default_factory=set)  # noise parameters a message covariance replaced
+    raised_to_floor: int = 0  # IMU samples whose message variance was below the configured std, raised to it
 
 
 @dataclass
@@ -758,34 +758,38 @@ class Pipeline:
     def _imu_covariance(
         self, imus: np.ndarray, samples: list[ImuSample], with_accel: bool, sources: list[str]
     ) -> np.ndarray:
-        """(s, d, d) noise: the message covariance where valid, else the configured std (counted
-        per source: which samples used which, and the noise parameters a message replaced)."""
+        """(s, d, d) noise: the configured std, or where the message has a valid covariance that
+        covariance with its variances raised to the configured ones where below them.
+
+        A message covariance states the sensor's own noise; the configured std (a floor) also
+        covers what the message cannot know: the strap on the skin, the mounting, the model's
+        error. ``Σ = Σ_msg + diag(max(0, σ² − diag Σ_msg))`` keeps Σ_msg's correlations and stays
+        positive definite. Counted per source: samples of each kind, and those raised."""
         d = 6 if with_accel else 3
         covariance = np.zeros((len(samples), d, d))
         diagonal = np.arange(3)
         covariance[:, diagonal, diagonal] = (self._gyro_std[imus] ** 2)[:, None]
         if with_accel:
             covariance[:, diagonal + 3, diagonal + 3] = (self._accel_std[imus] ** 2)[:, None]
-        cfg = self.config.filter
-        use_message = cfg.use_message_covariance
+        use_message = self.config.filter.use_message_covariance
         for k, sample in enumerate(samples):
             counters = self.stats.sources[sources[k]]
-            name = counters.imu = self.model.imu_names[imus[k]]
-            replaced = False
-            if use_message and _valid_covariance(sample.angular_velocity_covariance):
-                covariance[k, :3, :3] = sample.angular_velocity_covariance
-                counters.ignored_std.add(
-                    "noise.imu_std_overrides" if name in cfg.gyro_std_overrides_rad_s else "noise.gyro_std_rad_s"
-                )
-                replaced = True
-            if use_message and with_accel and _valid_covariance(sample.linear_acceleration_covariance):
-                covariance[k, 3:, 3:] = sample.linear_acceleration_covariance
-                counters.ignored_std.add(
-                    "noise.imu_std_overrides" if name in cfg.accel_std_overrides_m_s2 else "noise.accel_std_m_s2"
-                )
-                replaced = True
-            if replaced:
+            counters.imu = self.model.imu_names[imus[k]]
+            blocks = [(slice(0, 3), sample.angular_velocity_covariance)]
+            if with_accel:
+                blocks.append((slice(3, 6), sample.linear_acceleration_covariance))
+            used = raised = False
+            for block, message in blocks:
+                if not (use_message and _valid_covariance(message)):
+                    continue
+                assert message is not None  # _valid_covariance
+                floor = covariance[k, block, block].diagonal()
+                shortfall = np.maximum(floor - np.diagonal(message), 0.0)
+                covariance[k, block, block] = message + np.diag(shortfall)
+                used, raised = True, raised or bool(shortfall.any())
+            if used:
                 counters.message_covariance += 1
+                counters.raised_to_floor += raised
             else:
                 counters.configured_std += 1
         return covariance
