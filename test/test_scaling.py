@@ -147,3 +147,27 @@ def test_opensim_static_scales(tmp_path: Path) -> None:
     assert "R.Acromium" not in model.marker_labels and "r_upper_arm" not in model.segments  # no arms, as OpenSim's
     total = sum(model.pin_model.inertias[j].mass for j in range(model.pin_model.njoints))
     assert total == pytest.approx(72.6)  # the arms' mass is in the torso
+
+
+def test_scale_neutral_stance_flag(simulated_static, tmp_path: Path) -> None:
+    """``scale --neutral-stance``: the markers are placed in the neutral stance's segment frames, so
+    IK on the static trial then reads that stance (all joints ≈ 0), here where the subject in fact
+    stood with a bent knee and elbow: the flag is what it says, and wrong for a subject who stood otherwise."""
+    from biomech_ekf.estimation.initialisation import solve_ik
+    from biomech_ekf.lab_import.scaling import mean_static_markers
+    from biomech_ekf.observation.measurement_model import MeasurementModel
+
+    _, bag, _ = simulated_static
+    out = tmp_path / "neutral"
+    args = ["scale", str(bag), "--markers", str(PIG_MAP), "--mass", str(MASS), "--height", str(HEIGHT)]
+    assert main([*args, "--out", str(out), "--neutral-stance"]) == 0
+    scaled = BodyModel.load(out / "subject.yaml")
+    static = mean_static_markers(bag)
+    ik = solve_ik(
+        scaled,
+        MeasurementModel(scaled),
+        np.arange(len(scaled.markers)),
+        np.array([static[m.label] for m in scaled.markers]),
+    )
+    for joint in ("l_knee_flexion", "l_elbow_flexion"):  # 5.7° and 17° in the trial
+        assert ik.z[scaled.coordinate_index(joint)] == pytest.approx(0.0, abs=np.radians(0.5))

@@ -42,6 +42,7 @@ def cmd_scale(args: argparse.Namespace) -> int:
         height_m=args.height,
         name=args.name,
         window=args.window,
+        reference_pose={} if args.neutral_stance else None,
     )
     for line in result.summary_lines():
         print(line)
@@ -76,5 +77,12 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", default="subject", help="model name (default subject)")
     p.add_argument(
         "--window", type=window_argument, help="START:END (s from the bag start) of the still part (default all)"
+    )
+    p.add_argument(
+        "--neutral-stance",
+        action="store_true",
+        help="the subject stood in the model's neutral stance (as for an IMU N-pose): place the markers in "
+        "that posture's segment frames instead of the frames the landmarks define (removes the frame tilt a "
+        "misplaced landmark gives; wrong if the subject stood otherwise)",
     )
     p.set_defaults(run=cmd_scale)
