@@ -19,11 +19,6 @@ def gait_session(full_body_model: BodyModel) -> SimulatedSession:
     return simulate_session(full_body_model, SimulationConfig(duration_s=7.5, seed=2, gaps=(GAP,)))
 
 
-def _truth(session: SimulatedSession) -> TimeSeries:
-    t = session.marker_truth
-    return TimeSeries(t.times, session.coordinate_names, t.z, t.zd, t.zdd, t.tau)
-
-
 @pytest.fixture(scope="module")
 def estimates(full_body_model: BodyModel, gait_session: SimulatedSession) -> dict[Variant, TimeSeries]:
     measurements = sorted(gait_session.marker_frames + gait_session.imu_samples, key=lambda m: m.stamp_s)
@@ -47,7 +42,7 @@ def _scores(model: BodyModel, session: SimulatedSession, series: TimeSeries) -> 
     after = (t >= start + duration) & (t < start + duration + 1.0)  # re-acquisition, not scored
     outside = (t >= 0.5) & ~inside & ~after
     kinds, groups = model.coordinate_kinds, model.coordinate_groups
-    truth = _truth(session)
+    truth = session.truth_series()
     general = score(series, truth, kinds, groups, mask=outside)
     names = tuple(model.coordinate_names[i] for i in model.segment_coordinates(segment))
     sub = tuple(model.coordinate_index(n) for n in names)

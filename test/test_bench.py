@@ -81,8 +81,7 @@ def test_standard_pipeline_on_a_clean_leg_session(leg: BodyModel) -> None:
     assert known[~in_gap].all()
 
     series = standard_pipeline(leg, session.marker_frames)
-    truth = session.marker_truth
-    truth_series = TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
+    truth_series = session.truth_series()
     inner = (series.times_s > 0.3) & (series.times_s < 2.7)
     visible = inner & ~((series.times_s > 1.9) & (series.times_s < 2.4))
     result = score(series, truth_series, leg.coordinate_kinds, leg.coordinate_groups, mask=visible)

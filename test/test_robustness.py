@@ -25,14 +25,9 @@ from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, s
 BEYOND_LIMITS_RAD = np.radians(20.0)
 
 
-def _truth(session: SimulatedSession) -> TimeSeries:
-    t = session.marker_truth
-    return TimeSeries(t.times, session.coordinate_names, t.z, t.zd, t.zdd, t.tau)
-
-
 def _joint_rms_deg(model: BodyModel, series: TimeSeries, session: SimulatedSession, after_s: float) -> float:
     result = score(
-        series, _truth(session), model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= after_s
+        series, session.truth_series(), model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= after_s
     )
     return result.overall("position")
 

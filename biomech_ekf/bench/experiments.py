@@ -77,11 +77,6 @@ class Context:
         return tuple(m for m in METHODS if m != "biorbd" or self.biorbd is not None)
 
 
-def truth_series(session: SimulatedSession) -> TimeSeries:
-    truth = session.marker_truth
-    return TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
-
-
 def run_method(
     ctx: Context,
     method: str,
@@ -153,7 +148,7 @@ def all_visible(ctx: Context) -> dict:
     rows = []
     for noise in noises:
         session = _simulate(ctx, duration, marker_noise_m=noise, dropout_probability=0.0)
-        truth = truth_series(session)
+        truth = session.truth_series()
 
         def mask(t: np.ndarray, d: float = duration) -> np.ndarray:
             return (t >= 0.5) & (t <= d - 0.5)
@@ -188,7 +183,7 @@ def occlusion(ctx: Context) -> dict:
     for target, length in conditions:
         duration = start + length + (2.0 if ctx.quick else 3.0)
         session = _simulate(ctx, duration, gaps=((target, start, length),))
-        truth = truth_series(session)
+        truth = session.truth_series()
         coordinates = None if target == "half" else ctx.model.segment_coordinates(target)
 
         def mask(t: np.ndarray, s: float = start, e: float = start + length) -> np.ndarray:
@@ -248,7 +243,7 @@ def minimal_markers(ctx: Context) -> dict:
     labels = minimal_marker_labels(ctx.model)
     session = _simulate(ctx, duration)
     minimal = dataclasses.replace(session, marker_frames=reduce_frames(session.marker_frames, labels, static_s))
-    truth = truth_series(session)
+    truth = session.truth_series()
     print(
         f"\n## 3. Minimal marker set: {len(labels)} of {len(ctx.model.placed_markers())} markers (pelvis + the "
         f"farthest marker of every other segment) after a {static_s:.0f} s static trial with all; {duration:.0f} s, "

@@ -61,7 +61,6 @@ from biomech_ekf.bench.stress import perturbed_imus, pipeline_counters, score_ro
 from biomech_ekf.calibration.static import calibrate_static, rotation_angle_deg
 from biomech_ekf.calibration.windows import collect_window
 from biomech_ekf.estimation.initialisation import solve_ik
-from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.lab_import.scaling import read_marker_map, scale_model
 from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -231,11 +230,6 @@ def ik_residual_mm(model: BodyModel, session: SimulatedSession, frames: int = IK
     return 1000.0 * math.sqrt(float(np.mean(squares)))
 
 
-def _truth_series(session: SimulatedSession) -> TimeSeries:
-    truth = session.marker_truth
-    return TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
-
-
 _COLUMNS = (
     ("length_mm", "len mm", ".1f"),
     ("ik_mm", "IK mm", ".1f"),
@@ -277,7 +271,7 @@ def run_case(case: MismatchCase, duration_s: float, work_dir: Path) -> list[dict
     """Simulate one subject; calibrate and run every method with the nominal and the scaled model."""
     nominal, session = simulate_case(case, duration_s)
     assert session.subject is not None
-    truth = _truth_series(session)
+    truth = session.truth_series()
 
     def mask(t: np.ndarray) -> np.ndarray:
         return (t >= STILL_S) & (t <= duration_s - 0.5)

@@ -31,7 +31,7 @@ import numpy as np
 
 from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
-from biomech_ekf.bench.experiments import UNITS, rms_row, truth_series
+from biomech_ekf.bench.experiments import UNITS, rms_row
 from biomech_ekf.bench.results import jsonable
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import QUANTITIES, TimeSeries, series_from_estimates
@@ -195,7 +195,7 @@ def all_visible(model: BodyModel, quick: bool, seed: int = 1) -> dict:
                 include_cluster_markers=False,
             ),
         )
-        truth = truth_series(session)
+        truth = session.truth_series()
 
         def mask(t: np.ndarray, d: float = duration) -> np.ndarray:
             return (t >= 0.5) & (t <= d - 0.5)
@@ -234,7 +234,7 @@ def gaps(model: BodyModel, quick: bool, out_dir: Path, seed: int = 1) -> dict:
                 duration_s=duration, seed=seed, include_cluster_markers=False, gaps=((target, start, length),)
             ),
         )
-        truth = truth_series(session)
+        truth = session.truth_series()
         columns = model.segment_coordinates(target)
 
         def mask(t: np.ndarray, s: float = start, e: float = start + length) -> np.ndarray:

@@ -192,11 +192,6 @@ def beyond_limits(session: SimulatedSession) -> tuple[float, float]:
     return float(motion.beyond_limits(z)[:, joints].mean()), float(max(excursion.max(), 0.0))
 
 
-def _truth_series(session: SimulatedSession) -> TimeSeries:
-    truth = session.marker_truth
-    return TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
-
-
 def _largest_joint_torque(model: BodyModel, effort: np.ndarray) -> float:
     joints = np.array([g == GROUP_JOINT for g in model.coordinate_groups])
     return float(np.nanmax(np.abs(effort[:, joints]))) if joints.any() and effort.size else float("nan")
@@ -294,7 +289,7 @@ def run_case(case: StressCase, duration_s: float) -> tuple[dict, list[dict]]:
     nominal, true_model, session = simulate_case(case, duration_s)
     calibrated, gyro_bias, errors = calibrate(nominal, true_model, session)
     fraction, excursion_rad = beyond_limits(session)
-    truth = _truth_series(session)
+    truth = session.truth_series()
     summary: dict[str, Any] = {
         "case": case.label,
         "model": nominal.name,

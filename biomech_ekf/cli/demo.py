@@ -40,11 +40,6 @@ class VariantResult:
     wall_time_s: float
 
 
-def _truth_series(session) -> TimeSeries:
-    truth = session.marker_truth
-    return TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
-
-
 def run_demo(out_dir: Path, duration_s: float = 12.0, seed: int = 1) -> list[VariantResult]:
     """Run the demo into ``out_dir`` (created; existing outputs are replaced)."""
     import shutil
@@ -65,7 +60,7 @@ def run_demo(out_dir: Path, duration_s: float = 12.0, seed: int = 1) -> list[Var
 
     calibrated_model, gyro_bias = _calibrate(model, bag, session, out_dir)
 
-    truth = _truth_series(session)
+    truth = session.truth_series()
     kinds, groups = model.coordinate_kinds, model.coordinate_groups
     gap_segment, gap_start, gap_length = SEGMENT_GAP
     gap_coordinates = [model.coordinate_names[i] for i in model.segment_coordinates(gap_segment)]

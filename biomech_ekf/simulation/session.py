@@ -39,6 +39,7 @@ import numpy as np
 import pinocchio as pin
 
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement, WrenchSample
 from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
@@ -210,6 +211,11 @@ class SimulatedSession:
         items: list[Measurement] = [*self.marker_frames, *self.imu_samples, *self.wrench_samples]
         order = sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i))
         return [items[i] for i in order]
+
+    def truth_series(self) -> TimeSeries:
+        """The truth (z, ż, z̈, τ) at the marker stamps, as a TimeSeries to score estimates against."""
+        truth = self.marker_truth
+        return TimeSeries(truth.times, self.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
 
 
 # ---------------------------------------------------------------------- helpers
