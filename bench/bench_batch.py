@@ -23,12 +23,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import BagReader, iter_raw
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.cli import replay
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.batch import BatchOptions, plan_jobs, run_batch, run_job
 from biomech_ekf.pipeline.parameters import default_model_file

@@ -38,9 +38,9 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_srvs.srv import Trigger  # noqa: E402
 
-from biomech_ekf.bag import conversions as cv  # noqa: E402
-from biomech_ekf.bag import typestore as ts  # noqa: E402
 from biomech_ekf.model.body_model import BodyModel  # noqa: E402
+from biomech_ekf.msgs import conversions as cv  # noqa: E402
+from biomech_ekf.msgs import typestore as ts  # noqa: E402
 from biomech_ekf.nodes.player_node import BagPlayer  # noqa: E402
 from biomech_ekf.nodes.ros_common import rclpy_message_class, reliable_qos  # noqa: E402
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag  # noqa: E402

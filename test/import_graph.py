@@ -7,10 +7,10 @@ components of more than one module), counting imports inside functions too unles
 An edge ``a -> b`` means module ``a`` imports module ``b``. ``from pkg import name`` depends on
 the submodule ``pkg.name`` when there is one, else on ``pkg`` itself (``name`` is defined in
 ``pkg/__init__.py``): Python always runs a package's ``__init__`` before any of its submodules,
-so a submodule that takes a sibling through the package (``from biomech_ekf.bag import
+so a submodule that takes a sibling through the package (``from biomech_ekf.msgs import
 typestore``) does not depend on what the package's ``__init__`` defines and makes no cycle with
 an ``__init__`` that re-exports it; one that takes a name the ``__init__`` defines or re-exports
-(``from biomech_ekf.bag import BagReader``) does.
+(``from biomech_ekf.msgs import route``) does.
 """
 
 from __future__ import annotations

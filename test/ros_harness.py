@@ -36,8 +36,8 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.time import Time  # noqa: E402
 
-from biomech_ekf.bag import typestore as ts  # noqa: E402
 from biomech_ekf.bag.reader import iter_raw  # noqa: E402
+from biomech_ekf.msgs import typestore as ts  # noqa: E402
 from biomech_ekf.nodes.ros_common import rclpy_message_class, reliable_qos  # noqa: E402
 
 

@@ -7,8 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import (
     BagReader,
     bag_contents,
@@ -21,6 +19,8 @@ from biomech_ekf.bag.reader import (
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.errors import BagError, MeasurementError
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, WrenchSample
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 
 T0_NS = 1_700_000_000_123_456_789  # epoch-scale stamp: floats cannot hold it exactly
 
@@ -443,7 +443,7 @@ def test_the_node_s_fast_marker_array_reader_gives_the_typestore_s_frame() -> No
     """fast_cdr.marker_array_view skips fields; the MarkerFrame must be the same to the bit."""
     from dataclasses import replace
 
-    from biomech_ekf.bag.fast_cdr import marker_array_view
+    from biomech_ekf.msgs.fast_cdr import marker_array_view
 
     rng = np.random.default_rng(4)
     labels = ["LASI", "RASI", "ünïcødé", "", "LKNE"]
@@ -477,7 +477,7 @@ def test_the_node_s_fast_marker_array_reader_gives_the_typestore_s_frame() -> No
 
 def test_an_empty_marker_array_is_an_occluded_frame_stamped_at_arrival() -> None:
     """What a mocap bridge sends when no marker is visible: both readers give the same frame."""
-    from biomech_ekf.bag.fast_cdr import marker_array_view
+    from biomech_ekf.msgs.fast_cdr import marker_array_view
 
     raw = ts.serialize(_cls(ts.MARKER_ARRAY)(markers=[]))
     for msg in (ts.deserialize(raw, ts.MARKER_ARRAY), marker_array_view(raw)):

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.cli.main import main
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 
 RIGID = str(Path(__file__).resolve().parents[1] / "config" / "models" / "rigid_body" / "rigid_body.yaml")
 

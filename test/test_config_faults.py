@@ -231,9 +231,9 @@ def test_a_damaged_mcap_bag_is_one_line_not_an_overflow_traceback(
 
 def _copy_bag(source: Path, target: Path, skip: tuple[str, ...] = (), empty: tuple[str, ...] = ()) -> Path:
     """``source`` without the messages of ``skip`` (their topics stay, empty) plus empty Imu topics."""
-    from biomech_ekf.bag import typestore as ts
     from biomech_ekf.bag.reader import BagReader
     from biomech_ekf.bag.writer import BagWriter
+    from biomech_ekf.msgs import typestore as ts
 
     with BagReader(source) as bag, BagWriter(target) as writer:
         for topic, msgtype in bag.contents.topic_types.items():
@@ -368,10 +368,10 @@ def test_a_short_static_window_is_used_with_a_warning_quoting_it(still_bag: Path
 def test_late_optical_data_shorten_the_window_with_a_warning(
     tmp_path: Path, still_bag: Path, rigid_body_model: BodyModel
 ) -> None:
-    from biomech_ekf.bag import typestore as ts
     from biomech_ekf.bag.reader import BagReader
     from biomech_ekf.bag.writer import BagWriter
     from biomech_ekf.calibration import calibrate_bag
+    from biomech_ekf.msgs import typestore as ts
 
     late = tmp_path / "late"
     with BagReader(still_bag) as bag, BagWriter(late) as writer:

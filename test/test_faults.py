@@ -15,11 +15,11 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pytest
 
-from biomech_ekf.bag import conversions as cv
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
+from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 

@@ -22,10 +22,10 @@ import ros_harness as rh
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import iter_raw, read_topic
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.nodes.fusion_node import FusionNode, main
 from biomech_ekf.nodes.player_node import BagPlayer
 from biomech_ekf.pipeline.diagnostics import ERROR, OK, WARN

@@ -16,15 +16,15 @@ import pytest
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import fast_cdr
-from biomech_ekf.bag import typestore as ts
-from biomech_ekf.bag.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
 from biomech_ekf.bag.reader import BagReader, iter_raw
 from biomech_ekf.cli import replay as replay_module
 from biomech_ekf.cli.replay import ESTIMATED_MARKERS, JOINT_STATE_FULL, JOINT_STATE_STD, JOINT_STATES, replay_bag
 from biomech_ekf.measurements import Measurement
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import fast_cdr
+from biomech_ekf.msgs import typestore as ts
+from biomech_ekf.msgs.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import routes
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.pipeline.pipeline import Pipeline
 
 RIGID = str(Path(__file__).resolve().parents[1] / "config" / "models" / "rigid_body" / "rigid_body.yaml")

@@ -11,9 +11,9 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.simulation import (
     Motion,
     SimulationConfig,

@@ -1,30 +1,10 @@
-"""rosbag2 input/output and message conversions, without ROS (through ``rosbags``).
+"""rosbag2 input/output without ROS (through ``rosbags``): reading and writing bag files.
 
-All (de)serialisation uses the Jazzy type store of :mod:`biomech_ekf.bag.typestore`, offline
-and live (rclpy ``raw=True``), so the conversions of :mod:`biomech_ekf.bag.conversions` serve
-both.
+What a message is and how it becomes a measurement (type store, conversions, fast CDR readers,
+the route table) is :mod:`biomech_ekf.msgs`; every (de)serialisation uses its Jazzy type store,
+offline and live (rclpy ``raw=True``).
 """
 
-from biomech_ekf.bag.conversions import (
-    diagnostic_array_msg,
-    imu_msg,
-    imu_sample_from_imu,
-    joint_state_msg,
-    joint_state_truth_msg,
-    joint_trajectory_msg,
-    joint_trajectory_truth_msg,
-    marker_array_msg,
-    marker_frame_from_marker_array,
-    marker_frame_from_mocap4r2,
-    mocap4r2_markers_msg,
-    ns_from_seconds,
-    ns_from_stamp,
-    seconds_from_stamp,
-    stamp_from_ns,
-    stamp_from_seconds,
-    wrench_sample_from_wrench_stamped,
-    wrench_stamped_msg,
-)
 from biomech_ekf.bag.reader import (
     BagContents,
     BagReader,
@@ -36,7 +16,6 @@ from biomech_ekf.bag.reader import (
     read_topic,
     topic_types,
 )
-from biomech_ekf.bag.typestore import deserialize, jazzy_store, message_class, serialize
 from biomech_ekf.bag.writer import BagWriter
 
 __all__ = [
@@ -46,30 +25,8 @@ __all__ = [
     "TopicSummary",
     "bag_contents",
     "check_marker_units",
-    "deserialize",
-    "diagnostic_array_msg",
-    "imu_msg",
-    "imu_sample_from_imu",
     "iter_raw",
-    "jazzy_store",
-    "joint_state_msg",
-    "joint_state_truth_msg",
-    "joint_trajectory_msg",
-    "joint_trajectory_truth_msg",
-    "marker_array_msg",
-    "marker_frame_from_marker_array",
-    "marker_frame_from_mocap4r2",
-    "message_class",
-    "mocap4r2_markers_msg",
-    "ns_from_seconds",
-    "ns_from_stamp",
     "read_measurements",
     "read_topic",
-    "seconds_from_stamp",
-    "serialize",
-    "stamp_from_ns",
-    "stamp_from_seconds",
     "topic_types",
-    "wrench_sample_from_wrench_stamped",
-    "wrench_stamped_msg",
 ]

@@ -14,7 +14,7 @@ first of the Jazzy, Humble, Iron and Kilted stores whose RIHS01 hash matches is 
 none of these can decode is "unknown"; needing it raises BagError.
 
 Replay speed: :func:`read_measurements` decodes MarkerArray and Imu topics recorded with Jazzy's
-definition through the field-skipping readers of :mod:`~biomech_ekf.bag.fast_cdr` (the same
+definition through the field-skipping readers of :mod:`~biomech_ekf.msgs.fast_cdr` (the same
 measurements, 4× less decoding time on a full-body bag); other types and layouts go through the
 type store.
 """
@@ -39,11 +39,11 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores
 from rosbags.typesys.store import Typestore
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import fast_cdr
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import BagError, MeasurementError
 from biomech_ekf.measurements import MILLIMETRE_THRESHOLD, MarkerFrame, Measurement
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import fast_cdr
+from biomech_ekf.msgs import typestore as ts
 
 #: What the storage readers raise on a damaged file (rosbags' mcap reader: ReaderError for a
 #: truncated record, OverflowError for a record length past any file size; sqlite3: DatabaseError).
@@ -224,7 +224,7 @@ class BagReader:
 
     def _measurement_decoder(self, conn: Connection) -> Callable[[bytes], Any]:
         """The decoder :meth:`read_measurements` uses for ``conn``: a field-skipping view of
-        :mod:`~biomech_ekf.bag.fast_cdr` for a MarkerArray or Imu topic recorded with Jazzy's
+        :mod:`~biomech_ekf.msgs.fast_cdr` for a MarkerArray or Imu topic recorded with Jazzy's
         definition (same RIHS01 hash: same layout), else :meth:`deserialize`."""
         view = _FAST_VIEWS.get(conn.msgtype)
         store = self._decoding_store(conn) if view is not None else None
@@ -326,7 +326,7 @@ class BagReader:
         (BagError during iteration). The topics are checked (present, right type, decodable)
         at the call, before iterating. Invalid messages are skipped and counted in :attr:`rejected`.
         An empty MarkerArray (no marker visible) is a frame without labels stamped with its log
-        time (``stamped_at_arrival``, see :func:`~biomech_ekf.bag.conversions.marker_frame_from_marker_array`).
+        time (``stamped_at_arrival``, see :func:`~biomech_ekf.msgs.conversions.marker_frame_from_marker_array`).
         """
         contents = self.contents
         plan: dict[str, Callable[[Any, float], Measurement]] = {}  # (message, log time s) → measurement

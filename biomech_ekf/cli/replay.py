@@ -17,14 +17,14 @@ from types import TracebackType
 import numpy as np
 from tqdm import tqdm
 
-from biomech_ekf.bag import typestore as ts
-from biomech_ekf.bag.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
 from biomech_ekf.bag.reader import BagReader
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.errors import BagError
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import typestore as ts
+from biomech_ekf.msgs.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant, diagnostics
 from biomech_ekf.pipeline.diagnostics import InputCounters, record_invalid
 from biomech_ekf.pipeline.smoothing import (
@@ -205,8 +205,8 @@ class EstimateWriter:
     """The node's output topics of a stream of estimates into a new bag (joint_states,
     joint_state_full, estimated_markers unless ``estimated_markers`` is False, joint_state_std).
 
-    The CDR bytes come from :mod:`~biomech_ekf.bag.cdr_templates` (the same bytes as serialising
-    the messages of :mod:`~biomech_ekf.bag.conversions`). Use as a context manager, or call
+    The CDR bytes come from :mod:`~biomech_ekf.msgs.cdr_templates` (the same bytes as serialising
+    the messages of :mod:`~biomech_ekf.msgs.conversions`). Use as a context manager, or call
     :meth:`close` (finish the bag) or :meth:`discard` (remove it).
     """
 

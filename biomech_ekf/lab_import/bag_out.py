@@ -23,10 +23,10 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.lab_import.records import LabFileError, LabRecording
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 
 MARKER_TOPIC = "/markers"
 FORCE_PLATE_PREFIX = "/force_plate/"

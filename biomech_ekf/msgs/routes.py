@@ -1,8 +1,8 @@
 """The one route table: message type → (decode, convert, source key).
 
 A :class:`Route` is one input topic: how its CDR bytes are decoded (the rosbags type store, or
-:func:`~biomech_ekf.bag.fast_cdr.marker_array_view` for MarkerArrays: the same fields, 3× faster),
-converted to a measurement (:mod:`biomech_ekf.bag.conversions`, with the arrival time for an
+:func:`~biomech_ekf.msgs.fast_cdr.marker_array_view` for MarkerArrays: the same fields, 3× faster),
+converted to a measurement (:mod:`biomech_ekf.msgs.conversions`, with the arrival time for an
 empty MarkerArray) and the source key the pipeline counts it under
 (:meth:`Pipeline.source_of <biomech_ekf.pipeline.pipeline.Pipeline.source_of>` of the
 measurement): ``markers`` for marker arrays, the topic for an IMU, ``wrench:<plate>`` for a force
@@ -16,11 +16,11 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
-from biomech_ekf.bag.fast_cdr import marker_array_view
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import Measurement
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
+from biomech_ekf.msgs.fast_cdr import marker_array_view
 
 Converter = Callable[[Any, float], Measurement]  # (decoded message, arrival s) → measurement
 

@@ -31,7 +31,6 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.calibration import (
     Calibration,
     FunctionalConfig,
@@ -46,6 +45,7 @@ from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.measurements import MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import routes
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.nodes.ros_common import now_s, rclpy_message_class, run_node, sensor_qos
 from biomech_ekf.pipeline.parameters import default_model_file
 

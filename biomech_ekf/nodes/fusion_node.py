@@ -51,13 +51,13 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.calibration.calibration_file import load_calibration
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import routes
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.msgs.routes import Route
 from biomech_ekf.nodes.executor import make_executor, spin
 from biomech_ekf.nodes.ros_common import (

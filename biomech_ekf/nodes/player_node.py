@@ -33,11 +33,11 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import BagReader, iter_raw
 from biomech_ekf.cli.arguments import DISCOVERY_PAUSE_S, WAIT_TIMEOUT_S, add_wait_arguments
 from biomech_ekf.errors import BiomechEkfError
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.nodes.ros_common import rclpy_message_class, reliable_qos
 
 CLOCK = "rosgraph_msgs/msg/Clock"

@@ -29,10 +29,10 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.simulation.session import SimulatedSession
 
 MARKER_TOPIC = "/markers"

@@ -1,11 +1,11 @@
 """Pure conversions between rosbags (Jazzy type store) messages and the ROS-free records.
 
 Readers (``*_from_*``) take any object with the fields of the message (the dataclasses of
-:mod:`biomech_ekf.bag.typestore`, or of a bag's own embedded definitions) and return the records
+:mod:`biomech_ekf.msgs.typestore`, or of a bag's own embedded definitions) and return the records
 of :mod:`biomech_ekf.measurements`; an invalid message raises
 :class:`~biomech_ekf.errors.MeasurementError` (the caller rejects and counts it). Builders
 (``*_msg``) return messages of the Jazzy type store, ready for
-:func:`biomech_ekf.bag.typestore.serialize`.
+:func:`biomech_ekf.msgs.typestore.serialize`.
 
 Time stamps: ``builtin_interfaces/Time`` is (int32 ``sec``, uint32 ``nanosec`` in [0, 1e9)); a
 negative time t is ``sec = floor(t)`` plus a positive ``nanosec`` (−0.25 s is (−1, 750000000)).
@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.errors import MeasurementError
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, WrenchSample
+from biomech_ekf.msgs import typestore as ts
 
 NS_PER_S = 1_000_000_000
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1

@@ -7,10 +7,10 @@ so each encoder builds the message's CDR bytes once per *layout* (names, frame, 
 then writes only the changing bytes into a copy: plain slice copies for the JointState and
 JointTrajectory arrays, one NumPy scatter for all the markers of a MarkerArray.
 
-The bytes are those :func:`biomech_ekf.bag.typestore.serialize` gives for the messages of
-:func:`~biomech_ekf.bag.conversions.joint_state_truth_msg`,
-:func:`~biomech_ekf.bag.conversions.joint_trajectory_truth_msg` and
-:func:`~biomech_ekf.bag.conversions.marker_array_msg` (Jazzy layout, CDR little-endian: every
+The bytes are those :func:`biomech_ekf.msgs.typestore.serialize` gives for the messages of
+:func:`~biomech_ekf.msgs.conversions.joint_state_truth_msg`,
+:func:`~biomech_ekf.msgs.conversions.joint_trajectory_truth_msg` and
+:func:`~biomech_ekf.msgs.conversions.marker_array_msg` (Jazzy layout, CDR little-endian: every
 primitive aligned to its size from the end of the 4-byte encapsulation header; an empty sequence
 adds no padding), checked byte for byte in the tests.
 """
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from biomech_ekf.bag import conversions as cv
+from biomech_ekf.msgs import conversions as cv
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR_LE encapsulation
 _BASE = len(_HEADER)
@@ -77,7 +77,7 @@ class _Builder:
 
 
 def _stamp_bytes(stamp_s: float) -> bytes:
-    """``builtin_interfaces/Time`` bytes of ``stamp_s`` (:func:`~biomech_ekf.bag.conversions.stamp_from_seconds`)."""
+    """``builtin_interfaces/Time`` bytes of ``stamp_s`` (:func:`~biomech_ekf.msgs.conversions.stamp_from_seconds`)."""
     stamp = cv.stamp_from_seconds(stamp_s)
     return _STAMP.pack(stamp.sec, stamp.nanosec)
 
@@ -177,7 +177,7 @@ class JointTrajectoryEncoder:
 
 
 class MarkerArrayEncoder:
-    """``visualization_msgs/MarkerArray`` CDR as :func:`~biomech_ekf.bag.conversions.marker_array_msg`
+    """``visualization_msgs/MarkerArray`` CDR as :func:`~biomech_ekf.msgs.conversions.marker_array_msg`
     builds it (one SPHERE per label; a row with a non-finite coordinate is DELETE with a zero pose),
     for a fixed frame, namespace prefix, colour and scale."""
 

@@ -4,7 +4,7 @@ bytes, for the live node and the bag reader (replay).
 A mocap frame of 47 markers is ~20 kB of CDR with a dozen fields per marker that the
 conversion never reads (texture, mesh, colours, ...). Building every field with the generic
 deserialiser costs ~1.6 ms a frame; this reader builds only what
-:func:`~biomech_ekf.bag.conversions.marker_frame_from_marker_array` reads (header, ns, id,
+:func:`~biomech_ekf.msgs.conversions.marker_frame_from_marker_array` reads (header, ns, id,
 action, position, text) in ~0.5 ms, as light objects with the same attribute names, so the one
 conversion function serves both and the results are identical.
 
@@ -29,7 +29,7 @@ import struct
 from collections import namedtuple
 from typing import Any
 
-from biomech_ekf.bag import typestore as ts
+from biomech_ekf.msgs import typestore as ts
 
 _U32 = struct.Struct("<I").unpack_from
 _STAMP = struct.Struct("<iI").unpack_from
@@ -112,7 +112,7 @@ def marker_array_view(raw: bytes | memoryview) -> Any:
 
 
 def imu_view(raw: bytes | memoryview) -> Any:
-    """The fields of an Imu that :func:`~biomech_ekf.bag.conversions.imu_sample_from_imu` reads
+    """The fields of an Imu that :func:`~biomech_ekf.msgs.conversions.imu_sample_from_imu` reads
     (covariances as 9-tuples; a typestore message if big-endian). ValueError if truncated."""
     if len(raw) < 8 or raw[1] != _LITTLE_ENDIAN:
         return ts.deserialize(bytes(raw), ts.IMU)
