@@ -90,3 +90,72 @@ def test_both_nodes_subscribe_along_the_table(monkeypatch: pytest.MonkeyPatch, r
         collected = node._collector._samples
         assert len(collected) == 1 and collected[0].source == "/imu/body_imu"
         assert node._collector._frames == []  # the empty array was not collected
+
+
+def _same_sample(a: object, b: object) -> None:
+    for name in vars(b):
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(y, np.ndarray) or isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y)
+        else:
+            assert x == y, name
+
+
+def test_the_imu_route_reads_the_fast_view_and_gives_the_rosbags_sample() -> None:
+    """Live IMU messages go through fast_cdr.imu_view; rclpy's bytes (trailing padding) included."""
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import Imu
+
+    from biomech_ekf.msgs import fast_cdr
+
+    route = routes.route("/imu/a", ts.IMU)
+    assert route.decode is fast_cdr.imu_view
+    rng = np.random.default_rng(3)
+    for frame_id in ("", "a", "a_link", "thigh_imu_12"):  # every alignment after the string
+        msg = cv.imu_msg(3.000000011, frame_id, rng.normal(size=3), rng.normal(size=3), 0.02, (1.0, 2.0, 3.0))
+        raw = ts.serialize(msg)
+        from_rclpy = serialize_message(deserialize_message(raw, Imu))
+        expected = cv.imu_sample_from_imu(ts.deserialize(raw, ts.IMU), source="/imu/a")
+        for data in (raw, from_rclpy):
+            _same_sample(route.measurement(data, 9.0), expected)
+
+
+def test_the_bag_reader_and_the_replay_read_along_the_table(
+    monkeypatch: pytest.MonkeyPatch, rigid_bag: Path, rigid_body_model
+) -> None:
+    """The reader converts and keys each topic by its route: a changed IMU rule changes what it
+    reads, and the replay counts what it rejects under the rule's source key."""
+    from biomech_ekf.bag.reader import BagReader
+    from biomech_ekf.cli.replay import replay_bag
+    from biomech_ekf.msgs import fast_cdr
+    from biomech_ekf.pipeline import PipelineConfig, Variant
+
+    rule = routes.RULES[ts.IMU]
+
+    def convert(topic: str, zero: bool, plate: str) -> routes.Converter:
+        inner = rule.convert(topic, zero, plate)
+
+        def tagged(msg: object, arrival_s: float) -> object:
+            sample = inner(msg, arrival_s)
+            if sample.stamp_s > 1.0:
+                raise ValueError("late IMU sample")  # rejected, counted under the table's key
+            return sample
+
+        return tagged
+
+    monkeypatch.setitem(routes.RULES, ts.IMU, routes._Rule(rule.decode, convert, lambda topic, plate: f"table:{topic}"))
+    with BagReader(rigid_bag) as bag:
+        assert bag._measurement_decoder(next(c for c in bag.reader.connections if c.msgtype == ts.IMU)) is (
+            fast_cdr.imu_view
+        )
+        got = list(bag.read_measurements("/markers", imu_topics=["/imu/body_imu"]))
+        assert {topic: r.source for topic, r in bag.routes.items()} == {
+            "/markers": "markers",
+            "/imu/body_imu": "table:/imu/body_imu",
+        }
+        late = bag.rejected["/imu/body_imu"]
+    imu_stamps = [m.stamp_s for _, m in got if hasattr(m, "angular_velocity_rad_s")]
+    assert imu_stamps and max(imu_stamps) <= 1.0 and late > 100
+    result = replay_bag(rigid_bag, rigid_body_model, PipelineConfig(variant=Variant.FULL))
+    assert result.invalid_messages == {"table:/imu/body_imu": late}

@@ -13,10 +13,12 @@ store (Jazzy + ``mocap4r2_msgs``); if the bag records a ``type_description_hash`
 first of the Jazzy, Humble, Iron and Kilted stores whose RIHS01 hash matches is used. A topic
 none of these can decode is "unknown"; needing it raises BagError.
 
-Replay speed: :func:`read_measurements` decodes MarkerArray and Imu topics recorded with Jazzy's
-definition through the field-skipping readers of :mod:`~biomech_ekf.msgs.fast_cdr` (the same
-measurements, 4× less decoding time on a full-body bag); other types and layouts go through the
-type store.
+Measurements: :func:`read_measurements` takes each input topic along its route of
+:mod:`biomech_ekf.msgs.routes` (the table the live nodes subscribe with): the route's converter
+and source key, and its decoder for a topic recorded with Jazzy's definition (same RIHS01 hash),
+which for MarkerArray and Imu is a field-skipping reader of :mod:`~biomech_ekf.msgs.fast_cdr`
+(the same measurements, 4× less decoding time on a full-body bag); other layouts are decoded
+with the bag's definition (or the distribution store whose hash matches).
 """
 
 from __future__ import annotations
@@ -42,8 +44,9 @@ from rosbags.typesys.store import Typestore
 from biomech_ekf.errors import BagError, MeasurementError
 from biomech_ekf.measurements import MILLIMETRE_THRESHOLD, MarkerFrame, Measurement
 from biomech_ekf.msgs import conversions as cv
-from biomech_ekf.msgs import fast_cdr
+from biomech_ekf.msgs import routes
 from biomech_ekf.msgs import typestore as ts
+from biomech_ekf.msgs.routes import Route
 
 #: What the storage readers raise on a damaged file (rosbags' mcap reader: ReaderError for a
 #: truncated record, OverflowError for a record length past any file size; sqlite3: DatabaseError).
@@ -141,7 +144,8 @@ class BagReader:
 
     ``rejected`` counts, per topic, the messages :meth:`read_measurements` skipped because they
     were invalid (MeasurementError); ``last_rejection`` keeps the latest reason per topic;
-    ``warnings`` names the selected IMU topics that hold no message.
+    ``warnings`` names the selected IMU topics that hold no message; ``routes`` holds the route
+    of every topic :meth:`read_measurements` reads (its ``source`` is the pipeline's source key).
     """
 
     def __init__(self, bag_path: str | Path) -> None:
@@ -149,6 +153,7 @@ class BagReader:
         self.rejected: Counter[str] = Counter()
         self.last_rejection: dict[str, str] = {}
         self.warnings: list[str] = []  # what read_measurements found worth telling (empty IMU topics)
+        self.routes: dict[str, Route] = {}  # topic → route, of the topics read_measurements reads
         self._reader: AnyReader | None = None
         self._decoders: dict[int, Callable[[bytes], Any] | None] = {}
         self._contents: BagContents | None = None
@@ -223,13 +228,14 @@ class BagReader:
         return lambda raw: ts.decode_cdr(store, raw, conn.msgtype)
 
     def _measurement_decoder(self, conn: Connection) -> Callable[[bytes], Any]:
-        """The decoder :meth:`read_measurements` uses for ``conn``: a field-skipping view of
-        :mod:`~biomech_ekf.msgs.fast_cdr` for a MarkerArray or Imu topic recorded with Jazzy's
-        definition (same RIHS01 hash: same layout), else :meth:`deserialize`."""
-        view = _FAST_VIEWS.get(conn.msgtype)
-        store = self._decoding_store(conn) if view is not None else None
-        if view is not None and store is not None and _hash(store, conn.msgtype) == _jazzy_hash(conn.msgtype):
-            return view
+        """The decoder :meth:`read_measurements` uses for ``conn``: the route's decoder
+        (:func:`biomech_ekf.msgs.routes.decoder`, field-skipping for MarkerArray and Imu) for a
+        topic recorded with Jazzy's definition (same RIHS01 hash: same layout), else
+        :meth:`deserialize`."""
+        jazzy_decode = routes.decoder(conn.msgtype)
+        store = self._decoding_store(conn) if jazzy_decode is not None else None
+        if jazzy_decode is not None and store is not None and _hash(store, conn.msgtype) == _jazzy_hash(conn.msgtype):
+            return jazzy_decode
         return lambda raw: self.deserialize(conn, raw)
 
     def deserialize(self, conn: Connection, raw: bytes | memoryview) -> Any:
@@ -329,13 +335,10 @@ class BagReader:
         time (``stamped_at_arrival``, see :func:`~biomech_ekf.msgs.conversions.marker_frame_from_marker_array`).
         """
         contents = self.contents
-        plan: dict[str, Callable[[Any, float], Measurement]] = {}  # (message, log time s) → measurement
+        plan: dict[str, Route] = {}
         if marker_topic is not None:
             mtype = self._require_topic(marker_topic, ts.MARKER_TYPES, "marker")
-            if mtype == ts.MARKER_ARRAY:
-                plan[marker_topic] = lambda m, t: cv.marker_frame_from_marker_array(m, zero_is_occluded, arrival_s=t)
-            else:
-                plan[marker_topic] = lambda m, t: cv.marker_frame_from_mocap4r2(m, zero_is_occluded)
+            plan[marker_topic] = routes.route(marker_topic, mtype, zero_is_occluded=zero_is_occluded)
         imus = contents.topics_of_type(ts.IMU) if imu_topics is None else list(imu_topics)
         if require_imus and not imus:
             raise BagError(
@@ -345,7 +348,7 @@ class BagReader:
             )
         for topic in imus:
             self._require_topic(topic, (ts.IMU,), "IMU")
-            plan[topic] = lambda m, t, topic=topic: cv.imu_sample_from_imu(m, source=topic)
+            plan[topic] = routes.route(topic, ts.IMU)
         empty = [topic for topic in imus if contents.topics[topic].count == 0]
         if require_imus and len(empty) == len(imus):
             raise BagError(
@@ -355,24 +358,24 @@ class BagReader:
         self.warnings += [f"IMU topic {topic} holds no message: that IMU is not fused" for topic in empty]
         for topic, plate in (wrench_topics or {}).items():
             self._require_topic(topic, (ts.WRENCH_STAMPED,), "wrench")
-            plan[topic] = lambda m, t, plate=plate: cv.wrench_sample_from_wrench_stamped(m, plate)
+            plan[topic] = routes.route(topic, ts.WRENCH_STAMPED, plate=plate)
+        self.routes.update(plan)
         return self._iter_measurements(plan, marker_topic, check_units)
 
     def _iter_measurements(
-        self,
-        plan: dict[str, Callable[[Any, float], Measurement]],
-        marker_topic: str | None,
-        check_units: bool,
+        self, plan: dict[str, Route], marker_topic: str | None, check_units: bool
     ) -> Iterator[tuple[float, Measurement]]:
         units_checked = not check_units
         if not plan:
             return
         connections = self._connections(plan)
-        decoders = {c.id: self._measurement_decoder(c) for c in connections}
+        # per connection: (decode, convert); the bag's own definition decodes a non-Jazzy layout
+        steps = {c.id: (self._measurement_decoder(c), plan[c.topic].convert) for c in connections}
         for conn, log_ns, raw in self._messages(connections):
             log_s = log_ns / cv.NS_PER_S
+            decode, convert = steps[conn.id]
             try:
-                measurement = plan[conn.topic](decoders[conn.id](raw), log_s)
+                measurement = convert(decode(raw), log_s)
             except (MeasurementError, SerdeError, ValueError, TypeError, KeyError) as err:
                 self.rejected[conn.topic] += 1
                 self.last_rejection[conn.topic] = str(err)
@@ -430,13 +433,6 @@ class BagReader:
             stamp = cv.seconds_from_stamp(header.stamp) if header is not None else log_ns / cv.NS_PER_S
             out.append((stamp, msg))
         return out
-
-
-#: Message type → field-skipping CDR reader (Jazzy layout) used by :meth:`BagReader.read_measurements`.
-_FAST_VIEWS: dict[str, Callable[[bytes], Any]] = {
-    ts.MARKER_ARRAY: fast_cdr.marker_array_view,
-    ts.IMU: fast_cdr.imu_view,
-}
 
 
 @cache

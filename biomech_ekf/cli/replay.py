@@ -133,11 +133,9 @@ def replay_bag(
                 counted(estimate)
                 count += 1
             pipeline.warnings += bag.warnings
-            for topic, rejected in bag.rejected.items():  # source keys as Pipeline.source_of gives them
-                source = "markers" if topic == marker_topic else topic
-                source = f"wrench:{wrench_topics[topic]}" if topic in wrench_topics else source
+            for topic, rejected in bag.rejected.items():  # under the route's source key, as the node counts
                 for _ in range(rejected):
-                    record_invalid(pipeline.stats, invalid, source)
+                    record_invalid(pipeline.stats, invalid, bag.routes[topic].source)
         smoothing = None
         if smoother is not None:
             estimates, smoothing = smoother.smoothed(), smoother.stats

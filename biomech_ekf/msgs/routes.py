@@ -1,12 +1,17 @@
 """The one route table: message type → (decode, convert, source key).
 
-A :class:`Route` is one input topic: how its CDR bytes are decoded (the rosbags type store, or
-:func:`~biomech_ekf.msgs.fast_cdr.marker_array_view` for MarkerArrays: the same fields, 3× faster),
-converted to a measurement (:mod:`biomech_ekf.msgs.conversions`, with the arrival time for an
-empty MarkerArray) and the source key the pipeline counts it under
+A :class:`Route` is one input topic: how its CDR bytes are decoded (the Jazzy type store, or the
+field-skipping readers of :mod:`~biomech_ekf.msgs.fast_cdr` for MarkerArrays and Imus: the same
+fields, 3× faster), converted to a measurement (:mod:`biomech_ekf.msgs.conversions`, with the
+arrival time for an empty MarkerArray) and the source key the pipeline counts it under
 (:meth:`Pipeline.source_of <biomech_ekf.pipeline.pipeline.Pipeline.source_of>` of the
 measurement): ``markers`` for marker arrays, the topic for an IMU, ``wrench:<plate>`` for a force
-plate. The fusion node and the calibration node build their subscriptions from :func:`route`.
+plate. The fusion node and the calibration node build their subscriptions from :func:`route`, the
+bag reader (:meth:`~biomech_ekf.bag.reader.BagReader.read_measurements`) its plan.
+
+A route's decoder reads Jazzy's layout of the type (live messages, and bag topics recorded with
+Jazzy's definition: same RIHS01 hash); the bag reader decodes other layouts with the bag's own
+definition and converts them along the same route.
 """
 
 from __future__ import annotations
@@ -20,7 +25,7 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.measurements import Measurement
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import typestore as ts
-from biomech_ekf.msgs.fast_cdr import marker_array_view
+from biomech_ekf.msgs.fast_cdr import imu_view, marker_array_view
 
 Converter = Callable[[Any, float], Measurement]  # (decoded message, arrival s) → measurement
 
@@ -32,7 +37,7 @@ class Route:
     topic: str
     msgtype: str
     source: str
-    decode: Callable[[bytes], Any]  # CDR bytes → message (or a view with the fields convert reads)
+    decode: Callable[[bytes], Any]  # Jazzy CDR bytes → message (or a view with the fields convert reads)
     convert: Converter
 
     def measurement(self, raw: bytes, arrival_s: float) -> Measurement:
@@ -71,9 +76,15 @@ def _wrench(topic: str, zero: bool, plate: str) -> Converter:
 RULES: dict[str, _Rule] = {
     ts.MARKER_ARRAY: _Rule(marker_array_view, _marker_array, lambda topic, plate: "markers"),
     ts.MOCAP4R2_MARKERS: _Rule(_generic(ts.MOCAP4R2_MARKERS), _mocap4r2, lambda topic, plate: "markers"),
-    ts.IMU: _Rule(_generic(ts.IMU), _imu, lambda topic, plate: topic),
+    ts.IMU: _Rule(imu_view, _imu, lambda topic, plate: topic),
     ts.WRENCH_STAMPED: _Rule(_generic(ts.WRENCH_STAMPED), _wrench, lambda topic, plate: f"wrench:{plate}"),
 }
+
+
+def decoder(msgtype: str) -> Callable[[bytes], Any] | None:
+    """The route decoder of ``msgtype`` (Jazzy layout), None for a type without a route."""
+    rule = RULES.get(msgtype)
+    return rule.decode if rule is not None else None
 
 
 def route(topic: str, msgtype: str, *, zero_is_occluded: bool = False, plate: str = "") -> Route:
