@@ -23,15 +23,16 @@ import tempfile
 import time
 from pathlib import Path
 
+from biomech_ekf.bag import estimates as out_topics
 from biomech_ekf.bag.reader import BagReader, iter_raw
 from biomech_ekf.bag.writer import BagWriter
-from biomech_ekf.cli import replay
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.batch import BatchOptions, plan_jobs, run_batch, run_job
 from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.runtime import limit_blas_threads
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
 
@@ -59,11 +60,11 @@ def _fast_read(bag: Path) -> None:
 def _rosbags_write(path: Path, estimates: list) -> None:
     with BagWriter(path) as bag:
         for e in estimates:
-            bag.write(replay.JOINT_STATES, e.stamp_s, cv.joint_state_msg(e))
-            bag.write(replay.JOINT_STATE_FULL, e.stamp_s, cv.joint_trajectory_msg(e))
-            bag.write(replay.JOINT_STATE_STD, e.stamp_s, cv.joint_state_std_msg(e))
+            bag.write(out_topics.JOINT_STATES, e.stamp_s, cv.joint_state_msg(e))
+            bag.write(out_topics.JOINT_STATE_FULL, e.stamp_s, cv.joint_trajectory_msg(e))
+            bag.write(out_topics.JOINT_STATE_STD, e.stamp_s, cv.joint_state_std_msg(e))
             markers = cv.marker_array_msg(e.stamp_s, e.marker_labels, e.marker_positions_m, "world")
-            bag.write(replay.ESTIMATED_MARKERS, e.stamp_s, markers)
+            bag.write(out_topics.ESTIMATED_MARKERS, e.stamp_s, markers)
 
 
 def main() -> int:
@@ -85,9 +86,9 @@ def main() -> int:
         print(f"full body, {args.duration:g} s bag; CPU s per recorded s (lower is better)")
         slow, fast = _cpu(lambda: _rosbags_read(bag)) * per_s, _cpu(lambda: _fast_read(bag)) * per_s
         print(f"  read   rosbags {slow:.3f}   fast {fast:.3f}")
-        estimates = replay.replay_bag(bag, model, PipelineConfig(variant=Variant.FULL), session.gyro_biases).estimates
+        estimates = replay_bag(bag, model, PipelineConfig(variant=Variant.FULL), session.gyro_biases).estimates
         slow = _cpu(lambda: _rosbags_write(work / "w_rosbags", estimates)) * per_s
-        fast = _cpu(lambda: replay.write_estimates(work / "w_templates", estimates)) * per_s
+        fast = _cpu(lambda: out_topics.write_estimates(work / "w_templates", estimates)) * per_s
         print(f"  write  rosbags {slow:.3f}   templates {fast:.3f}")
 
         options = BatchOptions(variant="full")

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from biomech_ekf.bench.speed import time_variant
-from biomech_ekf.cli.replay import replay_bag
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.runtime import limit_blas_threads
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
 

@@ -11,7 +11,6 @@ import pytest
 
 from biomech_ekf.bag.reader import iter_raw
 from biomech_ekf.cli.main import main
-from biomech_ekf.cli.replay import replay_bag
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import parameters
 from biomech_ekf.pipeline.batch import (
@@ -27,6 +26,7 @@ from biomech_ekf.pipeline.batch import (
     run_job,
     run_pool,
 )
+from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
 
 MODEL_FILE = Path(__file__).resolve().parents[1] / "config" / "models" / "rigid_body" / "rigid_body.yaml"

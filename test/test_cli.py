@@ -171,7 +171,8 @@ def test_replay_counts_the_messages_it_could_not_read(
 def test_force_plates_through_the_pipeline(tmp_path: Path) -> None:
     """replay --params with a force plate: its wrenches reach the Pipeline's inverse dynamics, and
     the residual at the root of a body the plate carries vanishes (without the plate, it is m g)."""
-    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.bag.estimates import JOINT_STATE_FULL
+    from biomech_ekf.cli.replay import series_from_trajectory_topic
     from biomech_ekf.model.body_model import BodyModel
     from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
 

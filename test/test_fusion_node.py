@@ -164,7 +164,7 @@ def test_live_equals_offline_replay(ros: rh.RosSession, rigid_bag: Path, rigid_b
     node = direct_node(ros)
     feed_until(node, raw_messages, end_s=1e9)
     live = node.collected + node.pipeline.flush()
-    from biomech_ekf.cli.replay import replay_bag
+    from biomech_ekf.pipeline.replay import replay_bag
 
     offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
     assert len(live) == len(offline) == 400
@@ -513,8 +513,9 @@ def _marker_placing_calibration(model, path: Path, shift_m: float = 0.004) -> Pa
 def test_replay_equals_the_live_node_for_a_calibration_that_places_markers(
     ros: rh.RosSession, rigid_bag: Path, rigid_body_model, raw_messages, tmp_path: Path, capsys
 ) -> None:
+    from biomech_ekf.bag.estimates import JOINT_STATE_FULL
     from biomech_ekf.cli.main import main as cli_main
-    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.cli.replay import series_from_trajectory_topic
 
     calibration = _marker_placing_calibration(rigid_body_model, tmp_path / "calibration.yaml")
     node = direct_node(ros, calibration_file=str(calibration))

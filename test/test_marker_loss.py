@@ -16,12 +16,12 @@ import pytest
 
 from biomech_ekf.bag.reader import iter_raw
 from biomech_ekf.bag.writer import BagWriter
-from biomech_ekf.cli.replay import ReplayResult, replay_bag
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline.replay import ReplayResult, replay_bag
 from biomech_ekf.simulation.bag_export import MARKER_TOPIC, write_session_bag
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 

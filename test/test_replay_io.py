@@ -16,9 +16,8 @@ import pytest
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import Stores, get_typestore
 
+from biomech_ekf.bag.estimates import ESTIMATED_MARKERS, JOINT_STATE_FULL, JOINT_STATE_STD, JOINT_STATES
 from biomech_ekf.bag.reader import BagReader, iter_raw
-from biomech_ekf.cli import replay as replay_module
-from biomech_ekf.cli.replay import ESTIMATED_MARKERS, JOINT_STATE_FULL, JOINT_STATE_STD, JOINT_STATES, replay_bag
 from biomech_ekf.measurements import Measurement
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import conversions as cv
@@ -26,6 +25,8 @@ from biomech_ekf.msgs import fast_cdr
 from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.msgs.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline import replay as replay_module
+from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag
 
 
@@ -196,3 +197,27 @@ def test_a_failed_replay_leaves_no_output_bag(
     with pytest.raises(RuntimeError, match="simulated crash"):
         replay_bag(path, full_body_model, PipelineConfig(variant=Variant.FULL), biases, out=tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_run_measurements_is_push_then_flush_and_the_replay_runs_it(rigid_bag: Path, rigid_body_model) -> None:
+    """The library half of replay: any (arrival, measurement) stream, no bag needed."""
+    from biomech_ekf.pipeline.replay import run_measurements
+
+    config = PipelineConfig(variant=Variant.FULL)
+    stream = _rosbags_measurements(rigid_bag)
+    pipeline = Pipeline(rigid_body_model, config)
+    expected = []
+    for arrival_s, measurement in stream:
+        expected += pipeline.push(measurement, arrival_s)
+    expected += pipeline.flush()
+
+    got: list = []
+    counts = run_measurements(Pipeline(rigid_body_model, config), iter(stream), got.append)
+    assert counts.count == len(got) == len(expected) > 100
+    assert [e.stamp_s for e in got] == [e.stamp_s for e in expected]
+    assert all(np.array_equal(a.position, b.position) for a, b in zip(got, expected, strict=True))
+    assert counts.span_s == expected[-1].stamp_s - expected[0].stamp_s
+
+    replayed = replay_bag(rigid_bag, rigid_body_model, config)
+    assert replayed.count == counts.count and replayed.span_s == counts.span_s and replayed.invalid_messages == {}
+    assert [e.stamp_s for e in replayed.estimates] == [e.stamp_s for e in got]

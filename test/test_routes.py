@@ -127,9 +127,9 @@ def test_the_bag_reader_and_the_replay_read_along_the_table(
     """The reader converts and keys each topic by its route: a changed IMU rule changes what it
     reads, and the replay counts what it rejects under the rule's source key."""
     from biomech_ekf.bag.reader import BagReader
-    from biomech_ekf.cli.replay import replay_bag
     from biomech_ekf.msgs import fast_cdr
     from biomech_ekf.pipeline import PipelineConfig, Variant
+    from biomech_ekf.pipeline.replay import replay_bag
 
     rule = routes.RULES[ts.IMU]
 

@@ -17,11 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from biomech_ekf.cli.replay import replay_bag, write_estimates
+from biomech_ekf.bag.estimates import write_estimates
 from biomech_ekf.evaluation import Score, TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.simulation.bag_export import write_session_bag
 from biomech_ekf.simulation.session import SimulationConfig, simulate_session
 

@@ -67,7 +67,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import replay_bag, summary_lines
+    from biomech_ekf.cli.replay import summary_lines
+    from biomech_ekf.pipeline.replay import replay_bag
 
     config, values = _pipeline_config(args.params, args.variant)
     model = _model(args.model or values["model_file"])  # as the node: --params model_file, under --model
@@ -134,7 +135,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.bag.estimates import JOINT_STATE_FULL
+    from biomech_ekf.cli.replay import series_from_trajectory_topic
     from biomech_ekf.evaluation import score
     from biomech_ekf.simulation.bag_export import TRUTH_FULL_TOPIC
 

@@ -1,7 +1,7 @@
 """Many replays at once (``biomech-ekf batch``): a process pool on this machine, or Ray tasks on a cluster.
 
 Every bag (a subdirectory of the input folder holding ``metadata.yaml``) is replayed exactly as
-``biomech-ekf replay`` does (:func:`~biomech_ekf.cli.replay.replay_bag`), into
+``biomech-ekf replay`` does (:func:`~biomech_ekf.pipeline.replay.replay_bag`), into
 ``OUT/<bag name>``. Each replay runs in a worker process whose BLAS and OpenMP pools are limited
 to one thread (the filter's matrices are small: one thread per core beats threads fighting over
 the cores). A bag whose replay fails gets a row with the error and never stops the others; a
@@ -137,7 +137,7 @@ def _setup(options: BatchOptions) -> tuple[Any, Any, dict[str, Any], dict[str, A
 def run_job(job: BatchJob) -> BagSummary:
     """Replay one bag into ``job.out`` (via ``<out>.partial``); every error becomes a failed row."""
     from biomech_ekf.bag.reader import bag_contents
-    from biomech_ekf.cli.replay import replay_bag
+    from biomech_ekf.pipeline.replay import replay_bag
 
     partial = job.out.with_name(job.out.name + PARTIAL_SUFFIX)
     start = time.perf_counter()

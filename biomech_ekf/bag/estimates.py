@@ -1,0 +1,118 @@
+"""The node's output topics of a stream of estimates, written into a new bag (replay, batch, demo).
+
+The CDR bytes come from :mod:`~biomech_ekf.msgs.cdr_templates` (the same bytes as serialising
+the messages of :mod:`~biomech_ekf.msgs.conversions`).
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Iterable
+from pathlib import Path
+from types import TracebackType
+
+from biomech_ekf.bag.writer import BagWriter
+from biomech_ekf.measurements import Estimate
+from biomech_ekf.msgs import typestore as ts
+from biomech_ekf.msgs.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
+
+#: Output topics, the same names the fusion node publishes on.
+JOINT_STATES = "/joint_states"
+JOINT_STATE_FULL = "/joint_state_full"
+ESTIMATED_MARKERS = "/estimated_markers"
+JOINT_STATE_STD = "/joint_state_std"
+
+
+class EstimateWriter:
+    """The node's output topics of a stream of estimates into a new bag (joint_states,
+    joint_state_full, estimated_markers unless ``estimated_markers`` is False, joint_state_std).
+
+    The CDR bytes come from :mod:`~biomech_ekf.msgs.cdr_templates` (the same bytes as serialising
+    the messages of :mod:`~biomech_ekf.msgs.conversions`). Use as a context manager, or call
+    :meth:`close` (finish the bag) or :meth:`discard` (remove it).
+    """
+
+    def __init__(self, path: str | Path, world_frame: str = "world", estimated_markers: bool = True) -> None:
+        self.path = Path(path)
+        self._bag = BagWriter(self.path)
+        self._created = False
+        self.world_frame = world_frame
+        self.estimated_markers = estimated_markers
+        self.count = 0
+        self._encoders: tuple[JointStateEncoder, JointTrajectoryEncoder, JointStateEncoder] | None = None
+        self._markers = MarkerArrayEncoder(world_frame)
+
+    def open(self) -> EstimateWriter:
+        """Create the bag and its topics (idempotent)."""
+        if not self._created:
+            self._bag.open()
+            self._created = True
+            self._bag.add_topic(JOINT_STATES, ts.JOINT_STATE)
+            self._bag.add_topic(JOINT_STATE_FULL, ts.JOINT_TRAJECTORY)
+            if self.estimated_markers:
+                self._bag.add_topic(ESTIMATED_MARKERS, ts.MARKER_ARRAY)
+            self._bag.add_topic(JOINT_STATE_STD, ts.JOINT_STATE)
+        return self
+
+    def write(self, estimate: Estimate) -> None:
+        """Write one estimate on every output topic at log time = its stamp."""
+        self.open()
+        names = tuple(estimate.coordinate_names)
+        if self._encoders is None or self._encoders[0].names != names:
+            self._encoders = (JointStateEncoder(names), JointTrajectoryEncoder(names), JointStateEncoder(names))
+        joint_states, full, std = self._encoders
+        stamp, bag = estimate.stamp_s, self._bag
+        bag.write_raw(
+            JOINT_STATES, stamp, joint_states.encode(stamp, estimate.position, estimate.velocity, estimate.effort)
+        )
+        bag.write_raw(
+            JOINT_STATE_FULL,
+            stamp,
+            full.encode(stamp, estimate.position, estimate.velocity, estimate.acceleration, estimate.effort),
+        )
+        bag.write_raw(
+            JOINT_STATE_STD, stamp, std.encode(stamp, estimate.position_std, estimate.velocity_std, estimate.effort_std)
+        )
+        if self.estimated_markers and estimate.marker_positions_m.size:
+            bag.write_raw(
+                ESTIMATED_MARKERS,
+                stamp,
+                self._markers.encode(stamp, estimate.marker_labels, estimate.marker_positions_m),
+            )
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the bag (index and metadata.yaml); idempotent."""
+        self.open()
+        self._bag.close()
+
+    def discard(self) -> None:
+        """Abort the bag and remove what this writer created of it."""
+        self._bag.abort()
+        if self._created:
+            shutil.rmtree(self.path, ignore_errors=True)
+            self._created = False
+
+    def __enter__(self) -> EstimateWriter:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.discard()
+
+
+def write_estimates(
+    path: str | Path, estimates: Iterable[Estimate], world_frame: str = "world", estimated_markers: bool = True
+) -> Path:
+    """Write the node's output topics (joint_states, joint_state_full, estimated_markers, joint_state_std)."""
+    with EstimateWriter(path, world_frame, estimated_markers) as writer:
+        for estimate in estimates:
+            writer.write(estimate)
+    return Path(path)
