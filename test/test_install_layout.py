@@ -44,7 +44,16 @@ def prefix(tmp_path_factory: pytest.TempPathFactory) -> Path:
         ROOT,
         source,
         ignore=shutil.ignore_patterns(
-            ".git", "build", "install", "log", "*.egg-info", "__pycache__", ".pytest_cache", ".ruff_cache", "*.pyc"
+            ".git",
+            "build",
+            "install",
+            "log",
+            "*.egg-info",
+            "__pycache__",
+            ".pytest_cache",
+            ".ruff_cache",
+            ".mypy_cache",
+            "*.pyc",
         ),
     )
     prefix = work / "prefix"

@@ -155,7 +155,7 @@ class BagReader:
         self.warnings: list[str] = []  # what read_measurements found worth telling (empty IMU topics)
         self.routes: dict[str, Route] = {}  # topic → route, of the topics read_measurements reads
         self._reader: AnyReader | None = None
-        self._decoders: dict[int, Callable[[bytes], Any] | None] = {}
+        self._decoders: dict[int, Callable[[bytes | memoryview], Any] | None] = {}
         self._contents: BagContents | None = None
 
     # --- life cycle ---------------------------------------------------------------------------
@@ -220,7 +220,7 @@ class BagReader:
             candidates = [c for c in candidates if _hash(c, conn.msgtype) == conn.digest]
         return candidates[0] if candidates else None
 
-    def _make_decoder(self, conn: Connection) -> Callable[[bytes], Any] | None:
+    def _make_decoder(self, conn: Connection) -> Callable[[bytes | memoryview], Any] | None:
         """Decoder for one connection (see the module docstring), None if the type is unknown."""
         store = self._decoding_store(conn)
         if store is None:

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -155,7 +156,7 @@ def _plot(path: Path, results: list[VariantResult], truth: TimeSeries, gaps) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    quantities = (
+    quantities: tuple[tuple[str, str, Callable[[np.ndarray], np.ndarray]], ...] = (
         ("position", "angle (deg)", np.degrees),
         ("acceleration", "acceleration (deg/s²)", np.degrees),
         ("effort", "torque (N·m)", lambda v: v),

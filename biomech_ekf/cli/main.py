@@ -13,6 +13,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from biomech_ekf.cli.arguments import add_wait_arguments, calibration_window_argument, join_negative_windows
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
@@ -72,7 +74,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     config, values = _pipeline_config(args.params, args.variant)
     model = _model(args.model or values["model_file"])  # as the node: --params model_file, under --model
-    gyro_bias = {}
+    gyro_bias: dict[str, np.ndarray] = {}
     calibration_file = args.calibration or values["calibration_file"]
     if calibration_file:
         from biomech_ekf.calibration.calibration_file import load_calibration

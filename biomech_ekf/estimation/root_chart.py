@@ -61,7 +61,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, overload
 
 import numpy as np
 import pinocchio as pin
@@ -287,6 +287,10 @@ class EulerChart:
         R1, R2, R3 = self._rotations(a)
         return R1 @ R2 @ R3
 
+    @overload
+    def _jacobians(self, a: np.ndarray, ad: None = None) -> tuple[np.ndarray, None]: ...
+    @overload
+    def _jacobians(self, a: np.ndarray, ad: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
     def _jacobians(self, a: np.ndarray, ad: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """J(a) and, if ȧ is given, J̇(a, ȧ), for one a (3,) (as :meth:`_jacobian_batch`)."""
         R2, R3 = self._rotation(1, a[1]), self._rotation(2, a[2])
@@ -327,7 +331,7 @@ class EulerChart:
 
     def jacobian_rate(self, a: np.ndarray, ad: np.ndarray) -> np.ndarray:
         """J̇(a, ȧ) (3, 3): α = J(a) ä + J̇(a, ȧ) ȧ."""
-        return self._jacobians(np.asarray(a, dtype=float), np.asarray(ad, dtype=float))[1]  # type: ignore[return-value]
+        return self._jacobians(np.asarray(a, dtype=float), np.asarray(ad, dtype=float))[1]
 
     def angles(self, R: np.ndarray, near: np.ndarray | None = None) -> np.ndarray:
         """Euler angles b of the chain with E(b) = R, middle angle in [−90°, 90°].
@@ -505,12 +509,12 @@ class EulerChart:
         b = self.convention_angles(self.reference @ self.rotation(a))
         J_a, Jd_a = self._jacobians(a, ad)
         omega = J_a @ ad
-        alpha = J_a @ add + Jd_a @ ad  # type: ignore[operator]
+        alpha = J_a @ add + Jd_a @ ad
         b_rates, singular = self._held(b)
         J_b = self._jacobians(b_rates)[0]
         J_b_inv = np.linalg.inv(J_b)
         bd = J_b_inv @ omega
-        bdd = J_b_inv @ (alpha - self._jacobians(b_rates, bd)[1] @ bd)  # type: ignore[operator]
+        bdd = J_b_inv @ (alpha - self._jacobians(b_rates, bd)[1] @ bd)
         position[r], velocity[r], acceleration[r] = b, bd, bdd
         exact_J_b = J_b if not singular else self._jacobians(b)[0]
         tau[r] = exact_J_b.T @ (np.linalg.inv(J_a).T @ tau[r])  # τ_out = Tᵀ τ, T = J(a)⁻¹ J(b)

@@ -68,6 +68,7 @@ def write_lab_bag(
         raise LabFileError("more than one marker file given: import one trial (one TRC or C3D) per bag.")
     items: list[tuple[int, int, str, Callable[[], Any]]] = []
     types: dict[str, str] = {}
+    make: Callable[[], Any]  # builds one message when it is written
     for traj in recording.markers:
         types[MARKER_TOPIC] = ts.MARKER_ARRAY
         labels = np.array(traj.labels, dtype=object)

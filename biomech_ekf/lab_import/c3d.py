@@ -229,7 +229,7 @@ def _plates(c3d: Any, src: str) -> list[PlateSeries]:
                 f"(the file has {analogs.shape[0]})."
             )
         raw = analogs[idx].T.copy()  # (samples, n_ch)
-        if zero_first is not None:
+        if zero_first is not None and zero_last is not None:  # both or neither
             lo, hi = (zero_first - 1) * per_frame, min(zero_last * per_frame, samples)
             if hi > lo:
                 raw -= raw[lo:hi].mean(axis=0)

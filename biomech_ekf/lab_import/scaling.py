@@ -285,23 +285,26 @@ def scale_model(
     if not (math.isfinite(mass_kg) and 20.0 <= mass_kg <= 250.0):
         raise LabFileError(f"subject mass {mass_kg} kg is outside 20..250 kg; give --mass in kg.")
 
-    def at(role: str, required: bool = True) -> np.ndarray | None:
+    def optional(role: str) -> np.ndarray | None:
         label = mapping.label(role)
-        if label is None or label not in static:
-            if required:
-                where = f"landmark {role} ('{label}')" if label else f"landmark {role}"
-                raise LabFileError(f"{where} is not in the static trial; the static trial must show it.")
-            return None
-        return static[label]
+        return static[label] if label is not None and label in static else None
+
+    def at(role: str) -> np.ndarray:
+        position = optional(role)
+        if position is None:
+            label = mapping.label(role)
+            where = f"landmark {role} ('{label}')" if label else f"landmark {role}"
+            raise LabFileError(f"{where} is not in the static trial; the static trial must show it.")
+        return position
 
     def mid(a: str, b: str) -> np.ndarray | None:
-        pa, pb = at(a, False), at(b, False)
+        pa, pb = optional(a), optional(b)
         if pa is None or pb is None:
             return pa if pb is None else pb
         return 0.5 * (pa + pb)
 
     # --- pelvis and hips
-    back = at("sacrum", False)
+    back = optional("sacrum")
     if back is None:
         back = 0.5 * (at("r_psis") + at("l_psis"))
     hjc, asis_psis_r, pelvis_dims = hip_centres(
@@ -315,7 +318,7 @@ def scale_model(
     # --- stature: given, or from the head-top marker, or from the hip height (template ratio)
     geo_ref = fb.geometry(1.0)
     if height_m is None:
-        top = at("head_top", False)
+        top = optional("head_top")
         height_m = (
             float(top[2] - floor_z + 0.01) if top is not None else float((pelvis_o[2] - floor_z) / geo_ref.hip_height)
         )
@@ -334,11 +337,11 @@ def scale_model(
     segments["pelvis"].origin = (0.0, 0.0, float(pelvis_o[2] - floor_z))
     # --- legs
     for side, s in SIDES:
-        lat, med = at(f"{side}_knee_lateral"), at(f"{side}_knee_medial", False)
+        lat, med = at(f"{side}_knee_lateral"), optional(f"{side}_knee_medial")
         kjc = 0.5 * (lat + med) if med is not None else lat - s * 0.032 * H * pelvis_r[:, 1]
         y_hint = s * (lat - med) if med is not None else pelvis_r[:, 1]
         thigh_r = frame_from_axes(hjc[side] - kjc, y_hint)
-        alat, amed = at(f"{side}_ankle_lateral"), at(f"{side}_ankle_medial", False)
+        alat, amed = at(f"{side}_ankle_lateral"), optional(f"{side}_ankle_medial")
         ajc = 0.5 * (alat + amed) if amed is not None else alat - s * 0.021 * H * thigh_r[:, 1]
         d = thigh_r.T @ (kjc - ajc)
         shank_r = thigh_r @ rot_y(math.atan2(d[0], d[2]))
@@ -364,7 +367,7 @@ def scale_model(
     lumbar_local = np.array(template["torso"].origin) * s_pelvis
     lumbar = pelvis_o + pelvis_r @ lumbar_local
     segments["torso"].origin = _vec(lumbar_local)
-    r_acr, l_acr = at("r_acromion", False), at("l_acromion", False)
+    r_acr, l_acr = optional("r_acromion"), optional("l_acromion")
     t_torso = template["torso"].markers
     acr_template = 0.5 * (np.array(t_torso["LSHO"]) + np.array(t_torso["RSHO"]))
     if r_acr is not None and l_acr is not None:
@@ -380,7 +383,7 @@ def scale_model(
     segments["head"].origin = _vec(neck_local)
     neck = lumbar + torso_r @ neck_local
     head_l, head_r = mid("head_left", "head_front_left"), mid("head_right", "head_front_right")
-    top = at("head_top", False)
+    top = optional("head_top")
     z_head = (top - neck) if top is not None else torso_r[:, 2]
     head_rot = frame_from_axes(
         z_head, (head_l - head_r) if head_l is not None and head_r is not None else torso_r[:, 1]
@@ -390,13 +393,13 @@ def scale_model(
     lengths["torso"] = float(np.linalg.norm(neck - lumbar))
     for side, s in SIDES:
         L = side.upper()
-        acr = at(f"{side}_acromion", False)
+        acr = optional(f"{side}_acromion")
         sho_t = np.array(template[f"{side}_upper_arm"].origin)
         acr_t = np.array(t_torso[f"{L}SHO"])
         # shoulder centre: the template's offset from the acromion marker (or from the lumbar joint)
         sjc = acr + torso_r @ ((sho_t - acr_t) * s_torso) if acr is not None else lumbar + torso_r @ (sho_t * s_torso)
         segments[f"{side}_upper_arm"].origin = _vec(torso_r.T @ (sjc - lumbar))
-        elat, emed = at(f"{side}_elbow_lateral", False), at(f"{side}_elbow_medial", False)
+        elat, emed = optional(f"{side}_elbow_lateral"), optional(f"{side}_elbow_medial")
         wjc = mid(f"{side}_wrist_radial", f"{side}_wrist_ulnar")
         if elat is None:
             frames[f"{side}_upper_arm"] = (sjc, torso_r)
@@ -435,6 +438,7 @@ def scale_model(
             continue
         seg, offset, parent = segments[seg_name], np.array(segments[seg_name].origin), segments[seg_name].parent
         while parent not in mapping.segments:
+            assert parent is not None  # the root (pelvis) is always kept
             offset = offset + np.array(segments[parent].origin)
             parent = segments[parent].parent
         _lump(segments[parent], seg, offset)

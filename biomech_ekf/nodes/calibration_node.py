@@ -35,6 +35,7 @@ from biomech_ekf.calibration import (
     Calibration,
     FunctionalConfig,
     StaticConfig,
+    StaticResult,
     WindowCollector,
     calibrate_functional,
     calibrate_static,
@@ -101,7 +102,7 @@ class CalibrationNode(Node):
         self._lock = threading.Lock()
         self._collector: WindowCollector | None = None
         self._movement: WindowCollector | None = None
-        self._static = None
+        self._static: StaticResult | None = None
         self._deadline = 0.0
         self._done = threading.Event()
         self._outcome: tuple[bool, str] = (False, "")
@@ -203,18 +204,18 @@ class CalibrationNode(Node):
             min_duration_s=float(self.values["static.min_duration_s"]),
             recommended_duration_s=float(self.values["static.recommended_duration_s"]),
         )
-        self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
+        static = self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
         movement = float(self.values["functional_duration_s"])
-        if movement > 0.0 and self._static.without_cluster():
+        if movement > 0.0 and static.without_cluster():
             with self._lock:
                 self._movement = WindowCollector(movement)
                 self._deadline = time.monotonic() + movement + float(self.values["timeout_s"])
             self.get_logger().info(
-                f"calibration: still window done; now move {', '.join(self._static.without_cluster())} "
+                f"calibration: still window done; now move {', '.join(static.without_cluster())} "
                 f"about all axes for {movement:.1f} s"
             )
             return
-        self._write(combine(self.model, self._static))
+        self._write(combine(self.model, static))
 
     def _calibrate_movement(self, window: Any) -> None:
         static = self._static

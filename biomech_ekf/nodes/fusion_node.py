@@ -349,7 +349,7 @@ class FusionNode(Node):
         try:
             calibration = load_calibration(path, self.base_model)
             model, bias, warnings = calibration.apply(self.base_model)  # as at start, from the model file
-            placed = {m.label: m.position_m for m in model.placed_markers()}
+            placed = {m.label: m.position_m for m in model.placed_markers() if m.position_m is not None}
             with self._lock:
                 self.pipeline.set_calibration(model.imus, bias, placed)
             for warning in warnings:

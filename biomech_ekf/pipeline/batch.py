@@ -325,7 +325,7 @@ def run_batch(
 def summary_table(rows: Sequence[BagSummary]) -> str:
     """The batch table: one line per bag (the error last), then the counts."""
     header = ("bag", "status", "duration s", "wall s", "x real time", "estimates", "resets", "gated mk", "gated imu")
-    lines = [(*header, "error")]
+    lines: list[tuple[str, ...]] = [(*header, "error")]
     for r in rows:
         done, replayed = r.status == DONE, r.status != SKIPPED
         lines.append(

@@ -642,10 +642,10 @@ class Pipeline:
         sources: list[str] = []
         for source, sample in batch:
             counters = self.stats.sources[source]
-            index = self.model.imu_by_topic.get(sample.source) if sample.source else None
-            if index is None:
-                index = self.model.imu_by_frame_id.get(sample.frame_id)
-            if index is None:
+            imu = self.model.imu_by_topic.get(sample.source) if sample.source else None
+            if imu is None:
+                imu = self.model.imu_by_frame_id.get(sample.frame_id)
+            if imu is None:
                 self.stats.unknown_imus[sample.frame_id] += 1
                 self._warn_once(
                     f"imu {sample.frame_id}",
@@ -656,14 +656,14 @@ class Pipeline:
             if variant is Variant.MARKERS or not self.ekf.initialised:
                 counters.processed += 1
                 continue
-            if index in imus:
+            if imu in imus:
                 self._reject(counters, "duplicate IMU sample at one stamp")
                 continue
-            if self._dropped_imus[index]:
+            if self._dropped_imus[imu]:
                 self.stats.dropped_imu_samples += 1
                 self._reject(counters, "IMU dropped: it disagrees with its segment")
                 continue
-            imus.append(index)
+            imus.append(imu)
             samples.append(sample)
             sources.append(source)
         if not imus:

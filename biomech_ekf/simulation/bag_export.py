@@ -139,7 +139,9 @@ def write_session_bag(
         keep = np.ones_like(visible) if occluded_as_delete else visible
         labels = [lb for lb, k in zip(frame.labels, keep, strict=True) if k]
         ns = cv.ns_from_seconds(frame.stamp_s)
-        make = partial(cv.marker_array_msg, cv.stamp_from_ns(ns), labels, frame.positions_m[keep], frame.frame_id)
+        make: Callable[[], Any] = partial(
+            cv.marker_array_msg, cv.stamp_from_ns(ns), labels, frame.positions_m[keep], frame.frame_id
+        )
         items.append((ns, 0, MARKER_TOPIC, make))
     topic_of_frame = dict(zip(session.imu_frame_ids, session.imu_topics, strict=True))
     for sample in session.imu_samples:

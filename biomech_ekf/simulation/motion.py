@@ -255,8 +255,8 @@ def standing_root_height(model: BodyModel, z: np.ndarray | None = None) -> float
     pin.framesForwardKinematics(pm, data, model.q_from_z(z))
     feet = [s for s in model.segments if _FOOT.search(s)]
     links = {link.get("name"): link for link in ElementTree.fromstring(model.urdf_xml).iter("link")}
-    geometric = [_lowest_geometry_point(links[s], data.oMf[model.segments[s]]) for s in feet if s in links]
-    geometric = [x for x in geometric if x is not None]
+    lowest = [_lowest_geometry_point(links[s], data.oMf[model.segments[s]]) for s in feet if s in links]
+    geometric = [x for x in lowest if x is not None]
     if geometric:
         return -float(min(geometric))
     points = [data.oMf[model.segments[s]].translation[2] for s in feet]

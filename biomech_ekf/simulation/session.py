@@ -515,7 +515,7 @@ def simulate_session(
     column = {label: i for i, label in enumerate(labels_t)}
     for selected, start, end in gaps:
         rows = (t_markers >= start) & (t_markers < end)
-        cols = [column[lb] for lb in selected]
+        cols = np.array([column[lb] for lb in selected], dtype=np.intp)
         occluded[np.ix_(rows, cols)] = True
     noisy[occluded] = np.nan
     marker_frames = [
