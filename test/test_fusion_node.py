@@ -22,10 +22,10 @@ import ros_harness as rh
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.reader import iter_raw, read_topic
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.nodes.fusion_node import FusionNode, main
 from biomech_ekf.nodes.player_node import BagPlayer
 from biomech_ekf.pipeline.diagnostics import ERROR, OK, WARN
@@ -164,7 +164,7 @@ def test_live_equals_offline_replay(ros: rh.RosSession, rigid_bag: Path, rigid_b
     node = direct_node(ros)
     feed_until(node, raw_messages, end_s=1e9)
     live = node.collected + node.pipeline.flush()
-    from biomech_ekf.cli.replay import replay_bag
+    from biomech_ekf.pipeline.replay import replay_bag
 
     offline = replay_bag(rigid_bag, rigid_body_model, pipeline_config(default_values())).estimates
     assert len(live) == len(offline) == 400
@@ -514,8 +514,9 @@ def _marker_placing_calibration(model, path: Path, shift_m: float = 0.004) -> Pa
 def test_replay_equals_the_live_node_for_a_calibration_that_places_markers(
     ros: rh.RosSession, rigid_bag: Path, rigid_body_model, raw_messages, tmp_path: Path, capsys
 ) -> None:
+    from biomech_ekf.bag.estimates import JOINT_STATE_FULL
     from biomech_ekf.cli.main import main as cli_main
-    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.cli.replay import series_from_trajectory_topic
 
     calibration = _marker_placing_calibration(rigid_body_model, tmp_path / "calibration.yaml")
     node = direct_node(ros, calibration_file=str(calibration))

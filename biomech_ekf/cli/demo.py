@@ -12,16 +12,18 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from biomech_ekf.cli.replay import replay_bag, write_estimates
+from biomech_ekf.bag.estimates import write_estimates
 from biomech_ekf.evaluation import Score, TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.simulation.bag_export import write_session_bag
 from biomech_ekf.simulation.session import SimulationConfig, simulate_session
 
@@ -149,7 +151,7 @@ def _plot(path: Path, results: list[VariantResult], truth: TimeSeries, gaps) -> 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    quantities = (
+    quantities: tuple[tuple[str, str, Callable[[np.ndarray], np.ndarray]], ...] = (
         ("position", "angle (deg)", np.degrees),
         ("acceleration", "acceleration (deg/s²)", np.degrees),
         ("effort", "torque (N·m)", lambda v: v),

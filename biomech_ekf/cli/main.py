@@ -13,6 +13,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from biomech_ekf.cli.arguments import add_wait_arguments, calibration_window_argument, join_negative_windows
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.model.body_model import BodyModel
@@ -67,11 +69,12 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import replay_bag, summary_lines
+    from biomech_ekf.cli.replay import summary_lines
+    from biomech_ekf.pipeline.replay import replay_bag
 
     config, values = _pipeline_config(args.params, args.variant)
     model = _model(args.model or values["model_file"])  # as the node: --params model_file, under --model
-    gyro_bias = {}
+    gyro_bias: dict[str, np.ndarray] = {}
     calibration_file = args.calibration or values["calibration_file"]
     if calibration_file:
         from biomech_ekf.calibration.calibration_file import load_calibration
@@ -134,7 +137,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from biomech_ekf.cli.replay import JOINT_STATE_FULL, series_from_trajectory_topic
+    from biomech_ekf.bag.estimates import JOINT_STATE_FULL
+    from biomech_ekf.cli.replay import series_from_trajectory_topic
     from biomech_ekf.evaluation import score
     from biomech_ekf.simulation.bag_export import TRUTH_FULL_TOPIC
 

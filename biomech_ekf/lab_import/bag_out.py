@@ -23,10 +23,10 @@ from typing import Any, Literal
 import numpy as np
 import yaml
 
-from biomech_ekf.bag import conversions as cv
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.lab_import.records import LabFileError, LabRecording
+from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 
 MARKER_TOPIC = "/markers"
 FORCE_PLATE_PREFIX = "/force_plate/"
@@ -68,6 +68,7 @@ def write_lab_bag(
         raise LabFileError("more than one marker file given: import one trial (one TRC or C3D) per bag.")
     items: list[tuple[int, int, str, Callable[[], Any]]] = []
     types: dict[str, str] = {}
+    make: Callable[[], Any]  # builds one message when it is written
     for traj in recording.markers:
         types[MARKER_TOPIC] = ts.MARKER_ARRAY
         labels = np.array(traj.labels, dtype=object)

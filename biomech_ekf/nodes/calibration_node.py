@@ -31,11 +31,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from biomech_ekf.bag import typestore as ts
 from biomech_ekf.calibration import (
     Calibration,
     FunctionalConfig,
     StaticConfig,
+    StaticResult,
     WindowCollector,
     calibrate_functional,
     calibrate_static,
@@ -46,6 +46,7 @@ from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.measurements import MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import routes
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.nodes.ros_common import now_s, rclpy_message_class, run_node, sensor_qos
 from biomech_ekf.pipeline.parameters import default_model_file
 
@@ -101,7 +102,7 @@ class CalibrationNode(Node):
         self._lock = threading.Lock()
         self._collector: WindowCollector | None = None
         self._movement: WindowCollector | None = None
-        self._static = None
+        self._static: StaticResult | None = None
         self._deadline = 0.0
         self._done = threading.Event()
         self._outcome: tuple[bool, str] = (False, "")
@@ -203,18 +204,18 @@ class CalibrationNode(Node):
             min_duration_s=float(self.values["static.min_duration_s"]),
             recommended_duration_s=float(self.values["static.recommended_duration_s"]),
         )
-        self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
+        static = self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
         movement = float(self.values["functional_duration_s"])
-        if movement > 0.0 and self._static.without_cluster():
+        if movement > 0.0 and static.without_cluster():
             with self._lock:
                 self._movement = WindowCollector(movement)
                 self._deadline = time.monotonic() + movement + float(self.values["timeout_s"])
             self.get_logger().info(
-                f"calibration: still window done; now move {', '.join(self._static.without_cluster())} "
+                f"calibration: still window done; now move {', '.join(static.without_cluster())} "
                 f"about all axes for {movement:.1f} s"
             )
             return
-        self._write(combine(self.model, self._static))
+        self._write(combine(self.model, static))
 
     def _calibrate_movement(self, window: Any) -> None:
         static = self._static
