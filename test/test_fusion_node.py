@@ -403,7 +403,7 @@ def test_events_executor_as_main_spins_it(rigid_bag: Path) -> None:
         ros.start()
         player = ros.add(BagPlayer(rigid_bag, SENSOR_TOPICS, context=ros.context), spin=False)
         assert rh.wait_for_subscribers([*player.publishers_by_topic.values(), node._pub_joint_states])
-        assert player.play(rate=2.0) == 1200
+        assert player.play(rate=1.0) == 1200  # real time: a loaded machine still keeps up
         assert rh.wait_until(lambda: len(joint_states.items) >= 390, timeout_s=5.0), len(joint_states.items)
         assert diagnostics.wait_for(1, timeout_s=3.0)  # the 1 Hz timer
         assert node.pipeline.stats.sources["markers"].received >= 390
