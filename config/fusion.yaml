@@ -112,8 +112,8 @@ fusion_node:
     imu_check:
       # Window (s) over which each IMU's rate of turn is compared with every IMU segment's (from its markers); an IMU matching another segment much better than its own is dropped, warned once (0 = off).
       window_s: 1.0
-      # Time (s) between the markers' fits of the segments' orientations (the baseline of their rates).
-      interval_s: 0.1
+      # Time (s) between the segments' marker fits; each IMU's integrated turn is compared with theirs over it.
+      interval_s: 0.25
       # An IMU is dropped when its error against its own segment exceeds this times that against another's.
       ratio: 3.0
       # ... and exceeds this mean error (rad/s): below it, no IMU is ever dropped.

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from biomech_ekf.cli.replay import summary_lines
+from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
@@ -375,6 +376,23 @@ def test_a_healthy_session_drops_no_imu(full_body_model: BodyModel, gait: Simula
     assert pipeline.stats.dropped_imus == {}
     assert pipeline.stats.resets == 0
     _settled(full_body_model, gait, estimates, end_s=0.0)
+
+
+def test_noisy_markers_drop_no_healthy_imu(full_body_model: BodyModel) -> None:
+    """3 mm marker noise (an arm's orientation fit then scatters by a few 0.01 rad): the check
+    compares rotations over 0.25 s, not mean rate magnitudes, so no healthy IMU is taken for a
+    swapped one, nor a segment whose few markers scatter its fit (before: 11 of 13 dropped within 1.1 s,
+    the full variant at the markers' 0.7°; now 0.075°)."""
+    noisy = simulate_session(
+        full_body_model,
+        SimulationConfig(duration_s=DURATION_S, seed=1, marker_noise_m=0.003, include_cluster_markers=False),
+    )
+    config = PipelineConfig(filter=FilterConfig(marker_std_m=0.003))
+    pipeline = Pipeline(full_body_model, config, noisy.gyro_biases)
+    for measurement in noisy.measurements:
+        pipeline.push(measurement, measurement.stamp_s)
+    pipeline.flush()
+    assert pipeline.stats.dropped_imus == {}
 
 
 def test_after_a_clock_jump_back_the_imu_checks_start_afresh(

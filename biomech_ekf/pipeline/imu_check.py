@@ -1,12 +1,23 @@
 """Which IMU keeps disagreeing with its segment (swapped frame_ids or topics, an IMU on another segment).
 
-The rate at which an IMU turns is its segment's whatever the IMU's mounting (a rotation leaves the
-magnitude of an angular velocity unchanged), so it can be checked without trusting the
-calibration, and without the filter (which a wrong IMU drags along): each segment's orientation is
-fitted to its visible markers (Kabsch) every ``interval_s``, the angle it turned through since the
-previous fit over the interval is the segment's rate, and the mean magnitude of each IMU's
-bias-corrected gyro over the same interval is the IMU's. A segment counts only while its markers
-fit it (RMS residual within ``max_fit_rms_m``: the markers track).
+The angle an IMU turns through is its segment's whatever the IMU's mounting: with the segment's
+orientation R(t) and a fixed mounting A the IMU's is R(t) A, and the rotation between two instants,
+``Aᵀ R(t₀)ᵀ R(t₁) A``, has the angle of ``R(t₀)ᵀ R(t₁)`` (a conjugate). So it can be checked
+without trusting the calibration, and without the filter (which a wrong IMU drags along): each
+segment's orientation is fitted to its visible markers (Kabsch) every ``interval_s``, and the angle
+it turned through since the previous fit is compared with the angle of the IMU's bias-corrected
+gyro integrated over the same interval (``R ← R exp([ω]× dt)``), both divided by the interval (a
+mean rate). Comparing rotations, not mean rate magnitudes, has no bias from a motion that reverses
+within the interval nor from the markers' noise on a slow segment, so the interval can be long
+enough (0.25 s) that the fit's noise (a few 0.01 rad with 3 mm markers on an arm) stays below
+``min_error_rad_s``. A segment counts only while its markers fit it (RMS residual within
+``max_fit_rms_m``: the markers track) and while that noise is small: with the markers at r_i
+from their centre and a noise σ per coordinate (estimated from the residuals, ``Σ e² / (3k − 6)``),
+the fit's orientation covariance is ``σ² J⁻¹``, ``J = Σ (|r_i|² I − r_i r_iᵀ)`` (a rotation δθ
+moves marker i by δθ × r_i; nearly collinear markers leave the rotation about their line
+uncertain), the turn between two fits has a std of about ``√(2 tr(σ² J⁻¹))``, and over the
+interval it must stay within half of ``min_error_rad_s`` (an arm's or a foot's few markers at 3 mm
+noise do not: such a segment is not checked rather than taken for a mismatch).
 
 Over each ``window_s`` the mean ``|rate of IMU i − rate of the segment of IMU j|`` is averaged for
 every pair. An IMU whose error against its own segment exceeds ``min_error_rad_s`` and ``ratio``
@@ -23,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.geometry import skew
 from biomech_ekf.model.body_model import BodyModel
 
 
@@ -31,7 +43,7 @@ class ImuCheckConfig:
     """Tunables of the disagreement test (s, rad/s, m)."""
 
     window_s: float = 1.0  # stamp time over which the errors are averaged; 0 = off
-    interval_s: float = 0.1  # time between the markers' segment fits (the rates' baseline)
+    interval_s: float = 0.25  # time between the markers' segment fits (the rotations' baseline)
     ratio: float = 3.0  # own-segment error over the best other segment's that reports an IMU
     min_error_rad_s: float = 0.5  # own-segment mean error below which an IMU is never reported
     max_fit_rms_m: float = 0.01  # a segment's markers fit it within this: they track
@@ -80,8 +92,9 @@ class ImuDisagreement:
             self._local[s, : len(indices)] = [model.markers[k].position_m for k in indices]
         self._marker_count = len(model.markers)
         count = len(model.imus)
-        self._rate_sum = np.zeros(count)
-        self._rate_samples = np.zeros(count)
+        self._imu_turn = np.tile(np.eye(3), (count, 1, 1))  # each IMU's rotation since the last fit
+        self._imu_stamp_s = np.full(count, math.nan)  # its last sample
+        self._imu_measured = np.zeros(count, dtype=bool)  # it sent samples since the last fit
         self._orientation = np.tile(np.eye(3), (len(segments), 1, 1))
         self._fitted = np.zeros(len(segments), dtype=bool)
         self._fit_s = -math.inf
@@ -91,18 +104,25 @@ class ImuDisagreement:
 
     def restart(self) -> None:
         """Forget the window and the last fit (the filter was reset: its clock may have jumped)."""
-        self._rate_sum[:] = 0.0
-        self._rate_samples[:] = 0.0
+        self._imu_turn[:] = np.eye(3)
+        self._imu_stamp_s[:] = math.nan
+        self._imu_measured[:] = False
         self._fitted[:] = False
         self._fit_s = -math.inf
         self._error[:] = 0.0
         self._samples[:] = 0.0
         self._window_start_s = math.nan
 
-    def add_imus(self, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
-        """Bias-corrected gyro samples (s, 3) of the IMUs ``imus``."""
-        self._rate_sum[imus] += np.linalg.norm(gyro_rad_s, axis=1)
-        self._rate_samples[imus] += 1.0
+    def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
+        """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``: each IMU's
+        rotation since its previous sample, ``exp([ω]× dt)`` (Rodrigues), appended to its turn."""
+        if self.config.window_s <= 0.0:
+            return
+        dt = stamp_s - self._imu_stamp_s[imus]
+        dt = np.where(np.isfinite(dt) & (dt > 0.0) & (dt <= self.config.interval_s), dt, 0.0)
+        self._imu_stamp_s[imus] = stamp_s
+        self._imu_turn[imus] = self._imu_turn[imus] @ rotation_exp(gyro_rad_s * dt[:, None])
+        self._imu_measured[imus] |= dt > 0.0
 
     def add_markers(self, stamp_s: float, indices: np.ndarray, positions_m: np.ndarray) -> list[Disagreement]:
         """A marker frame's visible markers (model indices, world positions); at the end of a
@@ -112,15 +132,14 @@ class ImuDisagreement:
         orientation, fitted = self._fit(indices, positions_m)
         interval_s = stamp_s - self._fit_s
         both = fitted & self._fitted
-        cosine = (np.einsum("sji,sji->s", self._orientation, orientation) - 1.0) / 2.0
-        segment_rate = np.arccos(np.clip(cosine, -1.0, 1.0)) / interval_s
-        measured = self._rate_samples > 0.0
-        imu_rate = np.where(measured, self._rate_sum / np.maximum(self._rate_samples, 1.0), 0.0)
+        segment_rate = rotation_angle(np.einsum("sji,sjk->sik", self._orientation, orientation)) / interval_s
+        imu_rate = rotation_angle(self._imu_turn) / interval_s
+        measured = self._imu_measured
         pairs = measured[:, None] & both[self._imu_segment][None, :]
         self._error += np.where(pairs, np.abs(imu_rate[:, None] - segment_rate[self._imu_segment][None, :]), 0.0)
         self._samples += pairs
-        self._rate_sum[:] = 0.0
-        self._rate_samples[:] = 0.0
+        self._imu_turn[:] = np.eye(3)
+        self._imu_measured[:] = False
         self._orientation, self._fitted, self._fit_s = orientation, fitted, stamp_s
         if math.isnan(self._window_start_s):
             self._window_start_s = stamp_s
@@ -148,8 +167,21 @@ class ImuDisagreement:
         residual = np.einsum("sij,smj->smi", rotation, self._local - local_centre[:, None]) - (
             measured - world_centre[:, None]
         )
-        rms = np.sqrt(np.einsum("sm,smi,smi->s", weight, residual, residual) / total[:, 0])
-        return rotation, (weight.sum(axis=1) >= 3.0) & (rms <= self.config.max_fit_rms_m)
+        squared = np.einsum("sm,smi,smi->s", weight, residual, residual)
+        rms = np.sqrt(squared / total[:, 0])
+        count = weight.sum(axis=1)
+        variance = squared / np.maximum(3.0 * count - 6.0, 1.0)  # σ² per coordinate (6 pose dof fitted)
+        # J = Σ (|r|² I − r rᵀ) over the (weighted, centred) markers; the fit's covariance σ² J⁻¹
+        information = np.einsum("smi,smi->s", local, local)[:, None, None] * np.eye(3) - np.einsum(
+            "smi,smj->sij", local, local
+        )
+        determinant = np.linalg.det(information)
+        regular = determinant > 1e-12
+        inverse_trace = np.full(len(count), np.inf)
+        inverse_trace[regular] = np.trace(np.linalg.inv(information[regular]), axis1=1, axis2=2)
+        turn_noise_rad_s = np.sqrt(2.0 * variance * inverse_trace) / self.config.interval_s
+        quiet = turn_noise_rad_s <= 0.5 * self.config.min_error_rad_s
+        return rotation, (count >= 3.0) & (rms <= self.config.max_fit_rms_m) & quiet
 
     def _verdict(self) -> list[Disagreement]:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -164,3 +196,18 @@ class ImuDisagreement:
         self._samples[:] = 0.0
         self._window_start_s = math.nan
         return [Disagreement(int(i), int(best[i]), float(own[i]), float(best_error[i])) for i in found]
+
+
+def rotation_exp(rotation_vectors: np.ndarray) -> np.ndarray:
+    """exp([v]×) of each row of a (k, 3) array (Rodrigues): (k, 3, 3)."""
+    angle = np.linalg.norm(rotation_vectors, axis=1)
+    small = angle < 1e-12
+    k = skew(rotation_vectors / np.where(small, 1.0, angle)[:, None])  # [axis]×
+    sin, one_minus_cos = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
+    return np.eye(3) + sin * k + one_minus_cos * (k @ k)
+
+
+def rotation_angle(rotations: np.ndarray) -> np.ndarray:
+    """The angle (rad, in [0, π]) of each rotation of a (k, 3, 3) array."""
+    cosine = (np.trace(rotations, axis1=1, axis2=2) - 1.0) / 2.0
+    return np.arccos(np.clip(cosine, -1.0, 1.0))

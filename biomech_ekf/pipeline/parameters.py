@@ -265,7 +265,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "imu_check.interval_s",
         _P.imu_check.interval_s,
-        "Time (s) between the markers' fits of the segments' orientations (the baseline of their rates).",
+        "Time (s) between the segments' marker fits; each IMU's integrated turn is compared with theirs over it.",
     ),
     Parameter(
         "imu_check.ratio",

@@ -704,7 +704,7 @@ class Pipeline:
         self.stats.saturated_gyro_samples += report.saturated
         for i in report.gated:
             self.stats.sources[sources[imus.index(i)]].gated += 1
-        self._imu_check.add_imus(index, gyro - self.gyro_bias[index])
+        self._imu_check.add_imus(samples[0].stamp_s, index, gyro - self.gyro_bias[index])
         self.stats.step_time_s = time.perf_counter() - started
         return True
 
