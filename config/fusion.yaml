@@ -145,6 +145,16 @@ fusion_node:
       adaptive_process_noise: false
       # replay --smooth: time constant of the rates of a coordinate without markers in the smoothed pass (s).
       unobserved_decay_s: 0.3
+      # replay --smooth: a coordinate's gap longer than this is filtered again with the rates' time constant unobserved_decay_s (long_gap_s / length)^long_gap_exponent and a stationary model (s; 0 = never).
+      # (2 s forearm gap, gait: 11.7 -> 5.9 deg against linear interpolation's 6.4; README "Smoothing".)
+      long_gap_s: 1.0
+      # replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).
+      long_gap_exponent: 2.5
+      # replay --smooth: window of the running variances of ż, z̈ a long gap's stationary model keeps (s; 0 = none: the decayed white jerk).
+      stationary_gap_window_s: 2.0
+      # replay --smooth: a segment none of whose markers is seen has its own and its child segments' joint coordinates keep an adaptive process noise up to this factor (1 = none).
+      # (1 s shank gap: knee within ±2 std 77 -> 100 %, angle 0.13 -> 0.07 deg.)
+      unseen_process_noise_max: 2.0
     force_plates:
       # Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.
       names: [""]

@@ -52,13 +52,14 @@ not the URDF's: its limits apply only while that reference is the identity.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from biomech_ekf.estimation.plant import ConstantAccelerationPlant
+from biomech_ekf.estimation.plant import ConstantAccelerationPlant, jerk_noise_block
 from biomech_ekf.estimation.root_chart import ChartSet, ChartState, EulerChart
 from biomech_ekf.model.body_model import (
     GROUP_JOINT,
@@ -190,9 +191,35 @@ class MotionEKF:
         self._posture_weight = np.where(joints, 1.0 / (std * std), 0.0) if std > 0.0 and joints.any() else None
         segment_ids = {name: k for k, name in enumerate(sorted({m.segment for m in model.markers}))}
         self._marker_segment = np.array([segment_ids[m.segment] for m in model.markers], dtype=int)
+        # The smoothed pass (pipeline/smoothing.py): a coordinate of a segment none of whose markers
+        # the last marker update used keeps an adaptive process noise up to this factor.
+        self._unseen_max = float(getattr(config, "unseen_process_noise_max", 1.0))
+        self._unseen = np.zeros(self.n, dtype=bool)
+        if self._unseen_max > 1.0:
+            self._segment_columns = [self._unseen_columns(model, name) for name in segment_ids]
         self._reset_adaptation()
         # Told of every transition the filter makes (the RTS smoother's recorder, smoother.py).
         self.observer: FilterObserver | None = None
+        # time → every coordinate's unobserved_decay_s at that time (None: the config's, for all)
+        self.gap_decay_s: Callable[[float], np.ndarray] | None = None
+
+    @staticmethod
+    def _unseen_columns(model: BodyModel, segment: str) -> np.ndarray:
+        """The coordinates a segment's markers fix beyond its parent's: its own joint's and its
+        child segments' joints' (without the segment's markers, the children's markers see both
+        through one chain)."""
+        pm = model.pin_model
+        own = model.segment_coordinates(segment)
+        joint = pm.frames[model.segments[segment]].parentJoint
+        columns = set(own)
+        for other in model.segments:
+            chain = model.segment_coordinates(other)
+            if not chain or other == segment:
+                continue
+            first = next(j for j in range(1, pm.njoints) if pm.joints[j].idx_v == chain[0])
+            if pm.parents[first] == joint:
+                columns.update(chain)
+        return np.array(sorted(columns), dtype=int)
 
     def _reset_adaptation(self) -> None:
         n = self.n
@@ -202,6 +229,9 @@ class MotionEKF:
         self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
         self._informed_variance = np.zeros(2 * n)  # var(z_j), var(ż_j) after that update
         self.plant.jerk_psd = self._base_jerk_psd.copy()
+        window = getattr(self.config, "stationary_gap_window_s", 0.0)
+        # per coordinate: mean squares of ż and z̈ while observed, the averaging weight so far
+        self._motion = np.zeros((3, n)) if window > 0.0 else None  # (the smoothed pass only)
 
     @property
     def initialised(self) -> bool:
@@ -301,16 +331,74 @@ class MotionEKF:
             if unobserved.any():
                 # F ← D F, D = diag(1, e^{−dt/τ}, e^{−dt/τ}) on the unobserved coordinates.
                 decay = np.ones(3 * self.n)
-                factor = math.exp(-dt / self.config.unobserved_decay_s)
-                decay[self.n :][np.tile(unobserved, 2)] = factor
+                tau = self.config.unobserved_decay_s
+                if self.gap_decay_s is not None:  # per coordinate and gap (the smoothed pass, pipeline/smoothing.py)
+                    tau = self.gap_decay_s(float(time_s))[unobserved]
+                factor = np.exp(-dt / tau) if np.ndim(tau) else math.exp(-dt / tau)
+                decay[self.n :][np.tile(unobserved, 2)] = np.tile(factor, 2) if np.ndim(factor) else factor
                 x = x * decay
                 P = P * np.outer(decay, decay)
+                # the long gaps (a shorter decay than the configured): a stationary model (_stationary_gap)
+                if self._motion is not None and np.ndim(tau) and (tau < self.config.unobserved_decay_s).any():
+                    x, P = self._stationary_gap(x, P, dt, unobserved, tau < self.config.unobserved_decay_s, decay)
+            if self._motion is not None:
+                self._observe_motion(dt, None if decay is None else ~unobserved)
             if self.observer is not None:  # x⁻ = D F x, P⁻ = D (F P Fᵀ + Q) D, before any re-centring
                 self.observer.on_predict(self, float(time_s), dt, decay, x, P)
             self.x, self.P = x, P
             self._recentre()
             self._informed_s += dt
             self.time_s = float(time_s)
+
+    def _observe_motion(self, dt: float, observed: np.ndarray | None = None) -> None:
+        """Running mean squares (window ``stationary_gap_window_s``) of the observed coordinates'
+        ż and z̈ (from the posterior): the variances of their motion for :meth:`_stationary_gap`."""
+        n, motion = self.n, self._motion
+        assert motion is not None
+        columns = slice(None) if observed is None else observed
+        step = dt / self.config.stationary_gap_window_s  # type: ignore[attr-defined]
+        weight = np.minimum(motion[2, columns] + step, 1.0)  # a plain average until the window is full
+        gain = step / weight
+        motion[2, columns] = weight
+        motion[0, columns] += gain * (self.x[n : 2 * n][columns] ** 2 - motion[0, columns])
+        motion[1, columns] += gain * (self.x[2 * n :][columns] ** 2 - motion[1, columns])
+
+    def _stationary_gap(
+        self,
+        x: np.ndarray,
+        P: np.ndarray,
+        dt: float,
+        unobserved: np.ndarray,
+        stationary: np.ndarray,
+        decay: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """A coordinate in a long gap (a decay time below ``unobserved_decay_s``, the smoothed pass's
+        schedule) as a *stationary* process: its white-jerk noise ``D Q D`` is replaced by the
+        variance its observed motion had, ``+ (1 − d²) E[ż²]`` and ``(1 − d²) E[z̈²]`` (running
+        averages over ``stationary_gap_window_s`` while it was observed). A stationary Gauss–Markov
+        model is time-reversible: the RTS smoother bridges the gap from both ends alike, and with a
+        short memory its position is a random walk whose bridge is the straight line between the
+        ends. (The decayed white jerk instead says the rates go to zero with certainty, and its
+        stationary z̈ variance q τ / 2 — 12 rad/s² on the forearm — is no motion's: its bridge is a
+        wide cubic excursion.)"""
+        n, motion = self.n, self._motion
+        assert motion is not None
+        rows = np.flatnonzero(unobserved)[stationary]  # ``stationary``: of the unobserved coordinates
+        factor = decay[n + rows]
+        keep = 1.0 - factor * factor
+        P = P.copy()
+        # their white-jerk noise D Q D out (its stationary z̈ variance, q τ / 2, is no motion's):
+        # the observed variances in instead
+        d = np.ones((3, rows.size))
+        d[1:] = factor
+        q = self.plant.jerk_psd[rows]
+        block = jerk_noise_block(dt)
+        for a in range(3):
+            for b in range(3):
+                P[a * n + rows, b * n + rows] -= block[a, b] * d[a] * d[b] * q
+        P[n + rows, n + rows] += keep * motion[0, rows]
+        P[2 * n + rows, 2 * n + rows] += keep * motion[1, rows]
+        return x, P
 
     @property
     def z(self) -> np.ndarray:
@@ -356,6 +444,12 @@ class MotionEKF:
         report.downweighted = int(np.sum(accepted & (weight < 1.0)))
         if not accepted.any():
             return report
+        if self._unseen_max > 1.0:
+            seen = set(self._marker_segment[marker_indices[accepted]].tolist())
+            self._unseen = np.zeros(n, dtype=bool)
+            for k, columns in enumerate(self._segment_columns):
+                if k not in seen:
+                    self._unseen[columns] = True
         used_rows = rows[accepted]
         measured = positions_m[accepted]
         row_weight = np.repeat(weight[accepted] / variance[accepted], 3)  # per row of the stacked H
@@ -572,7 +666,7 @@ class MotionEKF:
     def _adapt_process_noise(self, dx: np.ndarray, reduction: np.ndarray) -> None:
         """Covariance matching per coordinate on the position block (see the module docstring)."""
         cfg = self.config
-        if cfg.adaptive_process_noise_max <= 1.0:
+        if cfg.adaptive_process_noise_max <= 1.0 and self._unseen_max <= 1.0:
             return
         mask = reduction[: self.n] > 1e-300
         informed = slice(0, self.n) if mask.all() else np.flatnonzero(mask)  # a marker update informs all
@@ -586,7 +680,10 @@ class MotionEKF:
         scale = self.process_noise_scale[informed]
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
-        self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), cfg.adaptive_process_noise_max)
+        ceiling = cfg.adaptive_process_noise_max
+        if self._unseen_max > 1.0:
+            ceiling = np.where(self._unseen, max(self._unseen_max, ceiling), ceiling)[informed]
+        self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), ceiling)
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 
     def _track_information(self, posterior_variance: np.ndarray, reduction: np.ndarray) -> None:

@@ -302,6 +302,31 @@ PARAMETERS: tuple[Parameter, ...] = (
         "replay --smooth: time constant of the rates of a coordinate without markers in the smoothed pass (s).",
     ),
     Parameter(
+        "smoothing.long_gap_s",
+        _S.long_gap_s,
+        "replay --smooth: a coordinate's gap longer than this is filtered again with the rates' time constant "
+        "unobserved_decay_s (long_gap_s / length)^long_gap_exponent and a stationary model (s; 0 = never).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "smoothing.long_gap_exponent",
+        _S.long_gap_exponent,
+        "replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).",
+    ),
+    Parameter(
+        "smoothing.stationary_gap_window_s",
+        _S.stationary_gap_window_s,
+        "replay --smooth: window of the running variances of ż, z̈ a long gap's stationary model keeps (s; "
+        "0 = none: the decayed white jerk).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "smoothing.unseen_process_noise_max",
+        _S.unseen_process_noise_max,
+        "replay --smooth: a segment none of whose markers is seen has its own and its child segments' joint "
+        "coordinates keep an adaptive process noise up to this factor (1 = none).",
+    ),
+    Parameter(
         "force_plates.names",
         [""],
         "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.",
@@ -549,6 +574,10 @@ def smoothing_config(values: dict[str, Any]) -> SmoothingConfig:
         inertia_reference_kg_m2=values["smoothing.inertia_reference_kg_m2"],
         adaptive_process_noise=values["smoothing.adaptive_process_noise"],
         unobserved_decay_s=values["smoothing.unobserved_decay_s"],
+        long_gap_s=values["smoothing.long_gap_s"],
+        long_gap_exponent=values["smoothing.long_gap_exponent"],
+        stationary_gap_window_s=values["smoothing.stationary_gap_window_s"],
+        unseen_process_noise_max=values["smoothing.unseen_process_noise_max"],
     )
 
 

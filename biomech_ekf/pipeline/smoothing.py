@@ -252,6 +252,10 @@ class SmoothingConfig:
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
     unobserved_decay_s: float = 0.3
+    stationary_gap_window_s: float = 2.0
+    long_gap_s: float = 1.0
+    long_gap_exponent: float = 2.5
+    unseen_process_noise_max: float = 2.0
 
 
 @dataclass
@@ -259,6 +263,18 @@ class SmoothingFilterConfig(FilterConfig):
     """A FilterConfig whose jerk densities carry one factor per coordinate (``jerk_weights``)."""
 
     jerk_weights: tuple[float, ...] | None = None
+    stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
+    long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
+    long_gap_exponent: float = 2.5
+    long_gap_decay_min_s: float = 0.02
+    unseen_process_noise_max: float = 1.0  # > 1: adaptive noise up to this on a segment without its markers
+
+    def gap_decay_s(self, length_s: float) -> float:
+        """The rates' decay time constant in a gap of ``length_s``."""
+        if self.long_gap_s <= 0.0 or length_s <= self.long_gap_s:
+            return self.unobserved_decay_s
+        shorter = self.unobserved_decay_s * (self.long_gap_s / length_s) ** self.long_gap_exponent
+        return max(shorter, min(self.long_gap_decay_min_s, self.unobserved_decay_s))
 
     def jerk_psd(self, model: BodyModel) -> np.ndarray:
         base = super().jerk_psd(model)
@@ -291,7 +307,14 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         weights = tuple(
             float(w) for w in inertia_weights(model, smoothing.inertia_reference_kg_m2, smoothing.inertia_weight_max)
         )
-    return SmoothingFilterConfig(**values, jerk_weights=weights)
+    return SmoothingFilterConfig(
+        **values,
+        jerk_weights=weights,
+        stationary_gap_window_s=smoothing.stationary_gap_window_s,
+        long_gap_s=smoothing.long_gap_s,
+        long_gap_exponent=smoothing.long_gap_exponent,
+        unseen_process_noise_max=smoothing.unseen_process_noise_max,
+    )
 
 
 def fixed_lag_filter_config(config: FilterConfig, process_noise_scale: float) -> FilterConfig:
@@ -312,6 +335,62 @@ def smoothing_pipeline_config(config: PipelineConfig, model: BodyModel, smoothin
     )
 
 
+# ---------------------------------------------------------------------- long gaps
+class GapSchedule:
+    """Every coordinate's decay time constant through the forward pass's gaps
+    (:meth:`SmoothingFilterConfig.gap_decay_s` of each gap's length), called as ``schedule(t)``.
+
+    A smoother knows how long a gap is. Through a short gap the rates' memory (0.3 s) bridges it
+    best (the motion seen at both ends carries on); through a long one the same memory carries the
+    entry and exit velocities into a wrong excursion (2 s forearm gap: 11.7° against linear
+    interpolation's 6.4°): there the decay is shorter, and the stationary gap model (ekf.py) makes
+    the bridge close to a straight line between the ends.
+    """
+
+    def __init__(self, default_s: float, runs: list[list[tuple[float, float, float]]]) -> None:
+        self.default_s = default_s
+        self.runs = runs  # per coordinate: (start, end, decay time)
+        self.count = sum(len(r) for r in runs)
+        self._out = np.full(len(runs), default_s)
+
+    @classmethod
+    def of(cls, flags: list[tuple[float, np.ndarray]], end_s: float, config: SmoothingFilterConfig):
+        """From the forward pass's unobserved flags ((stamp, flags) at each change); None: no long gap."""
+        n = flags[0][1].size
+        runs: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
+        open_at: list[float | None] = [None] * n
+        long = False
+        stamps = [t for t, _ in flags] + [end_s]
+        for (t, f), _next in zip(flags, stamps[1:], strict=True):
+            for j in range(n):
+                if f[j] and open_at[j] is None:
+                    open_at[j] = t
+                elif not f[j] and open_at[j] is not None:
+                    start = open_at[j]
+                    assert start is not None
+                    tau = config.gap_decay_s(t - start + config.unobserved_after_s)
+                    long |= tau != config.unobserved_decay_s
+                    runs[j].append((start, t, tau))
+                    open_at[j] = None
+        for j in range(n):  # gaps open at the end: their length so far
+            start = open_at[j]
+            if start is not None:
+                tau = config.gap_decay_s(end_s - start + config.unobserved_after_s)
+                long |= tau != config.unobserved_decay_s
+                runs[j].append((start, float("inf"), tau))
+        return cls(config.unobserved_decay_s, runs) if long else None
+
+    def __call__(self, time_s: float) -> np.ndarray:
+        out = self._out
+        out[:] = self.default_s
+        for j, runs in enumerate(self.runs):
+            for start, end, tau in runs:
+                if start - 1e-9 <= time_s <= end + 1e-9:
+                    out[j] = tau
+                    break
+        return out
+
+
 # ---------------------------------------------------------------------- fixed interval
 #: MotionEKF attributes that are configuration or shared machinery, not filter state.
 _NOT_STATE = frozenset(
@@ -329,6 +408,8 @@ _NOT_STATE = frozenset(
         "_upper",
         "_marker_segment",
         "_base_jerk_psd",
+        "gap_decay_s",
+        "_segment_columns",
     }
 )
 _OPS = ("predict", "update_markers", "update_imus", "initialise", "reset", "restore")
@@ -423,6 +504,8 @@ class FixedIntervalSmoother:
         self._ekf: MotionEKF | None = None
         self._last_covariance: np.ndarray | None = None
         self._repeated: dict[tuple, np.ndarray] = {}
+        self._flags: list[tuple[float, np.ndarray]] = []  # (predict stamp, unobserved coordinates) when they change
+        self._schedule: GapSchedule | None = None
         self.pipeline = pipeline
         pipeline.smoother = self
         self.attach(pipeline)
@@ -461,6 +544,11 @@ class FixedIntervalSmoother:
                         ops.append(("checkpoint", _Checkpoint.of(ekf)))
                         self._since_checkpoint = 0
                     self._since_checkpoint += 1
+                    unobserved = ekf.unobserved
+                    if self._flags and np.array_equal(self._flags[-1][1], unobserved):
+                        pass
+                    else:
+                        self._flags.append((float(time_s), unobserved.copy()))
                 ops.append(("predict", float(time_s)))
                 return method(time_s)
 
@@ -543,7 +631,49 @@ class FixedIntervalSmoother:
     def _replica(self) -> MotionEKF:
         pipeline = self.pipeline
         model = pipeline.model
-        return MotionEKF(model, pipeline.config.filter)  # its own measurement model and Pinocchio copy
+        ekf = MotionEKF(model, pipeline.config.filter)  # its own measurement model and Pinocchio copy
+        if self._schedule is not None:
+            ekf.gap_decay_s = self._schedule
+        return ekf
+
+    def _refilter_long_gaps(self) -> None:
+        """Gaps longer than ``long_gap_s`` (the forward pass's unobserved coordinates): the pass
+        is filtered again with their own decay times (:class:`GapSchedule`), with new checkpoints;
+        the backward pass then smooths that pass. Nothing to do (no cost) without such a gap."""
+        config = self.pipeline.config.filter
+        if not isinstance(config, SmoothingFilterConfig) or config.long_gap_s <= 0.0 or not self._flags:
+            return
+        if any(op[0] == "restore" for op in self.ops):
+            self.stats.notes.append("long gaps not re-filtered: the pass restored snapshots")
+            return
+        schedule = GapSchedule.of(self._flags, self.ops_end_s(), config)
+        if schedule is None:
+            return
+        self._schedule = schedule
+        replica = self._replica()
+        self._initial = _Checkpoint.of(replica)
+        new_ops: list[tuple] = []
+        moved = np.zeros(len(self.ops) + 1, dtype=int)
+        since = 0
+        for k, op in enumerate(self.ops):
+            moved[k] = len(new_ops)
+            if op[0] == "checkpoint":
+                continue
+            if op[0] == "predict" and replica.time_s is not None and op[1] > replica.time_s:
+                if since >= self.checkpoint_steps:
+                    new_ops.append(("checkpoint", _Checkpoint.of(replica)))
+                    since = 0
+                since += 1
+            new_ops.append(op)
+            self._run(replica, op)
+        moved[len(self.ops)] = len(new_ops)
+        for entry in self.entries:
+            entry.position = int(moved[entry.position])
+        self.ops = new_ops
+        self.stats.notes.append(f"re-filtered for {schedule.count} gap(s) longer than {config.long_gap_s:g} s")
+
+    def ops_end_s(self) -> float:
+        return max((op[1] for op in self.ops if op[0] == "predict"), default=0.0)
 
     @staticmethod
     def _run(ekf: MotionEKF, op: tuple) -> None:
@@ -564,9 +694,12 @@ class FixedIntervalSmoother:
     def smoothed(self) -> list[Estimate]:
         """The smoothed estimates, one per filtered estimate, in the same order."""
         stats = self.stats
+        stats.log_bytes, stats.checkpoint_bytes = self.memory()
+        began = time.perf_counter()
+        self._refilter_long_gaps()
+        stats.recompute_s += time.perf_counter() - began
         ops, entries = self.ops, self.entries
         stats.estimates = len(entries)
-        stats.log_bytes, stats.checkpoint_bytes = self.memory()
         if entries:
             stats.recorded_s = entries[-1].estimate.stamp_s - entries[0].estimate.stamp_s
         starts = [0] + [k for k, op in enumerate(ops) if op[0] == "checkpoint"]
