@@ -80,7 +80,6 @@ def test_long_gap_is_no_worse_than_interpolation(full_body_model: BodyModel) -> 
     columns = model.segment_coordinates("l_forearm")
     inside = lambda t: (t >= start) & (t < start + length)  # noqa: E731
     smoothed, smoother = _smoothed(model, session.marker_frames, SmoothingConfig())
-    assert any("re-filtered" in note for note in smoother.stats.notes)
     error, cover = _errors(smoothed, truth, columns, inside)
     pipeline = standard_pipeline(model, session.marker_frames)
     index = np.searchsorted(truth.times_s, pipeline.times_s - 1e-9)
@@ -88,6 +87,7 @@ def test_long_gap_is_no_worse_than_interpolation(full_body_model: BodyModel) -> 
     interpolated = float(np.sqrt(np.mean(e**2)))
     assert error <= interpolated, (error, interpolated)
     assert cover >= 0.9
+    assert any("re-filtered" in note for note in smoother.stats.notes)
 
 
 def test_unseen_segment_std_covers_the_error(full_body_model: BodyModel) -> None:

@@ -450,6 +450,7 @@ class MotionEKF:
             for k, columns in enumerate(self._segment_columns):
                 if k not in seen:
                     self._unseen[columns] = True
+            self._unseen &= ~self.unobserved  # seen through other segments' markers, not wholly unobserved
         used_rows = rows[accepted]
         measured = positions_m[accepted]
         row_weight = np.repeat(weight[accepted] / variance[accepted], 3)  # per row of the stacked H
