@@ -6,7 +6,9 @@ causal variants ``markers`` / ``gyro`` / ``full`` (the node's Pipeline, default 
 raised to the simulated noise when larger), ``lag50 markers`` (``smoothing.lag_s`` = 0.05: the
 live fixed-lag smoother on the default markers-only filter), and ``smoothed markers`` / ``gyro`` /
 ``full`` (``replay --smooth``: the fixed-interval smoother over a pass with the smoothing prior,
-:class:`~biomech_ekf.pipeline.smoothing.SmoothingConfig` defaults).
+:class:`~biomech_ekf.pipeline.smoothing.SmoothingConfig` defaults: a gap longer than
+``long_gap_s`` re-filtered with a short stationary memory, a segment without its markers with
+adaptive process noise up to ``unseen_process_noise_max``).
 
 1. :func:`all_visible`: simulated full-body gait, every marker visible, 1 and 3 mm noise.
 2. :func:`gaps`: one segment's markers gone for 0.5–5 s; errors inside the gap on that segment's
