@@ -147,9 +147,9 @@ fusion_node:
       unobserved_decay_s: 0.3
       # replay --smooth: a coordinate's gap longer than this is filtered again with the rates' time constant unobserved_decay_s (long_gap_s / length)^long_gap_exponent and a stationary model (s; 0 = never).
       # (2 s forearm gap, gait: 11.7 -> 5.9 deg against linear interpolation's 6.4; README "Smoothing".)
-      long_gap_s: 0.9
+      long_gap_s: 1.2
       # replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).
-      long_gap_exponent: 2.25
+      long_gap_exponent: 3.5
       # replay --smooth: window of the running variances of ż, z̈ a long gap's stationary model keeps (s; 0 = none: the decayed white jerk).
       stationary_gap_window_s: 2.0
       # replay --smooth: a segment none of whose markers is seen has its own and its child segments' joint coordinates keep an adaptive process noise up to this factor (1 = none).

@@ -451,6 +451,11 @@ class MotionEKF:
                 if k not in seen:
                     self._unseen[columns] = True
             self._unseen &= ~self.unobserved  # seen through other segments' markers, not wholly unobserved
+            ceiling = np.where(self._unseen, max(self._unseen_max, self.config.adaptive_process_noise_max), 1.0)
+            ceiling = np.maximum(ceiling, self.config.adaptive_process_noise_max)
+            if (self.process_noise_scale > ceiling).any():  # seen again, or now wholly unobserved: back
+                self.process_noise_scale = np.minimum(self.process_noise_scale, ceiling)
+                self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
         used_rows = rows[accepted]
         measured = positions_m[accepted]
         row_weight = np.repeat(weight[accepted] / variance[accepted], 3)  # per row of the stacked H
@@ -682,8 +687,12 @@ class MotionEKF:
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
         ceiling = cfg.adaptive_process_noise_max
-        if self._unseen_max > 1.0:
-            ceiling = np.where(self._unseen, max(self._unseen_max, ceiling), ceiling)[informed]
+        if self._unseen_max > 1.0:  # an unseen segment's coordinates that this update does inform
+            n = self.n
+            gained = self.P.diagonal()[: 2 * n] - self._informed_variance  # self.P: still the prior
+            now = reduction[: 2 * n] >= _INFORMED_FRACTION * np.maximum(gained, 1e-300)
+            unseen = self._unseen & (now[:n] | now[n:])
+            ceiling = np.where(unseen, max(self._unseen_max, ceiling), ceiling)[informed]
         self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), ceiling)
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 

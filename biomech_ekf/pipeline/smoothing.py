@@ -250,11 +250,12 @@ class SmoothingConfig:
     * **long gaps** (``long_gap_s``): the smoother knows how long each gap was. A coordinate's gap
       longer than ``long_gap_s`` is filtered again (:class:`GapSchedule`, one more forward pass,
       only when there is such a gap) with the rates' time constant ``unobserved_decay_s ×
-      (long_gap_s / L)^long_gap_exponent`` (1 s: 0.24 s, 2 s: 0.05 s) and a *stationary* model (ekf.py
+      (long_gap_s / L)^long_gap_exponent`` (1.5 s: 0.13 s, 2 s: 0.05 s) and a *stationary* model (ekf.py
       ``_stationary_gap``: the rates keep the variance the coordinate's observed motion had over
       ``stationary_gap_window_s``): its bridge is close to the straight line between the ends
       (2 s forearm gap 11.7° → 5.9°, the pipeline's interpolation 6.4°), and the 0.5–1 s gaps keep
-      their 0.3 s memory;
+      their 0.3 s memory (and the decayed white jerk: the stationary model's variances, from the
+      motion seen so far, were too small early in a recording);
     * **unseen segments** (``unseen_process_noise_max``): a segment none of whose markers is seen
       (a shank gap: the knee seen only through the thigh and foot markers) has its own and its
       child segments' joint coordinates keep the adaptive process noise, up to this factor. The
@@ -269,8 +270,8 @@ class SmoothingConfig:
     adaptive_process_noise: bool = False
     unobserved_decay_s: float = 0.3
     stationary_gap_window_s: float = 2.0
-    long_gap_s: float = 0.9
-    long_gap_exponent: float = 2.25
+    long_gap_s: float = 1.2
+    long_gap_exponent: float = 3.5
     unseen_process_noise_max: float = 2.0
 
 
