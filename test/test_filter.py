@@ -380,6 +380,17 @@ def test_message_covariance_is_used_above_the_configured_floor(rigid_body_model:
     np.testing.assert_allclose(np.diag(covariance[1]), [1e-4] * 3 + [0.0225] * 3)
     counters = pipeline.stats.sources["/imu/body_imu"]
     assert (counters.message_covariance, counters.raised_to_floor, counters.configured_std) == (1, 1, 1)
+    for bad in (
+        np.full((3, 3), np.nan),
+        np.diag([-1e-4, 1e-4, 1e-4]),
+        np.array([[1e-4, 1e-5, 0], [0, 1e-4, 0], [0, 0, 1e-4]]),
+    ):
+        odd = ImuSample(
+            0.0, "body_imu", np.zeros(3), np.zeros(3), bad, source="/imu/body_imu"
+        )  # NaN, negative, asymmetric
+        covariance = pipeline._imu_covariance(np.array([0]), [odd], False, ["/imu/body_imu"])
+        np.testing.assert_allclose(covariance[0], np.diag([1e-4] * 3))  # the configured std alone
+    assert counters.configured_std == 4
     off = Pipeline(rigid_body_model, PipelineConfig(filter=FilterConfig(use_message_covariance=False)))
     covariance = off._imu_covariance(np.array([0]), [sample], True, ["/imu/body_imu"])
     np.testing.assert_allclose(np.diag(covariance[0]), [1e-4] * 3 + [0.0225] * 3)

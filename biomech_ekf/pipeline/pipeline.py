@@ -764,32 +764,42 @@ class Pipeline:
         A message covariance states the sensor's own noise; the configured std (a floor) also
         covers what the message cannot know: the strap on the skin, the mounting, the model's
         error. ``Σ = Σ_msg + diag(max(0, σ² − diag Σ_msg))`` keeps Σ_msg's correlations and stays
-        positive definite. Counted per source: samples of each kind, and those raised."""
+        positive definite. Counted per source: samples of each kind, and those raised. One batch
+        of array operations for the stamp's samples."""
         d = 6 if with_accel else 3
-        covariance = np.zeros((len(samples), d, d))
-        diagonal = np.arange(3)
-        covariance[:, diagonal, diagonal] = (self._gyro_std[imus] ** 2)[:, None]
+        count = len(samples)
+        floor = np.empty((count, d))
+        floor[:, :3] = (self._gyro_std[imus] ** 2)[:, None]
         if with_accel:
-            covariance[:, diagonal + 3, diagonal + 3] = (self._accel_std[imus] ** 2)[:, None]
-        use_message = self.config.filter.use_message_covariance
-        for k, sample in enumerate(samples):
+            floor[:, 3:] = (self._accel_std[imus] ** 2)[:, None]
+        covariance = np.zeros((count, d, d))
+        blocks = [(0, [sample.angular_velocity_covariance for sample in samples])]
+        if with_accel:
+            blocks.append((3, [sample.linear_acceleration_covariance for sample in samples]))
+        used = np.zeros(count, dtype=bool)
+        raised = np.zeros(count, dtype=bool)
+        diagonal = np.arange(3)
+        for offset, given in blocks:
+            block = slice(offset, offset + 3)
+            covariance[:, block, block][:, diagonal, diagonal] = floor[:, block]
+            if not self.config.filter.use_message_covariance or all(c is None for c in given):
+                continue
+            stacked = np.array([_NO_COVARIANCE if c is None else c for c in given], dtype=float)
+            valid = _valid_covariances(stacked)
+            if valid.any():
+                message = stacked[valid]
+                variance = message[:, diagonal, diagonal]
+                shortfall = np.maximum(floor[valid, block] - variance, 0.0)
+                message[:, diagonal, diagonal] = variance + shortfall
+                covariance[valid, block, block] = message
+                used |= valid
+                raised[valid] |= (shortfall > 0.0).any(axis=1)
+        for k in range(count):
             counters = self.stats.sources[sources[k]]
             counters.imu = self.model.imu_names[imus[k]]
-            blocks = [(slice(0, 3), sample.angular_velocity_covariance)]
-            if with_accel:
-                blocks.append((slice(3, 6), sample.linear_acceleration_covariance))
-            used = raised = False
-            for block, message in blocks:
-                if not (use_message and _valid_covariance(message)):
-                    continue
-                assert message is not None  # _valid_covariance
-                floor = covariance[k, block, block].diagonal()
-                shortfall = np.maximum(floor - np.diagonal(message), 0.0)
-                covariance[k, block, block] = message + np.diag(shortfall)
-                used, raised = True, raised or bool(shortfall.any())
-            if used:
+            if used[k]:
                 counters.message_covariance += 1
-                counters.raised_to_floor += raised
+                counters.raised_to_floor += int(raised[k])
             else:
                 counters.configured_std += 1
         return covariance
@@ -931,17 +941,21 @@ def _same_content(a: Measurement, b: Measurement) -> bool:
     return False
 
 
-def _valid_covariance(covariance: np.ndarray | None) -> bool:
-    """A message covariance we may use: given, finite, symmetric, positive diagonal (3×3)."""
-    if covariance is None:
-        return False
-    c = covariance.ravel().tolist()  # nine floats: plain Python beats numpy's per-call overhead here
-    return (
-        all(math.isfinite(v) for v in c)
-        and c[0] > 0.0
-        and c[4] > 0.0
-        and c[8] > 0.0
-        and abs(c[1] - c[3]) <= 1e-9 * c[0]
-        and abs(c[2] - c[6]) <= 1e-9 * c[0]
-        and abs(c[5] - c[7]) <= 1e-9 * c[4]
-    )
+#: What an absent message covariance stacks as (never valid).
+_NO_COVARIANCE = np.full((3, 3), np.nan)
+
+
+def _valid_covariances(covariances: np.ndarray) -> np.ndarray:
+    """Which (s, 3, 3) message covariances we may use: finite, positive diagonal, symmetric
+    (|c_ij − c_ji| ≤ 1e-9 c_ii of the row's diagonal)."""
+    c = covariances.reshape(-1, 9)
+    with np.errstate(invalid="ignore"):
+        return (
+            np.isfinite(c).all(axis=1)
+            & (c[:, 0] > 0.0)
+            & (c[:, 4] > 0.0)
+            & (c[:, 8] > 0.0)
+            & (np.abs(c[:, 1] - c[:, 3]) <= 1e-9 * c[:, 0])
+            & (np.abs(c[:, 2] - c[:, 6]) <= 1e-9 * c[:, 0])
+            & (np.abs(c[:, 5] - c[:, 7]) <= 1e-9 * c[:, 4])
+        )
