@@ -314,8 +314,9 @@ def test_a_burst_clipped_at_the_sensor_range_is_dropped(full_body_model: BodyMod
     estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
     assert pipeline.stats.resets == 0
     clipped, between = _shown(pipeline, "imu_samples_clipped"), _shown(pipeline, "imu_samples_in_clipped_bursts")
-    # about half at the range (a 1.5× oscillation), the others between them: all but its first sample or two
-    assert clipped > in_burst / 3 and clipped + between >= in_burst - 2
+    # at the range in runs of 2-3 samples (a 1.5× oscillation), each run caught from its second sample
+    # (a clipped register repeats its value), the others between them: all but its first sample or two
+    assert clipped > in_burst / 6 and clipped + between >= in_burst - 2
     assert len(estimates) == len(gait.marker_frames)
     _settled(full_body_model, gait, estimates, end_s=FAULT_START_S + burst_s)
 
@@ -376,6 +377,23 @@ def test_a_healthy_session_drops_no_imu(full_body_model: BodyModel, gait: Simula
     assert pipeline.stats.dropped_imus == {}
     assert pipeline.stats.resets == 0
     _settled(full_body_model, gait, estimates, end_s=0.0)
+
+
+def test_fast_motion_through_a_full_scale_value_is_not_clipped(full_body_model: BodyModel) -> None:
+    """A fast real signal passes through a standard full-scale value (a foot's gyro through 500 °/s)
+    and one sample may land within its 0.1 %: clipped only when the next repeats it (stress motion
+    at 2×, nothing clipped in the simulation; before: 4 samples taken as clipped, 34 more dropped
+    as their bursts)."""
+    from biomech_ekf.bench import stress
+
+    case = stress.StressCase("stress", stress.default_model_file(), 2.0, 1)
+    _, true_model, session = stress.simulate_case(case, 8.0)  # the IMUs' true poses: no calibration needed
+    pipeline = Pipeline(true_model, PipelineConfig(), session.gyro_biases)
+    for measurement in session.measurements:
+        pipeline.push(measurement, measurement.stamp_s)
+    pipeline.flush()
+    counted = pipeline.stats.robustness()
+    assert counted["imu_samples_clipped"] == 0 and counted["imu_samples_in_clipped_bursts"] == 0
 
 
 def test_noisy_markers_drop_no_healthy_imu(full_body_model: BodyModel) -> None:

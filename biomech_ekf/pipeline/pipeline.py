@@ -729,7 +729,9 @@ class Pipeline:
         thresholds
 
         - at a standard full scale (±250 … 4000 °/s, ±2 … 32 g, within FULL_SCALE_TOLERANCE:
-          an int16 reading at its end is 1 − 2⁻¹⁵ of it);
+          an int16 reading at its end is 1 − 2⁻¹⁵ of it) and at the value of the previous sample
+          (a clipped register repeats; a fast real signal passes through a full-scale value, a
+          foot's gyro through 500 °/s, and one of its samples may land within the tolerance);
         - or at exactly the value of its IMU's two previous samples (held at a range of another
           value: a real signal at speed repeats to the last bit at most once, at a peak, by
           quantisation); that value is then the IMU's range, every later sample at it clipped;
@@ -750,7 +752,7 @@ class Pipeline:
             self._clip_level[imus] = np.minimum(self._clip_level[imus], level)
         at_level = magnitude >= (1.0 - FULL_SCALE_TOLERANCE) * np.repeat(self._clip_level[imus], 3, axis=1)
         full_scale = np.abs(magnitude[..., None] / self._full_scales - 1.0) <= FULL_SCALE_TOLERANCE
-        clipped = np.any(above & (held | at_level | full_scale.any(axis=2)), axis=1)
+        clipped = np.any(above & (held | at_level | (full_scale.any(axis=2) & (repeats >= 1))), axis=1)
         in_burst = ~clipped & (stamp_s - self._last_clipped_s[imus] <= cfg.clip_holdoff_s)
         self._last_clipped_s[imus[clipped]] = stamp_s
         return clipped, in_burst
