@@ -263,6 +263,8 @@ class FusionNode(Node):
 
     # ------------------------------------------------------------------ output
     def _deliver(self, estimates: list[Estimate]) -> None:
+        if estimates and not self.context.ok():  # shutting down (SIGINT): the publishers are gone
+            return
         for estimate in estimates:
             self.latest_estimate = estimate
             self._publish_estimate(estimate)
