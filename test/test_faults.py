@@ -433,7 +433,10 @@ def test_after_a_clock_jump_back_the_imu_checks_start_afresh(
     assert pipeline.stats.clock_jumps == 1
     (clipped, between), (clipped_twice, between_twice) = counts
     assert clipped > 0 and between > 0
-    assert (clipped_twice, between_twice) == (2 * clipped, 2 * between)
+    first, second = clipped + between, (clipped_twice + between_twice) - (clipped + between)
+    # the same samples again; at most the first of a clipped run more, now caught at the range the
+    # first pass learned (before the fix: a hold-off reaching back over the new clock, 448 vs 52)
+    assert first <= second <= first + 2 and clipped_twice >= 2 * clipped
     _settled(rigid_body_model, box, estimates, end_s=FAULT_START_S + 0.2)
 
 

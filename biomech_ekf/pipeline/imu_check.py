@@ -175,11 +175,10 @@ class ImuDisagreement:
         information = np.einsum("smi,smi->s", local, local)[:, None, None] * np.eye(3) - np.einsum(
             "smi,smj->sij", local, local
         )
-        determinant = np.linalg.det(information)
-        regular = determinant > 1e-12
-        inverse_trace = np.full(len(count), np.inf)
-        inverse_trace[regular] = np.trace(np.linalg.inv(information[regular]), axis1=1, axis2=2)
-        turn_noise_rad_s = np.sqrt(2.0 * variance * inverse_trace) / self.config.interval_s
+        usable = (count >= 3.0) & (np.linalg.det(information) > 1e-12)  # not collinear
+        turn_noise_rad_s = np.full(len(count), np.inf)
+        inverse_trace = np.trace(np.linalg.inv(information[usable]), axis1=1, axis2=2)
+        turn_noise_rad_s[usable] = np.sqrt(2.0 * variance[usable] * inverse_trace) / self.config.interval_s
         quiet = turn_noise_rad_s <= 0.5 * self.config.min_error_rad_s
         return rotation, (count >= 3.0) & (rms <= self.config.max_fit_rms_m) & quiet
 
