@@ -82,3 +82,18 @@ def skew(vectors: np.ndarray) -> np.ndarray:
     out[:, 1, 0], out[:, 1, 2] = vectors[:, 2], -vectors[:, 0]
     out[:, 2, 0], out[:, 2, 1] = -vectors[:, 1], vectors[:, 0]
     return out
+
+
+def rotation_exp(rotation_vectors: np.ndarray) -> np.ndarray:
+    """exp([v]×) of each row of a (k, 3) array (Rodrigues): (k, 3, 3)."""
+    angle = np.linalg.norm(rotation_vectors, axis=1)
+    small = angle < 1e-12
+    k = skew(rotation_vectors / np.where(small, 1.0, angle)[:, None])  # [axis]×
+    sin, one_minus_cos = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
+    return np.eye(3) + sin * k + one_minus_cos * (k @ k)
+
+
+def rotation_angle(rotations: np.ndarray) -> np.ndarray:
+    """The angle (rad, in [0, π]) of each rotation of a (k, 3, 3) array."""
+    cosine = (np.trace(rotations, axis1=1, axis2=2) - 1.0) / 2.0
+    return np.arccos(np.clip(cosine, -1.0, 1.0))

@@ -25,13 +25,12 @@ conditions) takes about three minutes on two cores, one of them the stress secti
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
 from pathlib import Path
 
-from biomech_ekf.bench.results import jsonable
+from biomech_ekf.bench.results import write_json
 
 __all__ = ["run_benchmarks"]
 
@@ -83,7 +82,6 @@ def run_benchmarks(
     results["wall_s"] = time.perf_counter() - started
     print(f"\nbenchmarks done in {results['wall_s']:.0f} s")
     if json_path:
-        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(json_path).write_text(json.dumps(jsonable(results), indent=1), encoding="utf-8")
+        write_json(json_path, results)
         print(f"results: {json_path}")
     return results

@@ -45,7 +45,6 @@ then inherits).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import tempfile
 import time
@@ -56,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
-from biomech_ekf.bench.results import jsonable
+from biomech_ekf.bench.results import write_json
 from biomech_ekf.bench.stress import perturbed_imus, pipeline_counters, score_row
 from biomech_ekf.calibration.static import calibrate_static, rotation_angle_deg
 from biomech_ekf.calibration.windows import collect_window
@@ -359,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result["wall_s"] = time.perf_counter() - started
     print(f"\nmismatch bench done in {result['wall_s']:.0f} s")
     if args.json:
-        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")
+        write_json(args.json, result)
     return 0
 
 

@@ -3,6 +3,8 @@ sections run alone, ``python -m biomech_ekf.bench.stress --json FILE``)."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -21,3 +23,9 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, np.integer):
         return int(value)
     return value
+
+
+def write_json(path: str | Path, results: Any) -> None:
+    """``results`` as JSON (:func:`jsonable`) at ``path``, its folder created."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(jsonable(results), indent=1), encoding="utf-8")

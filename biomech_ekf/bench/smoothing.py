@@ -34,7 +34,7 @@ import numpy as np
 from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
 from biomech_ekf.bench.experiments import UNITS, rms_row
-from biomech_ekf.bench.results import jsonable
+from biomech_ekf.bench.results import write_json
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import QUANTITIES, TimeSeries, series_from_estimates
 from biomech_ekf.measurements import Estimate
@@ -421,6 +421,5 @@ if __name__ == "__main__":
     limit_blas_threads()
     result = run_smoothing(args.quick, Path(args.out))
     if args.json:
-        import json
 
-        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")
+        write_json(args.json, result)

@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import time
 from collections.abc import Sequence
@@ -59,7 +58,7 @@ import pinocchio as pin
 
 from biomech_ekf.bench import broad
 from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
-from biomech_ekf.bench.results import jsonable
+from biomech_ekf.bench.results import write_json
 from biomech_ekf.calibration import calibrate_static, collect_window
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import Score, TimeSeries, score
@@ -390,7 +389,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result["wall_s"] = time.perf_counter() - started
     print(f"\nstress suite done in {result['wall_s']:.0f} s")
     if args.json:
-        Path(args.json).write_text(json.dumps(jsonable(result), indent=1), encoding="utf-8")
+        write_json(args.json, result)
     return 0
 
 

@@ -100,9 +100,12 @@ class _Template:
     array_offsets: tuple[int, ...]
 
 
-class JointStateEncoder:
-    """``sensor_msgs/JointState`` CDR for fixed joint names and frame (position, velocity,
-    effort: each of ``len(names)`` values or empty)."""
+class _JointArraysEncoder:
+    """A header, the joint names, then float64 arrays of ``len(names)`` values or empty: the
+    template is built once per layout (which arrays are empty), only stamp and numbers change."""
+
+    #: The arrays' names, in message order (for the error of a wrong size).
+    arrays: tuple[str, ...] = ()
 
     def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
         self.names = tuple(str(n) for n in names)
@@ -110,51 +113,52 @@ class JointStateEncoder:
         self._template: _Template | None = None
         self._sizes: tuple[int, ...] = ()
 
-    def _layout(self, sizes: tuple[int, ...]) -> _Template:
+    def _body(self, b: _Builder, sizes: tuple[int, ...]) -> tuple[int, ...]:
+        """After the names: the arrays (their offsets) and whatever the message puts around them."""
+        return tuple(b.doubles(size) for size in sizes)
+
+    def _encode(self, stamp_s: float, values: Sequence[ArrayLike | None]) -> bytes:
+        n = len(self.names)
+        data = [_f64_bytes(a, n, what) for a, what in zip(values, self.arrays, strict=True)]
+        sizes = tuple(len(a) // 8 for a in data)
         if self._template is None or sizes != self._sizes:
             b = _Builder()
             stamp = b.header(self.frame_id)
             b.strings(self.names)
-            offsets = tuple(b.doubles(size) for size in sizes)
+            offsets = self._body(b, sizes)
             self._template, self._sizes = _Template(bytes(b.buf), stamp, offsets), sizes
-        return self._template
+        template = self._template
+        buf = bytearray(template.data)
+        buf[template.stamp_offset : template.stamp_offset + 8] = _stamp_bytes(stamp_s)
+        for offset, array in zip(template.array_offsets, data, strict=True):
+            buf[offset : offset + len(array)] = array
+        return bytes(buf)
+
+
+class JointStateEncoder(_JointArraysEncoder):
+    """``sensor_msgs/JointState`` CDR for fixed joint names and frame (position, velocity,
+    effort: each of ``len(names)`` values or empty)."""
+
+    arrays = ("position", "velocity", "effort")
 
     def encode(
         self, stamp_s: float, position: ArrayLike, velocity: ArrayLike | None = None, effort: ArrayLike | None = None
     ) -> bytes:
         """The message's bytes (ValueError for an array of another size than the names)."""
-        n = len(self.names)
-        arrays = [
-            _f64_bytes(a, n, what) for a, what in ((position, "position"), (velocity, "velocity"), (effort, "effort"))
-        ]
-        template = self._layout(tuple(len(a) // 8 for a in arrays))
-        buf = bytearray(template.data)
-        buf[template.stamp_offset : template.stamp_offset + 8] = _stamp_bytes(stamp_s)
-        for offset, data in zip(template.array_offsets, arrays, strict=True):
-            buf[offset : offset + len(data)] = data
-        return bytes(buf)
+        return self._encode(stamp_s, (position, velocity, effort))
 
 
-class JointTrajectoryEncoder:
+class JointTrajectoryEncoder(_JointArraysEncoder):
     """``trajectory_msgs/JointTrajectory`` CDR with one point (``time_from_start`` 0) for fixed
     joint names and frame (positions, velocities, accelerations, effort: ``len(names)`` or empty)."""
 
-    def __init__(self, names: Sequence[str], frame_id: str = "") -> None:
-        self.names = tuple(str(n) for n in names)
-        self.frame_id = str(frame_id)
-        self._template: _Template | None = None
-        self._sizes: tuple[int, ...] = ()
+    arrays = ("position", "velocity", "acceleration", "effort")
 
-    def _layout(self, sizes: tuple[int, ...]) -> _Template:
-        if self._template is None or sizes != self._sizes:
-            b = _Builder()
-            stamp = b.header(self.frame_id)
-            b.strings(self.names)
-            b.pack("<I", 1)  # one point
-            offsets = tuple(b.doubles(size) for size in sizes)
-            b.pack("<iI", 0, 0)  # time_from_start
-            self._template, self._sizes = _Template(bytes(b.buf), stamp, offsets), sizes
-        return self._template
+    def _body(self, b: _Builder, sizes: tuple[int, ...]) -> tuple[int, ...]:
+        b.pack("<I", 1)  # one point
+        offsets = super()._body(b, sizes)
+        b.pack("<iI", 0, 0)  # time_from_start
+        return offsets
 
     def encode(
         self,
@@ -165,15 +169,7 @@ class JointTrajectoryEncoder:
         effort: ArrayLike | None = None,
     ) -> bytes:
         """The message's bytes (ValueError for an array of another size than the names)."""
-        n = len(self.names)
-        named = ((position, "position"), (velocity, "velocity"), (acceleration, "acceleration"), (effort, "effort"))
-        arrays = [_f64_bytes(a, n, what) for a, what in named]
-        template = self._layout(tuple(len(a) // 8 for a in arrays))
-        buf = bytearray(template.data)
-        buf[template.stamp_offset : template.stamp_offset + 8] = _stamp_bytes(stamp_s)
-        for offset, data in zip(template.array_offsets, arrays, strict=True):
-            buf[offset : offset + len(data)] = data
-        return bytes(buf)
+        return self._encode(stamp_s, (position, velocity, acceleration, effort))
 
 
 class MarkerArrayEncoder:

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.geometry import skew
+from biomech_ekf.geometry import rotation_angle, rotation_exp
 from biomech_ekf.model.body_model import BodyModel
 
 
@@ -196,17 +196,3 @@ class ImuDisagreement:
         self._window_start_s = math.nan
         return [Disagreement(int(i), int(best[i]), float(own[i]), float(best_error[i])) for i in found]
 
-
-def rotation_exp(rotation_vectors: np.ndarray) -> np.ndarray:
-    """exp([v]×) of each row of a (k, 3) array (Rodrigues): (k, 3, 3)."""
-    angle = np.linalg.norm(rotation_vectors, axis=1)
-    small = angle < 1e-12
-    k = skew(rotation_vectors / np.where(small, 1.0, angle)[:, None])  # [axis]×
-    sin, one_minus_cos = np.sin(angle)[:, None, None], (1.0 - np.cos(angle))[:, None, None]
-    return np.eye(3) + sin * k + one_minus_cos * (k @ k)
-
-
-def rotation_angle(rotations: np.ndarray) -> np.ndarray:
-    """The angle (rad, in [0, π]) of each rotation of a (k, 3, 3) array."""
-    cosine = (np.trace(rotations, axis1=1, axis2=2) - 1.0) / 2.0
-    return np.arccos(np.clip(cosine, -1.0, 1.0))
