@@ -9,8 +9,8 @@ from __future__ import annotations
 import shutil
 from collections.abc import Iterable
 from pathlib import Path
-from types import TracebackType
 
+from biomech_ekf.bag.lifecycle import BagLifecycle
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.msgs import typestore as ts
@@ -23,13 +23,13 @@ ESTIMATED_MARKERS = "/estimated_markers"
 JOINT_STATE_STD = "/joint_state_std"
 
 
-class EstimateWriter:
+class EstimateWriter(BagLifecycle):
     """The node's output topics of a stream of estimates into a new bag (joint_states,
     joint_state_full, estimated_markers unless ``estimated_markers`` is False, joint_state_std).
 
     The CDR bytes come from :mod:`~biomech_ekf.msgs.cdr_templates` (the same bytes as serialising
     the messages of :mod:`~biomech_ekf.msgs.conversions`). Use as a context manager, or call
-    :meth:`close` (finish the bag) or :meth:`discard` (remove it).
+    :meth:`close` (finish the bag) or :meth:`abort` (remove it).
     """
 
     def __init__(self, path: str | Path, world_frame: str = "world", estimated_markers: bool = True) -> None:
@@ -86,26 +86,12 @@ class EstimateWriter:
         self.open()
         self._bag.close()
 
-    def discard(self) -> None:
+    def abort(self) -> None:
         """Abort the bag and remove what this writer created of it."""
         self._bag.abort()
         if self._created:
             shutil.rmtree(self.path, ignore_errors=True)
             self._created = False
-
-    def __enter__(self) -> EstimateWriter:
-        return self.open()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.discard()
 
 
 def write_estimates(

@@ -30,7 +30,6 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -41,6 +40,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores
 from rosbags.typesys.store import Typestore
 
+from biomech_ekf.bag.lifecycle import BagLifecycle
 from biomech_ekf.errors import BagError, MeasurementError
 from biomech_ekf.measurements import MILLIMETRE_THRESHOLD, MarkerFrame, Measurement
 from biomech_ekf.msgs import conversions as cv
@@ -135,7 +135,7 @@ def _resolve_bag_path(bag_path: str | Path) -> Path:
     return path
 
 
-class BagReader:
+class BagReader(BagLifecycle):
     """An open rosbag2 recording. Use as a context manager::
 
         with BagReader(path) as bag:
@@ -179,17 +179,6 @@ class BagReader:
         if self._reader is not None:
             reader, self._reader = self._reader, None
             reader.close()
-
-    def __enter__(self) -> BagReader:
-        return self.open()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     @property
     def reader(self) -> AnyReader:

@@ -7,13 +7,13 @@ for ``ros2 bag``, rosbags and this package's reader.
 from __future__ import annotations
 
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Literal
 
 import numpy as np
 from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
+from biomech_ekf.bag.lifecycle import BagLifecycle
 from biomech_ekf.errors import BagError
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import typestore as ts
@@ -31,7 +31,7 @@ def log_time_ns(stamp: float | int) -> int:
     return cv.ns_from_seconds(float(stamp))
 
 
-class BagWriter:
+class BagWriter(BagLifecycle):
     """A new rosbag2 recording; use as a context manager::
 
         with BagWriter(out_dir) as bag:
@@ -74,20 +74,6 @@ class BagWriter:
         if self._writer is not None:
             writer, self._writer = self._writer, None
             writer.abort()
-
-    def __enter__(self) -> BagWriter:
-        return self.open()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
     @property
     def topics(self) -> dict[str, str]:

@@ -351,12 +351,7 @@ def _segments(mass_kg: float, height_m: float) -> list[_Segment]:
         "torso",
         "pelvis",
         lumbar,
-        _three(
-            "lumbar",
-            ("flexion", "bending", "rotation"),
-            ((0, 1, 0), (-1, 0, 0), (0, 0, 1)),
-            ((-0.6, 1.6), (-0.8, 0.8), (-0.9, 0.9)),
-        ),
+        _spine_joint("lumbar", ((-0.6, 1.6), (-0.8, 0.8), (-0.9, 0.9))),
         torso_in,
         1.0,
         ("box", (0.015 * H, 0.0, 0.5 * g.torso), (0.11 * H, 0.18 * H, g.torso)),
@@ -376,12 +371,7 @@ def _segments(mass_kg: float, height_m: float) -> list[_Segment]:
         "head",
         "torso",
         neck,
-        _three(
-            "neck",
-            ("flexion", "bending", "rotation"),
-            ((0, 1, 0), (-1, 0, 0), (0, 0, 1)),
-            ((-1.2, 1.2), (-0.9, 0.9), (-1.5, 1.5)),
-        ),
+        _spine_joint("neck", ((-1.2, 1.2), (-0.9, 0.9), (-1.5, 1.5))),
         head_in,
         1.0,
         ("sphere", (0.01 * H, 0.0, 0.55 * g.head), (0.065 * H, 0.0, 0.0)),
@@ -503,6 +493,11 @@ def _segments(mass_kg: float, height_m: float) -> list[_Segment]:
         body += [upper_arm, forearm, thigh, shank, foot]
     order = {name: i for i, name in enumerate(SEGMENTS)}
     return sorted(body, key=lambda item: order[item.name])
+
+
+def _spine_joint(joint: str, limits: tuple[tuple[float, float], ...]) -> list[_Joint]:
+    """A joint of the spine (lumbar, neck): flexion about y, bending about −x, rotation about z."""
+    return _three(joint, ("flexion", "bending", "rotation"), ((0, 1, 0), (-1, 0, 0), (0, 0, 1)), limits)
 
 
 def _three(

@@ -85,10 +85,10 @@ class MeasurementModel:
         # IMUs: parent joint and the IMU placement in the joint frame.
         self._imu_joint = []
         self._imu_placement = []
-        for spec in model.imus:
-            frame = pm.frames[model.segments[spec.segment]]
+        for imu in model.imus:
+            frame = pm.frames[model.segments[imu.segment]]
             self._imu_joint.append(frame.parentJoint)
-            self._imu_placement.append(frame.placement * spec.placement)
+            self._imu_placement.append(frame.placement * imu.placement)
         self._imu_rotation = np.array([m.rotation for m in self._imu_placement]).reshape(-1, 3, 3)
         self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()

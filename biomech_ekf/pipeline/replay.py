@@ -174,10 +174,10 @@ def replay_bag(
             if count:
                 writer.close()
             else:
-                writer.discard()
+                writer.abort()
     except BaseException:
         if writer is not None:
-            writer.discard()
+            writer.abort()
         raise
     return ReplayResult(estimates, pipeline, smoothing, count, counts.span_s if count else 0.0, invalid)
 
