@@ -249,6 +249,7 @@ class Pipeline:
         self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
         self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
         self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
+        self._imu_noise_memo: tuple[tuple[bool, bytes, bytes], np.ndarray, np.ndarray, np.ndarray] | None = None
         # A new calibration (a new model) admits every IMU again.
         self._imu_check = ImuDisagreement(model, self.config.imu_check)
         self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
@@ -746,6 +747,9 @@ class Pipeline:
         self._imu_repeats[imus] = repeats
         self._last_raw_imu[imus] = raw
         above = magnitude >= self._clip_threshold
+        if not above.any():  # the usual stamp: nothing near a range, nothing clipped
+            clipped = np.zeros(len(imus), dtype=bool)
+            return clipped, stamp_s - self._last_clipped_s[imus] <= cfg.clip_holdoff_s
         held = above & (repeats >= 2)
         if held.any():  # the level it is held at, per IMU and axis kind (gyro, accelerometer)
             level = np.where(held, magnitude, np.inf).reshape(-1, 2, 3).min(axis=2)
@@ -768,34 +772,21 @@ class Pipeline:
         error. ``Σ = Σ_msg + diag(max(0, σ² − diag Σ_msg))`` keeps Σ_msg's correlations and stays
         positive definite. Counted per source: samples of each kind, and those raised. One batch
         of array operations for the stamp's samples."""
-        d = 6 if with_accel else 3
         count = len(samples)
-        floor = np.empty((count, d))
-        floor[:, :3] = (self._gyro_std[imus] ** 2)[:, None]
+        given = [sample.angular_velocity_covariance for sample in samples]
         if with_accel:
-            floor[:, 3:] = (self._accel_std[imus] ** 2)[:, None]
-        covariance = np.zeros((count, d, d))
-        blocks = [(0, [sample.angular_velocity_covariance for sample in samples])]
-        if with_accel:
-            blocks.append((3, [sample.linear_acceleration_covariance for sample in samples]))
-        used = np.zeros(count, dtype=bool)
-        raised = np.zeros(count, dtype=bool)
-        diagonal = np.arange(3)
-        for offset, given in blocks:
-            block = slice(offset, offset + 3)
-            covariance[:, block, block][:, diagonal, diagonal] = floor[:, block]
-            if not self.config.filter.use_message_covariance or all(c is None for c in given):
-                continue
-            stacked = np.array([_NO_COVARIANCE if c is None else c for c in given], dtype=float)
-            valid = _valid_covariances(stacked)
-            if valid.any():
-                message = stacked[valid]
-                variance = message[:, diagonal, diagonal]
-                shortfall = np.maximum(floor[valid, block] - variance, 0.0)
-                message[:, diagonal, diagonal] = variance + shortfall
-                covariance[valid, block, block] = message
-                used |= valid
-                raised[valid] |= (shortfall > 0.0).any(axis=1)
+            given += [sample.linear_acceleration_covariance for sample in samples]
+        use_message = self.config.filter.use_message_covariance and any(c is not None for c in given)
+        stacked = np.array([_NO_COVARIANCE if c is None else c for c in given], dtype=float) if use_message else None
+        # A driver sends the same covariance in every message: the last stamp's noise, if its
+        # IMUs and message covariances were these, is this stamp's.
+        key = (with_accel, imus.tobytes(), b"" if stacked is None else stacked.tobytes())
+        if self._imu_noise_memo is not None and self._imu_noise_memo[0] == key:
+            covariance, used, raised = self._imu_noise_memo[1:]
+        else:
+            covariance, used, raised = self._imu_noise(imus, stacked, with_accel)
+            covariance.flags.writeable = False  # shared with the next stamps' while unchanged
+            self._imu_noise_memo = (key, covariance, used, raised)
         for k in range(count):
             counters = self.stats.sources[sources[k]]
             counters.imu = self.model.imu_names[imus[k]]
@@ -805,6 +796,39 @@ class Pipeline:
             else:
                 counters.configured_std += 1
         return covariance
+
+    def _imu_noise(
+        self, imus: np.ndarray, stacked: np.ndarray | None, with_accel: bool
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(covariance (s, d, d), used the message's (s,), raised to the floor (s,)) of
+        :meth:`_imu_covariance`; ``stacked``: the gyro then the accelerometer message covariances
+        (NaN where a message has none), None when no message covariance is used."""
+        d = 6 if with_accel else 3
+        count = imus.size
+        floor = np.empty((count, d))
+        floor[:, :3] = (self._gyro_std[imus] ** 2)[:, None]
+        if with_accel:
+            floor[:, 3:] = (self._accel_std[imus] ** 2)[:, None]
+        covariance = np.zeros((count, d, d))
+        used = np.zeros(count, dtype=bool)
+        raised = np.zeros(count, dtype=bool)
+        diagonal = np.arange(3)
+        for kind in range(d // 3):
+            block = slice(3 * kind, 3 * kind + 3)
+            covariance[:, block, block][:, diagonal, diagonal] = floor[:, block]
+            if stacked is None:
+                continue
+            message = stacked[kind * count : (kind + 1) * count]
+            valid = _valid_covariances(message)
+            if valid.any():
+                message = message[valid]
+                variance = message[:, diagonal, diagonal]
+                shortfall = np.maximum(floor[valid, block] - variance, 0.0)
+                message[:, diagonal, diagonal] = variance + shortfall
+                covariance[valid, block, block] = message
+                used |= valid
+                raised[valid] |= (shortfall > 0.0).any(axis=1)
+        return covariance, used, raised
 
     # ------------------------------------------------------------------ output
     def _estimate(self, stamp_s: float, indices: np.ndarray, measured: np.ndarray) -> Estimate | None:
