@@ -123,6 +123,12 @@ class MeasurementModel:
         self._derivatives_ready = self._jacobians_ready = False
         self._marker_cache = None
 
+    def _placements(self, joints: list[int]) -> np.ndarray:
+        """(J, 4, 4) homogeneous placements oMi of ``joints`` (one conversion per joint: reading
+        ``.rotation`` and ``.translation`` apart costs twice as much)."""
+        oMi = self.data.oMi
+        return np.array([oMi[j].homogeneous for j in joints]).reshape(-1, 4, 4)
+
     # ------------------------------------------------------------------ markers
     def _marker_offsets(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint origins (J, 3) and world-aligned offsets A p (k, 3) of the placed markers.
@@ -130,11 +136,9 @@ class MeasurementModel:
         Computed once per :meth:`update` and shared by the positions and the Jacobian.
         """
         if self._marker_cache is None:
-            placements = [self.data.oMi[j] for j in self._marker_joints]
-            rotations = np.array([m.rotation for m in placements])
-            origins = np.array([m.translation for m in placements])
-            offsets = np.einsum("kij,kj->ki", rotations[self._marker_slot], self._marker_point_in_joint)
-            self._marker_cache = (origins, offsets)
+            homogeneous = self._placements(self._marker_joints)
+            offsets = np.einsum("kij,kj->ki", homogeneous[self._marker_slot, :3, :3], self._marker_point_in_joint)
+            self._marker_cache = (homogeneous[:, :3, 3], offsets)
         return self._marker_cache
 
     def marker_positions(self) -> np.ndarray:
@@ -167,7 +171,7 @@ class MeasurementModel:
         acceleration = np.array([data.a[j].vector for j in joints]).reshape(-1, 6)
         rotation = self._imu_rotation[indices]  # R (joint ← IMU)
         offset = self._imu_offset[indices]
-        joint_rotation = np.array([data.oMi[j].rotation for j in joints]).reshape(-1, 3, 3)
+        joint_rotation = self._placements(joints)[:, :3, :3]
         omega = np.einsum("kji,kj->ki", rotation, velocity[:, 3:])
         linear = np.einsum("kji,kj->ki", rotation, velocity[:, :3] + cross(velocity[:, 3:], offset))
         linear_acceleration = np.einsum(
@@ -220,7 +224,7 @@ class MeasurementModel:
         linear, omega, linear_acceleration = velocity[:, :3], velocity[:, 3:], acceleration[:, :3]
         if not with_accel:
             return omega, velocity_dq[:, 3:], jacobian[:, 3:], None
-        rotation = np.array([self.data.oMi[self._imu_joint[s]].rotation for s in indices]) @ self._imu_rotation[indices]
+        rotation = self._placements([self._imu_joint[s] for s in indices])[:, :3, :3] @ self._imu_rotation[indices]
         gravity_local = np.einsum("kji,j->ki", rotation, self._gravity)
         skew_omega, skew_linear = skew(omega), skew(linear)
         h = np.hstack([omega, linear_acceleration + cross(omega, linear) - gravity_local])

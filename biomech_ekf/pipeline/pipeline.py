@@ -895,7 +895,9 @@ class Pipeline:
         """(kind, detail) of why the state is not physical: non-finite, or beyond a bound; None if it is."""
         cfg = self.config
         values = (out.position, out.velocity, out.acceleration, out.effort, out.position_std)
-        if not all(np.isfinite(v).all() for v in values):
+        # One reduction per array (a NaN or inf makes the sum non-finite); the elementwise check
+        # only to tell a NaN from a sum beyond the float range (then a bound below catches it).
+        if not math.isfinite(sum(float(v.sum()) for v in values)) and not all(np.isfinite(v).all() for v in values):
             return "non-finite state", "NaN or inf in the estimate"
         effort = np.abs(out.effort)
         # Rates in the filter's own coordinates: the charts' are bounded where the published
