@@ -21,7 +21,7 @@ from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.msgs import conversions as cv
-from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant, diagnostics
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
 FAULT_START_S, FAULT_END_S, DURATION_S = 2.0, 3.0, 5.0
@@ -132,17 +132,112 @@ def test_stamps_standing_still_for_a_while(full_body_model: BodyModel, gait: Sim
 
 def test_a_forward_clock_jump_resets_like_a_backward_one(full_body_model: BodyModel, gait: SimulatedSession) -> None:
     """Every stamp 100 s ahead from 2 s on (arrival goes on): a clock jump, one reset, not a
-    100 s prediction (which diverged)."""
+    100 s prediction (which diverged). Every source moved: none of them disagrees."""
     jump_s = 100.0
     arrivals = _restamp(_arrivals(gait), lambda t, m: m.stamp_s + (jump_s if t >= FAULT_START_S else 0.0))
     estimates, pipeline = _run(full_body_model, gait, arrivals)
     stats = pipeline.stats
     assert stats.clock_jumps == 1 and stats.resets == 1
+    assert _shown(pipeline, "clock_disagreements_rejected") == 0 and not stats.clock_disagreeing_sources
     assert not stats.divergences, dict(stats.divergences)
     assert any("jumped forwards" in w for w in pipeline.warnings)
     assert _shown(pipeline, "stamp_jumps_rejected") > 0  # before the jump was confirmed
     back = [dataclasses.replace(e, stamp_s=e.stamp_s - jump_s) if e.stamp_s > jump_s else e for e in estimates]
     _settled(full_body_model, gait, back, end_s=FAULT_START_S)
+
+
+def _one_source_jumps(arrivals: Arrivals, jumps: Callable[[Measurement], bool], jump_s: float) -> Arrivals:
+    """The stamps of the messages ``jumps`` picks ``jump_s`` ahead from FAULT_START_S on, for good."""
+    return _restamp(arrivals, lambda t, m: m.stamp_s + (jump_s if t >= FAULT_START_S and jumps(m) else 0.0))
+
+
+def test_one_imu_clock_jumping_ahead_for_good_is_rejected_not_a_reset(
+    full_body_model: BodyModel, gait: SimulatedSession
+) -> None:
+    """One IMU restamped 100 s ahead from 2 s on, for good, while the markers and the other IMUs
+    keep the old clock: its clock disagrees with the others, so the IMU is the faulty one. Its
+    samples are rejected (counted, shown), one warning names it and the offset; no reset, an
+    estimate for every marker frame, under 1° RMS throughout (before the fix: the confirmed jump
+    reset the filter, then every other source was late: the session was lost)."""
+    jump_s, imu = 100.0, "l_thigh_imu"
+    arrivals = _one_source_jumps(_arrivals(gait), lambda m: isinstance(m, ImuSample) and m.frame_id == imu, jump_s)
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    stats = pipeline.stats
+    assert stats.clock_jumps == 0 and stats.resets == 0
+    source = next(m.source for _, m in arrivals if isinstance(m, ImuSample) and m.frame_id == imu)
+    jumped = sum(t >= FAULT_START_S and isinstance(m, ImuSample) and m.frame_id == imu for t, m in arrivals)
+    pending, rejected = _shown(pipeline, "stamp_jumps_rejected"), _shown(pipeline, "clock_disagreements_rejected")
+    assert pending + rejected == jumped and 0 < pending < 0.1 * jumped  # pending: until the other sources tell
+    assert _shown(pipeline, "sources_on_a_disagreeing_clock") == 1
+    assert stats.clock_disagreeing_sources.keys() == {source}
+    assert stats.clock_disagreeing_sources[source] == pytest.approx(jump_s, abs=0.01)
+    counters = stats.sources[source]
+    assert counters.late + counters.rejected == jumped
+    named = [w for w in pipeline.warnings if "clock disagrees with the other sources' by" in w]
+    assert len(named) == 1 and f"'{source}'" in named[0] and "+100.0" in named[0], named
+    assert len(estimates) == len(gait.marker_frames)
+    assert _rms_deg(full_body_model, gait, estimates, FAULT_START_S) < BOUND_DEG
+    _settled(full_body_model, gait, estimates, end_s=0.0)
+
+
+def test_the_marker_clock_jumping_ahead_alone_is_rejected_the_imus_go_on(
+    full_body_model: BodyModel, gait: SimulatedSession
+) -> None:
+    """The mocap restamped 100 s ahead from 2 s on, for good, while the 13 IMUs keep the old
+    clock: one source against 13, so the marker clock is the one that disagrees. No reset at all
+    (before the fix: one, then the IMUs all late); every marker frame from 2 s on rejected and
+    counted, the source named; the estimate goes on from the IMUs alone (output_rate_hz) to the
+    end of the session, as through any marker loss."""
+    jump_s = 100.0
+    arrivals = _one_source_jumps(_arrivals(gait), lambda m: isinstance(m, MarkerFrame), jump_s)
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    stats = pipeline.stats
+    assert stats.clock_jumps == 0 and stats.resets == 0
+    jumped = sum(t >= FAULT_START_S and isinstance(m, MarkerFrame) for t, m in arrivals)
+    pending, rejected = _shown(pipeline, "stamp_jumps_rejected"), _shown(pipeline, "clock_disagreements_rejected")
+    assert pending + rejected == jumped and pending < 0.2 * jumped
+    assert stats.clock_disagreeing_sources.keys() == {"markers"}
+    assert stats.sources["markers"].processed == len(gait.marker_frames) - jumped
+    assert sum("clock disagrees with the other sources' by" in w and "'markers'" in w for w in pipeline.warnings) == 1
+    stamps = np.array([e.stamp_s for e in estimates])
+    assert np.all(np.diff(stamps) > 0.0) and stamps.max() < DURATION_S  # none on the marker clock
+    assert stamps.max() > DURATION_S - 0.05 and stats.rate_estimates > 0.9 * (DURATION_S - FAULT_START_S) * 100.0
+    assert _rms_deg(full_body_model, gait, estimates, 0.5, FAULT_START_S) < BOUND_DEG
+    assert _rms_deg(full_body_model, gait, estimates, FAULT_START_S) < BOUND_DEG  # 13 IMUs for 3 s
+    status = next(e for e in diagnostics.statuses(pipeline) if e.name.endswith("source markers"))
+    assert "clock disagrees" in status.message and status.level == diagnostics.WARN
+
+
+@pytest.mark.parametrize("jumping", ["imu", "markers"])
+def test_with_two_sources_the_marker_clock_wins_a_tie(
+    rigid_body_model: BodyModel, box: SimulatedSession, jumping: str
+) -> None:
+    """Markers and one IMU, one of them restamped 100 s ahead for good: one against one, the
+    marker clock is the reference. The IMU jumping: its clock disagrees (rejected, no reset). The
+    markers jumping: a clock jump (one reset), and the IMU, left on the old clock, then disagrees
+    with the new one (rejected, named): the filter goes on on the marker clock, never an endless
+    series of resets nor every marker frame late."""
+    jump_s = 100.0
+    arrivals = _one_source_jumps(_arrivals(box), lambda m: isinstance(m, MarkerFrame) == (jumping == "markers"), jump_s)
+    estimates, pipeline = _run(rigid_body_model, box, arrivals)
+    stats = pipeline.stats
+    assert stats.resets == stats.clock_jumps == (1 if jumping == "markers" else 0)
+    imu_source = next(m.source for _, m in arrivals if isinstance(m, ImuSample))
+    assert stats.clock_disagreeing_sources.keys() == {imu_source}
+    assert _shown(pipeline, "sources_on_a_disagreeing_clock") == 1
+    imus_after = sum(t >= FAULT_START_S and isinstance(m, ImuSample) for t, m in arrivals)
+    counters = stats.sources[imu_source]
+    before = counters.received - imus_after
+    assert counters.processed + counters.late + counters.rejected == counters.received
+    # the markers jumping: the IMU samples until the vote (max_delay_s) are used or dropped at the reset
+    assert before <= counters.processed <= before + (20 if jumping == "markers" else 0)
+    assert _shown(pipeline, "clock_disagreements_rejected") > 0.9 * imus_after
+    assert _shown(pipeline, "buffered_messages_dropped_at_reset") == counters.rejected - stats.clock_disagreements
+    assert sum(f"'{imu_source}': its clock disagrees" in w for w in pipeline.warnings) == 1
+    pending = stats.sources["markers"].late  # marker frames rejected until the vote (max_delay_s)
+    assert pending <= 12 and len(estimates) == len(box.marker_frames) - pending
+    back = [dataclasses.replace(e, stamp_s=e.stamp_s - jump_s) if e.stamp_s > jump_s else e for e in estimates]
+    _settled(rigid_body_model, box, back, end_s=FAULT_START_S)
 
 
 def test_one_imu_sample_stamped_zero_is_late_not_a_reset(full_body_model: BodyModel, gait: SimulatedSession) -> None:

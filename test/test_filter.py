@@ -183,6 +183,56 @@ def test_time_aligner_stops_waiting_for_a_silent_source() -> None:
     assert "imu" in aligner.silent_sources(0.2)
 
 
+Clocks = dict[str, tuple[float, float]]  # source → (stamp offset, transport delay) (s)
+
+
+def _feed(aligner: TimeAligner[str], phases: list[tuple[float, float, Clocks]]) -> list[tuple[float, str, str]]:
+    """Each source of a phase (t0, t1, clocks) at 100 Hz over [t0, t1), every message pushed in
+    arrival order; returns (arrival, source, outcome) of each message not simply taken."""
+    pushes = []
+    for t0, t1, clocks in phases:
+        for k in range(round((t1 - t0) * 100)):
+            t = t0 + k * 0.01
+            pushes += [(t + delay, name, t + offset) for name, (offset, delay) in clocks.items()]
+    outcomes = []
+    for arrival, name, stamp in sorted(pushes):
+        result = aligner.push(name, stamp, arrival, name)
+        kind = "jump" if result.clock_jump else "disagrees" if result.clock_disagrees else "late" if result.late else ""
+        if result.clock_jump:  # what Pipeline.reset does
+            aligner.clear()
+            aligner.carry_over(result.stayed)
+        if kind:
+            outcomes.append((arrival, name, kind))
+    return outcomes
+
+
+def test_the_clock_vote_of_the_time_aligner() -> None:
+    """A stamp jump confirmed by its source is put to the vote of the others: most of them moved,
+    a clock jump; most stayed on the old clock, that source's clock disagrees (rejected, no longer
+    waited for), until its stamps agree again. A message stamped before a real jump and still in
+    transit after it (within max_delay_s) is no vote for the old clock."""
+    aligner: TimeAligner[str] = TimeAligner(AlignmentConfig(max_delay_s=0.1, sensor_timeout_s=0.5))
+    healthy: Clocks = {"a": (0.0, 0.0), "b": (0.0, 0.002), "c": (0.0, 0.004)}
+    assert _feed(aligner, [(0.0, 1.0, healthy)]) == []
+    # "a" alone 100 s ahead: rejected as a stamp jump until the others are heard on the old clock
+    # 0.1 s (max_delay_s) after its jump began, then as disagreeing; taken again once back
+    outcomes = _feed(aligner, [(1.0, 1.5, {**healthy, "a": (100.0, 0.0)})])
+    assert [kind for _, _, kind in outcomes] == ["late"] * 11 + ["disagrees"] * 39
+    assert {name for _, name, _ in outcomes} == {"a"} and outcomes[11][0] == pytest.approx(1.11)
+    assert aligner.sources["a"].disagrees and aligner.active_sources(aligner.now_s) == ["b", "c"]
+    assert _feed(aligner, [(1.5, 1.9, healthy)]) == []
+    assert not aligner.sources["a"].disagrees
+    # every source 100 s ahead from 2 s, "c" 50 ms in transit: one clock jump, once "a" confirmed
+    # it (three messages in a row); c's last three on the old clock, arriving after the jump,
+    # are late (no vote for the old clock, no second jump), its next ones on the new clock taken
+    delayed = {**healthy, "c": (0.0, 0.05)}
+    jumped = {name: (100.0, delay) for name, (_, delay) in delayed.items()}
+    outcomes = _feed(aligner, [(1.9, 2.0, delayed), (2.0, 2.5, jumped)])
+    expected = [("a", "late"), ("b", "late")] * 2 + [("a", "jump")] + [("c", "late")] * 3
+    assert [(name, kind) for _, name, kind in outcomes] == expected
+    assert aligner.sources["c"].last_stamp_s == pytest.approx(102.49)
+
+
 def test_alignment_config_refuses_nonsense() -> None:
     with pytest.raises(ConfigError, match="max_delay_s"):
         AlignmentConfig(max_delay_s=-1.0)

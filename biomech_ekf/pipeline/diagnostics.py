@@ -116,6 +116,9 @@ def statuses(
         level, message = OK, "ok"
         if counters is None or counters.received == 0:
             level, message = WARN, "no message received yet"
+        elif state is not None and state.disagrees:
+            offset = stats.clock_disagreeing_sources.get(name, math.nan)
+            level, message = WARN, f"clock disagrees with the other sources' by {offset:+.3f} s: messages rejected"
         elif name in silent and state is not None:
             level, message = WARN, f"silent for {now - state.last_arrival_s:.1f} s (sensor_timeout_s {timeout:g} s)"
         elif counters.rejected and counters.rejected >= counters.processed:
@@ -138,7 +141,11 @@ def _filter_status(pipeline: Pipeline, silent: set[str], inputs: InputCounters, 
     if stats.unknown_labels:
         notes.append(f"{len(stats.unknown_labels)} unknown marker labels")
     if stats.clock_jumps > inputs.reported_clock_jumps:
-        notes.append(f"time jumped backwards ({stats.clock_jumps} clock jumps so far): filter reset")
+        direction = stats.last_clock_jump or "backwards"
+        notes.append(f"time jumped {direction} ({stats.clock_jumps} clock jumps so far): filter reset")
+    disagreeing = sorted(name for name, state in pipeline.aligner.sources.items() if state.disagrees)
+    if disagreeing:
+        notes.append(f"clock disagrees with the other sources': {', '.join(disagreeing)} (rejected)")
     if notes:
         level = max(level, WARN)
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]

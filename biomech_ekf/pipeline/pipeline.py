@@ -132,6 +132,11 @@ class PipelineStats:
     millimetre_frames: int = 0  # marker frames whose coordinates look like millimetres, rejected
     clock_jumps: int = 0
     stamp_jumps_rejected: int = 0  # messages whose stamp jumped, rejected as late (a jump not confirmed)
+    last_clock_jump: str = ""  # "backwards" or "forwards": the direction of the last clock jump
+    dropped_at_reset: int = 0  # measurements buffered for release when the filter reset, dropped
+    clock_disagreements: int = 0  # messages of a source whose clock disagrees with the others', rejected
+    # source → the offset (s) of its clock from the others' when the vote found it disagreeing
+    clock_disagreeing_sources: dict[str, float] = field(default_factory=dict)
     duplicates: int = 0  # messages equal to their sender's previous one (same stamp, same content), dropped
     frozen_stamps: int = 0  # messages with new content at their sender's previous stamp, rejected
     swapped_markers: int = 0  # of the rejected markers: in a pair whose labels are swapped (each at the other's place)
@@ -182,6 +187,9 @@ class PipelineStats:
             "ambiguous_labels_dropped": sum(self.ambiguous_labels.values()),
             "millimetre_frames_rejected": self.millimetre_frames,
             "stamp_jumps_rejected": self.stamp_jumps_rejected,
+            "clock_disagreements_rejected": self.clock_disagreements,
+            "sources_on_a_disagreeing_clock": len(self.clock_disagreeing_sources),
+            "buffered_messages_dropped_at_reset": self.dropped_at_reset,
             "duplicate_messages_dropped": self.duplicates,
             "frozen_stamps_rejected": self.frozen_stamps,
         }
@@ -297,7 +305,9 @@ class Pipeline:
     def reset(self, reason: str = "reset requested") -> None:
         """Re-initialise from the next marker frame."""
         self.ekf.reset()
-        self.aligner.clear()
+        for source in self.aligner.clear():  # buffered for release: stamped before the reset
+            self.stats.dropped_at_reset += 1
+            self._reject(self.stats.sources[source], "buffered when the filter reset")
         self._history.clear()
         self.state = FilterState.WAITING
         self.status_message = f"{reason}: waiting for the next marker frame"
@@ -330,23 +340,31 @@ class Pipeline:
             return []
         # The estimate of a marker frame includes every IMU sample of its own stamp.
         last = isinstance(measurement, MarkerFrame)
-        result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
+        result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last, reference=last)
         if result.clock_jump:
             self.stats.clock_jumps += 1
+            self.stats.last_clock_jump = result.stamp_jump
+            moved, stayed, heard = result.voters
             self._warn_once(
                 f"clock jump {self.stats.clock_jumps}",
                 f"time jumped {result.stamp_jump} (stamp {stamp:.3f} s, filter at "
-                f"{self.aligner.released_until_s:.3f} s): filter reset",
+                f"{self.aligner.released_until_s:.3f} s"
+                + (f"; {moved} of the {heard} sources heard moved with it" if stayed else "")
+                + "): filter reset",
             )
             self.reset(f"clock jumped {result.stamp_jump}")
-            result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last)
-        elif result.stamp_jump:
+            self.aligner.carry_over(result.stayed)
+            result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last, reference=last)
+        if result.clock_disagrees:
+            return self._clock_disagrees(source, counters, result.jump_offset_s, result.voters)
+        if result.stamp_jump:
             self.stats.stamp_jumps_rejected += 1
             previous = self.aligner.sources[source].last_stamp_s
             self._warn_once(
                 f"stamp jump {source}",
                 f"source '{source}': stamp {stamp:.3f} s after {previous:.3f} s (a step of {stamp - previous:+.3f} s): "
-                "rejected as late, until its next messages confirm a clock jump",
+                "rejected as late, until its next messages confirm a jump and the other sources tell whether it is the "
+                "clock's (reset) or this source's own (its clock disagrees: rejected)",
             )
         if result.late:
             counters.late += 1
@@ -354,6 +372,22 @@ class Pipeline:
                 return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _clock_disagrees(
+        self, source: str, counters: SourceCounters, offset_s: float, voters: tuple[int, int, int]
+    ) -> list[Estimate]:
+        """A message of a source whose clock disagrees with the other sources' (the clock vote of
+        time_alignment.py): rejected, counted, the source named once with its offset."""
+        self.stats.clock_disagreements += 1
+        self.stats.clock_disagreeing_sources.setdefault(source, offset_s)
+        _, stayed, heard = voters
+        self._warn_once(
+            f"clock disagrees {source}",
+            f"source '{source}': its clock disagrees with the other sources' by {offset_s:+.3f} s (its stamps jumped, "
+            f"{stayed} of the {heard - 1} other sources heard did not): the source is faulty, its messages are "
+            "rejected while its stamps stay off; the filter goes on with the others (fix its clock or time sync)",
+        )
+        return self._reject(counters, "clock disagrees with the other sources")
 
     def _repeats_stamp(self, source: str, measurement: Measurement, counters: SourceCounters) -> bool:
         """True (counted) when the measurement has its sender's previous stamp: the same content is

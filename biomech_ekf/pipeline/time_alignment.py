@@ -12,6 +12,20 @@ Clock jumps: the arrival clock going back by more than ``clock_jump_s`` (a loope
 ``jump_confirm_messages`` of its messages in a row agree: until then each is rejected as late (a
 single message stamped 0 or a century ahead must not reset the filter). The caller is told of a
 confirmed jump, so it can reset.
+
+One clock for all: a confirmed stamp jump is put to the vote of the other sources heard within
+``sensor_timeout_s``. A source *moved* with it when its own stamps jumped by the same offset
+(within ``max(clock_jump_s, sensor_timeout_s)``); it *stayed* when it delivered a message on its
+old clock more than ``max_delay_s`` after the jump began (what was in transit before the jump is
+no vote); otherwise it is not yet known. More than half of the sources moved (the jumping one
+counted): a clock jump, reset. More than half stayed: the jumping source's clock *disagrees*
+with the others; its messages are rejected (``clock_disagrees``) while its stamps stay off, and
+it no longer holds the release back; the filter goes on with the others. A tie with every source
+known: the side of the reference source (the markers) wins, a clock jump when it is on neither.
+Not yet known: the message is rejected as a stamp jump, and the next one votes again. The sources
+that did not move with a clock jump are carried over to the new clock
+(:meth:`TimeAligner.carry_over`): a message of theirs stamped on the old clock (still in transit,
+or a source left on it) is then a stamp jump of its own, rejected as late or by the same vote.
 """
 
 from __future__ import annotations
@@ -56,6 +70,12 @@ class PushResult(Generic[T]):
     late: bool = False
     clock_jump: bool = False  # a confirmed jump: the caller resets
     stamp_jump: str = ""  # "backwards" or "forwards" when the stamp jumped (confirmed or rejected as late)
+    clock_disagrees: bool = False  # the source's clock disagrees with the other sources': rejected
+    jump_offset_s: float = 0.0  # of a stamp jump: its stamp minus where the source's clock would be
+    voters: tuple[int, int, int] = (0, 0, 0)  # of a decided jump: sources that moved, that stayed, heard
+    # of a clock jump: the sources that did not move with it → (their last stamp on the new
+    # clock, its arrival), for carry_over
+    stayed: dict[str, tuple[float, float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -67,6 +87,11 @@ class SourceState:
     received: int = 0
     late: int = 0
     jumped: int = 0  # messages in a row past a stamp jump, not yet confirmed
+    last_heard_s: float = float("-inf")  # arrival of its last message, accepted or not (the clock vote)
+    jump_offset_s: float = 0.0  # of the stamp jump it is in (jumped > 0)
+    jump_since_s: float = float("-inf")  # arrival of the first message of that jump
+    reference: bool = False  # its side wins a tie of the clock vote (the marker source)
+    disagrees: bool = False  # the vote found its clock off the others': its messages rejected
 
 
 class TimeAligner(Generic[T]):
@@ -80,31 +105,53 @@ class TimeAligner(Generic[T]):
         self.released_until_s = float("-inf")
         self.now_s = float("-inf")
 
-    def clear(self) -> None:
-        """Drop everything buffered and forget the released time (after a reset)."""
+    def clear(self) -> list[str]:
+        """Drop everything buffered and forget the released time (after a reset); returns the
+        source of each measurement dropped."""
+        dropped = [entry[4] for entry in self._heap]
         self._heap.clear()
         self.released_until_s = float("-inf")
         self.now_s = float("-inf")  # the arrival clock may have jumped back too (looped bag, sim time)
         for state in self.sources.values():
             state.last_stamp_s = float("-inf")
             state.last_arrival_s = float("-inf")
+            state.last_heard_s = float("-inf")
             state.jumped = 0
+            state.disagrees = False
+        return dropped
+
+    def carry_over(self, stayed: dict[str, tuple[float, float]]) -> None:
+        """After the clear of a clock jump: the sources that did not move with it
+        (``PushResult.stayed``) keep their last stamp, moved to the new clock, and its arrival; so
+        a message of theirs on the old clock is a stamp jump of its own (rejected as late, or by the
+        vote of the sources that moved), one on the new clock is taken."""
+        for name, (stamp_s, arrival_s) in stayed.items():
+            state = self.sources[name]
+            state.last_stamp_s, state.last_arrival_s = stamp_s, arrival_s
 
     @property
     def buffered(self) -> int:
         return len(self._heap)
 
     def push(
-        self, source: str, stamp_s: float, arrival_s: float, item: T, last_at_stamp: bool = False
+        self,
+        source: str,
+        stamp_s: float,
+        arrival_s: float,
+        item: T,
+        last_at_stamp: bool = False,
+        reference: bool = False,
     ) -> PushResult[T]:
         """Add one measurement; returns what this arrival releases.
 
         ``last_at_stamp``: among measurements of one stamp, release this one after the others
         (a marker frame, whose estimate must include the IMU samples of its own instant).
+        ``reference``: the source's side wins a tie of the clock vote (the marker source).
         """
         result: PushResult[T] = PushResult()
         state = self.sources.setdefault(source, SourceState())
         state.received += 1
+        state.reference = reference
         # A jump is the arrival clock going back, or a source's own stamps jumping (confirmed by
         # the source's next messages): a source merely lagging behind the others (overload,
         # transport delay) is late, not a jump.
@@ -112,19 +159,28 @@ class TimeAligner(Generic[T]):
         if arrival_s < self.now_s - cfg.clock_jump_s:
             result.clock_jump, result.stamp_jump = True, "backwards"
             return result
+        state.last_heard_s = arrival_s
         if stamp_s < state.last_stamp_s - cfg.clock_jump_s:
             result.stamp_jump = "backwards"
         elif stamp_s - state.last_stamp_s > arrival_s - state.last_arrival_s + cfg.sensor_timeout_s:
             result.stamp_jump = "forwards"
         if result.stamp_jump:
+            result.jump_offset_s = (stamp_s - state.last_stamp_s) - (arrival_s - state.last_arrival_s)
+            if not state.jumped:
+                state.jump_offset_s, state.jump_since_s = result.jump_offset_s, arrival_s
             state.jumped += 1
-            if state.jumped >= cfg.jump_confirm_messages:
+            confirmed = state.jumped >= cfg.jump_confirm_messages
+            vote = self._clock_vote(source, state, arrival_s, result) if confirmed else None
+            if vote is True:
                 result.clock_jump = True
+            elif vote is False:
+                state.disagrees = result.clock_disagrees = True
             else:
                 state.late += 1
                 result.late = True
             return result
         state.jumped = 0
+        state.disagrees = False
         if stamp_s < self.released_until_s:
             state.late += 1
             result.late = True
@@ -136,10 +192,47 @@ class TimeAligner(Generic[T]):
         result.released = self.poll(self.now_s)
         return result
 
+    def _clock_vote(self, source: str, state: SourceState, arrival_s: float, result: PushResult[T]) -> bool | None:
+        """Whether the confirmed stamp jump of ``source`` is the clock's (True: reset), its own
+        (False: its clock disagrees), or not yet known (None); see the module docstring."""
+        cfg = self.config
+        tolerance = max(cfg.clock_jump_s, cfg.sensor_timeout_s)
+        moved, stayed, heard = [source], [], 1
+        reference = {True: state.reference, False: False}
+        for name, other in self.sources.items():
+            if name == source or arrival_s - other.last_heard_s > cfg.sensor_timeout_s:
+                continue
+            heard += 1
+            if other.jumped and abs(other.jump_offset_s - state.jump_offset_s) <= tolerance:
+                moved.append(name)
+                reference[True] |= other.reference
+            elif other.jumped or other.last_arrival_s > state.jump_since_s + cfg.max_delay_s:
+                stayed.append(name)
+                reference[False] |= other.reference
+        result.voters = (len(moved), len(stayed), heard)
+        if 2 * len(moved) > heard:
+            vote: bool | None = True
+        elif 2 * len(stayed) > heard:
+            vote = False
+        elif len(moved) + len(stayed) == heard:  # a tie, every source known
+            vote = not reference[False]
+        else:
+            return None
+        if vote:  # every source that did not move (stayed, not yet known, silent) goes on the new clock
+            offset = state.jump_offset_s
+            result.stayed = {
+                name: (other.last_stamp_s + offset, other.last_arrival_s)
+                for name, other in self.sources.items()
+                if name not in moved
+            }
+        return vote
+
     def active_sources(self, now_s: float) -> list[str]:
-        """Sources heard from within the timeout."""
+        """Sources heard from within the timeout (one whose clock disagrees is not waited for)."""
         return [
-            name for name, state in self.sources.items() if now_s - state.last_arrival_s <= self.config.sensor_timeout_s
+            name
+            for name, state in self.sources.items()
+            if now_s - state.last_arrival_s <= self.config.sensor_timeout_s and not state.disagrees
         ]
 
     def silent_sources(self, now_s: float) -> list[str]:
