@@ -11,17 +11,22 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from biomech_ekf.bag.reader import BagReader, iter_raw
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.msgs import conversions as cv
+from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant, diagnostics
+from biomech_ekf.pipeline.replay import replay_bag
+from biomech_ekf.simulation import write_session_bag
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
 FAULT_START_S, FAULT_END_S, DURATION_S = 2.0, 3.0, 5.0
@@ -368,6 +373,48 @@ def test_a_ghost_repeating_a_label_drops_that_label_only(full_body_model: BodyMo
     assert pipeline.stats.resets == 0
     assert _rms_deg(full_body_model, gait, estimates, FAULT_START_S, FAULT_END_S) < BOUND_DEG
     _settled(full_body_model, gait, estimates)
+
+
+def test_a_ghost_repeating_a_label_through_a_bag_and_the_replay(
+    full_body_model: BodyModel, gait: SimulatedSession, tmp_path: Path
+) -> None:
+    """The ghost of the test above recorded in a rosbag2 (the project's BagWriter) for 1 s of
+    frames, replayed by ``replay_bag`` (the bag reader's field-skipping MarkerArray path, as
+    ``biomech-ekf replay``): no frame dropped whole (none invalid), an estimate for every marker
+    frame, the ambiguous label counted under the counter the summary shows, under 1° RMS."""
+    label = "LKNE"
+    frames = []
+    for f in gait.marker_frames:
+        if _in_fault(f.stamp_s):
+            row = f.positions_m[f.labels.index(label)] + [0.0, 0.15, 0.0]
+            f = dataclasses.replace(f, labels=(*f.labels, label), positions_m=np.vstack([f.positions_m, row]))
+        frames.append(f)
+    bag = write_session_bag(dataclasses.replace(gait, marker_frames=frames), full_body_model, tmp_path / "bag")
+    result = replay_bag(bag, full_body_model, PipelineConfig(variant=Variant.FULL), gait.gyro_biases)
+    pipeline, estimates = result.pipeline, result.estimates
+    ghosted = sum(_in_fault(f.stamp_s) for f in frames)
+    assert ghosted == 100 and result.invalid_messages == {} and not pipeline.stats.rejections
+    assert [e.stamp_s for e in estimates] == [f.stamp_s for f in gait.marker_frames]
+    assert pipeline.stats.sources["markers"].processed == len(frames)
+    assert _shown(pipeline, "ambiguous_labels_dropped") == ghosted
+    assert "ambiguous_labels_dropped=100;" in "\n".join(summary_lines(pipeline, result.invalid_messages))
+    assert pipeline.stats.ambiguous_labels == {label: ghosted}
+    assert sum(f"'{label}' came more than once" in w for w in pipeline.warnings) == 1
+    assert pipeline.stats.resets == 0
+    # the reader's field-skipping path and the type store's message give the same frames
+    with BagReader(bag) as reader:
+        read = [m for _, m in reader.read_measurements("/markers", imu_topics=[]) if _in_fault(m.stamp_s)]
+    generic = [
+        cv.marker_frame_from_marker_array(ts.deserialize(raw, msgtype))
+        for _, msgtype, _, raw in iter_raw(bag, ["/markers"])
+    ]
+    generic = [f for f in generic if _in_fault(f.stamp_s)]
+    assert len(read) == len(generic) == ghosted
+    for fast, typestore in zip(read, generic, strict=True):
+        assert fast.labels == typestore.labels and fast.ambiguous_labels == typestore.ambiguous_labels == (label,)
+        np.testing.assert_array_equal(fast.positions_m, typestore.positions_m)
+    assert _rms_deg(full_body_model, gait, estimates, FAULT_START_S, FAULT_END_S) < BOUND_DEG
+    _settled(full_body_model, gait, estimates, end_s=0.0)
 
 
 # --------------------------------------------------------------------------- IMU content
