@@ -173,6 +173,26 @@ def test_time_aligner_releases_in_stamp_order_and_counts_late() -> None:
     assert late.late and aligner.sources["a"].late == 1
 
 
+def test_a_source_joining_behind_the_others_is_waited_for_after_its_first_late_message() -> None:
+    """A source 50 ms behind the others (transport delay), whose first message comes once they
+    have been released past it: its messages stamped before its first arrival (0.05 s) are late,
+    and from then on the others wait for it (before: a late message did not make its source
+    active, so none of its messages was waited for: 199 of 200 late)."""
+    aligner: TimeAligner[str] = TimeAligner(AlignmentConfig(max_delay_s=0.1, sensor_timeout_s=0.5))
+    pushes = sorted(
+        [(k * 0.01, "imu", k * 0.01) for k in range(200)] + [(k * 0.01 + 0.05, "mocap", k * 0.01) for k in range(200)]
+    )
+    late = {"imu": 0, "mocap": 0}
+    released = []
+    for arrival, name, stamp in pushes:
+        result = aligner.push(name, stamp, arrival, f"{name}{stamp:.2f}")
+        late[name] += result.late
+        released += result.released
+    released += aligner.flush()
+    assert late == {"imu": 0, "mocap": 5}
+    assert len(released) == 395 and [item[-4:] for _, item in released] == sorted(item[-4:] for _, item in released)
+
+
 def test_time_aligner_stops_waiting_for_a_silent_source() -> None:
     aligner: TimeAligner[str] = TimeAligner(AlignmentConfig(max_delay_s=10.0, sensor_timeout_s=0.1))
     out = aligner.push("imu", 0.0, 0.0, "i0").released

@@ -181,13 +181,15 @@ class TimeAligner(Generic[T]):
             return result
         state.jumped = 0
         state.disagrees = False
+        # Late or not, the source was heard on its clock: it is active, the others wait for it
+        # (max_delay_s at most). A late message that left it out would keep all its next ones late.
+        state.last_stamp_s = max(state.last_stamp_s, stamp_s)
+        state.last_arrival_s = arrival_s
+        self.now_s = max(self.now_s, arrival_s)
         if stamp_s < self.released_until_s:
             state.late += 1
             result.late = True
             return result
-        state.last_stamp_s = max(state.last_stamp_s, stamp_s)
-        state.last_arrival_s = arrival_s
-        self.now_s = max(self.now_s, arrival_s)
         heapq.heappush(self._heap, (stamp_s, int(last_at_stamp), next(self._sequence), arrival_s, source, item))
         result.released = self.poll(self.now_s)
         return result
