@@ -87,7 +87,7 @@ fusion_node:
       sensor_timeout_s: 0.5
       # A stamp this far behind the filter time is a clock jump: reset (s).
       clock_jump_s: 1.0
-      # Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by sensor_timeout_s) that make a clock jump (reset); fewer are rejected as late.
+      # Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by sensor_timeout_s) that confirm the jump; the other sources then tell: most moved with it, a clock jump (reset); most did not, the source's clock disagrees (rejected). Until then rejected as late.
       jump_confirm_messages: 3
       # Insert a late measurement by re-filtering from history.
       smooth_lagged_data: false

@@ -226,7 +226,8 @@ PARAMETERS: tuple[Parameter, ...] = (
         "alignment.jump_confirm_messages",
         AlignmentConfig().jump_confirm_messages,
         "Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by "
-        "sensor_timeout_s) that make a clock jump (reset); fewer are rejected as late.",
+        "sensor_timeout_s) that confirm the jump; the other sources then tell: most moved with it, a clock jump "
+        "(reset); most did not, the source's clock disagrees (rejected). Until then rejected as late.",
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
