@@ -40,6 +40,8 @@ fusion_node:
       joint: 1000.0
       # Largest factor by which a coordinate's jerk density grows while its corrections exceed what the filter expects (covariance matching; 1 = off). [runtime]
       adaptive_max_scale: 10000.0
+      # The same for a coordinate whose segment carries an IMU in use (gyro, full): its gyro measures the rates, and markers off the rigid model (skin artefact) would otherwise raise its density into z̈. [runtime]
+      adaptive_max_scale_imu: 30.0
       # Weight of one update in the averaged consistency of each coordinate (≈ 1 / updates averaged). [runtime]
       adaptation_gain: 0.1
       # A coordinate no update informed for this long is unobserved (s; must exceed the marker period). [runtime]

@@ -11,7 +11,11 @@ noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the config
   average exceeds 2 the coordinate's jerk density grows ×1.25 per update (up to
   ``adaptive_process_noise_max`` × the configured value); below 1 it decays ÷1.03 back to it.
   The Kalman gain attributes each innovation to the coordinates that explain it, so a fast foot
-  raises the ankle's and knee's noise, not the trunk's;
+  raises the ankle's and knee's noise, not the trunk's. A coordinate of a segment with an IMU in
+  use (:attr:`MotionEKF.imu_coordinates`) grows only up to ``adaptive_process_noise_max_imu``:
+  its gyro measures the rates the plant would otherwise lag on, and markers that disagree with
+  the rigid model (skin artefact) would raise the density without bound and put that noise
+  into z̈ (the mismatch bench);
 * **bounded extrapolation**: a coordinate that no update has informed (neither its position nor
   its velocity block, see :meth:`MotionEKF._track_information`) for ``unobserved_after_s`` has its
   velocity and acceleration decay with time constant ``unobserved_decay_s`` (an integrated
@@ -94,6 +98,7 @@ class FilterConfig:
     jerk_psd_root_rotation: float = 3.0e2  # (rad/s³)²/Hz
     jerk_psd_joint: float = 1.0e3  # (rad/s³)²/Hz, or (m/s³)²/Hz for prismatic joints
     adaptive_process_noise_max: float = 1.0e4  # largest adaptive factor on a jerk density (1 = off)
+    adaptive_process_noise_max_imu: float = 30.0  # the same for a coordinate whose segment carries an IMU in use
     adaptation_gain: float = 0.1  # weight of one update in the averaged consistency ratio
     marker_noise_gain: float = 0.02  # weight of one frame in the matched marker variance (0 = fixed)
     marker_noise_scale_min: float = 0.1  # smallest factor on the configured marker variances
@@ -198,6 +203,9 @@ class MotionEKF:
         self._unseen = np.zeros(self.n, dtype=bool)
         if self._unseen_max > 1.0:
             self._segment_columns = [self._unseen_columns(model, name) for name in segment_ids]
+        # Coordinates of the segments whose IMUs the filter uses (the pipeline sets it): their
+        # adaptive ceiling is adaptive_process_noise_max_imu.
+        self.imu_coordinates = np.zeros(self.n, dtype=bool)
         self._reset_adaptation()
         # Told of every transition the filter makes (the RTS smoother's recorder, smoother.py).
         self.observer: FilterObserver | None = None
@@ -703,12 +711,18 @@ class MotionEKF:
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
         ceiling: float | np.ndarray = cfg.adaptive_process_noise_max
+        if self.imu_coordinates.any():
+            ceiling = np.where(
+                self.imu_coordinates, min(cfg.adaptive_process_noise_max, cfg.adaptive_process_noise_max_imu), ceiling
+            )
         if self._unseen_max > 1.0:  # an unseen segment's coordinates that this update does inform
             n = self.n
             gained = self.P.diagonal()[: 2 * n] - self._informed_variance  # self.P: still the prior
             now = reduction[: 2 * n] >= _INFORMED_FRACTION * np.maximum(gained, 1e-300)
             unseen = self._unseen & (now[:n] | now[n:])
-            ceiling = np.where(unseen, max(self._unseen_max, ceiling), ceiling)[informed]
+            ceiling = np.where(unseen, np.maximum(self._unseen_max, ceiling), ceiling)
+        if isinstance(ceiling, np.ndarray):
+            ceiling = ceiling[informed]
         self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), ceiling)
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 

@@ -95,6 +95,13 @@ PARAMETERS: tuple[Parameter, ...] = (
         True,
     ),
     Parameter(
+        "process_noise.adaptive_max_scale_imu",
+        _F.adaptive_process_noise_max_imu,
+        "The same for a coordinate whose segment carries an IMU in use (gyro, full): its gyro measures the "
+        "rates, and markers off the rigid model (skin artefact) would otherwise raise its density into z̈.",
+        True,
+    ),
+    Parameter(
         "process_noise.adaptation_gain",
         _F.adaptation_gain,
         "Weight of one update in the averaged consistency of each coordinate (≈ 1 / updates averaged).",
@@ -537,6 +544,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "process_noise.root_rotation": (FilterConfig, "jerk_psd_root_rotation"),
     "process_noise.joint": (FilterConfig, "jerk_psd_joint"),
     "process_noise.adaptive_max_scale": (FilterConfig, "adaptive_process_noise_max"),
+    "process_noise.adaptive_max_scale_imu": (FilterConfig, "adaptive_process_noise_max_imu"),
     "gating.marker_chi2": (FilterConfig, "gate_chi2_marker"),
     "gating.imu_chi2": (FilterConfig, "gate_chi2_imu"),
     "gating.gyro_chi2": (FilterConfig, "gate_chi2_gyro"),

@@ -253,6 +253,7 @@ class Pipeline:
         # A new calibration (a new model) admits every IMU again.
         self._imu_check = ImuDisagreement(model, self.config.imu_check)
         self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
+        self._use_imu_coordinates()
         clip = (self.config.clip_gyro_above_rad_s or np.inf, self.config.clip_accel_above_m_s2 or np.inf)
         self._clip_threshold = np.repeat(clip, 3)  # per axis: gyro x y z, accelerometer x y z
         self._full_scales = np.vstack(
@@ -709,9 +710,20 @@ class Pipeline:
         self.stats.step_time_s = time.perf_counter() - started
         return True
 
+    def _use_imu_coordinates(self) -> None:
+        """Tell the filter which coordinates an IMU in use informs (its segment's joint): their
+        adaptive process noise has its own ceiling (``process_noise.adaptive_max_scale_imu``)."""
+        mask = np.zeros(self.model.n, dtype=bool)
+        if self.config.variant is not Variant.MARKERS:
+            for k, spec in enumerate(self.model.imus):
+                if not self._dropped_imus[k]:
+                    mask[self.model.segment_coordinates(spec.segment)] = True
+        self.ekf.imu_coordinates = mask
+
     def _drop_imu(self, found: Disagreement, stamp_s: float) -> None:
         """Stop using an IMU that measures another segment's rates (until a new calibration)."""
         self._dropped_imus[found.imu] = True
+        self._use_imu_coordinates()
         spec, other = self.model.imus[found.imu], self.model.imus[found.matches]
         self.stats.dropped_imus[spec.name] = stamp_s
         self._warn_once(
