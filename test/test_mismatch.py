@@ -290,3 +290,36 @@ def test_bench_calibration_finds_the_strapped_imus() -> None:
     assert set(gyro_bias) == set(calibrated.imu_names)
     assert np.isfinite([errors.max_deg, errors.max_mm]).all()
     assert errors.max_deg < 20.0  # the nominal model: the landmark frames inherit the misplaced markers
+
+
+def test_skin_artefact_is_not_raised_into_the_accelerations_of_imu_segments(full_body_model: BodyModel) -> None:
+    """10 mm skin artefact (straps 30 % of it): markers disagree with the rigid model, and the
+    covariance matching read that as fast motion, raising the jerk density to 10⁴× and putting
+    the artefact into z̈ (mismatch bench, full: 571 °/s² against the standard pipeline's 239).
+    A coordinate of a segment whose IMU is in use stops at adaptive_max_scale_imu (30×)."""
+    from biomech_ekf.bench.baselines import ekf_series
+    from biomech_ekf.bench.stress import score_row
+    from biomech_ekf.pipeline import PipelineConfig, Variant
+
+    config = SimulationConfig(duration_s=5.0, still_s=1.0, onset_s=0.5, seed=2, soft_tissue_m=0.010)
+    session = simulate_session(full_body_model, config)
+    truth = session.truth_series()
+
+    def mask(t: np.ndarray) -> np.ndarray:
+        return (t >= 1.5) & (t <= 4.5)
+
+    def full(**changes: float) -> tuple[float, float, np.ndarray]:
+        cfg = PipelineConfig()
+        cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, **changes))
+        series, pipeline = ekf_series(
+            full_body_model, session.marker_frames, session.imu_samples, Variant.FULL, session.gyro_biases, cfg
+        )
+        row = score_row(series, truth, full_body_model, mask)
+        ekf = pipeline.ekf
+        return row["acceleration_deg_s2"], row["angle_deg"], ekf.process_noise_scale[ekf.imu_coordinates]
+
+    acc, angle, scales = full()
+    acc_unbounded, angle_unbounded, _ = full(adaptive_process_noise_max_imu=1.0e4)
+    assert scales.size and scales.max() <= 30.0
+    assert acc < 0.6 * acc_unbounded, (acc, acc_unbounded)
+    assert angle <= angle_unbounded + 0.05, (angle, angle_unbounded)
