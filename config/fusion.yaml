@@ -120,6 +120,8 @@ fusion_node:
       min_error_rad_s: 0.5
       # A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).
       max_fit_rms_m: 0.01
+      # Each IMU's gyro turn is also compared as a rotation, in its calibrated frame, with its segment's (an IMU swapped with one on a segment turning alike); a mount off by this (deg) is tolerated (180 = that test off).
+      mount_tolerance_deg: 5.0
     markers:
       # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.
       zero_is_occluded: false

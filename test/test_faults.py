@@ -372,6 +372,35 @@ def test_two_swapped_imus_are_named_and_dropped(full_body_model: BodyModel, gait
     _settled(full_body_model, gait, estimates, end_s=when)
 
 
+TRUNK = {"pelvis_imu": "torso_imu", "torso_imu": "pelvis_imu"}
+
+
+def test_swapped_imus_of_segments_turning_alike_are_named_and_dropped(
+    full_body_model: BodyModel, gait: SimulatedSession
+) -> None:
+    """The pelvis and torso IMUs swapped all session (frame_id and topic): the two segments turn
+    through nearly the same angle, so the angle test cannot tell them apart, but their mounts
+    differ (the pelvis's on the back facing -x, the torso's on the chest facing +x) and each
+    gyro's turn, as a rotation in its configured frame, is the other segment's: both reported by
+    name and dropped (the healthy ones kept), and the estimate back under 1° within 0.5 s (before:
+    neither found, 3.4° RMS from 2.75 s on). The check's first 1 s window (0.25–1.25 s)
+    holds the still stand and the gait's onset, when the trunk scarcely tilts (0.16 rad/s of
+    direction error, below ``min_error_rad_s``): found at the end of the next (0.73 rad/s)."""
+    pair = TRUNK
+    imus = _swapped_imus(gait, pair)
+    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
+    dropped = pipeline.stats.dropped_imus
+    assert set(dropped) == set(pair), dropped
+    assert _shown(pipeline, "imus_dropped_as_disagreeing") == 2
+    assert _shown(pipeline, "imu_samples_of_dropped_imus") > 0
+    for name in pair:
+        assert sum(w.startswith(f"IMU '{name}'") and "dropped" in w for w in pipeline.warnings) == 1
+        assert any(w.startswith(f"IMU '{name}'") and "rotation in its configured frame" in w for w in pipeline.warnings)
+    when = max(dropped.values())
+    assert when < FAULT_START_S + 0.5
+    _settled(full_body_model, gait, estimates, end_s=when)
+
+
 def test_a_healthy_session_drops_no_imu(full_body_model: BodyModel, gait: SimulatedSession) -> None:
     estimates, pipeline = _run(full_body_model, gait, _arrivals(gait))
     assert pipeline.stats.dropped_imus == {}

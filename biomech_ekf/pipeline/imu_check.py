@@ -24,6 +24,20 @@ every pair. An IMU whose error against its own segment exceeds ``min_error_rad_s
 times its error against another IMU's segment measures that segment, not its own: it is reported.
 The test is specific: a healthy IMU matches its own segment best however wrong the others are, so
 one bad IMU cannot take the healthy ones with it.
+
+Two segments that turn alike (pelvis and torso in gait) turn through nearly the same angle, so the
+angle cannot tell their IMUs apart when they are swapped; their mounts differ though (the default
+model's pelvis IMU is on the back facing -x, the torso's on the chest facing +x), and a swapped
+gyro's rotation lands in the wrong frame. So the rotation itself is compared too, in each IMU's
+configured frame: the segment's turn seen by an IMU mounted at A̅_s (IMU → segment) is
+``A̅_sᵀ R(t₀)ᵀ R(t₁) A̅_s``, and its geodesic distance to the gyro's integrated turn ``G`` (the
+angle of ``Gᵀ A̅_sᵀ R(t₀)ᵀ R(t₁) A̅_s``) is the direction error. A mount off by δ (calibration)
+turns the axis of a turn θ by up to δ, a distance of up to ``2 sin(δ/2) θ``: that much, with δ
+``mount_tolerance_deg`` and θ the gyro's turn, is not counted (so a fast segment with a slightly
+wrong calibration is no mismatch). The same rule then applies to the direction errors as to the
+angle errors (``min_error_rad_s``, ``ratio``, per pair: IMU i against IMU j's segment in IMU j's
+frame, where a swapped IMU i's gyro, IMU j's, matches). The segments' fit noise bounds both tests
+(the turn noise above is that of the whole rotation vector, whose norm the direction error is).
 """
 
 from __future__ import annotations
@@ -47,6 +61,7 @@ class ImuCheckConfig:
     ratio: float = 3.0  # own-segment error over the best other segment's that reports an IMU
     min_error_rad_s: float = 0.5  # own-segment mean error below which an IMU is never reported
     max_fit_rms_m: float = 0.01  # a segment's markers fit it within this: they track
+    mount_tolerance_deg: float = 5.0  # calibrated mounts trusted to this: direction error it explains not counted
 
     def __post_init__(self) -> None:
         valid = (
@@ -55,12 +70,13 @@ class ImuCheckConfig:
             and self.ratio > 1.0
             and self.min_error_rad_s > 0.0
             and self.max_fit_rms_m > 0.0
+            and 0.0 <= self.mount_tolerance_deg <= 180.0
         )
         if not valid:
             raise ConfigError(
                 f"imu_check: window_s {self.window_s} must be >= 0 s, interval_s {self.interval_s} > 0 s, "
-                f"ratio {self.ratio} > 1, min_error_rad_s {self.min_error_rad_s} > 0 and max_fit_rms_m "
-                f"{self.max_fit_rms_m} > 0."
+                f"ratio {self.ratio} > 1, min_error_rad_s {self.min_error_rad_s} > 0, max_fit_rms_m "
+                f"{self.max_fit_rms_m} > 0 and mount_tolerance_deg {self.mount_tolerance_deg} in [0, 180]."
             )
 
 
@@ -70,8 +86,9 @@ class Disagreement:
 
     imu: int
     matches: int  # the IMU whose segment's rates it measures
-    own_error_rad_s: float  # mean |rate − segment rate| against its own segment over the window
+    own_error_rad_s: float  # mean error against its own segment over the window (rad/s)
     matching_error_rad_s: float  # ... against the segment it matches
+    direction: bool = False  # False: the turn angles disagree; True: they agree, the rotations do not
 
 
 class ImuDisagreement:
@@ -91,6 +108,8 @@ class ImuDisagreement:
             self._marker[s, : len(indices)] = indices
             self._local[s, : len(indices)] = [model.markers[k].position_m for k in indices]
         self._marker_count = len(model.markers)
+        self._mount = np.array([spec.rotation for spec in model.imus]).reshape(-1, 3, 3)  # A̅_s: IMU → segment
+        self._mount_slack = 2.0 * math.sin(math.radians(config.mount_tolerance_deg) / 2.0)
         count = len(model.imus)
         self._imu_turn = np.tile(np.eye(3), (count, 1, 1))  # each IMU's rotation since the last fit
         self._imu_stamp_s = np.full(count, math.nan)  # its last sample
@@ -99,6 +118,7 @@ class ImuDisagreement:
         self._fitted = np.zeros(len(segments), dtype=bool)
         self._fit_s = -math.inf
         self._error = np.zeros((count, count))
+        self._direction_error = np.zeros((count, count))
         self._samples = np.zeros((count, count))
         self._window_start_s = math.nan
 
@@ -110,6 +130,7 @@ class ImuDisagreement:
         self._fitted[:] = False
         self._fit_s = -math.inf
         self._error[:] = 0.0
+        self._direction_error[:] = 0.0
         self._samples[:] = 0.0
         self._window_start_s = math.nan
 
@@ -132,11 +153,18 @@ class ImuDisagreement:
         orientation, fitted = self._fit(indices, positions_m)
         interval_s = stamp_s - self._fit_s
         both = fitted & self._fitted
-        segment_rate = rotation_angle(np.einsum("sji,sjk->sik", self._orientation, orientation)) / interval_s
-        imu_rate = rotation_angle(self._imu_turn) / interval_s
+        segment_turn = np.einsum("sji,sjk->sik", self._orientation, orientation)[self._imu_segment]  # R(t₀)ᵀ R(t₁)
+        imu_angle = rotation_angle(self._imu_turn)
+        segment_rate = rotation_angle(segment_turn) / interval_s
         measured = self._imu_measured
         pairs = measured[:, None] & both[self._imu_segment][None, :]
-        self._error += np.where(pairs, np.abs(imu_rate[:, None] - segment_rate[self._imu_segment][None, :]), 0.0)
+        self._error += np.where(pairs, np.abs(imu_angle[:, None] / interval_s - segment_rate[None, :]), 0.0)
+        # IMU j's segment's turn in IMU j's frame, A̅ᵀ R(t₀)ᵀ R(t₁) A̅; the angle of Gᵀ (that) for
+        # each IMU's turn G: cos = (tr(Gᵀ X) − 1) / 2, tr(Gᵀ X) = Σ G ∘ X
+        expected = np.einsum("jki,jkl,jlm->jim", self._mount, segment_turn, self._mount)
+        cosine = (np.einsum("ikl,jkl->ij", self._imu_turn, expected) - 1.0) / 2.0
+        distance = np.arccos(np.clip(cosine, -1.0, 1.0)) - self._mount_slack * imu_angle[:, None]
+        self._direction_error += np.where(pairs, np.maximum(distance, 0.0) / interval_s, 0.0)
         self._samples += pairs
         self._imu_turn[:] = np.eye(3)
         self._imu_measured[:] = False
@@ -183,16 +211,28 @@ class ImuDisagreement:
         return rotation, (count >= 3.0) & (rms <= self.config.max_fit_rms_m) & quiet
 
     def _verdict(self) -> list[Disagreement]:
+        """The IMUs the window's angle errors report, then those its direction errors report."""
+        found: list[Disagreement] = []
+        for direction, errors in ((False, self._error), (True, self._direction_error)):
+            for i, matches, own, matching in self._disagreeing(errors):
+                if all(f.imu != i for f in found):
+                    found.append(Disagreement(i, matches, own, matching, direction))
+        self._error[:] = 0.0
+        self._direction_error[:] = 0.0
+        self._samples[:] = 0.0
+        self._window_start_s = math.nan
+        return found
+
+    def _disagreeing(self, errors: np.ndarray) -> list[tuple[int, int, float, float]]:
+        """(IMU, the IMU whose segment it matches, own and matching mean error) of each IMU whose
+        mean error against its own segment exceeds min_error_rad_s and ratio × that against
+        another IMU's segment (errors: the window's sums per IMU × IMU)."""
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = np.where(self._samples > 0.0, self._error / self._samples, np.inf)
+            mean = np.where(self._samples > 0.0, errors / self._samples, np.inf)
         own = np.diag(mean).copy()
         np.fill_diagonal(mean, np.inf)
         best = mean.argmin(axis=1)
         best_error = mean[np.arange(best.size), best]
         cfg = self.config
         found = np.flatnonzero(np.isfinite(own) & (own > cfg.min_error_rad_s) & (own > cfg.ratio * best_error))
-        self._error[:] = 0.0
-        self._samples[:] = 0.0
-        self._window_start_s = math.nan
-        return [Disagreement(int(i), int(best[i]), float(own[i]), float(best_error[i])) for i in found]
-
+        return [(int(i), int(best[i]), float(own[i]), float(best_error[i])) for i in found]

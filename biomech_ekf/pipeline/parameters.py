@@ -283,6 +283,13 @@ PARAMETERS: tuple[Parameter, ...] = (
         "A segment's rate counts while its visible markers (at least 3) fit it within this RMS (m).",
     ),
     Parameter(
+        "imu_check.mount_tolerance_deg",
+        _P.imu_check.mount_tolerance_deg,
+        "Each IMU's gyro turn is also compared as a rotation, in its calibrated frame, with its segment's (an IMU "
+        "swapped with one on a segment turning alike); a mount off by this (deg) is tolerated (180 = that test off).",
+        allow_zero=True,
+    ),
+    Parameter(
         "markers.zero_is_occluded",
         False,
         "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.",
@@ -636,6 +643,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             ratio=values["imu_check.ratio"],
             min_error_rad_s=values["imu_check.min_error_rad_s"],
             max_fit_rms_m=values["imu_check.max_fit_rms_m"],
+            mount_tolerance_deg=values["imu_check.mount_tolerance_deg"],
         ),
         divergence_frames=int(values["divergence.frames"]),
         force_plates=plates,

@@ -709,17 +709,20 @@ class Pipeline:
         return True
 
     def _drop_imu(self, found: Disagreement, stamp_s: float) -> None:
-        """Stop using an IMU that measures another segment's rates (until a new calibration)."""
+        """Stop using an IMU that measures another segment's rates, or its rotations in another
+        IMU's frame (until a new calibration)."""
         self._dropped_imus[found.imu] = True
         spec, other = self.model.imus[found.imu], self.model.imus[found.matches]
         self.stats.dropped_imus[spec.name] = stamp_s
+        what = "rotation in its configured frame" if found.direction else "rate of turn"
+        seen_by = "in the frame of " if found.direction else ""
         self._warn_once(
             f"dropped {spec.name}",
             f"IMU '{spec.name}' (frame_id '{spec.frame_id}') disagrees with its segment '{spec.segment}': its "
-            f"rate of turn is {found.own_error_rad_s:.2f} rad/s off the segment's markers' on average over "
+            f"{what} is {found.own_error_rad_s:.2f} rad/s off the segment's markers' on average over "
             f"{self.config.imu_check.window_s:g} s, {found.matching_error_rad_s:.2f} rad/s off segment "
-            f"'{other.segment}' (IMU '{other.name}'): swapped frame_ids or topics? It is dropped from {stamp_s:.3f} s "
-            "(check the IMU mapping; a new calibration admits it again)",
+            f"'{other.segment}' ({seen_by}IMU '{other.name}'): swapped frame_ids or topics? It is dropped from "
+            f"{stamp_s:.3f} s (check the IMU mapping; a new calibration admits it again)",
         )
 
     def _clipped(
