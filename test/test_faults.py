@@ -423,6 +423,7 @@ def test_fast_motion_through_a_full_scale_value_is_not_clipped(full_body_model: 
     pipeline.flush()
     counted = pipeline.stats.robustness()
     assert counted["imu_samples_clipped"] == 0 and counted["imu_samples_in_clipped_bursts"] == 0
+    assert pipeline.stats.dropped_imus == {}  # nor does the IMU check take fast motion for a swap
 
 
 def test_noisy_markers_drop_no_healthy_imu(full_body_model: BodyModel) -> None:

@@ -36,7 +36,10 @@ turns the axis of a turn θ by up to δ, a distance of up to ``2 sin(δ/2) θ``:
 ``mount_tolerance_deg`` and θ the gyro's turn, is not counted (so a fast segment with a slightly
 wrong calibration is no mismatch). The same rule then applies to the direction errors as to the
 angle errors (``min_error_rad_s``, ``ratio``, per pair: IMU i against IMU j's segment in IMU j's
-frame, where a swapped IMU i's gyro, IMU j's, matches). The segments' fit noise bounds both tests
+frame, where a swapped IMU i's gyro, IMU j's, matches), and both IMUs of a pair must be found, each
+matching the other: a swap. One IMU alone off in direction is a mount off by more than the
+tolerance (uncalibrated, 20–60° off nominal in the stress suite), which its own calibration fixes,
+and is not dropped. The segments' fit noise bounds both tests
 (the turn noise above is that of the whole rotation vector, whose norm the direction error is).
 """
 
@@ -161,8 +164,8 @@ class ImuDisagreement:
         self._error += np.where(pairs, np.abs(imu_angle[:, None] / interval_s - segment_rate[None, :]), 0.0)
         # IMU j's segment's turn in IMU j's frame, A̅ᵀ R(t₀)ᵀ R(t₁) A̅; the angle of Gᵀ (that) for
         # each IMU's turn G: cos = (tr(Gᵀ X) − 1) / 2, tr(Gᵀ X) = Σ G ∘ X
-        expected = np.einsum("jki,jkl,jlm->jim", self._mount, segment_turn, self._mount)
-        cosine = (np.einsum("ikl,jkl->ij", self._imu_turn, expected) - 1.0) / 2.0
+        expected = self._mount.transpose(0, 2, 1) @ segment_turn @ self._mount
+        cosine = (self._imu_turn.reshape(-1, 9) @ expected.reshape(-1, 9).T - 1.0) / 2.0
         distance = np.arccos(np.clip(cosine, -1.0, 1.0)) - self._mount_slack * imu_angle[:, None]
         self._direction_error += np.where(pairs, np.maximum(distance, 0.0) / interval_s, 0.0)
         self._samples += pairs
@@ -211,22 +214,30 @@ class ImuDisagreement:
         return rotation, (count >= 3.0) & (rms <= self.config.max_fit_rms_m) & quiet
 
     def _verdict(self) -> list[Disagreement]:
-        """The IMUs the window's angle errors report, then those its direction errors report."""
+        """The IMUs the window's angle errors report, then the swapped pairs its direction errors
+        report (each of the two matching the other's segment, in the other's frame: a one-sided
+        direction mismatch is a mount off more than mount_tolerance_deg, not a swap)."""
         found: list[Disagreement] = []
-        for direction, errors in ((False, self._error), (True, self._direction_error)):
-            for i, matches, own, matching in self._disagreeing(errors):
-                if all(f.imu != i for f in found):
-                    found.append(Disagreement(i, matches, own, matching, direction))
+        reported, best, own, matching = self._disagreeing(self._error)
+        found += [
+            Disagreement(int(i), int(best[i]), float(own[i]), float(matching[i])) for i in np.flatnonzero(reported)
+        ]
+        swapped, best, own, matching = self._disagreeing(self._direction_error)
+        swapped &= swapped[best] & (best[best] == np.arange(best.size)) & ~reported
+        found += [
+            Disagreement(int(i), int(best[i]), float(own[i]), float(matching[i]), direction=True)
+            for i in np.flatnonzero(swapped)
+        ]
         self._error[:] = 0.0
         self._direction_error[:] = 0.0
         self._samples[:] = 0.0
         self._window_start_s = math.nan
         return found
 
-    def _disagreeing(self, errors: np.ndarray) -> list[tuple[int, int, float, float]]:
-        """(IMU, the IMU whose segment it matches, own and matching mean error) of each IMU whose
-        mean error against its own segment exceeds min_error_rad_s and ratio × that against
-        another IMU's segment (errors: the window's sums per IMU × IMU)."""
+    def _disagreeing(self, errors: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per IMU: whether its mean error against its own segment exceeds min_error_rad_s and
+        ratio × that against another IMU's segment, the IMU whose segment it matches best, and
+        the two mean errors (errors: the window's sums per IMU × IMU)."""
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = np.where(self._samples > 0.0, errors / self._samples, np.inf)
         own = np.diag(mean).copy()
@@ -234,5 +245,4 @@ class ImuDisagreement:
         best = mean.argmin(axis=1)
         best_error = mean[np.arange(best.size), best]
         cfg = self.config
-        found = np.flatnonzero(np.isfinite(own) & (own > cfg.min_error_rad_s) & (own > cfg.ratio * best_error))
-        return [(int(i), int(best[i]), float(own[i]), float(best_error[i])) for i in found]
+        return np.isfinite(own) & (own > cfg.min_error_rad_s) & (own > cfg.ratio * best_error), best, own, best_error
