@@ -48,7 +48,15 @@ setup(
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=7", "ruff>=0.5,<0.18", "mypy>=1.10,<2.6", "setuptools>=64", "wheel", "catkin_pkg>=1.0", "ezc3d>=1.5"],
+        "test": [
+            "pytest>=7",
+            "ruff>=0.5,<0.18",  # pinned below the next releases: a new rule or check must not turn CI red overnight
+            "mypy>=1.10,<2.6",
+            "setuptools>=64",
+            "wheel",
+            "catkin_pkg>=1.0",
+            "ezc3d>=1.5",
+        ],
         "bench": ["biorbd"],
         "lab": ["ezc3d>=1.5"],  # C3D import (biomech-ekf import FILE.c3d)
         "cluster": ["ray>=2.9"],  # biomech-ekf batch --ray ADDRESS|local

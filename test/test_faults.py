@@ -496,20 +496,27 @@ def _swapped_imus(session: SimulatedSession, pair: dict[str, str]) -> list[ImuSa
     ]
 
 
-def test_two_swapped_imus_are_named_and_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
-    """The shank IMUs swapped all session (frame_id and topic): each turns at the other shank's
-    rate, which the markers show; both are reported by name and dropped (the healthy ones, the
-    pelvis's among them, kept), and the estimate is back under 1° within 0.5 s."""
-    pair = SHANKS
+def _run_swapped(
+    model: BodyModel, gait: SimulatedSession, pair: dict[str, str]
+) -> tuple[list[Estimate], Pipeline, float]:
+    """Run with the IMUs of ``pair`` swapped all session: both named once and dropped, counted and
+    shown; returns (estimates, pipeline, when the last of the two was dropped)."""
     imus = _swapped_imus(gait, pair)
-    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
+    estimates, pipeline = _run(model, gait, _arrivals(gait, imus=imus))
     dropped = pipeline.stats.dropped_imus
     assert set(dropped) == set(pair), dropped
     assert _shown(pipeline, "imus_dropped_as_disagreeing") == 2
     assert _shown(pipeline, "imu_samples_of_dropped_imus") > 0
     for name in pair:
         assert sum(w.startswith(f"IMU '{name}'") and "dropped" in w for w in pipeline.warnings) == 1
-    when = max(dropped.values())
+    return estimates, pipeline, max(dropped.values())
+
+
+def test_two_swapped_imus_are_named_and_dropped(full_body_model: BodyModel, gait: SimulatedSession) -> None:
+    """The shank IMUs swapped all session (frame_id and topic): each turns at the other shank's
+    rate, which the markers show; both are reported by name and dropped (the healthy ones, the
+    pelvis's among them, kept), and the estimate is back under 1° within 0.5 s."""
+    estimates, _, when = _run_swapped(full_body_model, gait, SHANKS)
     assert when < FAULT_START_S
     _settled(full_body_model, gait, estimates, end_s=when)
 
@@ -528,17 +535,9 @@ def test_swapped_imus_of_segments_turning_alike_are_named_and_dropped(
     neither found, 3.4° RMS from 2.75 s on). The check's first 1 s window (0.25–1.25 s)
     holds the still stand and the gait's onset, when the trunk scarcely tilts (0.16 rad/s of
     direction error, below ``min_error_rad_s``): found at the end of the next (0.73 rad/s)."""
-    pair = TRUNK
-    imus = _swapped_imus(gait, pair)
-    estimates, pipeline = _run(full_body_model, gait, _arrivals(gait, imus=imus))
-    dropped = pipeline.stats.dropped_imus
-    assert set(dropped) == set(pair), dropped
-    assert _shown(pipeline, "imus_dropped_as_disagreeing") == 2
-    assert _shown(pipeline, "imu_samples_of_dropped_imus") > 0
-    for name in pair:
-        assert sum(w.startswith(f"IMU '{name}'") and "dropped" in w for w in pipeline.warnings) == 1
+    estimates, pipeline, when = _run_swapped(full_body_model, gait, TRUNK)
+    for name in TRUNK:
         assert any(w.startswith(f"IMU '{name}'") and "rotation in its configured frame" in w for w in pipeline.warnings)
-    when = max(dropped.values())
     assert when < FAULT_START_S + 0.5
     _settled(full_body_model, gait, estimates, end_s=when)
 

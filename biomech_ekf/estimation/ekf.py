@@ -203,14 +203,25 @@ class MotionEKF:
         self._unseen = np.zeros(self.n, dtype=bool)
         if self._unseen_max > 1.0:
             self._segment_columns = [self._unseen_columns(model, name) for name in segment_ids]
-        # Coordinates of the segments whose IMUs the filter uses (the pipeline sets it): their
-        # adaptive ceiling is adaptive_process_noise_max_imu.
-        self.imu_coordinates = np.zeros(self.n, dtype=bool)
+        self.imu_coordinates = np.zeros(self.n, dtype=bool)  # sets the adaptive ceilings too
         self._reset_adaptation()
         # Told of every transition the filter makes (the RTS smoother's recorder, smoother.py).
         self.observer: FilterObserver | None = None
         # time → every coordinate's unobserved_decay_s at that time (None: the config's, for all)
         self.gap_decay_s: Callable[[float], np.ndarray] | None = None
+
+    @property
+    def imu_coordinates(self) -> np.ndarray:
+        """(n,) bool: the coordinates of the segments whose IMUs the filter uses (the pipeline sets
+        it); their adaptive ceiling is ``adaptive_process_noise_max_imu``."""
+        return self._imu_coordinates
+
+    @imu_coordinates.setter
+    def imu_coordinates(self, mask: np.ndarray) -> None:
+        cfg = self.config
+        self._imu_coordinates = np.asarray(mask, dtype=bool)
+        imu_ceiling = min(cfg.adaptive_process_noise_max, cfg.adaptive_process_noise_max_imu)
+        self._adaptive_ceiling = np.where(self._imu_coordinates, imu_ceiling, cfg.adaptive_process_noise_max)
 
     @staticmethod
     def _unseen_columns(model: BodyModel, segment: str) -> np.ndarray:
@@ -710,20 +721,14 @@ class MotionEKF:
         scale = self.process_noise_scale[informed]
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
-        ceiling: float | np.ndarray = cfg.adaptive_process_noise_max
-        if self.imu_coordinates.any():
-            ceiling = np.where(
-                self.imu_coordinates, min(cfg.adaptive_process_noise_max, cfg.adaptive_process_noise_max_imu), ceiling
-            )
+        ceiling = self._adaptive_ceiling
         if self._unseen_max > 1.0:  # an unseen segment's coordinates that this update does inform
             n = self.n
             gained = self.P.diagonal()[: 2 * n] - self._informed_variance  # self.P: still the prior
             now = reduction[: 2 * n] >= _INFORMED_FRACTION * np.maximum(gained, 1e-300)
             unseen = self._unseen & (now[:n] | now[n:])
             ceiling = np.where(unseen, np.maximum(self._unseen_max, ceiling), ceiling)
-        if isinstance(ceiling, np.ndarray):
-            ceiling = ceiling[informed]
-        self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), ceiling)
+        self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), ceiling[informed])
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 
     def _track_information(self, posterior_variance: np.ndarray, reduction: np.ndarray) -> None:

@@ -200,24 +200,23 @@ class TimeAligner(Generic[T]):
         cfg = self.config
         tolerance = max(cfg.clock_jump_s, cfg.sensor_timeout_s)
         moved, stayed, heard = [source], [], 1
-        reference = {True: state.reference, False: False}
+        reference_stayed = False  # a tie goes to the marker source's side: a clock jump unless it stayed
         for name, other in self.sources.items():
             if name == source or arrival_s - other.last_heard_s > cfg.sensor_timeout_s:
                 continue
             heard += 1
             if other.jumped and abs(other.jump_offset_s - state.jump_offset_s) <= tolerance:
                 moved.append(name)
-                reference[True] |= other.reference
             elif other.jumped or other.last_arrival_s > state.jump_since_s + cfg.max_delay_s:
                 stayed.append(name)
-                reference[False] |= other.reference
+                reference_stayed |= other.reference
         result.voters = (len(moved), len(stayed), heard)
         if 2 * len(moved) > heard:
             vote: bool | None = True
         elif 2 * len(stayed) > heard:
             vote = False
         elif len(moved) + len(stayed) == heard:  # a tie, every source known
-            vote = not reference[False]
+            vote = not reference_stayed
         else:
             return None
         if vote:  # every source that did not move (stayed, not yet known, silent) goes on the new clock
