@@ -113,3 +113,21 @@ def test_positions_only_pass_gives_the_same_markers_and_no_stale_jacobian(full_b
     np.testing.assert_array_equal(mm.marker_positions(), full)
     with pytest.raises(RuntimeError, match="update"):
         mm.marker_jacobian()
+
+
+def test_gravity_from_the_root_translation_columns_equals_the_one_from_the_placements(
+    full_body_model: BodyModel,
+) -> None:
+    """The shortcut (the root's X, Y, Z prismatic columns of the LOCAL Jacobian are A_sᵀ) and the
+    general path (joint placements) give the same predictions and Jacobians."""
+    rng = np.random.default_rng(7)
+    n = full_body_model.n
+    state = [rng.normal(0, 0.6, n), rng.normal(0, 2.0, n), rng.normal(0, 10.0, n)]
+    imus = np.arange(len(full_body_model.imus))
+    shortcut, general = MeasurementModel(full_body_model), MeasurementModel(full_body_model)
+    assert shortcut._world_translation_columns is not None
+    general._world_translation_columns = None
+    for mm in (shortcut, general):
+        mm.update(*state, imu_derivatives=True)
+    for a, b in zip(shortcut.imu_jacobian_stack(imus, True), general.imu_jacobian_stack(imus, True), strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)

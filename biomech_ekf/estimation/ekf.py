@@ -61,7 +61,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.linalg import solve_triangular
+from scipy.linalg import lapack
 
 from biomech_ekf.estimation.plant import ConstantAccelerationPlant, jerk_noise_block
 from biomech_ekf.estimation.root_chart import ChartSet, ChartState, EulerChart
@@ -591,20 +591,16 @@ class MotionEKF:
         count = imu_indices.size
         if count == 0:
             return report
-        n, cfg = self.n, self.config
+        cfg = self.config
         with_accel = accel_m_s2 is not None
         d = 6 if with_accel else 3
         mm = self.measurement_model
         mm.update(self.z, self.zd, self.zdd, imu_derivatives=True)
-        h, H_z, H_zd, H_zdd = mm.imu_jacobians(imu_indices, with_accel)
+        h, H = mm.imu_jacobian_stack(imu_indices, with_accel)
         measured = gyro_rad_s if accel_m_s2 is None else np.hstack([gyro_rad_s, accel_m_s2])
         innovation = (measured - h).reshape(-1)
-        width = 3 * n if with_accel else 2 * n  # gyros do not touch z̈
-        H = np.empty((count * d, width))
-        H[:, :n] = H_z.reshape(-1, n)
-        H[:, n : 2 * n] = H_zd.reshape(-1, n)
-        if H_zdd is not None:  # with accelerometers
-            H[:, 2 * n :] = H_zdd.reshape(-1, n)
+        width = H.shape[2]  # 3n, or 2n for gyros alone (they do not touch z̈)
+        H = H.reshape(count * d, width)
         HP = H @ self.P[:width, :]  # (m, 3n)
         S = HP[:, :width] @ H.T
         blocks = np.arange(count)[:, None] * d + np.arange(d)
@@ -638,13 +634,14 @@ class MotionEKF:
         if not accepted.all():
             keep = blocks[accepted].ravel()
             HP, S, innovation = HP[keep], S[np.ix_(keep, keep)], innovation[keep]
-        # K = P Hᵀ S⁻¹ with S = L Lᵀ:  W = L⁻¹ H P,  ΔP = Wᵀ W,  Δx = Wᵀ L⁻¹ y
-        try:
-            L = np.linalg.cholesky(S)
-        except np.linalg.LinAlgError:
+        # K = P Hᵀ S⁻¹ with S = L Lᵀ:  W = L⁻¹ H P,  ΔP = Wᵀ W,  Δx = Wᵀ L⁻¹ y (LAPACK potrf and
+        # trtrs called directly: the checking wrappers cost as much as the factorisation here)
+        L, info = lapack.dpotrf(S, lower=1, clean=0)
+        if info == 0:
+            W, info = lapack.dtrtrs(L, np.column_stack([HP, innovation]), lower=1)
+        if info != 0:  # S not positive definite (a NaN passes through, to the check in _apply)
             report.rejected_numerics = True
             return report
-        W = solve_triangular(L, np.column_stack([HP, innovation]), lower=True, check_finite=False)
         if self._apply(W[:, :-1].T @ W[:, -1], W[:, :-1].T @ W[:, :-1], report):
             report.used = int(accepted.sum())
         return report

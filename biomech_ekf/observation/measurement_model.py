@@ -48,6 +48,10 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+#: [v]× = v @ _SKEW_BASIS reshaped (3, 3): row k of the basis is [e_k]× flattened.
+_SKEW_BASIS = np.array([np.cross(np.eye(3)[k], np.eye(3)).T.ravel() for k in range(3)])
+
+
 class MeasurementModel:
     """Predicted measurements and Jacobians for one :class:`BodyModel`.
 
@@ -92,6 +96,7 @@ class MeasurementModel:
         self._imu_rotation = np.array([m.rotation for m in self._imu_placement]).reshape(-1, 3, 3)
         self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
+        self._world_translation_columns = _world_translation_columns(pm)
         self._derivatives_ready = False
         self._jacobians_ready = False
         self._marker_cache: tuple[np.ndarray, np.ndarray] | None = None
@@ -199,48 +204,81 @@ class MeasurementModel:
         """Predictions and Jacobians of the given IMUs, stacked per IMU.
 
         Returns ``(h, H_z, H_zd, H_zdd)`` with ``h`` (s, d), ``H_*`` (s, d, n), d = 3 (gyro)
-        or 6 (gyro then accelerometer); ``H_zdd`` is None without accelerometers.
+        or 6 (gyro then accelerometer); ``H_zdd`` is None without accelerometers. The three
+        blocks are views into one (s, d, 2n or 3n) array, :meth:`imu_jacobian_stack`.
         Requires :meth:`update` with ``imu_derivatives=True``.
         """
+        h, stacked = self.imu_jacobian_stack(imus, with_accel)
+        n = self.n
+        return h, stacked[..., :n], stacked[..., n : 2 * n], stacked[..., 2 * n :] if with_accel else None
+
+    def imu_jacobian_stack(self, imus: np.ndarray, with_accel: bool) -> tuple[np.ndarray, np.ndarray]:
+        """``(h, H)``: predictions (s, d) and ``H = [∂h/∂z, ∂h/∂ż(, ∂h/∂z̈)]`` (s, d, 2n or 3n) of
+        the module docstring's equations, from one Pinocchio look-up per IMU and a few batched
+        products (the update's H, written once)."""
         if not self._derivatives_ready:
             raise RuntimeError("imu_jacobians needs update(..., imu_derivatives=True) first")
         indices = self._indices(imus)
-        velocity_dq, acceleration_dq, acceleration_dv, jacobian = (
-            np.array(block)
-            for block in zip(
-                *(
-                    pin.getFrameAccelerationDerivatives(
-                        self.pin_model, self.data, self._imu_joint[s], self._imu_placement[s], _LOCAL
-                    )
-                    for s in indices
-                ),
-                strict=True,
-            )
-        )  # each (s, 6, n): rows linear then angular
+        count, n = len(indices), self.n
+        derivatives = np.array(
+            [
+                pin.getFrameAccelerationDerivatives(
+                    self.pin_model, self.data, self._imu_joint[s], self._imu_placement[s], _LOCAL
+                )
+                for s in indices
+            ]
+        ).reshape(count, 4, 6, n)  # per IMU: ∂v/∂z, ∂α/∂z, ∂α/∂ż, J (rows linear then angular)
+        velocity_dq, acceleration_dq, acceleration_dv, jacobian = derivatives.transpose(1, 0, 2, 3)
         # The frame's motion from the same derivatives (no further Pinocchio look-ups): v = J ż,
         # and, the bias acceleration being quadratic in ż (so ∂/∂ż · ż = 2×), α = J z̈ + ½ (∂α/∂ż) ż.
         velocity = jacobian @ self._zd
-        acceleration = jacobian @ self._zdd + 0.5 * (acceleration_dv @ self._zd)
-        linear, omega, linear_acceleration = velocity[:, :3], velocity[:, 3:], acceleration[:, :3]
+        omega = velocity[:, 3:]
         if not with_accel:
-            return omega, velocity_dq[:, 3:], jacobian[:, 3:], None
+            return omega, np.concatenate([velocity_dq[:, 3:], jacobian[:, 3:]], axis=2)
+        linear = velocity[:, :3]
+        linear_acceleration = jacobian[:, :3] @ self._zdd + 0.5 * (acceleration_dv[:, :3] @ self._zd)
+        gravity_local = self._gravity_in_imu_frames(indices, jacobian)
+        # [ω]×, −[v]×, −[A_sᵀ g]× side by side (s, 3, 9): one product with [∂v/∂z; ∂ω/∂z; J_ω].
+        vectors = np.stack([omega, -linear, -gravity_local], axis=1)  # (s, 3, 3)
+        skews = (vectors @ _SKEW_BASIS).reshape(count, 3, 3, 3).transpose(0, 2, 1, 3).reshape(count, 3, 9)
+        h = np.empty((count, 6))
+        h[:, :3] = omega
+        h[:, 3:] = linear_acceleration + cross(omega, linear) - gravity_local
+        H = np.empty((count, 6, 3 * n))
+        H[:, :3, :n] = velocity_dq[:, 3:]
+        H[:, :3, n : 2 * n] = jacobian[:, 3:]
+        H[:, :3, 2 * n :] = 0.0
+        H[:, 3:, :n] = acceleration_dq[:, :3] + skews[:, :, :6] @ velocity_dq + skews[:, :, 6:] @ jacobian[:, 3:]
+        H[:, 3:, n : 2 * n] = acceleration_dv[:, :3] + skews[:, :, :6] @ jacobian
+        H[:, 3:, 2 * n :] = jacobian[:, :3]
+        return h, H
+
+    def _gravity_in_imu_frames(self, indices: list[int], jacobian: np.ndarray) -> np.ndarray:
+        """A_sᵀ g_pin (s, 3). With the root's translations prismatic along the world axes, their
+        LOCAL Jacobian columns are A_sᵀ itself (read from the Jacobian at hand); otherwise from the
+        joints' placements."""
+        if self._world_translation_columns is not None:
+            return jacobian[:, :3, self._world_translation_columns] @ self._gravity
         rotation = self._placements([self._imu_joint[s] for s in indices])[:, :3, :3] @ self._imu_rotation[indices]
-        gravity_local = np.einsum("kji,j->ki", rotation, self._gravity)
-        skew_omega, skew_linear = skew(omega), skew(linear)
-        h = np.hstack([omega, linear_acceleration + cross(omega, linear) - gravity_local])
-        h_z = np.concatenate(
-            [
-                velocity_dq[:, 3:],
-                acceleration_dq[:, :3]
-                + skew_omega @ velocity_dq[:, :3]
-                - skew_linear @ velocity_dq[:, 3:]
-                - skew(gravity_local) @ jacobian[:, 3:],
-            ],
-            axis=1,
-        )
-        h_zd = np.concatenate(
-            [jacobian[:, 3:], acceleration_dv[:, :3] + skew_omega @ jacobian[:, :3] - skew_linear @ jacobian[:, 3:]],
-            axis=1,
-        )
-        h_zdd = np.concatenate([np.zeros_like(jacobian[:, 3:]), jacobian[:, :3]], axis=1)
-        return h, h_z, h_zd, h_zdd
+        return np.einsum("kji,j->ki", rotation, self._gravity)
+
+
+def _world_translation_columns(pm: pin.Model) -> np.ndarray | None:
+    """The tangent columns of prismatic X, Y, Z joints that lead the tree from the universe with
+    unrotated placements (the root's translation), in axis order; None when the model has none.
+
+    Every link moves with them, so the LOCAL linear Jacobian of any frame in their columns is
+    ``A_fᵀ [e_x e_y e_z] = A_fᵀ``."""
+    kinds = ("JointModelPX", "JointModelPY", "JointModelPZ")
+    if pm.njoints < 4:
+        return None
+    for joint, kind in enumerate(kinds, start=1):
+        if (
+            pm.joints[joint].shortname() != kind
+            or pm.parents[joint] != joint - 1
+            or not np.array_equal(pm.jointPlacements[joint].rotation, np.eye(3))
+        ):
+            return None
+    if any(pm.parents[j] < 3 for j in range(4, pm.njoints)):  # something beside the chain
+        return None
+    return np.array([pm.joints[j].idx_v for j in (1, 2, 3)], dtype=int)
