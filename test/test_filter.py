@@ -14,6 +14,7 @@ from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline import FilterState, Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
+from biomech_ekf.simulation.session import SimulationConfig, simulate_session
 
 
 def _random_spd(rng: np.random.Generator, size: int) -> np.ndarray:
@@ -155,6 +156,22 @@ def test_ik_recovers_a_pose_of_the_full_body(full_body_model: BodyModel) -> None
     result = solve_ik(model, mm, indices, mm.marker_positions())
     assert result.rms_residual_m < 1e-6
     assert not result.unobservable
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_ik_gives_a_heading_near_zero_on_its_principal_turn(full_body_model: BodyModel, seed: int) -> None:
+    """A subject facing +x (heading a few mrad either side of 0): the heading search's fits from
+    0 and 270° converge a turn apart at costs equal but for rounding; the initial heading must
+    come out near 0, not near 360° (the first published yaw)."""
+    model = full_body_model
+    frame = simulate_session(
+        model, SimulationConfig(duration_s=0.02, seed=seed, include_cluster_markers=False)
+    ).marker_frames[0]
+    indices = np.array([model.marker_index[label] for label in frame.labels])
+    positions = np.asarray(frame.positions_m)
+    visible = np.isfinite(positions).all(axis=1)
+    result = solve_ik(model, MeasurementModel(model), indices[visible], positions[visible])
+    assert abs(result.z[model.coordinate_names.index("pelvis_rz")]) < 0.05
 
 
 def test_time_aligner_releases_in_stamp_order_and_counts_late() -> None:

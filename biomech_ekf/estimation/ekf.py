@@ -504,8 +504,11 @@ class MotionEKF:
                 if posture_weight is not None:  # posture prior z_j = z̄_j: Λ += σ_p⁻², b += σ_p⁻² (z̄ − z⁻)
                     information[self._diagonal, self._diagonal] += posture_weight
                     b += posture_weight * (self._posture - prior_z)
-                M = np.eye(n) + information @ P_zz
-                solved = np.linalg.solve(M, np.column_stack([information, b]))
+                M = information @ P_zz
+                M[self._diagonal, self._diagonal] += 1.0  # I + Λ P_zz
+                _, _, solved, info = lapack.dgesv(M, np.column_stack([information, b]))
+                if info != 0:
+                    raise np.linalg.LinAlgError("singular I + Λ P_zz")
                 dx = C @ solved[:, n]
                 step = np.abs(dx[:n] - offset).max()
                 offset = dx[:n]

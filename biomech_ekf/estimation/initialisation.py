@@ -119,7 +119,7 @@ def _best_root_start(
     z: np.ndarray,
     root: np.ndarray,
 ) -> np.ndarray:
-    """Root-only fits from four headings; the lowest-cost start."""
+    """Root-only fits from four headings; the lowest-cost start, its root angles in (−π, π]."""
     rows = mm.placed_row[marker_indices]
     n = model.n
     zeros = np.zeros(n)
@@ -137,6 +137,9 @@ def _best_root_start(
         offset = positions_m[use].mean(axis=0) - mm.marker_positions()[rows[use]].mean(axis=0)
         start[translations] += offset[: translations.size] if translations.size == 3 else 0.0
         candidate, cost = levenberg_marquardt(mm, rows[use], positions_m[use], start, root, 30)
+        # Two headings can converge to one orientation a turn apart, at costs equal but for
+        # rounding: on the principal turn, which of them wins does not matter.
+        candidate[rotations] = _wrap(candidate[rotations])
         if cost < best_cost:
             best_z, best_cost = candidate, cost
     return best_z

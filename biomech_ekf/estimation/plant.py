@@ -14,6 +14,7 @@ and ``Q = Q₁ ⊗ diag(q_c)`` with ``q_c`` the jerk power spectral density of e
 from __future__ import annotations
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 
 def transition_block(dt_s: float) -> np.ndarray:
@@ -40,11 +41,6 @@ class ConstantAccelerationPlant:
     def __init__(self, jerk_psd: np.ndarray) -> None:
         self.jerk_psd = np.asarray(jerk_psd, dtype=float)
         self.n = self.jerk_psd.size
-        n = self.n
-        rows = np.arange(n)
-        # Flat indices of the 9 diagonals (one per block of the 3×3 grid) of a 3n×3n matrix.
-        block_row, block_col = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
-        self._diag_index = ((block_row.reshape(9, 1) * n + rows) * (3 * n) + block_col.reshape(9, 1) * n + rows).ravel()
 
     def predict_state(self, x: np.ndarray, dt_s: float) -> np.ndarray:
         """x⁻ = F x."""
@@ -54,15 +50,20 @@ class ConstantAccelerationPlant:
         """P⁻ = F P Fᵀ + Q, blockwise.
 
         With ``f`` upper triangular (1, dt, dt²/2 / 1, dt / 1), ``F P`` is three axpy's on the
-        block rows and ``(F P) Fᵀ`` three on the block columns: ~6 passes over P, no products.
+        block rows; P being symmetric, ``F P Fᵀ = F (F P)ᵀ`` is three more on the block rows of
+        the transpose (contiguous rows, no strided column passes); Q is added on a strided view
+        of the 9 block diagonals. ~6 passes over P, no products.
         """
         n = self.n
         half = 0.5 * dt_s * dt_s
         # In place on one copy, each block updated before the blocks it reads are.
-        predicted = P.copy()
-        predicted[:n] += dt_s * predicted[n : 2 * n] + half * predicted[2 * n :]  # rows: P₀ + dt P₁ + dt²/2 P₂
-        predicted[n : 2 * n] += dt_s * predicted[2 * n :]  # P₁ + dt P₂
-        predicted[:, :n] += dt_s * predicted[:, n : 2 * n] + half * predicted[:, 2 * n :]  # columns likewise
-        predicted[:, n : 2 * n] += dt_s * predicted[:, 2 * n :]
-        predicted.flat[self._diag_index] += np.outer(jerk_noise_block(dt_s).ravel(), self.jerk_psd).ravel()
+        rows = P.copy()
+        rows[:n] += dt_s * rows[n : 2 * n] + half * rows[2 * n :]  # P₀ + dt P₁ + dt²/2 P₂
+        rows[n : 2 * n] += dt_s * rows[2 * n :]  # P₁ + dt P₂
+        predicted = rows.T.copy()  # (F P)ᵀ = P Fᵀ
+        predicted[:n] += dt_s * predicted[n : 2 * n] + half * predicted[2 * n :]
+        predicted[n : 2 * n] += dt_s * predicted[2 * n :]
+        item = predicted.itemsize
+        diagonals = as_strided(predicted, shape=(3, 3, n), strides=(3 * n * n * item, n * item, (3 * n + 1) * item))
+        diagonals += jerk_noise_block(dt_s)[:, :, None] * self.jerk_psd
         return predicted

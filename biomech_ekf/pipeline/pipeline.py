@@ -925,7 +925,7 @@ class Pipeline:
             self.smoother.register(estimate)
         if indices.size:
             residual = predicted[mm.placed_row[indices]] - measured
-            rms = float(np.sqrt(np.mean(np.sum(residual * residual, axis=1))))
+            rms = math.sqrt(float(np.einsum("ij,ij->", residual, residual)) / residual.shape[0])
             self.stats.marker_rms_residual_m = rms
             self._check_divergence(rms)
         return estimate
