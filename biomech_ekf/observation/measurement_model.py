@@ -142,7 +142,6 @@ class MeasurementModel:
         """
         if self._marker_cache is None:
             homogeneous = self._placements(self._marker_joints)
-            # A_j p_k for every joint j and marker k in one product, then each marker's own joint's
             offsets = np.einsum("kij,kj->ki", homogeneous[self._marker_slot, :3, :3], self._marker_point_in_joint)
             self._marker_cache = (homogeneous[:, :3, 3], offsets)
         return self._marker_cache
