@@ -76,12 +76,15 @@ def fit_rigid(local: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def skew(vectors: np.ndarray) -> np.ndarray:
-    """[v]× for each row of a (k, 3) array: (k, 3, 3), so that [v]× u = v × u."""
-    out = np.zeros((vectors.shape[0], 3, 3))
-    out[:, 0, 1], out[:, 0, 2] = -vectors[:, 2], vectors[:, 1]
-    out[:, 1, 0], out[:, 1, 2] = vectors[:, 2], -vectors[:, 0]
-    out[:, 2, 0], out[:, 2, 1] = -vectors[:, 1], vectors[:, 0]
-    return out
+    """[v]× for each row of a (k, 3) array: (k, 3, 3), so that [v]× u = v × u.
+
+    ``[v]× = Σ_k v_k [e_k]×``: one product with the three generators flattened (exact: each entry
+    is one ±v_k), a fraction of the cost of filling the six entries one by one."""
+    return (vectors @ _SKEW_GENERATORS).reshape(-1, 3, 3)
+
+
+#: Row k: [e_k]× flattened (the generators of so(3)).
+_SKEW_GENERATORS = np.array([np.cross(axis, np.eye(3)).T.ravel() for axis in np.eye(3)])
 
 
 def rotation_exp(rotation_vectors: np.ndarray) -> np.ndarray:

@@ -48,10 +48,6 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-#: [v]× = v @ _SKEW_BASIS reshaped (3, 3): row k of the basis is [e_k]× flattened.
-_SKEW_BASIS = np.array([np.cross(np.eye(3)[k], np.eye(3)).T.ravel() for k in range(3)])
-
-
 class MeasurementModel:
     """Predicted measurements and Jacobians for one :class:`BodyModel`.
 
@@ -240,7 +236,7 @@ class MeasurementModel:
         gravity_local = self._gravity_in_imu_frames(indices, jacobian)
         # [ω]×, −[v]×, −[A_sᵀ g]× side by side (s, 3, 9): one product with [∂v/∂z; ∂ω/∂z; J_ω].
         vectors = np.stack([omega, -linear, -gravity_local], axis=1)  # (s, 3, 3)
-        skews = (vectors @ _SKEW_BASIS).reshape(count, 3, 3, 3).transpose(0, 2, 1, 3).reshape(count, 3, 9)
+        skews = skew(vectors.reshape(-1, 3)).reshape(count, 3, 3, 3).transpose(0, 2, 1, 3).reshape(count, 3, 9)
         h = np.empty((count, 6))
         h[:, :3] = omega
         h[:, 3:] = linear_acceleration + cross(omega, linear) - gravity_local
