@@ -445,7 +445,7 @@ class MotionEKF:
             return report
         n = self.n
         mm = self.measurement_model
-        mm.update(self.z, self.zd, self.zdd)
+        mm.update_geometry(self.z)
         rows = mm.placed_row[marker_indices]
         predicted = mm.marker_positions()[rows]
         H = mm.marker_jacobian()[rows]  # (k, 3, n)
@@ -492,7 +492,7 @@ class MotionEKF:
         try:
             for iteration in range(self.config.marker_iterations):
                 if iteration:
-                    mm.update(prior_z + offset, self.zd, self.zdd)
+                    mm.update_geometry(prior_z + offset)
                     predicted_i = mm.marker_positions()[used_rows]
                     H = mm.marker_jacobian()[used_rows].reshape(-1, n)
                     residual = (measured - predicted_i).ravel() + H @ offset

@@ -35,10 +35,9 @@ def levenberg_marquardt(
 ) -> tuple[np.ndarray, float]:
     """LM over the ``active`` coordinates; returns z and the final cost (sum of squares, m²)."""
     n = z.size
-    zeros = np.zeros(n)
 
     def residual_and_jacobian(z_: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        mm.update(z_, zeros, zeros)
+        mm.update_geometry(z_)
         r = (mm.marker_positions()[rows] - measured).ravel()
         J = mm.marker_jacobian()[rows].reshape(-1, n)[:, active]
         return r, J
@@ -70,7 +69,7 @@ def levenberg_marquardt(
 def unobservable_coordinates(mm: MeasurementModel, rows: np.ndarray, z: np.ndarray) -> tuple[str, ...]:
     """Coordinates the visible markers cannot determine at pose z (rank-deficient Jacobian)."""
     n = z.size
-    mm.update(z, np.zeros(n), np.zeros(n))
+    mm.update_geometry(z)
     J = mm.marker_jacobian()[rows].reshape(-1, n)
     scale = np.linalg.norm(J, axis=0)
     scale[scale == 0.0] = 1.0
@@ -121,8 +120,6 @@ def _best_root_start(
 ) -> np.ndarray:
     """Root-only fits from four headings; the lowest-cost start, its root angles in (−π, π]."""
     rows = mm.placed_row[marker_indices]
-    n = model.n
-    zeros = np.zeros(n)
     rotations = np.flatnonzero(np.array(model.coordinate_groups) == GROUP_ROOT_ROTATION)
     translations = np.flatnonzero(np.array(model.coordinate_groups) == GROUP_ROOT_TRANSLATION)
     root_segment = _root_segment(model)
@@ -133,7 +130,7 @@ def _best_root_start(
         start = z.copy()
         if rotations.size:
             start[rotations[0]] = heading
-        mm.update(start, zeros, zeros)
+        mm.update_geometry(start)
         offset = positions_m[use].mean(axis=0) - mm.marker_positions()[rows[use]].mean(axis=0)
         start[translations] += offset[: translations.size] if translations.size == 3 else 0.0
         candidate, cost = levenberg_marquardt(mm, rows[use], positions_m[use], start, root, 30)

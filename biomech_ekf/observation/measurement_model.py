@@ -79,6 +79,12 @@ class MeasurementModel:
         slot = {j: k for k, j in enumerate(self._marker_joints)}
         self._marker_slot = np.array([slot[j] for j in joint_of_marker], dtype=int)
         self._marker_point_in_joint = np.array(point_in_joint).reshape(-1, 3)
+        # Per placed marker: 1 on the tangent columns of the joints that move its segment.
+        self._marker_support = np.zeros((len(joint_of_marker), self.n))
+        for row, joint in enumerate(joint_of_marker):
+            for support in pm.supports[joint].tolist()[1:]:
+                first = pm.joints[support].idx_v
+                self._marker_support[row, first : first + pm.joints[support].nv] = 1.0
         # Marker index (in model.markers) -> row among placed markers, or -1.
         self.placed_row = np.full(len(model.markers), -1, dtype=int)
         self.placed_row[self.placed_marker_indices] = np.arange(self.placed_marker_indices.size)
@@ -117,6 +123,14 @@ class MeasurementModel:
         self._jacobians_ready = True
         self._marker_cache = None
 
+    def update_geometry(self, z: np.ndarray) -> None:
+        """Placements and joint Jacobians at z (no velocities): enough for the marker predictions
+        and :meth:`marker_jacobian`, in one Pinocchio pass."""
+        pin.computeJointJacobians(self.pin_model, self.data, self.model.q_from_z(z))
+        self._derivatives_ready = False
+        self._jacobians_ready = True
+        self._marker_cache = None
+
     def update_positions(self, z: np.ndarray) -> None:
         """Placements only at z (zeroth-order kinematics): enough for :meth:`marker_positions`;
         the Jacobians need :meth:`update` again."""
@@ -148,16 +162,18 @@ class MeasurementModel:
         return origins[self._marker_slot] + offsets
 
     def marker_jacobian(self) -> np.ndarray:
-        """∂h_m/∂z for every placed marker: (k, 3, n). Requires :meth:`update`."""
+        """∂h_m/∂z for every placed marker: (k, 3, n). Requires :meth:`update`.
+
+        From the WORLD-frame Jacobian of all joints that :meth:`update` computed (``data.J``: column
+        c is joint c's motion (v_c, ω_c) at the world origin): ``∂h_m/∂z_c = v_c + ω_c × h_m`` on
+        the columns that move the marker's segment, 0 elsewhere (one array read, no look-up per
+        joint)."""
         if not self._jacobians_ready:
             raise RuntimeError("marker_jacobian needs update() first (update_positions computes no Jacobian)")
-        _, offsets = self._marker_offsets()
-        joint_jacobians = np.array(
-            [pin.getJointJacobian(self.pin_model, self.data, j, _LWA) for j in self._marker_joints]
-        )
-        jacobians = joint_jacobians[self._marker_slot]  # (k, 6, n)
-        # v_point = v_o + ω × d  ->  J = J_v + J_ω-columns × d
-        return jacobians[:, :3, :] - skew(offsets) @ jacobians[:, 3:, :]
+        positions = self.marker_positions()
+        world_jacobian = self.data.J
+        moment = (skew(positions).reshape(-1, 3) @ world_jacobian[3:]).reshape(-1, 3, self.n)  # [h]× J_ω
+        return (world_jacobian[:3] - moment) * self._marker_support[:, None, :]
 
     # ------------------------------------------------------------------ IMUs
     def _imu_motion(self, indices: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
