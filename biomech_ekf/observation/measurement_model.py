@@ -34,7 +34,6 @@ from biomech_ekf.geometry import skew
 from biomech_ekf.model.body_model import BodyModel
 
 _LOCAL = pin.ReferenceFrame.LOCAL
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -162,14 +161,16 @@ class MeasurementModel:
         return origins[self._marker_slot] + offsets
 
     def marker_jacobian(self) -> np.ndarray:
-        """∂h_m/∂z for every placed marker: (k, 3, n). Requires :meth:`update`.
+        """∂h_m/∂z for every placed marker: (k, 3, n). Requires :meth:`update` or :meth:`update_geometry`.
 
-        From the WORLD-frame Jacobian of all joints that :meth:`update` computed (``data.J``: column
+        From the WORLD-frame Jacobian of all joints that these computed (``data.J``: column
         c is joint c's motion (v_c, ω_c) at the world origin): ``∂h_m/∂z_c = v_c + ω_c × h_m`` on
         the columns that move the marker's segment, 0 elsewhere (one array read, no look-up per
         joint)."""
         if not self._jacobians_ready:
-            raise RuntimeError("marker_jacobian needs update() first (update_positions computes no Jacobian)")
+            raise RuntimeError(
+                "marker_jacobian needs update() or update_geometry() first (update_positions computes no Jacobian)"
+            )
         positions = self.marker_positions()
         world_jacobian = self.data.J
         moment = (skew(positions).reshape(-1, 3) @ world_jacobian[3:]).reshape(-1, 3, self.n)  # [h]× J_ω
