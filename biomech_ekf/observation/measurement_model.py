@@ -3,8 +3,8 @@
 For a state ``x = [z, ż, z̈]`` (each of size n):
 
 * marker m on segment i at ``p`` (segment frame):  ``h_m = r_i + A_i p``;
-  ``∂h_m/∂z = J_v + [ω-columns] × (A_i p)``  (point Jacobian from the segment's
-  LOCAL_WORLD_ALIGNED joint Jacobian).
+  ``∂h_m/∂z_c = v_c + ω_c × h_m`` on the coordinates c that move segment i, with (v_c, ω_c)
+  column c of the WORLD-frame Jacobian of all joints (Pinocchio's ``data.J``).
 * gyroscope s on segment i:  ``ω_s = A̅_sᵀ W̅_i ż``  = angular part of the IMU frame's LOCAL
   spatial velocity;  ``∂ω_s/∂ż`` = angular rows of its LOCAL frame Jacobian, ``∂ω_s/∂z`` from
   ``getFrameAccelerationDerivatives`` (its ``v_partial_dq``).
