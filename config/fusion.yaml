@@ -31,6 +31,14 @@ fusion_node:
       marker_matching_gain: 0.02
       # Smallest factor on the configured marker variance the matching may reach (it never raises it). [runtime]
       marker_matching_min_scale: 0.1
+      # Weight of one sample in each IMU's gyro and accelerometer variances matched to its innovations
+      # (covariance matching, R = mean(nu nu^T - H P H^T), per IMU and sensor kind; 0 = the std as configured
+      # or sent). Opt-in: MEASURED_NOTE [runtime]
+      imu_matching_gain: 0.0
+      # Smallest factor on an IMU's configured (or message) variances the matching may reach (1 = never below the floor). [runtime]
+      imu_matching_min_scale: 1.0
+      # Largest factor on an IMU's configured (or message) variances the matching may reach. [runtime]
+      imu_matching_max_scale: 100.0
     process_noise:
       # Jerk spectral density of the root translation ((m/s³)²/Hz). [runtime]
       root_translation: 30.0

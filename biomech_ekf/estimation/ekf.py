@@ -102,6 +102,9 @@ class FilterConfig:
     adaptation_gain: float = 0.1  # weight of one update in the averaged consistency ratio
     marker_noise_gain: float = 0.02  # weight of one frame in the matched marker variance (0 = fixed)
     marker_noise_scale_min: float = 0.1  # smallest factor on the configured marker variances
+    imu_noise_gain: float = 0.0  # weight of one sample in each IMU's matched gyro / accel variance (0 = fixed)
+    imu_noise_scale_min: float = 1.0  # smallest factor on an IMU's configured (or message) variances
+    imu_noise_scale_max: float = 100.0  # largest factor on them
     unobserved_after_s: float = 0.02  # no update informed a coordinate for this long: unobserved (> marker period)
     unobserved_decay_s: float = 0.05  # time constant of ż, z̈ decaying toward 0 while unobserved
     joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
@@ -148,6 +151,7 @@ class FilterSnapshot:
     chart: ChartState | None = None  # the root chart's R_ref and last output (root_chart.py)
     marker_noise_scale: float = 1.0
     joint_charts: dict[str, ChartState] | None = None  # the joint charts' (by chart name)
+    imu_noise_scale: np.ndarray | None = None  # (IMUs, 2): matched factor on gyro, accel variances
 
 
 @dataclass
@@ -245,6 +249,7 @@ class MotionEKF:
         n = self.n
         self.process_noise_scale = np.ones(n)  # adaptive factor on each jerk density
         self.marker_noise_scale = 1.0  # matched factor on the marker variances (≤ 1)
+        self.imu_noise_scale = np.ones((len(self.model.imus), 2))  # per IMU: gyro, accel (_match_imu_noise)
         self._consistency = np.ones(n)  # per coordinate: the averaged r_j (see the module docstring)
         self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
         self._informed_variance = np.zeros(2 * n)  # var(z_j), var(ż_j) after that update
@@ -305,6 +310,7 @@ class MotionEKF:
             None if self.chart is None else self.chart.state(),
             self.marker_noise_scale,
             joint_charts={c.name: c.state() for c in self.charts.joints},
+            imu_noise_scale=self.imu_noise_scale.copy(),
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -317,6 +323,8 @@ class MotionEKF:
         self._informed_s = snapshot.informed_s.copy()
         self._informed_variance = snapshot.informed_variance.copy()
         self.marker_noise_scale = snapshot.marker_noise_scale
+        if snapshot.imu_noise_scale is not None and snapshot.imu_noise_scale.shape == self.imu_noise_scale.shape:
+            self.imu_noise_scale = snapshot.imu_noise_scale.copy()
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
         states = dict(snapshot.joint_charts or {})
         if self.chart is not None and snapshot.chart is not None:
@@ -607,6 +615,10 @@ class MotionEKF:
         HP = H @ self.P[:width, :]  # (m, 3n)
         S = HP[:, :width] @ H.T
         blocks = np.arange(count)[:, None] * d + np.arange(d)
+        base_noise = noise_covariance
+        if cfg.imu_noise_gain > 0.0:  # the matched factors (_match_imu_noise): D^½ R D^½ per IMU
+            root = np.sqrt(np.repeat(self.imu_noise_scale[imu_indices, : d // 3], 3, axis=1))  # (s, d)
+            noise_covariance = noise_covariance * root[:, :, None] * root[:, None, :]
         S[blocks[:, :, None], blocks[:, None, :]] += noise_covariance
         S_blocks = S.reshape(count, d, count, d)[np.arange(count), :, np.arange(count), :]
         y_blocks = innovation.reshape(count, d)
@@ -647,7 +659,49 @@ class MotionEKF:
             return report
         if self._apply(W[:, :-1].T @ W[:, -1], W[:, :-1].T @ W[:, :-1], report):
             report.used = int(accepted.sum())
+            if cfg.imu_noise_gain > 0.0:
+                self._match_imu_noise(
+                    imu_indices[accepted],
+                    y_blocks[accepted],
+                    S_blocks[accepted],
+                    noise_covariance[accepted],
+                    base_noise[accepted],
+                    1.0 + inflation[accepted],
+                )
         return report
+
+    def _match_imu_noise(
+        self,
+        imus: np.ndarray,
+        innovation: np.ndarray,
+        S: np.ndarray,
+        noise: np.ndarray,
+        base: np.ndarray,
+        stretch: np.ndarray,
+    ) -> None:
+        """Match each IMU's gyro and accelerometer variances to its innovations (covariance
+        matching, Mehra 1972; the Sage–Husa estimator; Mohamed & Schwarz 1999):
+        ``E[ν νᵀ] = H P⁻ Hᵀ + R``, so ``R̂ = ν νᵀ − H P⁻ Hᵀ`` averaged.
+
+        ``imus``: the IMUs the update used; ``innovation`` (s, d) and ``S`` (s, d, d): their
+        innovations and innovation covariances (without the Huber inflation), ``noise``: the scaled
+        noise blocks in S, ``base``: as configured or sent; ``stretch``: ``1/w`` (the Huber
+        weight w). Per IMU and sensor kind the sample ``ŝ = ⅓ Σ_a (w² ν_a² − (H P⁻ Hᵀ)_aa) / r_a``
+        (r: the configured or message variance; a sample beyond the gate counts with its Huber-
+        clipped innovation, so an outlier cannot inflate the noise) is averaged with weight
+        ``imu_noise_gain`` into :attr:`imu_noise_scale`, bounded to [``imu_noise_scale_min``,
+        ``imu_noise_scale_max``] (the bounds keep the average positive where single samples are not).
+        """
+        cfg = self.config
+        count, d = base.shape[0], base.shape[1]
+        predicted = np.einsum("kaa->ka", S) - np.einsum("kaa->ka", noise)  # (H P⁻ Hᵀ)_aa
+        clipped = innovation / stretch[:, None]
+        sample = (clipped * clipped - predicted) / np.einsum("kaa->ka", base)
+        sample = sample.reshape(count, d // 3, 3).mean(axis=2)
+        scale = self.imu_noise_scale.copy()  # snapshots keep the old one
+        kinds = slice(0, d // 3)
+        scale[imus, kinds] += cfg.imu_noise_gain * (sample - scale[imus, kinds])
+        self.imu_noise_scale = np.clip(scale, cfg.imu_noise_scale_min, cfg.imu_noise_scale_max)
 
     # ------------------------------------------------------------------ limits
     def _soft_limits(self) -> int:

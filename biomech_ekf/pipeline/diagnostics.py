@@ -158,6 +158,10 @@ def _filter_status(pipeline: Pipeline, silent: set[str], inputs: InputCounters, 
         "visible_markers": str(stats.visible_markers),
         "marker_nis_mean": f"{stats.marker_nis_mean:.3f}",
         "imu_nis_mean": f"{stats.imu_nis_mean:.3f}",
+        "imu_noise_scale": ",".join(
+            f"{name}={gyro:.3g}/{accel:.3g}"
+            for name, (gyro, accel) in zip(pipeline.model.imu_names, stats.imu_noise_scale, strict=False)
+        ),
         "marker_rms_residual_mm": f"{stats.marker_rms_residual_m * 1000.0:.2f}",
         "step_time_ms": f"{stats.step_time_s * 1000.0:.3f}",
         "unknown_labels": str(sum(stats.unknown_labels.values())),

@@ -121,6 +121,27 @@ PARAMETERS: tuple[Parameter, ...] = (
         True,
     ),
     Parameter(
+        "noise.imu_matching_gain",
+        _F.imu_noise_gain,
+        "Weight of one sample in each IMU's gyro and accelerometer variances matched to its innovations "
+        "(0 = the std as configured or sent; opt-in).",
+        True,
+        allow_zero=True,
+    ),
+    Parameter(
+        "noise.imu_matching_min_scale",
+        _F.imu_noise_scale_min,
+        "Smallest factor on an IMU's configured (or message) variances the matching may reach (1 = never below "
+        "the floor).",
+        True,
+    ),
+    Parameter(
+        "noise.imu_matching_max_scale",
+        _F.imu_noise_scale_max,
+        "Largest factor on an IMU's configured (or message) variances the matching may reach.",
+        True,
+    ),
+    Parameter(
         "process_noise.unobserved_after_s",
         _F.unobserved_after_s,
         "A coordinate no update informed for this long is unobserved (s; must exceed the marker period).",
@@ -560,6 +581,9 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "process_noise.adaptation_gain": (FilterConfig, "adaptation_gain"),
     "noise.marker_matching_gain": (FilterConfig, "marker_noise_gain"),
     "noise.marker_matching_min_scale": (FilterConfig, "marker_noise_scale_min"),
+    "noise.imu_matching_gain": (FilterConfig, "imu_noise_gain"),
+    "noise.imu_matching_min_scale": (FilterConfig, "imu_noise_scale_min"),
+    "noise.imu_matching_max_scale": (FilterConfig, "imu_noise_scale_max"),
     "process_noise.unobserved_after_s": (FilterConfig, "unobserved_after_s"),
     "process_noise.unobserved_decay_s": (FilterConfig, "unobserved_decay_s"),
     "limits.joint_std": (FilterConfig, "joint_limit_std"),

@@ -160,6 +160,9 @@ class PipelineStats:
     visible_markers: int = 0
     marker_nis_mean: float = float("nan")  # mean NIS / dof of the last marker update (≈ 1 when tuned)
     imu_nis_mean: float = float("nan")
+    # per model IMU (model.imu_names): the matched factors on its gyro, accelerometer variances
+    # (noise.imu_matching_gain; 1 while it is off)
+    imu_noise_scale: np.ndarray = field(default_factory=lambda: np.ones((0, 2)))
     step_time_s: float = float("nan")  # wall time of the last filter step
     marker_rms_residual_m: float = float("nan")
 
@@ -736,6 +739,7 @@ class Pipeline:
         report = self.ekf.update_imus(index, gyro - self.gyro_bias[index], accel if with_accel else None, covariance)
         self.stats.numerical_rejections += int(report.rejected_numerics)
         self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
+        self.stats.imu_noise_scale = self.ekf.imu_noise_scale  # replaced, never changed in place, by the filter
         self.stats.downweighted_imu_samples += report.downweighted
         self.stats.saturated_gyro_samples += report.saturated
         for i in report.gated:
