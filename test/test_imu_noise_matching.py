@@ -1,4 +1,4 @@
-"""IMU noise matched to the innovations (ekf.py ``MotionEKF._match_imu_noise``, noise.imu_matching_*)."""
+"""IMU noise matched to the post-fit residuals (ekf.py ``MotionEKF._match_imu_noise``, noise.imu_matching_*)."""
 
 from __future__ import annotations
 
@@ -47,14 +47,14 @@ def _run(model: BodyModel, gyro_noise: float, accel_noise: float, config: Filter
 
 def test_gyro_noise_4x_the_configured_std_is_matched_and_the_estimate_improves(rigid_body_model: BodyModel) -> None:
     """True gyro noise 0.04 rad/s against a configured 0.01: the gyro variance factor rises to
-    ~16 × what the same filter matches on a gyro as noisy as configured (the innovations also
-    carry the plant's own mismatch there: ~1.5–2), the accelerometer's (noise as configured) stays
-    at 1, and the rotation is estimated better than with the configured std (the old filter)."""
+    ~16 × what the same filter matches on a gyro as noisy as configured (the residuals also carry
+    the plant's own mismatch there: ~2), the accelerometer's (noise as configured) stays at 1, and
+    the rotation is estimated better than with the configured std (the old filter)."""
     fixed, _ = _run(rigid_body_model, 0.04, 0.15, CONFIGURED)
-    matching = dataclasses.replace(CONFIGURED, imu_noise_gain=0.01)
+    matching = dataclasses.replace(CONFIGURED, imu_noise_gain=0.03)
     matched, scale = _run(rigid_body_model, 0.04, 0.15, matching)
     _, scale_as_configured = _run(rigid_body_model, 0.01, 0.15, matching)
-    assert 8.0 < scale[0, 0] / scale_as_configured[0, 0] < 32.0, (scale, scale_as_configured)
+    assert 10.0 < scale[0, 0] / scale_as_configured[0, 0] < 25.0, (scale, scale_as_configured)
     assert scale[0, 1] < 1.5
     assert matched["position"] < 0.75 * fixed["position"], (matched, fixed)
     assert matched["acceleration"] < 0.6 * fixed["acceleration"], (matched, fixed)
@@ -65,7 +65,7 @@ def test_imu_noise_below_the_floor_is_matched_down_only_when_allowed(rigid_body_
     ``imu_noise_scale_min`` below 1 both variance factors go down (toward 1/16) and the estimate
     beats the floor's; with the default minimum 1 they never go below the floor."""
     fixed, _ = _run(rigid_body_model, 0.0025, 0.0375, CONFIGURED)
-    down = dataclasses.replace(CONFIGURED, imu_noise_gain=0.02, imu_noise_scale_min=0.01)
+    down = dataclasses.replace(CONFIGURED, imu_noise_gain=0.03, imu_noise_scale_min=0.01)
     matched, scale = _run(rigid_body_model, 0.0025, 0.0375, down)
     assert scale[0, 0] < 0.25 and scale[0, 1] < 0.25, scale
     assert matched["position"] < 0.85 * fixed["position"], (matched, fixed)
@@ -76,7 +76,7 @@ def test_imu_noise_below_the_floor_is_matched_down_only_when_allowed(rigid_body_
 
 def test_a_spike_leaves_the_matched_noise_alone_and_snapshots_carry_it(rigid_body_model: BodyModel) -> None:
     """An isolated IMU spike is rejected before the matching sees it; the weighted sample after it
-    counts with its Huber-clipped innovation; snapshot / restore carry the factors, and
+    counts with its Huber-clipped residual; snapshot / restore carry the factors, and
     /diagnostics lists them per IMU."""
     model = rigid_body_model
     ekf = MotionEKF(model, dataclasses.replace(CONFIGURED, imu_noise_gain=0.1))
@@ -92,7 +92,8 @@ def test_a_spike_leaves_the_matched_noise_alone_and_snapshots_carry_it(rigid_bod
     np.testing.assert_array_equal(ekf.imu_noise_scale, before)
     report = ekf.update_imus(index, spike, still_accel, noise)  # a second one in a row: weighted
     assert report.used == 1 and report.downweighted == 1
-    # unclipped, its sample 50² / 10⁻⁴ / 3 ≈ 8·10⁶ would take the factor to the ceiling (100) at once
+    # unclipped, its residual (most of the 50 rad/s: the sample is weighted) would take the factor
+    # to the ceiling (100) at once
     assert ekf.imu_noise_scale[0, 0] < 5.0, ekf.imu_noise_scale
     snapshot = ekf.snapshot()
     scale = ekf.imu_noise_scale.copy()

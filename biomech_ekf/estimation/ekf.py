@@ -662,8 +662,8 @@ class MotionEKF:
             if cfg.imu_noise_gain > 0.0:
                 self._match_imu_noise(
                     imu_indices[accepted],
-                    y_blocks[accepted],
-                    S_blocks[accepted],
+                    L,
+                    W[:, -1],
                     noise_covariance[accepted],
                     base_noise[accepted],
                     1.0 + inflation[accepted],
@@ -673,30 +673,38 @@ class MotionEKF:
     def _match_imu_noise(
         self,
         imus: np.ndarray,
-        innovation: np.ndarray,
-        S: np.ndarray,
+        L: np.ndarray,
+        whitened: np.ndarray,
         noise: np.ndarray,
         base: np.ndarray,
         stretch: np.ndarray,
     ) -> None:
-        """Match each IMU's gyro and accelerometer variances to its innovations (covariance
-        matching, Mehra 1972; the Sage–Husa estimator; Mohamed & Schwarz 1999):
-        ``E[ν νᵀ] = H P⁻ Hᵀ + R``, so ``R̂ = ν νᵀ − H P⁻ Hᵀ`` averaged.
+        """Match each IMU's gyro and accelerometer variances to its post-fit residuals (Mehra 1972;
+        the Sage–Husa estimator; Mohamed & Schwarz 1999): ``R̂ = E[ε εᵀ] + H P⁺ Hᵀ``.
 
-        ``imus``: the IMUs the update used; ``innovation`` (s, d) and ``S`` (s, d, d): their
-        innovations and innovation covariances (without the Huber inflation), ``noise``: the scaled
-        noise blocks in S, ``base``: as configured or sent; ``stretch``: ``1/w`` (the Huber
-        weight w). Per IMU and sensor kind the sample ``ŝ = ⅓ Σ_a (w² ν_a² − (H P⁻ Hᵀ)_aa) / r_a``
-        (r: the configured or message variance; a sample beyond the gate counts with its Huber-
-        clipped innovation, so an outlier cannot inflate the noise) is averaged with weight
-        ``imu_noise_gain`` into :attr:`imu_noise_scale`, bounded to [``imu_noise_scale_min``,
-        ``imu_noise_scale_max``] (the bounds keep the average positive where single samples are not).
+        ``imus``: the IMUs the update used; ``whitened``: ``L⁻¹ y``; ``noise``: their scaled noise
+        blocks, ``base``: as configured or sent; ``stretch``: ``1/w`` (the Huber inflation).
+        With the noise R the update used (``noise / w``, block diagonal) and ``S = L Lᵀ``,
+        the post-fit residual is ``ε = y − H Δx = R S⁻¹ y`` and ``H P⁺ Hᵀ = R − R S⁻¹ R``. Per IMU
+        and sensor kind the sample ``ŝ = ⅓ Σ_a (w² ε_a² + (H P⁺ Hᵀ)_aa) / r_a`` (r: the configured
+        or message variance, w: the Huber weight, so a sample beyond the gate counts with its
+        clipped residual and an outlier cannot inflate the noise) is averaged with weight
+        ``imu_noise_gain`` into :attr:`imu_noise_scale` ∈ [``imu_noise_scale_min``, ``imu_noise_scale_max``].
+        A strap wobbling on the skin makes its gyro read rotations far beyond the sensor's noise:
+        its variance then grows and the segment's markers weigh more.
         """
         cfg = self.config
         count, d = base.shape[0], base.shape[1]
-        predicted = np.einsum("kaa->ka", S) - np.einsum("kaa->ka", noise)  # (H P⁻ Hᵀ)_aa
-        clipped = innovation / stretch[:, None]
-        sample = (clipped * clipped - predicted) / np.einsum("kaa->ka", base)
+        effective = stretch[:, None, None] * noise
+        R = np.zeros((count * d, count * d))
+        blocks = np.arange(count)[:, None] * d + np.arange(d)
+        R[blocks[:, :, None], blocks[:, None, :]] = effective
+        # S⁻¹ y = L⁻ᵀ (L⁻¹ y); diag(R S⁻¹ R) = the squared column norms of L⁻¹ R
+        s_inv_y = solve_triangular(L, whitened, lower=True, trans=1, check_finite=False)
+        residual = (effective @ s_inv_y.reshape(count, d, 1))[..., 0]  # ε = R S⁻¹ y per IMU
+        G = solve_triangular(L, R, lower=True, check_finite=False)
+        posterior = np.einsum("kaa->ka", effective) - np.einsum("ij,ij->j", G, G).reshape(count, d)
+        sample = (residual**2 / stretch[:, None] ** 2 + posterior) / np.einsum("kaa->ka", base)
         sample = sample.reshape(count, d // 3, 3).mean(axis=2)
         scale = self.imu_noise_scale.copy()  # snapshots keep the old one
         kinds = slice(0, d // 3)
