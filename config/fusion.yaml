@@ -31,9 +31,12 @@ fusion_node:
       marker_matching_gain: 0.02
       # Smallest factor on the configured marker variance the matching may reach (it never raises it). [runtime]
       marker_matching_min_scale: 0.1
-      # Weight of one sample in each IMU's gyro and accelerometer variances matched to its innovations
-      # (covariance matching, R = mean(nu nu^T - H P H^T), per IMU and sensor kind; 0 = the std as configured
-      # or sent). Opt-in: MEASURED_NOTE [runtime]
+      # Weight of one sample in each IMU's gyro and accelerometer variances matched to its post-fit residuals
+      # (covariance matching, R = mean(eps eps^T + H P+ H^T), a factor per IMU and sensor kind on the std
+      # as configured or sent; 0 = off). Opt-in: for a sensor noisier than its std (a gyro at 4x: rotation
+      # error -47 %) or, with imu_matching_min_scale < 1, quieter. Off by default: strap wobble on the skin is
+      # motion-correlated, not white (simulated subject 1.42 -> 1.41 deg), and on BROAD 15 it costs the
+      # 10 s gap 0.96 -> 5.6 deg (docs/benchmarks.md, section 7). [runtime]
       imu_matching_gain: 0.0
       # Smallest factor on an IMU's configured (or message) variances the matching may reach (1 = never below the floor). [runtime]
       imu_matching_min_scale: 1.0

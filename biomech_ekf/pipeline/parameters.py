@@ -123,7 +123,7 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "noise.imu_matching_gain",
         _F.imu_noise_gain,
-        "Weight of one sample in each IMU's gyro and accelerometer variances matched to its innovations "
+        "Weight of one sample in each IMU's gyro and accelerometer variances matched to its post-fit residuals "
         "(0 = the std as configured or sent; opt-in).",
         True,
         allow_zero=True,
