@@ -700,9 +700,9 @@ class MotionEKF:
         blocks = np.arange(count)[:, None] * d + np.arange(d)
         R[blocks[:, :, None], blocks[:, None, :]] = effective
         # S⁻¹ y = L⁻ᵀ (L⁻¹ y); diag(R S⁻¹ R) = the squared column norms of L⁻¹ R
-        s_inv_y = solve_triangular(L, whitened, lower=True, trans=1, check_finite=False)
+        s_inv_y, _ = lapack.dtrtrs(L, whitened, lower=1, trans=1)  # L: lower, as dpotrf left it
         residual = (effective @ s_inv_y.reshape(count, d, 1))[..., 0]  # ε = R S⁻¹ y per IMU
-        G = solve_triangular(L, R, lower=True, check_finite=False)
+        G, _ = lapack.dtrtrs(L, R, lower=1)
         posterior = np.einsum("kaa->ka", effective) - np.einsum("ij,ij->j", G, G).reshape(count, d)
         sample = (residual**2 / stretch[:, None] ** 2 + posterior) / np.einsum("kaa->ka", base)
         sample = sample.reshape(count, d // 3, 3).mean(axis=2)
