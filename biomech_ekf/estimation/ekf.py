@@ -2,7 +2,8 @@
 
 Prediction: :class:`~biomech_ekf.estimation.plant.ConstantAccelerationPlant` (white jerk), with
 two additions that keep the plant honest on motion nobody tuned it for (and a matched marker
-noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the configured std):
+noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the configured std; opt-in,
+``imu_noise_gain``, a matched noise per IMU and sensor kind, :meth:`MotionEKF._match_imu_noise`):
 
 * **adaptive process noise per coordinate** (covariance matching, Mehra 1972): after an update
   with correction ``Δx = K ν`` the filter expects ``E[Δx_j²] = P⁻_jj − P⁺_jj`` for every state
