@@ -18,12 +18,17 @@ from rosbags.typesys import Stores, get_typestore
 
 from biomech_ekf.bag.estimates import ESTIMATED_MARKERS, JOINT_STATE_FULL, JOINT_STATE_STD, JOINT_STATES
 from biomech_ekf.bag.reader import BagReader, iter_raw
-from biomech_ekf.measurements import Measurement
+from biomech_ekf.measurements import Estimate, Measurement
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import fast_cdr
 from biomech_ekf.msgs import typestore as ts
-from biomech_ekf.msgs.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
+from biomech_ekf.msgs.cdr_templates import (
+    EstimateEncoder,
+    JointStateEncoder,
+    JointTrajectoryEncoder,
+    MarkerArrayEncoder,
+)
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline import replay as replay_module
 from biomech_ekf.pipeline.replay import replay_bag
@@ -87,6 +92,36 @@ def test_templates_give_the_typestore_bytes() -> None:
             )
     with pytest.raises(ValueError, match="2 labels but 1 positions"):
         encoder.encode(1.0, ["a", "b"], np.zeros((1, 3)))
+
+
+def test_the_estimate_encoder_gives_the_bytes_of_the_conversions_messages() -> None:
+    """What the node publishes and replay writes: each output topic's bytes equal the typestore's
+    serialisation of the conversions' message, with and without the std of q̇ and τ."""
+    rng = np.random.default_rng(3)
+    encoder = EstimateEncoder("vicon_world")
+    for names in (("pelvis_tx", "ünï_knee"), ("a", "b", "c")):
+        n = len(names)
+        for with_std in (True, False):
+            estimate = Estimate(
+                stamp_s=float(rng.uniform(0.0, 100.0)),
+                coordinate_names=names,
+                position=rng.normal(size=n),
+                velocity=rng.normal(size=n),
+                acceleration=rng.normal(size=n),
+                effort=rng.normal(size=n),
+                position_std=rng.uniform(size=n),
+                marker_labels=("LASI", "RASI"),
+                marker_positions_m=np.array([[0.1, 0.2, 0.3], [np.nan, 0.0, 1.0]]),
+                velocity_std=rng.uniform(size=n) if with_std else np.zeros(0),
+                effort_std=rng.uniform(size=n) if with_std else np.zeros(0),
+            )
+            assert encoder.joint_states(estimate) == ts.serialize(cv.joint_state_msg(estimate))
+            assert encoder.joint_state_full(estimate) == ts.serialize(cv.joint_trajectory_msg(estimate))
+            assert encoder.joint_state_std(estimate) == ts.serialize(cv.joint_state_std_msg(estimate))
+            expected = cv.marker_array_msg(
+                estimate.stamp_s, ("LASI", "RASI"), estimate.marker_positions_m, "vicon_world"
+            )
+            assert encoder.estimated_markers(estimate) == ts.serialize(expected)
 
 
 def test_the_fast_imu_reader_gives_the_typestore_s_sample() -> None:

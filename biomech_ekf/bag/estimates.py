@@ -14,7 +14,7 @@ from biomech_ekf.bag.lifecycle import BagLifecycle
 from biomech_ekf.bag.writer import BagWriter
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.msgs import typestore as ts
-from biomech_ekf.msgs.cdr_templates import JointStateEncoder, JointTrajectoryEncoder, MarkerArrayEncoder
+from biomech_ekf.msgs.cdr_templates import EstimateEncoder
 
 #: Output topics, the same names the fusion node publishes on.
 JOINT_STATES = "/joint_states"
@@ -27,9 +27,10 @@ class EstimateWriter(BagLifecycle):
     """The node's output topics of a stream of estimates into a new bag (joint_states,
     joint_state_full, estimated_markers unless ``estimated_markers`` is False, joint_state_std).
 
-    The CDR bytes come from :mod:`~biomech_ekf.msgs.cdr_templates` (the same bytes as serialising
-    the messages of :mod:`~biomech_ekf.msgs.conversions`). Use as a context manager, or call
-    :meth:`close` (finish the bag) or :meth:`abort` (remove it).
+    The CDR bytes come from :class:`~biomech_ekf.msgs.cdr_templates.EstimateEncoder`, as the node
+    publishes them (the same bytes as serialising the messages of
+    :mod:`~biomech_ekf.msgs.conversions`). Use as a context manager, or call :meth:`close` (finish
+    the bag) or :meth:`abort` (remove it).
     """
 
     def __init__(self, path: str | Path, world_frame: str = "world", estimated_markers: bool = True) -> None:
@@ -39,8 +40,7 @@ class EstimateWriter(BagLifecycle):
         self.world_frame = world_frame
         self.estimated_markers = estimated_markers
         self.count = 0
-        self._encoders: tuple[JointStateEncoder, JointTrajectoryEncoder, JointStateEncoder] | None = None
-        self._markers = MarkerArrayEncoder(world_frame)
+        self._encoder = EstimateEncoder(world_frame)
 
     def open(self) -> EstimateWriter:
         """Create the bag and its topics (idempotent)."""
@@ -57,28 +57,12 @@ class EstimateWriter(BagLifecycle):
     def write(self, estimate: Estimate) -> None:
         """Write one estimate on every output topic at log time = its stamp."""
         self.open()
-        names = tuple(estimate.coordinate_names)
-        if self._encoders is None or self._encoders[0].names != names:
-            self._encoders = (JointStateEncoder(names), JointTrajectoryEncoder(names), JointStateEncoder(names))
-        joint_states, full, std = self._encoders
-        stamp, bag = estimate.stamp_s, self._bag
-        bag.write_raw(
-            JOINT_STATES, stamp, joint_states.encode(stamp, estimate.position, estimate.velocity, estimate.effort)
-        )
-        bag.write_raw(
-            JOINT_STATE_FULL,
-            stamp,
-            full.encode(stamp, estimate.position, estimate.velocity, estimate.acceleration, estimate.effort),
-        )
-        bag.write_raw(
-            JOINT_STATE_STD, stamp, std.encode(stamp, estimate.position_std, estimate.velocity_std, estimate.effort_std)
-        )
+        stamp, bag, encoder = estimate.stamp_s, self._bag, self._encoder
+        bag.write_raw(JOINT_STATES, stamp, encoder.joint_states(estimate))
+        bag.write_raw(JOINT_STATE_FULL, stamp, encoder.joint_state_full(estimate))
+        bag.write_raw(JOINT_STATE_STD, stamp, encoder.joint_state_std(estimate))
         if self.estimated_markers and estimate.marker_positions_m.size:
-            bag.write_raw(
-                ESTIMATED_MARKERS,
-                stamp,
-                self._markers.encode(stamp, estimate.marker_labels, estimate.marker_positions_m),
-            )
+            bag.write_raw(ESTIMATED_MARKERS, stamp, encoder.estimated_markers(estimate))
         self.count += 1
 
     def close(self) -> None:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
+from biomech_ekf.measurements import Estimate
 from biomech_ekf.msgs import conversions as cv
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR_LE encapsulation
@@ -248,3 +249,44 @@ class MarkerArrayEncoder:
         buf = bytearray(self._data)
         np.frombuffer(buf, dtype=np.uint8)[self._index] = values
         return bytes(buf)
+
+
+class EstimateEncoder:
+    """The CDR bytes of an estimate on each output topic, from the encoders above: what the
+    node publishes and ``replay`` writes (one code path, the same bytes).
+
+    ``joint_states`` (q, q̇, τ), ``joint_state_full`` (one JointTrajectory point with q̈),
+    ``joint_state_std`` (std of q, q̇, τ) and ``estimated_markers`` (in ``world_frame``)."""
+
+    def __init__(self, world_frame: str = "world") -> None:
+        self._names: tuple[str, ...] | None = None
+        self._joint_states = self._std = JointStateEncoder(())
+        self._full = JointTrajectoryEncoder(())
+        self._markers = MarkerArrayEncoder(world_frame)
+
+    def _layout(self, names: Sequence[str]) -> None:
+        names = tuple(names)
+        if names != self._names:
+            self._names = names
+            self._joint_states, self._full, self._std = (
+                JointStateEncoder(names),
+                JointTrajectoryEncoder(names),
+                JointStateEncoder(names),
+            )
+
+    def joint_states(self, estimate: Estimate) -> bytes:
+        self._layout(estimate.coordinate_names)
+        return self._joint_states.encode(estimate.stamp_s, estimate.position, estimate.velocity, estimate.effort)
+
+    def joint_state_full(self, estimate: Estimate) -> bytes:
+        self._layout(estimate.coordinate_names)
+        return self._full.encode(
+            estimate.stamp_s, estimate.position, estimate.velocity, estimate.acceleration, estimate.effort
+        )
+
+    def joint_state_std(self, estimate: Estimate) -> bytes:
+        self._layout(estimate.coordinate_names)
+        return self._std.encode(estimate.stamp_s, estimate.position_std, estimate.velocity_std, estimate.effort_std)
+
+    def estimated_markers(self, estimate: Estimate) -> bytes:
+        return self._markers.encode(estimate.stamp_s, estimate.marker_labels, estimate.marker_positions_m)

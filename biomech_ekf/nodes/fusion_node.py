@@ -58,6 +58,7 @@ from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import routes
 from biomech_ekf.msgs import typestore as ts
+from biomech_ekf.msgs.cdr_templates import EstimateEncoder
 from biomech_ekf.msgs.routes import Route
 from biomech_ekf.nodes.executor import make_executor, spin
 from biomech_ekf.nodes.ros_common import (
@@ -145,6 +146,7 @@ class FusionNode(Node):
         self.pipeline = Pipeline(model, config, bias)
         self.model_file = model_file
         self.world_frame = self.values["frames.world"]
+        self._encoder = EstimateEncoder(self.world_frame)  # the output bytes, as replay writes them
 
         out = reliable_qos(10)
         self._pub_joint_states = self.create_publisher(JointState, "joint_states", out)
@@ -282,22 +284,20 @@ class FusionNode(Node):
         self.get_logger().warning(message)
 
     def _publish_estimate(self, estimate: Estimate) -> None:
+        encoder = self._encoder
         if self._rate_timer is None:
-            self._pub_joint_states.publish(ts.serialize(cv.joint_state_msg(estimate)))
+            self._pub_joint_states.publish(encoder.joint_states(estimate))
         if self._pub_full.get_subscription_count():
-            self._pub_full.publish(ts.serialize(cv.joint_trajectory_msg(estimate)))
+            self._pub_full.publish(encoder.joint_state_full(estimate))
         if estimate.marker_positions_m.size and self._pub_markers.get_subscription_count():
-            msg = cv.marker_array_msg(
-                estimate.stamp_s, estimate.marker_labels, estimate.marker_positions_m, self.world_frame
-            )
-            self._pub_markers.publish(ts.serialize(msg))
+            self._pub_markers.publish(encoder.estimated_markers(estimate))
         if self._pub_std.get_subscription_count():
-            self._pub_std.publish(ts.serialize(cv.joint_state_std_msg(estimate)))
+            self._pub_std.publish(encoder.joint_state_std(estimate))
 
     def _on_publish_rate(self) -> None:
         estimate = self.latest_estimate
         if estimate is not None:
-            self._pub_joint_states.publish(ts.serialize(cv.joint_state_msg(estimate)))
+            self._pub_joint_states.publish(self._encoder.joint_states(estimate))
 
     # ------------------------------------------------------------------ diagnostics
     def _update_rates(self, now: float) -> None:
