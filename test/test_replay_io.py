@@ -124,6 +124,52 @@ def test_the_estimate_encoder_gives_the_bytes_of_the_conversions_messages() -> N
             assert encoder.estimated_markers(estimate) == ts.serialize(expected)
 
 
+def _xyz(point) -> tuple[float, float, float]:
+    return (point.x, point.y, point.z)
+
+
+def _marker_fields(msg) -> list[tuple]:
+    """What the conversion reads of each marker (the position as an (x, y, z) tuple)."""
+    return [
+        (
+            m.header.stamp.sec,
+            m.header.stamp.nanosec,
+            m.header.frame_id,
+            m.ns,
+            m.id,
+            m.action,
+            m.text,
+            _xyz(m.pose.position),
+        )
+        for m in msg.markers
+    ]
+
+
+def test_the_marker_reader_s_remembered_layouts_give_the_typestore_s_fields() -> None:
+    """A marker laid out as an earlier one is read from that layout: another label of the same
+    length, another frame, other sequence contents, another position in the array (alignment)
+    must be parsed afresh, and every message read gives the typestore's fields."""
+    rng = np.random.default_rng(4)
+    fast_cdr._RECORDS.clear()
+    messages = []
+    label_sets = (["LASI", "RASI"], ["LASJ", "RASI"], ["RASI", "LASI"], ["A", "RASI"], ["ABCDE", "RASI", "LASI"])
+    for labels, frame in ((labels, "world") for labels in label_sets):
+        for k in range(3):  # stamps, positions and DELETE actions change; the layout does not
+            positions = rng.normal(size=(2, 3))
+            positions[k % 2, 0] = np.nan if k == 2 else positions[k % 2, 0]
+            messages.append(cv.marker_array_msg(10.0 + 0.01 * k, labels, positions, frame))
+        messages.append(cv.marker_array_msg(11.0, labels, rng.normal(size=(2, 3)), "wrld2"))  # same length
+    with_points = cv.marker_array_msg(12.0, ["A"], [[1.0, 2.0, 3.0]], "world")
+    point = with_points.markers[0].pose.position
+    for x in (0.5, 0.25):  # a non-empty sequence whose content changes at the same length
+        messages.append(replace(with_points, markers=[replace(with_points.markers[0], points=[replace(point, x=x)])]))
+    messages.append(cv.marker_array_msg(13.0, [], np.zeros((0, 3)), "world"))
+    for msg in messages:
+        raw = ts.serialize(msg)
+        assert _marker_fields(fast_cdr.marker_array_view(raw)) == _marker_fields(ts.deserialize(raw, ts.MARKER_ARRAY))
+    assert len(fast_cdr._RECORDS) >= 4  # the layouts were remembered (and read from)
+
+
 def test_the_fast_imu_reader_gives_the_typestore_s_sample() -> None:
     rng = np.random.default_rng(2)
     for frame_id in ("", "i", "imu", "thigh_imu", "ünï_ImU_12345"):  # every alignment after the string
