@@ -295,3 +295,21 @@ def test_gap_is_bridged_from_both_ends(full_body_model: BodyModel) -> None:
     joints = [i for i, g in enumerate(model.coordinate_groups) if g == "joint"]
     assert 0.85 <= within[inside(s.times_s)][:, gap].mean() <= 1.0
     assert 0.85 <= within[outside(s.times_s)][:, joints].mean() <= 1.0
+
+
+# ---------------------------------------------------------------------- what the smoothed std is made of
+def test_smoothed_std_is_the_white_jerk_posterior(full_body_model: BodyModel) -> None:
+    """All markers visible, the smoothed pass's error is its noise response (the same session without
+    marker noise is within its std by far) and that response is the share of the reported variance
+    the white-jerk posterior predicts for a smooth truth, ∫ H² ω²ᵏ / ∫ H ω²ᵏ with H = 1 / (1 + u⁶):
+    5/6 for q, 1/2 for q̇, 1/6 for τ (tied to z̈ by the mass matrix). So the τ std over-covers
+    (docs/benchmarks.md, S1b): its variance is ~6× the error's, the rest being the prior's
+    jerk above the smoother's bandwidth, which simulated gait does not have."""
+    from biomech_ekf.bench.smoothing import error_decomposition
+
+    result = error_decomposition(full_body_model, seed=1, noise_m=0.001, duration_s=4.0)
+    for quantity, share in (("position", 5 / 6), ("velocity", 1 / 2), ("effort", 1 / 6)):
+        noise = float(np.median(result[quantity]["noise"]))
+        assert abs(noise - share) < 0.25 * share, (quantity, noise)
+        assert float(np.median(result[quantity]["bias"])) < 0.05
+    assert float(np.max(result["effort"]["bias"])) < 0.05

@@ -213,6 +213,82 @@ def all_visible(model: BodyModel, quick: bool, seed: int = 1) -> dict:
     return {"duration_s": duration, "rows": rows}
 
 
+# ---------------------------------------------------------------------- 1b. what the std is made of
+def error_decomposition(
+    model: BodyModel, seed: int = 1, noise_m: float = 0.001, duration_s: float = 12.0, motion_style: str = "auto"
+) -> dict:
+    """The smoothed error split into the smoother's *bias* (the same session without marker noise:
+    every random stream of the simulation is independent, so the motion is the same) and its
+    *noise response* (noisy − noise-free estimate), each as a share of the variance the smoother
+    reports (``std²``), per joint coordinate, for q, q̇ and τ; all markers visible.
+
+    Both passes use the simulated noise as marker std and no marker-noise matching
+    (``marker_noise_gain`` 0): one linear(ised) smoother with the right ``R``. For a white-jerk
+    prior ``q/ω⁶`` and a truth with no content near the smoother's bandwidth ``(q/r)^⅙`` the
+    noise response is ``∫ r H² ω²ᵏ / ∫ r H ω²ᵏ`` of the posterior variance (``H = 1 / (1 + u⁶)``):
+    5/6 for z, 1/2 for ż, 1/6 for z̈ (and τ, which the mass matrix ties to z̈); the rest of the
+    posterior is the prior's claim of jerk content above the bandwidth.
+    """
+    sessions = [
+        simulate_session(
+            model,
+            SimulationConfig(
+                duration_s=duration_s,
+                seed=seed,
+                marker_noise_m=noise,
+                dropout_probability=0.0,
+                include_cluster_markers=False,
+                motion_style=motion_style,
+            ),
+        )
+        for noise in (noise_m, 0.0)
+    ]
+    config = PipelineConfig(filter=FilterConfig(marker_std_m=noise_m, marker_noise_gain=0.0))
+    (noisy, _, _, _), (clean, _, _, _) = (
+        smoothed_run(model, s.marker_frames, s.imu_samples, Variant.MARKERS, None, config) for s in sessions
+    )
+    truth = sessions[0].truth_series()
+    a, b = series_from_estimates(noisy), series_from_estimates(clean)
+    index = np.clip(np.searchsorted(truth.times_s, a.times_s - 1e-9), 0, truth.times_s.size - 1)
+    mask = (a.times_s >= 0.5) & (a.times_s <= duration_s - 0.5)
+    columns = _joints(model)
+    out: dict[str, Any] = {"cover": coverage(noisy, truth, mask, columns)}
+    for quantity, std_name in (("position", "position_std"), ("velocity", "velocity_std"), ("effort", "effort_std")):
+        variance = np.mean(np.array([getattr(e, std_name) for e in noisy])[mask][:, columns] ** 2, axis=0)
+        bias = (getattr(b, quantity) - getattr(truth, quantity)[index])[mask][:, columns]
+        response = (getattr(a, quantity) - getattr(b, quantity))[mask][:, columns]
+        out[quantity] = {
+            "bias": np.mean(bias**2, axis=0) / variance,
+            "noise": np.mean(response**2, axis=0) / variance,
+        }
+    return out
+
+
+def run_decomposition(model: BodyModel, cases: list[tuple[str, int, float]]) -> list[dict]:
+    """:func:`error_decomposition` of each ``(motion style, seed, noise m)``: one line each with the
+    median over joint coordinates (and the largest bias share) of q, q̇ and τ."""
+    print(
+        "\n## S1b. What the smoothed std is made of (12 s, all markers visible; median over joint coordinates "
+        "of bias² / std² and noise response² / std²; 5/6, 1/2, 1/6 of std² for a white-jerk prior over a "
+        "truth with no content at the smoother's bandwidth)"
+    )
+    header = f"{'case':<18}" + "".join(f"{q + ' bias/noise (max bias)':>30}" for q in ("q", "q̇", "τ"))
+    header += "   cover q/q̇/τ"
+    print(header + "\n" + "-" * len(header))
+    rows = []
+    for style, seed, noise in cases:
+        result = error_decomposition(model, seed, noise, 12.0, style)
+        text = f"{style} {seed} {noise * 1000:.0f} mm".ljust(18)
+        for quantity in ("position", "velocity", "effort"):
+            part = result[quantity]
+            text += f"{np.median(part['bias']):>13.3f} /{np.median(part['noise']):>6.3f} ({np.max(part['bias']):>5.2f})"
+        c = result["cover"]
+        text += f"   {100 * c['position']:>3.0f}/{100 * c['velocity']:>3.0f}/{100 * c['effort']:>3.0f} %"
+        print(text, flush=True)
+        rows.append({"style": style, "seed": seed, "noise_m": noise} | result)
+    return rows
+
+
 # ---------------------------------------------------------------------- 2. gaps
 def gaps(model: BodyModel, quick: bool, out_dir: Path, seed: int = 1) -> dict:
     if quick:
@@ -417,9 +493,17 @@ if __name__ == "__main__":
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--out", default="bench_results")
     parser.add_argument("--json")
+    parser.add_argument(
+        "--decompose", action="store_true", help="only S1b: the smoothed error split into bias and noise response"
+    )
     args = parser.parse_args()
     limit_blas_threads()
+    if args.decompose:
+        run_decomposition(
+            BodyModel.load(default_model_file()),
+            [("gait", 1, 0.001), ("gait", 1, 0.003), ("gait", 2, 0.001), ("stress", 1, 0.001)],
+        )
+        raise SystemExit(0)
     result = run_smoothing(args.quick, Path(args.out))
     if args.json:
-
         write_json(args.json, result)

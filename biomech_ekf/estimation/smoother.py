@@ -37,6 +37,7 @@ into the earlier chart to first order, which is what the filter's linearisation 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
@@ -84,6 +85,12 @@ class PlantTransition:
             out *= self.decay[:, None]
         return out
 
+    def right(self, M: np.ndarray) -> np.ndarray:
+        """M A for M (m, 3n), blockwise."""
+        m, n3 = M.shape
+        scaled = M if self.decay is None else M * self.decay[None, :]
+        return np.einsum("mai,ab->mbi", scaled.reshape(m, 3, n3 // 3), transition_block(self.dt_s)).reshape(m, n3)
+
     def apply(self, x: np.ndarray) -> np.ndarray:
         return self.left(x[:, None])[:, 0]
 
@@ -104,6 +111,13 @@ class ChartTransition:
             out[indices] = G @ M[indices]
         return out
 
+    def right(self, M: np.ndarray) -> np.ndarray:
+        """M A."""
+        out = np.array(M, dtype=float, copy=True)
+        for indices, G in self.blocks:
+            out[:, indices] = M[:, indices] @ G
+        return out
+
     @property
     def nbytes(self) -> int:
         return sum(i.nbytes + G.nbytes for i, G in self.blocks)
@@ -117,6 +131,9 @@ class MatrixTransition:
 
     def left(self, M: np.ndarray) -> np.ndarray:
         return self.A @ M
+
+    def right(self, M: np.ndarray) -> np.ndarray:
+        return M @ self.A
 
     @property
     def nbytes(self) -> int:
@@ -358,3 +375,119 @@ class NodeRecorder:
         )
         self._append(node, ekf.x, ekf.P)
         self.recentrings += 1
+
+
+# ---------------------------------------------------------------------- the observed jerk's share of P
+# The smoothed covariance is the sum of the smoothed error's responses to independent sources: the
+# initial error, the measurement noise, and the plant's jerk. The jerk's response can be followed
+# on its own through the recorded chain: forwards, the filter error of jerk alone is
+# ``e⁻ = A e − w``, ``e⁺ = L e⁻`` with ``L = I − K H = P⁺ (P⁻)⁻¹`` (exact for the Kalman update and
+# the linearised EKF update alike), so its covariance is ``D⁻ = A D⁺ Aᵀ + Q``, ``D⁺ = L D⁻ Lᵀ``;
+# backwards, ``e^s_k = (I − J A) e_k + J e^s_{k+1} + J w_k``, and writing ``e^s_{k+1} = M_{k+1}
+# e_{k+1} + u_{k+1}`` (``u`` independent of the filter error at k+1)::
+#
+#     M_k   = I − J A + J M_{k+1} L_{k+1} A
+#     D^s_k = M_k D⁺_k M_kᵀ + Ψ Q Ψᵀ + J (D^s_{k+1} − M_{k+1} D⁺_{k+1} M_{k+1}ᵀ) Jᵀ,  Ψ = J (I − M_{k+1} L_{k+1})
+#
+# (the smoother is linear in its sources, so each source's response has a covariance of its own;
+# checked against Monte Carlo in test/test_smoother.py). Only
+# the jerk of the coordinates the step observed (``Q`` restricted to them) is followed: the jerk of
+# a coordinate in a gap is the motion the markers missed, and stays in.
+
+
+def update_map(node: Node) -> np.ndarray | None:
+    """``L = P⁺ (P⁻)⁻¹`` of the updates at ``node`` (None: no update, L = I)."""
+    if node.P_prior is None or node.P is node.P_prior or np.array_equal(node.P, node.P_prior):
+        return None
+    return _solve_spd(node.P_prior, node.P).T  # (P⁻⁻¹ P⁺)ᵀ = P⁺ P⁻⁻¹, both symmetric
+
+
+def observed_jerk(node: Node, following: Node) -> np.ndarray | None:
+    """The process noise ``Q = P⁻ − A P Aᵀ`` of the step to ``following``, restricted to the
+    coordinates the step observed (the unobserved ones are those its decay moves) and to each
+    coordinate's own 3×3 block (the plant's Q is per coordinate); None for a chart step (no noise)."""
+    transition = following.transition
+    if not isinstance(transition, PlantTransition) or following.P_prior is None:
+        return None
+    n = node.x.size // 3
+    diff = following.P_prior - transition.left(transition.left(node.P).T).T
+    observed = np.ones(n, dtype=bool) if transition.decay is None else transition.decay[n : 2 * n] >= 1.0
+    rows = np.flatnonzero(observed)
+    Q = np.zeros_like(diff)
+    for a in range(3):
+        for b in range(3):
+            Q[a * n + rows, b * n + rows] = diff[a * n + rows, b * n + rows]
+    return Q
+
+
+def forward_jerk_response(nodes: list[Node], start: np.ndarray) -> list[np.ndarray]:
+    """``D⁺`` at every node of ``nodes`` (the filter error's covariance from the observed jerk
+    alone) from ``start`` at the first node (zero at an initialisation)."""
+    out = [start]
+    for node, following in pairwise(nodes):
+        assert following.transition is not None
+        D = following.transition.left(following.transition.left(out[-1]).T).T
+        Q = observed_jerk(node, following)
+        if Q is not None:
+            D = D + Q
+        L = update_map(following)
+        out.append(D if L is None else L @ D @ L.T)
+    return out
+
+
+@dataclass
+class JerkResponse:
+    """The smoothed response at one node: ``e^s = M e⁺ + u``; ``smoothed`` = D^s, ``filtered`` = M D⁺ Mᵀ."""
+
+    M: np.ndarray
+    smoothed: np.ndarray
+    filtered: np.ndarray
+
+    @classmethod
+    def at_end(cls, D: np.ndarray) -> JerkResponse:
+        """The last node smoothed from its own posterior: D^s = D⁺."""
+        return cls(np.eye(D.shape[0]), D, D)
+
+
+def smooth_jerk_response(
+    node: Node, following: Node, gain: np.ndarray, D: np.ndarray, later: JerkResponse
+) -> JerkResponse:
+    """The recursion above, one step back: ``node``'s response from ``following``'s (``later``);
+    ``gain`` the RTS gain J of ``node``, ``D`` its ``D⁺``."""
+    transition = following.transition
+    assert transition is not None
+    L = update_map(following)
+    ML = later.M if L is None else later.M @ L
+    M = np.eye(D.shape[0]) - transition.right(gain) + gain @ transition.right(ML)
+    filtered = M @ D @ M.T
+    smoothed = filtered + gain @ (later.smoothed - later.filtered) @ gain.T
+    Q = observed_jerk(node, following)
+    if Q is not None:
+        psi = gain - gain @ ML
+        smoothed = smoothed + psi @ Q @ psi.T
+    return JerkResponse(M, 0.5 * (smoothed + smoothed.T), filtered)
+
+
+def smooth_piece_with_jerk_response(
+    nodes: list[Node],
+    responses: list[np.ndarray],
+    later: JerkResponse,
+    x_end: np.ndarray | None = None,
+    P_end: np.ndarray | None = None,
+):
+    """:func:`smooth_piece` (the same states, bit for bit) yielding ``(index, x_k|N, P_k|N,
+    JerkResponse)``; ``responses`` the nodes' ``D⁺`` (:func:`forward_jerk_response`), ``later`` the
+    last node's smoothed response (:meth:`JerkResponse.at_end`, or the one from beyond the window)."""
+    if not nodes:
+        return
+    x = nodes[-1].x if x_end is None else x_end
+    P: np.ndarray | None = nodes[-1].P if P_end is None else P_end
+    response = later
+    yield len(nodes) - 1, x, P, response
+    for k in range(len(nodes) - 2, -1, -1):
+        x, P = rts_step(nodes[k], nodes[k + 1], x, P, cache_gain=True)
+        gain = nodes[k].gain
+        assert P is not None and gain is not None  # rts_step carries P and cached the gain
+        response = smooth_jerk_response(nodes[k], nodes[k + 1], gain, responses[k], response)
+        nodes[k].gain = None
+        yield k, x, P, response

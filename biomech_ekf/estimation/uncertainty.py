@@ -13,7 +13,10 @@ For a state ``x = [z, ż, z̈]`` with covariance ``P`` (filtered or smoothed), i
   included. Approximations: first order (the torque's curvature left out); force-plate wrenches
   exact and moving with their segment in the linearisation; the root's residual mapped to the
   published convention with ``τ_out = J(b)ᵀ J(a)⁻ᵀ τ`` at the estimate (the map's own
-  uncertainty left out).
+  uncertainty left out). ``P_effort`` replaces ``P`` in it when given: the smoothed pass's
+  covariance without the observed coordinates' jerk (``P^s − D^s``, estimation/smoother.py): the
+  white-jerk prior's share of the z̈ variance, ~5/6 of it, is jerk above the smoother's bandwidth
+  that a smooth motion does not have, not torque error.
 """
 
 from __future__ import annotations
@@ -39,17 +42,24 @@ def _maps(chart, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def output_std(
-    charts, torque_jacobian: np.ndarray, x: np.ndarray, P: np.ndarray, out: OutputState
+    charts,
+    torque_jacobian: np.ndarray,
+    x: np.ndarray,
+    P: np.ndarray,
+    out: OutputState,
+    P_effort: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(std of the published velocities, std of the published generalised forces).
 
     ``charts``: the filter's Euler charts (``ekf.charts`` or ``[ekf.chart]``; None or empty: none);
-    ``torque_jacobian``: ∂τ/∂x (n, 3n) at x (:meth:`InverseDynamics.torques_and_jacobian`).
+    ``torque_jacobian``: ∂τ/∂x (n, 3n) at x (:meth:`InverseDynamics.torques_and_jacobian`);
+    ``P_effort``: the covariance ``Σ_τ = (∂τ/∂x) P_effort (∂τ/∂x)ᵀ`` is taken of (None: ``P``).
     """
     n = x.size // 3
     z = x[:n]
     jacobian = torque_jacobian
-    JP = jacobian @ P  # one GEMM: only diagonals (and 3×3 blocks) of Σ_τ = J P Jᵀ are needed
+    # one GEMM: only diagonals (and 3×3 blocks) of Σ_τ = J P Jᵀ are needed
+    JP = jacobian @ (P if P_effort is None else P_effort)
     var_v = np.diagonal(P)[n : 2 * n].copy()
     var_tau = np.einsum("ij,ij->i", JP, jacobian)
     for chart in charts or ():

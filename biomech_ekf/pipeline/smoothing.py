@@ -47,12 +47,15 @@ from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
 from biomech_ekf.estimation.root_chart import published_state
 from biomech_ekf.estimation.smoother import (
     ChartTransition,
+    JerkResponse,
     Node,
     NodeRecorder,
     filter_charts,
+    forward_jerk_response,
     rts_step,
     set_chart_references,
     smooth_piece,
+    smooth_piece_with_jerk_response,
 )
 from biomech_ekf.estimation.uncertainty import output_std
 from biomech_ekf.measurements import Estimate
@@ -85,7 +88,9 @@ class OutputConverter:
         references: np.ndarray | None,
         wrenches: dict[str, np.ndarray],
         filtered: Estimate,
+        P_effort: np.ndarray | None = None,
     ) -> Estimate:
+        """``P_effort``: the covariance the τ std is taken of (None: ``P``; see :func:`output_std`)."""
         holder, n = self.holder, self.n
         if wrenches:
             self.dynamics.world_wrenches = wrenches
@@ -95,7 +100,7 @@ class OutputConverter:
         holder.x, holder.P = x, P
         effort, torque_jacobian = self.dynamics.torques_and_jacobian(x[:n], x[n : 2 * n], x[2 * n :])
         out = published_state(holder, effort)
-        velocity_std, effort_std = output_std(self.charts, torque_jacobian, x, P, out)
+        velocity_std, effort_std = output_std(self.charts, torque_jacobian, x, P, out, P_effort)
         markers = filtered.marker_positions_m
         if markers.size:
             self.measurement_model.update_positions(x[:n])
@@ -273,6 +278,7 @@ class SmoothingConfig:
     long_gap_s: float = 1.2
     long_gap_exponent: float = 3.5
     unseen_process_noise_max: float = 2.0
+    torque_std_observed_jerk: bool = False
 
 
 @dataclass
@@ -285,6 +291,7 @@ class SmoothingFilterConfig(FilterConfig):
     long_gap_exponent: float = 2.5
     long_gap_decay_min_s: float = 0.02
     unseen_process_noise_max: float = 1.0  # > 1: adaptive noise up to this on a segment without its markers
+    torque_std_observed_jerk: bool = True  # False: the τ std without the observed coordinates' jerk (smoother.py)
 
     def gap_decay_s(self, length_s: float) -> float:
         """The rates' decay time constant in a gap of ``length_s``."""
@@ -331,6 +338,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         long_gap_s=smoothing.long_gap_s,
         long_gap_exponent=smoothing.long_gap_exponent,
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
+        torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
     )
 
 
@@ -708,6 +716,30 @@ class FixedIntervalSmoother:
         elif kind == "restore":
             ekf.restore(op[1])
 
+    def _jerk_response_starts(self, starts: list[int], ends: list[int]) -> list[np.ndarray | None]:
+        """``D⁺`` (estimation/smoother.py: the filter error's covariance from the observed
+        coordinates' jerk alone) at each segment's first node, by one more forward pass over the
+        segments (None for the first segment: its pieces start at an initialisation, D = 0)."""
+        replica = self._replica()
+        out: list[np.ndarray | None] = [None]
+        for s in range(len(starts) - 1):
+            recorder = NodeRecorder()
+            replica.observer = None
+            (self._initial if s == 0 else self.ops[starts[s]][1]).restore(replica)
+            replica.observer = recorder
+            if s > 0:
+                recorder.start(replica)
+            for p in range(starts[s] + (1 if s > 0 else 0), ends[s]):
+                self._run(replica, self.ops[p])
+            recorder.sync(replica)
+            pieces = [*recorder.pieces, *([recorder.nodes] if recorder.nodes else [])]
+            D_end: np.ndarray | None = None
+            for i, piece in enumerate(pieces):
+                carried = out[s] if s > 0 and i == 0 else None
+                D_end = forward_jerk_response(piece, np.zeros_like(piece[0].P) if carried is None else carried)[-1]
+            out.append(D_end if recorder.nodes else None)
+        return out
+
     def smoothed(self) -> list[Estimate]:
         """The smoothed estimates, one per filtered estimate, in the same order."""
         stats = self.stats
@@ -724,9 +756,17 @@ class FixedIntervalSmoother:
         stats.segments = len(starts)
         converter = OutputConverter(self.pipeline)
         result: list[Estimate | None] = [None] * len(entries)
+        began = time.perf_counter()
+        response_starts = (
+            self._jerk_response_starts(starts, ends)
+            if not getattr(self.pipeline.config.filter, "torque_std_observed_jerk", True)
+            else None
+        )
+        stats.recompute_s += time.perf_counter() - began
         replica = self._replica()
         positions = [e.position for e in entries]
         carry: tuple[np.ndarray, np.ndarray] | None = None  # smoothed state at the next segment's start
+        carry_response: JerkResponse | None = None  # and its observed-jerk response (response_starts)
         for s in range(len(starts) - 1, -1, -1):
             start, end = starts[s], ends[s]
             final = s == len(starts) - 1
@@ -766,6 +806,7 @@ class FixedIntervalSmoother:
             stats.peak_segment_bytes = max(stats.peak_segment_bytes, sum(n.nbytes for p in pieces for n in p))
             stats.recompute_s += time.perf_counter() - began
             carry_out = None
+            carry_response_out = None
             for i in range(len(pieces) - 1, -1, -1):
                 piece = pieces[i]
                 is_open = piece is open_piece
@@ -783,18 +824,35 @@ class FixedIntervalSmoother:
                 stats.recentrings += sum(isinstance(node.transition, ChartTransition) for node in piece[: last + 1])
                 began = time.perf_counter()
                 x0 = P0 = None
-                for k, x, P in smooth_piece(piece[: last + 1], x_end, P_end):
+                response0 = None
+                if response_starts is None:
+                    steps = ((k, x, P, None) for k, x, P in smooth_piece(piece[: last + 1], x_end, P_end))
+                else:
+                    start_D = response_starts[s] if s > 0 and i == 0 else None
+                    if start_D is None:
+                        start_D = np.zeros_like(piece[0].P)
+                    D = forward_jerk_response(piece[: last + 1], start_D)
+                    later = carry_response if x_end is not None and carry_response is not None else None
+                    steps = smooth_piece_with_jerk_response(
+                        piece[: last + 1], D, later or JerkResponse.at_end(D[-1]), x_end, P_end
+                    )
+                for k, x, P, response in steps:
                     for index in tags.get(id(piece[k]), ()):
                         out_began = time.perf_counter()
                         entry = entries[index]
-                        result[index] = converter.estimate(x, P, piece[k].reference, entry.wrenches, entry.estimate)
+                        P_effort = None if response is None else P - response.smoothed
+                        result[index] = converter.estimate(
+                            x, P, piece[k].reference, entry.wrenches, entry.estimate, P_effort
+                        )
                         stats.output_s += time.perf_counter() - out_began
-                    x0, P0 = x, P
+                    x0, P0, response0 = x, P, response
                 stats.backward_s += time.perf_counter() - began
                 if s > 0 and i == 0:
                     assert x0 is not None and P0 is not None  # the piece has its shared first node
                     carry_out = (x0, P0)
+                    carry_response_out = response0
             carry = carry_out
+            carry_response = carry_response_out
         stats.backward_s -= stats.output_s
         stats.pieces = sum(op[0] == "initialise" for op in ops)
         missing = [k for k, r in enumerate(result) if r is None]
