@@ -177,6 +177,10 @@ fusion_node:
       # replay --smooth: a segment none of whose markers is seen has its own and its child segments' joint coordinates keep an adaptive process noise up to this factor (1 = none).
       # (1 s shank gap: knee within ±2 std 77 -> 100 %, angle 0.13 -> 0.07 deg.)
       unseen_process_noise_max: 2.0
+      # replay --smooth: the τ std from the whole smoothed covariance, the jerk prior of the coordinates the markers see included (false: without it, the marker noise's and the gaps' share only).
+      # (That prior's jerk above the smoother's bandwidth is ~5/6 of the z̈ variance and no torque
+      # error: all markers visible, τ within ±2 std 100 % with it; README "Smoothing".)
+      torque_std_observed_jerk: false
     force_plates:
       # Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.
       names: [""]

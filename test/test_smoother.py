@@ -300,16 +300,85 @@ def test_gap_is_bridged_from_both_ends(full_body_model: BodyModel) -> None:
 # ---------------------------------------------------------------------- what the smoothed std is made of
 def test_smoothed_std_is_the_white_jerk_posterior(full_body_model: BodyModel) -> None:
     """All markers visible, the smoothed pass's error is its noise response (the same session without
-    marker noise is within its std by far) and that response is the share of the reported variance
+    marker noise is within its std by far), and that response is the share of the reported variance
     the white-jerk posterior predicts for a smooth truth, ∫ H² ω²ᵏ / ∫ H ω²ᵏ with H = 1 / (1 + u⁶):
-    5/6 for q, 1/2 for q̇, 1/6 for τ (tied to z̈ by the mass matrix). So the τ std over-covers
-    (docs/benchmarks.md, S1b): its variance is ~6× the error's, the rest being the prior's
-    jerk above the smoother's bandwidth, which simulated gait does not have."""
+    5/6 for q, 1/2 for q̇ — and for τ, whose std leaves the observed coordinates' jerk out
+    (smoothing.torque_std_observed_jerk false), all of it. (With the whole P, the old τ std, the
+    share was 1/6, as for z̈: the prior's jerk above the smoother's bandwidth, which simulated gait
+    does not have, made the τ variance ~6× the error's; docs/benchmarks.md, S1b.)"""
     from biomech_ekf.bench.smoothing import error_decomposition
 
     result = error_decomposition(full_body_model, seed=1, noise_m=0.001, duration_s=4.0)
-    for quantity, share in (("position", 5 / 6), ("velocity", 1 / 2), ("effort", 1 / 6)):
+    for quantity, share in (("position", 5 / 6), ("velocity", 1 / 2), ("effort", 1.0)):
         noise = float(np.median(result[quantity]["noise"]))
         assert abs(noise - share) < 0.25 * share, (quantity, noise)
         assert float(np.median(result[quantity]["bias"])) < 0.05
     assert float(np.max(result["effort"]["bias"])) < 0.05
+    assert 0.9 <= result["cover"]["effort"] <= 0.99
+
+
+def test_jerk_response_matches_monte_carlo() -> None:
+    """The smoothed error's response to the observed coordinates' jerk (smoother.py: D⁺ forwards,
+    D^s backwards through M) equals its sample covariance over trajectories driven by that jerk alone
+    (initial state known, no measurement noise), one coordinate unobserved (decaying, no jerk
+    followed) half-way."""
+    from biomech_ekf.estimation.smoother import (
+        JerkResponse,
+        Node,
+        PlantTransition,
+        forward_jerk_response,
+        smooth_piece_with_jerk_response,
+    )
+
+    rng = np.random.default_rng(3)
+    n, dt, steps, trials = 2, 0.01, 60, 4000
+    q = np.array([50.0, 80.0])
+    r = 1e-6
+    f = np.kron(transition_block(dt), np.eye(n))
+    Q = np.zeros((3 * n, 3 * n))
+    for a in range(3):
+        for b in range(3):
+            Q[a * n : (a + 1) * n, b * n : (b + 1) * n] = np.diag(jerk_noise_block(dt)[a, b] * q)
+    x_true = np.zeros((trials, 3 * n))
+    x_hat = np.zeros((trials, 3 * n))
+    P = np.diag(np.full(3 * n, 1e-3))
+    nodes = [Node(0.0, np.zeros(3 * n), P.copy())]
+    estimates, truths = [x_hat.copy()], [x_true.copy()]
+    for k in range(1, steps):
+        unobserved = 20 <= k < 40  # coordinate 1: no marker, its rates decay, its jerk not followed
+        decay = np.ones(3 * n)
+        if unobserved:
+            decay[[n + 1, 2 * n + 1]] = math.exp(-dt / 0.3)
+        A = decay[:, None] * f
+        P_prior = A @ P @ A.T + np.outer(decay, decay) * Q
+        followed = np.outer(decay, decay) * Q
+        if unobserved:
+            followed[1::n, :] = 0.0
+            followed[:, 1::n] = 0.0
+        w = rng.multivariate_normal(np.zeros(3 * n), followed + 1e-30 * np.eye(3 * n), size=trials)
+        x_true = x_true @ A.T + w
+        x_prior = x_hat @ A.T
+        H = np.eye(3 * n)[[0]] if unobserved else np.eye(3 * n)[:n]
+        S = H @ P_prior @ H.T + r * np.eye(H.shape[0])
+        K = P_prior @ H.T @ np.linalg.inv(S)
+        x_hat = x_prior + (x_true @ H.T - x_prior @ H.T) @ K.T
+        P = (np.eye(3 * n) - K @ H) @ P_prior
+        P = 0.5 * (P + P.T)
+        transition = PlantTransition(dt, None if not unobserved else decay)
+        nodes.append(Node(k * dt, np.zeros(3 * n), P.copy(), transition, np.zeros(3 * n), P_prior))
+        estimates.append(x_hat.copy())
+        truths.append(x_true.copy())
+    D = forward_jerk_response(nodes, np.zeros((3 * n, 3 * n)))
+    smoothed = estimates[-1]
+    errors = {steps - 1: smoothed - truths[-1]}
+    responses = {}
+    for k, _, _, response in smooth_piece_with_jerk_response(nodes, D, JerkResponse.at_end(D[-1])):
+        responses[k] = response.smoothed
+        if k < steps - 1:
+            J = nodes[k].P @ nodes[k + 1].transition.left(np.eye(3 * n)).T @ np.linalg.inv(nodes[k + 1].P_prior)
+            smoothed = estimates[k] + (smoothed - estimates[k] @ nodes[k + 1].transition.left(np.eye(3 * n)).T) @ J.T
+            errors[k] = smoothed - truths[k]
+    for k in (5, 30, 45, 58):
+        sample = np.cov(errors[k].T)
+        assert np.allclose(np.diagonal(responses[k]), np.diagonal(sample), rtol=0.1, atol=1e-14), k
+        assert np.all(np.diagonal(responses[k]) <= np.diagonal(nodes[k].P) * 1.0 + 1e-18)

@@ -226,8 +226,10 @@ def error_decomposition(
     (``marker_noise_gain`` 0): one linear(ised) smoother with the right ``R``. For a white-jerk
     prior ``q/ω⁶`` and a truth with no content near the smoother's bandwidth ``(q/r)^⅙`` the
     noise response is ``∫ r H² ω²ᵏ / ∫ r H ω²ᵏ`` of the posterior variance (``H = 1 / (1 + u⁶)``):
-    5/6 for z, 1/2 for ż, 1/6 for z̈ (and τ, which the mass matrix ties to z̈); the rest of the
-    posterior is the prior's claim of jerk content above the bandwidth.
+    5/6 for z, 1/2 for ż, 1/6 for z̈; the rest of the posterior is the prior's claim of jerk
+    content above the bandwidth. The τ std, which leaves the observed coordinates' jerk out
+    (``smoothing.torque_std_observed_jerk`` false), is the noise response alone: 1 (1/6 with it,
+    as for z̈, which the mass matrix ties τ to).
     """
     sessions = [
         simulate_session(
@@ -269,8 +271,8 @@ def run_decomposition(model: BodyModel, cases: list[tuple[str, int, float]]) -> 
     median over joint coordinates (and the largest bias share) of q, q̇ and τ."""
     print(
         "\n## S1b. What the smoothed std is made of (12 s, all markers visible; median over joint coordinates "
-        "of bias² / std² and noise response² / std²; 5/6, 1/2, 1/6 of std² for a white-jerk prior over a "
-        "truth with no content at the smoother's bandwidth)"
+        "of bias² / std² and noise response² / std²; 5/6, 1/2 of std² for q, q̇ under a white-jerk prior over a "
+        "truth with no content at the smoother's bandwidth, and 1 for τ, whose std leaves the observed jerk out)"
     )
     header = f"{'case':<18}" + "".join(f"{q + ' bias/noise (max bias)':>30}" for q in ("q", "q̇", "τ"))
     header += "   cover q/q̇/τ"

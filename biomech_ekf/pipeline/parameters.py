@@ -387,6 +387,12 @@ PARAMETERS: tuple[Parameter, ...] = (
         "coordinates keep an adaptive process noise up to this factor (1 = none).",
     ),
     Parameter(
+        "smoothing.torque_std_observed_jerk",
+        _S.torque_std_observed_jerk,
+        "replay --smooth: the τ std from the whole smoothed covariance, the jerk prior of the coordinates the "
+        "markers see included (false: without it, the marker noise's and the gaps' share only).",
+    ),
+    Parameter(
         "force_plates.names",
         [""],
         "Force plate names; each needs force_plates.<name>.{topic, segment, origin_m, rpy_rad}.",
@@ -591,6 +597,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "smoothing.long_gap_exponent": (SmoothingConfig, "long_gap_exponent"),
     "smoothing.stationary_gap_window_s": (SmoothingConfig, "stationary_gap_window_s"),
     "smoothing.unseen_process_noise_max": (SmoothingConfig, "unseen_process_noise_max"),
+    "smoothing.torque_std_observed_jerk": (SmoothingConfig, "torque_std_observed_jerk"),
 }
 
 
