@@ -382,3 +382,19 @@ def test_jerk_response_matches_monte_carlo() -> None:
         sample = np.cov(errors[k].T)
         assert np.allclose(np.diagonal(responses[k]), np.diagonal(sample), rtol=0.1, atol=1e-14), k
         assert np.all(np.diagonal(responses[k]) <= np.diagonal(nodes[k].P) * 1.0 + 1e-18)
+
+
+def test_transitions_multiply_from_the_right_as_their_matrix() -> None:
+    """``right(M) = M A`` for the plant (with a decay) and chart steps, A from ``left(I)``."""
+    from biomech_ekf.estimation.smoother import ChartTransition, PlantTransition
+
+    rng = np.random.default_rng(0)
+    n = 4
+    decay = np.ones(3 * n)
+    decay[[n + 2, 2 * n + 2]] = 0.9
+    G = rng.normal(size=(9, 9))
+    indices = np.array([0, 1, 2, n, n + 1, n + 2, 2 * n, 2 * n + 1, 2 * n + 2])
+    M = rng.normal(size=(5, 3 * n))
+    for transition in (PlantTransition(0.01, decay), ChartTransition(((indices, G),))):
+        A = transition.left(np.eye(3 * n))
+        assert np.allclose(transition.right(M), M @ A)
