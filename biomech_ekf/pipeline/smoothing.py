@@ -271,8 +271,8 @@ class SmoothingConfig:
     the smoothed error's response to the jerk of the coordinates the markers observed
     (estimation/smoother.py, one more forward pass over the checkpoint segments): under the
     white-jerk prior ``q/ω⁶`` a smooth motion's smoothed error is the noise response, 5/6 of P's z
-    variance, 1/2 of ż's and 1/6 of z̈'s (measured: 0.80 / 0.48 / 0.15–0.16 on gait and the stress
-    motion, the bias ≤ 0.06 of τ's variance); the other 5/6 of z̈'s is the prior's jerk above the
+    variance, 1/2 of ż's and 1/6 of z̈'s (measured: 0.80–0.82 / 0.48–0.50 / 0.15–0.16 on gait and the
+    stress motion, the bias ≤ 0.06 of τ's variance); the other 5/6 of z̈'s is the prior's jerk above the
     smoother's bandwidth, a smoothing prior (tuned for accuracy), not motion: τ within ±2 std
     100 % with it. The jerk of a coordinate in a gap (its rates decaying) stays in: the motion
     the markers missed. q and q̇ keep the whole P. Estimates are unchanged.
