@@ -155,14 +155,21 @@ def test_the_marker_reader_s_remembered_layouts_give_the_typestore_s_fields() ->
     label_sets = (["LASI", "RASI"], ["LASJ", "RASI"], ["RASI", "LASI"], ["A", "RASI"], ["ABCDE", "RASI", "LASI"])
     for labels, frame in ((labels, "world") for labels in label_sets):
         for k in range(3):  # stamps, positions and DELETE actions change; the layout does not
-            positions = rng.normal(size=(2, 3))
+            positions = rng.normal(size=(len(labels), 3))
             positions[k % 2, 0] = np.nan if k == 2 else positions[k % 2, 0]
             messages.append(cv.marker_array_msg(10.0 + 0.01 * k, labels, positions, frame))
-        messages.append(cv.marker_array_msg(11.0, labels, rng.normal(size=(2, 3)), "wrld2"))  # same length
-    with_points = cv.marker_array_msg(12.0, ["A"], [[1.0, 2.0, 3.0]], "world")
-    point = with_points.markers[0].pose.position
-    for x in (0.5, 0.25):  # a non-empty sequence whose content changes at the same length
-        messages.append(replace(with_points, markers=[replace(with_points.markers[0], points=[replace(point, x=x)])]))
+        messages.append(cv.marker_array_msg(11.0, labels, rng.normal(size=(len(labels), 3)), "wrld2"))  # same length
+    pair = cv.marker_array_msg(12.0, ["A", "RASI"], rng.normal(size=(2, 3)), "world")
+    first, second = pair.markers
+    point = first.pose.position
+    variants = [
+        [replace(first, points=[replace(point, x=x)]), second]
+        for x in (0.5, 0.25)  # a sequence's content
+    ]
+    variants.append([replace(first, points=[point, point]), second])  # its length: the next marker moves
+    variants.append([replace(first, mesh_resource="abcd"), second])  # the next marker 4 bytes off its alignment
+    variants.append([first, replace(second, text="RASX")])  # the text after frame_locked, the label kept
+    messages += [replace(pair, markers=markers) for markers in variants]
     messages.append(cv.marker_array_msg(13.0, [], np.zeros((0, 3)), "world"))
     for msg in messages:
         raw = ts.serialize(msg)
