@@ -340,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_demo)
 
     p = sub.add_parser("bench", help="accuracy and speed against the standard pipeline and biorbd")
-    p.add_argument("--quick", action="store_true", help="a short run (about 6 min on 2 cores; the full one ~45)")
+    p.add_argument("--quick", action="store_true", help="a short run (about 6 min on 2 cores; the full one 45-60)")
     p.add_argument("--json", help="write the results to this JSON file")
     p.add_argument("--out", default="bench_results", help="folder for the tables' plots (default bench_results)")
     p.add_argument("--broad-dir", help="folder of the BROAD .mat trials (default: ../shared/data/broad, if present)")
