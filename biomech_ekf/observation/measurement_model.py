@@ -107,8 +107,9 @@ class MeasurementModel:
         """One kinematics pass at state (z, ż, z̈).
 
         With ``imu_derivatives`` the pass also prepares the velocity/acceleration derivatives
-        the IMU Jacobians need (``computeForwardKinematicsDerivatives``); otherwise only
-        placements, velocities, accelerations and joint Jacobians are computed.
+        the IMU Jacobians need (``computeForwardKinematicsDerivatives``, which fills the joint
+        Jacobians ``data.J`` on the way); otherwise only placements, velocities, accelerations and
+        joint Jacobians are computed.
         """
         q = self.model.q_from_z(z)
         self._zd, self._zdd = zd, zdd
@@ -117,7 +118,7 @@ class MeasurementModel:
             pin.computeForwardKinematicsDerivatives(pm, data, q, zd, zdd)
         else:
             pin.forwardKinematics(pm, data, q, zd, zdd)
-        pin.computeJointJacobians(pm, data, q)
+            pin.computeJointJacobians(pm, data, q)
         self._derivatives_ready = imu_derivatives
         self._jacobians_ready = True
         self._marker_cache = None
