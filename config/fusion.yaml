@@ -102,6 +102,8 @@ fusion_node:
       clock_jump_s: 1.0
       # Messages of a source in a row whose stamps jumped (back by clock_jump_s, or ahead of arrival by sensor_timeout_s) that confirm the jump; the other sources then tell: most moved with it, a clock jump (reset); most did not, the source's clock disagrees (rejected). Until then rejected as late.
       jump_confirm_messages: 3
+      # IMU samples stamped within this of the first of a group are fused in one update at its last stamp: per IMU the gyro samples averaged, the latest accelerometer sample (the earlier ones superseded, counted), each predicted at its own stamp through the plant. Unsynchronised IMUs, or IMUs above 1 / this, cost one kinematics pass per window instead of one per stamp; synchronised IMUs slower than 1 / this are never fused. 0: one update per distinct stamp (s).
+      imu_window_s: 0.003
       # Insert a late measurement by re-filtering from history.
       smooth_lagged_data: false
       # How far back smooth_lagged_data reaches (s).

@@ -189,7 +189,6 @@ def test_a_gyro_held_at_its_range_is_rejected_as_clipped(rigid_body_model: BodyM
     assert pipeline.stats.resets == 0
 
 
-
 def test_rotations_one_marker_per_segment_cannot_fix_stay_bounded(full_body_model: BodyModel) -> None:
     """Markers only, one marker on each limb segment: the rotations about the segments' long axes
     are unobservable. The weak posture prior and the far-limit pull hold them; without, they wander."""

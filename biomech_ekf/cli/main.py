@@ -52,6 +52,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         seed=args.seed,
         marker_rate_hz=args.marker_rate,
         imu_rate_hz=args.imu_rate,
+        imu_phase_spread_s=args.imu_phase_spread_ms / 1000.0,
         marker_noise_m=args.marker_noise_mm / 1000.0,
         gaps=tuple(args.gap),
         force_plates=args.force_plates,
@@ -228,6 +229,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--marker-rate", type=float, default=100.0, help="Hz")
     p.add_argument("--imu-rate", type=float, default=200.0, help="Hz")
+    p.add_argument(
+        "--imu-phase-spread-ms",
+        type=float,
+        default=0.0,
+        help="unsynchronised IMUs: IMU s sampled s·SPREAD/len(imus) ms after the first (default 0: one shared stamp)",
+    )
     p.add_argument("--marker-noise-mm", type=float, default=1.0)
     p.add_argument("--gap", type=_gap, action="append", default=[], help="WHAT:START_S:DURATION_S (repeatable)")
     p.add_argument("--force-plates", action="store_true", help="add one force plate per foot")

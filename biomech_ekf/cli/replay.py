@@ -38,6 +38,12 @@ def summary_lines(
         )
     if stats.rate_estimates:
         lines.append(f"estimates at IMU stamps while no marker frame came: {stats.rate_estimates} (output.rate_hz)")
+    if stats.windowed_imu_updates:
+        lines.append(
+            f"IMU windows (alignment.imu_window_s): {stats.windowed_imu_updates} updates fused samples of several "
+            f"stamps; {stats.fused_imu_samples} samples fused with a later one of their IMU (gyro averaged in, "
+            "accelerometer superseded)"
+        )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
         if c.message_covariance:

@@ -593,11 +593,14 @@ class MotionEKF:
         gyro_rad_s: np.ndarray,
         accel_m_s2: np.ndarray | None,
         noise_covariance: np.ndarray,
+        time_offsets_s: np.ndarray | None = None,
     ) -> UpdateReport:
-        """Update with IMU samples sharing one stamp.
+        """Update with one sample per IMU, at the filter time or ``time_offsets_s`` away from it.
 
         ``gyro_rad_s`` (s, 3) bias-corrected; ``accel_m_s2`` (s, 3) or None (gyro variant);
         ``noise_covariance`` (s, d, d) with d = 3 (gyro) or 6 (gyro then accelerometer).
+        ``time_offsets_s`` (s, 2): the gyro's and the accelerometer's δ (unsynchronised IMUs, a
+        window of stamps fused in one update): predicted at x(t + δ) = F(δ) x (:meth:`_shift_in_time`).
         """
         report = UpdateReport()
         count = imu_indices.size
@@ -609,6 +612,8 @@ class MotionEKF:
         mm = self.measurement_model
         mm.update(self.z, self.zd, self.zdd, imu_derivatives=True)
         h, H = mm.imu_jacobian_stack(imu_indices, with_accel)
+        if time_offsets_s is not None and time_offsets_s.any():
+            h, H = self._shift_in_time(h, H, time_offsets_s[:, : d // 3])
         measured = gyro_rad_s if accel_m_s2 is None else np.hstack([gyro_rad_s, accel_m_s2])
         innovation = (measured - h).reshape(-1)
         width = H.shape[2]  # 3n, or 2n for gyros alone (they do not touch z̈)
@@ -670,6 +675,28 @@ class MotionEKF:
                     1.0 + inflation[accepted],
                 )
         return report
+
+    def _shift_in_time(self, h: np.ndarray, H: np.ndarray, offsets_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """IMU predictions and Jacobians at t + δ instead of the filter time t (``offsets_s`` (s, d/3):
+        δ of the gyro rows, then of the accelerometer rows).
+
+        The plant is linear: x(t + δ) = F(δ) x(t), ``F(δ) = [[I, δI, δ²/2 I], [0, I, δI], [0, 0, I]]``.
+        So ``h_s(F x) ≈ h_s(x) + H_s (F − I) x`` and ``∂h_s/∂x = H_s F``: with ``H_s = [H_z, H_ż, H_z̈]``,
+        ``H_s F = [H_z, H_ż + δ H_z, H_z̈ + δ H_ż + δ²/2 H_z]``. The jerk over |δ| (a few ms) is
+        left out: as added noise ``H_s Q(|δ|) H_sᵀ`` the white-jerk prior's density overstates it
+        and made the estimate worse (measured, ``docs/benchmarks.md``). A gyro then depends on z̈
+        too: ``H`` (s, d, 2n or 3n) comes back (s, d, 3n).
+        """
+        n = self.n
+        count, d, width = H.shape
+        delta = np.repeat(offsets_s, 3, axis=1)[:, :, None]  # (s, d, 1): per row
+        padded = np.zeros((count, d, 3 * n))
+        padded[:, :, :width] = H
+        H_z, H_zd = H[:, :, :n], H[:, :, n : 2 * n]
+        drift = np.zeros_like(padded)  # H_s (F − I)
+        drift[:, :, n : 2 * n] = delta * H_z
+        drift[:, :, 2 * n :] = delta * H_zd + 0.5 * delta * delta * H_z
+        return h + drift @ self.x, padded + drift
 
     def _match_imu_noise(
         self,

@@ -257,6 +257,15 @@ PARAMETERS: tuple[Parameter, ...] = (
         "sensor_timeout_s) that confirm the jump; the other sources then tell: most moved with it, a clock jump "
         "(reset); most did not, the source's clock disagrees (rejected). Until then rejected as late.",
     ),
+    Parameter(
+        "alignment.imu_window_s",
+        AlignmentConfig().imu_window_s,
+        "IMU samples stamped within this of the first of a group are fused in one update at its last stamp: per "
+        "IMU the gyro samples averaged, the latest accelerometer sample (the earlier ones superseded, counted), each "
+        "predicted at its own stamp through the plant. Unsynchronised IMUs, or IMUs above 1 / this, cost one "
+        "kinematics pass per window instead of one per stamp; synchronised IMUs slower than 1 / this are never fused. "
+        "0: one update per distinct stamp (s).",
+    ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
     Parameter("init.max_rms_m", _P.init_max_rms_m, "Largest IK marker residual accepted for initialisation (m)."),
@@ -676,6 +685,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             jump_confirm_messages=int(values["alignment.jump_confirm_messages"]),
             smooth_lagged_data=values["alignment.smooth_lagged_data"],
             history_length_s=values["alignment.history_length_s"],
+            imu_window_s=values["alignment.imu_window_s"],
         ),
         imu_check=ImuCheckConfig(
             window_s=values["imu_check.window_s"],

@@ -154,6 +154,10 @@ class PipelineStats:
     dropped_imus: dict[str, float] = field(default_factory=dict)  # IMU → stamp it was dropped (disagreeing)
     dropped_imu_samples: int = 0  # samples of dropped IMUs, rejected
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
+    # alignment.imu_window_s: IMU updates that fused samples of several stamps, and the samples
+    # fused with a later one of their IMU (gyro averaged in, accelerometer superseded)
+    windowed_imu_updates: int = 0
+    fused_imu_samples: int = 0
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
     numerical_rejections: int = 0
@@ -221,6 +225,9 @@ class Pipeline:
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
         self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
+        # alignment.imu_window_s: the IMU samples of the group still open, and the arrival clock at its first
+        self._pending_imus: list[tuple[str, Measurement]] = []
+        self._pending_since_s = -math.inf
         # What every estimate goes through (pipeline/smoothing.py): fixed-lag, or replay --smooth.
         self.smoother: Any = None
         self._set_model(model, gyro_bias_rad_s or {})
@@ -260,7 +267,8 @@ class Pipeline:
         self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
         self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
         self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
-        self._imu_noise_memo: tuple[tuple[bool, bytes, bytes], np.ndarray, np.ndarray, np.ndarray] | None = None
+        # (with_accel, IMUs, message covariances) → (covariance, used, raised) of _imu_noise
+        self._imu_noise_memo: dict[tuple[bool, bytes, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # A new calibration (a new model) admits every IMU again.
         self._imu_check = ImuDisagreement(model, self.config.imu_check)
         self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
@@ -310,7 +318,8 @@ class Pipeline:
     def reset(self, reason: str = "reset requested") -> None:
         """Re-initialise from the next marker frame."""
         self.ekf.reset()
-        for source in self.aligner.clear():  # buffered for release: stamped before the reset
+        pending, self._pending_imus = self._pending_imus, []
+        for source in [*self.aligner.clear(), *(source for source, _ in pending)]:  # stamped before the reset
             self.stats.dropped_at_reset += 1
             self._reject(self.stats.sources[source], "buffered when the filter reset")
         self._history.clear()
@@ -423,7 +432,8 @@ class Pipeline:
         history = self._history
         first = next(k for k, step in enumerate(history) if step.stamp_s >= stamp_s)
         self._restore(history[first])
-        items = [(source, measurement)]
+        items = [(source, measurement), *self._pending_imus]  # an open IMU window is re-grouped with them
+        self._pending_imus = []
         for step in list(history)[first:]:
             items.extend(step.items)
         for _ in range(len(history) - first):
@@ -448,12 +458,13 @@ class Pipeline:
         self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s = step.flags
 
     def poll(self, now_s: float) -> list[Estimate]:
-        """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer)."""
-        return self._process_released(self.aligner.poll(now_s))
+        """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer); an
+        open IMU window (alignment.imu_window_s) waits max_delay_s at most too."""
+        return self._process_released(self.aligner.poll(now_s), window_checked_at_s=now_s)
 
     def flush(self) -> list[Estimate]:
         """Process everything still buffered (end of a recording)."""
-        estimates = self._process_released(self.aligner.flush())
+        estimates = self._process_released(self.aligner.flush(), window_checked_at_s=math.inf)
         return estimates if self.smoother is None else estimates + self.smoother.finish()
 
     def _reject(self, counters: SourceCounters, reason: str) -> list[Estimate]:
@@ -467,10 +478,15 @@ class Pipeline:
             self.warnings.append(message)
 
     # ------------------------------------------------------------------ processing
-    def _process_released(self, released: list[tuple[str, Measurement]]) -> list[Estimate]:
-        """Process measurements in the order released; IMU samples sharing a stamp form one update."""
+    def _process_released(
+        self, released: list[tuple[str, Measurement]], window_checked_at_s: float | None = None
+    ) -> list[Estimate]:
+        """Process measurements in the order released; IMU samples sharing a stamp (or, with
+        alignment.imu_window_s, a window: :meth:`_window_groups`) form one update."""
         estimates: list[Estimate] = []
-        groups = _groups(released)
+        window_s = self.config.alignment.imu_window_s
+        windowed = window_s > 0.0
+        groups = self._window_groups(released, window_s, window_checked_at_s) if windowed else _groups(released)
         for position, group in enumerate(groups):
             stamp_s = group[0][1].stamp_s
             if self.config.alignment.smooth_lagged_data:
@@ -480,9 +496,10 @@ class Pipeline:
             source, first = group[0]
             if isinstance(first, ImuSample):
                 following = groups[position + 1][0][1] if position + 1 < len(groups) else None
-                frame_follows = isinstance(following, MarkerFrame) and following.stamp_s == stamp_s
-                if self._process_imus(group) and not frame_follows and self._output_due(stamp_s):  # type: ignore[arg-type]
-                    estimate = self._rate_estimate(stamp_s)
+                updated_s = self._process_imus(group)  # type: ignore[arg-type]
+                frame_follows = isinstance(following, MarkerFrame) and following.stamp_s == updated_s
+                if updated_s is not None and not frame_follows and self._output_due(updated_s):
+                    estimate = self._rate_estimate(updated_s)
                     if estimate is not None:
                         estimates.append(estimate)
             elif isinstance(first, MarkerFrame):
@@ -498,6 +515,40 @@ class Pipeline:
             else:
                 self._process_wrench(source, first)
         return estimates if self.smoother is None else self.smoother.release(estimates)
+
+    def _window_groups(
+        self, released: list[tuple[str, Measurement]], window_s: float, checked_at_s: float | None
+    ) -> list[list[tuple[str, Measurement]]]:
+        """alignment.imu_window_s: consecutive IMU samples stamped within ``window_s`` of a group's
+        first are one group; every other measurement alone, closing the group before it. The last
+        group stays open (``_pending_imus``, across pushes) until something beyond the window is
+        released or every active source has passed the window (nothing more can join): so a
+        recording groups alike live and in replay. ``checked_at_s`` (poll: the arrival clock;
+        flush: inf) also closes a group open for max_delay_s."""
+        groups: list[list[tuple[str, Measurement]]] = []
+        pending = self._pending_imus
+        for item in released:
+            measurement = item[1]
+            if isinstance(measurement, ImuSample):
+                if pending and measurement.stamp_s - pending[0][1].stamp_s < window_s:
+                    pending.append(item)
+                    continue
+                if pending:
+                    groups.append(pending)
+                pending = [item]
+                self._pending_since_s = self.aligner.now_s
+            else:
+                if pending:
+                    groups.append(pending)
+                    pending = []
+                groups.append([item])
+        waited_s = -math.inf if checked_at_s is None else checked_at_s - self._pending_since_s
+        overdue = waited_s >= self.config.alignment.max_delay_s - 1e-9  # stamps in float seconds
+        if pending and (overdue or self.aligner.horizon_s() >= pending[0][1].stamp_s + window_s):
+            groups.append(pending)
+            pending = []
+        self._pending_imus = pending
+        return groups
 
     def _output_due(self, stamp_s: float) -> bool:
         """output_rate_hz: the marker source silent for longer than 1.5 of its own frame periods
@@ -672,8 +723,56 @@ class Pipeline:
         )
         return True
 
-    def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> bool:
-        """The IMU update of one stamp; True when the filter was updated (it is then at the stamp)."""
+    def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> float | None:
+        """The IMU update of one stamp, or of a window of stamps (alignment.imu_window_s); the
+        stamp the filter was updated at, None when it was not.
+
+        Each stamp's samples are checked as they came (:meth:`_checked_imu_samples`). A window's
+        are then fused (:func:`_fuse_window`) into one update at its last stamp t: per IMU its
+        gyro samples averaged (variance ``Σ_j Σ_j / k²``) at their mean stamp, its latest
+        accelerometer sample at its own stamp, each predicted at its stamp through the plant
+        (``MotionEKF.update_imus``' offsets, ≤ 0)."""
+        parts = []
+        start = 0
+        for end in range(1, len(batch) + 1):
+            if end == len(batch) or batch[end][1].stamp_s != batch[start][1].stamp_s:
+                checked = self._checked_imu_samples(batch[start:end])
+                if checked is not None:
+                    parts.append(checked)
+                start = end
+        if not parts:
+            return None
+        if len(parts) == 1:
+            stamp_s = parts[0].stamp_s
+            imus, gyro, accel, covariance, sources = parts[0].fields()
+            offsets = None
+        else:
+            stamp_s = parts[-1].stamp_s
+            imus, gyro, accel, covariance, sources, stamps_s = _fuse_window(parts)
+            offsets = stamps_s - stamp_s
+            self.stats.windowed_imu_updates += 1
+            self.stats.fused_imu_samples += sum(p.imus.size for p in parts) - imus.size
+        with_accel = self.config.variant is Variant.FULL
+        started = time.perf_counter()
+        self.ekf.predict(stamp_s)
+        report = self.ekf.update_imus(
+            imus, gyro - self.gyro_bias[imus], accel if with_accel else None, covariance, time_offsets_s=offsets
+        )
+        self.stats.numerical_rejections += int(report.rejected_numerics)
+        self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
+        self.stats.imu_noise_scale = self.ekf.imu_noise_scale  # replaced, never changed in place, by the filter
+        self.stats.downweighted_imu_samples += report.downweighted
+        self.stats.saturated_gyro_samples += report.saturated
+        position = {imu: k for k, imu in enumerate(imus.tolist())}
+        for i in report.gated:
+            self.stats.sources[sources[position[i]]].gated += 1
+        self._imu_check.add_imus(stamp_s, imus, gyro - self.gyro_bias[imus])
+        self.stats.step_time_s = time.perf_counter() - started
+        return stamp_s
+
+    def _checked_imu_samples(self, batch: list[tuple[str, ImuSample]]) -> _CheckedImus | None:
+        """The samples of one stamp the filter may use (each rejection counted), with their noise;
+        None when none is (or the variant or the state uses none)."""
         variant = self.config.variant
         with_accel = variant is Variant.FULL
         imus: list[int] = []
@@ -706,7 +805,7 @@ class Pipeline:
             samples.append(sample)
             sources.append(source)
         if not imus:
-            return False
+            return None
         gyro = np.array([s.angular_velocity_rad_s for s in samples])
         accel = np.array([s.linear_acceleration_m_s2 for s in samples])
         finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
@@ -727,26 +826,14 @@ class Pipeline:
             imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
             gyro, accel = gyro[keep], accel[keep]
             if not imus:
-                return False
+                return None
         for source, sample in zip(sources, samples, strict=True):
             counters = self.stats.sources[source]
             counters.processed += 1
             counters.last_stamp_s = sample.stamp_s
         index = np.array(imus)
-        started = time.perf_counter()
-        self.ekf.predict(samples[0].stamp_s)
         covariance = self._imu_covariance(index, samples, with_accel, sources)
-        report = self.ekf.update_imus(index, gyro - self.gyro_bias[index], accel if with_accel else None, covariance)
-        self.stats.numerical_rejections += int(report.rejected_numerics)
-        self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
-        self.stats.imu_noise_scale = self.ekf.imu_noise_scale  # replaced, never changed in place, by the filter
-        self.stats.downweighted_imu_samples += report.downweighted
-        self.stats.saturated_gyro_samples += report.saturated
-        for i in report.gated:
-            self.stats.sources[sources[imus.index(i)]].gated += 1
-        self._imu_check.add_imus(samples[0].stamp_s, index, gyro - self.gyro_bias[index])
-        self.stats.step_time_s = time.perf_counter() - started
-        return True
+        return _CheckedImus(samples[0].stamp_s, index, gyro, accel, covariance, sources)
 
     def _use_imu_coordinates(self) -> None:
         """Tell the filter which coordinates an IMU in use informs (its segment's joint): their
@@ -834,12 +921,15 @@ class Pipeline:
         # A driver sends the same covariance in every message: the last stamp's noise, if its
         # IMUs and message covariances were these, is this stamp's.
         key = (with_accel, imus.tobytes(), b"" if stacked is None else stacked.tobytes())
-        if self._imu_noise_memo is not None and self._imu_noise_memo[0] == key:
-            covariance, used, raised = self._imu_noise_memo[1:]
+        memo = self._imu_noise_memo
+        if key in memo:
+            covariance, used, raised = memo[key]
         else:
             covariance, used, raised = self._imu_noise(imus, stacked, with_accel)
             covariance.flags.writeable = False  # shared with the next stamps' while unchanged
-            self._imu_noise_memo = (key, covariance, used, raised)
+            if len(memo) >= _IMU_NOISE_MEMO_SIZE:  # message covariances that change every message
+                memo.clear()
+            memo[key] = (covariance, used, raised)
         for k in range(count):
             counters = self.stats.sources[sources[k]]
             counters.imu = self.model.imu_names[imus[k]]
@@ -1007,6 +1097,60 @@ class _HistoryStep:
     flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
 
 
+@dataclass
+class _CheckedImus:
+    """The usable IMU samples of one stamp (Pipeline._checked_imu_samples)."""
+
+    stamp_s: float
+    imus: np.ndarray  # model IMU indices
+    gyro_rad_s: np.ndarray  # (s, 3), bias not removed
+    accel_m_s2: np.ndarray  # (s, 3)
+    covariance: np.ndarray  # (s, d, d)
+    sources: list[str]
+
+    def fields(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]:
+        return self.imus, self.gyro_rad_s, self.accel_m_s2, self.covariance, self.sources
+
+
+def _fuse_window(
+    parts: list[_CheckedImus],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str], np.ndarray]:
+    """The stamps of one IMU window fused (Pipeline._process_imus): per IMU, in order of first
+    appearance, (IMU, mean gyro, latest accelerometer, noise, source, stamps (gyro's mean, the
+    accelerometer's)).
+
+    The gyro's mean over k samples is its value at their mean stamp to second order, with the
+    variance of a mean, ``Σ_j Σ_gyro,j / k²``. The accelerometer is not averaged: the plant's
+    z̈ is constant between samples, so a mean predicted at its mean stamp misses the jerk
+    over half the window (measured, ``docs/benchmarks.md``); its latest sample keeps its own noise.
+    """
+    imus_all = np.concatenate([p.imus for p in parts])
+    unique, first, inverse, counts = np.unique(imus_all, return_index=True, return_inverse=True, return_counts=True)
+    order = np.argsort(first)  # first appearance, as a stamp's samples come
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    slot = rank[inverse]
+    k = counts[order].astype(float)
+    stamps_all = np.concatenate([np.full(p.imus.size, p.stamp_s) for p in parts])
+    covariance_all = np.concatenate([p.covariance for p in parts])
+    d = covariance_all.shape[1]
+    gyro = np.zeros((order.size, 3))
+    gyro_stamp = np.zeros(order.size)
+    covariance = np.zeros((order.size, d, d))
+    np.add.at(gyro, slot, np.concatenate([p.gyro_rad_s for p in parts]))
+    np.add.at(gyro_stamp, slot, stamps_all)
+    np.add.at(covariance[:, :3, :3], slot, covariance_all[:, :3, :3])
+    covariance[:, :3, :3] /= (k * k)[:, None, None]
+    latest = np.zeros(order.size, dtype=int)
+    latest[slot] = np.arange(slot.size)  # the later sample of an IMU overwrites the earlier
+    accel = np.concatenate([p.accel_m_s2 for p in parts])[latest]
+    covariance[:, 3:, 3:] = covariance_all[latest, 3:, 3:]
+    sources_all = [source for p in parts for source in p.sources]
+    sources = [sources_all[int(first[j])] for j in order]
+    stamps = np.column_stack([gyro_stamp / k, stamps_all[latest]])
+    return unique[order], gyro / k[:, None], accel, covariance, sources, stamps
+
+
 def _same_content(a: Measurement, b: Measurement) -> bool:
     """Two measurements of one sender carry the same data (a duplicated message)."""
     if isinstance(a, MarkerFrame) and isinstance(b, MarkerFrame):
@@ -1021,6 +1165,9 @@ def _same_content(a: Measurement, b: Measurement) -> bool:
         )
     return False
 
+
+#: Distinct (IMU set, message covariances) noise blocks remembered: one per IMU of unsynchronised IMUs.
+_IMU_NOISE_MEMO_SIZE = 64
 
 #: What an absent message covariance stacks as (never valid).
 _NO_COVARIANCE = np.full((3, 3), np.nan)

@@ -50,12 +50,21 @@ class AlignmentConfig:
     smooth_lagged_data: bool = False  # insert late measurements by re-filtering from history
     history_length_s: float = 0.5  # how far back smooth_lagged_data reaches
     jump_confirm_messages: int = 3  # messages of a source in a row past a jump that make it a clock jump
+    # IMU samples stamped within this of the first of a group are one update (Pipeline._process_imus;
+    # 0: one update per distinct stamp). 3 ms: synchronised IMUs up to 333 Hz are never fused;
+    # unsynchronised ones, or faster, are (one kinematics pass per window, not per stamp).
+    imu_window_s: float = 0.003
 
     def __post_init__(self) -> None:
         for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
             value = getattr(self, name)
             if not value > 0.0:
                 raise ConfigError(f"alignment {name} = {value}: must be a positive number of seconds.")
+        if not 0.0 <= self.imu_window_s < self.max_delay_s:
+            raise ConfigError(
+                f"alignment imu_window_s = {self.imu_window_s}: must be >= 0 s (0: one IMU update per stamp) and "
+                f"below max_delay_s ({self.max_delay_s} s); e.g. 0.004 fuses the samples of 4 ms in one update."
+            )
         if self.jump_confirm_messages < 1:
             raise ConfigError(
                 f"alignment jump_confirm_messages = {self.jump_confirm_messages}: must be at least 1 message."
@@ -132,6 +141,12 @@ class TimeAligner(Generic[T]):
     @property
     def buffered(self) -> int:
         return len(self._heap)
+
+    def horizon_s(self) -> float:
+        """The stamp every active source has reached: nothing stamped before it is still to come
+        (unless late). +inf without an active source."""
+        active = self.active_sources(self.now_s)
+        return min((self.sources[s].last_stamp_s for s in active), default=float("inf"))
 
     def push(
         self,
@@ -247,8 +262,7 @@ class TimeAligner(Generic[T]):
     def poll(self, now_s: float) -> list[tuple[str, T]]:
         """Release what is ready at arrival-clock time ``now_s`` (call from a timer too)."""
         self.now_s = max(self.now_s, now_s)
-        active = self.active_sources(self.now_s)
-        horizon = min((self.sources[s].last_stamp_s for s in active), default=float("inf"))
+        horizon = self.horizon_s()
         released = []
         while self._heap:
             stamp_s, _, _, arrival_s, source, item = self._heap[0]

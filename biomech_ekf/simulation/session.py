@@ -10,7 +10,9 @@ and produces what a lab would record, through the very sensor models the filter 
   The cluster markers of the IMUs (``ImuSpec.cluster_m``) are simulated too (labels after the
   model's markers) unless ``include_cluster_markers`` is off; markers without a known
   position in their segment are not simulated.
-* IMUs at ``imu_rate_hz`` (stamps ``imu_time_offset_s + k / rate``, shared by every IMU):
+* IMUs at ``imu_rate_hz`` (stamps ``imu_time_offset_s + k / rate``, shared by every IMU; with
+  ``imu_phase_spread_s`` > 0 the IMUs are not synchronised: IMU s is sampled and stamped
+  ``s · imu_phase_spread_s / len(imus)`` later than that):
   ``gyro()`` + a constant per-IMU bias + white noise, ``accel()`` + white noise (REP 145: at
   rest the accelerometer reads +9.81 m/s² along world-up).
 * force plates (``force_plates``): one plate per foot, see :func:`plate_wrenches`.
@@ -93,6 +95,7 @@ class SimulationConfig:
     dropout_probability: float = 0.01
     gaps: tuple[GapSpec, ...] = ()
     imu_time_offset_s: float = 0.0
+    imu_phase_spread_s: float = 0.0
     force_plates: bool = False
     force_plate_segments: Mapping[str, str] | None = None
     force_plate_rate_hz: float | None = None
@@ -138,6 +141,7 @@ class SimulationConfig:
             "soft_tissue_m",
             "strap_fraction",
             "strap_rotation_rad_per_m",
+            "imu_phase_spread_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -532,19 +536,24 @@ def simulate_session(
     n_imu = len(model.imus)
     t_imu = _stamps(config.imu_rate_hz, config.duration_s, config.imu_time_offset_s)
     zi, zdi, zddi = motion(t_imu)
-    tau_i = np.empty_like(zi)
+    tau_i = np.array([dynamics(float(t), zi[k], zdi[k], zddi[k])[0] for k, t in enumerate(t_imu)])
+    imu_truth = Trajectory(t_imu, zi, zdi, zddi, tau_i.reshape(zi.shape))
+    # Each IMU's sample times: shared, or (unsynchronised) its own phase; one pass per phase.
+    phase = np.arange(n_imu) * (config.imu_phase_spread_s / max(n_imu, 1))
+    imu_times = t_imu[:, None] + phase[None, :]  # (samples, s)
     gyro = np.empty((len(t_imu), n_imu, 3))
     accel = np.empty((len(t_imu), n_imu, 3))
-    straps = _Straps(model, tissue, zi, zdi, zddi) if tissue is not None and n_imu else None
-    for k, t in enumerate(t_imu):
-        measure.update(zi[k], zdi[k], zddi[k])
-        if straps is not None:
-            gyro[k], accel[k] = straps.readings(measure, k)
-        elif n_imu:
-            gyro[k] = measure.gyro()
-            accel[k] = measure.accel()
-        tau_i[k] = dynamics(float(t), zi[k], zdi[k], zddi[k])[0]
-    imu_truth = Trajectory(t_imu, zi, zdi, zddi, tau_i)
+    for offset in np.unique(phase) if n_imu else ():
+        columns = np.flatnonzero(phase == offset)
+        zk, zdk, zddk = (zi, zdi, zddi) if offset == 0.0 else motion(t_imu + offset)
+        straps = _Straps(model, tissue, zk, zdk, zddk) if tissue is not None else None
+        for k in range(len(t_imu)):
+            measure.update(zk[k], zdk[k], zddk[k])
+            if straps is not None:
+                g, a = straps.readings(measure, k)
+            else:
+                g, a = measure.gyro(), measure.accel()
+            gyro[k, columns], accel[k, columns] = g[columns], a[columns]
     biases = np.zeros((n_imu, 3))
     if config.gyro_bias and n_imu:
         direction = bias_rng.normal(size=(n_imu, 3))
@@ -558,7 +567,7 @@ def simulate_session(
     topics = tuple("/" + spec.input_topic.lstrip("/") for spec in model.imus)  # bag topics are absolute
     imu_samples = [
         ImuSample(
-            stamp_s=float(t),
+            stamp_s=float(imu_times[k, s]),
             frame_id=model.imus[s].frame_id,
             angular_velocity_rad_s=gyro_meas[k, s],
             linear_acceleration_m_s2=accel_meas[k, s],
@@ -566,7 +575,7 @@ def simulate_session(
             linear_acceleration_covariance=accel_cov,
             source=topics[s],
         )
-        for k, t in enumerate(t_imu)
+        for k in range(len(t_imu))
         for s in range(n_imu)
     ]
 

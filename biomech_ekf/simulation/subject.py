@@ -216,9 +216,7 @@ class SoftTissue:
         )
 
 
-def _random_maps(
-    rng: np.random.Generator, masks: np.ndarray, dz: np.ndarray, targets: np.ndarray
-) -> np.ndarray:
+def _random_maps(rng: np.random.Generator, masks: np.ndarray, dz: np.ndarray, targets: np.ndarray) -> np.ndarray:
     """(m, 3, n) Gaussian maps on each row's ``masks`` columns, scaled so that the RMS of
     ``|A dz|`` over the samples ``dz`` (T, n) equals ``targets`` (m,) (zero where it cannot)."""
     maps = rng.normal(size=(len(masks), 3, dz.shape[1])) * masks[:, None, :]
