@@ -10,9 +10,11 @@ for the IMU samples of the same stamp, which are published right after the frame
 The bag is played at increasing speed factors; between runs the node is reset (``~/reset``). A
 speed is *sustained* when ≥ 99 % of the frames get an estimate, the p99 latency stays below
 ``--max-p99-ms`` and the latency does not grow over the run (median of the last quarter below
-twice that of the first quarter + 10 ms).
+twice that of the first quarter + 10 ms). CPU columns: cores used while the bag played, by the node
+process and by this one (the player, its DDS threads and the probe).
 
-    /work/venv/bin/python bench/bench_node_latency.py [--model M.yaml] [--duration 6] [--rates 0.5 1 1.5 2]
+    .venv/bin/python bench/bench_node_latency.py [--model M.yaml] [--duration 6] [--rates 0.5 1 1.5 2]
+        [--marker-hz 100] [--imu-hz 200] [--param NAME:=VALUE ...]
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ def make_bag(model_path: Path, duration_s: float, marker_hz: float, imu_hz: floa
     return bag, ["/markers", *session.imu_topics]
 
 
-def start_node(model_path: Path, depth: int) -> subprocess.Popen:
+def start_node(model_path: Path, depth: int, parameters: list[str]) -> subprocess.Popen:
     command = [
         sys.executable,
         "-m",
@@ -66,10 +68,20 @@ def start_node(model_path: Path, depth: int) -> subprocess.Popen:
         f"model_file:={model_path}",
         "-p",
         f"qos_depth:={depth}",
+        *(item for parameter in parameters for item in ("-p", parameter)),
         "--log-level",
         "warn",
     ]
     return subprocess.Popen(command, env=os.environ.copy())
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (Linux /proc; NaN elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return float("nan")
 
 
 def percentile(values: np.ndarray, q: float) -> float:
@@ -88,7 +100,9 @@ def run(args: argparse.Namespace) -> int:
         bag, topics = make_bag(args.model, args.duration, args.marker_hz, args.imu_hz, work)
         per_second = args.marker_hz + (len(topics) - 1) * args.imu_hz
         print(f"  {len(topics) - 1} IMUs: {per_second:.0f} messages per second of recording")
-        node_process = start_node(args.model, args.qos_depth)
+        node_process = start_node(args.model, args.qos_depth, args.param)
+        if args.param:
+            print(f"  node parameters: {', '.join(args.param)}")
 
         rclpy.init(context=context)
         executor = SingleThreadedExecutor(context=context)
@@ -127,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
         print("steady state = frames after the first second of each run (IK initialisation excluded)")
         print(
             f"{'rate':>6} {'msg/s':>7} {'frames':>7} {'got %':>6} {'median ms':>10} {'p99 ms':>8} "
-            f"{'max ms':>8} {'all p99':>8}  sustained"
+            f"{'max ms':>8} {'all p99':>8} {'node CPU':>9} {'player CPU':>11}  sustained"
         )
         best = 0.0
         for rate in args.rates:
@@ -144,7 +158,11 @@ def run(args: argparse.Namespace) -> int:
                 if topic == "/markers":
                     published[log_ns] = time.monotonic()
 
+            node_cpu, player_cpu, started = process_cpu_s(node_process.pid), time.process_time(), time.monotonic()
             player.play(rate=rate, on_publish=on_publish)
+            played_s = time.monotonic() - started
+            node_cpu = (process_cpu_s(node_process.pid) - node_cpu) / played_s
+            player_cpu = (time.process_time() - player_cpu) / played_s
             time.sleep(1.0 + args.max_p99_ms / 1000.0)
             with lock:
                 got = dict(received)
@@ -162,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
             print(
                 f"{rate:6.2f} {rate * per_second:7.0f} {len(stamps):7d} {100 * fraction:6.1f} "
                 f"{percentile(latency, 50):10.2f} {percentile(latency, 99):8.2f} {worst:8.2f} "
-                f"{percentile(every, 99):8.2f}  {'yes' if ok else 'no'}"
+                f"{percentile(every, 99):8.2f} {node_cpu:9.2f} {player_cpu:11.2f}  {'yes' if ok else 'no'}"
             )
         if best:
             print(
@@ -195,6 +213,12 @@ def main() -> int:
     parser.add_argument("--rates", type=float, nargs="+", default=[0.5, 1.0, 1.5, 2.0], help="playback speed factors")
     parser.add_argument("--qos-depth", type=int, default=500)
     parser.add_argument("--max-p99-ms", type=float, default=150.0)
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        help="a node parameter NAME:=VALUE (repeatable), e.g. alignment.imu_window_s:=0.0",
+    )
     return run(parser.parse_args())
 
 

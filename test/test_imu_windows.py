@@ -277,3 +277,12 @@ def test_an_open_window_closes_on_poll_after_max_delay_on_flush_and_is_counted_a
 def test_an_impossible_window_is_a_config_error(window_s: float) -> None:
     with pytest.raises(ConfigError, match="imu_window_s"):
         AlignmentConfig(imu_window_s=window_s)
+
+
+def test_the_window_parameter_turns_off_at_zero_and_refuses_what_cannot_be() -> None:
+    from biomech_ekf.pipeline.parameters import PARAMETERS, check_values, pipeline_config
+
+    defaults = {p.name: p.default for p in PARAMETERS}
+    assert pipeline_config(check_values(defaults | {"alignment.imu_window_s": 0.0})).alignment.imu_window_s == 0.0
+    with pytest.raises(ConfigError, match="imu_window_s"):
+        pipeline_config(check_values(defaults | {"alignment.imu_window_s": 0.2}))  # ≥ max_delay_s

@@ -211,9 +211,30 @@ def _covariance(values: Any, what: str) -> np.ndarray | None:
     """3×3 covariance of a REP 145 row-major 9-vector; None when all zeros ("unknown").
 
     Raises MeasurementError for element 0 == −1 ("this quantity is not provided"), a wrong
-    size, non-finite values, or a negative variance. (Plain Python on the nine numbers: numpy's
-    per-call overhead would dominate at 13 IMUs × 200 Hz.)
+    size, non-finite values, or a negative variance. A driver sends the same covariance in every
+    message: a valid one is remembered (read-only) by its nine numbers (_COVARIANCES), so a
+    message costs one dictionary look-up (13 IMUs × 400 Hz: 5200 look-ups a second, two each).
     """
+    key = values if isinstance(values, tuple) else None  # the fast CDR reader's 9-tuples
+    if key is not None and key in _COVARIANCES:
+        return _COVARIANCES[key]
+    covariance = _checked_covariance(values, what)
+    if key is not None and len(_COVARIANCES) < _COVARIANCES_KEPT:
+        if covariance is not None:
+            covariance.flags.writeable = False
+        _COVARIANCES[key] = covariance
+    return covariance
+
+
+#: Valid message covariances seen, by their nine numbers (at most _COVARIANCES_KEPT of them:
+#: a driver that sends a new covariance every message is parsed every message).
+_COVARIANCES: dict[tuple[float, ...], np.ndarray | None] = {}
+_COVARIANCES_KEPT = 256
+
+
+def _checked_covariance(values: Any, what: str) -> np.ndarray | None:
+    """:func:`_covariance` without the memory. (Plain Python on the nine numbers: numpy's
+    per-call overhead would dominate.)"""
     c = values.tolist() if isinstance(values, np.ndarray) else list(values)
     if len(c) != 9:
         raise MeasurementError(f"{what} covariance has {len(c)} elements, expected 9")

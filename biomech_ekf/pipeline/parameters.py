@@ -265,6 +265,7 @@ PARAMETERS: tuple[Parameter, ...] = (
         "predicted at its own stamp through the plant. Unsynchronised IMUs, or IMUs above 1 / this, cost one "
         "kinematics pass per window instead of one per stamp; synchronised IMUs slower than 1 / this are never fused. "
         "0: one update per distinct stamp (s).",
+        allow_zero=True,
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),

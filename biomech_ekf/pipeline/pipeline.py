@@ -1124,6 +1124,15 @@ def _fuse_window(
     z̈ is constant between samples, so a mean predicted at its mean stamp misses the jerk
     over half the window (measured, ``docs/benchmarks.md``); its latest sample keeps its own noise.
     """
+    last = parts[-1]
+    if all(np.array_equal(p.imus, last.imus) for p in parts):  # synchronised IMUs: k samples each
+        k = float(len(parts))
+        covariance = last.covariance.copy()
+        covariance[:, :3, :3] = sum(p.covariance[:, :3, :3] for p in parts) / (k * k)
+        gyro_stamp = np.full(last.imus.size, sum(p.stamp_s for p in parts) / k)
+        stamps = np.column_stack([gyro_stamp, np.full(last.imus.size, last.stamp_s)])
+        gyro = sum(p.gyro_rad_s for p in parts) / k
+        return last.imus, gyro, last.accel_m_s2, covariance, last.sources, stamps
     imus_all = np.concatenate([p.imus for p in parts])
     unique, first, inverse, counts = np.unique(imus_all, return_index=True, return_inverse=True, return_counts=True)
     order = np.argsort(first)  # first appearance, as a stamp's samples come

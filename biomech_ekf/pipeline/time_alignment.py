@@ -143,10 +143,15 @@ class TimeAligner(Generic[T]):
         return len(self._heap)
 
     def horizon_s(self) -> float:
-        """The stamp every active source has reached: nothing stamped before it is still to come
-        (unless late). +inf without an active source."""
-        active = self.active_sources(self.now_s)
-        return min((self.sources[s].last_stamp_s for s in active), default=float("inf"))
+        """The stamp every active source (:meth:`active_sources`) has reached: nothing stamped
+        before it is still to come (unless late). +inf without an active source. One pass, no
+        list: it runs at every message (2700 a second on the full body)."""
+        now_s, timeout_s = self.now_s, self.config.sensor_timeout_s
+        horizon = float("inf")
+        for state in self.sources.values():
+            if state.last_stamp_s < horizon and now_s - state.last_arrival_s <= timeout_s and not state.disagrees:
+                horizon = state.last_stamp_s
+        return horizon
 
     def push(
         self,
@@ -262,6 +267,8 @@ class TimeAligner(Generic[T]):
     def poll(self, now_s: float) -> list[tuple[str, T]]:
         """Release what is ready at arrival-clock time ``now_s`` (call from a timer too)."""
         self.now_s = max(self.now_s, now_s)
+        if not self._heap:
+            return []
         horizon = self.horizon_s()
         released = []
         while self._heap:
