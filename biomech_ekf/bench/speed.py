@@ -24,6 +24,7 @@ import numpy as np
 
 from biomech_ekf.bench.baselines import marker_array
 from biomech_ekf.bench.biorbd_baseline import BiorbdUnavailable, biorbd_kalman, load_biorbd_model
+from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
@@ -131,4 +132,86 @@ def run_speed(quick: bool, out_dir: Path) -> dict:
         except BiorbdUnavailable as exc:
             print(f"{name:<11}biorbd skipped: {exc}")
     print("(× real time: our Pipeline including inverse dynamics; biorbd: reconstructFrame + our RNEA afterwards)")
+    return {"duration_s": duration, "rows": rows, "imu_windows": run_imu_windows(quick)}
+
+
+#: (label, IMU rate Hz, phase spread s) of :func:`run_imu_windows`
+IMU_WINDOW_CASES = (
+    ("200 Hz", 200.0, 0.0),
+    ("400 Hz", 400.0, 0.0),
+    ("1 kHz", 1000.0, 0.0),
+    ("200 Hz unsync", 200.0, 0.0049),
+)
+
+
+def run_imu_windows(quick: bool) -> dict:
+    """Table 5b: the full body's full variant with one IMU update per distinct stamp
+    (``alignment.imu_window_s`` 0) and with the default window, on synchronised IMUs at 200 Hz,
+    400 Hz, 1 kHz and on unsynchronised 200 Hz IMUs (each on its own phase over 4.9 ms:
+    ``SimulationConfig.imu_phase_spread_s``); markers 100 Hz. Per run: IMU updates per recorded
+    second, the Pipeline's CPU time per recorded second (thread time: every push, time alignment
+    and inverse dynamics included), × real time, and the joint errors after the onset."""
+    from biomech_ekf.evaluation import score, series_from_estimates
+    from biomech_ekf.pipeline.time_alignment import AlignmentConfig
+
+    duration = 3.0 if quick else 6.0
+    default_s = AlignmentConfig().imu_window_s
+    model = BodyModel.load(default_model_file())
+    print(
+        f"\n## 5b. IMU rates and unsynchronised IMUs: one update per stamp against IMU windows "
+        f"(alignment.imu_window_s {1000 * default_s:g} ms, the default), full body, full variant, {duration:g} s"
+    )
+    header = (
+        f"{'IMUs':<15}{'window':>8}{'updates/s':>11}{'CPU s/s':>9}{'× real time':>13}"
+        f"{'angle °':>9}{'acc °/s²':>10}{'τ N·m':>8}"
+    )
+    print(header)
+    print("-" * len(header))
+    rows = []
+    for label, rate_hz, spread_s in IMU_WINDOW_CASES:
+        config = SimulationConfig(duration_s=duration, seed=1, imu_rate_hz=rate_hz, imu_phase_spread_s=spread_s)
+        session = simulate_session(model, config)
+        truth = session.truth_series()
+        items: list[MarkerFrame | ImuSample] = sorted(
+            [*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s
+        )
+        for window_s in (0.0, default_s):
+            pipeline_config = PipelineConfig()
+            pipeline_config.alignment = dataclasses.replace(pipeline_config.alignment, imu_window_s=window_s)
+            pipeline = Pipeline(model, pipeline_config, session.gyro_biases)
+            updates = [0]
+            update = pipeline.ekf.update_imus
+
+            def counted(*args, update=update, updates=updates, **kwargs):
+                updates[0] += 1
+                return update(*args, **kwargs)
+
+            pipeline.ekf.update_imus = counted  # type: ignore[method-assign]
+            estimates = []
+            cpu, wall = time.thread_time(), time.perf_counter()
+            for item in items:
+                estimates += pipeline.push(item, item.stamp_s)
+            estimates += pipeline.flush()
+            cpu, wall = time.thread_time() - cpu, time.perf_counter() - wall
+            series = series_from_estimates(estimates)
+            moving = series.times_s >= config.still_s + config.onset_s
+            result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=moving)
+            row = {
+                "imus": label,
+                "window_s": window_s,
+                "imu_updates_per_s": updates[0] / duration,
+                "cpu_s_per_s": cpu / duration,
+                "realtime": duration / wall,
+                "angle_deg": result.overall("position"),
+                "acceleration_deg_s2": result.overall("acceleration"),
+                "torque_nm": result.overall("effort"),
+                "fused_samples": pipeline.stats.fused_imu_samples,
+            }
+            rows.append(row)
+            print(
+                f"{label:<15}{f'{1000 * window_s:g} ms':>8}{row['imu_updates_per_s']:>11.0f}{row['cpu_s_per_s']:>9.3f}"
+                f"{row['realtime']:>13.1f}{row['angle_deg']:>9.3f}{row['acceleration_deg_s2']:>10.1f}"
+                f"{row['torque_nm']:>8.3f}"
+            )
+    print("(updates/s: IMU updates of the filter per recorded second; CPU s/s: the Pipeline's thread CPU time per one)")
     return {"duration_s": duration, "rows": rows}

@@ -1126,12 +1126,12 @@ def _fuse_window(
     """
     last = parts[-1]
     if all(np.array_equal(p.imus, last.imus) for p in parts):  # synchronised IMUs: k samples each
-        k = float(len(parts))
+        samples = float(len(parts))
         covariance = last.covariance.copy()
-        covariance[:, :3, :3] = sum(p.covariance[:, :3, :3] for p in parts) / (k * k)
-        gyro_stamp = np.full(last.imus.size, sum(p.stamp_s for p in parts) / k)
+        covariance[:, :3, :3] = np.sum([p.covariance[:, :3, :3] for p in parts], axis=0) / (samples * samples)
+        gyro_stamp = np.full(last.imus.size, sum(p.stamp_s for p in parts) / samples)
         stamps = np.column_stack([gyro_stamp, np.full(last.imus.size, last.stamp_s)])
-        gyro = sum(p.gyro_rad_s for p in parts) / k
+        gyro = np.mean([p.gyro_rad_s for p in parts], axis=0)
         return last.imus, gyro, last.accel_m_s2, covariance, last.sources, stamps
     imus_all = np.concatenate([p.imus for p in parts])
     unique, first, inverse, counts = np.unique(imus_all, return_index=True, return_inverse=True, return_counts=True)
