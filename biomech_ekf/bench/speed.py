@@ -150,11 +150,13 @@ def run_imu_windows(quick: bool) -> dict:
     400 Hz, 1 kHz and on unsynchronised 200 Hz IMUs (each on its own phase over 4.9 ms:
     ``SimulationConfig.imu_phase_spread_s``); markers 100 Hz. Per run: IMU updates per recorded
     second, the Pipeline's CPU time per recorded second (thread time: every push, time alignment
-    and inverse dynamics included), × real time, and the joint errors after the onset."""
+    and inverse dynamics included; the least of 3 runs alternating the two and their order, 1 in quick mode: this
+    machine's timings vary by ±30 %), × real time of that run, and the joint errors after the onset."""
     from biomech_ekf.evaluation import score, series_from_estimates
     from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 
     duration = 3.0 if quick else 6.0
+    repeats = 1 if quick else 3
     default_s = AlignmentConfig().imu_window_s
     model = BodyModel.load(default_model_file())
     print(
@@ -175,37 +177,27 @@ def run_imu_windows(quick: bool) -> dict:
         items: list[MarkerFrame | ImuSample] = sorted(
             [*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s
         )
-        for window_s in (0.0, default_s):
-            pipeline_config = PipelineConfig()
-            pipeline_config.alignment = dataclasses.replace(pipeline_config.alignment, imu_window_s=window_s)
-            pipeline = Pipeline(model, pipeline_config, session.gyro_biases)
-            updates = [0]
-            update = pipeline.ekf.update_imus
-
-            def counted(*args, update=update, updates=updates, **kwargs):
-                updates[0] += 1
-                return update(*args, **kwargs)
-
-            pipeline.ekf.update_imus = counted  # type: ignore[method-assign]
-            estimates = []
-            cpu, wall = time.thread_time(), time.perf_counter()
-            for item in items:
-                estimates += pipeline.push(item, item.stamp_s)
-            estimates += pipeline.flush()
-            cpu, wall = time.thread_time() - cpu, time.perf_counter() - wall
-            series = series_from_estimates(estimates)
+        case_rows: dict[float, dict] = {}
+        for repeat in range(repeats):
+            for window_s in (0.0, default_s) if repeat % 2 == 0 else (default_s, 0.0):
+                run = _windowed_run(model, session, items, window_s)
+                best = case_rows.get(window_s)
+                if best is None or run["cpu_s"] < best["cpu_s"]:
+                    case_rows[window_s] = run
+        for window_s, run in sorted(case_rows.items()):
+            series = series_from_estimates(run.pop("estimates"))
             moving = series.times_s >= config.still_s + config.onset_s
             result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=moving)
             row = {
                 "imus": label,
                 "window_s": window_s,
-                "imu_updates_per_s": updates[0] / duration,
-                "cpu_s_per_s": cpu / duration,
-                "realtime": duration / wall,
+                "imu_updates_per_s": run["updates"] / duration,
+                "cpu_s_per_s": run["cpu_s"] / duration,
+                "realtime": duration / run["wall_s"],
                 "angle_deg": result.overall("position"),
                 "acceleration_deg_s2": result.overall("acceleration"),
                 "torque_nm": result.overall("effort"),
-                "fused_samples": pipeline.stats.fused_imu_samples,
+                "fused_samples": run["fused"],
             }
             rows.append(row)
             print(
@@ -213,5 +205,37 @@ def run_imu_windows(quick: bool) -> dict:
                 f"{row['realtime']:>13.1f}{row['angle_deg']:>9.3f}{row['acceleration_deg_s2']:>10.1f}"
                 f"{row['torque_nm']:>8.3f}"
             )
-    print("(updates/s: IMU updates of the filter per recorded second; CPU s/s: the Pipeline's thread CPU time per one)")
-    return {"duration_s": duration, "rows": rows}
+    print(
+        f"(updates/s: IMU updates of the filter per recorded second; CPU s/s: the Pipeline's thread CPU time per "
+        f"one, least of {repeats} alternating run(s))"
+    )
+    return {"duration_s": duration, "repeats": repeats, "rows": rows}
+
+
+def _windowed_run(model: BodyModel, session, items: list[MarkerFrame | ImuSample], window_s: float) -> dict:
+    """One push of ``items`` through a full-variant Pipeline with ``imu_window_s``: estimates,
+    IMU update count, thread CPU and wall seconds, fused samples."""
+    config = PipelineConfig()
+    config.alignment = dataclasses.replace(config.alignment, imu_window_s=window_s)
+    pipeline = Pipeline(model, config, session.gyro_biases)
+    updates = [0]
+    update = pipeline.ekf.update_imus
+
+    def counted(*args, **kwargs):
+        updates[0] += 1
+        return update(*args, **kwargs)
+
+    pipeline.ekf.update_imus = counted  # type: ignore[method-assign]
+    estimates = []
+    cpu, wall = time.thread_time(), time.perf_counter()
+    for item in items:
+        estimates += pipeline.push(item, item.stamp_s)
+    estimates += pipeline.flush()
+    cpu, wall = time.thread_time() - cpu, time.perf_counter() - wall
+    return {
+        "estimates": estimates,
+        "updates": updates[0],
+        "cpu_s": cpu,
+        "wall_s": wall,
+        "fused": pipeline.stats.fused_imu_samples,
+    }
