@@ -171,6 +171,9 @@ class FusionNode(Node):
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(Trigger, "~/load_calibration", self._on_load_calibration)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        # The first /diagnostics now, not 1 s into the data: building the rosbags type store and
+        # its DiagnosticArray classes takes ~0.2 s once, which would stall the first second's messages.
+        self._on_diagnostics()
         self.get_logger().info(
             f"fusing {config.variant.value} on model '{model.name}' ({model.n} coordinates, "
             f"{len(model.markers)} markers, {len(model.imus)} IMUs) from {model_file}; inputs: "
