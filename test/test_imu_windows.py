@@ -286,3 +286,32 @@ def test_the_window_parameter_turns_off_at_zero_and_refuses_what_cannot_be() -> 
     assert pipeline_config(check_values(defaults | {"alignment.imu_window_s": 0.0})).alignment.imu_window_s == 0.0
     with pytest.raises(ConfigError, match="imu_window_s"):
         pipeline_config(check_values(defaults | {"alignment.imu_window_s": 0.2}))  # ≥ max_delay_s
+
+
+def test_the_smoothed_replay_replays_the_windows_it_logged(rigid_body_model: BodyModel) -> None:
+    """``replay --smooth`` logs each IMU update with its window's time offsets and replays them
+    in its backward pass: the smoothed estimate of a 1 kHz session beats the causal one."""
+    from biomech_ekf.pipeline import Variant
+    from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother, SmoothingConfig, smoothing_pipeline_config
+
+    model = rigid_body_model
+    session = simulate_session(model, SimulationConfig(duration_s=2.0, still_s=0.5, onset_s=0.5, imu_rate_hz=1000.0))
+    config = smoothing_pipeline_config(PipelineConfig(variant=Variant.FULL), model, SmoothingConfig())
+    assert config.alignment.imu_window_s > 0.0
+    pipeline = Pipeline(model, config, session.gyro_biases)
+    smoother = FixedIntervalSmoother(pipeline)
+    causal = []
+    for item in sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s):
+        causal += pipeline.push(item, item.stamp_s)
+    causal += pipeline.flush()
+    assert pipeline.stats.windowed_imu_updates > 0
+    assert any(op[0] == "update_imus" and op[5] is not None for op in smoother.ops)
+    smoothed = smoother.smoothed()
+    truth = session.truth_series()
+
+    def root_rotation_rms(estimates) -> float:
+        series = series_from_estimates(estimates)
+        rms = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= 0.8).rms
+        return float(np.sqrt(np.mean(rms["position"][3:] ** 2)))  # the rigid body's rotation, deg
+
+    assert root_rotation_rms(smoothed) < root_rotation_rms(causal)

@@ -1150,8 +1150,8 @@ def _fuse_window(
     np.add.at(gyro_stamp, slot, stamps_all)
     np.add.at(covariance[:, :3, :3], slot, covariance_all[:, :3, :3])
     covariance[:, :3, :3] /= (k * k)[:, None, None]
-    latest = np.zeros(order.size, dtype=int)
-    latest[slot] = np.arange(slot.size)  # the later sample of an IMU overwrites the earlier
+    latest = np.full(order.size, -1)
+    np.maximum.at(latest, slot, np.arange(slot.size))  # each IMU's last sample (the parts are in stamp order)
     accel = np.concatenate([p.accel_m_s2 for p in parts])[latest]
     covariance[:, 3:, 3:] = covariance_all[latest, 3:, 3:]
     sources_all = [source for p in parts for source in p.sources]

@@ -597,7 +597,7 @@ class FixedIntervalSmoother:
             return update_markers
         if name == "update_imus":
 
-            def update_imus(indices, gyro, accel, covariance):
+            def update_imus(indices, gyro, accel, covariance, time_offsets_s=None):
                 covariance = np.asarray(covariance)
                 if self._last_covariance is not None and np.array_equal(covariance, self._last_covariance):
                     stored = self._last_covariance  # the same noise sample after sample: stored once
@@ -610,9 +610,10 @@ class FixedIntervalSmoother:
                         np.array(gyro),
                         None if accel is None else np.array(accel),
                         stored,
+                        None if time_offsets_s is None else np.array(time_offsets_s),  # an IMU window's
                     )
                 )
-                return method(indices, gyro, accel, covariance)
+                return method(indices, gyro, accel, covariance, time_offsets_s)
 
             return update_imus
         if name == "initialise":
@@ -718,7 +719,7 @@ class FixedIntervalSmoother:
         elif kind == "update_markers":
             ekf.update_markers(op[1], op[2], op[3])
         elif kind == "update_imus":
-            ekf.update_imus(op[1], op[2], op[3], op[4])
+            ekf.update_imus(op[1], op[2], op[3], op[4], op[5])
         elif kind == "initialise":
             ekf.initialise(op[1], op[2])
         elif kind == "reset":
