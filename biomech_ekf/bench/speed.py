@@ -155,7 +155,7 @@ def run_imu_windows(quick: bool) -> dict:
     from biomech_ekf.evaluation import score, series_from_estimates
     from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 
-    duration = 3.0 if quick else 6.0
+    duration = 4.5 if quick else 6.0  # the motion starts at 3.5 s (the default stand and onset)
     repeats = 1 if quick else 3
     default_s = AlignmentConfig().imu_window_s
     model = BodyModel.load(default_model_file())
