@@ -315,3 +315,28 @@ def test_the_smoothed_replay_replays_the_windows_it_logged(rigid_body_model: Bod
         return float(np.sqrt(np.mean(rms["position"][3:] ** 2)))  # the rigid body's rotation, deg
 
     assert root_rotation_rms(smoothed) < root_rotation_rms(causal)
+
+
+def test_the_gyro_variant_fuses_windows_too(rigid_body_model: BodyModel) -> None:
+    """Gyros alone: their rows gain z̈ columns through F(δ); the windowed estimate tracks as the
+    one with an update per stamp does."""
+    from biomech_ekf.pipeline import Variant
+
+    model = rigid_body_model
+    session = simulate_session(model, SimulationConfig(duration_s=3.0, still_s=0.5, onset_s=0.5, imu_rate_hz=1000.0))
+    truth = session.truth_series()
+    rms = {}
+    for window_s in (0.0, AlignmentConfig().imu_window_s):
+        config = _config(window_s)
+        config.variant = Variant.GYRO
+        pipeline = Pipeline(model, config, session.gyro_biases)
+        estimates = []
+        for item in sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s):
+            estimates += pipeline.push(item, item.stamp_s)
+        estimates += pipeline.flush()
+        series = series_from_estimates(estimates)
+        result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= 1.0)
+        rms[window_s] = float(np.sqrt(np.mean(result.rms["position"][3:] ** 2)))  # rotation, deg
+        assert pipeline.stats.resets == 0
+    assert pipeline.stats.windowed_imu_updates > 0
+    assert rms[AlignmentConfig().imu_window_s] <= 1.5 * rms[0.0] + 0.02, rms
