@@ -340,3 +340,38 @@ def test_the_gyro_variant_fuses_windows_too(rigid_body_model: BodyModel) -> None
         assert pipeline.stats.resets == 0
     assert pipeline.stats.windowed_imu_updates > 0
     assert rms[AlignmentConfig().imu_window_s] <= 1.5 * rms[0.0] + 0.02, rms
+
+
+def test_a_late_frame_inserted_by_smooth_lagged_data_regroups_the_windows_as_in_order(
+    rigid_body_model: BodyModel,
+) -> None:
+    """smooth_lagged_data with 1 kHz IMUs: the windows re-filtered from history (and the one still
+    open) give the in-order estimates."""
+    from biomech_ekf.measurements import MarkerFrame
+
+    session = simulate_session(
+        rigid_body_model, SimulationConfig(duration_s=2.0, still_s=0.5, onset_s=0.5, imu_rate_hz=1000.0, seed=5)
+    )
+    ordered = sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s)
+    alignment = AlignmentConfig(max_delay_s=0.05, smooth_lagged_data=True, history_length_s=0.5)
+
+    def run(arrivals: list[tuple[float, object]]) -> tuple[Pipeline, dict[float, np.ndarray]]:
+        config = PipelineConfig(alignment=alignment, output_rate_hz=0.0)
+        pipeline = Pipeline(rigid_body_model, config, session.gyro_biases)
+        latest = {}
+        for arrival, measurement in sorted(arrivals, key=lambda a: a[0]):
+            for estimate in pipeline.push(measurement, arrival):  # type: ignore[arg-type]
+                latest[estimate.stamp_s] = estimate.position  # re-emitted estimates replace earlier ones
+        for estimate in pipeline.flush():
+            latest[estimate.stamp_s] = estimate.position
+        return pipeline, latest
+
+    reference_pipeline, reference = run([(m.stamp_s, m) for m in ordered])
+    late_at = 1.5
+    delayed = [(m.stamp_s + (0.2 if isinstance(m, MarkerFrame) and m.stamp_s == late_at else 0.0), m) for m in ordered]
+    pipeline, latest = run(delayed)
+    assert pipeline.stats.late_replayed == 1
+    # the windows after the late frame are fused again as it is inserted (the counter counts both)
+    assert pipeline.stats.windowed_imu_updates > reference_pipeline.stats.windowed_imu_updates > 0
+    assert latest.keys() == reference.keys()
+    assert max(np.abs(latest[t] - reference[t]).max() for t in reference) < 1e-9

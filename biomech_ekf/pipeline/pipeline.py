@@ -430,7 +430,8 @@ class Pipeline:
         """robot_localization's smooth_lagged_data: go back to the state before ``stamp_s``,
         insert the late measurement and process again what came after it (estimates re-emitted)."""
         history = self._history
-        first = next(k for k, step in enumerate(history) if step.stamp_s >= stamp_s)
+        # the first step that reaches the late stamp: an IMU window may start before it and end after
+        first = next(k for k, step in enumerate(history) if step.items[-1][1].stamp_s >= stamp_s)
         self._restore(history[first])
         items = [(source, measurement), *self._pending_imus]  # an open IMU window is re-grouped with them
         self._pending_imus = []
