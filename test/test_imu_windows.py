@@ -375,3 +375,33 @@ def test_a_late_frame_inserted_by_smooth_lagged_data_regroups_the_windows_as_in_
     assert pipeline.stats.windowed_imu_updates > reference_pipeline.stats.windowed_imu_updates > 0
     assert latest.keys() == reference.keys()
     assert max(np.abs(latest[t] - reference[t]).max() for t in reference) < 1e-9
+
+
+def test_force_plate_samples_inside_a_window_do_not_cut_it(full_body_model: BodyModel) -> None:
+    """1 kHz force plates between 400 Hz IMU samples: the windows fuse as without plates, and
+    every plate sample is applied (the plates explain the root residual)."""
+    from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
+
+    model = full_body_model
+    config = SimulationConfig(
+        duration_s=2.0, still_s=0.5, onset_s=0.5, imu_rate_hz=400.0, force_plates=True, force_plate_rate_hz=1000.0
+    )
+    session = simulate_session(model, config)
+    segments = session.plate_segments.items()
+    plates = tuple(ForcePlate(name, segment, np.zeros(3), np.eye(3)) for name, segment in segments)
+    runs = {}
+    for with_plates in (False, True):
+        pipeline_config = _config(AlignmentConfig().imu_window_s)
+        pipeline_config.force_plates = plates if with_plates else ()
+        pipeline = Pipeline(model, pipeline_config, session.gyro_biases)
+        calls = _counting_updates(pipeline)
+        items = [*session.marker_frames, *session.imu_samples, *(session.wrench_samples if with_plates else [])]
+        estimates = []
+        for item in sorted(items, key=lambda m: m.stamp_s):
+            estimates += pipeline.push(item, item.stamp_s)
+        estimates += pipeline.flush()
+        residual = np.array([np.linalg.norm(e.effort[:3]) for e in estimates if e.stamp_s >= 1.0])
+        runs[with_plates] = (len(calls), pipeline.stats.windowed_imu_updates, float(np.median(residual)))
+    assert runs[True][:2] == runs[False][:2], runs
+    assert runs[False][1] > 0
+    assert runs[True][2] < 0.2 * runs[False][2], f"the plates were not applied: {runs}"

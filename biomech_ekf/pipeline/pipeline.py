@@ -225,7 +225,8 @@ class Pipeline:
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
         self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
-        # alignment.imu_window_s: the IMU samples of the group still open, and the arrival clock at its first
+        # alignment.imu_window_s: the IMU samples (and force-plate samples) of the window still open,
+        # and the arrival clock at its first
         self._pending_imus: list[tuple[str, Measurement]] = []
         self._pending_since_s = -math.inf
         # What every estimate goes through (pipeline/smoothing.py): fixed-lag, or replay --smooth.
@@ -521,32 +522,42 @@ class Pipeline:
         self, released: list[tuple[str, Measurement]], window_s: float, checked_at_s: float | None
     ) -> list[list[tuple[str, Measurement]]]:
         """alignment.imu_window_s: consecutive IMU samples stamped within ``window_s`` of a group's
-        first are one group; every other measurement alone, closing the group before it. The last
+        first are one group; every other measurement alone, closing the group before it, except
+        a force-plate sample inside the window: it touches no filter state, so it waits for the
+        window and follows it (1 kHz plates would otherwise cut every window at 1 ms). The last
         group stays open (``_pending_imus``, across pushes) until something beyond the window is
         released or every active source has passed the window (nothing more can join): so a
         recording groups alike live and in replay. ``checked_at_s`` (poll: the arrival clock;
         flush: inf) also closes a group open for max_delay_s."""
         groups: list[list[tuple[str, Measurement]]] = []
+
+        def close(items: list[tuple[str, Measurement]]) -> None:
+            groups.append([item for item in items if isinstance(item[1], ImuSample)])
+            groups.extend([item] for item in items if not isinstance(item[1], ImuSample))
+
         pending = self._pending_imus
         for item in released:
             measurement = item[1]
+            inside = bool(pending) and measurement.stamp_s - pending[0][1].stamp_s < window_s
             if isinstance(measurement, ImuSample):
-                if pending and measurement.stamp_s - pending[0][1].stamp_s < window_s:
+                if inside:
                     pending.append(item)
                     continue
                 if pending:
-                    groups.append(pending)
+                    close(pending)
                 pending = [item]
                 self._pending_since_s = self.aligner.now_s
+            elif isinstance(measurement, WrenchSample) and inside:
+                pending.append(item)
             else:
                 if pending:
-                    groups.append(pending)
+                    close(pending)
                     pending = []
                 groups.append([item])
         waited_s = -math.inf if checked_at_s is None else checked_at_s - self._pending_since_s
         overdue = waited_s >= self.config.alignment.max_delay_s - 1e-9  # stamps in float seconds
         if pending and (overdue or self.aligner.horizon_s() >= pending[0][1].stamp_s + window_s):
-            groups.append(pending)
+            close(pending)
             pending = []
         self._pending_imus = pending
         return groups
