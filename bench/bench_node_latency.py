@@ -14,7 +14,7 @@ twice that of the first quarter + 10 ms). CPU columns: cores used while the bag 
 process and by this one (the player, its DDS threads and the probe).
 
     .venv/bin/python bench/bench_node_latency.py [--model M.yaml] [--duration 6] [--rates 0.5 1 1.5 2]
-        [--marker-hz 100] [--imu-hz 200] [--param NAME:=VALUE ...]
+        [--marker-hz 100] [--imu-hz 200] [--imu-phase-spread-ms 0] [--param NAME:=VALUE ...]
 """
 
 from __future__ import annotations
@@ -48,12 +48,19 @@ from biomech_ekf.nodes.ros_common import rclpy_message_class, reliable_qos  # no
 from biomech_ekf.simulation import SimulationConfig, simulate_session, write_session_bag  # noqa: E402
 
 
-def make_bag(model_path: Path, duration_s: float, marker_hz: float, imu_hz: float, out: Path) -> tuple[Path, list]:
+def make_bag(
+    model_path: Path, duration_s: float, marker_hz: float, imu_hz: float, out: Path, phase_spread_s: float = 0.0
+) -> tuple[Path, list]:
     model = BodyModel.load(model_path)
-    session = simulate_session(
-        model,
-        SimulationConfig(duration_s=duration_s, marker_rate_hz=marker_hz, imu_rate_hz=imu_hz, still_s=1.0, onset_s=0.5),
+    config = SimulationConfig(
+        duration_s=duration_s,
+        marker_rate_hz=marker_hz,
+        imu_rate_hz=imu_hz,
+        imu_phase_spread_s=phase_spread_s,
+        still_s=1.0,
+        onset_s=0.5,
     )
+    session = simulate_session(model, config)
     bag = write_session_bag(session, model, out / "bag")
     return bag, ["/markers", *session.imu_topics]
 
@@ -95,9 +102,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         print(
             f"simulating {args.duration:g} s of {args.model.name}: markers {args.marker_hz:g} Hz, "
-            f"IMUs {args.imu_hz:g} Hz"
+            f"IMUs {args.imu_hz:g} Hz, phase spread {args.imu_phase_spread_ms:g} ms"
         )
-        bag, topics = make_bag(args.model, args.duration, args.marker_hz, args.imu_hz, work)
+        bag, topics = make_bag(
+            args.model, args.duration, args.marker_hz, args.imu_hz, work, args.imu_phase_spread_ms / 1000.0
+        )
         per_second = args.marker_hz + (len(topics) - 1) * args.imu_hz
         print(f"  {len(topics) - 1} IMUs: {per_second:.0f} messages per second of recording")
         node_process = start_node(args.model, args.qos_depth, args.param)
@@ -210,6 +219,9 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=6.0, help="simulated seconds per run")
     parser.add_argument("--marker-hz", type=float, default=100.0)
     parser.add_argument("--imu-hz", type=float, default=200.0)
+    parser.add_argument(
+        "--imu-phase-spread-ms", type=float, default=0.0, help="unsynchronised IMUs (biomech-ekf simulate's option)"
+    )
     parser.add_argument("--rates", type=float, nargs="+", default=[0.5, 1.0, 1.5, 2.0], help="playback speed factors")
     parser.add_argument("--qos-depth", type=int, default=500)
     parser.add_argument("--max-p99-ms", type=float, default=150.0)
