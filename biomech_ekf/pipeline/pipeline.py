@@ -743,7 +743,11 @@ class Pipeline:
         are then fused (:func:`_fuse_window`) into one update at its last stamp t: per IMU its
         gyro samples averaged (variance ``Σ_j Σ_j / k²``) at their mean stamp, its latest
         accelerometer sample at its own stamp, each predicted at its stamp through the plant
-        (``MotionEKF.update_imus``' offsets, ≤ 0)."""
+        (``MotionEKF.update_imus``' offsets, ≤ 0). A window of unsynchronised IMUs, one sample
+        each, is checked in one pass instead (nothing to average: the same result)."""
+        stamps_s = [sample.stamp_s for _, sample in batch]
+        if stamps_s[0] != stamps_s[-1] and len({(s, m.frame_id) for s, m in batch}) == len(batch):
+            return self._update_imus(self._checked_imu_samples(batch, own_stamps=True), windowed=True)
         parts = []
         start = 0
         for end in range(1, len(batch) + 1):
@@ -752,18 +756,23 @@ class Pipeline:
                 if checked is not None:
                     parts.append(checked)
                 start = end
-        if not parts:
-            return None
         if len(parts) == 1:
-            stamp_s = parts[0].stamp_s
-            imus, gyro, accel, covariance, sources = parts[0].fields()
-            offsets = None
-        else:
-            stamp_s = parts[-1].stamp_s
-            imus, gyro, accel, covariance, sources, stamps_s = _fuse_window(parts)
-            offsets = stamps_s - stamp_s
+            return self._update_imus(parts[0], windowed=False)
+        return self._update_imus(_fuse_window(parts) if parts else None, windowed=True)
+
+    def _update_imus(self, checked: _CheckedImus | None, windowed: bool) -> float | None:
+        """Predict to the last stamp of ``checked`` and update with it (stats kept); that stamp,
+        None without samples. ``windowed``: samples of several stamps (their own stamps in
+        ``checked.stamps_s``)."""
+        if checked is None:
+            return None
+        stamp_s, imus, gyro, accel = checked.stamp_s, checked.imus, checked.gyro_rad_s, checked.accel_m_s2
+        covariance, sources = checked.covariance, checked.sources
+        offsets = None
+        if windowed:
+            offsets = checked.stamps_s - stamp_s
             self.stats.windowed_imu_updates += 1
-            self.stats.fused_imu_samples += sum(p.imus.size for p in parts) - imus.size
+            self.stats.fused_imu_samples += checked.fused
         with_accel = self.config.variant is Variant.FULL
         started = time.perf_counter()
         self.ekf.predict(stamp_s)
@@ -782,9 +791,11 @@ class Pipeline:
         self.stats.step_time_s = time.perf_counter() - started
         return stamp_s
 
-    def _checked_imu_samples(self, batch: list[tuple[str, ImuSample]]) -> _CheckedImus | None:
+    def _checked_imu_samples(self, batch: list[tuple[str, ImuSample]], own_stamps: bool = False) -> _CheckedImus | None:
         """The samples of one stamp the filter may use (each rejection counted), with their noise;
-        None when none is (or the variant or the state uses none)."""
+        None when none is (or the variant or the state uses none). ``own_stamps``: a window of
+        unsynchronised IMUs (one sample each, in stamp order) checked in one pass, each sample
+        at its own stamp."""
         variant = self.config.variant
         with_accel = variant is Variant.FULL
         imus: list[int] = []
@@ -823,7 +834,8 @@ class Pipeline:
         finite = np.isfinite(gyro).all(axis=1) & np.isfinite(accel).all(axis=1)
         for k in np.flatnonzero(~finite):
             self._reject(self.stats.sources[sources[k]], "non-finite IMU sample")
-        clipped, in_burst = self._clipped(np.array(imus), gyro, accel, samples[0].stamp_s)
+        stamps = np.array([s.stamp_s for s in samples]) if own_stamps else samples[0].stamp_s
+        clipped, in_burst = self._clipped(np.array(imus), gyro, accel, stamps)
         clipped &= finite
         in_burst &= finite
         for k in np.flatnonzero(clipped):
@@ -845,7 +857,8 @@ class Pipeline:
             counters.last_stamp_s = sample.stamp_s
         index = np.array(imus)
         covariance = self._imu_covariance(index, samples, with_accel, sources)
-        return _CheckedImus(samples[0].stamp_s, index, gyro, accel, covariance, sources)
+        own = np.array([s.stamp_s for s in samples]) if own_stamps else np.full(index.size, samples[-1].stamp_s)
+        return _CheckedImus(samples[-1].stamp_s, index, gyro, accel, covariance, sources, np.column_stack([own, own]))
 
     def _use_imu_coordinates(self) -> None:
         """Tell the filter which coordinates an IMU in use informs (its segment's joint): their
@@ -876,7 +889,7 @@ class Pipeline:
         )
 
     def _clipped(
-        self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, stamp_s: float
+        self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, stamp_s: float | np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(clipped, in a burst) per sample. Clipped at the sensor's range: an axis above the clip
         thresholds
@@ -910,7 +923,7 @@ class Pipeline:
         full_scale = np.abs(magnitude[..., None] / self._full_scales - 1.0) <= FULL_SCALE_TOLERANCE
         clipped = np.any(above & (held | at_level | (full_scale.any(axis=2) & (repeats >= 1))), axis=1)
         in_burst = ~clipped & (stamp_s - self._last_clipped_s[imus] <= cfg.clip_holdoff_s)
-        self._last_clipped_s[imus[clipped]] = stamp_s
+        self._last_clipped_s[imus[clipped]] = stamp_s[clipped] if isinstance(stamp_s, np.ndarray) else stamp_s
         return clipped, in_burst
 
     def _imu_covariance(
@@ -1111,7 +1124,7 @@ class _HistoryStep:
 
 @dataclass
 class _CheckedImus:
-    """The usable IMU samples of one stamp (Pipeline._checked_imu_samples)."""
+    """The usable IMU samples of one stamp or window (Pipeline._checked_imu_samples, _fuse_window)."""
 
     stamp_s: float
     imus: np.ndarray  # model IMU indices
@@ -1119,17 +1132,13 @@ class _CheckedImus:
     accel_m_s2: np.ndarray  # (s, 3)
     covariance: np.ndarray  # (s, d, d)
     sources: list[str]
+    stamps_s: np.ndarray  # (s, 2): each gyro's and accelerometer's own stamp (≤ stamp_s, the last)
+    fused: int = 0  # samples fused with a later one of their IMU (_fuse_window)
 
-    def fields(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]:
-        return self.imus, self.gyro_rad_s, self.accel_m_s2, self.covariance, self.sources
 
-
-def _fuse_window(
-    parts: list[_CheckedImus],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str], np.ndarray]:
+def _fuse_window(parts: list[_CheckedImus]) -> _CheckedImus:
     """The stamps of one IMU window fused (Pipeline._process_imus): per IMU, in order of first
-    appearance, (IMU, mean gyro, latest accelerometer, noise, source, stamps (gyro's mean, the
-    accelerometer's)).
+    appearance, the mean gyro at its mean stamp and the latest accelerometer at its own.
 
     The gyro's mean over k samples is its value at their mean stamp to second order, with the
     variance of a mean, ``Σ_j Σ_gyro,j / k²``. The accelerometer is not averaged: the plant's
@@ -1144,7 +1153,8 @@ def _fuse_window(
         gyro_stamp = np.full(last.imus.size, sum(p.stamp_s for p in parts) / samples)
         stamps = np.column_stack([gyro_stamp, np.full(last.imus.size, last.stamp_s)])
         gyro = np.mean([p.gyro_rad_s for p in parts], axis=0)
-        return last.imus, gyro, last.accel_m_s2, covariance, last.sources, stamps
+        fused = (len(parts) - 1) * last.imus.size
+        return _CheckedImus(last.stamp_s, last.imus, gyro, last.accel_m_s2, covariance, last.sources, stamps, fused)
     imus_all = np.concatenate([p.imus for p in parts])
     unique, first, inverse, counts = np.unique(imus_all, return_index=True, return_inverse=True, return_counts=True)
     order = np.argsort(first)  # first appearance, as a stamp's samples come
@@ -1169,7 +1179,8 @@ def _fuse_window(
     sources_all = [source for p in parts for source in p.sources]
     sources = [sources_all[int(first[j])] for j in order]
     stamps = np.column_stack([gyro_stamp / k, stamps_all[latest]])
-    return unique[order], gyro / k[:, None], accel, covariance, sources, stamps
+    fused = imus_all.size - unique.size
+    return _CheckedImus(last.stamp_s, unique[order], gyro / k[:, None], accel, covariance, sources, stamps, fused)
 
 
 def _same_content(a: Measurement, b: Measurement) -> bool:
