@@ -13,7 +13,8 @@
 7. smoothing: the RTS smoother (``replay --smooth``, ``smoothing.lag_s``) against the pipeline and
    the causal variants, all visible, segment gaps, BROAD gaps (:mod:`.smoothing`; also
    ``python -m biomech_ekf.bench.smoothing [--quick]`` alone),
-8. speed (step time vs model size, throughput),
+8. speed (step time vs model size, throughput; table 5b: IMU windows on 400 Hz, 1 kHz and
+   unsynchronised IMUs, :func:`.speed.run_imu_windows`),
 9. mismatch: a simulated subject unlike the model (marker placement, segment lengths, soft
    tissue), with the nominal model and after ``scale`` from its stand (:mod:`.mismatch`; also
    ``python -m biomech_ekf.bench.mismatch [--quick]`` alone).

@@ -12,6 +12,9 @@ per call on this process's ``perf_counter``:
   inverse dynamics);
 * throughput: session duration / wall time of pushing every measurement (time alignment
   included, bag reading excluded), × real time.
+
+Table 5b (:func:`run_imu_windows`): one IMU update per stamp against the default IMU window
+(``alignment.imu_window_s``) on synchronised IMUs at 200 Hz, 400 Hz, 1 kHz and unsynchronised ones.
 """
 
 from __future__ import annotations
