@@ -745,8 +745,8 @@ class Pipeline:
         accelerometer sample at its own stamp, each predicted at its stamp through the plant
         (``MotionEKF.update_imus``' offsets, ≤ 0). A window of unsynchronised IMUs, one sample
         each, is checked in one pass instead (nothing to average: the same result)."""
-        stamps_s = [sample.stamp_s for _, sample in batch]
-        if stamps_s[0] != stamps_s[-1] and len({(s, m.frame_id) for s, m in batch}) == len(batch):
+        several_stamps = batch[0][1].stamp_s != batch[-1][1].stamp_s  # released in stamp order
+        if several_stamps and len({(s, m.frame_id) for s, m in batch}) == len(batch):
             return self._update_imus(self._checked_imu_samples(batch, own_stamps=True), windowed=True)
         parts = []
         start = 0
@@ -770,6 +770,7 @@ class Pipeline:
         covariance, sources = checked.covariance, checked.sources
         offsets = None
         if windowed:
+            assert checked.stamps_s is not None  # a window's samples carry their own stamps
             offsets = checked.stamps_s - stamp_s
             self.stats.windowed_imu_updates += 1
             self.stats.fused_imu_samples += checked.fused
@@ -849,6 +850,8 @@ class Pipeline:
             keep = np.flatnonzero(finite)
             imus, samples, sources = [imus[k] for k in keep], [samples[k] for k in keep], [sources[k] for k in keep]
             gyro, accel = gyro[keep], accel[keep]
+            if isinstance(stamps, np.ndarray):
+                stamps = stamps[keep]
             if not imus:
                 return None
         for source, sample in zip(sources, samples, strict=True):
@@ -857,8 +860,8 @@ class Pipeline:
             counters.last_stamp_s = sample.stamp_s
         index = np.array(imus)
         covariance = self._imu_covariance(index, samples, with_accel, sources)
-        own = np.array([s.stamp_s for s in samples]) if own_stamps else np.full(index.size, samples[-1].stamp_s)
-        return _CheckedImus(samples[-1].stamp_s, index, gyro, accel, covariance, sources, np.column_stack([own, own]))
+        own = np.repeat(stamps[:, None], 2, axis=1) if isinstance(stamps, np.ndarray) else None
+        return _CheckedImus(samples[-1].stamp_s, index, gyro, accel, covariance, sources, own)
 
     def _use_imu_coordinates(self) -> None:
         """Tell the filter which coordinates an IMU in use informs (its segment's joint): their
@@ -943,8 +946,8 @@ class Pipeline:
             given += [sample.linear_acceleration_covariance for sample in samples]
         use_message = self.config.filter.use_message_covariance and any(c is not None for c in given)
         stacked = np.array([_NO_COVARIANCE if c is None else c for c in given], dtype=float) if use_message else None
-        # A driver sends the same covariance in every message: the last stamp's noise, if its
-        # IMUs and message covariances were these, is this stamp's.
+        # A driver sends the same covariance in every message: the noise of a stamp with these
+        # IMUs and message covariances is remembered (one entry per IMU set of unsynchronised IMUs).
         key = (with_accel, imus.tobytes(), b"" if stacked is None else stacked.tobytes())
         memo = self._imu_noise_memo
         if key in memo:
@@ -1132,7 +1135,8 @@ class _CheckedImus:
     accel_m_s2: np.ndarray  # (s, 3)
     covariance: np.ndarray  # (s, d, d)
     sources: list[str]
-    stamps_s: np.ndarray  # (s, 2): each gyro's and accelerometer's own stamp (≤ stamp_s, the last)
+    # (s, 2): each gyro's and accelerometer's own stamp (≤ stamp_s, the last); None: all at stamp_s
+    stamps_s: np.ndarray | None = None
     fused: int = 0  # samples fused with a later one of their IMU (_fuse_window)
 
 
