@@ -108,6 +108,14 @@ def test_hip_regressions_by_hand() -> None:
     np.testing.assert_allclose(hips["l"], [-(0.0384 + 0.0099), 0.0792 + 0.0073, 1.0 - (0.072 + 0.0109)], atol=1e-12)
     hips, _, _ = hip_centres(r_asis, l_asis, sacrum, "bell1990")
     np.testing.assert_allclose(hips["l"], [-0.19 * 0.24, 0.36 * 0.24, 1.0 - 0.30 * 0.24], atol=1e-12)
+    hips, _, _ = hip_centres(r_asis, l_asis, sacrum, "given", given_mm=(98.0, 99.0, 86.0))
+    np.testing.assert_allclose(hips["r"], [-0.098, -0.086, 1.0 - 0.099], atol=1e-12)
+    np.testing.assert_allclose(hips["l"], [-0.098, 0.086, 1.0 - 0.099], atol=1e-12)
+    # turned with the pelvis: facing +Y, the posterior offset points to -Y
+    turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    hips, rotation, _ = hip_centres(turn @ r_asis, turn @ l_asis, turn @ sacrum, "given", given_mm=(98.0, 99.0, 86.0))
+    np.testing.assert_allclose(rotation, turn, atol=1e-12)
+    np.testing.assert_allclose(hips["l"], [-0.086, -0.098, 1.0 - 0.099], atol=1e-12)
 
 
 def test_marker_map_errors(tmp_path: Path, simulated_static) -> None:
@@ -121,6 +129,19 @@ def test_marker_map_errors(tmp_path: Path, simulated_static) -> None:
         read_marker_map(bad)
     bad.write_text(text.replace("hip_regression: bell1990", "hip_regression: davis"))
     with pytest.raises(LabFileError, match="hip_regression 'davis' is unknown"):
+        read_marker_map(bad)
+    bad.write_text(text.replace("hip_regression: bell1990", "hip_regression: given"))
+    with pytest.raises(LabFileError, match="hip_regression: given needs hip_centre_mm"):
+        read_marker_map(bad)
+    given = "hip_regression: given\nhip_centre_mm: {posterior: 98, inferior: 99, lateral: 86}"
+    bad.write_text(text.replace("hip_regression: bell1990", given))
+    assert read_marker_map(bad).hip_centre_mm == (98.0, 99.0, 86.0)
+    assert "given offsets (98.0 mm posterior" in read_marker_map(bad).hip_method
+    bad.write_text(text.replace("hip_regression: bell1990", given.replace("86", "-86")))
+    with pytest.raises(LabFileError, match="must be positive millimetres"):
+        read_marker_map(bad)
+    bad.write_text(text.replace("hip_regression: bell1990", given.replace("given", "bell1990")))
+    with pytest.raises(LabFileError, match="hip_centre_mm is given but hip_regression is 'bell1990'"):
         read_marker_map(bad)
     # a landmark the static trial does not show: one line, exit 2
     _, bag, _ = simulated_static

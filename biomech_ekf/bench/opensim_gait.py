@@ -54,6 +54,8 @@ COORDINATES = {
         ("ankle_angle", "ankle_dorsiflexion", 1.0),
     )
 }
+#: The lines compared with OpenSim: the causal EKF, ``replay --smooth``, the standard pipeline.
+METHODS = ("ekf", "ekf_smoothed", "ik_butterworth")
 #: The first and last seconds left out of the scores (the filter's start, filtfilt's ends).
 EDGE_S = 0.1
 
@@ -99,18 +101,53 @@ def _heel_strikes(times: np.ndarray, vertical_n: np.ndarray, threshold: float = 
     return times[rising]
 
 
+def opensim_hip_centre_mm(osim_path: Path) -> tuple[float, float, float]:
+    """The hip centres of an OpenSim model (``hip_r``/``hip_l`` in the pelvis) as offsets from the
+    mid-ASIS in the ASIS-sacrum frame of its own ``R.ASIS``/``L.ASIS``/``V.Sacral`` markers (the
+    frame :func:`~biomech_ekf.lab_import.scaling.hip_centres` uses): (posterior, inferior,
+    lateral) mm, both sides averaged — what ``hip_regression: given`` takes."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(osim_path).getroot()
+
+    def vector(element: ET.Element | None, what: str) -> np.ndarray:
+        if element is None or element.text is None:
+            raise ValueError(f"{osim_path}: no {what}")
+        return np.array([float(v) for v in element.text.split()])
+
+    markers = {
+        m.get("name"): vector(m.find("location"), f"location of marker {m.get('name')}")
+        for m in root.iter("Marker")
+        if (m.findtext("socket_parent_frame") or "").endswith("/pelvis")
+    }
+    hips = {}
+    for side in SIDES:
+        joint = next((j for j in root.iter() if j.get("name") == f"hip_{side}"), None)
+        frame = None if joint is None else joint.find(".//PhysicalOffsetFrame")
+        if frame is None or not (frame.findtext("socket_parent") or "").endswith("/pelvis"):
+            raise ValueError(f"{osim_path}: joint hip_{side} has no pelvis offset frame")
+        hips[side] = vector(frame.find("translation"), f"hip_{side} translation")
+    r_asis, l_asis, back = (markers[k] for k in ("R.ASIS", "L.ASIS", "V.Sacral"))
+    mid = 0.5 * (r_asis + l_asis)
+    y = (l_asis - r_asis) / np.linalg.norm(l_asis - r_asis)
+    x = (mid - back) - np.dot(mid - back, y) * y
+    x /= np.linalg.norm(x)
+    frame_rotation = np.column_stack([x, y, np.cross(x, y)])
+    local = np.array([frame_rotation.T @ (hips[side] - mid) for side in SIDES]) * 1e3
+    return float(-local[:, 0].mean()), float(-local[:, 2].mean()), float(np.abs(local[:, 1]).mean())
+
+
 def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) -> dict[str, Any]:
-    """The comparison; prints its tables, writes ``opensim_gait.png`` into ``out_dir``."""
+    """The comparison; prints its tables, writes ``opensim_gait.png`` into ``out_dir``.
+
+    With ``subject01.osim`` beside the data, the comparison runs a second time on a model scaled
+    with OpenSim's own hip centres (``hip_regression: given``, :func:`opensim_hip_centre_mm`):
+    ``results["opensim_hip_centres"]``, the share of the difference that is the hip centre."""
     from biomech_ekf.bag.reader import read_measurements
-    from biomech_ekf.bench.baselines import fill_gaps, lowpass_derivatives, marker_array, per_frame_ik
-    from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
-    from biomech_ekf.evaluation import series_from_estimates
+    from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
     from biomech_ekf.lab_import import import_files
     from biomech_ekf.lab_import.bag_out import segment_of_body
     from biomech_ekf.lab_import.scaling import scale_from_bag
-    from biomech_ekf.measurements import MarkerFrame, WrenchSample
-    from biomech_ekf.model.body_model import BodyModel
-    from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
     from biomech_ekf.pipeline.parameters import config_dir
 
     directory = Path(data_dir) if data_dir is not None else default_data_dir()
@@ -126,6 +163,7 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     marker_map = config_dir() / "marker_maps" / "opensim_gait10dof.yaml"
+    osim = directory / "subject01.osim"
     started = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="opensim_gait_") as tmp:
         tmp_path = Path(tmp)
@@ -134,22 +172,94 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
             [directory / "subject01_walk.trc", directory / "subject01_walk_grf.mot"], tmp_path / "walk"
         )
         scaled = scale_from_bag(static_bag, marker_map, mass_kg=MASS_KG, out_dir=out / "opensim_subject01")
-        model = BodyModel.load(scaled.model_file)
+        given = None
+        if osim.is_file():
+            given = opensim_hip_centre_mm(osim)
+            posterior, inferior, lateral = given
+            map_text = marker_map.read_text(encoding="utf-8").replace(
+                "\nhip_regression: harrington2007\n",
+                f"\nhip_regression: given\nhip_centre_mm: {{posterior: {posterior}, inferior: {inferior}, "
+                f"lateral: {lateral}}}\n",
+            )
+            if "\nhip_regression: given\n" not in map_text:
+                raise RuntimeError(f"{marker_map}: no 'hip_regression: harrington2007' line to replace")
+            given_map = tmp_path / "opensim_gait10dof_given_hips.yaml"
+            given_map.write_text(map_text, encoding="utf-8")
+            scaled_given = scale_from_bag(
+                static_bag, given_map, mass_kg=MASS_KG, out_dir=out / "opensim_subject01_opensim_hips"
+            )
         plates = tuple(
             ForcePlate(p.name, segment_of_body(p.applied_to_body) or "", np.zeros(3), np.eye(3))
             for p in recording.plates
         )
         topics = {f"/force_plate/{p.name}": p.name for p in recording.plates}
         measurements = [m for _, m in read_measurements(walk_bag, "/markers", [], topics, require_imus=False)]
+    prep_s = time.perf_counter() - started
+    lines, times, wall_s = _run_methods(scaled.model_file, measurements, plates)
+    results: dict[str, Any] = {
+        "model": str(scaled.model_file),
+        "segment_lengths_m": scaled.lengths_m,
+        "estimates": len(lines["ekf"][0]),
+        "frames": len(times),
+        "targets": TARGETS,
+        "wall_s": {"import_scale": prep_s, **wall_s},
+    }
+    scores, curves = _score(directory, times, lines)
+    results.update(scores)
+    _print(results)
+    results["plot"] = str(_plot(out / "opensim_gait.png", times, curves, recording))
+    if given is not None:
+        print(
+            f"\nthe same on a model scaled with OpenSim's hip centres (read from subject01.osim: "
+            f"{given[0]:.1f} mm posterior, {given[1]:.1f} inferior, {given[2]:.1f} lateral of the mid-ASIS; "
+            f"Harrington's here: {_harrington_mm(scaled)})"
+        )
+        given_lines, given_times, _ = _run_methods(scaled_given.model_file, measurements, plates)
+        given_scores, _ = _score(directory, given_times, given_lines)
+        results["opensim_hip_centres"] = {"hip_centre_mm": list(given), **given_scores}
+        _print_rows(given_scores)
+    return results
+
+
+def _harrington_mm(scaled: Any) -> str:
+    """Harrington's offsets on the scaled subject's pelvis (its width and depth from ``scaling.yaml``)."""
+    import yaml
+
+    from biomech_ekf.lab_import.scaling import hip_centres
+
+    report = yaml.safe_load((scaled.model_file.parent / "scaling.yaml").read_text(encoding="utf-8"))
+    half_width, depth = 0.5 * report["pelvis_width_m"], report["pelvis_depth_m"]
+    hips, _, _ = hip_centres(
+        np.array([0.0, -half_width, 0.0]),
+        np.array([0.0, half_width, 0.0]),
+        np.array([-depth, 0.0, 0.0]),
+        "harrington2007",
+    )
+    x, y, z = 1e3 * hips["l"]
+    return f"{-x:.1f} posterior, {-z:.1f} inferior, {y:.1f} lateral"
+
+
+def _run_methods(
+    model_file: Path, measurements: list, plates: tuple
+) -> tuple[dict[str, tuple], np.ndarray, dict[str, float]]:
+    """The three lines on one model: (method → (times, names, position, effort)), frame times, wall s."""
+    from biomech_ekf.bench.baselines import fill_gaps, lowpass_derivatives, marker_array, per_frame_ik
+    from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
+    from biomech_ekf.evaluation import series_from_estimates
+    from biomech_ekf.measurements import MarkerFrame, WrenchSample
+    from biomech_ekf.model.body_model import BodyModel
+    from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+    from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother, SmoothingConfig, smoothing_pipeline_config
+
+    model = BodyModel.load(model_file)
     frames = [m for m in measurements if isinstance(m, MarkerFrame)]
     wrenches = [m for m in measurements if isinstance(m, WrenchSample)]
-    prep_s = time.perf_counter() - started
+    order = sorted(range(len(measurements)), key=lambda i: (measurements[i].stamp_s, i))
     # --- our filter, default configuration, markers only, plates on the feet
     config = PipelineConfig(
         variant=Variant.MARKERS, force_plates=plates, plate_by_source={p.name: p.name for p in plates}
     )
     pipeline = Pipeline(model, config)
-    order = sorted(range(len(measurements)), key=lambda i: (measurements[i].stamp_s, i))
     started = time.perf_counter()
     estimates = []
     for i in order:
@@ -157,6 +267,15 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
     estimates += pipeline.flush()
     ekf_s = time.perf_counter() - started
     ekf = series_from_estimates(estimates)
+    # --- the same, offline: replay --smooth (the smoothing prior, a backward RTS pass)
+    smoothing_pipeline = Pipeline(model, smoothing_pipeline_config(config, model, SmoothingConfig()))
+    smoother = FixedIntervalSmoother(smoothing_pipeline)
+    started = time.perf_counter()
+    for i in order:
+        smoothing_pipeline.push(measurements[i], measurements[i].stamp_s)
+    smoothing_pipeline.flush()
+    smoothed = series_from_estimates(smoother.smoothed())
+    smoothed_s = time.perf_counter() - started
     # --- standard pipeline: IK, 6 Hz Butterworth, differences, RNEA with the plates at the frames
     started = time.perf_counter()
     times, markers = marker_array(model, frames)
@@ -172,22 +291,22 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
             dynamics.set_wrench(name, samples[j].force_n, samples[j].torque_nm)
         tau[k] = dynamics.torques(zf[k], zd[k], zdd[k])
     std_s = time.perf_counter() - started
-    # --- OpenSim's results on the same frames
+    lines = {
+        "ekf": (ekf.times_s, ekf.names, ekf.position, ekf.effort),
+        "ekf_smoothed": (smoothed.times_s, smoothed.names, smoothed.position, smoothed.effort),
+        "ik_butterworth": (times, model.coordinate_names, zf, tau),
+    }
+    return lines, times, {"ekf": ekf_s, "ekf_smoothed": smoothed_s, "ik_butterworth": std_s}
+
+
+def _score(
+    directory: Path, times: np.ndarray, lines: dict[str, tuple]
+) -> tuple[dict[str, Any], dict[str, dict[str, np.ndarray]]]:
+    """Each line against OpenSim's IK / ID on the frames: (method → rows and residual, curves)."""
     ik = _table(directory / "subject01_walk_IK.mot")
     idt = _table(directory / "subject01_walk_ID.sto")
     mask = (times >= times[0] + EDGE_S) & (times <= times[-1] - EDGE_S)
-    lines = {
-        "ekf": (ekf.times_s, ekf.names, ekf.position, ekf.effort),
-        "ik_butterworth": (times, model.coordinate_names, zf, tau),
-    }
-    results: dict[str, Any] = {
-        "model": str(scaled.model_file),
-        "segment_lengths_m": scaled.lengths_m,
-        "estimates": len(estimates),
-        "frames": len(frames),
-        "targets": TARGETS,
-        "wall_s": {"import_scale": prep_s, "ekf": ekf_s, "ik_butterworth": std_s},
-    }
+    results: dict[str, Any] = {}
     curves: dict[str, dict[str, np.ndarray]] = {"opensim": {}}
     for method, (t_m, names, position, effort) in lines.items():
         rows = {}
@@ -212,13 +331,13 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
         root_index = [names.index(n) for n in ("pelvis_tx", "pelvis_ty", "pelvis_tz")]
         residual = np.linalg.norm(np.array([np.interp(times, t_m, effort[:, j]) for j in root_index]).T, axis=1)
         bw = 100.0 * residual[mask] / (MASS_KG * GRAVITY)
+        tilt = -np.degrees(np.interp(times, t_m, position[:, names.index("pelvis_ry")]))
         results[method] = {
             "joints": rows,
+            "pelvis_tilt_deg": _stats(tilt[mask], np.interp(times, ik["time"], ik["pelvis_tilt"])[mask]),
             "root_residual_force_pct_bw": {"rms": float(np.sqrt(np.mean(bw**2))), "peak": float(bw.max())},
         }
-    _print(results)
-    results["plot"] = str(_plot(out / "opensim_gait.png", times, curves, recording))
-    return results
+    return results, curves
 
 
 def _print(results: dict[str, Any]) -> None:
@@ -226,9 +345,18 @@ def _print(results: dict[str, Any]) -> None:
         f"scaled model: {results['model']}; {results['estimates']} estimates for {results['frames']} frames; "
         f"RMS difference and correlation with OpenSim's IK / ID, t in [{EDGE_S}, end - {EDGE_S}] s"
     )
+    _print_rows(results)
+    t = results["targets"]
+    print(
+        f"targets: angles <= {t['angle_rms_deg']} deg RMS, r >= {t['angle_r']}; "
+        f"moments <= {t['moment_rms_nm_kg']} N·m/kg RMS, r >= {t['moment_r']}"
+    )
+
+
+def _print_rows(results: dict[str, Any]) -> None:
     print(f"{'method':15s} {'coordinate':20s} {'angle °':>8s} {'r':>6s} {'bias °':>7s} ", end="")
     print(f"{'N·m/kg':>7s} {'r':>6s} {'bias':>6s}")
-    for method in ("ekf", "ik_butterworth"):
+    for method in METHODS:
         for name, row in results[method]["joints"].items():
             print(
                 f"{method:15s} {name:20s} {row['angle_rms_deg']:8.2f} {row['angle_r']:6.3f} "
@@ -237,11 +365,11 @@ def _print(results: dict[str, Any]) -> None:
             )
         res = results[method]["root_residual_force_pct_bw"]
         print(f"{method:15s} root residual force: {res['rms']:.1f} % BW RMS, {res['peak']:.1f} % BW peak")
-    t = results["targets"]
-    print(
-        f"targets: angles <= {t['angle_rms_deg']} deg RMS, r >= {t['angle_r']}; "
-        f"moments <= {t['moment_rms_nm_kg']} N·m/kg RMS, r >= {t['moment_r']}"
-    )
+        tilt = results[method]["pelvis_tilt_deg"]
+        print(
+            f"{method:15s} pelvis tilt (-pelvis_ry, + = posterior) vs OpenSim's pelvis_tilt: {tilt['rms']:.2f}° RMS, "
+            f"r {tilt['r']:.3f}, bias {tilt['bias']:.2f}°"
+        )
 
 
 def _plot(path: Path, times: np.ndarray, curves: dict[str, dict[str, np.ndarray]], recording: Any) -> Path:
@@ -254,6 +382,7 @@ def _plot(path: Path, times: np.ndarray, curves: dict[str, dict[str, np.ndarray]
     style = {
         "opensim": ("k", "-", "OpenSim IK/ID"),
         "ekf": ("C0", "-", "EKF (markers + plates)"),
+        "ekf_smoothed": ("C2", "-", "EKF smoothed (replay --smooth)"),
         "ik_butterworth": ("C1", "--", "IK + 6 Hz Butterworth"),
     }
     fig, axes = plt.subplots(4, 3, figsize=(13, 12), sharex=True)

@@ -29,7 +29,9 @@ Joint centres (static pose, lab frame, m):
   posterior 0.24 PD + 9.9, inferior 0.30 PW + 10.9, lateral 0.33 PW + 7.3. Or Bell, Pedersen &
   Brand (1990), "A comparison of the accuracy of several hip center location prediction
   methods", J Biomech 23(6):617-621: posterior 19 %, inferior 30 %, lateral 36 % of PW (the
-  template's own construction);
+  template's own construction). Or ``hip_regression: given`` with
+  ``hip_centre_mm: {posterior: P, inferior: I, lateral: L}``: offsets measured for this subject
+  (MRI, a functional calibration) or taken from another model, in the same frame from the mid-ASIS;
 * knees, ankles, elbows, wrists: mid-points of the epicondyle / malleolus / styloid pairs (an
   elbow with the lateral marker only: moved medially by the template's half elbow width);
 * shoulders, lumbar and neck joints: the template's offsets from the acromion markers and the
@@ -72,7 +74,8 @@ import yaml
 from biomech_ekf.lab_import.records import LabFileError
 from biomech_ekf.model import full_body as fb
 
-HIP_REGRESSIONS = ("harrington2007", "bell1990")
+HIP_REGRESSIONS = ("harrington2007", "bell1990", "given")
+HIP_CENTRE_KEYS = ("posterior", "inferior", "lateral")
 SIDES = (("l", 1.0), ("r", -1.0))
 
 
@@ -89,6 +92,15 @@ class MarkerMap:
     regression_tilt_deg: float = 0.0  # the regression's pelvis frame: the ASIS-PSIS frame turned about Y
     untracked: frozenset[str] = frozenset()  # used to scale, left out of the model's marker set
     segments: tuple[str, ...] = fb.SEGMENTS  # kept; a dropped one's mass goes to its nearest kept ancestor
+    hip_centre_mm: tuple[float, float, float] | None = None  # hip_regression "given": posterior, inferior, lateral
+
+    @property
+    def hip_method(self) -> str:
+        """The hip regression's name, or the given offsets."""
+        if self.hip_centre_mm is None:
+            return self.hip_regression
+        posterior, inferior, lateral = self.hip_centre_mm
+        return f"given offsets ({posterior:.1f} mm posterior, {inferior:.1f} inferior, {lateral:.1f} lateral)"
 
     def label(self, role: str) -> str | None:
         return self.landmarks.get(role)
@@ -118,6 +130,7 @@ def read_marker_map(path: str | Path) -> MarkerMap:
     regression = str(raw.get("hip_regression", "harrington2007")).lower()
     if regression not in HIP_REGRESSIONS:
         raise LabFileError(f"{path}: hip_regression '{regression}' is unknown; use {' or '.join(HIP_REGRESSIONS)}.")
+    hip_centre_mm = _given_hip_centre(path, regression, raw.get("hip_centre_mm"))
     needed = ["r_asis", "l_asis"]
     for side, _ in SIDES:
         needed += [f"{side}_knee_lateral", f"{side}_ankle_lateral", f"{side}_heel", f"{side}_toe"]
@@ -144,7 +157,29 @@ def read_marker_map(path: str | Path) -> MarkerMap:
     on_dropped = sorted(label for label, seg in markers.items() if seg not in kept and label not in untracked)
     if on_dropped:
         raise LabFileError(f"{path}: markers {on_dropped[:4]} are on dropped segments; list them under untracked.")
-    return MarkerMap(str(raw.get("name", path.stem)), markers, landmarks, regression, str(path), tilt, untracked, kept)
+    return MarkerMap(
+        str(raw.get("name", path.stem)), markers, landmarks, regression, str(path), tilt, untracked, kept, hip_centre_mm
+    )
+
+
+def _given_hip_centre(path: Path, regression: str, raw: Any) -> tuple[float, float, float] | None:
+    """``hip_centre_mm`` checked against ``hip_regression`` (one needs the other)."""
+    if regression != "given":
+        if raw is not None:
+            raise LabFileError(f"{path}: hip_centre_mm is given but hip_regression is '{regression}'; set it to given.")
+        return None
+    if not isinstance(raw, dict) or set(raw) != set(HIP_CENTRE_KEYS):
+        raise LabFileError(
+            f"{path}: hip_regression: given needs hip_centre_mm: {{posterior: P, inferior: I, lateral: L}} "
+            "(mm from the mid-ASIS in the pelvis frame)."
+        )
+    try:
+        values = tuple(float(raw[k]) for k in HIP_CENTRE_KEYS)
+    except (TypeError, ValueError):
+        raise LabFileError(f"{path}: hip_centre_mm values must be numbers of millimetres.") from None
+    if not all(math.isfinite(v) and v > 0.0 for v in values):
+        raise LabFileError(f"{path}: hip_centre_mm values must be positive millimetres (got {values}).")
+    return values[0], values[1], values[2]
 
 
 # ---------------------------------------------------------------------- geometry helpers
@@ -168,12 +203,18 @@ def rot_y(angle: float) -> np.ndarray:
 
 
 def hip_centres(
-    r_asis: np.ndarray, l_asis: np.ndarray, back: np.ndarray, regression: str, tilt_deg: float = 0.0
+    r_asis: np.ndarray,
+    l_asis: np.ndarray,
+    back: np.ndarray,
+    regression: str,
+    tilt_deg: float = 0.0,
+    given_mm: tuple[float, float, float] | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, dict[str, float]]:
     """Hip joint centres (lab), the pelvis rotation (columns x fwd, y left, z up), and PW/PD (m).
 
     ``tilt_deg``: the regression's frame is the ASIS-PSIS frame turned by this angle about its
-    medio-lateral axis (positive: that frame's X raised; 0 for the published regressions)."""
+    medio-lateral axis (positive: that frame's X raised; 0 for the published regressions).
+    ``given_mm`` (posterior, inferior, lateral) for ``regression`` "given"."""
     mid_asis = 0.5 * (r_asis + l_asis)
     y = _unit(l_asis - r_asis)
     x = _unit((mid_asis - back) - np.dot(mid_asis - back, y) * y)
@@ -182,7 +223,11 @@ def hip_centres(
     pd = float(np.linalg.norm(mid_asis - back))
     centres = {}
     for side, s in SIDES:
-        if regression == "harrington2007":
+        if regression == "given":
+            if given_mm is None:
+                raise ValueError("hip regression 'given' needs given_mm (posterior, inferior, lateral)")
+            local = np.array([-given_mm[0], s * given_mm[2], -given_mm[1]]) * 1e-3
+        elif regression == "harrington2007":
             local = np.array([-(0.24 * pd * 1e3 + 9.9), s * (0.33 * pw * 1e3 + 7.3), -(0.30 * pw * 1e3 + 10.9)]) * 1e-3
         else:
             local = np.array([-0.19 * pw, s * 0.36 * pw, -0.30 * pw])
@@ -308,7 +353,7 @@ def scale_model(
     if back is None:
         back = 0.5 * (at("r_psis") + at("l_psis"))
     hjc, asis_psis_r, pelvis_dims = hip_centres(
-        at("r_asis"), at("l_asis"), back, mapping.hip_regression, mapping.regression_tilt_deg
+        at("r_asis"), at("l_asis"), back, mapping.hip_regression, mapping.regression_tilt_deg, mapping.hip_centre_mm
     )
     # the pelvis segment frame is the regression's: the template's standing pelvis frame when the
     # map's markers are the template's (tilt 9.46°), the ASIS-PSIS frame for a real set (tilt 0)
@@ -467,7 +512,7 @@ def scale_model(
         joint_centres_m={k: [float(x) for x in v] for k, v in centres.items()},
         height_m=H,
         mass_kg=mass_kg,
-        hip_regression=mapping.hip_regression,
+        hip_regression=mapping.hip_method,
         static_rms_mm=rms,
         placed=sorted(placed),
         unplaced=sorted(unplaced),
@@ -566,7 +611,7 @@ def _write_model(
     )
     report = {
         "marker_map": mapping.source or mapping.name,
-        "hip_regression": mapping.hip_regression,
+        "hip_regression": mapping.hip_method,
         "mass_kg": float(mass_kg),
         "height_m": float(height_m),
         **{k: float(v) for k, v in pelvis_dims.items()},

@@ -7,6 +7,8 @@
 # malleoli on the shank, acromia and sternum on the torso, the head markers on the head.
 name: opensim_gait10dof
 # Harrington et al. (2007), J Biomech 40(3):595-602; the pelvis depth from V.Sacral.
+# Or `hip_regression: given` with `hip_centre_mm: {posterior: P, inferior: I, lateral: L}` (mm from the
+# mid-ASIS in the ASIS-sacrum frame): the bench's check with subject01.osim's own centres does that.
 hip_regression: harrington2007
 # Used to scale (shoulder centres, arm lengths) but not tracked: between the static and the walking
 # trial the acromion markers move 4 cm apart each (shoulder girdle), and the arm markers follow them,
