@@ -56,6 +56,7 @@ setup(
             "wheel",
             "catkin_pkg>=1.0",
             "ezc3d>=1.5",
+            "ray>=2.9",  # so the test of batch --ray (a local Ray instance) runs instead of skipping
         ],
         "bench": ["biorbd"],
         "lab": ["ezc3d>=1.5"],  # C3D import (biomech-ekf import FILE.c3d)
