@@ -43,6 +43,7 @@ def cmd_scale(args: argparse.Namespace) -> int:
         name=args.name,
         window=args.window,
         reference_pose={} if args.neutral_stance else None,
+        functional_bag=args.functional_hips,
     )
     for line in result.summary_lines():
         print(line)
@@ -84,5 +85,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         help="the subject stood in the model's neutral stance (as for an IMU N-pose): place the markers in "
         "that posture's segment frames instead of the frames the landmarks define (removes the frame tilt a "
         "misplaced landmark gives; wrong if the subject stood otherwise)",
+    )
+    p.add_argument(
+        "--functional-hips",
+        metavar="MOVEMENT_BAG",
+        help="a movement trial (star arc: each hip flexed, abducted, circumducted) whose marker motion places the "
+        "hip centres (SCoRE) instead of the marker map's regression; refused when it moved the hips too little",
     )
     p.set_defaults(run=cmd_scale)

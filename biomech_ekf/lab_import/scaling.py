@@ -71,6 +71,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from biomech_ekf.lab_import.functional_joints import FunctionalCentre
 from biomech_ekf.lab_import.records import LabFileError
 from biomech_ekf.model import full_body as fb
 
@@ -297,18 +298,47 @@ def scale_from_bag(
     name: str = "subject",
     window: tuple[float, float] | None = None,
     reference_pose: Mapping[str, float] | None = None,
+    functional_bag: str | Path | None = None,
 ) -> ScaledModel:
-    """Scale the full-body template to the static trial of ``static_bag``; write ``out_dir``."""
+    """Scale the full-body template to the static trial of ``static_bag``; write ``out_dir``.
+
+    ``functional_bag``: a movement trial whose hip motion places the hip centres
+    (:mod:`~biomech_ekf.lab_import.functional_joints`, SCoRE) instead of the map's regression."""
     mapping = marker_map if isinstance(marker_map, MarkerMap) else read_marker_map(marker_map)
+    static = mean_static_markers(static_bag, window)
+    functional = None
+    if functional_bag is not None:
+        from biomech_ekf.lab_import.functional_joints import functional_hip_centres
+
+        labels, tracks = marker_tracks(functional_bag)
+        functional = functional_hip_centres(static, labels, tracks, mapping.markers)
     return scale_model(
-        mean_static_markers(static_bag, window),
+        static,
         mapping,
         mass_kg=mass_kg,
         out_dir=out_dir,
         height_m=height_m,
         name=name,
         reference_pose=reference_pose,
+        functional_hips=functional,
     )
+
+
+def marker_tracks(bag: str | Path) -> tuple[list[str], np.ndarray]:
+    """Every label of a bag's marker frames and their positions (F, L, 3; NaN = not seen)."""
+    from biomech_ekf.bag.reader import read_measurements
+    from biomech_ekf.measurements import MarkerFrame
+
+    measurements = read_measurements(bag, "/markers", imu_topics=[], require_imus=False)
+    frames = [m for _, m in measurements if isinstance(m, MarkerFrame)]
+    if not frames:
+        raise LabFileError(f"{bag}: no marker frame.")
+    labels = sorted({label for f in frames for label in f.labels})
+    column = {label: i for i, label in enumerate(labels)}
+    tracks = np.full((len(frames), len(labels), 3), np.nan)
+    for k, f in enumerate(frames):
+        tracks[k, [column[label] for label in f.labels]] = f.positions_m
+    return labels, tracks
 
 
 def scale_model(
@@ -320,8 +350,13 @@ def scale_model(
     height_m: float | None = None,
     name: str = "subject",
     reference_pose: Mapping[str, float] | None = None,
+    functional_hips: Mapping[str, FunctionalCentre] | None = None,
 ) -> ScaledModel:
     """Scale from mean static marker positions (label → lab position, Z up, m).
+
+    ``functional_hips`` (side "l"/"r" → :class:`FunctionalCentre`, static-trial lab frame): hip
+    centres from a movement trial, used instead of the map's regression (the pelvis frame is still
+    the ASIS-sacrum one).
 
     ``reference_pose``: the subject stood in this posture (joint coordinate → rad, the others
     0; ``{}``: the template's neutral stance) during the static trial; the markers are then
@@ -358,6 +393,10 @@ def scale_model(
     # the pelvis segment frame is the regression's: the template's standing pelvis frame when the
     # map's markers are the template's (tilt 9.46°), the ASIS-PSIS frame for a real set (tilt 0)
     pelvis_r = asis_psis_r @ rot_y(-math.radians(mapping.regression_tilt_deg))
+    hip_method = mapping.hip_method
+    if functional_hips is not None:
+        hjc = {side: np.asarray(functional_hips[side].centre_m, dtype=float) for side in ("l", "r")}
+        hip_method = "functional (" + "; ".join(f"{side}: {functional_hips[side].summary()}" for side in "lr") + ")"
     pelvis_o = 0.5 * (hjc["l"] + hjc["r"])
     floor_z = min(float(at(f"{s}_heel")[2]) for s, _ in SIDES) - 0.02  # the heel marker's centre ~2 cm up
     # --- stature: given, or from the head-top marker, or from the hip height (template ratio)
@@ -497,10 +536,16 @@ def scale_model(
             continue
         origin, rotation = frames[seg_name]
         placed[label] = {"segment": seg_name, "position_m": [float(v) for v in rotation.T @ (static[label] - origin)]}
-    model_file = _write_model(out_dir, name, kept, geo, mass_kg, placed, mapping, H, lengths, centres, pelvis_dims)
+
+    def write(markers: dict[str, dict[str, Any]]) -> Path:
+        return _write_model(
+            out_dir, name, kept, geo, mass_kg, markers, mapping, H, lengths, centres, pelvis_dims, hip_method
+        )
+
+    model_file = write(placed)
     if reference_pose is not None:
         placed = place_in_reference_pose(model_file, static, placed, reference_pose)
-        model_file = _write_model(out_dir, name, kept, geo, mass_kg, placed, mapping, H, lengths, centres, pelvis_dims)
+        model_file = write(placed)
     rms = _static_fit_mm(model_file, static)
     report = Path(out_dir) / "scaling.yaml"
     doc = yaml.safe_load(report.read_text(encoding="utf-8"))
@@ -512,7 +557,7 @@ def scale_model(
         joint_centres_m={k: [float(x) for x in v] for k, v in centres.items()},
         height_m=H,
         mass_kg=mass_kg,
-        hip_regression=mapping.hip_method,
+        hip_regression=hip_method,
         static_rms_mm=rms,
         placed=sorted(placed),
         unplaced=sorted(unplaced),
@@ -593,6 +638,7 @@ def _write_model(
     lengths: dict[str, float],
     centres: dict[str, np.ndarray],
     pelvis_dims: dict[str, float],
+    hip_method: str,
 ) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -611,7 +657,7 @@ def _write_model(
     )
     report = {
         "marker_map": mapping.source or mapping.name,
-        "hip_regression": mapping.hip_method,
+        "hip_regression": hip_method,
         "mass_kg": float(mass_kg),
         "height_m": float(height_m),
         **{k: float(v) for k, v in pelvis_dims.items()},
