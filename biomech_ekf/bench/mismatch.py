@@ -36,7 +36,9 @@ Cases: ``all`` (10 mm placement, ±5 % lengths, 10 mm soft tissue: the issue's s
 adds ``none`` (the subject is the model), ``sta`` (soft tissue only) and ``all-rs`` (``all`` with
 rigid IMU straps: the skin moves the markers but not the IMUs) and ``all-st`` (``all`` with the
 subject standing 3° RMS per joint off the neutral stance during the static trial: what ``ref``
-then inherits).
+then inherits). Full mode ends with :func:`run_functional_hips`: the hip centres of
+``scale --functional-hips`` (SCoRE on a stress-motion trial of the same subject) against the
+regression's, for every case and ``pl`` (placement and lengths, no soft tissue).
 
 ``python -m biomech_ekf.bench.mismatch [--quick]`` prints the table (quick: the ``all`` case,
 8 s); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``mismatch``.
@@ -317,6 +319,73 @@ def run_case(case: MismatchCase, duration_s: float, work_dir: Path) -> list[dict
     return rows
 
 
+def true_hip_centres(session: SimulatedSession) -> dict[str, np.ndarray]:
+    """The subject's hip joint centres (side → lab position) in the still stand."""
+    import pinocchio as pin
+
+    subject = session.subject
+    assert subject is not None
+    data = subject.create_data()
+    pin.forwardKinematics(subject.pin_model, data, subject.q_from_z(session.marker_truth.z[0]))
+    return {side: data.oMi[subject.pin_model.getJointId(f"{side}_hip_flexion")].translation.copy() for side in "lr"}
+
+
+def run_functional_hips(cases: Sequence[MismatchCase], duration_s: float = 10.0) -> list[dict]:
+    """SCoRE hip centres (``scale --functional-hips``) against the regression, per subject: the
+    movement trial a second session of the same subject (same seed) in the stress motion."""
+    from biomech_ekf.lab_import.functional_joints import check_fit, fit_hip_centre
+    from biomech_ekf.lab_import.records import LabFileError
+
+    print(
+        f"\n## Functional hip centres (SCoRE) against the map's regression: the movement trial a {duration_s:g} s "
+        "stress-motion session of the same subject; error = distance to the true static hip centre"
+    )
+    print(f"{'case':9s} {'side':4s} {'regression mm':>13s} {'functional mm':>13s}  {'scale':8s} fit")
+    mapping = read_marker_map(marker_map_file())
+    rows = []
+    for case in cases:
+        _, session = simulate_case(case, STILL_S + 1.0)
+        static = static_marker_means(session)
+        truth = true_hip_centres(session)
+        with tempfile.TemporaryDirectory(prefix="biomech_ekf_hips_") as scratch:
+            regression = scale_model(static, mapping, mass_kg=SUBJECT_MASS_KG, out_dir=scratch).joint_centres_m
+        config = SimulationConfig(
+            duration_s=duration_s,
+            seed=case.seed,
+            marker_noise_m=MARKER_NOISE_M,
+            still_s=1.0,
+            marker_placement_m=case.marker_placement_m,
+            segment_scale_fraction=case.segment_scale_fraction,
+            soft_tissue_m=case.soft_tissue_m,
+            strap_fraction=case.strap_fraction,
+            motion_style="stress",
+            include_cluster_markers=False,
+        )
+        movement = simulate_session(BodyModel.load(default_model_file()), config)
+        tracks = np.array([f.positions_m for f in movement.marker_frames])
+        labels = list(movement.marker_labels)
+        for side in "lr":
+            row = {
+                "case": case.name,
+                "side": side,
+                "regression_mm": 1e3 * float(np.linalg.norm(np.array(regression[f"{side}_hip"]) - truth[side])),
+            }
+            fit = fit_hip_centre(static, labels, tracks, mapping.markers, side)
+            row["functional_mm"] = 1e3 * float(np.linalg.norm(fit.centre_m - truth[side]))
+            row["fit"] = fit.summary()
+            try:
+                check_fit(fit, side)
+            except LabFileError:
+                row["refused"] = True
+            rows.append(row)
+            verdict = "refuses" if row.get("refused") else "uses it"
+            print(
+                f"{case.name:9s} {side:4s} {row['regression_mm']:13.1f} {row['functional_mm']:13.1f}  "
+                f"{verdict:8s} {row['fit']}"
+            )
+    return rows
+
+
 def run_mismatch(quick: bool, out_dir: Path | None = None) -> dict:
     """The mismatch table (module docstring); a JSON-able dict of its figures. ``out_dir``
     keeps the scaled models (default: a temporary folder)."""
@@ -340,7 +409,11 @@ def run_mismatch(quick: bool, out_dir: Path | None = None) -> dict:
         "IK mm: IK residual on the subject's bone-fixed markers; cal: static calibration vs the true IMU "
         "poses, largest and RMS over the IMUs; joint RMS, root excluded)"
     )
-    return {"duration_s": duration_s, "rows": rows}
+    result: dict = {"duration_s": duration_s, "rows": rows}
+    if not quick:
+        hip_cases = [*mismatch_cases(False), MismatchCase("pl", 0.010, 0.05, 0.0)]
+        result["functional_hips"] = run_functional_hips(hip_cases)
+    return result
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -101,11 +101,28 @@ def functional_hip_centres(
     segment_of: Mapping[str, str],
     max_residual_mm: float = MAX_RESIDUAL_MM,
 ) -> dict[str, FunctionalCentre]:
-    """Both hip centres (side "l"/"r" → static-trial lab position) from a movement trial.
+    """Both hip centres (side "l"/"r" → static-trial lab position) from a movement trial, each
+    checked (:func:`check_fit`: LabFileError when the trial cannot place it).
 
     ``static_m``: the static trial's mean marker positions; ``movement_labels``/``movement_m``
     (F, L, 3, NaN = occluded): the movement trial; ``segment_of``: the marker map's label →
     segment. Pelvis and thigh clusters are the markers of each segment seen in both trials."""
+    centres = {}
+    for side in ("l", "r"):
+        fit = fit_hip_centre(static_m, movement_labels, movement_m, segment_of, side)
+        check_fit(fit, side, max_residual_mm)
+        centres[side] = fit
+    return centres
+
+
+def fit_hip_centre(
+    static_m: Mapping[str, np.ndarray],
+    movement_labels: Sequence[str],
+    movement_m: np.ndarray,
+    segment_of: Mapping[str, str],
+    side: str,
+) -> FunctionalCentre:
+    """One side's SCoRE fit (:func:`functional_hip_centres`), unchecked."""
     index = {label: i for i, label in enumerate(movement_labels)}
 
     def cluster(segment: str) -> list[str]:
@@ -117,35 +134,34 @@ def functional_hip_centres(
             )
         return labels
 
-    pelvis = cluster("pelvis")
-    centres = {}
-    for side in ("l", "r"):
-        thigh = cluster(f"{side}_thigh")
-        labels = pelvis + thigh
-        tracks = movement_m[:, [index[lab] for lab in labels]]
-        seen = np.all(np.isfinite(tracks), axis=(1, 2))
-        if int(seen.sum()) < MIN_FRAMES:
-            raise LabFileError(
-                f"functional hip centres: only {int(seen.sum())} frames of the movement trial show every pelvis and "
-                f"{side}_thigh marker ({', '.join(labels)}); {MIN_FRAMES} are needed."
-            )
-        tracks = tracks[seen]
-        reference = np.array([static_m[lab] for lab in labels])
-        n_p = len(pelvis)
-        rp, tp = cluster_poses(reference[:n_p], tracks[:, :n_p])
-        rt, tt = cluster_poses(reference[n_p:], tracks[:, n_p:])
-        fit = score_centre(rp, tp, rt, tt)
-        if not fit.spread_deg[1] >= MIN_SECOND_SPREAD_DEG:
-            raise LabFileError(
-                f"functional {side} hip centre: the movement trial turns the thigh about one axis only "
-                f"({fit.summary()}; {MIN_SECOND_SPREAD_DEG:.0f}° needed about the second): move the hip in several "
-                "planes (a star arc: flexion, abduction, circumduction), or leave --functional-hips out."
-            )
-        if not fit.residual_rms_mm <= max_residual_mm:
-            raise LabFileError(
-                f"functional {side} hip centre: the pelvis and thigh markers do not move as two rigid bodies "
-                f"({fit.summary()}, more than {max_residual_mm:.0f} mm): soft tissue or a mislabelled marker; "
-                "use rigid marker clusters, or leave --functional-hips out for the regression."
-            )
-        centres[side] = fit
-    return centres
+    pelvis, thigh = cluster("pelvis"), cluster(f"{side}_thigh")
+    labels = pelvis + thigh
+    tracks = movement_m[:, [index[lab] for lab in labels]]
+    seen = np.all(np.isfinite(tracks), axis=(1, 2))
+    if int(seen.sum()) < MIN_FRAMES:
+        raise LabFileError(
+            f"functional hip centres: only {int(seen.sum())} frames of the movement trial show every pelvis and "
+            f"{side}_thigh marker ({', '.join(labels)}); {MIN_FRAMES} are needed."
+        )
+    tracks = tracks[seen]
+    reference = np.array([static_m[lab] for lab in labels])
+    n_p = len(pelvis)
+    rp, tp = cluster_poses(reference[:n_p], tracks[:, :n_p])
+    rt, tt = cluster_poses(reference[n_p:], tracks[:, n_p:])
+    return score_centre(rp, tp, rt, tt)
+
+
+def check_fit(fit: FunctionalCentre, side: str, max_residual_mm: float = MAX_RESIDUAL_MM) -> None:
+    """LabFileError when the motion (one axis) or the clusters (not rigid) cannot place the centre."""
+    if not fit.spread_deg[1] >= MIN_SECOND_SPREAD_DEG:
+        raise LabFileError(
+            f"functional {side} hip centre: the movement trial turns the thigh about one axis only "
+            f"({fit.summary()}; {MIN_SECOND_SPREAD_DEG:.0f}° needed about the second): move the hip in several "
+            "planes (a star arc: flexion, abduction, circumduction), or leave --functional-hips out."
+        )
+    if not fit.residual_rms_mm <= max_residual_mm:
+        raise LabFileError(
+            f"functional {side} hip centre: the pelvis and thigh markers do not move as two rigid bodies "
+            f"({fit.summary()}, more than {max_residual_mm:.0f} mm): soft tissue or a mislabelled marker; "
+            "use rigid marker clusters, or leave --functional-hips out for the regression."
+        )
