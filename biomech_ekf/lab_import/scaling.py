@@ -71,7 +71,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from biomech_ekf.lab_import.functional_joints import FunctionalCentre
+from biomech_ekf.lab_import.functional_joints import FunctionalCentre, functional_hip_centres
 from biomech_ekf.lab_import.records import LabFileError
 from biomech_ekf.model import full_body as fb
 
@@ -308,8 +308,6 @@ def scale_from_bag(
     static = mean_static_markers(static_bag, window)
     functional = None
     if functional_bag is not None:
-        from biomech_ekf.lab_import.functional_joints import functional_hip_centres
-
         labels, tracks = marker_tracks(functional_bag)
         functional = functional_hip_centres(static, labels, tracks, mapping.markers)
     return scale_model(
