@@ -206,3 +206,34 @@ def test_rotations_one_marker_per_segment_cannot_fix_stay_bounded(full_body_mode
     wandering, _ = run(FilterConfig(posture_prior_std_rad=0.0, joint_limit_std=0.0))
     assert resets == 0
     assert held < wandering, f"{held:.1f}° with the prior and limits, {wandering:.1f}° without"
+
+
+def test_markers_noisier_than_configured_are_not_downweighted_but_an_outlier_still_is() -> None:
+    """Marker noise 3× the configured std (as skin artefact makes it): the gate's robust scale keeps
+    the frame's markers at full weight (without it they are down-weighted by the thousand); a marker
+    8 cm off its place for 0.15 s in the same frames is rejected as often; the estimate is no worse."""
+    model = BodyModel.load(default_model_file())
+    config = SimulationConfig(duration_s=4.0, seed=11, marker_noise_m=0.006, include_cluster_markers=False)
+    session = simulate_session(model, config)
+    label = session.marker_frames[0].labels.index("RTHI")
+    frames = []
+    for frame in session.marker_frames:
+        if 2.0 <= frame.stamp_s < 2.15:
+            positions = frame.positions_m.copy()
+            positions[label] += [0.08, 0.0, 0.0]
+            frame = dataclasses.replace(frame, positions_m=positions)
+        frames.append(frame)
+    runs = {}
+    for robust in (False, True):
+        filter_config = dataclasses.replace(FilterConfig(), gate_marker_robust_scale=robust)
+        series, pipeline = ekf_series(model, frames, [], Variant.MARKERS, None, PipelineConfig(filter=filter_config))
+        runs[robust] = (_joint_rms_deg(model, series, session, after_s=1.0), pipeline.stats)
+    (rms_plain, plain), (rms_robust, robust) = runs[False], runs[True]
+    assert plain.downweighted_markers > 1000
+    assert robust.downweighted_markers < plain.downweighted_markers / 4
+    assert robust.marker_gate_scale > 1.2  # the last frame's: its markers fit worse than configured
+    # the outlier: rejected as often as without the robust scale (its first frames; the thigh's three
+    # markers then disagree among themselves), and no other marker
+    assert robust.gated_markers["RTHI"] >= max(3, plain.gated_markers["RTHI"])
+    assert sum(robust.gated_markers.values()) == robust.gated_markers["RTHI"]
+    assert rms_robust <= rms_plain + 0.01, (rms_robust, rms_plain)

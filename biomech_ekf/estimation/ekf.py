@@ -35,7 +35,10 @@ IMU update (gyros depend on z, ż; accelerometers on z, ż, z̈): the standard f
 Robust weighting instead of hard rejection (Huber's M-estimator on the Mahalanobis norm,
 Karlgaard & Schaub 2007): a measurement whose normalised innovation squared ``ν = yᵀ S_i⁻¹ y``
 exceeds its χ² threshold ``c`` keeps the weight ``w = √(c/ν)`` (its noise variance divided by
-w), so a fast but true sample still pulls the estimate. Only true outliers are rejected:
+w), so a fast but true sample still pulls the estimate. The marker threshold grows with a robust
+scale of the frame's ν (their lower quartile against χ²(3)'s, ``gate_marker_robust_scale``), so
+markers that all fit worse than configured (skin artefact) are not down-weighted for it. Only true
+outliers are rejected:
 
 * a marker beyond the threshold *and* ``outlier_ratio`` × the median ν of the visible markers on
   its own segment (a swapped or ghost marker among good ones; a whole segment that moved faster
@@ -82,6 +85,10 @@ _ADAPT_UP, _ADAPT_DOWN = 1.25, 1.03
 #: A state component counts as informed by an update that removes this fraction of the variance
 #: it gained since it was last informed.
 _INFORMED_FRACTION = 0.1
+#: Lower quartile of χ²(3): that of the ν of markers whose noise is as configured.
+_CHI2_3_QUARTILE = 1.2125
+#: Fewest visible markers whose lower quartile ν is a scale estimate (a 4-marker body is not).
+_ROBUST_SCALE_MIN_MARKERS = 8
 
 
 @dataclass
@@ -112,6 +119,7 @@ class FilterConfig:
     joint_limit_margin_rad: float = 0.5  # beyond a limit by more than this (~29°), pulled back even if observed
     posture_prior_std_rad: float = 1.0  # each marker update's weak prior on neutral joint angles (0 = none)
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %: above it a marker is down-weighted
+    gate_marker_robust_scale: bool = True  # marker threshold × (lower-quartile ν / χ²(3)'s) when above 1, ≥ 8 markers
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer
     gate_chi2_gyro: float = 16.27  # χ²(3) at 99.9 %: one gyro-only IMU sample (gyro variant)
     outlier_ratio: float = 25.0  # a marker above the gate and this × its segment's median NIS is rejected
@@ -167,6 +175,7 @@ class UpdateReport:
     nis: np.ndarray = field(default_factory=lambda: np.zeros(0))
     rejected_numerics: bool = False
     limited: int = 0  # soft joint-limit pseudo-measurements applied
+    gate_scale: float = 1.0  # markers: the factor on gate_chi2_marker (gate_marker_robust_scale)
 
 
 class MotionEKF:
@@ -470,7 +479,9 @@ class MotionEKF:
             report.rejected_numerics = True
             return report
         report.nis = nis
-        accepted, weight, swapped = self._marker_weights(marker_indices, nis, S, variance, positions_m, predicted)
+        accepted, weight, swapped, report.gate_scale = self._marker_weights(
+            marker_indices, nis, S, variance, positions_m, predicted
+        )
         report.gated = marker_indices[~accepted].tolist()
         report.swapped = int(swapped.sum())
         report.downweighted = int(np.sum(accepted & (weight < 1.0)))
@@ -559,14 +570,26 @@ class MotionEKF:
         variance: np.ndarray,
         positions_m: np.ndarray,
         predicted_m: np.ndarray,
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(accepted, Huber weight, swapped) per visible marker; updates the rejection streaks.
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(accepted, Huber weight, swapped) per visible marker and the gate's robust-scale factor;
+        updates the rejection streaks.
+
+        The threshold is ``gate_chi2_marker``, × the lower quartile of the frame's ν over χ²(3)'s
+        (1.21) when that is above 1 (``gate_marker_robust_scale``, ≥ 8 markers visible): a scale
+        estimate robust to up to 3/4 of the markers being outliers (Huber's M-estimator with its
+        scale estimated, Huber 1981). Markers that all fit worse than their configured noise (skin
+        artefact, a model that is not the subject) are then not down-weighted for it; one far beyond
+        the others still is. (Mismatch subject, markers only: 2.70 → 2.58°; OpenSim's real walk:
+        hip flexion 5.00 / 4.66 → 4.69 / 4.33° from OpenSim's IK; docs/benchmarks.md.)
 
         Swapped: two suspects each measured where the other is predicted (two labels swapped by
         the mocap): rejected however long it lasts (never re-locked), whatever their segments'
         other markers say (two of a rigid body's four swapped make its median suspect too)."""
         cfg = self.config
-        threshold = cfg.gate_chi2_marker
+        scale = 1.0
+        if cfg.gate_marker_robust_scale and nis.size >= _ROBUST_SCALE_MIN_MARKERS:
+            scale = max(1.0, float(np.quantile(nis, 0.25)) / _CHI2_3_QUARTILE)
+        threshold = cfg.gate_chi2_marker * scale
         # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
         # judged on a linearisation: its innovation is mostly the curvature the linear model lacks.
         unlocated = S[:, 0, 0] + S[:, 1, 1] + S[:, 2, 2] - 3.0 * variance > cfg.gate_open_above_m**2
@@ -584,7 +607,7 @@ class MotionEKF:
         relock = outlier & (streak[marker_indices] >= cfg.relock_frames)
         accepted = (~outlier | relock) & ~swapped
         streak[marker_indices] = np.where(accepted, 0, streak[marker_indices] + 1)
-        return accepted, weight, swapped
+        return accepted, weight, swapped, scale
 
     # ------------------------------------------------------------------ IMUs
     def update_imus(

@@ -157,6 +157,7 @@ def _filter_status(pipeline: Pipeline, silent: set[str], inputs: InputCounters, 
         "model": pipeline.model.name,
         "visible_markers": str(stats.visible_markers),
         "marker_nis_mean": f"{stats.marker_nis_mean:.3f}",
+        "marker_gate_scale": f"{stats.marker_gate_scale:.2f}",
         "imu_nis_mean": f"{stats.imu_nis_mean:.3f}",
         "imu_noise_scale": ",".join(
             f"{name}={gyro:.3g}/{accel:.3g}"

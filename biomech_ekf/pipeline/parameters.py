@@ -193,6 +193,14 @@ PARAMETERS: tuple[Parameter, ...] = (
         True,
     ),
     Parameter(
+        "gating.marker_robust_scale",
+        _F.gate_marker_robust_scale,
+        "Raise marker_chi2 by the frame's lower-quartile marker NIS over χ²(3)'s (when above 1, 8 or more "
+        "markers visible): markers that all fit worse than configured (skin artefact) are not down-weighted "
+        "for it, one far beyond the others still is.",
+        True,
+    ),
+    Parameter(
         "gating.outlier_ratio",
         _F.outlier_ratio,
         "A marker above marker_chi2 and this × the median NIS of its segment's markers is rejected.",
@@ -591,6 +599,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "process_noise.adaptive_max_scale": (FilterConfig, "adaptive_process_noise_max"),
     "process_noise.adaptive_max_scale_imu": (FilterConfig, "adaptive_process_noise_max_imu"),
     "gating.marker_chi2": (FilterConfig, "gate_chi2_marker"),
+    "gating.marker_robust_scale": (FilterConfig, "gate_marker_robust_scale"),
     "gating.imu_chi2": (FilterConfig, "gate_chi2_imu"),
     "gating.gyro_chi2": (FilterConfig, "gate_chi2_gyro"),
     "gating.open_above_m": (FilterConfig, "gate_open_above_m"),

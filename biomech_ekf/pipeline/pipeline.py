@@ -163,6 +163,7 @@ class PipelineStats:
     numerical_rejections: int = 0
     visible_markers: int = 0
     marker_nis_mean: float = float("nan")  # mean NIS / dof of the last marker update (≈ 1 when tuned)
+    marker_gate_scale: float = 1.0  # the last marker update's factor on gating.marker_chi2 (robust scale)
     imu_nis_mean: float = float("nan")
     # per model IMU (model.imu_names): the matched factors on its gyro, accelerometer variances
     # (noise.imu_matching_gain; 1 while it is off)
@@ -693,6 +694,7 @@ class Pipeline:
                     self.stats.gated_markers[self.model.marker_labels[i]] += 1
                 self.stats.swapped_markers += report.swapped
                 self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
+                self.stats.marker_gate_scale = report.gate_scale
                 self.stats.downweighted_markers += report.downweighted
                 self.stats.soft_limit_updates += report.limited
                 if report.gated:  # the residual that means divergence is the accepted markers'
