@@ -237,3 +237,12 @@ def test_markers_noisier_than_configured_are_not_downweighted_but_an_outlier_sti
     assert robust.gated_markers["RTHI"] >= max(3, plain.gated_markers["RTHI"])
     assert sum(robust.gated_markers.values()) == robust.gated_markers["RTHI"]
     assert rms_robust <= rms_plain + 0.01, (rms_robust, rms_plain)
+
+
+def test_the_lower_quartile_is_numpys() -> None:
+    from biomech_ekf.estimation.ekf import _lower_quartile
+
+    rng = np.random.default_rng(0)
+    for size in (1, 2, 3, 8, 9, 47, 48):
+        values = rng.chisquare(3, size)
+        assert _lower_quartile(values) == pytest.approx(float(np.quantile(values, 0.25)), rel=1e-12)

@@ -588,7 +588,7 @@ class MotionEKF:
         cfg = self.config
         scale = 1.0
         if cfg.gate_marker_robust_scale and nis.size >= _ROBUST_SCALE_MIN_MARKERS:
-            scale = max(1.0, float(np.quantile(nis, 0.25)) / _CHI2_3_QUARTILE)
+            scale = max(1.0, _lower_quartile(nis) / _CHI2_3_QUARTILE)
         threshold = cfg.gate_chi2_marker * scale
         # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be
         # judged on a linearisation: its innovation is mostly the curvature the linear model lacks.
@@ -854,6 +854,15 @@ class MotionEKF:
         self._informed_variance = np.where(informed_blocks, posterior_variance[: 2 * n], self._informed_variance)
         informed = informed_blocks[:n] | informed_blocks[n:]
         self._informed_s[informed] = 0.0
+
+
+def _lower_quartile(values: np.ndarray) -> float:
+    """``np.quantile(values, 0.25)`` (linear interpolation) by one partition: 3 µs, not 48."""
+    position = 0.25 * (values.size - 1)
+    lower = math.floor(position)
+    upper = min(lower + 1, values.size - 1)
+    part = np.partition(values, (lower, upper))
+    return float(part[lower] + (position - lower) * (part[upper] - part[lower]))
 
 
 def _swapped_pairs(
