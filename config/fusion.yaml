@@ -75,10 +75,11 @@ fusion_node:
     gating:
       # Per-marker NIS (χ²(3); 16.27 = 99.9 %) above which a marker is down-weighted (Huber). [runtime]
       marker_chi2: 16.27
-      # Raise marker_chi2 by the frame's lower-quartile marker NIS over χ²(3)'s (when above 1, 8 or more markers visible): markers that all fit worse than configured (skin artefact) are not down-weighted for it, one far beyond the others still is. [runtime]
+      # markers_only | always | off: raise marker_chi2 by the frame's lower-quartile marker NIS over χ²(3)'s (when above 1, 8 or more markers visible), so markers that all fit worse than configured (skin artefact) are not down-weighted for it, one far beyond the others still is; markers_only: only while no IMU is in use (with IMUs, markers that fit worse are better down-weighted). [runtime]
       # (Measured: a simulated subject with soft tissue, markers only 2.70 -> 2.58 deg; OpenSim's real walk, hip
-      # flexion against OpenSim's IK 5.00/4.66 -> 4.69/4.33 deg; the stress suite unchanged.)
-      marker_robust_scale: true
+      # flexion against OpenSim's IK 5.00/4.66 -> 4.69/4.33 deg; the stress suite unchanged. With IMUs, rigid
+      # straps: full 0.55 -> 0.66 deg if always.)
+      marker_robust_scale: "markers_only"
       # A marker above marker_chi2 and this × the median NIS of its segment's markers is rejected. [runtime]
       outlier_ratio: 25.0
       # Per-IMU NIS with accelerometers (χ²(6); 22.46 = 99.9 %) above which a sample is down-weighted; the first of a run beyond it is rejected as a spike. [runtime]

@@ -61,6 +61,18 @@ def test_gyro_gate_is_a_parameter() -> None:
     assert config.filter.gate_chi2_imu == 30.0
 
 
+def test_marker_robust_scale_takes_its_three_modes_and_refuses_others() -> None:
+    assert pipeline_config(check_values({})).filter.gate_marker_robust_scale == "markers_only"
+    for mode in ("always", "off"):
+        assert (
+            pipeline_config(check_values({"gating.marker_robust_scale": mode})).filter.gate_marker_robust_scale == mode
+        )
+    with pytest.raises(ConfigError, match="use one of markers_only, always, off"):
+        pipeline_config(check_values({"gating.marker_robust_scale": "sometimes"}))
+    with pytest.raises(ConfigError, match="must be a string"):
+        check_values({"gating.marker_robust_scale": True})
+
+
 def test_the_parameter_defaults_are_the_dataclass_defaults() -> None:
     """Defaults are written once (FilterConfig / PipelineConfig): the table maps onto them."""
     import dataclasses

@@ -225,7 +225,8 @@ def test_markers_noisier_than_configured_are_not_downweighted_but_an_outlier_sti
         frames.append(frame)
     runs = {}
     for robust in (False, True):
-        filter_config = dataclasses.replace(FilterConfig(), gate_marker_robust_scale=robust)
+        mode = "markers_only" if robust else "off"  # the default applies it: no IMU in use here
+        filter_config = dataclasses.replace(FilterConfig(), gate_marker_robust_scale=mode)
         series, pipeline = ekf_series(model, frames, [], Variant.MARKERS, None, PipelineConfig(filter=filter_config))
         runs[robust] = (_joint_rms_deg(model, series, session, after_s=1.0), pipeline.stats)
     (rms_plain, plain), (rms_robust, robust) = runs[False], runs[True]

@@ -35,10 +35,10 @@ IMU update (gyros depend on z, ż; accelerometers on z, ż, z̈): the standard f
 Robust weighting instead of hard rejection (Huber's M-estimator on the Mahalanobis norm,
 Karlgaard & Schaub 2007): a measurement whose normalised innovation squared ``ν = yᵀ S_i⁻¹ y``
 exceeds its χ² threshold ``c`` keeps the weight ``w = √(c/ν)`` (its noise variance divided by
-w), so a fast but true sample still pulls the estimate. The marker threshold grows with a robust
-scale of the frame's ν (their lower quartile against χ²(3)'s, ``gate_marker_robust_scale``), so
-markers that all fit worse than configured (skin artefact) are not down-weighted for it. Only true
-outliers are rejected:
+w), so a fast but true sample still pulls the estimate. Without IMUs the marker threshold grows
+with a robust scale of the frame's ν (their lower quartile against χ²(3)'s,
+``gate_marker_robust_scale``), so markers that all fit worse than configured (skin artefact) are
+not down-weighted for it. Only true outliers are rejected:
 
 * a marker beyond the threshold *and* ``outlier_ratio`` × the median ν of the visible markers on
   its own segment (a swapped or ghost marker among good ones; a whole segment that moved faster
@@ -89,6 +89,8 @@ _INFORMED_FRACTION = 0.1
 _CHI2_3_QUARTILE = 1.2125
 #: Fewest visible markers whose lower quartile ν is a scale estimate (a 4-marker body is not).
 _ROBUST_SCALE_MIN_MARKERS = 8
+#: ``gate_marker_robust_scale``: while no IMU is in use (markers variant), with IMUs too, never.
+ROBUST_SCALE_MODES = ("markers_only", "always", "off")
 
 
 @dataclass
@@ -119,7 +121,7 @@ class FilterConfig:
     joint_limit_margin_rad: float = 0.5  # beyond a limit by more than this (~29°), pulled back even if observed
     posture_prior_std_rad: float = 1.0  # each marker update's weak prior on neutral joint angles (0 = none)
     gate_chi2_marker: float = 16.27  # χ²(3) at 99.9 %: above it a marker is down-weighted
-    gate_marker_robust_scale: bool = True  # marker threshold × (lower-quartile ν / χ²(3)'s) when above 1, ≥ 8 markers
+    gate_marker_robust_scale: str = "markers_only"  # threshold × the frame's ν scale: markers_only|always|off
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer
     gate_chi2_gyro: float = 16.27  # χ²(3) at 99.9 %: one gyro-only IMU sample (gyro variant)
     outlier_ratio: float = 25.0  # a marker above the gate and this × its segment's median NIS is rejected
@@ -217,6 +219,9 @@ class MotionEKF:
         self._unseen = np.zeros(self.n, dtype=bool)
         if self._unseen_max > 1.0:
             self._segment_columns = [self._unseen_columns(model, name) for name in segment_ids]
+        if config.gate_marker_robust_scale not in ROBUST_SCALE_MODES:
+            modes = ", ".join(ROBUST_SCALE_MODES)
+            raise ValueError(f"gate_marker_robust_scale '{config.gate_marker_robust_scale}': use one of {modes}")
         self.imu_coordinates = np.zeros(self.n, dtype=bool)  # sets the adaptive ceilings too
         self._reset_adaptation()
         # Told of every transition the filter makes (the RTS smoother's recorder, smoother.py).
@@ -580,14 +585,18 @@ class MotionEKF:
         scale estimated, Huber 1981). Markers that all fit worse than their configured noise (skin
         artefact, a model that is not the subject) are then not down-weighted for it; one far beyond
         the others still is. (Mismatch subject, markers only: 2.70 → 2.58°; OpenSim's real walk:
-        hip flexion 5.00 / 4.66 → 4.69 / 4.33° from OpenSim's IK; docs/benchmarks.md.)
+        hip flexion 5.00 / 4.66 → 4.69 / 4.33° from OpenSim's IK; docs/benchmarks.md.) By default
+        (``markers_only``) only while no IMU is in use: with IMUs, markers that fit worse are better
+        down-weighted, the IMUs carry the estimate (rigid straps, full: 0.55° plain, 0.66° scaled).
 
         Swapped: two suspects each measured where the other is predicted (two labels swapped by
         the mocap): rejected however long it lasts (never re-locked), whatever their segments'
         other markers say (two of a rigid body's four swapped make its median suspect too)."""
         cfg = self.config
         scale = 1.0
-        if cfg.gate_marker_robust_scale and nis.size >= _ROBUST_SCALE_MIN_MARKERS:
+        mode = cfg.gate_marker_robust_scale
+        robust = mode == "always" or (mode == "markers_only" and not self._imu_coordinates.any())
+        if robust and nis.size >= _ROBUST_SCALE_MIN_MARKERS:
             scale = max(1.0, _lower_quartile(nis) / _CHI2_3_QUARTILE)
         threshold = cfg.gate_chi2_marker * scale
         # A marker the filter cannot place to within gate_open_above_m (after a gap, say) cannot be

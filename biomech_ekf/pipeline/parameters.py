@@ -18,7 +18,7 @@ import yaml
 
 from biomech_ekf.dynamics.inverse_dynamics import ForcePlate
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.estimation.ekf import FilterConfig
+from biomech_ekf.estimation.ekf import ROBUST_SCALE_MODES, FilterConfig
 from biomech_ekf.model.resources import config_dir as config_dir  # re-exported
 from biomech_ekf.model.resources import default_model_file as default_model_file  # re-exported
 from biomech_ekf.pipeline.imu_check import ImuCheckConfig
@@ -195,9 +195,10 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "gating.marker_robust_scale",
         _F.gate_marker_robust_scale,
-        "Raise marker_chi2 by the frame's lower-quartile marker NIS over χ²(3)'s (when above 1, 8 or more "
-        "markers visible): markers that all fit worse than configured (skin artefact) are not down-weighted "
-        "for it, one far beyond the others still is.",
+        "markers_only | always | off: raise marker_chi2 by the frame's lower-quartile marker NIS over χ²(3)'s "
+        "(when above 1, 8 or more markers visible), so markers that all fit worse than configured (skin "
+        "artefact) are not down-weighted for it, one far beyond the others still is; markers_only: only "
+        "while no IMU is in use (with IMUs, markers that fit worse are better down-weighted).",
         True,
     ),
     Parameter(
@@ -651,6 +652,7 @@ def _passed(values: dict[str, Any], config: type) -> dict[str, Any]:
 
 def filter_config(values: dict[str, Any]) -> FilterConfig:
     """FilterConfig from checked parameter values."""
+    _robust_scale_mode(values)
     markers = _overrides("noise.marker_std_overrides", values["noise.marker_std_overrides"], 1)
     imus = _overrides("noise.imu_std_overrides", values["noise.imu_std_overrides"], 2)
     return FilterConfig(
@@ -660,6 +662,14 @@ def filter_config(values: dict[str, Any]) -> FilterConfig:
         accel_std_overrides_m_s2={k: v[1] for k, v in imus.items()},
         relock_frames=int(values["gating.relock_frames"]),
     )
+
+
+def _robust_scale_mode(values: dict[str, Any]) -> None:
+    mode = values["gating.marker_robust_scale"]
+    if mode not in ROBUST_SCALE_MODES:
+        raise ConfigError(
+            f"parameter gating.marker_robust_scale = {mode!r}: use one of {', '.join(ROBUST_SCALE_MODES)}."
+        )
 
 
 def force_plates(values: dict[str, Any]) -> tuple[tuple[ForcePlate, ...], dict[str, str]]:
