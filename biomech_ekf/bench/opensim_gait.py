@@ -108,6 +108,8 @@ def opensim_hip_centre_mm(osim_path: Path) -> tuple[float, float, float]:
     lateral) mm, both sides averaged — what ``hip_regression: given`` takes."""
     import xml.etree.ElementTree as ET
 
+    from biomech_ekf.lab_import.scaling import hip_centres
+
     root = ET.parse(osim_path).getroot()
 
     def vector(element: ET.Element | None, what: str) -> np.ndarray:
@@ -128,11 +130,8 @@ def opensim_hip_centre_mm(osim_path: Path) -> tuple[float, float, float]:
             raise ValueError(f"{osim_path}: joint hip_{side} has no pelvis offset frame")
         hips[side] = vector(frame.find("translation"), f"hip_{side} translation")
     r_asis, l_asis, back = (markers[k] for k in ("R.ASIS", "L.ASIS", "V.Sacral"))
+    _, frame_rotation, _ = hip_centres(r_asis, l_asis, back, "harrington2007")  # the frame only
     mid = 0.5 * (r_asis + l_asis)
-    y = (l_asis - r_asis) / np.linalg.norm(l_asis - r_asis)
-    x = (mid - back) - np.dot(mid - back, y) * y
-    x /= np.linalg.norm(x)
-    frame_rotation = np.column_stack([x, y, np.cross(x, y)])
     local = np.array([frame_rotation.T @ (hips[side] - mid) for side in SIDES]) * 1e3
     return float(-local[:, 0].mean()), float(-local[:, 2].mean()), float(np.abs(local[:, 1]).mean())
 
