@@ -60,19 +60,23 @@ def rotation_angle_deg(R: np.ndarray) -> float:
     return float(np.degrees(np.linalg.norm(pin.log3(np.asarray(R, dtype=float)))))
 
 
-def fit_rigid(local: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def fit_rigid(local: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray, float | np.ndarray]:
     """Kabsch/Horn: rotation R and translation t minimising Σ |R pₖ + t − yₖ|² ; and the RMS
-    residual (m)."""
+    residual (m). ``measured`` (k, 3), or (F, k, 3) for F frames at once: then R (F, 3, 3), t (F, 3)
+    and the residuals (F,)."""
     local = np.asarray(local, dtype=float)
     measured = np.asarray(measured, dtype=float)
-    cl, cm = local.mean(axis=0), measured.mean(axis=0)
-    H = (local - cl).T @ (measured - cm)
+    cl, cm = local.mean(axis=0), measured.mean(axis=-2)
+    H = (local - cl).T @ (measured - cm[..., None, :])
     U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    V, Ut = np.swapaxes(Vt, -1, -2), np.swapaxes(U, -1, -2)
+    d = np.sign(np.linalg.det(V @ Ut))
+    d = np.where(d == 0.0, 1.0, d)
+    R = (V * np.stack([np.ones_like(d), np.ones_like(d), d], axis=-1)[..., None, :]) @ Ut
     t = cm - R @ cl
-    residual = measured - (local @ R.T + t)
-    return R, t, float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+    residual = measured - (local @ np.swapaxes(R, -1, -2) + t[..., None, :])
+    rms = np.sqrt(np.mean(np.sum(residual**2, axis=-1), axis=-1))
+    return R, t, float(rms) if rms.ndim == 0 else rms
 
 
 def skew(vectors: np.ndarray) -> np.ndarray:

@@ -5,13 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
+from biomech_ekf.bench.mismatch import true_hip_centres
 from biomech_ekf.cli.main import main
-from biomech_ekf.lab_import.functional_joints import cluster_poses, functional_hip_centres, score_centre
+from biomech_ekf.geometry import fit_rigid
+from biomech_ekf.lab_import.functional_joints import functional_hip_centres, score_centre
 from biomech_ekf.lab_import.records import LabFileError
 from biomech_ekf.lab_import.scaling import marker_tracks, mean_static_markers, read_marker_map
 from biomech_ekf.model.body_model import BodyModel
@@ -23,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PIG_MAP = ROOT / "config" / "marker_maps" / "plug_in_gait_full_body.yaml"
 
 
-def test_cluster_poses_and_score_on_an_exact_ball_joint() -> None:
+def test_rigid_fits_and_score_on_an_exact_ball_joint() -> None:
     rng = np.random.default_rng(4)
     centre = np.array([0.1, -0.2, 0.9])
     proximal = centre + rng.normal(0.0, 0.08, (4, 3))
@@ -36,10 +37,10 @@ def test_cluster_poses_and_score_on_an_exact_ball_joint() -> None:
     td = tp + np.einsum("fij,j->fi", rp, centre) - np.einsum("fij,j->fi", rd, centre)
     tracks_p = np.einsum("fij,mj->fmi", rp, proximal) + tp[:, None]
     tracks_d = np.einsum("fij,mj->fmi", rd, distal) + td[:, None]
-    fitted_r, fitted_t = cluster_poses(proximal, tracks_p)
+    fitted_r, fitted_t, _ = fit_rigid(proximal, tracks_p)
     np.testing.assert_allclose(fitted_r, rp, atol=1e-12)
     np.testing.assert_allclose(fitted_t, tp, atol=1e-12)
-    fit = score_centre(*cluster_poses(proximal, tracks_p), *cluster_poses(distal, tracks_d))
+    fit = score_centre(*fit_rigid(proximal, tracks_p)[:2], *fit_rigid(distal, tracks_d)[:2])
     np.testing.assert_allclose(fit.centre_m, centre, atol=1e-10)
     assert fit.residual_rms_mm < 1e-6 and fit.frames == frames
     assert fit.spread_deg[1] > 20.0
@@ -65,11 +66,7 @@ def _session(style: str, tmp: Path) -> tuple[Path, dict[str, np.ndarray]]:
         seed=5,
     )
     session = simulate_session(model, config)
-    bag = write_session_bag(session, model, tmp / style)
-    data = model.create_data()
-    pin.forwardKinematics(model.pin_model, data, model.q_from_z(session.marker_truth.z[0]))
-    hips = {s: data.oMi[model.pin_model.getJointId(f"{s}_hip_flexion")].translation.copy() for s in "lr"}
-    return bag, hips
+    return write_session_bag(session, model, tmp / style), true_hip_centres(session)
 
 
 def test_functional_hips_recover_the_simulated_centres(trials, tmp_path: Path) -> None:

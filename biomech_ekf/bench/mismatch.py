@@ -47,12 +47,14 @@ regression's, for every case and ``pl`` (placement and lengths, no soft tissue).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -124,8 +126,9 @@ def marker_map_file() -> Path:
     return default_model_file().parents[1] / "marker_maps" / MARKER_MAP
 
 
-def simulate_case(case: MismatchCase, duration_s: float) -> tuple[BodyModel, SimulatedSession]:
-    """(the nominal model, the subject's session; ``session.subject`` holds the true model)."""
+def simulate_case(case: MismatchCase, duration_s: float, **overrides: Any) -> tuple[BodyModel, SimulatedSession]:
+    """(the nominal model, the subject's session; ``session.subject`` holds the true model).
+    ``overrides``: SimulationConfig fields for another session of the same subject (the motion)."""
     nominal = BodyModel.load(default_model_file())
     mounted = nominal.with_imus(perturbed_imus(nominal, np.random.default_rng(1000 + case.seed)))
     joints = [n for n, g in zip(nominal.coordinate_names, nominal.coordinate_groups, strict=True) if g == GROUP_JOINT]
@@ -141,7 +144,7 @@ def simulate_case(case: MismatchCase, duration_s: float) -> tuple[BodyModel, Sim
         strap_fraction=case.strap_fraction,
         start_pose=dict(zip(joints, stance.tolist(), strict=True)) if case.stance_rms_deg > 0.0 else None,
     )
-    return nominal, simulate_session(mounted, config)
+    return nominal, simulate_session(mounted, dataclasses.replace(config, **overrides))
 
 
 def _still_window(session: SimulatedSession) -> tuple[float, float]:
@@ -349,19 +352,9 @@ def run_functional_hips(cases: Sequence[MismatchCase], duration_s: float = 10.0)
         truth = true_hip_centres(session)
         with tempfile.TemporaryDirectory(prefix="biomech_ekf_hips_") as scratch:
             regression = scale_model(static, mapping, mass_kg=SUBJECT_MASS_KG, out_dir=scratch).joint_centres_m
-        config = SimulationConfig(
-            duration_s=duration_s,
-            seed=case.seed,
-            marker_noise_m=MARKER_NOISE_M,
-            still_s=1.0,
-            marker_placement_m=case.marker_placement_m,
-            segment_scale_fraction=case.segment_scale_fraction,
-            soft_tissue_m=case.soft_tissue_m,
-            strap_fraction=case.strap_fraction,
-            motion_style="stress",
-            include_cluster_markers=False,
+        _, movement = simulate_case(
+            case, duration_s, still_s=1.0, motion_style="stress", include_cluster_markers=False, start_pose=None
         )
-        movement = simulate_session(BodyModel.load(default_model_file()), config)
         tracks = np.array([f.positions_m for f in movement.marker_frames])
         labels = list(movement.marker_labels)
         for side in "lr":

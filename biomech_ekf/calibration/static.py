@@ -417,7 +417,8 @@ def _imu_static(
                 "the IMU orientation about that line cannot be found. Give 3 markers forming a triangle."
             )
         measured = np.array([means[column[lb]] for lb in labels])
-        R_world, t_world, rms = fit_rigid(local, measured)
+        R_world, t_world, fit_rms = fit_rigid(local, measured)
+        rms = float(fit_rms)
         residuals["cluster_rms_m"] = rms
         if rms > cfg.max_cluster_rms_m:
             raise CalibrationError(

@@ -4,9 +4,10 @@ A hip centre is the one point fixed in both the pelvis and the thigh. Each segme
 give its pose in every frame of a movement trial (a star arc, circumduction: the hip moved in
 several planes), as the rigid motion from the static trial's mean positions, Söderkvist & Wedin
 (1993), "Determining the movements of the skeleton using well-configured markers", J Biomech
-26(12):1473-1477 (the SVD fit, :func:`cluster_poses`). The symmetrical centre of rotation
-estimation (SCoRE), Ehrig, Taylor, Duda & Heller (2006), "A survey of formal methods for
-determining the centre of rotation of ball joints", J Biomech 39(15):2798-2809, then solves
+26(12):1473-1477 (the SVD fit, :func:`~biomech_ekf.geometry.fit_rigid`, every frame at once).
+The symmetrical centre of rotation estimation (SCoRE), Ehrig, Taylor, Duda & Heller (2006), "A
+survey of formal methods for determining the centre of rotation of ball joints", J Biomech
+39(15):2798-2809, then solves
 
     min over c_p, c_t of  Σ_f ‖R_p,f c_p + t_p,f − (R_t,f c_t + t_t,f)‖²
 
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from biomech_ekf.geometry import fit_rigid
 from biomech_ekf.lab_import.records import LabFileError
 
 #: Fewest frames (with every marker of both clusters seen) a functional centre is fitted on.
@@ -59,19 +61,6 @@ class FunctionalCentre:
             f"SCoRE over {self.frames} frames, motion {spread}° RMS about its principal axes, "
             f"residual {self.residual_rms_mm:.1f} mm RMS"
         )
-
-
-def cluster_poses(reference_m: np.ndarray, tracks_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rigid motions (R (F, 3, 3), t (F, 3)) taking ``reference_m`` (m, 3) to each frame of
-    ``tracks_m`` (F, m, 3) in the least-squares sense (Söderkvist & Wedin 1993; proper rotations)."""
-    ref_mean = reference_m.mean(axis=0)
-    cur_mean = tracks_m.mean(axis=1)
-    cross = np.einsum("fmi,mj->fij", tracks_m - cur_mean[:, None, :], reference_m - ref_mean)
-    u, _, vt = np.linalg.svd(cross)
-    sign = np.sign(np.linalg.det(u @ vt))
-    u[:, :, 2] *= sign[:, None]
-    rotation = u @ vt
-    return rotation, cur_mean - rotation @ ref_mean
 
 
 def score_centre(
@@ -146,8 +135,8 @@ def fit_hip_centre(
     tracks = tracks[seen]
     reference = np.array([static_m[lab] for lab in labels])
     n_p = len(pelvis)
-    rp, tp = cluster_poses(reference[:n_p], tracks[:, :n_p])
-    rt, tt = cluster_poses(reference[n_p:], tracks[:, n_p:])
+    rp, tp, _ = fit_rigid(reference[:n_p], tracks[:, :n_p])
+    rt, tt, _ = fit_rigid(reference[n_p:], tracks[:, n_p:])
     return score_centre(rp, tp, rt, tt)
 
 

@@ -325,6 +325,7 @@ def scale_from_bag(
 def marker_tracks(bag: str | Path) -> tuple[list[str], np.ndarray]:
     """Every label of a bag's marker frames and their positions (F, L, 3; NaN = not seen)."""
     from biomech_ekf.bag.reader import read_measurements
+    from biomech_ekf.calibration.windows import stack_markers
     from biomech_ekf.measurements import MarkerFrame
 
     measurements = read_measurements(bag, "/markers", imu_topics=[], require_imus=False)
@@ -332,10 +333,7 @@ def marker_tracks(bag: str | Path) -> tuple[list[str], np.ndarray]:
     if not frames:
         raise LabFileError(f"{bag}: no marker frame.")
     labels = sorted({label for f in frames for label in f.labels})
-    column = {label: i for i, label in enumerate(labels)}
-    tracks = np.full((len(frames), len(labels), 3), np.nan)
-    for k, f in enumerate(frames):
-        tracks[k, [column[label] for label in f.labels]] = f.positions_m
+    _, tracks, _ = stack_markers(frames, labels)
     return labels, tracks
 
 
