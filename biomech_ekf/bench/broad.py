@@ -14,7 +14,10 @@ positions computed from the optical pose + 1 mm white noise, at a third of the I
 (95.2 Hz, a usual mocap rate); optical dropouts (NaN pose) are occluded frames. Gyro and
 accelerometer at 285.714 Hz. Gyro bias: mean of the first second (the trials start at rest).
 Marker gaps of 1, 2, 5 and 10 s (all virtual markers dropped) are placed in the movement
-phase, 8 s apart. Scored: orientation error (angle of q_estᵀ q_opt, deg) and position error
+phase, 8 s apart. The gyro and full variants run a second time (``gyro sync``, ``full sync``)
+with the IMU's clock offset from the markers' estimated over the movement before the first gap
+(:func:`clock_synced`, :mod:`biomech_ekf.calibration.time_offset`): the streams, though published
+as synchronised, are 4 ms apart. Scored: orientation error (angle of q_estᵀ q_opt, deg) and position error
 (mm) on the marker stamps inside the gaps, and over the movement phase outside the gaps.
 
 Filter tuning: a hand-held box turns and shakes far faster than gait (BROAD: up to 7.7 rad/s,
@@ -23,8 +26,8 @@ within 1° (the stress suite's Stress B table); this experiment keeps the settin
 measured with, for comparison across runs. :data:`BROAD_FILTER` raises the root jerk spectral densities to
 1e5 ((m/s³)²/Hz and (rad/s³)²/Hz) and sets the noise to what the data shows: marker std the
 simulated 1 mm; gyro std 0.1 rad/s, the RMS difference between the gyro and the optical angular
-velocity (the optical and inertial streams are offset by 1–2 samples, 3.5–7 ms, which at
-7 rad/s is most of that difference); accelerometer std 1 m/s² (the same offset at 50 m/s², and
+velocity (the optical and inertial streams are offset by 4 ms, which at 7 rad/s is half of
+that difference; the ``sync`` rows remove it); accelerometer std 1 m/s² (the same offset at 50 m/s², and
 the unknown lever arm). With these, no variant re-initialises on either trial. Measured once,
 on trial 15 without gaps: the same values serve every variant and trial. The stress suite
 (:mod:`biomech_ekf.bench.stress`) runs trials 02 and 15 with the default filter instead
@@ -47,6 +50,7 @@ import numpy as np
 import pinocchio as pin
 
 from biomech_ekf.bench.baselines import ekf_series
+from biomech_ekf.calibration.time_offset import TimeOffset, estimate_time_offsets
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel, read_model_description
@@ -64,6 +68,8 @@ BROAD_FILTER: dict[str, Any] = dict(
     jerk_psd_root_translation=1.0e5,
     jerk_psd_root_rotation=1.0e5,
 )
+#: Variants run again with the IMU's clock offset estimated from the trial (``<variant> sync``).
+SYNCED_VARIANTS = (Variant.GYRO, Variant.FULL)
 REFERENCE = {"Madgwick (IMU only, authors)": 4.96, "Mahony (IMU only, authors)": 7.49}
 CITATION = (
     'Laidig, Caruso, Cereatti, Seel, "BROAD — A Benchmark for Robust Inertial Orientation Estimation", '
@@ -168,6 +174,26 @@ def trial_measurements(
     return frames, imus, times[marker_rows], rotations[marker_rows], positions[marker_rows]
 
 
+def clock_synced(
+    model: BodyModel,
+    frames: list[MarkerFrame],
+    imus: list[ImuSample],
+    bias: np.ndarray,
+    window_s: tuple[float, float],
+) -> tuple[BodyModel, TimeOffset]:
+    """The model with its IMU's clock offset (:func:`~biomech_ekf.calibration.time_offset.estimate_time_offsets`)
+    found over ``window_s`` of the trial (a stretch of movement with markers), and the estimate."""
+    start, end = window_s
+    found = estimate_time_offsets(
+        model,
+        [f for f in frames if start <= f.stamp_s <= end],
+        [s for s in imus if start <= s.stamp_s <= end],
+        {"imu": bias},
+    )["imu"]
+    spec = dataclasses.replace(model.imus[0], time_offset_s=found.offset_s)
+    return model.with_imus((spec,)), found
+
+
 def still_gyro_bias(trial: dict[str, np.ndarray], still_s: float = 1.0) -> np.ndarray:
     """Mean gyro over the first ``still_s`` (the trials start at rest)."""
     rows = int(still_s * trial["rate"])
@@ -235,7 +261,7 @@ def run_broad(
     kept_s = max(38.0, len(lengths) * spacing + sum(lengths) + 2.0)  # quick: every gap fits
     filter_config = filter_config or FilterConfig(**BROAD_FILTER)
     filter_changes = {k: v for k, v in dataclasses.asdict(filter_config).items() if v != getattr(FilterConfig(), k)}
-    header = f"{'trial':<34}{'method':<9}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
+    header = f"{'trial':<34}{'method':<11}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
     header += f"{'gaps mm':>10}{'no-gap °':>10}{'no-gap mm':>11}{'resets':>8}"
     rows = []
     printed = False
@@ -268,9 +294,16 @@ def run_broad(
             print(header)
             print("-" * len(header))
             printed = True
-        for variant in Variant:
+        moving_from = float(times[trial["movement"] > 0][0])
+        synced, offset = clock_synced(model, frames, imus, bias, (moving_from, gaps[0][1] if gaps else times[-1]))
+        print(
+            f"{path.stem[:33]:<34}IMU clock offset from the markers' over the movement before the first gap: "
+            f"{offset.offset_s * 1000:+.2f} ms (correlation {offset.correlation:.3f})"
+        )
+        runs = [(v.value, v, model) for v in Variant] + [(f"{v.value} sync", v, synced) for v in SYNCED_VARIANTS]
+        for method, variant, run_model in runs:
             config = PipelineConfig(filter=dataclasses.replace(filter_config))
-            series, pipeline = ekf_series(model, frames, imus, variant, {"imu": bias}, config)
+            series, pipeline = ekf_series(run_model, frames, imus, variant, {"imu": bias}, config)
             at = np.clip(np.searchsorted(t_m, series.times_s), 0, len(t_m) - 1)  # estimates start after init
             angle, distance = pose_errors(model, series, rot_m[at], pos_m[at])
             in_gap = {g: np.zeros(len(at), dtype=bool) for g in lengths}
@@ -279,7 +312,7 @@ def run_broad(
             any_gap = np.any(list(in_gap.values()), axis=0)
             row: dict[str, Any] = {
                 "trial": path.stem,
-                "method": variant.value,
+                "method": method,
                 "gap_orientation_deg": {g: _rms(angle[in_gap[g]]) for g in lengths},
                 "gap_position_mm": _rms(distance[any_gap]),
                 "outside_orientation_deg": _rms(angle[movement_m[at] & ~any_gap]),
@@ -289,9 +322,9 @@ def run_broad(
                 "resets": pipeline.stats.resets,
             }
             rows.append(row)
-            curves[(path.stem, variant.value)] = (series.times_s, angle)
+            curves[(path.stem, method)] = (series.times_s, angle)
             print(
-                f"{path.stem[:33]:<34}{variant.value:<9}"
+                f"{path.stem[:33]:<34}{method:<11}"
                 + "".join(f"{row['gap_orientation_deg'][g]:>11.2f}" for g in lengths)
                 + f"{row['gap_position_mm']:>10.0f}{row['outside_orientation_deg']:>10.2f}"
                 + f"{row['outside_position_mm']:>11.2f}"
@@ -321,7 +354,7 @@ def _plot(path: Path, curves: dict, trials: list[str]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    colors = {"markers": "tab:orange", "gyro": "tab:green", "full": "tab:blue"}
+    colors = {"markers": "tab:orange", "gyro": "tab:green", "full": "tab:blue", "full sync": "tab:purple"}
     fig, axes = plt.subplots(len(trials), 1, figsize=(10, 2.6 * len(trials)), squeeze=False)
     for ax, trial in zip(axes[:, 0], trials, strict=True):
         for variant in colors:

@@ -389,7 +389,13 @@ def _gap_plot(
 
 
 # ---------------------------------------------------------------------- 3. BROAD
+#: Variants of the BROAD table, each causal and smoothed, with the stamps as recorded and synced.
+SYNCED = (Variant.GYRO, Variant.FULL)
+
+
 def broad_gaps(quick: bool, broad_dir: Path | None = None) -> dict:
+    """S3: causal and smoothed gyro / full on BROAD 02 and 15 through 1–10 s gaps, with the IMU
+    stamps as recorded and with the IMU's clock offset estimated (``sync``, :func:`.broad.clock_synced`)."""
     directory = Path(broad_dir) if broad_dir else broad.default_broad_dir()
     files = [
         f for f in (sorted(directory.glob("*.mat")) if directory.is_dir() else []) if f.stem.startswith(("02", "15"))
@@ -403,7 +409,7 @@ def broad_gaps(quick: bool, broad_dir: Path | None = None) -> dict:
     spacing = 6.0 if quick else broad.GAP_SPACING_S
     kept_s = max(38.0, len(lengths) * spacing + sum(lengths) + 2.0)
     model = broad.broad_model()
-    header = f"{'trial':<34}{'method':<16}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
+    header = f"{'trial':<34}{'method':<21}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
     header += f"{'gaps mm':>10}{'no-gap °':>10}{'resets':>8}"
     print(
         f"filter: {broad.BROAD_FILTER} (module .broad); smoothed: the same filter's pass; gaps "
@@ -424,15 +430,18 @@ def broad_gaps(quick: bool, broad_dir: Path | None = None) -> dict:
         schedule = broad.gap_schedule(times, trial["movement"], lengths, spacing)
         frames, imus, t_m, rot_m, pos_m = broad.trial_measurements(trial, model, schedule)
         movement_m = trial["movement"][np.arange(0, n, broad.MARKER_EVERY)] > 0
-        for variant in (Variant.GYRO, Variant.FULL):
+        moving_from = float(times[trial["movement"] > 0][0])
+        synced, offset = broad.clock_synced(model, frames, imus, bias, (moving_from, schedule[0][1]))
+        print(f"{path.stem[:33]:<34}sync: the IMU clock offset {offset.offset_s * 1000:+.2f} ms (module .broad)")
+        for variant, run_model, suffix in [(v, m, x) for m, x in ((model, ""), (synced, " sync")) for v in SYNCED]:
             config = PipelineConfig(filter=FilterConfig(**broad.BROAD_FILTER))
-            causal, pipeline = ekf_series(model, frames, imus, variant, {"imu": bias}, dataclasses.replace(config))
+            causal, pipeline = ekf_series(run_model, frames, imus, variant, {"imu": bias}, dataclasses.replace(config))
             smoothed, stats, forward, backward = smoothed_run(
-                model, frames, imus, variant, {"imu": bias}, dataclasses.replace(config), smoothing=None
+                run_model, frames, imus, variant, {"imu": bias}, dataclasses.replace(config), smoothing=None
             )
             for name, series, resets in (
-                (variant.value, causal, pipeline.stats.resets),
-                (f"smoothed {variant.value}", series_from_estimates(smoothed), None),
+                (variant.value + suffix, causal, pipeline.stats.resets),
+                (f"smoothed {variant.value}{suffix}", series_from_estimates(smoothed), None),
             ):
                 at = np.clip(np.searchsorted(t_m, series.times_s), 0, len(t_m) - 1)
                 angle, distance = broad.pose_errors(model, series, rot_m[at], pos_m[at])
@@ -457,7 +466,7 @@ def broad_gaps(quick: bool, broad_dir: Path | None = None) -> dict:
                     }
                 rows.append(row)
                 print(
-                    f"{path.stem[:33]:<34}{name:<16}"
+                    f"{path.stem[:33]:<34}{name:<21}"
                     + "".join(f"{row['gap_orientation_deg'][g]:>11.2f}" for g in lengths)
                     + f"{row['gap_position_mm']:>10.0f}{row['outside_orientation_deg']:>10.2f}"
                     + f"{'' if resets is None else resets:>8}",

@@ -8,6 +8,7 @@ File format (``format: biomech_ekf_calibration``, ``version: 1``)::
     created: '2025-01-01T12:00:00+00:00'
     window_s: [start, end]            # static window (header clock, s)
     functional_window_s: [start, end] # or null
+    time_offset_window_s: [start, end] # the movement the IMU clock offsets were found on, or null
     ik_rms_m: 0.0008                  # IK residual of the static pose
     warnings: [...]
     imus:
@@ -17,6 +18,8 @@ File format (``format: biomech_ekf_calibration``, ``version: 1``)::
         orientation_xyzw: [x, y, z, w] # A̅_s: IMU frame -> segment frame
         rpy_rad: [r, p, y]             # the same rotation as roll-pitch-yaw (information only)
         gyro_bias_rad_s: [bx, by, bz]  # subtract from the gyro reading (IMU frame)
+        time_offset_s: -0.004          # added to the IMU's stamps: marker clock (calibration/time_offset.py)
+        time_offset: {correlation: 0.99, rate_rms_rad_s: 0.7, samples: 1900}  # or null (not estimated)
         method: static-cluster         # see biomech_ekf.calibration.static / functional
         residuals: {cluster_rms_m: 0.0003, ...}
         gravity_angle_deg: 0.4         # mean accelerometer vs predicted up (static window)
@@ -45,6 +48,7 @@ from biomech_ekf.errors import CalibrationError
 from biomech_ekf.geometry import quaternion_xyzw as quaternion_xyzw  # re-exported
 from biomech_ekf.geometry import rotation_from_xyzw
 from biomech_ekf.model.body_model import BodyModel, ImuSpec
+from biomech_ekf.model.description import MAX_IMU_TIME_OFFSET_S
 
 FORMAT = "biomech_ekf_calibration"
 VERSION = 1
@@ -70,6 +74,9 @@ class ImuCalibration:
     ill_conditioned: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     position_calibrated: bool = True  # False: position_m is the model's nominal one
+    time_offset_s: float = 0.0  # δ_s added to the IMU's stamps (calibration/time_offset.py)
+    # how δ_s was found: correlation, rate_rms_rad_s, samples; empty: not estimated (δ_s = 0)
+    time_offset_fit: dict[str, float] = field(default_factory=dict)
 
     @property
     def rotation(self) -> np.ndarray:
@@ -108,6 +115,7 @@ class Calibration:
     window_start_s: float = float("nan")
     window_end_s: float = float("nan")
     functional_window_s: tuple[float, float] | None = None
+    time_offset_window_s: tuple[float, float] | None = None
     created_iso: str = field(default_factory=now_iso)
     ik_rms_m: float = float("nan")
     warnings: list[str] = field(default_factory=list)
@@ -136,6 +144,7 @@ class Calibration:
                     spec,
                     position_m=np.asarray(entry.position_m, dtype=float).copy(),
                     orientation_xyzw=np.asarray(entry.orientation_xyzw, dtype=float).copy(),
+                    time_offset_s=float(entry.time_offset_s),
                 )
             )
         return tuple(specs)
@@ -167,6 +176,9 @@ class Calibration:
         ]
         if self.functional_window_s is not None:
             lines[0] += f", functional window {self.functional_window_s[0]:.2f}..{self.functional_window_s[1]:.2f} s"
+        if self.time_offset_window_s is not None:
+            start, end = self.time_offset_window_s
+            lines[0] += f", clock offsets from {start:.2f}..{end:.2f} s"
         for e in self.imus:
             rpy = np.degrees(e.rpy_rad)
             residuals = ", ".join(f"{k} {v:.3g}" for k, v in e.residuals.items())
@@ -176,6 +188,11 @@ class Calibration:
                 f"bias |b| = {np.linalg.norm(e.gyro_bias_rad_s):.4f} rad/s, gravity angle {e.gravity_angle_deg:.1f}°"
                 + (f"; {residuals}" if residuals else "")
             )
+            if e.time_offset_fit:
+                lines.append(
+                    f"    clock: time offset {e.time_offset_s * 1000:+.1f} ms (added to its stamps; correlation "
+                    f"{e.time_offset_fit.get('correlation', math.nan):.3f} with the markers' angular speed)"
+                )
             lines.extend(f"    ill-conditioned: {f}" for f in e.ill_conditioned)
             lines.extend(f"    warning: {w}" for w in e.warnings)
         if self.markers:
@@ -205,6 +222,7 @@ def calibration_document(calib: Calibration) -> dict[str, Any]:
         "created": calib.created_iso,
         "window_s": [_finite_or_none(calib.window_start_s), _finite_or_none(calib.window_end_s)],
         "functional_window_s": None if calib.functional_window_s is None else _floats(calib.functional_window_s),
+        "time_offset_window_s": None if calib.time_offset_window_s is None else _floats(calib.time_offset_window_s),
         "ik_rms_m": _finite_or_none(calib.ik_rms_m),
         "warnings": list(calib.warnings),
         "imus": {
@@ -216,6 +234,8 @@ def calibration_document(calib: Calibration) -> dict[str, Any]:
                 "gyro_bias_rad_s": _floats(e.gyro_bias_rad_s),
                 "method": e.method,
                 "position_calibrated": bool(e.position_calibrated),
+                "time_offset_s": float(e.time_offset_s),
+                "time_offset": {k: _finite_or_none(v) for k, v in e.time_offset_fit.items()} or None,
                 "residuals": {k: _finite_or_none(v) for k, v in e.residuals.items()},
                 "gravity_angle_deg": _finite_or_none(e.gravity_angle_deg),
                 "ill_conditioned": list(e.ill_conditioned),
@@ -306,6 +326,15 @@ def load_calibration(path: str | Path, model: BodyModel) -> Calibration:
             raise CalibrationError(f"calibration file {path}: {where} orientation_xyzw has norm {norm:.3f}, not 1.")
         residuals = {str(k): float("nan") if v is None else float(v) for k, v in (entry.get("residuals") or {}).items()}
         gravity = entry.get("gravity_angle_deg")
+        offset = float(_vector(path, where, entry, "time_offset_s", 1, [0.0])[0])
+        if abs(offset) > MAX_IMU_TIME_OFFSET_S:
+            raise CalibrationError(
+                f"calibration file {path}: {where} time_offset_s = {offset:g} s is beyond "
+                f"±{MAX_IMU_TIME_OFFSET_S:g} s; give seconds, or fix the IMU's clock."
+            )
+        fit = entry.get("time_offset") or {}
+        if not isinstance(fit, dict):
+            raise CalibrationError(f"calibration file {path}: {where} time_offset must be a mapping or null.")
         imus.append(
             ImuCalibration(
                 name=str(imu_name),
@@ -319,6 +348,8 @@ def load_calibration(path: str | Path, model: BodyModel) -> Calibration:
                 ill_conditioned=[str(x) for x in entry.get("ill_conditioned") or []],
                 warnings=[str(x) for x in entry.get("warnings") or []],
                 position_calibrated=bool(entry.get("position_calibrated", True)),
+                time_offset_s=offset,
+                time_offset_fit={str(k): float("nan") if v is None else float(v) for k, v in fit.items()},
             )
         )
     markers = {}
@@ -338,6 +369,7 @@ def load_calibration(path: str | Path, model: BodyModel) -> Calibration:
         markers[str(label)] = MarkerPlacement(str(label), segment, _vector(path, where, entry, "position_m", 3))
     window = doc.get("window_s") or [None, None]
     functional = doc.get("functional_window_s")
+    clock = doc.get("time_offset_window_s")
     ik = doc.get("ik_rms_m")
     return Calibration(
         model_name=name,
@@ -346,6 +378,7 @@ def load_calibration(path: str | Path, model: BodyModel) -> Calibration:
         window_start_s=float("nan") if window[0] is None else float(window[0]),
         window_end_s=float("nan") if window[1] is None else float(window[1]),
         functional_window_s=None if functional is None else (float(functional[0]), float(functional[1])),
+        time_offset_window_s=None if clock is None else (float(clock[0]), float(clock[1])),
         created_iso=str(doc.get("created", "")),
         ik_rms_m=float("nan") if ik is None else float(ik),
         warnings=warnings,

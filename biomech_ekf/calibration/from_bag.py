@@ -13,6 +13,13 @@ from biomech_ekf.bag.reader import BagReader
 from biomech_ekf.calibration.calibration_file import Calibration, save_calibration
 from biomech_ekf.calibration.functional import FunctionalConfig, calibrate_functional
 from biomech_ekf.calibration.static import StaticConfig, calibrate_static, combine
+from biomech_ekf.calibration.time_offset import (
+    TimeOffset,
+    TimeOffsetConfig,
+    apply_time_offsets,
+    estimate_time_offsets,
+    shifted_imu_samples,
+)
 from biomech_ekf.calibration.windows import CalibrationWindow, TimeWindow, collect_window
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.measurements import MarkerFrame
@@ -24,11 +31,13 @@ def calibrate_bag(
     model: BodyModel,
     static: TimeWindow | tuple[float, float] = (0.0, 2.0),
     functional: TimeWindow | tuple[float, float] | None = None,
+    time_offsets: TimeWindow | tuple[float, float] | None = None,
     out: str | Path | None = None,
     marker_topic: str = "/markers",
     imu_topics: list[str] | None = None,
     static_config: StaticConfig | None = None,
     functional_config: FunctionalConfig | None = None,
+    time_offset_config: TimeOffsetConfig | None = None,
 ) -> Calibration:
     """Calibrate from a rosbag2 recording and (with ``out``) write the calibration YAML.
 
@@ -40,7 +49,10 @@ def calibrate_bag(
     The static window gives the gyro biases, the cluster-based IMU poses, the IMU-orientation
     or gravity-based orientations of IMUs without clusters, and the placement of unplaced
     markers; the functional window (optional) gives orientation and lever arm of the IMUs the
-    static window could not calibrate from clusters (see :func:`combine`).
+    static window could not calibrate from clusters (see :func:`combine`). ``time_offsets``, a
+    window of movement (optional), gives each IMU's clock offset from the markers'
+    (:func:`~biomech_ekf.calibration.time_offset.estimate_time_offsets`), applied to the
+    functional window's samples before their fit and written with the calibration.
     """
     with BagReader(bag_path) as bag:
         contents = bag.contents
@@ -87,19 +99,31 @@ def calibrate_bag(
             raise CalibrationError(f"{exc} Rejected in the bag: {'; '.join(rejected)}.") from exc
         raise
     static_result.warnings += [f"rejected in the bag: {note}" for note in rejected]
+    calibrated_model = static_result.apply_markers(model)
+    clock_offsets: dict[str, TimeOffset] = {}
+    if time_offsets is not None:
+        clock_window, _ = window(time_offsets, "time-offset")
+        clock_offsets = estimate_time_offsets(
+            calibrated_model,
+            clock_window.marker_frames,
+            clock_window.imu_samples,
+            static_result.gyro_bias,
+            time_offset_config,
+        )
     functional_result = None
     if functional is not None:
         functional_window, _ = window(functional, "functional")
-        calibrated_model = static_result.apply_markers(model)
         functional_result = calibrate_functional(
             calibrated_model,
             functional_window.marker_frames,
-            functional_window.imu_samples,
+            shifted_imu_samples(calibrated_model, functional_window.imu_samples, clock_offsets),
             functional_config,
             gyro_bias_rad_s=static_result.gyro_bias,
             imus=static_result.without_cluster(),
         )
     calibration = combine(model, static_result, functional_result)
+    if time_offsets is not None:
+        apply_time_offsets(calibration, clock_offsets, (clock_window.start_s, clock_window.end_s))
     if out is not None:
         save_calibration(calibration, out)
     return calibration

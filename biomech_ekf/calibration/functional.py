@@ -237,7 +237,7 @@ def solve_wahba(
     return R, np.asarray(bias, dtype=float), S
 
 
-def _smooth_rate(stamps: np.ndarray, gyro: np.ndarray, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
+def smooth_rate(stamps: np.ndarray, gyro: np.ndarray, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Savitzky–Golay smoothed angular rate and its derivative at the sample stamps."""
     from scipy.signal import savgol_filter
 
@@ -340,7 +340,7 @@ def calibrate_functional(
                 "clock is offset from the mocap's."
             )
         # lever arm: ω and α from the (bias-corrected, rotated) gyro, far less noisy than the markers'
-        omega_imu, alpha_imu = _smooth_rate(imu.stamps, imu.gyro - bias_used, cfg.gyro_smoothing_s)
+        omega_imu, alpha_imu = smooth_rate(imu.stamps, imu.gyro - bias_used, cfg.gyro_smoothing_s)
         omega_imu, alpha_imu = omega_imu[keep] @ R.T, alpha_imu[keep] @ R.T
         M = skew(alpha_imu) + skew(omega_imu) @ skew(omega_imu)  # (T, 3, 3)
         y = accel @ R.T - kin.specific_force

@@ -132,6 +132,7 @@ def _copy(entry: ImuCalibration) -> ImuCalibration:
     return replace(
         entry,
         residuals=dict(entry.residuals),
+        time_offset_fit=dict(entry.time_offset_fit),
         ill_conditioned=list(entry.ill_conditioned),
         warnings=list(entry.warnings),
     )

@@ -10,7 +10,7 @@ from biomech_ekf.calibration.windows import TimeWindow
 from biomech_ekf.errors import CalibrationError
 
 #: Options whose value is a window; ``-2:-1`` (from the bag end) must reach them as a value.
-WINDOW_OPTIONS = ("--static", "--functional")
+WINDOW_OPTIONS = ("--static", "--functional", "--time-offsets")
 _WINDOW_TEXT = re.compile(r"^-?[0-9.eE+-]*:-?[0-9.eE+-]*$")
 
 

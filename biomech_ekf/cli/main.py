@@ -174,7 +174,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from biomech_ekf.calibration import calibrate_bag
 
     calibration = calibrate_bag(
-        args.bag, _model(args.model), static=args.static, functional=args.functional, out=args.out
+        args.bag,
+        _model(args.model),
+        static=args.static,
+        functional=args.functional,
+        time_offsets=args.time_offsets,
+        out=args.out,
     )
     print(calibration.summary())
     print(f"wrote {args.out}")
@@ -326,6 +331,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--functional", type=calibration_window_argument, help="START:END of a movement, for IMUs without clusters"
+    )
+    p.add_argument(
+        "--time-offsets",
+        type=calibration_window_argument,
+        help="START:END of a movement (every IMU segment turning): each IMU's clock offset from the markers'",
     )
     p.add_argument("--out", required=True, help="calibration YAML to write")
     p.add_argument("--model")

@@ -10,7 +10,9 @@ A model file is YAML; paths inside it are relative to it::
 Marker set: ``LABEL: {segment: LINK, position_m: [x, y, z]}`` (``position_m: null`` leaves it to
 be placed by static calibration). IMU set: ``NAME: {segment: LINK, position_m: [..],
 orientation_xyzw: [..], frame_id: NAME}``; optional ``cluster: {LABEL: [x, y, z], ...}`` gives
-markers fixed on the IMU case, positions in the IMU frame, for static calibration.
+markers fixed on the IMU case, positions in the IMU frame, for static calibration; optional
+``time_offset_s`` (s, default 0) is added to the IMU's header stamps to put them on the marker
+clock (a calibration file's, from ``calibrate --time-offsets``, takes its place).
 
 The independent coordinates ``z`` are the URDF's 1-DOF joints in Pinocchio's velocity order, so
 ``z``, ``ż`` and ``z̈`` all have ``nv`` entries. A ``continuous`` joint has two configuration
@@ -35,7 +37,14 @@ import numpy as np
 import pinocchio as pin
 
 from biomech_ekf.errors import ModelError
-from biomech_ekf.model.description import ImuSpec, MarkerSpec, ModelDescription, imus_by_topic, topic_key
+from biomech_ekf.model.description import (
+    MAX_IMU_TIME_OFFSET_S,
+    ImuSpec,
+    MarkerSpec,
+    ModelDescription,
+    imus_by_topic,
+    topic_key,
+)
 from biomech_ekf.model.model_file import (
     check_link_masses,
     finite_vector,
@@ -296,9 +305,19 @@ class BodyModel:
                     frame_id=frame_id,
                     topic=entry.get("topic"),
                     cluster_m=cluster,
+                    time_offset_s=self._time_offset(where, entry.get("time_offset_s", 0.0)),
                 )
             )
         return imus
+
+    def _time_offset(self, where: str, value: Any) -> float:
+        offset = float(finite_vector(self.source, where, "time_offset_s", value, 1)[0])
+        if abs(offset) > MAX_IMU_TIME_OFFSET_S:
+            raise ModelError(
+                f"{self.source}: {where} time_offset_s = {offset:g} s is beyond ±{MAX_IMU_TIME_OFFSET_S:g} s; "
+                "give seconds (not milliseconds), or fix the IMU's clock."
+            )
+        return offset
 
     # ------------------------------------------------------------------ coordinates
     def create_data(self) -> pin.Data:

@@ -23,6 +23,10 @@ class MarkerSpec:
     position_m: np.ndarray | None  # None: to be placed by static calibration
 
 
+#: Largest |time_offset_s| of an IMU (s): a clock further off is a clock to fix (or a stamp jump).
+MAX_IMU_TIME_OFFSET_S = 1.0
+
+
 @dataclass(frozen=True)
 class ImuSpec:
     """One IMU on link ``segment``: pose (r̅_s, A̅_s) of the IMU frame in the segment frame."""
@@ -34,6 +38,9 @@ class ImuSpec:
     frame_id: str
     topic: str | None = None
     cluster_m: dict[str, np.ndarray] = field(default_factory=dict)
+    # δ_s (s) added to this IMU's header stamps to put them on the marker clock
+    # (calibration/time_offset.py); 0: the clocks agree
+    time_offset_s: float = 0.0
 
     @property
     def rotation(self) -> np.ndarray:

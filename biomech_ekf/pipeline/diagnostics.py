@@ -163,6 +163,9 @@ def _filter_status(pipeline: Pipeline, silent: set[str], inputs: InputCounters, 
             f"{name}={gyro:.3g}/{accel:.3g}"
             for name, (gyro, accel) in zip(pipeline.model.imu_names, stats.imu_noise_scale, strict=False)
         ),
+        "imu_time_offsets_ms": ",".join(
+            f"{spec.name}={spec.time_offset_s * 1000.0:+.2f}" for spec in pipeline.model.imus if spec.time_offset_s
+        ),
         "marker_rms_residual_mm": f"{stats.marker_rms_residual_m * 1000.0:.2f}",
         "step_time_ms": f"{stats.step_time_s * 1000.0:.3f}",
         "unknown_labels": str(sum(stats.unknown_labels.values())),

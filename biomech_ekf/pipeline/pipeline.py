@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections import defaultdict, deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
 
@@ -253,6 +253,9 @@ class Pipeline:
         self.dynamics = InverseDynamics(model, self.config.force_plates, pin_model=self.measurement_model.pin_model)
         if previous is not None:  # a new calibration or noise setting keeps the latest plate wrenches
             self.dynamics.world_wrenches = previous.world_wrenches
+        # δ_s per model IMU, added to its stamps (calibration/time_offset.py); None when all are 0
+        offsets = np.array([spec.time_offset_s for spec in model.imus], dtype=float)
+        self._imu_time_offset_s = offsets if offsets.any() else None
         self.gyro_bias = np.zeros((len(model.imus), 3))
         for name, bias in gyro_bias_rad_s.items():
             self.gyro_bias[model.imu_names.index(name)] = bias
@@ -343,7 +346,10 @@ class Pipeline:
         return f"wrench:{measurement.plate}"
 
     def push(self, measurement: Measurement, arrival_s: float) -> list[Estimate]:
-        """Take one measurement as it arrives; returns the estimates produced."""
+        """Take one measurement as it arrives; returns the estimates produced. An IMU sample's
+        stamp is put on the marker clock first (its IMU's ``time_offset_s``)."""
+        if self._imu_time_offset_s is not None and isinstance(measurement, ImuSample):
+            measurement = self._on_marker_clock(measurement)
         source = self.source_of(measurement)
         counters = self.stats.sources[source]
         counters.received += 1
@@ -388,6 +394,16 @@ class Pipeline:
                 return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _on_marker_clock(self, sample: ImuSample) -> ImuSample:
+        """The sample stamped ``stamp + δ_s`` of its IMU (an unknown IMU's as it came: rejected later)."""
+        assert self._imu_time_offset_s is not None
+        imu = self.model.imu_by_topic.get(sample.source) if sample.source else None
+        if imu is None:
+            imu = self.model.imu_by_frame_id.get(sample.frame_id)
+        if imu is None or not self._imu_time_offset_s[imu]:
+            return sample
+        return replace(sample, stamp_s=sample.stamp_s + float(self._imu_time_offset_s[imu]))
 
     def _clock_disagrees(
         self, source: str, counters: SourceCounters, offset_s: float, voters: tuple[int, int, int]

@@ -1,0 +1,194 @@
+"""Each IMU's clock offset from the markers', from a movement seen by both (temporal calibration).
+
+An IMU system and a mocap system stamp on their own clocks, each with its own latency: the
+streams are offset by a few milliseconds, and what the filter sees is a gyro that disagrees with
+the markers in proportion to the angular acceleration. BROAD's trials, "synchronised and
+aligned", are offset by 4 ms: at up to 7.7 rad/s the gyro disagrees with the optical rate by
+0.29 rad/s RMS, 0.14 rad/s once shifted (docs/benchmarks.md, section 4).
+
+Definition: ``time_offset_s`` δ_s of IMU s puts its stamps on the marker clock,
+``t_marker = t_imu + δ_s``; the pipeline adds it to every header stamp of that IMU
+(:class:`~biomech_ekf.model.description.ImuSpec` ``time_offset_s``, set by the calibration file).
+
+Estimate, per IMU on segment i, over a window of movement:
+
+1. the segment's angular speed from the markers, ``|ω_i(t)|`` on the marker grid: per-frame IK,
+   Savitzky–Golay smoothed and differentiated (:func:`.functional.ik_trajectory`: a symmetric
+   kernel, no lag of its own), ``ω_i = W̅_i ż`` (:func:`.functional.segment_kinematics`);
+2. the gyro's ``|ω_s − b|`` smoothed by the same Savitzky–Golay width (rotation-invariant: the
+   IMU's orientation in its segment need not be known yet);
+3. δ maximises the Pearson correlation ``ρ(δ) = corr(|ω_i(t)|, |ω_s − b|(t − δ))`` over the grid
+   points away from marker gaps (half a smoothing width from any), searched in steps of
+   ``resolution_s`` over ±``max_offset_s`` and refined by a parabola through the peak.
+
+Refused with a :class:`~biomech_ekf.errors.CalibrationError` that says what to record: a segment
+turning less than ``min_rate_rad_s`` (RMS about its mean speed), a peak at the end of the search
+range, a peak correlation below ``min_correlation`` (the IMU is not on that segment, or the
+window holds no common movement).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from biomech_ekf.calibration.calibration_file import Calibration
+from biomech_ekf.calibration.functional import FunctionalConfig, ik_trajectory, segment_kinematics, smooth_rate
+from biomech_ekf.calibration.windows import imu_index, split_imu_samples, stack_markers
+from biomech_ekf.errors import CalibrationError
+from biomech_ekf.measurements import ImuSample, MarkerFrame
+from biomech_ekf.model.body_model import BodyModel
+
+
+@dataclass(frozen=True)
+class TimeOffsetConfig:
+    """Search range and acceptance limits of :func:`estimate_time_offsets`."""
+
+    max_offset_s: float = 0.1  # searched over ±this
+    resolution_s: float = 0.0005  # grid step before the parabolic refinement
+    smoothing_s: float = 0.15  # Savitzky–Golay width of both angular speeds
+    min_rate_rad_s: float = 0.2  # the segment's angular speed must vary by this RMS
+    min_correlation: float = 0.8  # peak Pearson correlation below which the estimate is refused
+    min_duration_s: float = 2.0
+
+
+@dataclass(frozen=True)
+class TimeOffset:
+    """One IMU's estimate: the offset (s, added to its stamps), the peak correlation, the
+    segment's angular speed variation (rad/s RMS) and the marker-grid points compared."""
+
+    imu: str
+    offset_s: float
+    correlation: float
+    rate_rms_rad_s: float
+    samples: int
+
+
+def _pearson(reference: np.ndarray, shifted: np.ndarray) -> np.ndarray:
+    """Correlation of ``reference`` (T,) with each row of ``shifted`` (K, T)."""
+    a = reference - reference.mean()
+    b = shifted - shifted.mean(axis=1, keepdims=True)
+    return (b @ a) / np.maximum(np.linalg.norm(b, axis=1) * np.linalg.norm(a), 1e-300)
+
+
+def _away_from_gaps(grid: np.ndarray, seen_s: np.ndarray, period_s: float, half_width_s: float) -> np.ndarray:
+    """Grid points with a frame seeing the segment within 0.6 periods, and no gap within half a width."""
+    if len(seen_s) < 2:
+        return np.zeros(len(grid), dtype=bool)
+    nearest = np.searchsorted(seen_s, grid).clip(1, len(seen_s) - 1)
+    distance = np.minimum(np.abs(seen_s[nearest] - grid), np.abs(seen_s[nearest - 1] - grid))
+    seen = distance <= 0.6 * period_s
+    reach = math.ceil(half_width_s / period_s)
+    unseen = np.convolve((~seen).astype(float), np.ones(2 * reach + 1), mode="same") > 0
+    return seen & ~unseen
+
+
+def estimate_time_offsets(
+    model: BodyModel,
+    marker_frames: list[MarkerFrame],
+    imu_samples: list[ImuSample],
+    gyro_bias_rad_s: dict[str, np.ndarray] | None = None,
+    config: TimeOffsetConfig | None = None,
+    imus: tuple[str, ...] | None = None,
+) -> dict[str, TimeOffset]:
+    """δ_s of every IMU in ``imus`` (default: all that sent samples) over a movement window; see
+    the module docstring. ``gyro_bias_rad_s`` (a static window's) is subtracted where given."""
+    cfg = config or TimeOffsetConfig()
+    frames = sorted(marker_frames, key=lambda f: f.stamp_s)
+    span = frames[-1].stamp_s - frames[0].stamp_s if len(frames) >= 2 else 0.0
+    if span < cfg.min_duration_s:
+        raise CalibrationError(
+            f"time offsets: the window holds {span:.2f} s of marker frames; move for at least "
+            f"{cfg.min_duration_s:.1f} s with the IMUs running."
+        )
+    data, _ = split_imu_samples(model, imu_samples)
+    selected = [n for n in model.imu_names if model.imu_names.index(n) in data] if imus is None else list(imus)
+    silent = [n for n in selected if n not in model.imu_names or model.imu_names.index(n) not in data]
+    if silent:
+        raise CalibrationError(f"time offsets: IMUs {', '.join(map(repr, silent))} sent no sample in the window.")
+    trajectory = ik_trajectory(model, frames, FunctionalConfig(smoothing_s=cfg.smoothing_s))
+    grid = trajectory[0]
+    period_s = float(np.median(np.diff(grid)))
+    steps = round(cfg.max_offset_s / cfg.resolution_s)
+    offsets = cfg.resolution_s * np.arange(-steps, steps + 1)
+    biases = gyro_bias_rad_s or {}
+    results = {}
+    for name in selected:
+        index = model.imu_names.index(name)
+        spec = model.imus[index]
+        imu = data[index]
+        labels = [m.label for m in model.markers if m.segment == spec.segment] + list(spec.cluster_m)
+        stamps, positions, _ = stack_markers(frames, labels)
+        # a frame sees the segment with 3 of its markers (all, if it has fewer; every frame, if none)
+        needed = min(3, len(labels))
+        seen_s = stamps[np.isfinite(positions).all(axis=2).sum(axis=1) >= needed]
+        inside = (grid - cfg.max_offset_s >= imu.stamps[0]) & (grid + cfg.max_offset_s <= imu.stamps[-1])
+        usable = inside & _away_from_gaps(grid, seen_s, period_s, 0.5 * cfg.smoothing_s)
+        if usable.sum() < 10:
+            raise CalibrationError(
+                f"time offsets: IMU '{name}' and the markers of segment '{spec.segment}' overlap on "
+                f"{int(usable.sum())} frames only; record both through the movement."
+            )
+        at = grid[usable]
+        marker_speed = np.linalg.norm(segment_kinematics(model, spec.segment, *trajectory, at).omega, axis=1)
+        variation = float(np.std(marker_speed))
+        if variation < cfg.min_rate_rad_s:
+            raise CalibrationError(
+                f"time offsets: segment '{spec.segment}' (IMU '{name}') turned too steadily (angular speed varies "
+                f"by {variation:.2f} rad/s RMS, need {cfg.min_rate_rad_s:.2f}); turn it back and forth, faster."
+            )
+        bias = np.asarray(biases.get(name, np.zeros(3)), dtype=float)
+        rate, _ = smooth_rate(imu.stamps, imu.gyro - bias, cfg.smoothing_s)
+        gyro_speed = np.linalg.norm(rate, axis=1)
+        shifted = np.interp(at[None, :] - offsets[:, None], imu.stamps, gyro_speed)
+        rho = _pearson(marker_speed, shifted)
+        best = int(np.argmax(rho))
+        if best in (0, len(offsets) - 1):
+            raise CalibrationError(
+                f"time offsets: IMU '{name}' matches its segment best at the end of the search range "
+                f"({offsets[best] * 1000:+.1f} ms, ±{cfg.max_offset_s * 1000:.0f} ms searched); its clock is "
+                "further off, or it is not on that segment."
+            )
+        if rho[best] < cfg.min_correlation:
+            raise CalibrationError(
+                f"time offsets: IMU '{name}' angular speed correlates with segment '{spec.segment}''s at "
+                f"{rho[best]:.2f} at best (need {cfg.min_correlation:.2f}); is the IMU on that segment, and did "
+                "the segment move?"
+            )
+        left, peak, right = rho[best - 1 : best + 2]
+        curvature = left - 2.0 * peak + right
+        vertex = 0.5 * (left - right) / curvature if curvature < 0.0 else 0.0
+        results[name] = TimeOffset(
+            name, float(offsets[best] + vertex * cfg.resolution_s), float(peak), variation, int(usable.sum())
+        )
+    return results
+
+
+def shifted_imu_samples(model: BodyModel, samples: list[ImuSample], offsets: dict[str, TimeOffset]) -> list[ImuSample]:
+    """The samples with each IMU's offset added to its stamps (others unchanged), in stamp order."""
+    if not offsets:
+        return samples
+    by_index = {model.imu_names.index(name): found.offset_s for name, found in offsets.items()}
+    shifted = []
+    for sample in samples:
+        index = imu_index(model, sample)
+        delta = by_index.get(index, 0.0) if index is not None else 0.0
+        shifted.append(replace(sample, stamp_s=sample.stamp_s + delta) if delta else sample)
+    return sorted(shifted, key=lambda s: s.stamp_s)
+
+
+def apply_time_offsets(calibration: Calibration, offsets: dict[str, TimeOffset], window_s: tuple[float, float]) -> None:
+    """Write the estimates into the calibration's IMU entries (δ_s and how it was found)."""
+    for entry in calibration.imus:
+        found = offsets.get(entry.name)
+        if found is None:
+            continue
+        entry.time_offset_s = found.offset_s
+        entry.time_offset_fit = {
+            "correlation": found.correlation,
+            "rate_rms_rad_s": found.rate_rms_rad_s,
+            "samples": float(found.samples),
+        }
+    calibration.time_offset_window_s = (float(window_s[0]), float(window_s[1]))
