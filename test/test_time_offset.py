@@ -10,8 +10,9 @@ import pytest
 import yaml
 
 from biomech_ekf.bench.baselines import ekf_series
-from biomech_ekf.calibration import calibrate_bag, collect_window, load_calibration, save_calibration
+from biomech_ekf.calibration import collect_window, load_calibration, save_calibration
 from biomech_ekf.calibration.time_offset import estimate_time_offsets
+from biomech_ekf.cli.main import main
 from biomech_ekf.errors import CalibrationError, ModelError
 from biomech_ekf.evaluation import score
 from biomech_ekf.measurements import ImuSample
@@ -102,13 +103,30 @@ def test_the_pipeline_puts_imu_stamps_on_the_marker_clock(rigid) -> None:
     assert filter_values["imu_time_offsets_ms"] == f"{spec.name}=-7.00"
 
 
-def test_calibrate_bag_writes_the_offsets_and_replay_uses_them(rigid, tmp_path: Path) -> None:
+def test_calibrate_writes_the_offsets_and_the_calibration_carries_them(rigid, tmp_path: Path) -> None:
     from biomech_ekf.simulation import write_session_bag
 
     model, session, late = rigid
     bag = write_session_bag(replace(session, imu_samples=late), model, tmp_path / "bag")
     out = tmp_path / "calibration.yaml"
-    calibrate_bag(bag, model, static=STILL, time_offsets=MOVING, out=out)
+    window = f"{MOVING[0]}:{MOVING[1]}"
+    assert (
+        main(
+            [
+                "calibrate",
+                str(bag),
+                "--static",
+                "0:2.4",
+                "--time-offsets",
+                window,
+                "--out",
+                str(out),
+                "--model",
+                str(RIGID),
+            ]
+        )
+        == 0
+    )
     calibration = load_calibration(out, model)
     entry = calibration.imus[0]
     assert abs(entry.time_offset_s + IMU_LATE_S) < 0.5e-3
@@ -135,9 +153,7 @@ def test_calibrate_bag_writes_the_offsets_and_replay_uses_them(rigid, tmp_path: 
 def test_model_file_time_offset(tmp_path: Path) -> None:
     text = RIGID.read_text()
     doc = yaml.safe_load(text)
-    imus = doc["imus"] if isinstance(doc["imus"], dict) else None
-    if imus is None:
-        pytest.skip("the rigid body's IMU set is a separate file")
+    imus = doc["imus"]  # inline in the rigid body's model file
     for entry in imus.values():
         entry["time_offset_s"] = -0.004
     path = tmp_path / "model.yaml"
