@@ -165,3 +165,31 @@ def test_model_file_time_offset(tmp_path: Path) -> None:
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(ModelError, match="time_offset_s = 7 s is beyond"):
         BodyModel.load(path)
+
+
+def test_calibration_node_finds_the_offsets_in_its_movement_window(rigid, ros, tmp_path: Path) -> None:
+    import ros_harness
+
+    from biomech_ekf.nodes.calibration_node import CalibrationNode
+
+    model, session, late = rigid
+    out = tmp_path / "node_calibration.yaml"
+    params = dict(
+        model_file=str(RIGID), output_file=str(out), duration_s=2.0, functional_duration_s=5.0, time_offsets=True
+    )
+    node = ros.add(CalibrationNode(parameter_overrides=ros_harness.overrides(params), context=ros.context), spin=False)
+    measurements = sorted([*session.marker_frames, *late], key=lambda m: m.stamp_s)
+    for m in measurements:
+        if m.stamp_s <= 2.05:
+            node.add(m)
+    node._on_timer()  # the still window: static calibration, then a movement window opens
+    assert node._movement is not None
+    for m in measurements:
+        if m.stamp_s >= MOVING[0]:
+            node.add(m)
+    node._on_timer()
+    success, message = node._outcome
+    assert success, message
+    assert "clock: time offset -7." in message
+    entry = load_calibration(out, model).imus[0]
+    assert abs(entry.time_offset_s + IMU_LATE_S) < 0.5e-3

@@ -13,9 +13,11 @@ Trigger: the ``~/calibrate`` service (``std_srvs/Trigger``), or at start-up when
 then :func:`~biomech_ekf.calibration.static.calibrate_static` runs, and, with
 ``functional_duration_s`` > 0, a movement window of that length follows and
 :func:`~biomech_ekf.calibration.functional.calibrate_functional` calibrates the IMUs without a
-cluster. The result is written to ``output_file``, published as a one-screen summary on
-``~/result`` (``std_msgs/String``, transient local: a late subscriber still gets it) and
-returned by the service (success + summary, or failure + reason).
+cluster; with ``time_offsets`` true, the same movement window also gives each IMU's clock offset
+from the markers' (:func:`~biomech_ekf.calibration.time_offset.estimate_time_offsets`). The
+result is written to ``output_file``, published as a one-screen summary on ``~/result``
+(``std_msgs/String``, transient local: a late subscriber still gets it) and returned by the
+service (success + summary, or failure + reason).
 """
 
 from __future__ import annotations
@@ -42,6 +44,12 @@ from biomech_ekf.calibration import (
     combine,
     save_calibration,
 )
+from biomech_ekf.calibration.time_offset import (
+    TimeOffset,
+    apply_time_offsets,
+    estimate_time_offsets,
+    shifted_imu_samples,
+)
 from biomech_ekf.errors import BiomechEkfError, ConfigError
 from biomech_ekf.measurements import MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
@@ -59,6 +67,10 @@ PARAMETERS: dict[str, tuple[Any, str]] = {
     "duration_s": (0.0, "Still window length (s); > 0 also calibrates once at start-up."),
     "service_duration_s": (3.0, "Still window length (s) of ~/calibrate when duration_s is 0."),
     "functional_duration_s": (0.0, "Movement window after the still one (s); 0 = static only."),
+    "time_offsets": (
+        False,
+        "Also find each IMU's clock offset from the markers' in the movement window (functional_duration_s > 0).",
+    ),
     "timeout_s": (5.0, "Give up when the window has not completed this long after its nominal end (s)."),
     "topics.markers": ("markers", "visualization_msgs/MarkerArray input topic."),
     "topics.imus": ([""], "sensor_msgs/Imu topics; empty = 'imu/<name>' for every IMU of the model."),
@@ -206,13 +218,13 @@ class CalibrationNode(Node):
         )
         static = self._static = calibrate_static(self.model, window.marker_frames, window.imu_samples, cfg)
         movement = float(self.values["functional_duration_s"])
-        if movement > 0.0 and static.without_cluster():
+        if movement > 0.0 and (static.without_cluster() or self.values["time_offsets"]):
             with self._lock:
                 self._movement = WindowCollector(movement)
                 self._deadline = time.monotonic() + movement + float(self.values["timeout_s"])
+            moving = ", ".join(static.without_cluster()) or "every IMU's segment"
             self.get_logger().info(
-                f"calibration: still window done; now move {', '.join(static.without_cluster())} "
-                f"about all axes for {movement:.1f} s"
+                f"calibration: still window done; now move {moving} back and forth about all axes for {movement:.1f} s"
             )
             return
         self._write(combine(self.model, static))
@@ -222,15 +234,24 @@ class CalibrationNode(Node):
         assert static is not None
         with self._lock:
             self._movement = None
-        functional = calibrate_functional(
-            static.apply_markers(self.model),
-            window.marker_frames,
-            window.imu_samples,
-            FunctionalConfig(),
-            gyro_bias_rad_s=static.gyro_bias,
-            imus=static.without_cluster(),
-        )
-        self._write(combine(self.model, static, functional))
+        placed = static.apply_markers(self.model)
+        offsets: dict[str, TimeOffset] = {}
+        if self.values["time_offsets"]:
+            offsets = estimate_time_offsets(placed, window.marker_frames, window.imu_samples, static.gyro_bias)
+        functional = None
+        if static.without_cluster():
+            functional = calibrate_functional(
+                placed,
+                window.marker_frames,
+                shifted_imu_samples(placed, window.imu_samples, offsets),
+                FunctionalConfig(),
+                gyro_bias_rad_s=static.gyro_bias,
+                imus=static.without_cluster(),
+            )
+        calibration = combine(self.model, static, functional)
+        if self.values["time_offsets"]:
+            apply_time_offsets(calibration, offsets, (window.start_s, window.end_s))
+        self._write(calibration)
 
     def _write(self, calibration: Calibration) -> None:
         path = save_calibration(calibration, str(self.values["output_file"]))
