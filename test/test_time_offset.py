@@ -52,6 +52,18 @@ def test_finds_a_late_imu_clock(rigid) -> None:
     assert abs(on_time[name].offset_s) < 0.5e-3
 
 
+def test_a_marker_gap_inside_the_window_is_left_out(rigid) -> None:
+    model, session, late = rigid
+    frames, samples = _window(session, late, MOVING)
+    occluded = [
+        replace(f, positions_m=np.full_like(f.positions_m, np.nan)) if 4.0 <= f.stamp_s < 4.6 else f for f in frames
+    ]
+    found = estimate_time_offsets(model, occluded, samples, session.gyro_biases)[model.imu_names[0]]
+    assert abs(found.offset_s + IMU_LATE_S) < 0.5e-3
+    # the gap (60 frames) and half a smoothing width each side of it are not compared
+    assert found.samples <= len(frames) - 60 - 2 * 7
+
+
 def test_every_full_body_imu_is_found(full_body_model: BodyModel) -> None:
     session = simulate_session(
         full_body_model, SimulationConfig(duration_s=9.0, seed=1, still_s=3.0, motion_style="stress")
