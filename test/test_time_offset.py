@@ -113,6 +113,7 @@ def test_the_pipeline_puts_imu_stamps_on_the_marker_clock(rigid) -> None:
     del series
     filter_values = statuses(pipeline)[-1].values
     assert filter_values["imu_time_offsets_ms"] == f"{spec.name}=-7.00"
+    assert any("IMU stamps put on the marker clock" in w and "-7.00 ms" in w for w in pipeline.warnings)
 
 
 def test_calibrate_writes_the_offsets_and_the_calibration_carries_them(rigid, tmp_path: Path) -> None:

@@ -256,6 +256,11 @@ class Pipeline:
         # δ_s per model IMU, added to its stamps (calibration/time_offset.py); None when all are 0
         offsets = np.array([spec.time_offset_s for spec in model.imus], dtype=float)
         self._imu_time_offset_s = offsets if offsets.any() else None
+        if self._imu_time_offset_s is not None:
+            shifted = ", ".join(f"{s.name} {s.time_offset_s * 1000:+.2f} ms" for s in model.imus if s.time_offset_s)
+            self._warn_once(
+                f"imu time offsets {shifted}", f"IMU stamps put on the marker clock (time_offset_s): {shifted}"
+            )
         self.gyro_bias = np.zeros((len(model.imus), 3))
         for name, bias in gyro_bias_rad_s.items():
             self.gyro_bias[model.imu_names.index(name)] = bias
