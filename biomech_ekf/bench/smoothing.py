@@ -109,6 +109,10 @@ def _joints(model: BodyModel) -> list[int]:
     ]
 
 
+#: Suffix of a method run with the IMU noise as the messages send it (no floors above it).
+AS_SENT = ", IMU std as sent"
+
+
 def _methods(quick: bool) -> list[str]:
     if quick:
         return ["pipeline", "markers", "full", "lag50 markers", "smoothed markers", "smoothed full"]
@@ -121,14 +125,25 @@ def _methods(quick: bool) -> list[str]:
         "smoothed markers",
         "smoothed gyro",
         "smoothed full",
+        f"smoothed gyro{AS_SENT}",
+        f"smoothed full{AS_SENT}",
     ]
 
 
 def _run(model: BodyModel, method: str, session: SimulatedSession, noise_m: float) -> tuple[TimeSeries, dict]:
-    """One method: its series and, for a smoothed one, its estimates and costs."""
+    """One method: its series and, for a smoothed one, its estimates and costs. A method ending
+    in :data:`AS_SENT` runs with the IMU noise floors at the simulated sensors' noise (what the
+    messages' covariances say), instead of the default floors."""
     if method == "pipeline":
         return standard_pipeline(model, session.marker_frames), {}
     config = PipelineConfig(filter=FilterConfig(marker_std_m=max(FilterConfig().marker_std_m, noise_m)))
+    if method.endswith(AS_SENT):
+        method = method.removesuffix(AS_SENT)
+        config.filter = dataclasses.replace(
+            config.filter,
+            gyro_std_rad_s=session.config.gyro_noise_rad_s,
+            accel_std_m_s2=session.config.accel_noise_m_s2,
+        )
     if method.startswith("lag50 "):
         config.smoothing_lag_s = LAG_S
         series, _ = ekf_series(
@@ -183,7 +198,7 @@ def all_visible(model: BodyModel, quick: bool, seed: int = 1) -> dict:
     duration = 6.0 if quick else 12.0
     noises = (0.001,) if quick else (0.001, 0.003)
     print(f"\n## S1. Smoothing, all markers visible ({duration:.0f} s full-body gait, scored 0.5 s from each end)")
-    width = 26
+    width = 40
     print(_header("noise  method", width))
     rows = []
     for noise in noises:
@@ -302,7 +317,7 @@ def gaps(model: BodyModel, quick: bool, out_dir: Path, seed: int = 1) -> dict:
         f"\n## S2. Smoothing through segment gaps (gap from {start:.0f} s; errors inside the gap on the "
         "segment's joint coordinates; cover: inside the gap)"
     )
-    width = 34
+    width = 48
     print(_header("target     gap  method", width))
     rows = []
     plotted = None
@@ -322,7 +337,7 @@ def gaps(model: BodyModel, quick: bool, out_dir: Path, seed: int = 1) -> dict:
 
         curves: dict[str, Any] = {}
         for method in _methods(quick):
-            if method in ("gyro", "smoothed gyro"):
+            if method.startswith(("gyro", "smoothed gyro")):
                 continue
             series, extra = _run(model, method, session, 0.001)
             row = rms_row(series, truth, model, mask, columns) | {"target": target, "gap_s": length, "method": method}
