@@ -11,7 +11,7 @@ import yaml
 
 from biomech_ekf.bench.baselines import ekf_series
 from biomech_ekf.calibration import collect_window, load_calibration, save_calibration
-from biomech_ekf.calibration.time_offset import estimate_time_offsets
+from biomech_ekf.calibration.time_offset import TimeOffsetConfig, estimate_time_offsets
 from biomech_ekf.cli.main import main
 from biomech_ekf.errors import CalibrationError, ModelError
 from biomech_ekf.evaluation import score
@@ -32,7 +32,13 @@ MOVING = (2.5, 8.0)
 def rigid() -> tuple[BodyModel, object, list[ImuSample]]:
     model = BodyModel.load(RIGID)
     session = simulate_session(model, SimulationConfig(duration_s=8.0, seed=4))
-    late = [replace(s, stamp_s=s.stamp_s + IMU_LATE_S) for s in session.imu_samples]
+    delayed = simulate_session(model, SimulationConfig(duration_s=8.0, seed=4, imu_stamp_delay_s=IMU_LATE_S))
+    late = delayed.imu_samples
+    assert [s.stamp_s for s in late] == [s.stamp_s + IMU_LATE_S for s in session.imu_samples]
+    assert all(
+        np.array_equal(a.angular_velocity_rad_s, b.angular_velocity_rad_s)
+        for a, b in zip(late, session.imu_samples, strict=True)
+    )
     return model, session, late
 
 
@@ -66,13 +72,22 @@ def test_a_marker_gap_inside_the_window_is_left_out(rigid) -> None:
 
 def test_every_full_body_imu_is_found(full_body_model: BodyModel) -> None:
     session = simulate_session(
-        full_body_model, SimulationConfig(duration_s=9.0, seed=1, still_s=3.0, motion_style="stress")
+        full_body_model,
+        SimulationConfig(duration_s=9.0, seed=1, still_s=3.0, motion_style="stress", imu_stamp_delay_s=IMU_LATE_S),
     )
-    late = [replace(s, stamp_s=s.stamp_s + IMU_LATE_S) for s in session.imu_samples]
-    found = estimate_time_offsets(full_body_model, *_window(session, late, (3.0, 9.0)), session.gyro_biases)
-    assert sorted(found) == sorted(full_body_model.imu_names)
-    errors_ms = {name: 1000.0 * abs(f.offset_s + IMU_LATE_S) for name, f in found.items()}
+    # the pelvis turns least (0.45 rad/s RMS variation, the others 0.75 or more): refused at 0.6
+    config = TimeOffsetConfig(min_rate_rad_s=0.6)
+    found = estimate_time_offsets(
+        full_body_model, *_window(session, session.imu_samples, (3.0, 9.0)), session.gyro_biases, config
+    )
+    assert list(found) == list(full_body_model.imu_names)
+    own = {name: f for name, f in found.items() if not f.shared_because}
+    assert sorted(set(found) - set(own)) == ["pelvis_imu"]
+    errors_ms = {name: 1000.0 * abs(f.offset_s + IMU_LATE_S) for name, f in own.items()}
     assert max(errors_ms.values()) < 1.0, errors_ms
+    pelvis = found["pelvis_imu"]
+    assert "turned too steadily" in pelvis.shared_because
+    assert pelvis.offset_s == pytest.approx(np.median([f.offset_s for f in own.values()]))
 
 
 def test_a_still_or_short_window_is_refused(rigid) -> None:

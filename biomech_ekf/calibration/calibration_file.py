@@ -189,10 +189,13 @@ class Calibration:
                 + (f"; {residuals}" if residuals else "")
             )
             if e.time_offset_fit:
-                lines.append(
-                    f"    clock: time offset {e.time_offset_s * 1000:+.1f} ms (added to its stamps; correlation "
-                    f"{e.time_offset_fit.get('correlation', math.nan):.3f} with the markers' angular speed)"
+                correlation = e.time_offset_fit.get("correlation", math.nan)
+                how = (
+                    f"correlation {correlation:.3f} with the markers' angular speed"
+                    if math.isfinite(correlation)
+                    else "the other IMUs' median"
                 )
+                lines.append(f"    clock: time offset {e.time_offset_s * 1000:+.1f} ms (added to its stamps; {how})")
             lines.extend(f"    ill-conditioned: {f}" for f in e.ill_conditioned)
             lines.extend(f"    warning: {w}" for w in e.warnings)
         if self.markers:

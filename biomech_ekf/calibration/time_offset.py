@@ -21,10 +21,12 @@ Estimate, per IMU on segment i, over a window of movement:
    points away from marker gaps (half a smoothing width from any), searched in steps of
    ``resolution_s`` over ±``max_offset_s`` and refined by a parabola through the peak.
 
-Refused with a :class:`~biomech_ekf.errors.CalibrationError` that says what to record: a segment
-turning less than ``min_rate_rad_s`` (RMS about its mean speed), a peak at the end of the search
+An IMU's own estimate is refused, saying what to record, for: a segment turning less than
+``min_rate_rad_s`` (RMS about its mean speed; a pelvis in gait), a peak at the end of the search
 range, a peak correlation below ``min_correlation`` (the IMU is not on that segment, or the
-window holds no common movement).
+window holds no common movement). Such an IMU takes the median of the IMUs found (one IMU system
+stamps on one clock) and keeps the reason (``shared_because``: a warning in the calibration);
+with none found a :class:`~biomech_ekf.errors.CalibrationError` gives every reason.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ import numpy as np
 
 from biomech_ekf.calibration.calibration_file import Calibration
 from biomech_ekf.calibration.functional import FunctionalConfig, ik_trajectory, segment_kinematics, smooth_rate
-from biomech_ekf.calibration.windows import imu_index, split_imu_samples, stack_markers
+from biomech_ekf.calibration.windows import ImuData, imu_index, split_imu_samples, stack_markers
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
@@ -57,13 +59,16 @@ class TimeOffsetConfig:
 @dataclass(frozen=True)
 class TimeOffset:
     """One IMU's estimate: the offset (s, added to its stamps), the peak correlation, the
-    segment's angular speed variation (rad/s RMS) and the marker-grid points compared."""
+    segment's angular speed variation (rad/s RMS) and the marker-grid points compared; or, when
+    its own was refused (``shared_because``), the median of the IMUs found (NaN figures)."""
 
     imu: str
     offset_s: float
     correlation: float
     rate_rms_rad_s: float
     samples: int
+    # why this IMU's own estimate was refused, when it took the others' median (else empty)
+    shared_because: str = ""
 
 
 def _pearson(reference: np.ndarray, shifted: np.ndarray) -> np.ndarray:
@@ -109,61 +114,82 @@ def estimate_time_offsets(
     if silent:
         raise CalibrationError(f"time offsets: IMUs {', '.join(map(repr, silent))} sent no sample in the window.")
     trajectory = ik_trajectory(model, frames, FunctionalConfig(smoothing_s=cfg.smoothing_s))
+    biases = gyro_bias_rad_s or {}
+    results: dict[str, TimeOffset] = {}
+    refused: dict[str, str] = {}
+    for name in selected:
+        index = model.imu_names.index(name)
+        bias = np.asarray(biases.get(name, np.zeros(3)), dtype=float)
+        try:
+            results[name] = _estimate_one(model, frames, trajectory, name, data[index], bias, cfg)
+        except CalibrationError as exc:
+            refused[name] = str(exc)
+    if not results:
+        raise CalibrationError("time offsets: " + "; ".join(refused.values()))
+    if refused:  # one IMU system, one clock: the others' median, with the reason
+        shared = float(np.median([r.offset_s for r in results.values()]))
+        for name, reason in refused.items():
+            note = f"{reason}; given the median {shared * 1000:+.2f} ms of the {len(results)} IMUs found (one clock)"
+            results[name] = TimeOffset(name, shared, math.nan, math.nan, 0, note)
+    return {name: results[name] for name in selected}
+
+
+def _estimate_one(
+    model: BodyModel,
+    frames: list[MarkerFrame],
+    trajectory: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    name: str,
+    imu: ImuData,
+    bias: np.ndarray,
+    cfg: TimeOffsetConfig,
+) -> TimeOffset:
+    """One IMU's δ_s (steps 1–3 of the module docstring); CalibrationError saying why not."""
     grid = trajectory[0]
     period_s = float(np.median(np.diff(grid)))
     steps = round(cfg.max_offset_s / cfg.resolution_s)
     offsets = cfg.resolution_s * np.arange(-steps, steps + 1)
-    biases = gyro_bias_rad_s or {}
-    results = {}
-    for name in selected:
-        index = model.imu_names.index(name)
-        spec = model.imus[index]
-        imu = data[index]
-        labels = [m.label for m in model.markers if m.segment == spec.segment] + list(spec.cluster_m)
-        stamps, positions, _ = stack_markers(frames, labels)
-        # a frame sees the segment with 3 of its markers (all, if it has fewer; every frame, if none)
-        needed = min(3, len(labels))
-        seen_s = stamps[np.isfinite(positions).all(axis=2).sum(axis=1) >= needed]
-        inside = (grid - cfg.max_offset_s >= imu.stamps[0]) & (grid + cfg.max_offset_s <= imu.stamps[-1])
-        usable = inside & _away_from_gaps(grid, seen_s, period_s, 0.5 * cfg.smoothing_s)
-        if usable.sum() < 10:
-            raise CalibrationError(
-                f"time offsets: IMU '{name}' and the markers of segment '{spec.segment}' overlap on "
-                f"{int(usable.sum())} frames only; record both through the movement."
-            )
-        at = grid[usable]
-        marker_speed = np.linalg.norm(segment_kinematics(model, spec.segment, *trajectory, at).omega, axis=1)
-        variation = float(np.std(marker_speed))
-        if variation < cfg.min_rate_rad_s:
-            raise CalibrationError(
-                f"time offsets: segment '{spec.segment}' (IMU '{name}') turned too steadily (angular speed varies "
-                f"by {variation:.2f} rad/s RMS, need {cfg.min_rate_rad_s:.2f}); turn it back and forth, faster."
-            )
-        bias = np.asarray(biases.get(name, np.zeros(3)), dtype=float)
-        rate, _ = smooth_rate(imu.stamps, imu.gyro - bias, cfg.smoothing_s)
-        gyro_speed = np.linalg.norm(rate, axis=1)
-        shifted = np.interp(at[None, :] - offsets[:, None], imu.stamps, gyro_speed)
-        rho = _pearson(marker_speed, shifted)
-        best = int(np.argmax(rho))
-        if best in (0, len(offsets) - 1):
-            raise CalibrationError(
-                f"time offsets: IMU '{name}' matches its segment best at the end of the search range "
-                f"({offsets[best] * 1000:+.1f} ms, ±{cfg.max_offset_s * 1000:.0f} ms searched); its clock is "
-                "further off, or it is not on that segment."
-            )
-        if rho[best] < cfg.min_correlation:
-            raise CalibrationError(
-                f"time offsets: IMU '{name}' angular speed correlates with segment '{spec.segment}''s at "
-                f"{rho[best]:.2f} at best (need {cfg.min_correlation:.2f}); is the IMU on that segment, and did "
-                "the segment move?"
-            )
-        left, peak, right = rho[best - 1 : best + 2]
-        curvature = left - 2.0 * peak + right
-        vertex = 0.5 * (left - right) / curvature if curvature < 0.0 else 0.0
-        results[name] = TimeOffset(
-            name, float(offsets[best] + vertex * cfg.resolution_s), float(peak), variation, int(usable.sum())
+    spec = model.imus[model.imu_names.index(name)]
+    labels = [m.label for m in model.markers if m.segment == spec.segment] + list(spec.cluster_m)
+    stamps, positions, _ = stack_markers(frames, labels)
+    # a frame sees the segment with 3 of its markers (all, if it has fewer; every frame, if none)
+    needed = min(3, len(labels))
+    seen_s = stamps[np.isfinite(positions).all(axis=2).sum(axis=1) >= needed]
+    inside = (grid - cfg.max_offset_s >= imu.stamps[0]) & (grid + cfg.max_offset_s <= imu.stamps[-1])
+    usable = inside & _away_from_gaps(grid, seen_s, period_s, 0.5 * cfg.smoothing_s)
+    if usable.sum() < 10:
+        raise CalibrationError(
+            f"IMU '{name}' and the markers of segment '{spec.segment}' overlap on "
+            f"{int(usable.sum())} frames only; record both through the movement"
         )
-    return results
+    at = grid[usable]
+    marker_speed = np.linalg.norm(segment_kinematics(model, spec.segment, *trajectory, at).omega, axis=1)
+    variation = float(np.std(marker_speed))
+    if variation < cfg.min_rate_rad_s:
+        raise CalibrationError(
+            f"segment '{spec.segment}' (IMU '{name}') turned too steadily (angular speed varies "
+            f"by {variation:.2f} rad/s RMS, need {cfg.min_rate_rad_s:.2f}); turn it back and forth, faster"
+        )
+    rate, _ = smooth_rate(imu.stamps, imu.gyro - bias, cfg.smoothing_s)
+    gyro_speed = np.linalg.norm(rate, axis=1)
+    shifted = np.interp(at[None, :] - offsets[:, None], imu.stamps, gyro_speed)
+    rho = _pearson(marker_speed, shifted)
+    best = int(np.argmax(rho))
+    if best in (0, len(offsets) - 1):
+        raise CalibrationError(
+            f"IMU '{name}' matches its segment best at the end of the search range "
+            f"({offsets[best] * 1000:+.1f} ms, ±{cfg.max_offset_s * 1000:.0f} ms searched); its clock is "
+            "further off, or it is not on that segment"
+        )
+    if rho[best] < cfg.min_correlation:
+        raise CalibrationError(
+            f"IMU '{name}' angular speed correlates with segment '{spec.segment}''s at "
+            f"{rho[best]:.2f} at best (need {cfg.min_correlation:.2f}); is the IMU on that segment, and did "
+            "the segment move?"
+        )
+    left, peak, right = rho[best - 1 : best + 2]
+    curvature = left - 2.0 * peak + right
+    vertex = 0.5 * (left - right) / curvature if curvature < 0.0 else 0.0
+    return TimeOffset(name, float(offsets[best] + vertex * cfg.resolution_s), float(peak), variation, int(usable.sum()))
 
 
 def shifted_imu_samples(model: BodyModel, samples: list[ImuSample], offsets: dict[str, TimeOffset]) -> list[ImuSample]:
@@ -191,4 +217,6 @@ def apply_time_offsets(calibration: Calibration, offsets: dict[str, TimeOffset],
             "rate_rms_rad_s": found.rate_rms_rad_s,
             "samples": float(found.samples),
         }
+        if found.shared_because:
+            entry.warnings.append(f"time offset: {found.shared_because}")
     calibration.time_offset_window_s = (float(window_s[0]), float(window_s[1]))

@@ -53,6 +53,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         marker_rate_hz=args.marker_rate,
         imu_rate_hz=args.imu_rate,
         imu_phase_spread_s=args.imu_phase_spread_ms / 1000.0,
+        imu_stamp_delay_s=args.imu_delay_ms / 1000.0,
         marker_noise_m=args.marker_noise_mm / 1000.0,
         gaps=tuple(args.gap),
         force_plates=args.force_plates,
@@ -239,6 +240,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="unsynchronised IMUs: IMU s sampled s·SPREAD/len(imus) ms after the first (default 0: one shared stamp)",
+    )
+    p.add_argument(
+        "--imu-delay-ms",
+        type=float,
+        default=0.0,
+        help="IMU stamps this much later than the instant sampled: an IMU clock behind the mocap's (default 0)",
     )
     p.add_argument("--marker-noise-mm", type=float, default=1.0)
     p.add_argument("--gap", type=_gap, action="append", default=[], help="WHAT:START_S:DURATION_S (repeatable)")

@@ -12,7 +12,8 @@ and produces what a lab would record, through the very sensor models the filter 
   position in their segment are not simulated.
 * IMUs at ``imu_rate_hz`` (stamps ``imu_time_offset_s + k / rate``, shared by every IMU; with
   ``imu_phase_spread_s`` > 0 the IMUs are not synchronised: IMU s is sampled and stamped
-  ``s · imu_phase_spread_s / len(imus)`` later than that):
+  ``s · imu_phase_spread_s / len(imus)`` later than that; every IMU stamp ``imu_stamp_delay_s``
+  later than the instant it samples, an IMU clock behind the mocap's):
   ``gyro()`` + a constant per-IMU bias + white noise, ``accel()`` + white noise (REP 145: at
   rest the accelerometer reads +9.81 m/s² along world-up).
 * force plates (``force_plates``): one plate per foot, see :func:`plate_wrenches`.
@@ -96,6 +97,9 @@ class SimulationConfig:
     gaps: tuple[GapSpec, ...] = ()
     imu_time_offset_s: float = 0.0
     imu_phase_spread_s: float = 0.0
+    # IMU header stamps this much later than the instant sampled: an IMU clock behind the mocap's
+    # (calibrate --time-offsets finds -imu_stamp_delay_s; the truth keeps the sampling instants)
+    imu_stamp_delay_s: float = 0.0
     force_plates: bool = False
     force_plate_segments: Mapping[str, str] | None = None
     force_plate_rate_hz: float | None = None
@@ -151,6 +155,8 @@ class SimulationConfig:
                 f"simulation: segment_scale_fraction = {self.segment_scale_fraction} must be in [0, 0.5) "
                 "(0.05: segment lengths within ±5 %)."
             )
+        if not (math.isfinite(self.imu_stamp_delay_s) and abs(self.imu_stamp_delay_s) < 1.0):
+            raise ConfigError(f"simulation: imu_stamp_delay_s = {self.imu_stamp_delay_s} must be within ±1 s.")
         if not 0.0 <= self.dropout_probability < 1.0:
             raise ConfigError(f"simulation: dropout_probability = {self.dropout_probability} must be in [0, 1).")
         for gap in self.gaps:
@@ -567,7 +573,7 @@ def simulate_session(
     topics = tuple("/" + spec.input_topic.lstrip("/") for spec in model.imus)  # bag topics are absolute
     imu_samples = [
         ImuSample(
-            stamp_s=float(imu_times[k, s]),
+            stamp_s=float(imu_times[k, s]) + config.imu_stamp_delay_s,
             frame_id=model.imus[s].frame_id,
             angular_velocity_rad_s=gyro_meas[k, s],
             linear_acceleration_m_s2=accel_meas[k, s],
