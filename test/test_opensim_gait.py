@@ -41,6 +41,11 @@ def test_against_opensim(tmp_path: Path) -> None:
         assert abs(opensim_hips["moment_bias_nm_kg"]) < 0.03
         assert opensim_hips["moment_rms_nm_kg"] < 0.1 and opensim_hips["moment_r"] > 0.95
         assert given["ekf_smoothed"]["joints"][f"{side}_hip_flexion"]["moment_rms_nm_kg"] < 0.15
+        # OpenSim's translating knee: its generalised force brings the knee moments closer
+        plain = result["ik_butterworth"]["joints"][f"{side}_knee_flexion"]
+        with_term = result["ik_butterworth_knee"]["joints"][f"{side}_knee_flexion"]
+        assert with_term["moment_rms_nm_kg"] < plain["moment_rms_nm_kg"] - 0.02
+        assert with_term["moment_r"] > plain["moment_r"]
     assert Path(result["plot"]).is_file()
 
 
@@ -78,3 +83,35 @@ def test_opensim_hip_centre_from_a_model_file(tmp_path: Path) -> None:
     path = tmp_path / "pelvis.osim"
     path.write_text(text)
     assert opensim_hip_centre_mm(path) == pytest.approx((90.0, 100.0, 85.0), abs=1e-9)
+
+
+def test_opensim_knee_translation_from_a_model_file(tmp_path: Path) -> None:
+    """The knee's translation splines, scaled by their MultiplierFunction."""
+    from biomech_ekf.bench.opensim_gait import opensim_knee_translation
+
+    def knee(side: str) -> str:
+        def axis(name: str, ys: str) -> str:
+            return (
+                f'<TransformAxis name="{name}"><coordinates>knee_angle_{side}</coordinates>'
+                "<MultiplierFunction><function><SimmSpline><x> -1 0 1 2</x>"
+                f"<y>{ys}</y></SimmSpline></function><scale>2</scale></MultiplierFunction></TransformAxis>"
+            )
+
+        return (
+            f'<CustomJoint name="knee_{side}"><SpatialTransform>'
+            + axis("translation1", " 0.01 0.02 0.03 0.04")
+            + axis("translation2", " -0.4 -0.4 -0.4 -0.4")
+            + "</SpatialTransform></CustomJoint>"
+        )
+
+    path = tmp_path / "knees.osim"
+    path.write_text(f"<OpenSimDocument><Model>{knee('r')}{knee('l')}</Model></OpenSimDocument>")
+    splines = opensim_knee_translation(path)
+    for side in "rl":
+        x_of, y_of = splines[side]
+        assert float(x_of(0.5)) == pytest.approx(0.05)  # 2 × 0.025: a straight line stays one
+        assert float(x_of(0.5, 1)) == pytest.approx(0.02)
+        assert float(y_of(1.3, 1)) == pytest.approx(0.0, abs=1e-12)
+    path.write_text("<OpenSimDocument><Model></Model></OpenSimDocument>")
+    with pytest.raises(ValueError, match="no CustomJoint knee_r"):
+        opensim_knee_translation(path)

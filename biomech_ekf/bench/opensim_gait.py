@@ -194,7 +194,8 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
         topics = {f"/force_plate/{p.name}": p.name for p in recording.plates}
         measurements = [m for _, m in read_measurements(walk_bag, "/markers", [], topics, require_imus=False)]
     prep_s = time.perf_counter() - started
-    lines, times, wall_s = _run_methods(scaled.model_file, measurements, plates)
+    knee_translation = opensim_knee_translation(osim) if osim.is_file() else None
+    lines, times, wall_s = _run_methods(scaled.model_file, measurements, plates, knee_translation)
     results: dict[str, Any] = {
         "model": str(scaled.model_file),
         "segment_lengths_m": scaled.lengths_m,
@@ -206,6 +207,17 @@ def run_opensim_gait(out_dir: str | Path, data_dir: str | Path | None = None) ->
     scores, curves = _score(directory, times, lines)
     results.update(scores)
     _print(results)
+    if "ik_butterworth_knee" in results:
+        print(
+            "ik_butterworth, each knee moment as OpenSim's generalised force (+ F·dp/dθ of its translating knee, "
+            "read from subject01.osim):"
+        )
+        for name, row in results["ik_butterworth_knee"]["joints"].items():
+            if "knee" in name:
+                print(
+                    f"{'ik_bw + knee':15s} {name:20s} {'':>8s} {'':>6s} {'':>7s} {row['moment_rms_nm_kg']:7.3f} "
+                    f"{row['moment_r']:6.3f} {row['moment_bias_nm_kg']:6.3f}"
+                )
     results["plot"] = str(_plot(out / "opensim_gait.png", times, curves, recording))
     if given is not None:
         print(
@@ -239,9 +251,11 @@ def _harrington_mm(scaled: Any) -> str:
 
 
 def _run_methods(
-    model_file: Path, measurements: list, plates: tuple
+    model_file: Path, measurements: list, plates: tuple, knee_translation: dict[str, tuple[Any, Any]] | None = None
 ) -> tuple[dict[str, tuple], np.ndarray, dict[str, float]]:
-    """The three lines on one model: (method → (times, names, position, effort)), frame times, wall s."""
+    """The three lines on one model: (method → (times, names, position, effort)), frame times, wall s.
+    With ``knee_translation`` (:func:`opensim_knee_translation`) a fourth, ``ik_butterworth_knee``:
+    the standard pipeline's with each knee moment as OpenSim's generalised force (:func:`_knee_term`)."""
     from biomech_ekf.bench.baselines import fill_gaps, lowpass_derivatives, marker_array, per_frame_ik
     from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
     from biomech_ekf.evaluation import series_from_estimates
@@ -283,19 +297,42 @@ def _run_methods(
     dynamics = InverseDynamics(model, plates)
     by_plate = {p.name: [w for w in wrenches if w.plate == p.name] for p in plates}
     tau = np.zeros_like(zf)
+    knee_tau = np.zeros_like(zf)
     for k, t in enumerate(times):
         for name, samples in by_plate.items():
             stamps = np.array([w.stamp_s for w in samples])
             j = int(np.argmin(np.abs(stamps - t)))
             dynamics.set_wrench(name, samples[j].force_n, samples[j].torque_nm)
         tau[k] = dynamics.torques(zf[k], zd[k], zdd[k])
+        if knee_translation is not None:
+            knee_tau[k] = tau[k] + _knee_term(model, dynamics, zf[k], knee_translation)
     std_s = time.perf_counter() - started
     lines = {
         "ekf": (ekf.times_s, ekf.names, ekf.position, ekf.effort),
         "ekf_smoothed": (smoothed.times_s, smoothed.names, smoothed.position, smoothed.effort),
         "ik_butterworth": (times, model.coordinate_names, zf, tau),
     }
+    if knee_translation is not None:
+        lines["ik_butterworth_knee"] = (times, model.coordinate_names, zf, knee_tau)
     return lines, times, {"ekf": ekf_s, "ekf_smoothed": smoothed_s, "ik_butterworth": std_s}
+
+
+def _knee_term(model: Any, dynamics: Any, z: np.ndarray, knee_translation: dict[str, tuple[Any, Any]]) -> np.ndarray:
+    """``F · ∂p/∂θ`` on each knee coordinate after an RNEA pass: OpenSim's knee_angle moves the
+    tibia along ``p(θ)`` in the femur frame, so its generalised force is our moment about the axis
+    plus the joint force F (thigh on shank, ``data.f`` of the knee joint) times that translation's
+    rate. Frames: OpenSim's femur (x anterior, y proximal, z right) is our thigh's (x, z, −y); our
+    knee flexion is −θ (module docstring), so ``∂p/∂(flexion) = −(x′(θ), 0, y′(θ))``."""
+    pm, data = dynamics.pin_model, dynamics.data
+    term = np.zeros(model.n)
+    for side, (x_of, y_of) in knee_translation.items():
+        index = model.coordinate_index(f"{side}_knee_flexion")
+        joint = pm.getJointId(f"{side}_knee_flexion")
+        rotation = data.oMi[pm.parents[joint]].rotation.T @ data.oMi[joint].rotation  # knee frame → thigh
+        force_thigh = rotation @ data.f[joint].linear
+        theta = -z[index]
+        term[index] = force_thigh @ -np.array([float(x_of(theta, 1)), 0.0, float(y_of(theta, 1))])
+    return term
 
 
 def _score(
@@ -337,6 +374,36 @@ def _score(
             "root_residual_force_pct_bw": {"rms": float(np.sqrt(np.mean(bw**2))), "peak": float(bw.max())},
         }
     return results, curves
+
+
+def opensim_knee_translation(osim_path: Path) -> dict[str, tuple[Any, Any]]:
+    """Per side, the tibia's translation in the femur frame as functions of OpenSim's knee angle:
+    the ``translation1`` (x, anterior) and ``translation2`` (y, proximal) splines of the CustomJoint
+    ``knee_<side>`` (SimmSpline points as natural cubic splines, times their MultiplierFunction
+    scale), (x(θ), y(θ)) in m."""
+    import xml.etree.ElementTree as ET
+
+    from scipy.interpolate import CubicSpline
+
+    root = ET.parse(osim_path).getroot()
+    out = {}
+    for side in SIDES:
+        joint = next((j for j in root.iter("CustomJoint") if j.get("name") == f"knee_{side}"), None)
+        if joint is None:
+            raise ValueError(f"{osim_path}: no CustomJoint knee_{side}")
+        splines = {}
+        for axis in joint.iter("TransformAxis"):
+            spline = axis.find(".//SimmSpline")
+            if axis.get("name") not in ("translation1", "translation2") or spline is None:
+                continue
+            scale = float(axis.findtext(".//MultiplierFunction/scale") or 1.0)
+            x = [float(v) for v in (spline.findtext("x") or "").split()]
+            y = [scale * float(v) for v in (spline.findtext("y") or "").split()]
+            splines[axis.get("name")] = CubicSpline(x, y, bc_type="natural")
+        if set(splines) != {"translation1", "translation2"}:
+            raise ValueError(f"{osim_path}: knee_{side} has no translation1/translation2 splines")
+        out[side] = (splines["translation1"], splines["translation2"])
+    return out
 
 
 def _print(results: dict[str, Any]) -> None:
