@@ -170,7 +170,14 @@ def test_calibrate_writes_the_offsets_and_the_calibration_carries_them(rigid, tm
     for entry_doc in doc["imus"].values():
         del entry_doc["time_offset_s"]
     (tmp_path / "old.yaml").write_text(yaml.safe_dump(doc))
-    assert load_calibration(tmp_path / "old.yaml", model).imus[0].time_offset_s == 0.0
+    old = load_calibration(tmp_path / "old.yaml", model)
+    assert old.imus[0].time_offset_s is None
+    assert old.apply(model).model.imus[0].time_offset_s == 0.0
+    # not calibrated: a model's own offset is kept
+    (spec,) = model.imus
+    declared = model.with_imus((replace(spec, time_offset_s=-0.004),))
+    assert old.apply(declared).model.imus[0].time_offset_s == -0.004
+    assert calibration.apply(declared).model.imus[0].time_offset_s == entry.time_offset_s
     for entry_doc in doc["imus"].values():
         entry_doc["time_offset_s"] = 4.0
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(doc))

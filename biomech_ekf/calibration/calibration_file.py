@@ -18,7 +18,8 @@ File format (``format: biomech_ekf_calibration``, ``version: 1``)::
         orientation_xyzw: [x, y, z, w] # A̅_s: IMU frame -> segment frame
         rpy_rad: [r, p, y]             # the same rotation as roll-pitch-yaw (information only)
         gyro_bias_rad_s: [bx, by, bz]  # subtract from the gyro reading (IMU frame)
-        time_offset_s: -0.004          # added to the IMU's stamps: marker clock (calibration/time_offset.py)
+        time_offset_s: -0.004          # added to the IMU's stamps: marker clock (calibration/time_offset.py);
+                                       # absent or null: not calibrated, the model's own (0 unless it gives one)
         time_offset: {correlation: 0.99, rate_rms_rad_s: 0.7, samples: 1900}  # or null (not estimated)
         method: static-cluster         # see biomech_ekf.calibration.static / functional
         residuals: {cluster_rms_m: 0.0003, ...}
@@ -74,7 +75,7 @@ class ImuCalibration:
     ill_conditioned: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     position_calibrated: bool = True  # False: position_m is the model's nominal one
-    time_offset_s: float = 0.0  # δ_s added to the IMU's stamps (calibration/time_offset.py)
+    time_offset_s: float | None = None  # δ_s added to the IMU's stamps (time_offset.py); None: the model's
     # how δ_s was found: correlation, rate_rms_rad_s, samples; empty: not estimated (δ_s = 0)
     time_offset_fit: dict[str, float] = field(default_factory=dict)
 
@@ -144,7 +145,7 @@ class Calibration:
                     spec,
                     position_m=np.asarray(entry.position_m, dtype=float).copy(),
                     orientation_xyzw=np.asarray(entry.orientation_xyzw, dtype=float).copy(),
-                    time_offset_s=float(entry.time_offset_s),
+                    time_offset_s=spec.time_offset_s if entry.time_offset_s is None else float(entry.time_offset_s),
                 )
             )
         return tuple(specs)
@@ -188,10 +189,12 @@ class Calibration:
                 f"bias |b| = {np.linalg.norm(e.gyro_bias_rad_s):.4f} rad/s, gravity angle {e.gravity_angle_deg:.1f}°"
                 + (f"; {residuals}" if residuals else "")
             )
-            if e.time_offset_fit:
+            if e.time_offset_s is not None:
                 correlation = e.time_offset_fit.get("correlation", math.nan)
                 how = (
-                    f"correlation {correlation:.3f} with the markers' angular speed"
+                    "as given in the file"
+                    if not e.time_offset_fit
+                    else f"correlation {correlation:.3f} with the markers' angular speed"
                     if math.isfinite(correlation)
                     else "the other IMUs' median"
                 )
@@ -237,7 +240,7 @@ def calibration_document(calib: Calibration) -> dict[str, Any]:
                 "gyro_bias_rad_s": _floats(e.gyro_bias_rad_s),
                 "method": e.method,
                 "position_calibrated": bool(e.position_calibrated),
-                "time_offset_s": float(e.time_offset_s),
+                "time_offset_s": None if e.time_offset_s is None else float(e.time_offset_s),
                 "time_offset": {k: _finite_or_none(v) for k, v in e.time_offset_fit.items()} or None,
                 "residuals": {k: _finite_or_none(v) for k, v in e.residuals.items()},
                 "gravity_angle_deg": _finite_or_none(e.gravity_angle_deg),
@@ -329,8 +332,10 @@ def load_calibration(path: str | Path, model: BodyModel) -> Calibration:
             raise CalibrationError(f"calibration file {path}: {where} orientation_xyzw has norm {norm:.3f}, not 1.")
         residuals = {str(k): float("nan") if v is None else float(v) for k, v in (entry.get("residuals") or {}).items()}
         gravity = entry.get("gravity_angle_deg")
-        offset = float(_vector(path, where, entry, "time_offset_s", 1, [0.0])[0])
-        if abs(offset) > MAX_IMU_TIME_OFFSET_S:
+        offset = (
+            None if entry.get("time_offset_s") is None else float(_vector(path, where, entry, "time_offset_s", 1)[0])
+        )
+        if offset is not None and abs(offset) > MAX_IMU_TIME_OFFSET_S:
             raise CalibrationError(
                 f"calibration file {path}: {where} time_offset_s = {offset:g} s is beyond "
                 f"±{MAX_IMU_TIME_OFFSET_S:g} s; give seconds, or fix the IMU's clock."
