@@ -103,6 +103,15 @@ def test_an_offset_beyond_the_search_range_is_refused(rigid) -> None:
     far = [replace(s, stamp_s=s.stamp_s + 0.3) for s in session.imu_samples]
     with pytest.raises(CalibrationError, match=r"end of the search range|correlates"):
         estimate_time_offsets(model, *_window(session, far, MOVING), session.gyro_biases)
+    # found with a wider search
+    wide = estimate_time_offsets(
+        model, *_window(session, far, MOVING), session.gyro_biases, TimeOffsetConfig(max_offset_s=0.5)
+    )
+    assert abs(wide[model.imu_names[0]].offset_s + 0.3) < 0.5e-3
+    with pytest.raises(CalibrationError, match="max_offset_s = 2"):
+        estimate_time_offsets(
+            model, *_window(session, far, MOVING), session.gyro_biases, TimeOffsetConfig(max_offset_s=2)
+        )
 
 
 def _angle_error_deg(model: BodyModel, session, samples: list[ImuSample]) -> float:

@@ -42,6 +42,7 @@ from biomech_ekf.calibration.windows import ImuData, imu_index, split_imu_sample
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.model.description import MAX_IMU_TIME_OFFSET_S
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,10 @@ def estimate_time_offsets(
     """δ_s of every IMU in ``imus`` (default: all that sent samples) over a movement window; see
     the module docstring. ``gyro_bias_rad_s`` (a static window's) is subtracted where given."""
     cfg = config or TimeOffsetConfig()
+    if not (math.isfinite(cfg.max_offset_s) and 0.0 < cfg.max_offset_s <= MAX_IMU_TIME_OFFSET_S):
+        raise CalibrationError(
+            f"time offsets: max_offset_s = {cfg.max_offset_s} must be in (0, {MAX_IMU_TIME_OFFSET_S:g}] s."
+        )
     frames = sorted(marker_frames, key=lambda f: f.stamp_s)
     span = frames[-1].stamp_s - frames[0].stamp_s if len(frames) >= 2 else 0.0
     if span < cfg.min_duration_s:

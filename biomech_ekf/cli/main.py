@@ -173,6 +173,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from biomech_ekf.calibration import calibrate_bag
+    from biomech_ekf.calibration.time_offset import TimeOffsetConfig
 
     calibration = calibrate_bag(
         args.bag,
@@ -181,6 +182,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         functional=args.functional,
         time_offsets=args.time_offsets,
         out=args.out,
+        time_offset_config=TimeOffsetConfig(max_offset_s=args.max_time_offset),
     )
     print(calibration.summary())
     print(f"wrote {args.out}")
@@ -343,6 +345,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--time-offsets",
         type=calibration_window_argument,
         help="START:END of a movement (every IMU segment turning): each IMU's clock offset from the markers'",
+    )
+    p.add_argument(
+        "--max-time-offset",
+        type=float,
+        default=0.1,
+        help="search the clock offsets within ±this (s; default 0.1; wider risks a periodic movement's false match)",
     )
     p.add_argument("--out", required=True, help="calibration YAML to write")
     p.add_argument("--model")
