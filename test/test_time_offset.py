@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -75,8 +76,8 @@ def test_every_full_body_imu_is_found(full_body_model: BodyModel) -> None:
         full_body_model,
         SimulationConfig(duration_s=9.0, seed=1, still_s=3.0, motion_style="stress", imu_stamp_delay_s=IMU_LATE_S),
     )
-    # the pelvis turns least (0.45 rad/s RMS variation, the others 0.75 or more): refused at 0.6
-    config = TimeOffsetConfig(min_rate_rad_s=0.6)
+    # the pelvis turns least (1.18 rad/s RMS variation, the others 1.8 or more): refused at 1.5
+    config = TimeOffsetConfig(min_rate_rad_s=1.5)
     found = estimate_time_offsets(
         full_body_model, *_window(session, session.imu_samples, (3.0, 9.0)), session.gyro_biases, config
     )
@@ -84,7 +85,7 @@ def test_every_full_body_imu_is_found(full_body_model: BodyModel) -> None:
     own = {name: f for name, f in found.items() if not f.shared_because}
     assert sorted(set(found) - set(own)) == ["pelvis_imu"]
     errors_ms = {name: 1000.0 * abs(f.offset_s + IMU_LATE_S) for name, f in own.items()}
-    assert max(errors_ms.values()) < 1.0, errors_ms
+    assert max(errors_ms.values()) < 0.5, errors_ms  # measured: 0.33 ms at most
     pelvis = found["pelvis_imu"]
     assert "turned too steadily" in pelvis.shared_because
     assert pelvis.offset_s == pytest.approx(np.median([f.offset_s for f in own.values()]))
@@ -169,7 +170,7 @@ def test_calibrate_writes_the_offsets_and_the_calibration_carries_them(rigid, tm
     assert abs(entry.time_offset_s + IMU_LATE_S) < 0.5e-3
     assert entry.time_offset_fit["correlation"] > 0.95
     assert calibration.time_offset_window_s is not None
-    assert "clock: time offset -7." in calibration.summary()
+    assert re.search(r"clock: time offset -(6\.[5-9]|7\.[0-4]) ms", calibration.summary())
     applied, _, _ = calibration.apply(model)
     assert applied.imus[0].time_offset_s == entry.time_offset_s
     # round trip keeps it; a file without the key means 0
@@ -234,6 +235,6 @@ def test_calibration_node_finds_the_offsets_in_its_movement_window(rigid, ros, t
     node._on_timer()
     success, message = node._outcome
     assert success, message
-    assert "clock: time offset -7." in message
+    assert re.search(r"clock: time offset -(6\.[5-9]|7\.[0-4]) ms", message)
     entry = load_calibration(out, model).imus[0]
     assert abs(entry.time_offset_s + IMU_LATE_S) < 0.5e-3

@@ -194,7 +194,7 @@ class Calibration:
                 how = (
                     "as given in the file"
                     if not e.time_offset_fit
-                    else f"correlation {correlation:.3f} with the markers' angular speed"
+                    else f"correlation {correlation:.3f} with the markers' angular velocity"
                     if math.isfinite(correlation)
                     else "the other IMUs' median"
                 )

@@ -12,20 +12,25 @@ Definition: ``time_offset_s`` δ_s of IMU s puts its stamps on the marker clock,
 
 Estimate, per IMU on segment i, over a window of movement:
 
-1. the segment's angular speed from the markers, ``|ω_i(t)|`` on the marker grid: per-frame IK,
-   Savitzky–Golay smoothed and differentiated (:func:`.functional.ik_trajectory`: a symmetric
-   kernel, no lag of its own), ``ω_i = W̅_i ż`` (:func:`.functional.segment_kinematics`);
-2. the gyro's ``|ω_s − b|`` smoothed by the same Savitzky–Golay width (rotation-invariant: the
-   IMU's orientation in its segment need not be known yet);
-3. δ maximises the Pearson correlation ``ρ(δ) = corr(|ω_i(t)|, |ω_s − b|(t − δ))`` over the grid
-   points away from marker gaps (half a smoothing width from any), searched in steps of
-   ``resolution_s`` over ±``max_offset_s`` and refined by a parabola through the peak.
+1. the segment's angular velocity from the markers, ``ω_i(t)`` in the segment frame on the
+   marker grid: per-frame IK, Savitzky–Golay smoothed and differentiated
+   (:func:`.functional.ik_trajectory`: a symmetric kernel, no lag of its own), ``ω_i = W̅_i ż``
+   (:func:`.functional.segment_kinematics`);
+2. the gyro's ``ω_s − b`` in the IMU frame, smoothed by the same Savitzky–Golay width;
+3. δ maximises their correlation after the best rotation between them,
+   ``ρ(δ) = max_R Σ_t ω̃_i(t) · R ω̃_s(t − δ) / (‖ω̃_i‖ ‖ω̃_s‖)`` (both centred; Wahba's problem, solved
+   by the singular values of the 3 × 3 cross-covariance): the IMU's orientation in its segment
+   need not be known, and the three axes say more than the speed alone (simulated gait: the 13
+   IMUs within 0.2 ms, where the angular speed's correlation left 1.2 ms). Over the grid points
+   away from marker gaps (half a smoothing width from any), in steps of ``resolution_s`` over
+   ±``max_offset_s``, refined by a parabola through the peak.
 
-An IMU's own estimate is refused, saying what to record, for: a segment turning less than
-``min_rate_rad_s`` (RMS about its mean speed; a pelvis in gait), a peak at the end of the search
-range, a peak correlation below ``min_correlation`` (the IMU is not on that segment, or the
-window holds no common movement). Such an IMU takes the median of the IMUs found (one IMU system
-stamps on one clock) and keeps the reason (``shared_because``: a warning in the calibration);
+An IMU's own estimate is refused, saying what to record, for: a segment whose angular velocity
+varies by less than ``min_rate_rad_s`` (RMS about its mean: a steady turn says nothing of time),
+a peak at the end of the search range, a peak correlation below ``min_correlation`` (the IMU is
+not on that segment, or the window holds no common movement). Such an IMU takes the median of the
+IMUs found (one IMU system stamps on one clock) and keeps the reason (``shared_because``: a
+warning in the calibration);
 with none found a :class:`~biomech_ekf.errors.CalibrationError` gives every reason.
 """
 
@@ -60,7 +65,7 @@ class TimeOffsetConfig:
 @dataclass(frozen=True)
 class TimeOffset:
     """One IMU's estimate: the offset (s, added to its stamps), the peak correlation, the
-    segment's angular speed variation (rad/s RMS) and the marker-grid points compared; or, when
+    segment's angular velocity variation (rad/s RMS) and the marker-grid points compared; or, when
     its own was refused (``shared_because``), the median of the IMUs found (NaN figures)."""
 
     imu: str
@@ -72,11 +77,18 @@ class TimeOffset:
     shared_because: str = ""
 
 
-def _pearson(reference: np.ndarray, shifted: np.ndarray) -> np.ndarray:
-    """Correlation of ``reference`` (T,) with each row of ``shifted`` (K, T)."""
-    a = reference - reference.mean()
+def _rotation_free_correlation(reference: np.ndarray, shifted: np.ndarray) -> np.ndarray:
+    """Correlation of the (T, 3) vectors ``reference`` with each (T, 3) of ``shifted`` (K, T, 3)
+    after the best rotation between them (Procrustes): both centred, ``(s₁ + s₂ ± s₃) / (‖a‖ ‖b‖)``
+    with ``s`` the singular values of ``aᵀ b`` (the sign of the third that of ``det``, a proper
+    rotation). 1 when ``b`` is ``a`` rotated; the IMU's orientation in its segment is not used."""
+    a = reference - reference.mean(axis=0)
     b = shifted - shifted.mean(axis=1, keepdims=True)
-    return (b @ a) / np.maximum(np.linalg.norm(b, axis=1) * np.linalg.norm(a), 1e-300)
+    cross = np.einsum("ti,ktj->kij", a, b)
+    singular = np.linalg.svd(cross, compute_uv=False)
+    singular[:, 2] *= np.sign(np.linalg.det(cross))
+    norms = np.linalg.norm(a) * np.linalg.norm(b.reshape(len(b), -1), axis=1)
+    return singular.sum(axis=1) / np.maximum(norms, 1e-300)
 
 
 def _away_from_gaps(grid: np.ndarray, seen_s: np.ndarray, period_s: float, half_width_s: float) -> np.ndarray:
@@ -167,17 +179,16 @@ def _estimate_one(
             f"{int(usable.sum())} frames only; record both through the movement"
         )
     at = grid[usable]
-    marker_speed = np.linalg.norm(segment_kinematics(model, spec.segment, *trajectory, at).omega, axis=1)
-    variation = float(np.std(marker_speed))
+    marker_rate = segment_kinematics(model, spec.segment, *trajectory, at).omega
+    variation = float(np.sqrt(np.mean(np.sum((marker_rate - marker_rate.mean(axis=0)) ** 2, axis=1))))
     if variation < cfg.min_rate_rad_s:
         raise CalibrationError(
-            f"segment '{spec.segment}' (IMU '{name}') turned too steadily (angular speed varies "
+            f"segment '{spec.segment}' (IMU '{name}') turned too steadily (angular velocity varies "
             f"by {variation:.2f} rad/s RMS, need {cfg.min_rate_rad_s:.2f}); turn it back and forth, faster"
         )
     rate, _ = smooth_rate(imu.stamps, imu.gyro - bias, cfg.smoothing_s)
-    gyro_speed = np.linalg.norm(rate, axis=1)
-    shifted = np.interp(at[None, :] - offsets[:, None], imu.stamps, gyro_speed)
-    rho = _pearson(marker_speed, shifted)
+    shifted = np.stack([np.interp(at[None, :] - offsets[:, None], imu.stamps, rate[:, k]) for k in range(3)], axis=2)
+    rho = _rotation_free_correlation(marker_rate, shifted)
     best = int(np.argmax(rho))
     if best in (0, len(offsets) - 1):
         raise CalibrationError(
