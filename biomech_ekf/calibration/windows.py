@@ -159,10 +159,7 @@ class WindowCollector:
 def imu_index(model: BodyModel, sample: ImuSample) -> int | None:
     """The model IMU a sample belongs to: by topic (``source``) first, then by ``frame_id``
     (the pipeline's rule)."""
-    index = model.imu_by_topic.get(sample.source) if sample.source else None
-    if index is None:
-        index = model.imu_by_frame_id.get(sample.frame_id)
-    return index
+    return model.imu_index_of(sample.source, sample.frame_id)
 
 
 @dataclass

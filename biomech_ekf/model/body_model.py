@@ -105,6 +105,12 @@ class BodyModel:
         self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
         self.imu_by_topic = imus_by_topic(self.imus)
 
+    def imu_index_of(self, topic: str | None, frame_id: str) -> int | None:
+        """The IMU a sample belongs to: by its topic first (a sample's ``source``), then by its
+        ``frame_id``; None for an IMU the model has not."""
+        index = self.imu_by_topic.get(topic) if topic else None
+        return self.imu_by_frame_id.get(frame_id) if index is None else index
+
     def _check_cluster_labels(self) -> None:
         """A cluster marker must not share a label with a skin marker or another cluster's marker:
         the filter would fit the IMU-case marker to the skin marker's position (resets)."""

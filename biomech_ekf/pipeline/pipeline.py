@@ -403,9 +403,7 @@ class Pipeline:
     def _on_marker_clock(self, sample: ImuSample) -> ImuSample:
         """The sample stamped ``stamp + δ_s`` of its IMU (an unknown IMU's as it came: rejected later)."""
         assert self._imu_time_offset_s is not None
-        imu = self.model.imu_by_topic.get(sample.source) if sample.source else None
-        if imu is None:
-            imu = self.model.imu_by_frame_id.get(sample.frame_id)
+        imu = self.model.imu_index_of(sample.source, sample.frame_id)
         if imu is None or not self._imu_time_offset_s[imu]:
             return sample
         return replace(sample, stamp_s=sample.stamp_s + float(self._imu_time_offset_s[imu]))
@@ -827,9 +825,7 @@ class Pipeline:
         sources: list[str] = []
         for source, sample in batch:
             counters = self.stats.sources[source]
-            imu = self.model.imu_by_topic.get(sample.source) if sample.source else None
-            if imu is None:
-                imu = self.model.imu_by_frame_id.get(sample.frame_id)
+            imu = self.model.imu_index_of(sample.source, sample.frame_id)
             if imu is None:
                 self.stats.unknown_imus[sample.frame_id] += 1
                 self._warn_once(
