@@ -179,11 +179,14 @@ def clock_synced(
     frames: list[MarkerFrame],
     imus: list[ImuSample],
     bias: np.ndarray,
-    window_s: tuple[float, float],
+    trial: dict[str, Any],
+    gaps: list[tuple[float, float, float]],
 ) -> tuple[BodyModel, TimeOffset]:
     """The model with its IMU's clock offset (:func:`~biomech_ekf.calibration.time_offset.estimate_time_offsets`)
-    found over ``window_s`` of the trial (a stretch of movement with markers), and the estimate."""
-    start, end = window_s
+    found over the trial's movement before its first gap (markers seen throughout), and the estimate."""
+    times = np.arange(trial["imu_gyr"].shape[0]) / trial["rate"]
+    start = float(times[trial["movement"] > 0][0])
+    end = gaps[0][1] if gaps else float(times[-1])
     found = estimate_time_offsets(
         model,
         [f for f in frames if start <= f.stamp_s <= end],
@@ -294,8 +297,7 @@ def run_broad(
             print(header)
             print("-" * len(header))
             printed = True
-        moving_from = float(times[trial["movement"] > 0][0])
-        synced, offset = clock_synced(model, frames, imus, bias, (moving_from, gaps[0][1] if gaps else times[-1]))
+        synced, offset = clock_synced(model, frames, imus, bias, trial, gaps)
         print(
             f"{path.stem[:33]:<34}IMU clock offset from the markers' over the movement before the first gap: "
             f"{offset.offset_s * 1000:+.2f} ms (correlation {offset.correlation:.3f})"

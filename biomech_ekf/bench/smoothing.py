@@ -445,8 +445,7 @@ def broad_gaps(quick: bool, broad_dir: Path | None = None) -> dict:
         schedule = broad.gap_schedule(times, trial["movement"], lengths, spacing)
         frames, imus, t_m, rot_m, pos_m = broad.trial_measurements(trial, model, schedule)
         movement_m = trial["movement"][np.arange(0, n, broad.MARKER_EVERY)] > 0
-        moving_from = float(times[trial["movement"] > 0][0])
-        synced, offset = broad.clock_synced(model, frames, imus, bias, (moving_from, schedule[0][1]))
+        synced, offset = broad.clock_synced(model, frames, imus, bias, trial, schedule)
         print(f"{path.stem[:33]:<34}sync: the IMU clock offset {offset.offset_s * 1000:+.2f} ms (module .broad)")
         for variant, run_model, suffix in [(v, m, x) for m, x in ((model, ""), (synced, " sync")) for v in SYNCED]:
             config = PipelineConfig(filter=FilterConfig(**broad.BROAD_FILTER))
