@@ -428,8 +428,8 @@ def test_an_empty_marker_array_is_an_occluded_frame_at_the_node_clock(ros: rh.Ro
             lost.append(t + 0.002)
         else:
             rh.feed(node, topic, raw, t)
-    node.pipeline.flush()
-    stamps = np.array([e.stamp_s for e in node.collected])
+    flushed = node.pipeline.flush()  # the last frame waits for the IMU past it (imu_after_frame_s)
+    stamps = np.array([e.stamp_s for e in [*node.collected, *flushed]])
     np.testing.assert_allclose(stamps[stamps >= 2.0], lost, atol=1e-9)
     stats = node.pipeline.stats
     assert stats.arrival_stamped_frames == len(lost) == 50 and stats.rate_estimates == 0

@@ -23,8 +23,10 @@ from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, s
 
 
 def _config(window_s: float) -> PipelineConfig:
+    """The window alone: no IMU samples joining the marker frame before them (imu_after_frame_s,
+    test_imu_after_frame.py)."""
     config = PipelineConfig()
-    config.alignment = dataclasses.replace(config.alignment, imu_window_s=window_s)
+    config.alignment = dataclasses.replace(config.alignment, imu_window_s=window_s, imu_after_frame_s=0.0)
     return config
 
 

@@ -44,6 +44,11 @@ def summary_lines(
             f"stamps; {stats.fused_imu_samples} samples fused with a later one of their IMU (gyro averaged in, "
             "accelerometer superseded)"
         )
+    if stats.imu_samples_after_frame:
+        lines.append(
+            f"IMU samples just after a marker frame (alignment.imu_after_frame_s): {stats.imu_samples_after_frame} "
+            "taken into that frame's update, nearer to it than their IMU's previous sample"
+        )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
         if c.message_covariance:

@@ -276,6 +276,15 @@ PARAMETERS: tuple[Parameter, ...] = (
         "0: one update per distinct stamp (s).",
         allow_zero=True,
     ),
+    Parameter(
+        "alignment.imu_after_frame_s",
+        AlignmentConfig().imu_after_frame_s,
+        "A marker frame waits this long for the IMU samples just after it: each one nearer to the frame than its "
+        "IMU's previous sample joins the frame's update (predicted at its own stamp through the plant), so the "
+        "estimate at the frame has the IMU sample nearest it; the others follow as usual. Latency: this much more "
+        "in the variants with IMUs. 0: a frame's estimate has the IMU samples up to its stamp only (s).",
+        allow_zero=True,
+    ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
     Parameter("init.max_rms_m", _P.init_max_rms_m, "Largest IK marker residual accepted for initialisation (m)."),
@@ -706,6 +715,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             smooth_lagged_data=values["alignment.smooth_lagged_data"],
             history_length_s=values["alignment.history_length_s"],
             imu_window_s=values["alignment.imu_window_s"],
+            imu_after_frame_s=values["alignment.imu_after_frame_s"],
         ),
         imu_check=ImuCheckConfig(
             window_s=values["imu_check.window_s"],

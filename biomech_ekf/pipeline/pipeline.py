@@ -158,6 +158,8 @@ class PipelineStats:
     # fused with a later one of their IMU (gyro averaged in, accelerometer superseded)
     windowed_imu_updates: int = 0
     fused_imu_samples: int = 0
+    # alignment.imu_after_frame_s: IMU samples fused into the update of the marker frame just before them
+    imu_samples_after_frame: int = 0
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
     numerical_rejections: int = 0
@@ -277,6 +279,7 @@ class Pipeline:
         self._imu_repeats = np.zeros((len(model.imus), 6), dtype=int)  # ... and how often it repeated
         self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
         self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
+        self._last_imu_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last sample updated with
         # (with_accel, IMUs, message covariances) → (covariance, used, raised) of _imu_noise
         self._imu_noise_memo: dict[tuple[bool, bytes, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # A new calibration (a new model) admits every IMU again.
@@ -338,6 +341,7 @@ class Pipeline:
         self.stats.resets += 1
         self._last_marker_s = self._last_output_s = -math.inf
         self._last_clipped_s[:] = -np.inf  # stamps before a clock jump say nothing of those after it
+        self._last_imu_s[:] = -np.inf
         self._imu_check.restart()
 
     # ------------------------------------------------------------------ input
@@ -365,9 +369,14 @@ class Pipeline:
             return self._reject(counters, "non-finite stamp")
         if self._repeats_stamp(source, measurement, counters):
             return []
-        # The estimate of a marker frame includes every IMU sample of its own stamp.
+        # The estimate of a marker frame includes every IMU sample of its own stamp, and those up
+        # to alignment.imu_after_frame_s after it.
         last = isinstance(measurement, MarkerFrame)
-        result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last, reference=last)
+        ahead = self._imu_after_frame_s() if last else 0.0
+        follows = isinstance(measurement, ImuSample)
+        result = self.aligner.push(
+            source, stamp, arrival_s, measurement, last, reference=last, lookahead_s=ahead, follows=follows
+        )
         if result.clock_jump:
             self.stats.clock_jumps += 1
             self.stats.last_clock_jump = result.stamp_jump
@@ -381,7 +390,9 @@ class Pipeline:
             )
             self.reset(f"clock jumped {result.stamp_jump}")
             self.aligner.carry_over(result.stayed)
-            result = self.aligner.push(source, stamp, arrival_s, measurement, last_at_stamp=last, reference=last)
+            result = self.aligner.push(
+                source, stamp, arrival_s, measurement, last, reference=last, lookahead_s=ahead, follows=follows
+            )
         if result.clock_disagrees:
             return self._clock_disagrees(source, counters, result.jump_offset_s, result.voters)
         if result.stamp_jump:
@@ -399,6 +410,10 @@ class Pipeline:
                 return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _imu_after_frame_s(self) -> float:
+        """alignment.imu_after_frame_s of a variant that uses IMUs (markers only: 0, no wait)."""
+        return 0.0 if self.config.variant is Variant.MARKERS else self.config.alignment.imu_after_frame_s
 
     def _on_marker_clock(self, sample: ImuSample) -> ImuSample:
         """The sample stamped ``stamp + δ_s`` of its IMU (an unknown IMU's as it came: rejected later)."""
@@ -472,12 +487,14 @@ class Pipeline:
             self.ekf.snapshot(),
             self.dynamics.world_wrenches,
             (self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s),
+            self._last_imu_s.copy(),
         )
 
     def _restore(self, step: _HistoryStep) -> None:
         self.ekf.restore(step.filter)
         self.dynamics.world_wrenches = step.wrenches
         self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s = step.flags
+        self._last_imu_s = step.last_imu_s.copy()
 
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer); an
@@ -505,13 +522,24 @@ class Pipeline:
     ) -> list[Estimate]:
         """Process measurements in the order released; IMU samples sharing a stamp (or, with
         alignment.imu_window_s, a window: :meth:`_window_groups`) form one update."""
-        estimates: list[Estimate] = []
         window_s = self.config.alignment.imu_window_s
         windowed = window_s > 0.0
-        groups = self._window_groups(released, window_s, window_checked_at_s) if windowed else _groups(released)
+        after_s = self._imu_after_frame_s()
+        if windowed:
+            groups = self._window_groups(released, window_s, window_checked_at_s, after_s)
+        else:
+            followers = _FrameFollowers(self.model, after_s, self._last_imu_s, []) if after_s > 0.0 else None
+            groups = _groups(released, followers)
+        estimates = self._process_groups(groups)
+        return estimates if self.smoother is None else self.smoother.release(estimates)
+
+    def _process_groups(self, groups: list[list[tuple[str, Measurement]]], record: bool = True) -> list[Estimate]:
+        """The groups of :meth:`_process_released` in order: their estimates. ``record``: each
+        group is a step of the smooth_lagged_data history (not the inner groups of one)."""
+        estimates: list[Estimate] = []
         for position, group in enumerate(groups):
             stamp_s = group[0][1].stamp_s
-            if self.config.alignment.smooth_lagged_data:
+            if record and self.config.alignment.smooth_lagged_data:
                 self._history.append(self._snapshot(stamp_s, group))
                 while self._history and self._history[0].stamp_s < stamp_s - self.config.alignment.history_length_s:
                     self._history.popleft()
@@ -526,20 +554,23 @@ class Pipeline:
                         estimates.append(estimate)
             elif isinstance(first, MarkerFrame):
                 if self._in_millimetres(source, first):
-                    continue  # the IMUs go on alone (output_rate_hz) as through any marker gap
+                    # the IMUs go on alone (output_rate_hz) as through any marker gap
+                    if len(group) > 1:
+                        self._process_imus(group[1:])  # type: ignore[arg-type]
+                    continue
                 if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
                     interval = stamp_s - self._last_marker_s
                     self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
                 self._last_marker_s = self._last_output_s = stamp_s
-                estimate = self._process_markers(source, first)
+                estimate = self._process_markers(source, first, group[1:])  # type: ignore[arg-type]
                 if estimate is not None:
                     estimates.append(estimate)
             else:
                 self._process_wrench(source, first)
-        return estimates if self.smoother is None else self.smoother.release(estimates)
+        return estimates
 
     def _window_groups(
-        self, released: list[tuple[str, Measurement]], window_s: float, checked_at_s: float | None
+        self, released: list[tuple[str, Measurement]], window_s: float, checked_at_s: float | None, after_s: float
     ) -> list[list[tuple[str, Measurement]]]:
         """alignment.imu_window_s: consecutive IMU samples stamped within ``window_s`` of a group's
         first are one group; every other measurement alone, closing the group before it, except
@@ -548,7 +579,8 @@ class Pipeline:
         group stays open (``_pending_imus``, across pushes) until something beyond the window is
         released or every active source has passed the window (nothing more can join): so a
         recording groups alike live and in replay. ``checked_at_s`` (poll: the arrival clock;
-        flush: inf) also closes a group open for max_delay_s."""
+        flush: inf) also closes a group open for max_delay_s. A marker frame's group takes the
+        IMU samples just after it that join its update (:class:`_FrameFollowers`, ``after_s``)."""
         groups: list[list[tuple[str, Measurement]]] = []
 
         def close(items: list[tuple[str, Measurement]]) -> None:
@@ -556,8 +588,11 @@ class Pipeline:
             groups.extend([item] for item in items if not isinstance(item[1], ImuSample))
 
         pending = self._pending_imus
+        followers = _FrameFollowers(self.model, after_s, self._last_imu_s, pending) if after_s > 0.0 else None
         for item in released:
             measurement = item[1]
+            if followers is not None and followers.take(item):
+                continue
             inside = bool(pending) and measurement.stamp_s - pending[0][1].stamp_s < window_s
             if isinstance(measurement, ImuSample):
                 if inside:
@@ -574,6 +609,8 @@ class Pipeline:
                     close(pending)
                     pending = []
                 groups.append([item])
+                if followers is not None and isinstance(measurement, MarkerFrame):
+                    followers.start(groups[-1])
         waited_s = -math.inf if checked_at_s is None else checked_at_s - self._pending_since_s
         overdue = waited_s >= self.config.alignment.max_delay_s - 1e-9  # stamps in float seconds
         if pending and (overdue or self.aligner.horizon_s() >= pending[0][1].stamp_s + window_s):
@@ -691,7 +728,12 @@ class Pipeline:
             self._label_cache[labels] = cached
         return cached
 
-    def _process_markers(self, source: str, frame: MarkerFrame) -> Estimate | None:
+    def _process_markers(
+        self, source: str, frame: MarkerFrame, imus_after: list[tuple[str, ImuSample]] | None = None
+    ) -> Estimate | None:
+        """Predict to the frame, update with its markers (or initialise), then with ``imus_after``
+        (alignment.imu_after_frame_s: the IMU samples just after it, each predicted at its own
+        stamp), and publish the estimate at the frame's stamp."""
         counters = self.stats.sources[source]
         started = time.perf_counter()
         indices, positions = self._marker_rows(frame)
@@ -702,6 +744,8 @@ class Pipeline:
         if not self.ekf.initialised:
             if not self._try_initialise(frame.stamp_s, indices, positions, near=self._resume_near):
                 counters.processed += 1
+                if imus_after:  # no state to update yet: counted as processed, like any sample before
+                    self._process_imus(imus_after)
                 return None
         else:
             self.ekf.predict(frame.stamp_s)
@@ -719,6 +763,8 @@ class Pipeline:
                 if report.gated:  # the residual that means divergence is the accepted markers'
                     used = ~np.isin(indices, report.gated)
                     indices, positions = indices[used], positions[used]
+        if imus_after:
+            self._process_imus(imus_after, at_s=frame.stamp_s)
         counters.processed += 1
         estimate = self._estimate(frame.stamp_s, indices, positions)
         self.stats.step_time_s = time.perf_counter() - started
@@ -756,7 +802,7 @@ class Pipeline:
         )
         return True
 
-    def _process_imus(self, batch: list[tuple[str, ImuSample]]) -> float | None:
+    def _process_imus(self, batch: list[tuple[str, ImuSample]], at_s: float | None = None) -> float | None:
         """The IMU update of one stamp, or of a window of stamps (alignment.imu_window_s); the
         stamp the filter was updated at, None when it was not.
 
@@ -765,10 +811,12 @@ class Pipeline:
         gyro samples averaged (variance ``Σ_j Σ_j / k²``) at their mean stamp, its latest
         accelerometer sample at its own stamp, each predicted at its stamp through the plant
         (``MotionEKF.update_imus``' offsets, ≤ 0). A window of unsynchronised IMUs, one sample
-        each, is checked in one pass instead (nothing to average: the same result)."""
+        each, is checked in one pass instead (nothing to average: the same result). ``at_s``:
+        the update is at that earlier stamp instead (a marker frame's, the samples just after it:
+        offsets ≥ 0)."""
         several_stamps = batch[0][1].stamp_s != batch[-1][1].stamp_s  # released in stamp order
         if several_stamps and len({(s, m.frame_id) for s, m in batch}) == len(batch):
-            return self._update_imus(self._checked_imu_samples(batch, own_stamps=True), windowed=True)
+            return self._update_imus(self._checked_imu_samples(batch, own_stamps=True), True, at_s)
         parts = []
         start = 0
         for end in range(1, len(batch) + 1):
@@ -778,13 +826,13 @@ class Pipeline:
                     parts.append(checked)
                 start = end
         if len(parts) == 1:
-            return self._update_imus(parts[0], windowed=False)
-        return self._update_imus(_fuse_window(parts) if parts else None, windowed=True)
+            return self._update_imus(parts[0], False, at_s)
+        return self._update_imus(_fuse_window(parts) if parts else None, True, at_s)
 
-    def _update_imus(self, checked: _CheckedImus | None, windowed: bool) -> float | None:
-        """Predict to the last stamp of ``checked`` and update with it (stats kept); that stamp,
-        None without samples. ``windowed``: samples of several stamps (their own stamps in
-        ``checked.stamps_s``)."""
+    def _update_imus(self, checked: _CheckedImus | None, windowed: bool, at_s: float | None = None) -> float | None:
+        """Predict to the last stamp of ``checked`` (or to ``at_s``, before its first) and update
+        with it (stats kept); that stamp, None without samples. ``windowed``: samples of several
+        stamps (their own stamps in ``checked.stamps_s``)."""
         if checked is None:
             return None
         stamp_s, imus, gyro, accel = checked.stamp_s, checked.imus, checked.gyro_rad_s, checked.accel_m_s2
@@ -795,6 +843,10 @@ class Pipeline:
             offsets = checked.stamps_s - stamp_s
             self.stats.windowed_imu_updates += 1
             self.stats.fused_imu_samples += checked.fused
+        if at_s is not None:  # alignment.imu_after_frame_s: at the marker frame just before them
+            offsets = (np.full((imus.size, 2), stamp_s) if offsets is None else offsets + stamp_s) - at_s
+            self.stats.imu_samples_after_frame += imus.size + checked.fused
+            stamp_s = at_s
         with_accel = self.config.variant is Variant.FULL
         started = time.perf_counter()
         self.ekf.predict(stamp_s)
@@ -809,7 +861,8 @@ class Pipeline:
         position = {imu: k for k, imu in enumerate(imus.tolist())}
         for i in report.gated:
             self.stats.sources[sources[position[i]]].gated += 1
-        self._imu_check.add_imus(stamp_s, imus, gyro - self.gyro_bias[imus])
+        self._imu_check.add_imus(checked.stamp_s, imus, gyro - self.gyro_bias[imus])
+        self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
         self.stats.step_time_s = time.perf_counter() - started
         return stamp_s
 
@@ -1116,10 +1169,15 @@ class Pipeline:
         self._divergent_frames = 0
 
 
-def _groups(released: list[tuple[str, Measurement]]) -> list[list[tuple[str, Measurement]]]:
-    """Consecutive IMU samples of one stamp as one group; every other measurement alone."""
+def _groups(
+    released: list[tuple[str, Measurement]], followers: _FrameFollowers | None = None
+) -> list[list[tuple[str, Measurement]]]:
+    """Consecutive IMU samples of one stamp as one group; every other measurement alone, but a
+    marker frame's group takes the IMU samples just after it that join its update (``followers``)."""
     groups: list[list[tuple[str, Measurement]]] = []
     for item in released:
+        if followers is not None and followers.take(item):
+            continue
         previous = groups[-1][-1][1] if groups else None
         measurement = item[1]
         if (
@@ -1130,7 +1188,64 @@ def _groups(released: list[tuple[str, Measurement]]) -> list[list[tuple[str, Mea
             groups[-1].append(item)
         else:
             groups.append([item])
+            if followers is not None and isinstance(measurement, MarkerFrame):
+                followers.start(groups[-1])
     return groups
+
+
+class _FrameFollowers:
+    """alignment.imu_after_frame_s, while released measurements are grouped: after a marker frame,
+    each IMU's first sample stamped within ``after_s`` of it and nearer to it than that IMU's
+    previous sample joins the frame's group (its update: predicted forward to its stamp), so the
+    estimate at the frame has the sample nearest it. Decided on the stamps alone (the previous
+    sample: the last one updated with, one still in an open window, or one grouped before), so a
+    recording groups alike live, in replay and re-filtered by smooth_lagged_data."""
+
+    def __init__(
+        self, model: BodyModel, after_s: float, last_imu_s: np.ndarray, earlier: list[tuple[str, Measurement]]
+    ) -> None:
+        """``last_imu_s``: each IMU's last sample updated with; ``earlier``: samples not yet (an
+        open window)."""
+        self._model = model
+        self._after_s = after_s
+        self._previous_s = last_imu_s.copy()
+        self._group: list[tuple[str, Measurement]] | None = None
+        self._frame_s = -math.inf
+        self._taken: set[int] = set()
+        for item in earlier:
+            self._noted(item[1])
+
+    def _noted(self, measurement: Measurement) -> tuple[int | None, float]:
+        """The model IMU of an IMU sample (None: not one, or unknown) and the stamp of that IMU's
+        sample before it; the sample is noted as its latest."""
+        if not isinstance(measurement, ImuSample):
+            return None, -math.inf
+        imu = self._model.imu_index_of(measurement.source, measurement.frame_id)
+        if imu is None:
+            return None, -math.inf
+        previous_s = float(self._previous_s[imu])
+        self._previous_s[imu] = max(previous_s, measurement.stamp_s)
+        return imu, previous_s
+
+    def start(self, group: list[tuple[str, Measurement]]) -> None:
+        """A marker frame's group (its first item) was just formed."""
+        self._group, self._frame_s, self._taken = group, group[0][1].stamp_s, set()
+
+    def take(self, item: tuple[str, Measurement]) -> bool:
+        """Whether ``item`` joined the frame's group (every IMU sample is noted either way)."""
+        measurement = item[1]
+        imu, previous_s = self._noted(measurement)
+        if imu is None or self._group is None:
+            return False
+        ahead_s = measurement.stamp_s - self._frame_s
+        if ahead_s > self._after_s:
+            self._group = None  # past the lookahead: nothing more joins this frame
+            return False
+        if imu in self._taken or ahead_s > self._frame_s - previous_s + 1e-9:
+            return False
+        self._taken.add(imu)
+        self._group.append(item)
+        return True
 
 
 @dataclass
@@ -1142,6 +1257,7 @@ class _HistoryStep:
     filter: FilterSnapshot
     wrenches: dict[str, np.ndarray]
     flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
+    last_imu_s: np.ndarray  # each IMU's last sample stamp (alignment.imu_after_frame_s)
 
 
 @dataclass

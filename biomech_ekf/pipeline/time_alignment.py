@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
@@ -54,6 +55,10 @@ class AlignmentConfig:
     # 0: one update per distinct stamp). 3 ms: synchronised IMUs up to 333 Hz are never fused;
     # unsynchronised ones, or faster, are (one kinematics pass per window, not per stamp).
     imu_window_s: float = 0.003
+    # IMU samples stamped up to this after a marker frame join the frame's update (Pipeline, predicted
+    # at their stamps through the plant), so its estimate has them; the frame waits as long for them.
+    # 5 ms: the sample nearest each frame is in its estimate at IMU rates from 100 Hz (0: off).
+    imu_after_frame_s: float = 0.005
 
     def __post_init__(self) -> None:
         for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
@@ -64,6 +69,12 @@ class AlignmentConfig:
             raise ConfigError(
                 f"alignment imu_window_s = {self.imu_window_s}: must be >= 0 s (0: one IMU update per stamp) and "
                 f"below max_delay_s ({self.max_delay_s} s); e.g. 0.004 fuses the samples of 4 ms in one update."
+            )
+        if not 0.0 <= self.imu_after_frame_s < self.max_delay_s:
+            raise ConfigError(
+                f"alignment imu_after_frame_s = {self.imu_after_frame_s}: must be >= 0 s (0: a marker frame's "
+                f"estimate has only the IMU samples up to its stamp) and below max_delay_s ({self.max_delay_s} s); "
+                "e.g. 0.005 puts the IMU sample nearest each frame into its estimate at IMU rates from 100 Hz."
             )
         if self.jump_confirm_messages < 1:
             raise ConfigError(
@@ -101,6 +112,7 @@ class SourceState:
     jump_since_s: float = float("-inf")  # arrival of the first message of that jump
     reference: bool = False  # its side wins a tie of the clock vote (the marker source)
     disagrees: bool = False  # the vote found its clock off the others': its messages rejected
+    follows: bool = False  # what a lookahead waits for (IMUs: push(follows=True))
 
 
 class TimeAligner(Generic[T]):
@@ -109,7 +121,8 @@ class TimeAligner(Generic[T]):
     def __init__(self, config: AlignmentConfig) -> None:
         self.config = config
         self.sources: dict[str, SourceState] = {}
-        self._heap: list[tuple[float, int, int, float, str, T]] = []
+        # (stamp, last_at_stamp, sequence, lookahead_s, arrival, source, item)
+        self._heap: list[tuple[float, int, int, float, float, str, T]] = []
         self._sequence = itertools.count()
         self.released_until_s = float("-inf")
         self.now_s = float("-inf")
@@ -117,7 +130,7 @@ class TimeAligner(Generic[T]):
     def clear(self) -> list[str]:
         """Drop everything buffered and forget the released time (after a reset); returns the
         source of each measurement dropped."""
-        dropped = [entry[4] for entry in self._heap]
+        dropped = [entry[5] for entry in self._heap]
         self._heap.clear()
         self.released_until_s = float("-inf")
         self.now_s = float("-inf")  # the arrival clock may have jumped back too (looped bag, sim time)
@@ -161,17 +174,24 @@ class TimeAligner(Generic[T]):
         item: T,
         last_at_stamp: bool = False,
         reference: bool = False,
+        lookahead_s: float = 0.0,
+        follows: bool = False,
     ) -> PushResult[T]:
         """Add one measurement; returns what this arrival releases.
 
         ``last_at_stamp``: among measurements of one stamp, release this one after the others
         (a marker frame, whose estimate must include the IMU samples of its own instant).
         ``reference``: the source's side wins a tie of the clock vote (the marker source).
+        ``lookahead_s``: release it followed at once by what the other sources sent up to ``stamp +
+        lookahead_s``, once nothing more can come inside it (:meth:`_lookahead_reached`): a marker
+        frame with the IMU samples just after it. ``follows``: the source's messages are what a
+        lookahead waits for (IMUs).
         """
         result: PushResult[T] = PushResult()
         state = self.sources.setdefault(source, SourceState())
         state.received += 1
         state.reference = reference
+        state.follows = follows
         # A jump is the arrival clock going back, or a source's own stamps jumping (confirmed by
         # the source's next messages): a source merely lagging behind the others (overload,
         # transport delay) is late, not a jump.
@@ -210,7 +230,8 @@ class TimeAligner(Generic[T]):
             state.late += 1
             result.late = True
             return result
-        heapq.heappush(self._heap, (stamp_s, int(last_at_stamp), next(self._sequence), arrival_s, source, item))
+        entry = (stamp_s, int(last_at_stamp), next(self._sequence), lookahead_s, arrival_s, source, item)
+        heapq.heappush(self._heap, entry)
         result.released = self.poll(self.now_s)
         return result
 
@@ -270,21 +291,73 @@ class TimeAligner(Generic[T]):
         if not self._heap:
             return []
         horizon = self.horizon_s()
-        released = []
-        while self._heap:
-            stamp_s, _, _, arrival_s, source, item = self._heap[0]
-            if stamp_s > horizon and self.now_s - arrival_s < self.config.max_delay_s:
+        released: list[tuple[str, T]] = []
+        heap = self._heap
+        while heap:
+            stamp_s, _, _, lookahead_s, arrival_s, source, item = heap[0]
+            waited = self.now_s - arrival_s >= self.config.max_delay_s
+            if stamp_s > horizon and not waited:
                 break
-            heapq.heappop(self._heap)
+            until_s = stamp_s + lookahead_s
+            if lookahead_s > 0.0:
+                until_s = self._lookahead_reached(source, stamp_s, until_s, waited)
+                if until_s < stamp_s:
+                    break  # the other sources may still send something inside its lookahead
+            heapq.heappop(heap)
             self.released_until_s = max(self.released_until_s, stamp_s)
             released.append((source, item))
+            # what the others sent up to until_s follows it (never past its own source's next)
+            while lookahead_s > 0.0 and heap and heap[0][0] <= until_s and heap[0][5] != source:
+                follower = heapq.heappop(heap)
+                self.released_until_s = max(self.released_until_s, follower[0])
+                released.append((follower[5], follower[6]))
         return released
+
+    def _lookahead_reached(self, source: str, stamp_s: float, until_s: float, waited: bool) -> float:
+        """Of a measurement of ``source`` with a lookahead to ``until_s``: the stamp up to which the
+        other sources' messages may follow it now, -inf while a source that ``follows`` (IMUs) may
+        still send one inside it, or another may still send one before what would follow.
+
+        The following sources have all passed ``until_s``: ``until_s``. Or those that have not all
+        stand at one stamp at or after the measurement's (synchronised IMUs, or a single one: each
+        one's first sample after it has come, or one at its stamp), and nothing the others sent lies
+        between that stamp and ``until_s``: that stamp, so a frame waits no longer than it does
+        without a lookahead. Else (unsynchronised IMUs) wait, up to ``max_delay_s``, after which
+        what has come up to ``until_s`` follows. Either way the first sample of each following
+        source after the measurement, when inside the lookahead, is among what follows it; and the
+        other sources (force plates) have reached what follows, so nothing of theirs becomes late."""
+        if waited:
+            return until_s
+        now_s, timeout_s = self.now_s, self.config.sensor_timeout_s
+        common = others = math.inf
+        followers = False
+        for name, state in self.sources.items():
+            if name == source or state.disagrees or now_s - state.last_arrival_s > timeout_s:
+                continue
+            last_s = state.last_stamp_s
+            if not state.follows:
+                others = min(others, last_s)
+                continue
+            followers = True
+            if last_s >= until_s:
+                continue
+            if last_s < stamp_s or (common != math.inf and last_s != common):
+                return -math.inf
+            common = last_s
+        if not followers:
+            return stamp_s
+        if common != math.inf and any(
+            common < entry[0] <= until_s and self.sources[entry[5]].follows for entry in self._heap
+        ):
+            return -math.inf  # one past until_s sent a sample after the common stamp: wait for until_s
+        cap_s = min(until_s, common)
+        return cap_s if others >= cap_s else -math.inf
 
     def flush(self) -> list[tuple[str, T]]:
         """Release everything buffered (end of a recording)."""
         released = []
         while self._heap:
-            stamp_s, _, _, _, source, item = heapq.heappop(self._heap)
+            stamp_s, _, _, _, _, source, item = heapq.heappop(self._heap)
             self.released_until_s = max(self.released_until_s, stamp_s)
             released.append((source, item))
         return released
