@@ -279,10 +279,11 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "alignment.imu_after_frame_s",
         AlignmentConfig().imu_after_frame_s,
-        "A marker frame waits this long for the IMU samples just after it: each one nearer to the frame than its "
-        "IMU's previous sample joins the frame's update (predicted at its own stamp through the plant), so the "
-        "estimate at the frame has the IMU sample nearest it; the others follow as usual. Latency: this much more "
-        "in the variants with IMUs. 0: a frame's estimate has the IMU samples up to its stamp only (s).",
+        "Each IMU's first sample stamped within this after a marker frame, when nearer to the frame than that IMU's "
+        "previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at "
+        "the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised "
+        "ones hold a frame until all pass it by this much. Not in markers only. 0: a frame's estimate has the IMU "
+        "samples up to its stamp only (s).",
         allow_zero=True,
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),

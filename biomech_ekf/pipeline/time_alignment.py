@@ -55,9 +55,9 @@ class AlignmentConfig:
     # 0: one update per distinct stamp). 3 ms: synchronised IMUs up to 333 Hz are never fused;
     # unsynchronised ones, or faster, are (one kinematics pass per window, not per stamp).
     imu_window_s: float = 0.003
-    # IMU samples stamped up to this after a marker frame join the frame's update (Pipeline, predicted
-    # at their stamps through the plant), so its estimate has them; the frame waits as long for them.
-    # 5 ms: the sample nearest each frame is in its estimate at IMU rates from 100 Hz (0: off).
+    # Each IMU's first sample stamped up to this after a marker frame, when nearer to it than the IMU's
+    # previous one, joins the frame's update (Pipeline._FrameFollowers); the frame is released with the
+    # samples up to it (TimeAligner._lookahead_reached). 5 ms: the nearest sample at IMU rates from 100 Hz.
     imu_after_frame_s: float = 0.005
 
     def __post_init__(self) -> None:
