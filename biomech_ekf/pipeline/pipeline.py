@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 from collections import defaultdict, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
@@ -524,22 +525,15 @@ class Pipeline:
         alignment.imu_window_s, a window: :meth:`_window_groups`) form one update."""
         window_s = self.config.alignment.imu_window_s
         windowed = window_s > 0.0
+        estimates: list[Estimate] = []
         after_s = self._imu_after_frame_s()
         if windowed:
             groups = self._window_groups(released, window_s, window_checked_at_s, after_s)
         else:
-            followers = _FrameFollowers(self.model, after_s, self._last_imu_s, []) if after_s > 0.0 else None
-            groups = _groups(released, followers)
-        estimates = self._process_groups(groups)
-        return estimates if self.smoother is None else self.smoother.release(estimates)
-
-    def _process_groups(self, groups: list[list[tuple[str, Measurement]]], record: bool = True) -> list[Estimate]:
-        """The groups of :meth:`_process_released` in order: their estimates. ``record``: each
-        group is a step of the smooth_lagged_data history (not the inner groups of one)."""
-        estimates: list[Estimate] = []
+            groups = _groups(released, self._frame_followers(after_s, released, []))
         for position, group in enumerate(groups):
             stamp_s = group[0][1].stamp_s
-            if record and self.config.alignment.smooth_lagged_data:
+            if self.config.alignment.smooth_lagged_data:
                 self._history.append(self._snapshot(stamp_s, group))
                 while self._history and self._history[0].stamp_s < stamp_s - self.config.alignment.history_length_s:
                     self._history.popleft()
@@ -567,7 +561,17 @@ class Pipeline:
                     estimates.append(estimate)
             else:
                 self._process_wrench(source, first)
-        return estimates
+        return estimates if self.smoother is None else self.smoother.release(estimates)
+
+    def _frame_followers(
+        self, after_s: float, released: list[tuple[str, Measurement]], pending: list[tuple[str, Measurement]]
+    ) -> Callable[[int], _FrameFollowers] | None:
+        """alignment.imu_after_frame_s: what makes the :class:`_FrameFollowers` of ``released`` at
+        its first marker frame (index), from the samples before it (``pending``: an open window's);
+        None when off."""
+        if after_s <= 0.0:
+            return None
+        return lambda index: _FrameFollowers(self.model, after_s, self._last_imu_s, [*pending, *released[:index]])
 
     def _window_groups(
         self, released: list[tuple[str, Measurement]], window_s: float, checked_at_s: float | None, after_s: float
@@ -588,8 +592,9 @@ class Pipeline:
             groups.extend([item] for item in items if not isinstance(item[1], ImuSample))
 
         pending = self._pending_imus
-        followers = _FrameFollowers(self.model, after_s, self._last_imu_s, pending) if after_s > 0.0 else None
-        for item in released:
+        make_followers = self._frame_followers(after_s, released, list(pending))
+        followers: _FrameFollowers | None = None  # made at the first marker frame
+        for index, item in enumerate(released):
             measurement = item[1]
             if followers is not None and followers.take(item):
                 continue
@@ -609,7 +614,8 @@ class Pipeline:
                     close(pending)
                     pending = []
                 groups.append([item])
-                if followers is not None and isinstance(measurement, MarkerFrame):
+                if make_followers is not None and isinstance(measurement, MarkerFrame):
+                    followers = followers or make_followers(index)
                     followers.start(groups[-1])
         waited_s = -math.inf if checked_at_s is None else checked_at_s - self._pending_since_s
         overdue = waited_s >= self.config.alignment.max_delay_s - 1e-9  # stamps in float seconds
@@ -1170,12 +1176,14 @@ class Pipeline:
 
 
 def _groups(
-    released: list[tuple[str, Measurement]], followers: _FrameFollowers | None = None
+    released: list[tuple[str, Measurement]], make_followers: Callable[[int], _FrameFollowers] | None = None
 ) -> list[list[tuple[str, Measurement]]]:
     """Consecutive IMU samples of one stamp as one group; every other measurement alone, but a
-    marker frame's group takes the IMU samples just after it that join its update (``followers``)."""
+    marker frame's group takes the IMU samples just after it that join its update
+    (``make_followers``: Pipeline._frame_followers)."""
     groups: list[list[tuple[str, Measurement]]] = []
-    for item in released:
+    followers: _FrameFollowers | None = None
+    for index, item in enumerate(released):
         if followers is not None and followers.take(item):
             continue
         previous = groups[-1][-1][1] if groups else None
@@ -1188,7 +1196,8 @@ def _groups(
             groups[-1].append(item)
         else:
             groups.append([item])
-            if followers is not None and isinstance(measurement, MarkerFrame):
+            if make_followers is not None and isinstance(measurement, MarkerFrame):
+                followers = followers or make_followers(index)
                 followers.start(groups[-1])
     return groups
 
