@@ -8,6 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from arrival_order import push_in_arrival_order
 
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.evaluation import score, series_from_estimates
@@ -134,19 +135,7 @@ def _run(
     config = PipelineConfig(variant=variant)
     config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=after_s)
     pipeline = Pipeline(model, config, session.gyro_biases)
-    items = [*session.marker_frames, *session.imu_samples]
-    arrival = np.array([m.stamp_s for m in items])
-    if arrival_delay_s is not None:  # a transport delay, each source's messages in order (FIFO)
-        arrival = arrival + arrival_delay_s
-        sources = np.array([Pipeline.source_of(m) for m in items])
-        for source in set(sources.tolist()):
-            mine = np.flatnonzero(sources == source)
-            mine = mine[np.argsort([items[i].stamp_s for i in mine], kind="stable")]
-            arrival[mine] = np.maximum.accumulate(arrival[mine])
-    estimates = []
-    for i in sorted(range(len(items)), key=lambda i: (arrival[i], items[i].stamp_s, i)):
-        estimates += pipeline.push(items[i], float(arrival[i]))
-    estimates += pipeline.flush()
+    estimates = push_in_arrival_order(pipeline, session, arrival_delay_s)
     return estimates, pipeline
 
 

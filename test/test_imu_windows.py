@@ -7,6 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from arrival_order import push_in_arrival_order
 
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.errors import ConfigError
@@ -47,19 +48,7 @@ def _run(model: BodyModel, session: SimulatedSession, window_s: float, arrival_d
     """The full variant through the Pipeline, pushed in arrival order (default arrival = stamp)."""
     pipeline = Pipeline(model, _config(window_s), session.gyro_biases)
     calls = _counting_updates(pipeline)
-    items = [*session.marker_frames, *session.imu_samples]
-    arrival = np.array([m.stamp_s for m in items])
-    if arrival_delay_s is not None:  # a transport delay; each source's messages stay in order (FIFO)
-        arrival = arrival + arrival_delay_s
-        sources = np.array([Pipeline.source_of(m) for m in items])
-        for source in set(sources.tolist()):
-            mine = np.flatnonzero(sources == source)
-            mine = mine[np.argsort([items[i].stamp_s for i in mine], kind="stable")]
-            arrival[mine] = np.maximum.accumulate(arrival[mine])
-    estimates = []
-    for i in sorted(range(len(items)), key=lambda i: (arrival[i], items[i].stamp_s, i)):
-        estimates += pipeline.push(items[i], float(arrival[i]))
-    estimates += pipeline.flush()
+    estimates = push_in_arrival_order(pipeline, session, arrival_delay_s)
     return estimates, pipeline, calls
 
 
