@@ -109,7 +109,7 @@ fusion_node:
       jump_confirm_messages: 3
       # IMU samples stamped within this of the first of a group are fused in one update at its last stamp: per IMU the gyro samples averaged, the latest accelerometer sample (the earlier ones superseded, counted), each predicted at its own stamp through the plant. Unsynchronised IMUs, or IMUs above 1 / this, cost one kinematics pass per window instead of one per stamp; synchronised IMUs slower than 1 / this are never fused. 0: one update per distinct stamp (s).
       imu_window_s: 0.003
-      # Each IMU's first sample stamped within this after a marker frame, when nearer to the frame than that IMU's previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised ones hold a frame until all pass it by this much. Not in markers only. 0: a frame's estimate has the IMU samples up to its stamp only (s).
+      # Each IMU's first sample stamped within this after a marker frame, when nearer to the frame than that IMU's previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised ones up to 1 / this hold a frame until each has sent its first sample after it, faster ones until nothing more can come within this. Not in markers only. 0: a frame's estimate has the IMU samples up to its stamp only (s).
       imu_after_frame_s: 0.005
       # Insert a late measurement by re-filtering from history.
       smooth_lagged_data: false

@@ -50,26 +50,51 @@ def test_a_frame_goes_with_the_first_sample_after_it_of_one_imu_or_synchronised_
     ]
 
 
-def test_unsynchronised_imus_hold_a_frame_until_they_pass_its_lookahead_or_max_delay() -> None:
+def _pushed(aligner: TimeAligner[float], source: str, stamps_ms: list[float]) -> list[tuple[str, float]]:
+    """An IMU source's samples pushed at arrival = stamp: what they released."""
+    released = []
+    for stamp_ms in stamps_ms:
+        stamp = stamp_ms / 1000.0
+        released += aligner.push(source, stamp, stamp, stamp, follows=True).released
+    return _stamps(released)
+
+
+def _from_frame(released: list[tuple[str, float]]) -> list[tuple[str, float]]:
+    """What was released from the marker frame on ([] without it)."""
+    frames = [k for k, (source, _) in enumerate(released) if source == "markers"]
+    return released[frames[0] :] if frames else []
+
+
+def test_unsynchronised_imus_release_a_frame_once_each_sent_its_first_sample_after_it() -> None:
+    """200 Hz IMUs on their own phases: each one's next sample is past the lookahead once its first
+    after the frame has come, so the frame goes with those, without waiting for the lookahead."""
+    aligner: TimeAligner[float] = TimeAligner(AlignmentConfig())
+    _pushed(aligner, "a", [1.0, 6.0])
+    _pushed(aligner, "b", [3.0, 8.0])
+    aligner.push("markers", 0.010, 0.010, 0.010, last_at_stamp=True, lookahead_s=0.005)
+    assert _from_frame(_pushed(aligner, "a", [11.0])) == [], "b has not reached the frame"
+    assert _from_frame(_pushed(aligner, "b", [13.0])) == [("markers", 0.01), ("a", 0.011), ("b", 0.013)]
+
+
+def test_fast_unsynchronised_imus_hold_a_frame_until_nothing_can_come_inside_it_or_max_delay() -> None:
+    """400 Hz IMUs on their own phases: each may send a second sample inside the lookahead; the
+    frame waits, here until max_delay_s (a source silent from then on)."""
     config = AlignmentConfig()
     aligner: TimeAligner[float] = TimeAligner(config)
-    for name in ("a", "b"):
-        aligner.push(name, 0.000, 0.000, 0.000, follows=True)
+    _pushed(aligner, "a", [0.5, 3.0, 5.5, 8.0])
+    _pushed(aligner, "b", [1.5, 4.0, 6.5, 9.0])
     aligner.push("markers", 0.010, 0.010, 0.010, last_at_stamp=True, lookahead_s=0.005)
-    aligner.push("a", 0.011, 0.011, 0.011, follows=True)
-    assert aligner.push("b", 0.013, 0.013, 0.013, follows=True).released == [], "a may still send one before 13 ms"
-    released = aligner.push("a", 0.016, 0.016, 0.016, follows=True).released
-    assert _stamps(released) == [("markers", 0.01), ("a", 0.011), ("b", 0.013)], "the sample after 15 ms stays"
-    # held: a frame whose lookahead b does not pass goes after max_delay_s with what has come
-    aligner.push("markers", 0.020, 0.020, 0.020, last_at_stamp=True, lookahead_s=0.005)
-    assert _stamps(aligner.push("b", 0.021, 0.021, 0.021, follows=True).released) == [("a", 0.016)]
-    assert aligner.push("a", 0.022, 0.022, 0.022, follows=True).released == []
-    assert aligner.push("b", 0.023, 0.023, 0.023, follows=True).released == [], (
-        "a 22 ms, b 23 ms: either may send before 25 ms"
-    )
-    assert aligner.poll(0.020 + 0.5 * config.max_delay_s) == []
-    late = aligner.poll(0.020 + config.max_delay_s)
-    assert _stamps(late) == [("markers", 0.02), ("b", 0.021), ("a", 0.022), ("b", 0.023)]
+    assert _from_frame(_pushed(aligner, "a", [10.5])) == []
+    assert _from_frame(_pushed(aligner, "b", [11.5])) == [], "a at 10.5, b at 11.5 ms: either may send before 15 ms"
+    assert aligner.poll(0.010 + 0.5 * config.max_delay_s) == []
+    assert _stamps(aligner.poll(0.010 + config.max_delay_s)) == [("markers", 0.01), ("a", 0.0105), ("b", 0.0115)]
+    # with a's next sample past the lookahead, b alone stands below it: the frame goes up to b's stamp
+    again: TimeAligner[float] = TimeAligner(config)
+    _pushed(again, "a", [0.5, 3.0, 5.5, 8.0])
+    _pushed(again, "b", [1.5, 4.0, 6.5, 9.0])
+    again.push("markers", 0.010, 0.010, 0.010, last_at_stamp=True, lookahead_s=0.005)
+    assert _from_frame(_pushed(again, "a", [10.5]) + _pushed(again, "b", [11.5])) == []
+    assert _from_frame(_pushed(again, "a", [13.0])) == [("markers", 0.01), ("a", 0.0105), ("b", 0.0115)]
 
 
 def test_force_plates_never_hold_a_frame_for_its_lookahead_nor_become_late() -> None:
@@ -92,12 +117,12 @@ def test_what_follows_a_frame_stops_at_its_own_sources_next() -> None:
         aligner.push(name, 0.000, 0.000, 0.000, follows=True)
     aligner.push("markers", 0.010, 0.010, 0.010, last_at_stamp=True, lookahead_s=0.005)
     aligner.push("markers", 0.013, 0.013, 0.013, last_at_stamp=True, lookahead_s=0.005)
-    aligner.push("a", 0.011, 0.014, 0.011, follows=True)
-    aligner.push("b", 0.012, 0.014, 0.012, follows=True)
-    aligner.push("a", 0.014, 0.015, 0.014, follows=True)
-    released = aligner.push("b", 0.016, 0.016, 0.016, follows=True).released
-    # a at 14 ms and b past 15 ms: nothing more can come before 14 ms; the 13 ms frame waits for its own
-    assert _stamps(released) == [("markers", 0.01), ("a", 0.011), ("b", 0.012)], "not past the next frame"
+    assert aligner.push("a", 0.011, 0.014, 0.011, follows=True).released == []
+    released = _stamps(aligner.push("b", 0.012, 0.014, 0.012, follows=True).released)
+    assert released == [("markers", 0.01), ("a", 0.011), ("b", 0.012)], "not past the next frame"
+    assert aligner.push("a", 0.014, 0.015, 0.014, follows=True).released == []
+    # a (3 ms apart now) may send another before 18 ms, b sent its first after 13 ms: the frame waits
+    assert aligner.push("b", 0.016, 0.016, 0.016, follows=True).released == []
     assert aligner.buffered == 3  # the 13 ms frame, a 14 ms, b 16 ms
 
 
@@ -205,6 +230,25 @@ def test_markers_only_does_not_wait_and_live_arrival_gives_the_replay(rigid_body
     jitter[np.array([m.stamp_s for m in (*session.marker_frames, *session.imu_samples)]) < 0.2] = 0.0
     live, pipeline = _run(model, session, AFTER_S, arrival_delay_s=jitter)
     assert sum(c.late for c in pipeline.stats.sources.values()) == 0
+    assert [e.stamp_s for e in live] == [e.stamp_s for e in replayed]
+    for a, b in zip(live, replayed, strict=True):
+        np.testing.assert_allclose(a.position, b.position, atol=1e-12)
+
+
+def test_unsynchronised_imus_live_give_the_replay(full_body_model: BodyModel) -> None:
+    """13 IMUs on their own phases over 4.9 ms, 0–30 ms arrival jitter: the frames take the same
+    samples as in a replay at arrival = stamp, so the estimates are the replay's."""
+    model = full_body_model
+    config = SimulationConfig(duration_s=3.0, still_s=1.0, onset_s=0.5, imu_phase_spread_s=0.0049, seed=3)
+    session = simulate_session(model, config)
+    replayed, replay_pipeline = _run(model, session, AFTER_S)
+    assert replay_pipeline.stats.imu_samples_after_frame > 0
+    count = len(session.marker_frames) + len(session.imu_samples)
+    jitter = np.random.default_rng(8).uniform(0.0, 0.03, count)
+    jitter[np.array([m.stamp_s for m in (*session.marker_frames, *session.imu_samples)]) < 0.2] = 0.0
+    live, pipeline = _run(model, session, AFTER_S, arrival_delay_s=jitter)
+    assert sum(c.late for c in pipeline.stats.sources.values()) == 0
+    assert pipeline.stats.imu_samples_after_frame == replay_pipeline.stats.imu_samples_after_frame
     assert [e.stamp_s for e in live] == [e.stamp_s for e in replayed]
     for a, b in zip(live, replayed, strict=True):
         np.testing.assert_allclose(a.position, b.position, atol=1e-12)

@@ -282,8 +282,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         "Each IMU's first sample stamped within this after a marker frame, when nearer to the frame than that IMU's "
         "previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at "
         "the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised "
-        "ones hold a frame until all pass it by this much. Not in markers only. 0: a frame's estimate has the IMU "
-        "samples up to its stamp only (s).",
+        "ones up to 1 / this hold a frame until each has sent its first sample after it, faster ones until nothing "
+        "more can come within this. Not in markers only. 0: a frame's estimate has the IMU samples up to its stamp "
+        "only (s).",
         allow_zero=True,
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),

@@ -113,6 +113,7 @@ class SourceState:
     reference: bool = False  # its side wins a tie of the clock vote (the marker source)
     disagrees: bool = False  # the vote found its clock off the others': its messages rejected
     follows: bool = False  # what a lookahead waits for (IMUs: push(follows=True))
+    interval_s: float = float("inf")  # its stamp interval: the shortest recent one
 
 
 class TimeAligner(Generic[T]):
@@ -223,6 +224,9 @@ class TimeAligner(Generic[T]):
         state.disagrees = False
         # Late or not, the source was heard on its clock: it is active, the others wait for it
         # (max_delay_s at most). A late message that left it out would keep all its next ones late.
+        if stamp_s > state.last_stamp_s:  # the shortest recent interval (a dropped sample barely raises it)
+            interval_s = stamp_s - state.last_stamp_s
+            state.interval_s = min(interval_s, 0.9 * state.interval_s + 0.1 * interval_s)
         state.last_stamp_s = max(state.last_stamp_s, stamp_s)
         state.last_arrival_s = arrival_s
         self.now_s = max(self.now_s, arrival_s)
@@ -315,22 +319,25 @@ class TimeAligner(Generic[T]):
 
     def _lookahead_reached(self, source: str, stamp_s: float, until_s: float, waited: bool) -> float:
         """Of a measurement of ``source`` with a lookahead to ``until_s``: the stamp up to which the
-        other sources' messages may follow it now, -inf while a source that ``follows`` (IMUs) may
-        still send one inside it, or another may still send one before what would follow.
+        other sources' messages may follow it now; -inf while a source that ``follows`` (IMUs) may
+        still send its first sample after the measurement inside the lookahead, or any source may
+        still send something stamped before what would follow (it would be late).
 
-        The following sources have all passed ``until_s``: ``until_s``. Or those that have not all
-        stand at one stamp at or after the measurement's (synchronised IMUs, or a single one: each
-        one's first sample after it has come, or one at its stamp), and nothing the others sent lies
-        between that stamp and ``until_s``: that stamp, so a frame waits no longer than it does
-        without a lookahead. Else (unsynchronised IMUs) wait, up to ``max_delay_s``, after which
-        what has come up to ``until_s`` follows. Either way the first sample of each following
-        source after the measurement, when inside the lookahead, is among what follows it; and the
-        other sources (force plates) have reached what follows, so nothing of theirs becomes late."""
+        Each following source has either passed ``until_s``, or sent its first sample after the
+        measurement and will send nothing more inside the lookahead (its last stamp plus its
+        stamp interval reaches ``until_s``: unsynchronised IMUs up to 1 / lookahead): what follows
+        is every such first sample (up to the latest of them). Or the sources that are not so all
+        stand at one stamp at or after the measurement's (synchronised IMUs, also faster ones: each
+        one's first sample after it has come, or one at its stamp) and nothing lies between that
+        stamp and ``until_s``: up to that stamp. Either way a frame waits no longer than until every
+        IMU's sample nearest after it has come, and the other sources (force plates) only have to
+        reach what follows. Else wait, up to ``max_delay_s``, after which what has come up to
+        ``until_s`` follows."""
         if waited:
             return until_s
         now_s, timeout_s = self.now_s, self.config.sensor_timeout_s
         common = others = math.inf
-        followers = False
+        followers = common_only = False
         for name, state in self.sources.items():
             if name == source or state.disagrees or now_s - state.last_arrival_s > timeout_s:
                 continue
@@ -339,18 +346,23 @@ class TimeAligner(Generic[T]):
                 others = min(others, last_s)
                 continue
             followers = True
-            if last_s >= until_s:
-                continue
+            if last_s >= until_s or (last_s > stamp_s and last_s + state.interval_s >= until_s):
+                continue  # passed, or its first sample after the measurement is in and its next is past
             if last_s < stamp_s or (common != math.inf and last_s != common):
                 return -math.inf
-            common = last_s
+            common, common_only = last_s, True
         if not followers:
             return stamp_s
-        if common != math.inf and any(
-            common < entry[0] <= until_s and self.sources[entry[5]].follows for entry in self._heap
-        ):
-            return -math.inf  # one past until_s sent a sample after the common stamp: wait for until_s
-        cap_s = min(until_s, common)
+        first: dict[str, float] = {}  # each following source's first sample inside the lookahead
+        for entry in self._heap:
+            if stamp_s < entry[0] <= until_s and entry[5] != source and self.sources[entry[5]].follows:
+                first[entry[5]] = min(first.get(entry[5], math.inf), entry[0])
+        if common_only:
+            if any(stamp > common for stamp in first.values()):
+                return -math.inf  # one sent its first sample after the common stamp: wait for until_s
+            cap_s = common
+        else:
+            cap_s = max(first.values(), default=stamp_s)
         return cap_s if others >= cap_s else -math.inf
 
     def flush(self) -> list[tuple[str, T]]:
