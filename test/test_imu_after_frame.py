@@ -7,10 +7,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import pytest
 from arrival_order import push_in_arrival_order
 
-from biomech_ekf.errors import ConfigError
 from biomech_ekf.evaluation import score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
@@ -126,21 +124,8 @@ def test_what_follows_a_frame_stops_at_its_own_sources_next() -> None:
     assert aligner.buffered == 3  # the 13 ms frame, a 14 ms, b 16 ms
 
 
-@pytest.mark.parametrize("after_s", [-0.001, 0.1, float("nan")])
-def test_an_impossible_lookahead_is_a_config_error(after_s: float) -> None:
-    with pytest.raises(ConfigError, match="imu_after_frame_s"):
-        AlignmentConfig(imu_after_frame_s=after_s)
-
-
-def test_the_parameter_turns_off_at_zero_and_refuses_what_cannot_be() -> None:
-    from biomech_ekf.pipeline.parameters import PARAMETERS, check_values, pipeline_config
-
-    defaults = {p.name: p.default for p in PARAMETERS}
-    assert defaults["alignment.imu_after_frame_s"] == AFTER_S
-    off = pipeline_config(check_values(defaults | {"alignment.imu_after_frame_s": 0.0}))
-    assert off.alignment.imu_after_frame_s == 0.0
-    with pytest.raises(ConfigError, match="imu_after_frame_s"):
-        pipeline_config(check_values(defaults | {"alignment.imu_after_frame_s": 0.2}))  # ≥ max_delay_s
+# Bad values of alignment.imu_after_frame_s, and 0 turning it off: test_imu_windows.py
+# (test_an_impossible_window_is_a_config_error, one parametrisation for both alignment windows).
 
 
 # --- the pipeline: the sample nearest each frame in its estimate ------------------------------

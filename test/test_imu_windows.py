@@ -264,19 +264,26 @@ def test_an_open_window_closes_on_poll_after_max_delay_on_flush_and_is_counted_a
     assert pipeline.stats.rejections["buffered when the filter reset"] >= 1
 
 
+ALIGNMENT_WINDOWS = ("imu_window_s", "imu_after_frame_s")  # and test_imu_after_frame.py
+
+
+@pytest.mark.parametrize("name", ALIGNMENT_WINDOWS)
 @pytest.mark.parametrize("window_s", [-0.001, 0.1, float("nan")])
-def test_an_impossible_window_is_a_config_error(window_s: float) -> None:
-    with pytest.raises(ConfigError, match="imu_window_s"):
-        AlignmentConfig(imu_window_s=window_s)
+def test_an_impossible_window_is_a_config_error(name: str, window_s: float) -> None:
+    with pytest.raises(ConfigError, match=name):
+        AlignmentConfig(**{name: window_s})
 
 
-def test_the_window_parameter_turns_off_at_zero_and_refuses_what_cannot_be() -> None:
+@pytest.mark.parametrize("name", ALIGNMENT_WINDOWS)
+def test_the_window_parameter_turns_off_at_zero_and_refuses_what_cannot_be(name: str) -> None:
     from biomech_ekf.pipeline.parameters import PARAMETERS, check_values, pipeline_config
 
     defaults = {p.name: p.default for p in PARAMETERS}
-    assert pipeline_config(check_values(defaults | {"alignment.imu_window_s": 0.0})).alignment.imu_window_s == 0.0
-    with pytest.raises(ConfigError, match="imu_window_s"):
-        pipeline_config(check_values(defaults | {"alignment.imu_window_s": 0.2}))  # ≥ max_delay_s
+    assert defaults[f"alignment.{name}"] == getattr(AlignmentConfig(), name)
+    off = pipeline_config(check_values(defaults | {f"alignment.{name}": 0.0}))
+    assert getattr(off.alignment, name) == 0.0
+    with pytest.raises(ConfigError, match=name):
+        pipeline_config(check_values(defaults | {f"alignment.{name}": 0.2}))  # ≥ max_delay_s
 
 
 def test_the_smoothed_replay_replays_the_windows_it_logged(rigid_body_model: BodyModel) -> None:
