@@ -7,9 +7,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from arrival_order import push_in_arrival_order
+from pipeline_runs import push_in_arrival_order, score_after_onset
 
-from biomech_ekf.evaluation import score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.pipeline import Pipeline
@@ -150,14 +149,7 @@ def _run(
 
 
 def _rms(model: BodyModel, estimates, session: SimulatedSession) -> dict[str, float]:
-    series = series_from_estimates(estimates)
-    result = score(
-        series,
-        session.truth_series(),
-        model.coordinate_kinds,
-        model.coordinate_groups,
-        mask=series.times_s >= session.config.still_s + session.config.onset_s,
-    )
+    result = score_after_onset(model, estimates, session)
     return {q: float(np.sqrt(np.mean(result.rms[q] ** 2))) for q in ("position", "velocity", "acceleration")}
 
 

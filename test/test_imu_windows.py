@@ -7,7 +7,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from arrival_order import push_in_arrival_order
+from pipeline_runs import push_in_arrival_order, score_after_onset
 
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.errors import ConfigError
@@ -53,15 +53,7 @@ def _run(model: BodyModel, session: SimulatedSession, window_s: float, arrival_d
 
 
 def _joint_rms_deg(model: BodyModel, estimates, session: SimulatedSession) -> float:
-    series = series_from_estimates(estimates)
-    result = score(
-        series,
-        session.truth_series(),
-        model.coordinate_kinds,
-        model.coordinate_groups,
-        mask=series.times_s >= session.config.still_s + session.config.onset_s,
-    )
-    return result.overall("position")
+    return score_after_onset(model, estimates, session).overall("position")
 
 
 # --- the prediction at another instant -------------------------------------------------------

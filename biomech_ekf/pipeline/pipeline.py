@@ -851,7 +851,7 @@ class Pipeline:
             self.stats.fused_imu_samples += checked.fused
         if at_s is not None:  # alignment.imu_after_frame_s: at the marker frame just before them
             offsets = (np.full((imus.size, 2), stamp_s) if offsets is None else offsets + stamp_s) - at_s
-            self.stats.imu_samples_after_frame += imus.size + checked.fused
+            self.stats.imu_samples_after_frame += imus.size  # one sample per IMU (_FrameFollowers)
             stamp_s = at_s
         with_accel = self.config.variant is Variant.FULL
         started = time.perf_counter()

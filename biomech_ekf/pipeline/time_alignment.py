@@ -336,8 +336,8 @@ class TimeAligner(Generic[T]):
         if waited:
             return until_s
         now_s, timeout_s = self.now_s, self.config.sensor_timeout_s
-        common = others = math.inf
-        followers = common_only = False
+        common = others = math.inf  # common: the one stamp the following sources still open stand at
+        followers = False
         for name, state in self.sources.items():
             if name == source or state.disagrees or now_s - state.last_arrival_s > timeout_s:
                 continue
@@ -350,14 +350,14 @@ class TimeAligner(Generic[T]):
                 continue  # passed, or its first sample after the measurement is in and its next is past
             if last_s < stamp_s or (common != math.inf and last_s != common):
                 return -math.inf
-            common, common_only = last_s, True
+            common = last_s
         if not followers:
             return stamp_s
         first: dict[str, float] = {}  # each following source's first sample inside the lookahead
         for entry in self._heap:
             if stamp_s < entry[0] <= until_s and entry[5] != source and self.sources[entry[5]].follows:
                 first[entry[5]] = min(first.get(entry[5], math.inf), entry[0])
-        if common_only:
+        if common != math.inf:
             if any(stamp > common for stamp in first.values()):
                 return -math.inf  # one sent its first sample after the common stamp: wait for until_s
             cap_s = common

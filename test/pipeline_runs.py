@@ -1,9 +1,12 @@
-"""Push a simulated session through a Pipeline in arrival order, as a live node receives it."""
+"""A simulated session through a Pipeline in arrival order, as a live node receives it, and its
+joint errors after the onset of motion."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from biomech_ekf.evaluation import Score, score, series_from_estimates
+from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline.pipeline import Estimate, Pipeline
 from biomech_ekf.simulation.session import SimulatedSession
 
@@ -27,3 +30,15 @@ def push_in_arrival_order(
     for i in sorted(range(len(items)), key=lambda i: (arrival[i], items[i].stamp_s, i)):
         estimates += pipeline.push(items[i], float(arrival[i]))
     return estimates + pipeline.flush()
+
+
+def score_after_onset(model: BodyModel, estimates: list[Estimate], session: SimulatedSession) -> Score:
+    """The estimates against the session's truth, from the onset of motion on."""
+    series = series_from_estimates(estimates)
+    return score(
+        series,
+        session.truth_series(),
+        model.coordinate_kinds,
+        model.coordinate_groups,
+        mask=series.times_s >= session.config.still_s + session.config.onset_s,
+    )
