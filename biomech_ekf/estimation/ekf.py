@@ -240,7 +240,14 @@ class MotionEKF:
         cfg = self.config
         self._imu_coordinates = np.asarray(mask, dtype=bool)
         imu_ceiling = min(cfg.adaptive_process_noise_max, cfg.adaptive_process_noise_max_imu)
-        self._adaptive_ceiling = np.where(self._imu_coordinates, imu_ceiling, cfg.adaptive_process_noise_max)
+        # the smoothed pass (pipeline/smoothing.py): maybe only where an IMU is in use, and up to
+        # the causal filter's ceiling in absolute terms (its densities are a fraction of the causal's)
+        other_ceiling = 1.0 if getattr(cfg, "adaptive_imu_only", False) else cfg.adaptive_process_noise_max
+        ceiling = np.where(self._imu_coordinates, imu_ceiling, other_ceiling)
+        weights = getattr(cfg, "adaptive_ceiling_weights", None)
+        if weights is not None:
+            ceiling = np.where(ceiling > 1.0, ceiling * np.asarray(weights, dtype=float), ceiling)
+        self._adaptive_ceiling = ceiling
 
     @staticmethod
     def _unseen_columns(model: BodyModel, segment: str) -> np.ndarray:

@@ -283,6 +283,7 @@ class SmoothingConfig:
     inertia_reference_kg_m2: float = 0.2
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
+    adaptive_process_noise_imu: bool = True
     unobserved_decay_s: float = 0.3
     stationary_gap_window_s: float = 2.0
     long_gap_s: float = 1.2
@@ -296,6 +297,10 @@ class SmoothingFilterConfig(FilterConfig):
     """A FilterConfig whose jerk densities carry one factor per coordinate (``jerk_weights``)."""
 
     jerk_weights: tuple[float, ...] | None = None
+    # per coordinate, × the adaptive ceilings: the causal density over this pass's, so the adaptive
+    # noise may raise a density up to the causal filter's ceiling in absolute terms
+    adaptive_ceiling_weights: tuple[float, ...] | None = None
+    adaptive_imu_only: bool = False  # the adaptive noise only on the coordinates of segments with an IMU in use
     stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
     long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
     long_gap_exponent: float = 2.5
@@ -333,7 +338,8 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
     values["jerk_psd_joint"] *= smoothing.process_noise_scale
     values["jerk_psd_root_translation"] *= smoothing.root_process_noise_scale
     values["jerk_psd_root_rotation"] *= smoothing.root_process_noise_scale
-    if not smoothing.adaptive_process_noise:
+    imu_only = not smoothing.adaptive_process_noise and smoothing.adaptive_process_noise_imu
+    if not smoothing.adaptive_process_noise and not imu_only:
         values["adaptive_process_noise_max"] = 1.0
     values["unobserved_decay_s"] = smoothing.unobserved_decay_s
     weights = None
@@ -341,7 +347,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         weights = tuple(
             float(w) for w in inertia_weights(model, smoothing.inertia_reference_kg_m2, smoothing.inertia_weight_max)
         )
-    return SmoothingFilterConfig(
+    smoothed = SmoothingFilterConfig(
         **values,
         jerk_weights=weights,
         stationary_gap_window_s=smoothing.stationary_gap_window_s,
@@ -349,7 +355,10 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         long_gap_exponent=smoothing.long_gap_exponent,
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
+        adaptive_imu_only=imu_only,
     )
+    smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
+    return smoothed
 
 
 def fixed_lag_filter_config(config: FilterConfig, process_noise_scale: float) -> FilterConfig:
