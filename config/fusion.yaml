@@ -185,6 +185,16 @@ fusion_node:
       inertia_reference_kg_m2: 0.2
       # replay --smooth: keep the adaptive process noise in the smoothed pass.
       adaptive_process_noise: false
+      # replay --smooth: keep it on the coordinates of segments with an IMU in use, up to the causal filter's ceiling (process_noise.adaptive_max_scale_imu × the causal density).
+      # (The smoothed pass's root density, 0.01 × the causal's, is no fast hand-held motion's: without
+      # it, BROAD 15's IMU samples were down-weighted by the thousand and the smoothed orientation
+      # was 1.7-15 deg off where the causal filter is 0.4; with it 0.4. Markers only: unchanged.)
+      adaptive_process_noise_imu: true
+      # replay --smooth: in the smoothed pass a jerk density grows only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter: 2).
+      # (A stiff prior's forward pass lags, and its corrections are larger than it expects: the
+      # backward pass corrects that. 10 (corrections ~3 std on average) is a prior the motion does
+      # not fit: gait unchanged (gyro variant: 2 gave 6x its torque error), fast motion followed.)
+      adaptive_grow_ratio: 10.0
       # replay --smooth: time constant of the rates of a coordinate without markers in the smoothed pass (s).
       unobserved_decay_s: 0.3
       # replay --smooth: a coordinate's gap longer than this is filtered again with the rates' time constant unobserved_decay_s (long_gap_s / length)^long_gap_exponent and a stationary model (s; 0 = never).

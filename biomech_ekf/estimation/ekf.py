@@ -279,6 +279,7 @@ class MotionEKF:
         window = getattr(self.config, "stationary_gap_window_s", 0.0)
         # per coordinate: mean squares of ż and z̈ while observed, the averaging weight so far
         self._motion = np.zeros((3, n)) if window > 0.0 else None  # (the smoothed pass only)
+        self._grow_ratio = float(getattr(self.config, "adaptive_grow_ratio", 2.0))
 
     @property
     def initialised(self) -> bool:
@@ -846,7 +847,7 @@ class MotionEKF:
         ratio = self._consistency[informed]
         ratio += cfg.adaptation_gain * (normalised * normalised - ratio)
         self._consistency[informed] = ratio
-        grow = ratio > 2.0
+        grow = ratio > self._grow_ratio
         scale = self.process_noise_scale[informed]
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one

@@ -408,6 +408,18 @@ PARAMETERS: tuple[Parameter, ...] = (
         "replay --smooth: keep the adaptive process noise in the smoothed pass.",
     ),
     Parameter(
+        "smoothing.adaptive_process_noise_imu",
+        _S.adaptive_process_noise_imu,
+        "replay --smooth: keep it on the coordinates of segments with an IMU in use, up to the causal filter's "
+        "ceiling (process_noise.adaptive_max_scale_imu × the causal density).",
+    ),
+    Parameter(
+        "smoothing.adaptive_grow_ratio",
+        _S.adaptive_grow_ratio,
+        "replay --smooth: in the smoothed pass a jerk density grows only while its averaged consistency ratio "
+        "(E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter: 2).",
+    ),
+    Parameter(
         "smoothing.unobserved_decay_s",
         _S.unobserved_decay_s,
         "replay --smooth: time constant of the rates of a coordinate without markers in the smoothed pass (s).",
@@ -647,6 +659,8 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "smoothing.root_process_noise_scale": (SmoothingConfig, "root_process_noise_scale"),
     "smoothing.inertia_reference_kg_m2": (SmoothingConfig, "inertia_reference_kg_m2"),
     "smoothing.adaptive_process_noise": (SmoothingConfig, "adaptive_process_noise"),
+    "smoothing.adaptive_process_noise_imu": (SmoothingConfig, "adaptive_process_noise_imu"),
+    "smoothing.adaptive_grow_ratio": (SmoothingConfig, "adaptive_grow_ratio"),
     "smoothing.unobserved_decay_s": (SmoothingConfig, "unobserved_decay_s"),
     "smoothing.long_gap_s": (SmoothingConfig, "long_gap_s"),
     "smoothing.long_gap_exponent": (SmoothingConfig, "long_gap_exponent"),

@@ -245,7 +245,18 @@ class SmoothingConfig:
     M_jj, ``inertia_weight_max``)
     (M_jj its diagonal of the mass matrix at the neutral pose: hips and lumbar get less, wrists
     and ankles more), and without the adaptive process noise (which reacts to the correlated
-    corrections of a lagging causal filter) unless ``adaptive_process_noise``. A segment without
+    corrections of a lagging causal filter) unless ``adaptive_process_noise`` — but for the
+    coordinates of a segment with an IMU in use (``adaptive_process_noise_imu``): a stiff prior's
+    forward pass lags and the backward pass corrects it, but on motion the prior does not fit at
+    all (a hand-held object turning at 7 rad/s, the stress motion at 3×) the gyro and
+    accelerometer samples disagree with it by far more than their noise, are down-weighted by the
+    thousand, and what they said is lost to both passes (BROAD 15: 1.7° off with all markers seen,
+    15° in a 10 s gap, where the causal filter is 0.4°). So there a density still grows, while its
+    averaged consistency ratio is above ``adaptive_grow_ratio`` (10: corrections of ~3 std on
+    average; the causal filter grows above 2, which on gait gave the gyro variant 6× its torque
+    error), up to the causal filter's ceiling in absolute terms
+    (``process_noise.adaptive_max_scale_imu`` × the causal density; ``adaptive_ceiling_weights``),
+    and decays back to the smoothing prior once the motion fits it again. A segment without
     markers has its rates decay with ``unobserved_decay_s`` (the causal filter's 0.05 s keeps it
     from flying away; the smoother has the data after the gap, and a longer memory of the
     segment's motion bridges it better: 1 s forearm gap 3.8° → 2.8°).
@@ -284,6 +295,7 @@ class SmoothingConfig:
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
     adaptive_process_noise_imu: bool = True
+    adaptive_grow_ratio: float = 10.0
     unobserved_decay_s: float = 0.3
     stationary_gap_window_s: float = 2.0
     long_gap_s: float = 1.2
@@ -301,6 +313,7 @@ class SmoothingFilterConfig(FilterConfig):
     # noise may raise a density up to the causal filter's ceiling in absolute terms
     adaptive_ceiling_weights: tuple[float, ...] | None = None
     adaptive_imu_only: bool = False  # the adaptive noise only on the coordinates of segments with an IMU in use
+    adaptive_grow_ratio: float = 2.0  # a density grows while its averaged consistency ratio is above this (ekf.py)
     stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
     long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
     long_gap_exponent: float = 2.5
@@ -356,6 +369,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
         adaptive_imu_only=imu_only,
+        adaptive_grow_ratio=smoothing.adaptive_grow_ratio,
     )
     smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
     return smoothed

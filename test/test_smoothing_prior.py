@@ -1,0 +1,80 @@
+"""The smoothed pass's prior on motion it was not tuned for (pipeline/smoothing.py): where an IMU is
+in use, its coordinates keep the adaptive process noise up to the causal filter's ceiling
+(``smoothing.adaptive_process_noise_imu``), so a fast hand-held object is smoothed, not lost."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother, SmoothingConfig, smoothing_pipeline_config
+from biomech_ekf.simulation.session import SimulationConfig, simulate_session
+
+
+def _passes(model: BodyModel, session, variant: Variant, smoothing: SmoothingConfig | None):
+    """(estimates, pipeline): the causal filter (``smoothing`` None) or ``replay --smooth``."""
+    config = PipelineConfig(variant=variant)
+    if smoothing is not None:
+        config = smoothing_pipeline_config(config, model, smoothing)
+    pipeline = Pipeline(model, config, session.gyro_biases if variant is not Variant.MARKERS else None)
+    smoother = FixedIntervalSmoother(pipeline) if smoothing is not None else None
+    items = session.marker_frames if variant is Variant.MARKERS else session.marker_frames + session.imu_samples
+    estimates = []
+    for item in sorted(items, key=lambda m: m.stamp_s):
+        estimates += pipeline.push(item, item.stamp_s)
+    estimates += pipeline.flush()
+    return (smoother.smoothed() if smoother is not None else estimates), pipeline
+
+
+def _rotation_error_deg(model: BodyModel, estimates, truth: TimeSeries, start_s: float, end_s: float) -> float:
+    series = series_from_estimates(estimates)
+    result = score(
+        series, truth, model.coordinate_kinds, model.coordinate_groups,
+        mask=(series.times_s >= start_s) & (series.times_s <= end_s),
+    )  # fmt: skip
+    rotation = [i for i, g in enumerate(model.coordinate_groups) if g == "root_rotation"]
+    return float(np.sqrt(np.mean(result.rms["position"][rotation] ** 2)))
+
+
+@pytest.fixture(scope="module")
+def fast_hand_held(rigid_body_model: BodyModel):
+    """The stress suite's hand-held object at 2×: rotation rates up to ~7 rad/s."""
+    session = simulate_session(
+        rigid_body_model,
+        SimulationConfig(
+            duration_s=6.0, seed=1, still_s=1.0, motion_style="stress", speed_factor=2.0, include_cluster_markers=False
+        ),
+    )
+    return session, session.truth_series()
+
+
+def test_fast_hand_held_is_smoothed_not_lost(rigid_body_model: BodyModel, fast_hand_held) -> None:
+    """The smoothed orientation is no worse than the causal filter's; with the smoothed pass's stiff
+    root prior and no adaptation (the flag off) it was several times worse, its gyro samples
+    down-weighted for disagreeing with a prior no fast motion fits."""
+    session, truth = fast_hand_held
+    causal, _ = _passes(rigid_body_model, session, Variant.FULL, None)
+    smoothed, pipeline = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
+    stiff, stiff_pipeline = _passes(
+        rigid_body_model, session, Variant.FULL, SmoothingConfig(adaptive_process_noise_imu=False)
+    )
+    errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 5.7) for e in (causal, smoothed, stiff)]
+    assert errors[1] <= errors[0], errors
+    assert errors[2] > 2.0 * errors[0], errors  # what the flag fixes
+    assert pipeline.stats.downweighted_imu_samples < stiff_pipeline.stats.downweighted_imu_samples
+
+
+def test_markers_only_pass_is_unchanged(rigid_body_model: BodyModel, fast_hand_held) -> None:
+    """Without an IMU in use no coordinate adapts: the smoothed markers-only pass is the same with
+    the flag on and off, to the bit."""
+    session, _ = fast_hand_held
+    on, _ = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig())
+    off, _ = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig(adaptive_process_noise_imu=False))
+    assert len(on) == len(off)
+    for a, b in zip(on, off, strict=True):
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.acceleration, b.acceleration)
+        np.testing.assert_array_equal(a.position_std, b.position_std)
