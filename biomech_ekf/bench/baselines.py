@@ -35,6 +35,7 @@ from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother, SmoothingConfig, smoothing_pipeline_config
 
 
 def marker_array(model: BodyModel, frames: Sequence[MarkerFrame]) -> tuple[np.ndarray, np.ndarray]:
@@ -139,11 +140,17 @@ def ekf_series(
     variant: Variant,
     gyro_bias: dict[str, np.ndarray] | None = None,
     config: PipelineConfig | None = None,
+    smoothed: bool = False,
 ) -> tuple[TimeSeries, Pipeline]:
-    """Our Pipeline (the node's) on the measurements pushed in stamp order, arrival = stamp."""
+    """Our Pipeline (the node's) on the measurements pushed in stamp order, arrival = stamp.
+    ``smoothed``: ``replay --smooth`` with the default ``smoothing.*`` (the smoothed estimates; the
+    pipeline of its forward pass)."""
     config = config or PipelineConfig()
     config.variant = variant
+    if smoothed:
+        config = smoothing_pipeline_config(config, model, SmoothingConfig())
     pipeline = Pipeline(model, config, gyro_bias if variant is not Variant.MARKERS else None)
+    smoother = FixedIntervalSmoother(pipeline) if smoothed else None
     items: list[MarkerFrame | ImuSample] = list(frames) if variant is Variant.MARKERS else [*frames, *imu_samples]
     order = sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i))
     estimates = []
@@ -152,4 +159,6 @@ def ekf_series(
     estimates += pipeline.flush()
     if not estimates:
         raise RuntimeError(f"variant {variant.value}: no estimate ({pipeline.status_message})")
+    if smoother is not None:
+        estimates = smoother.smoothed()
     return series_from_estimates(estimates), pipeline

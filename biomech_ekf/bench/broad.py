@@ -236,6 +236,7 @@ def run_broad(
     gap_lengths_s: tuple[float, ...] | None = None,
     title: str = "4. Real IMU data: BROAD",
     png_name: str = "bench_broad.png",
+    smoothed: bool = False,
 ) -> dict:
     """Experiment 4; returns {"skipped": reason} when the data is absent (or no trial matches).
 
@@ -244,7 +245,8 @@ def run_broad(
     mode); ``gap_lengths_s``: the gaps (default 1 and 5 s in quick mode, else
     :data:`GAP_LENGTHS_S`). Quick mode keeps 38 s of each trial from 2 s before the movement
     phase (longer when the gaps need it). ``title`` heads the table, ``png_name`` names the
-    plot in ``out_dir``.
+    plot in ``out_dir``. ``smoothed``: also ``replay --smooth`` of the full variant (default
+    ``smoothing.*``), as recorded and synced (``sm. full``, ``sm. full sync``).
     """
     directory = Path(broad_dir) if broad_dir else default_broad_dir()
     files = sorted(directory.glob("*.mat")) if directory.is_dir() else []
@@ -264,7 +266,7 @@ def run_broad(
     kept_s = max(38.0, len(lengths) * spacing + sum(lengths) + 2.0)  # quick: every gap fits
     filter_config = filter_config or FilterConfig(**BROAD_FILTER)
     filter_changes = {k: v for k, v in dataclasses.asdict(filter_config).items() if v != getattr(FilterConfig(), k)}
-    header = f"{'trial':<34}{'method':<11}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
+    header = f"{'trial':<34}{'method':<14}" + "".join(f"{f'{g:g} s gap °':>11}" for g in lengths)
     header += f"{'gaps mm':>10}{'no-gap °':>10}{'no-gap mm':>11}{'resets':>8}"
     rows = []
     printed = False
@@ -302,10 +304,13 @@ def run_broad(
             f"{path.stem[:33]:<34}IMU clock offset from the markers' over the movement before the first gap: "
             f"{offset.offset_s * 1000:+.2f} ms (correlation {offset.correlation:.3f})"
         )
-        runs = [(v.value, v, model) for v in Variant] + [(f"{v.value} sync", v, synced) for v in SYNCED_VARIANTS]
-        for method, variant, run_model in runs:
+        runs = [(v.value, v, model, False) for v in Variant]
+        runs += [(f"{v.value} sync", v, synced, False) for v in SYNCED_VARIANTS]
+        if smoothed:
+            runs += [("sm. full", Variant.FULL, model, True), ("sm. full sync", Variant.FULL, synced, True)]
+        for method, variant, run_model, smooth in runs:
             config = PipelineConfig(filter=dataclasses.replace(filter_config))
-            series, pipeline = ekf_series(run_model, frames, imus, variant, {"imu": bias}, config)
+            series, pipeline = ekf_series(run_model, frames, imus, variant, {"imu": bias}, config, smooth)
             at = np.clip(np.searchsorted(t_m, series.times_s), 0, len(t_m) - 1)  # estimates start after init
             angle, distance = pose_errors(model, series, rot_m[at], pos_m[at])
             in_gap = {g: np.zeros(len(at), dtype=bool) for g in lengths}
@@ -326,7 +331,7 @@ def run_broad(
             rows.append(row)
             curves[(path.stem, method)] = (series.times_s, angle)
             print(
-                f"{path.stem[:33]:<34}{method:<11}"
+                f"{path.stem[:33]:<34}{method:<14}"
                 + "".join(f"{row['gap_orientation_deg'][g]:>11.2f}" for g in lengths)
                 + f"{row['gap_position_mm']:>10.0f}{row['outside_orientation_deg']:>10.2f}"
                 + f"{row['outside_position_mm']:>11.2f}"

@@ -75,6 +75,7 @@ IMU_ROTATION_DEG = (20.0, 60.0)
 IMU_OFFSET_M = (0.02, 0.04)
 CALIBRATION_TRIM_S = 0.2  # the static window is the still stand less this at each end
 METHODS = ("pipeline", "markers", "gyro", "full")
+SMOOTHED = "sm. full"  # replay --smooth, full variant, default smoothing.* (not in --quick)
 BROAD_TRIALS = ("02", "15")
 BROAD_GAPS_S = (1.0, 2.0, 5.0, 10.0)
 
@@ -227,8 +228,10 @@ def run_method(
     """One method on a session: (its series, the pipeline counters; None for the standard pipeline)."""
     if method == "pipeline":
         return standard_pipeline(nominal, session.marker_frames), None
+    smoothed = method == SMOOTHED
+    variant = Variant.FULL if smoothed else Variant(method)
     series, pipeline = ekf_series(
-        calibrated, session.marker_frames, session.imu_samples, Variant(method), gyro_bias, PipelineConfig()
+        calibrated, session.marker_frames, session.imu_samples, variant, gyro_bias, PipelineConfig(), smoothed
     )
     return series, pipeline_counters(pipeline, set(session.imu_topics))
 
@@ -283,7 +286,7 @@ def _format_row(row: dict) -> str:
     return text + f"{row['wall_s']:>8.1f}"
 
 
-def run_case(case: StressCase, duration_s: float) -> tuple[dict, list[dict]]:
+def run_case(case: StressCase, duration_s: float, methods: tuple[str, ...] = METHODS) -> tuple[dict, list[dict]]:
     """Simulate, calibrate and run every method on one case: (case summary, rows)."""
     nominal, true_model, session = simulate_case(case, duration_s)
     calibrated, gyro_bias, errors = calibrate(nominal, true_model, session)
@@ -316,7 +319,7 @@ def run_case(case: StressCase, duration_s: float) -> tuple[dict, list[dict]]:
         return (t >= start) & (t <= duration_s - 0.5)
 
     rows = []
-    for method in METHODS:
+    for method in methods:
         started = time.perf_counter()
         base = {"case": case.label, "method": method}
         try:
@@ -348,12 +351,13 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
     print(_header())
     cases, rows = [], []
     for case in stress_cases(quick):
-        summary, case_rows = run_case(case, duration_s)
+        summary, case_rows = run_case(case, duration_s, METHODS if quick else (*METHODS, SMOOTHED))
         cases.append(summary)
         rows += case_rows
     print(
         "(joint RMS: root excluded; root °: RMS of the 3 root angles; max|τ|: largest joint torque published; "
-        "gated mk: marker × frame; hand-held: rigid body, no joints)"
+        "gated mk: marker × frame; hand-held: rigid body, no joints; sm. full: replay --smooth, full variant, "
+        "counters of its forward pass)"
     )
     extra = [(row, other_counters(row)) for row in rows if other_counters(row)]
     if extra:
@@ -369,6 +373,7 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
         gap_lengths_s=BROAD_GAPS_S,
         title="Stress B. BROAD with the default filter (not BROAD_FILTER)",
         png_name="bench_stress_broad.png",
+        smoothed=not quick,
     )
     return {"duration_s": duration_s, "cases": cases, "rows": rows, "broad": broad_result}
 

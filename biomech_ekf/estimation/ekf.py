@@ -82,6 +82,7 @@ if TYPE_CHECKING:
 
 #: Per-update factors of the adaptive jerk densities (see the module docstring).
 _ADAPT_UP, _ADAPT_DOWN = 1.25, 1.03
+_GROW_RATIO = 2.0  # the averaged consistency ratio above which a jerk density grows
 #: A state component counts as informed by an update that removes this fraction of the variance
 #: it gained since it was last informed.
 _INFORMED_FRACTION = 0.1
@@ -248,6 +249,9 @@ class MotionEKF:
         if weights is not None:
             ceiling = np.where(ceiling > 1.0, ceiling * np.asarray(weights, dtype=float), ceiling)
         self._adaptive_ceiling = ceiling
+        # the averaged ratio above which a density grows: 2, or the smoothed pass's own on the IMU coordinates
+        imu_grow = float(getattr(cfg, "adaptive_grow_ratio", _GROW_RATIO))
+        self._grow_ratio = np.where(self._imu_coordinates, imu_grow, _GROW_RATIO)
 
     @staticmethod
     def _unseen_columns(model: BodyModel, segment: str) -> np.ndarray:
@@ -279,7 +283,6 @@ class MotionEKF:
         window = getattr(self.config, "stationary_gap_window_s", 0.0)
         # per coordinate: mean squares of ż and z̈ while observed, the averaging weight so far
         self._motion = np.zeros((3, n)) if window > 0.0 else None  # (the smoothed pass only)
-        self._grow_ratio = float(getattr(self.config, "adaptive_grow_ratio", 2.0))
 
     @property
     def initialised(self) -> bool:
@@ -847,7 +850,7 @@ class MotionEKF:
         ratio = self._consistency[informed]
         ratio += cfg.adaptation_gain * (normalised * normalised - ratio)
         self._consistency[informed] = ratio
-        grow = ratio > self._grow_ratio
+        grow = ratio > self._grow_ratio[informed]
         scale = self.process_noise_scale[informed]
         factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
         self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
