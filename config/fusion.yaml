@@ -190,7 +190,7 @@ fusion_node:
       # it, BROAD 15's IMU samples were down-weighted by the thousand and the smoothed orientation
       # was 1.7-15 deg off where the causal filter is 0.4; with it 0.4. Markers only: unchanged.)
       adaptive_process_noise_imu: true
-      # replay --smooth: in the smoothed pass a jerk density grows only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter: 2).
+      # replay --smooth, with smoothing.adaptive_process_noise_imu: an IMU coordinate's jerk density grows only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter, and the other adaptations of the smoothed pass: 2).
       # (A stiff prior's forward pass lags, and its corrections are larger than it expects: the
       # backward pass corrects that. 10 (corrections ~3 std on average) is a prior the motion does
       # not fit: gait unchanged (gyro variant: 2 gave 6x its torque error), fast motion followed.)

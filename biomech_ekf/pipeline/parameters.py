@@ -416,8 +416,9 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "smoothing.adaptive_grow_ratio",
         _S.adaptive_grow_ratio,
-        "replay --smooth: in the smoothed pass a jerk density grows only while its averaged consistency ratio "
-        "(E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter: 2).",
+        "replay --smooth, with smoothing.adaptive_process_noise_imu: an IMU coordinate's jerk density grows only while "
+        "its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal "
+        "filter, and the other adaptations of the smoothed pass: 2).",
     ),
     Parameter(
         "smoothing.unobserved_decay_s",

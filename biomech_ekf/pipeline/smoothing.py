@@ -369,7 +369,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
         adaptive_imu_only=imu_only,
-        adaptive_grow_ratio=smoothing.adaptive_grow_ratio,
+        adaptive_grow_ratio=smoothing.adaptive_grow_ratio if imu_only else 2.0,
     )
     smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
     return smoothed
