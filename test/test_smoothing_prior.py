@@ -78,3 +78,27 @@ def test_markers_only_pass_is_unchanged(rigid_body_model: BodyModel, fast_hand_h
         np.testing.assert_array_equal(a.position, b.position)
         np.testing.assert_array_equal(a.acceleration, b.acceleration)
         np.testing.assert_array_equal(a.position_std, b.position_std)
+
+
+def test_long_gap_refilter_keeps_the_imu_coordinates(rigid_body_model: BodyModel) -> None:
+    """A 5 s marker gap with gyros only: the root translation is unobserved (a long gap, filtered
+    again), its rotation is not. The re-filtered pass starts from the forward pass's own filter —
+    which knows its IMU coordinates and lets them adapt — not from a fresh one (which did not: the
+    rotation was then ~8× worse than without the re-filtering)."""
+    session = simulate_session(
+        rigid_body_model,
+        SimulationConfig(
+            duration_s=12.0,
+            seed=1,
+            still_s=1.0,
+            motion_style="stress",
+            speed_factor=2.0,
+            include_cluster_markers=False,
+            gaps=(("body", 4.0, 5.0),),
+        ),
+    )
+    truth = session.truth_series()
+    refiltered, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig())
+    plain, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig(long_gap_s=0.0))
+    errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 11.7) for e in (refiltered, plain)]
+    assert errors[0] <= 1.1 * errors[1], errors

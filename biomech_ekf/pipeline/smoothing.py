@@ -710,7 +710,7 @@ class FixedIntervalSmoother:
             return
         self._schedule = schedule
         replica = self._replica()
-        self._initial = _Checkpoint.of(replica)
+        self._initial.restore(replica)  # the pass's own start: the pipeline's filter before its first step
         new_ops: list[tuple] = []
         moved = np.zeros(len(self.ops) + 1, dtype=int)
         since = 0
