@@ -188,7 +188,7 @@ fusion_node:
       # replay --smooth: keep it on the coordinates of segments with an IMU in use, up to the causal filter's ceiling (process_noise.adaptive_max_scale_imu × the causal density).
       # (The smoothed pass's root density, 0.01 × the causal's, is no fast hand-held motion's: without
       # it, BROAD 15's IMU samples were down-weighted by the thousand and the smoothed orientation
-      # was 1.7-15 deg off where the causal filter is 0.4; with it 0.4. Markers only: unchanged.)
+      # was 2.1-10 deg off where the causal filter is 0.5-0.6; with it 0.5-0.6. Markers only: unchanged.)
       adaptive_process_noise_imu: true
       # replay --smooth, with smoothing.adaptive_process_noise_imu: an IMU coordinate's jerk density grows only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter, and the other adaptations of the smoothed pass: 2).
       # (A stiff prior's forward pass lags, and its corrections are larger than it expects: the

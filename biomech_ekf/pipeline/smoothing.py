@@ -250,8 +250,8 @@ class SmoothingConfig:
     forward pass lags and the backward pass corrects it, but on motion the prior does not fit at
     all (a hand-held object turning at 7 rad/s, the stress motion at 3×) the gyro and
     accelerometer samples disagree with it by far more than their noise, are down-weighted by the
-    thousand, and what they said is lost to both passes (BROAD 15: 1.7° off with all markers seen,
-    15° in a 10 s gap, where the causal filter is 0.4°). So there a density still grows, while its
+    thousand, and what they said is lost to both passes (BROAD 15, 38 s: 1.7° off with all markers seen,
+    15° in a 10 s gap, where the causal filter is 0.5°). So there a density still grows, while its
     averaged consistency ratio is above ``adaptive_grow_ratio`` (10: corrections of ~3 std on
     average; the causal filter grows above 2, which on gait gave the gyro variant 6× its torque
     error), up to the causal filter's ceiling in absolute terms
