@@ -16,7 +16,9 @@ noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the config
   use (:attr:`MotionEKF.imu_coordinates`) grows only up to ``adaptive_process_noise_max_imu``:
   its gyro measures the rates the plant would otherwise lag on, and markers that disagree with
   the rigid model (skin artefact) would raise the density without bound and put that noise
-  into z̈ (the mismatch bench);
+  into z̈ (the mismatch bench). The smoothed pass of ``replay --smooth`` adapts only those IMU
+  coordinates, above its own ratio, up to the causal ceiling (pipeline/smoothing.py,
+  ``adaptive_imu_only``, ``adaptive_grow_ratio``, ``adaptive_ceiling_weights``);
 * **bounded extrapolation**: a coordinate that no update has informed (neither its position nor
   its velocity block, see :meth:`MotionEKF._track_information`) for ``unobserved_after_s`` has its
   velocity and acceleration decay with time constant ``unobserved_decay_s`` (an integrated
