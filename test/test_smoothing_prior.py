@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from biomech_ekf.bench.baselines import push_in_stamp_order
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
@@ -21,11 +22,7 @@ def _passes(model: BodyModel, session, variant: Variant, smoothing: SmoothingCon
         config = smoothing_pipeline_config(config, model, smoothing)
     pipeline = Pipeline(model, config, session.gyro_biases if variant is not Variant.MARKERS else None)
     smoother = FixedIntervalSmoother(pipeline) if smoothing is not None else None
-    items = session.marker_frames if variant is Variant.MARKERS else session.marker_frames + session.imu_samples
-    estimates = []
-    for item in sorted(items, key=lambda m: m.stamp_s):
-        estimates += pipeline.push(item, item.stamp_s)
-    estimates += pipeline.flush()
+    estimates = push_in_stamp_order(pipeline, session.marker_frames, session.imu_samples)
     return (smoother.smoothed() if smoother is not None else estimates), pipeline
 
 

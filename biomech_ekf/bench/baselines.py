@@ -31,7 +31,7 @@ from scipy.signal import butter, filtfilt
 from biomech_ekf.dynamics.inverse_dynamics import InverseDynamics
 from biomech_ekf.estimation.initialisation import levenberg_marquardt, solve_ik, unobservable_coordinates
 from biomech_ekf.evaluation import TimeSeries, series_from_estimates
-from biomech_ekf.measurements import ImuSample, MarkerFrame
+from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
@@ -133,6 +133,19 @@ def standard_pipeline(model: BodyModel, frames: Sequence[MarkerFrame], cutoff_hz
     return TimeSeries(times, model.coordinate_names, zf, zd, zdd, torques(model, zf, zd, zdd))
 
 
+def push_in_stamp_order(
+    pipeline: Pipeline, frames: Sequence[MarkerFrame], imu_samples: Sequence[ImuSample]
+) -> list[Estimate]:
+    """Every measurement the pipeline's variant uses pushed in stamp order (ties: frames first, as
+    given), arrival = stamp, then flushed: the estimates it published."""
+    markers_only = pipeline.config.variant is Variant.MARKERS
+    items: list[MarkerFrame | ImuSample] = list(frames) if markers_only else [*frames, *imu_samples]
+    estimates: list[Estimate] = []
+    for i in sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i)):
+        estimates += pipeline.push(items[i], items[i].stamp_s)
+    return estimates + pipeline.flush()
+
+
 def ekf_series(
     model: BodyModel,
     frames: Sequence[MarkerFrame],
@@ -151,12 +164,7 @@ def ekf_series(
         config = smoothing_pipeline_config(config, model, SmoothingConfig())
     pipeline = Pipeline(model, config, gyro_bias if variant is not Variant.MARKERS else None)
     smoother = FixedIntervalSmoother(pipeline) if smoothed else None
-    items: list[MarkerFrame | ImuSample] = list(frames) if variant is Variant.MARKERS else [*frames, *imu_samples]
-    order = sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i))
-    estimates = []
-    for i in order:
-        estimates += pipeline.push(items[i], items[i].stamp_s)
-    estimates += pipeline.flush()
+    estimates = push_in_stamp_order(pipeline, frames, imu_samples)
     if not estimates:
         raise RuntimeError(f"variant {variant.value}: no estimate ({pipeline.status_message})")
     if smoother is not None:

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from biomech_ekf.bench import broad
-from biomech_ekf.bench.baselines import ekf_series, standard_pipeline
+from biomech_ekf.bench.baselines import ekf_series, push_in_stamp_order, standard_pipeline
 from biomech_ekf.bench.experiments import UNITS, rms_row
 from biomech_ekf.bench.results import write_json
 from biomech_ekf.estimation.ekf import FilterConfig
@@ -76,12 +76,8 @@ def smoothed_run(
         config = smoothing_pipeline_config(config, model, smoothing)
     pipeline = Pipeline(model, config, gyro_bias if variant is not Variant.MARKERS else None)
     smoother = FixedIntervalSmoother(pipeline)
-    items = list(frames) if variant is Variant.MARKERS else [*frames, *imu_samples]
-    order = sorted(range(len(items)), key=lambda i: (items[i].stamp_s, i))
     started = time.perf_counter()
-    for i in order:
-        pipeline.push(items[i], items[i].stamp_s)
-    pipeline.flush()
+    push_in_stamp_order(pipeline, frames, imu_samples)
     forward = time.perf_counter() - started
     smoothed = smoother.smoothed()
     return smoothed, smoother.stats, forward, time.perf_counter() - started - forward

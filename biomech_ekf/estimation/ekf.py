@@ -252,7 +252,7 @@ class MotionEKF:
             ceiling = np.where(ceiling > 1.0, ceiling * np.asarray(weights, dtype=float), ceiling)
         self._adaptive_ceiling = ceiling
         # the averaged ratio above which a density grows: 2, or the smoothed pass's own on the IMU coordinates
-        imu_grow = float(getattr(cfg, "adaptive_grow_ratio", _GROW_RATIO))
+        imu_grow = getattr(cfg, "adaptive_grow_ratio", None) or _GROW_RATIO
         self._grow_ratio = np.where(self._imu_coordinates, imu_grow, _GROW_RATIO)
 
     @staticmethod

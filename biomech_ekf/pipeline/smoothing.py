@@ -313,7 +313,7 @@ class SmoothingFilterConfig(FilterConfig):
     # noise may raise a density up to the causal filter's ceiling in absolute terms
     adaptive_ceiling_weights: tuple[float, ...] | None = None
     adaptive_imu_only: bool = False  # the adaptive noise only on the coordinates of segments with an IMU in use
-    adaptive_grow_ratio: float = 2.0  # a density grows while its averaged consistency ratio is above this (ekf.py)
+    adaptive_grow_ratio: float | None = None  # an IMU coordinate's density grows above this ratio (None: ekf.py's 2)
     stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
     long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
     long_gap_exponent: float = 2.5
@@ -369,7 +369,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
         adaptive_imu_only=imu_only,
-        adaptive_grow_ratio=smoothing.adaptive_grow_ratio if imu_only else 2.0,
+        adaptive_grow_ratio=smoothing.adaptive_grow_ratio if imu_only else None,
     )
     smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
     return smoothed
