@@ -82,10 +82,12 @@ fusion_node:
       marker_robust_scale: "markers_only"
       # A marker above marker_chi2 and this × the median NIS of its segment's markers is rejected. [runtime]
       outlier_ratio: 25.0
-      # Per-IMU NIS with accelerometers (χ²(6); 22.46 = 99.9 %) above which a sample is down-weighted; the first of a run beyond it is rejected as a spike. [runtime]
+      # Per-IMU NIS with accelerometers (χ²(6); 22.46 = 99.9 %) above which a sample is down-weighted; the first of a run beyond imu_spike_ratio × it is rejected as a spike. [runtime]
       imu_chi2: 22.46
       # As imu_chi2, for a gyro-only sample (χ²(3); 16.27 = 99.9 %). [runtime]
       gyro_chi2: 16.27
+      # An IMU sample whose previous sample was within the gate is an isolated spike (rejected, counted) above this × imu_chi2 (gyro_chi2); nearer it, it is down-weighted like the rest of a run beyond it. [runtime]
+      imu_spike_ratio: 10.0
       # Gyro samples at or above this magnitude on an axis are saturated and rejected (rad/s; 0 = unknown). [runtime]
       gyro_range_rad_s: 0.0
       # A gyro axis above this (rad/s) at a standard full scale (500-4000 deg/s), or at exactly its two previous values (then at that value too), is clipped: sample rejected (0 = off).

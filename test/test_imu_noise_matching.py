@@ -49,14 +49,16 @@ def test_gyro_noise_4x_the_configured_std_is_matched_and_the_estimate_improves(r
     """True gyro noise 0.04 rad/s against a configured 0.01: the gyro variance factor rises to
     ~16 × what the same filter matches on a gyro as noisy as configured (the residuals also carry
     the plant's own mismatch there: ~2), the accelerometer's (noise as configured) stays at 1, and
-    the rotation is estimated better than with the configured std (the old filter)."""
+    the rotation is estimated better than with the configured std (the old filter): 0.053° against
+    0.066° (0.098° when every first sample past the gate was rejected as a spike, imu_spike_ratio 1:
+    noise 4× the configured put many past it)."""
     fixed, _ = _run(rigid_body_model, 0.04, 0.15, CONFIGURED)
     matching = dataclasses.replace(CONFIGURED, imu_noise_gain=0.03)
     matched, scale = _run(rigid_body_model, 0.04, 0.15, matching)
     _, scale_as_configured = _run(rigid_body_model, 0.01, 0.15, matching)
     assert 10.0 < scale[0, 0] / scale_as_configured[0, 0] < 25.0, (scale, scale_as_configured)
     assert scale[0, 1] < 1.5
-    assert matched["position"] < 0.75 * fixed["position"], (matched, fixed)
+    assert matched["position"] < 0.9 * fixed["position"], (matched, fixed)
     assert matched["acceleration"] < 0.6 * fixed["acceleration"], (matched, fixed)
 
 

@@ -149,6 +149,30 @@ def test_an_isolated_gyro_spike_is_rejected_a_sustained_rotation_is_weighted(rig
     assert ekf.zd[3] > 0.1  # the root yaw rate moved toward the measured rotation
 
 
+def test_a_first_sample_just_past_the_gate_is_weighted_not_rejected(rigid_body_model: BodyModel) -> None:
+    """Only a first sample beyond imu_spike_ratio × the gate is a spike: one just past it (where
+    runs beyond the gate on real motion start) is down-weighted and used; the same sample is
+    rejected with the ratio at 1 (every first sample past the gate a spike)."""
+    reports = {}
+    for ratio in (1.0, 10.0):
+        ekf = _at_rest(rigid_body_model, FilterConfig(imu_spike_ratio=ratio))
+        noise = np.diag([0.01**2] * 3)[None]
+        ekf.predict(0.005)
+        ekf.update_imus(np.array([0]), np.zeros((1, 3)), None, noise)
+        ekf.predict(0.010)
+        mm = ekf.measurement_model
+        mm.update(ekf.z, ekf.zd, ekf.zdd, imu_derivatives=True)
+        predicted, H = mm.imu_jacobian_stack(np.array([0]), False)
+        S = H[0] @ ekf.P[: H.shape[2], : H.shape[2]] @ H[0].T + noise[0]
+        unit_nis = np.linalg.solve(S, np.array([0.0, 0.0, 1.0]))[2]
+        gyro = predicted.copy()
+        gyro[0, 2] += np.sqrt(3.0 * ekf.config.gate_chi2_gyro / unit_nis)  # ν = 3 × the gate
+        reports[ratio] = ekf.update_imus(np.array([0]), gyro, None, noise)
+        np.testing.assert_allclose(reports[ratio].nis, 3.0 * ekf.config.gate_chi2_gyro, rtol=1e-6)
+    assert reports[1.0].gated == [0] and reports[1.0].used == 0
+    assert reports[10.0].gated == [] and reports[10.0].used == 1 and reports[10.0].downweighted == 1
+
+
 def test_a_swapped_marker_is_rejected_the_others_are_used(full_body_model: BodyModel) -> None:
     model = full_body_model
     ekf = _at_rest(model)

@@ -46,8 +46,11 @@ not down-weighted for it. Only true outliers are rejected:
   its own segment (a swapped or ghost marker among good ones; a whole segment that moved faster
   than predicted is not an outlier). A marker rejected ``relock_frames`` frames in a row is
   accepted again;
-* an IMU sample beyond the threshold whose previous sample was within it (an isolated spike); a
-  second one in a row is real motion and is weighted, not rejected;
+* an IMU sample beyond ``imu_spike_ratio`` × the threshold whose previous sample was within it (an
+  isolated spike); a second one in a row is real motion and is weighted, not rejected, and so is a
+  first one nearer the threshold: most runs beyond it on real motion start there (BROAD 15: 1719 of
+  52 554 samples were rejected as spikes with a ratio of 1, their median ν 1.34 × the threshold; 7
+  with 10);
 * a gyro sample at or above ``gyro_range_rad_s`` (saturated; 0 = range unknown).
 
 Joint limits are soft: a coordinate past its URDF limit gets the pseudo-measurement
@@ -127,6 +130,7 @@ class FilterConfig:
     gate_marker_robust_scale: str = "markers_only"  # threshold × the frame's ν scale: markers_only|always|off
     gate_chi2_imu: float = 22.46  # χ²(6) at 99.9 %: one IMU sample with accelerometer
     gate_chi2_gyro: float = 16.27  # χ²(3) at 99.9 %: one gyro-only IMU sample (gyro variant)
+    imu_spike_ratio: float = 10.0  # the first IMU sample out of the gate is a spike (rejected) above this × it
     outlier_ratio: float = 25.0  # a marker above the gate and this × its segment's median NIS is rejected
     gyro_range_rad_s: float = 0.0  # gyro samples at or above this magnitude are saturated (0 = unknown)
     relock_frames: int = 20  # a marker rejected this many frames in a row is accepted again
@@ -682,7 +686,8 @@ class MotionEKF:
         threshold = cfg.gate_chi2_imu if with_accel else cfg.gate_chi2_gyro
         beyond = nis > threshold
         streak = self._imu_gated_streak
-        spike = beyond & (streak[imu_indices] == 0)  # the first sample out of the gate: a spike, until the next
+        # the first sample out of the gate, far enough out: a spike, until the next
+        spike = beyond & (streak[imu_indices] == 0) & (nis > cfg.imu_spike_ratio * threshold)
         streak[imu_indices] = np.where(beyond, streak[imu_indices] + 1, 0)
         saturated = np.zeros(count, dtype=bool)
         if cfg.gyro_range_rad_s > 0.0:

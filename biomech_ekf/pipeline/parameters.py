@@ -211,13 +211,20 @@ PARAMETERS: tuple[Parameter, ...] = (
         "gating.imu_chi2",
         _F.gate_chi2_imu,
         "Per-IMU NIS with accelerometers (χ²(6); 22.46 = 99.9 %) above which a sample is down-weighted; "
-        "the first of a run beyond it is rejected as a spike.",
+        "the first of a run beyond imu_spike_ratio × it is rejected as a spike.",
         True,
     ),
     Parameter(
         "gating.gyro_chi2",
         _F.gate_chi2_gyro,
         "As imu_chi2, for a gyro-only sample (χ²(3); 16.27 = 99.9 %).",
+        True,
+    ),
+    Parameter(
+        "gating.imu_spike_ratio",
+        _F.imu_spike_ratio,
+        "An IMU sample whose previous sample was within the gate is an isolated spike (rejected, counted) "
+        "above this × imu_chi2 (gyro_chi2); nearer it, it is down-weighted like the rest of a run beyond it.",
         True,
     ),
     Parameter(
@@ -627,6 +634,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "gating.marker_robust_scale": (FilterConfig, "gate_marker_robust_scale"),
     "gating.imu_chi2": (FilterConfig, "gate_chi2_imu"),
     "gating.gyro_chi2": (FilterConfig, "gate_chi2_gyro"),
+    "gating.imu_spike_ratio": (FilterConfig, "imu_spike_ratio"),
     "gating.open_above_m": (FilterConfig, "gate_open_above_m"),
     "process_noise.adaptation_gain": (FilterConfig, "adaptation_gain"),
     "noise.marker_matching_gain": (FilterConfig, "marker_noise_gain"),
