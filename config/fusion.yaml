@@ -57,8 +57,14 @@ fusion_node:
       adaptation_gain: 0.1
       # A coordinate no update informed for this long is unobserved (s; must exceed the marker period). [runtime]
       unobserved_after_s: 0.02
-      # Time constant of the velocity and acceleration of an unobserved coordinate decaying to 0 (s). [runtime]
+      # Time constant of the velocity and acceleration of an unobserved coordinate decaying to 0, before any motion of it was seen or with unobserved_decay_motion_ratio 0 (s). [runtime]
       unobserved_decay_s: 0.05
+      # > 0: that time constant is this × σ(ż)/σ(z̈) of the coordinate's motion while observed (1/ω for a motion at ω rad/s): fast motion held sooner, slow motion carried on longer (0 = unobserved_decay_s). [runtime]
+      unobserved_decay_motion_ratio: 0.4
+      # The longest decay time constant unobserved_decay_motion_ratio gives (s). [runtime]
+      unobserved_decay_max_s: 0.3
+      # Window of the running σ(ż), σ(z̈) of each coordinate while observed (s). [runtime]
+      unobserved_motion_window_s: 1.0
     limits:
       # Std (rad or m) of the soft URDF-limit pseudo-measurement on unobserved coordinates past a limit (0 = off). [runtime]
       joint_std: 0.05

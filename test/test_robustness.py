@@ -97,6 +97,39 @@ def test_markers_only_gaps_stay_near_holding_the_last_pose(full_body_model: Body
     assert not ekf.unobserved.any(), "observed again after the gaps"
 
 
+
+@pytest.mark.parametrize("speed_factor", [1.0, 4.0])
+def test_the_decay_follows_the_motion_seen_before_a_total_marker_loss(
+    rigid_body_model: BodyModel, speed_factor: float
+) -> None:
+    """All markers of a tumbling rigid body lost for 0.5 s, no IMU: its rates decay with a time
+    constant of the motion seen before (0.4 × σ(ż)/σ(z̈)): at 4× the stress motion's speed
+    (≈ 9 rad/s) shorter than the fixed 0.05 s, so the estimate moves less from its last pose; at
+    1× longer, so it carries the motion on further."""
+    start, length = 5.0, 0.5
+    config = SimulationConfig(
+        duration_s=7.0, seed=1, still_s=1.0, motion_style="stress", speed_factor=speed_factor,
+        include_cluster_markers=False, gaps=(("all", start, length),),
+    )  # fmt: skip
+    session = simulate_session(rigid_body_model, config)
+    rotation = slice(3, 6)
+
+    def travel_rad(filter_config: FilterConfig) -> float:
+        series, pipeline = ekf_series(
+            rigid_body_model, session.marker_frames, [], Variant.MARKERS, None, PipelineConfig(filter=filter_config)
+        )
+        assert pipeline.stats.resets == 0
+        inside = (series.times_s >= start) & (series.times_s < start + length)
+        last = np.flatnonzero(series.times_s < start)[-1]
+        return float(np.abs(series.position[inside][:, rotation] - series.position[last, rotation]).max())
+
+    following = travel_rad(FilterConfig())
+    fixed = travel_rad(FilterConfig(unobserved_decay_motion_ratio=0.0))
+    if speed_factor > 1.0:
+        assert following < 0.8 * fixed, (following, fixed)
+    else:
+        assert following > 1.1 * fixed, (following, fixed)
+
 def test_a_non_physical_estimate_is_never_published(full_body_model: BodyModel) -> None:
     """With a torque bound below what gait needs, every estimate past it is withheld, the filter
     re-initialises from the markers, and the reason is counted."""

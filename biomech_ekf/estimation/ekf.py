@@ -21,9 +21,11 @@ noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the config
   ``adaptive_imu_only``, ``adaptive_grow_ratio``, ``adaptive_ceiling_weights``);
 * **bounded extrapolation**: a coordinate that no update has informed (neither its position nor
   its velocity block, see :meth:`MotionEKF._track_information`) for ``unobserved_after_s`` has its
-  velocity and acceleration decay with time constant ``unobserved_decay_s`` (an integrated
-  Ornstein–Uhlenbeck / Singer plant, F ← D F with ``D = diag(1, e^{−dt/τ}, e^{−dt/τ})``), so a
-  segment whose markers vanish stays near its last pose instead of flying away.
+  velocity and acceleration decay with a time constant τ (an integrated Ornstein–Uhlenbeck /
+  Singer plant, F ← D F with ``D = diag(1, e^{−dt/τ}, e^{−dt/τ})``), so a segment whose markers
+  vanish stays near its last pose instead of flying away: τ = ``unobserved_decay_motion_ratio`` ×
+  σ(ż)/σ(z̈) of the coordinate's motion before the gap, shorter for faster motion
+  (:meth:`MotionEKF._decay_time_constants`).
 
 Marker update (markers depend on z only, ``H = [H_z, 0, 0]``), with diagonal ``R`` and
 ``C = P[:, :n]``, by the Woodbury / push-through identity every matrix stays n×n::
@@ -122,7 +124,10 @@ class FilterConfig:
     imu_noise_scale_min: float = 1.0  # smallest factor on an IMU's configured (or message) variances
     imu_noise_scale_max: float = 100.0  # largest factor on them
     unobserved_after_s: float = 0.02  # no update informed a coordinate for this long: unobserved (> marker period)
-    unobserved_decay_s: float = 0.05  # time constant of ż, z̈ decaying toward 0 while unobserved
+    unobserved_decay_s: float = 0.05  # time constant of ż, z̈ decaying toward 0 while unobserved (no motion seen yet)
+    unobserved_decay_motion_ratio: float = 0.4  # > 0: that time constant is this × σ(ż)/σ(z̈) of the observed motion
+    unobserved_decay_max_s: float = 0.3  # the longest such time constant
+    unobserved_motion_window_s: float = 1.0  # σ(ż), σ(z̈): running over this window while observed
     joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
     joint_limit_margin_rad: float = 0.5  # beyond a limit by more than this (~29°), pulled back even if observed
     posture_prior_std_rad: float = 1.0  # each marker update's weak prior on neutral joint angles (0 = none)
@@ -170,6 +175,7 @@ class FilterSnapshot:
     marker_noise_scale: float = 1.0
     joint_charts: dict[str, ChartState] | None = None  # the joint charts' (by chart name)
     imu_noise_scale: np.ndarray | None = None  # (IMUs, 2): matched factor on gyro, accel variances
+    motion: np.ndarray | None = None  # (3, n): E[ż²], E[z̈²] while observed, their averaging weight
 
 
 @dataclass
@@ -288,7 +294,9 @@ class MotionEKF:
         self.plant.jerk_psd = self._base_jerk_psd.copy()
         window = getattr(self.config, "stationary_gap_window_s", 0.0)
         # per coordinate: mean squares of ż and z̈ while observed, the averaging weight so far
-        self._motion = np.zeros((3, n)) if window > 0.0 else None  # (the smoothed pass only)
+        # (the smoothed pass's stationary gaps, the decay time constants of the motion)
+        tracked = window > 0.0 or self.config.unobserved_decay_motion_ratio > 0.0
+        self._motion = np.zeros((3, n)) if tracked else None
 
     @property
     def initialised(self) -> bool:
@@ -343,6 +351,7 @@ class MotionEKF:
             self.marker_noise_scale,
             joint_charts={c.name: c.state() for c in self.charts.joints},
             imu_noise_scale=self.imu_noise_scale.copy(),
+            motion=None if self._motion is None else self._motion.copy(),
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -357,6 +366,8 @@ class MotionEKF:
         self.marker_noise_scale = snapshot.marker_noise_scale
         if snapshot.imu_noise_scale is not None and snapshot.imu_noise_scale.shape == self.imu_noise_scale.shape:
             self.imu_noise_scale = snapshot.imu_noise_scale.copy()
+        if snapshot.motion is not None and self._motion is not None and snapshot.motion.shape == self._motion.shape:
+            self._motion = snapshot.motion.copy()
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
         states = dict(snapshot.joint_charts or {})
         if self.chart is not None and snapshot.chart is not None:
@@ -392,17 +403,16 @@ class MotionEKF:
                 # F ← D F, D = diag(1, e^{−dt/τ}, e^{−dt/τ}) on the unobserved coordinates.
                 decay = np.ones(3 * self.n)
                 # τ per unobserved coordinate: the configured one, or per gap (the smoothed pass, pipeline/smoothing.py)
-                tau = np.full(int(unobserved.sum()), self.config.unobserved_decay_s)
-                if self.gap_decay_s is not None:
-                    tau = np.asarray(self.gap_decay_s(float(time_s)), dtype=float)[unobserved]
+                tau = self._decay_time_constants(float(time_s), unobserved)
                 factor = np.exp(-dt / tau)
                 decay[self.n :][np.tile(unobserved, 2)] = np.tile(factor, 2)
                 x = x * decay
                 P = P * np.outer(decay, decay)
-                # the long gaps (a shorter decay than the configured): a stationary model (_stationary_gap)
-                stationary = tau < self.config.unobserved_decay_s
-                if self._motion is not None and stationary.any():
-                    x, P = self._stationary_gap(x, P, dt, unobserved, stationary, decay)
+                if self.gap_decay_s is not None and self._motion is not None:
+                    # the long gaps (a shorter decay than the configured): a stationary model (_stationary_gap)
+                    stationary = tau < self.config.unobserved_decay_s
+                    if stationary.any():
+                        x, P = self._stationary_gap(x, P, dt, unobserved, stationary, decay)
             if self._motion is not None:
                 self._observe_motion(dt, None if decay is None else ~unobserved)
             if self.observer is not None:  # x⁻ = D F x, P⁻ = D (F P Fᵀ + Q) D, before any re-centring
@@ -412,13 +422,38 @@ class MotionEKF:
             self._informed_s += dt
             self.time_s = float(time_s)
 
+    def _decay_time_constants(self, time_s: float, unobserved: np.ndarray) -> np.ndarray:
+        """τ of each unobserved coordinate's rates decaying toward 0 (``D = e^{−dt/τ}``).
+
+        The smoothed pass's schedule when it has one (per gap, pipeline/smoothing.py); else
+        ``unobserved_decay_motion_ratio`` × σ(ż_j)/σ(z̈_j) of the coordinate's motion while it was
+        observed (``1/ω`` for a motion at ω rad/s), within [``_DECAY_MIN_S``, ``unobserved_decay_max_s``];
+        ``unobserved_decay_s`` before any motion was seen (or with the ratio 0). A fixed τ fits one
+        speed: the decayed extrapolation travels ≈ ż τ + z̈ τ², which at 0.05 s took a rigid body
+        tumbling at 9 rad/s (the stress motion at 4×, markers only, all markers lost) 40–47° from its
+        last pose, 25–48 % further from the truth than holding that pose, while slower motion
+        (1×) is bridged better with a longer memory (docs/benchmarks.md, section 2b)."""
+        cfg = self.config
+        if self.gap_decay_s is not None:
+            return np.asarray(self.gap_decay_s(time_s), dtype=float)[unobserved]
+        tau = np.full(int(unobserved.sum()), cfg.unobserved_decay_s)
+        if cfg.unobserved_decay_motion_ratio > 0.0 and self._motion is not None:
+            mean_square = self._motion[:, unobserved]  # E[ż²], E[z̈²], averaging weight
+            seen = (mean_square[2] > 0.0) & (mean_square[1] > 0.0)
+            ratio = np.sqrt(mean_square[0, seen] / mean_square[1, seen])
+            tau[seen] = np.clip(cfg.unobserved_decay_motion_ratio * ratio, _DECAY_MIN_S, cfg.unobserved_decay_max_s)
+        return tau
+
     def _observe_motion(self, dt: float, observed: np.ndarray | None = None) -> None:
-        """Running mean squares (window ``stationary_gap_window_s``) of the observed coordinates'
-        ż and z̈ (from the posterior): the variances of their motion for :meth:`_stationary_gap`."""
+        """Running mean squares of the observed coordinates' ż and z̈ (from the posterior), over
+        ``stationary_gap_window_s`` in the smoothed pass (the variances of their motion for
+        :meth:`_stationary_gap`), else over ``unobserved_motion_window_s`` (their decay time
+        constants, :meth:`_decay_time_constants`)."""
         n, motion = self.n, self._motion
         assert motion is not None
         columns = slice(None) if observed is None else observed
-        step = dt / self.config.stationary_gap_window_s  # type: ignore[attr-defined]
+        window = getattr(self.config, "stationary_gap_window_s", 0.0) or self.config.unobserved_motion_window_s
+        step = dt / window
         weight = np.minimum(motion[2, columns] + step, 1.0)  # a plain average until the window is full
         gain = step / weight
         motion[2, columns] = weight
@@ -881,6 +916,10 @@ class MotionEKF:
         self._informed_variance = np.where(informed_blocks, posterior_variance[: 2 * n], self._informed_variance)
         informed = informed_blocks[:n] | informed_blocks[n:]
         self._informed_s[informed] = 0.0
+
+
+#: the shortest decay time constant of the motion's (below a marker period the decay is a hold)
+_DECAY_MIN_S = 0.005
 
 
 def _lower_quartile(values: np.ndarray) -> float:

@@ -150,7 +150,28 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "process_noise.unobserved_decay_s",
         _F.unobserved_decay_s,
-        "Time constant of the velocity and acceleration of an unobserved coordinate decaying to 0 (s).",
+        "Time constant of the velocity and acceleration of an unobserved coordinate decaying to 0, "
+        "before any motion of it was seen or with unobserved_decay_motion_ratio 0 (s).",
+        True,
+    ),
+    Parameter(
+        "process_noise.unobserved_decay_motion_ratio",
+        _F.unobserved_decay_motion_ratio,
+        "> 0: that time constant is this × σ(ż)/σ(z̈) of the coordinate's motion while observed (1/ω for "
+        "a motion at ω rad/s): fast motion held sooner, slow motion carried on longer (0 = unobserved_decay_s).",
+        True,
+        True,
+    ),
+    Parameter(
+        "process_noise.unobserved_decay_max_s",
+        _F.unobserved_decay_max_s,
+        "The longest decay time constant unobserved_decay_motion_ratio gives (s).",
+        True,
+    ),
+    Parameter(
+        "process_noise.unobserved_motion_window_s",
+        _F.unobserved_motion_window_s,
+        "Window of the running σ(ż), σ(z̈) of each coordinate while observed (s).",
         True,
     ),
     Parameter(
@@ -644,6 +665,9 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "noise.imu_matching_max_scale": (FilterConfig, "imu_noise_scale_max"),
     "process_noise.unobserved_after_s": (FilterConfig, "unobserved_after_s"),
     "process_noise.unobserved_decay_s": (FilterConfig, "unobserved_decay_s"),
+    "process_noise.unobserved_decay_motion_ratio": (FilterConfig, "unobserved_decay_motion_ratio"),
+    "process_noise.unobserved_decay_max_s": (FilterConfig, "unobserved_decay_max_s"),
+    "process_noise.unobserved_motion_window_s": (FilterConfig, "unobserved_motion_window_s"),
     "limits.joint_std": (FilterConfig, "joint_limit_std"),
     "limits.margin_rad": (FilterConfig, "joint_limit_margin_rad"),
     "limits.posture_prior_std_rad": (FilterConfig, "posture_prior_std_rad"),

@@ -355,6 +355,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
     if not smoothing.adaptive_process_noise and not imu_only:
         values["adaptive_process_noise_max"] = 1.0
     values["unobserved_decay_s"] = smoothing.unobserved_decay_s
+    values["unobserved_decay_motion_ratio"] = 0.0  # its own memory and gap schedule (long_gap_s)
     weights = None
     if smoothing.inertia_reference_kg_m2 > 0.0:
         weights = tuple(
