@@ -97,7 +97,6 @@ def test_markers_only_gaps_stay_near_holding_the_last_pose(full_body_model: Body
     assert not ekf.unobserved.any(), "observed again after the gaps"
 
 
-
 @pytest.mark.parametrize("speed_factor", [1.0, 4.0])
 def test_the_decay_follows_the_motion_seen_before_a_total_marker_loss(
     rigid_body_model: BodyModel, speed_factor: float
@@ -129,6 +128,7 @@ def test_the_decay_follows_the_motion_seen_before_a_total_marker_loss(
         assert following < 0.8 * fixed, (following, fixed)
     else:
         assert following > 1.1 * fixed, (following, fixed)
+
 
 def test_a_non_physical_estimate_is_never_published(full_body_model: BodyModel) -> None:
     """With a torque bound below what gait needs, every estimate past it is withheld, the filter
