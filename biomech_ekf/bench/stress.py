@@ -38,7 +38,12 @@ mm, gyro bias rad/s).
 Table B: BROAD trials 02 and 15 (:func:`.broad.run_broad`) with the *default* ``FilterConfig()``
 instead of :data:`.broad.BROAD_FILTER`, gaps 1, 2, 5 and 10 s; skipped when the data is absent.
 
-``python -m biomech_ekf.bench.stress [--quick]`` prints both tables (quick: about a minute on
+Table C, total marker loss without IMUs (:func:`run_total_loss`): the hand-held rigid body in the
+stress style at 1×–4× (up to ≈ 9 rad/s), markers only, every marker gone for 0.25, 0.5, 1 and 2 s,
+three times each, three seeds; the rotation RMS inside the gaps against holding the filter's own
+last estimate from each gap's start (what the issue asks the decay to stay within).
+
+``python -m biomech_ekf.bench.stress [--quick]`` prints the three tables (quick: about a minute on
 two cores, full: about four); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``stress``.
 """
 
@@ -76,6 +81,8 @@ IMU_OFFSET_M = (0.02, 0.04)
 CALIBRATION_TRIM_S = 0.2  # the static window is the still stand less this at each end
 METHODS = ("pipeline", "markers", "gyro", "full")
 SMOOTHED = "sm. full"  # replay --smooth, full variant, default smoothing.* (not in --quick)
+TOTAL_LOSS_GAPS_S = (0.25, 0.5, 1.0, 2.0)
+TOTAL_LOSS_SPACING_S = 3.0  # a gap starts every 3 s, the first at 2 s
 BROAD_TRIALS = ("02", "15")
 BROAD_GAPS_S = (1.0, 2.0, 5.0, 10.0)
 
@@ -336,8 +343,54 @@ def run_case(case: StressCase, duration_s: float, methods: tuple[str, ...] = MET
     return summary, rows
 
 
+def run_total_loss(quick: bool) -> list[dict]:
+    """Table C (module docstring): rotation RMS (°) in total-loss gaps, markers only, against holding
+    the filter's last estimate; one row per speed factor."""
+    model = BodyModel.load(default_model_file().parent / "rigid_body" / "rigid_body.yaml")
+    speeds, seeds = ((2.0, 4.0), (1,)) if quick else ((1.0, 2.0, 3.0, 4.0), (1, 2, 3))
+    gaps = [(2.0 + TOTAL_LOSS_SPACING_S * k, TOTAL_LOSS_GAPS_S[k % 4]) for k in range(12)]
+    duration_s = gaps[-1][0] + gaps[-1][1] + 2.0
+    print(
+        "\n## Stress C. Total marker loss, markers only: the hand-held rigid body in the stress style, "
+        f"{duration_s:g} s sessions, every marker gone for {', '.join(f'{g:g}' for g in TOTAL_LOSS_GAPS_S)} s ×3, "
+        f"seeds {', '.join(map(str, seeds))}; rotation RMS in the gaps (°), filter / holding its last estimate"
+    )
+    gap_columns = "".join(f"{f'{g:g} s gap':>17}" for g in TOTAL_LOSS_GAPS_S)
+    print(f"{'speed':<8}{'peak rad/s':>11}{gap_columns}{'resets':>8}")
+    rows = []
+    for speed in speeds:
+        errors: dict[float, tuple[list[np.ndarray], list[np.ndarray]]] = {g: ([], []) for g in TOTAL_LOSS_GAPS_S}
+        peak, resets = 0.0, 0
+        for seed in seeds:
+            config = SimulationConfig(
+                duration_s=duration_s, seed=seed, still_s=1.0, motion_style="stress", speed_factor=speed,
+                include_cluster_markers=False, gaps=tuple(("all", start, length) for start, length in gaps),
+            )  # fmt: skip
+            session = simulate_session(model, config)
+            truth = session.truth_series()
+            peak = max(peak, max(float(np.linalg.norm(s.angular_velocity_rad_s)) for s in session.imu_samples))
+            series, pipeline = ekf_series(model, session.marker_frames, [], Variant.MARKERS, None, PipelineConfig())
+            resets += pipeline.stats.resets
+            rotation = [j for j, group in enumerate(model.coordinate_groups) if group == GROUP_ROOT_ROTATION]
+            true_z = truth.position[np.searchsorted(truth.times_s, series.times_s)][:, rotation]
+            for start, length in gaps:
+                inside = (series.times_s >= start) & (series.times_s < start + length)
+                last = np.flatnonzero(series.times_s < start)[-1]
+                errors[length][0].append(series.position[inside][:, rotation] - true_z[inside])
+                errors[length][1].append(series.position[last, rotation] - true_z[inside])
+        row: dict[str, Any] = {"speed_factor": speed, "peak_gyro_rad_s": peak, "resets": resets}
+        cells = []
+        for length, (filtered, held) in errors.items():
+            rms = [math.degrees(float(np.sqrt(np.mean(np.concatenate(e) ** 2)))) for e in (filtered, held)]
+            row[f"gap_{length:g}_s"] = {"filter_deg": rms[0], "hold_deg": rms[1]}
+            cells.append(f"{rms[0]:8.2f} /{rms[1]:6.2f}")
+        rows.append(row)
+        print(f"{speed:<8g}{peak:>11.1f}" + "".join(f"{c:>17}" for c in cells) + f"{resets:>8}")
+    return rows
+
+
 def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict:
-    """Both tables of the stress suite (module docstring); a JSON-able dict of their figures."""
+    """The three tables of the stress suite (module docstring); a JSON-able dict of their figures."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     duration_s = 8.0 if quick else 12.0
@@ -375,7 +428,8 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
         png_name="bench_stress_broad.png",
         smoothed=not quick,
     )
-    return {"duration_s": duration_s, "cases": cases, "rows": rows, "broad": broad_result}
+    total_loss = run_total_loss(quick)
+    return {"duration_s": duration_s, "cases": cases, "rows": rows, "broad": broad_result, "total_loss": total_loss}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
