@@ -402,7 +402,7 @@ class MotionEKF:
             if unobserved.any():
                 # F ← D F, D = diag(1, e^{−dt/τ}, e^{−dt/τ}) on the unobserved coordinates.
                 decay = np.ones(3 * self.n)
-                # τ per unobserved coordinate: the configured one, or per gap (the smoothed pass, pipeline/smoothing.py)
+                # τ per unobserved coordinate: of its motion, or per gap (the smoothed pass, pipeline/smoothing.py)
                 tau = self._decay_time_constants(float(time_s), unobserved)
                 factor = np.exp(-dt / tau)
                 decay[self.n :][np.tile(unobserved, 2)] = np.tile(factor, 2)
@@ -432,7 +432,7 @@ class MotionEKF:
         speed: the decayed extrapolation travels ≈ ż τ + z̈ τ², which at 0.05 s took a rigid body
         tumbling at 9 rad/s (the stress motion at 4×, markers only, all markers lost) 40–47° from its
         last pose, 25–48 % further from the truth than holding that pose, while slower motion
-        (1×) is bridged better with a longer memory (docs/benchmarks.md, section 2b)."""
+        (1×) is bridged better with a longer memory (docs/benchmarks.md, section 6c, Stress C)."""
         cfg = self.config
         if self.gap_decay_s is not None:
             return np.asarray(self.gap_decay_s(time_s), dtype=float)[unobserved]
