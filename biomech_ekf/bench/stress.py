@@ -113,10 +113,15 @@ class CalibrationErrors:
     gyro_bias_rad_s: float
 
 
+def _rigid_body_file() -> Path:
+    """The shipped rigid-body model (the hand-held object)."""
+    return default_model_file().parent / "rigid_body" / "rigid_body.yaml"
+
+
 def stress_cases(quick: bool) -> list[StressCase]:
     """The suite's sessions (see the module docstring)."""
     full_body = default_model_file()
-    rigid = full_body.parent / "rigid_body" / "rigid_body.yaml"
+    rigid = _rigid_body_file()
     speeds = (1.0, 2.0) if quick else (1.0, 2.0, 3.0)
     seeds = (1,) if quick else (1, 2)
     cases = [StressCase("stress", full_body, speed, seed) for speed in speeds for seed in seeds]
@@ -346,7 +351,8 @@ def run_case(case: StressCase, duration_s: float, methods: tuple[str, ...] = MET
 def run_total_loss(quick: bool) -> list[dict]:
     """Table C (module docstring): rotation RMS (°) in total-loss gaps, markers only, against holding
     the filter's last estimate; one row per speed factor."""
-    model = BodyModel.load(default_model_file().parent / "rigid_body" / "rigid_body.yaml")
+    model = BodyModel.load(_rigid_body_file())
+    rotation = [j for j, group in enumerate(model.coordinate_groups) if group == GROUP_ROOT_ROTATION]
     speeds, seeds = ((2.0, 4.0), (1,)) if quick else ((1.0, 2.0, 3.0, 4.0), (1, 2, 3))
     gaps = [(2.0 + TOTAL_LOSS_SPACING_S * k, TOTAL_LOSS_GAPS_S[k % 4]) for k in range(12)]
     duration_s = gaps[-1][0] + gaps[-1][1] + 2.0
@@ -371,7 +377,6 @@ def run_total_loss(quick: bool) -> list[dict]:
             peak = max(peak, max(float(np.linalg.norm(s.angular_velocity_rad_s)) for s in session.imu_samples))
             series, pipeline = ekf_series(model, session.marker_frames, [], Variant.MARKERS, None, PipelineConfig())
             resets += pipeline.stats.resets
-            rotation = [j for j, group in enumerate(model.coordinate_groups) if group == GROUP_ROOT_ROTATION]
             true_z = truth.position[np.searchsorted(truth.times_s, series.times_s)][:, rotation]
             for start, length in gaps:
                 inside = (series.times_s >= start) & (series.times_s < start + length)
