@@ -406,6 +406,36 @@ def test_a_late_marker_frame_is_counted_or_inserted_by_smooth_lagged_data(
         assert len(latest) == len(reference) - 1
 
 
+def test_a_late_frame_before_a_total_marker_loss_is_re_filtered_as_in_order(rigid_body_model: BodyModel) -> None:
+    """Markers only, the last frame before every marker is lost arrives 0.2 s late: re-filtered from
+    history, the gap's decay (its time constant from the motion seen before, in the snapshot) gives
+    exactly the in-order estimates."""
+    from biomech_ekf.simulation.session import SimulationConfig, simulate_session
+
+    config = SimulationConfig(duration_s=4.0, seed=5, motion_style="stress", gaps=(("all", 3.0, 0.4),))
+    frames = simulate_session(rigid_body_model, config).marker_frames
+    last_before = max(f.stamp_s for f in frames if f.stamp_s < 3.0 - 1e-9)
+    alignment = AlignmentConfig(max_delay_s=0.05, smooth_lagged_data=True, history_length_s=0.5)
+
+    def run(delay_s: float) -> tuple[Pipeline, dict[float, np.ndarray]]:
+        pipeline = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.MARKERS, alignment=alignment))
+        latest = {}
+        arrivals = [(f.stamp_s + (delay_s if f.stamp_s == last_before else 0.0), f) for f in frames]
+        for arrival, frame in sorted(arrivals, key=lambda a: a[0]):
+            for estimate in pipeline.push(frame, arrival):
+                latest[estimate.stamp_s] = estimate.position
+        for estimate in pipeline.flush():
+            latest[estimate.stamp_s] = estimate.position
+        return pipeline, latest
+
+    _, reference = run(0.0)
+    pipeline, latest = run(0.2)
+    assert pipeline.stats.late_replayed == 1
+    assert latest.keys() == reference.keys()
+    gap = [t for t in reference if 3.0 <= t < 3.4]
+    assert gap and max(np.abs(latest[t] - reference[t]).max() for t in reference) < 1e-9
+
+
 def test_a_marker_frame_is_released_after_the_imu_samples_of_its_stamp() -> None:
     """The estimate emitted at a marker frame must include the IMU samples of that instant."""
     aligner: TimeAligner[str] = TimeAligner(AlignmentConfig())
