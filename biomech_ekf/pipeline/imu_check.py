@@ -54,6 +54,9 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.geometry import rotation_angle, rotation_exp
 from biomech_ekf.model.body_model import BodyModel
 
+#: gyro stamps kept before they are folded into the turns without waiting for a fit
+_MAX_PENDING_STAMPS = 128
+
 
 @dataclass(frozen=True)
 class ImuCheckConfig:
@@ -117,6 +120,7 @@ class ImuDisagreement:
         self._imu_turn = np.tile(np.eye(3), (count, 1, 1))  # each IMU's rotation since the last fit
         self._imu_stamp_s = np.full(count, math.nan)  # its last sample
         self._imu_measured = np.zeros(count, dtype=bool)  # it sent samples since the last fit
+        self._pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, IMUs, gyro) not yet in the turns
         self._orientation = np.tile(np.eye(3), (len(segments), 1, 1))
         self._fitted = np.zeros(len(segments), dtype=bool)
         self._fit_s = -math.inf
@@ -130,6 +134,7 @@ class ImuDisagreement:
         self._imu_turn[:] = np.eye(3)
         self._imu_stamp_s[:] = math.nan
         self._imu_measured[:] = False
+        self._pending.clear()
         self._fitted[:] = False
         self._fit_s = -math.inf
         self._error[:] = 0.0
@@ -138,21 +143,55 @@ class ImuDisagreement:
         self._window_start_s = math.nan
 
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
-        """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``: each IMU's
-        rotation since its previous sample, ``exp([ω]× dt)`` (Rodrigues), appended to its turn."""
+        """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``; kept until the
+        next fit needs the turns (:meth:`_integrate`), the arrays as given (not copied)."""
         if self.config.window_s <= 0.0:
             return
-        dt = stamp_s - self._imu_stamp_s[imus]
+        self._pending.append((stamp_s, imus, gyro_rad_s))
+        if len(self._pending) >= _MAX_PENDING_STAMPS:  # no marker frame for a while: bounded memory
+            self._integrate()
+
+    def _integrate(self) -> None:
+        """Append the pending samples to each IMU's turn: per sample its rotation since the IMU's
+        previous sample, ``exp([ω]× dt)`` (Rodrigues; dt = 0 where the gap to the previous sample is
+        not in (0, ``interval_s``]), all at once, then each IMU's in stamp order by pairwise products
+        (⌈log₂ k⌉ batched products for k samples, not k; the same rotation to rounding)."""
+        if not self._pending:
+            return
+        stamps = np.concatenate([np.full(len(imus), stamp) for stamp, imus, _ in self._pending])
+        imus = np.concatenate([imus for _, imus, _ in self._pending])
+        gyro = np.concatenate([gyro for _, _, gyro in self._pending])
+        self._pending.clear()
+        order = np.argsort(imus, kind="stable")  # by IMU, each IMU's samples in stamp order
+        imus, stamps, gyro = imus[order], stamps[order], gyro[order]
+        first = np.ones(imus.size, dtype=bool)
+        first[1:] = imus[1:] != imus[:-1]
+        previous = np.empty_like(stamps)
+        previous[1:] = stamps[:-1]
+        previous[first] = self._imu_stamp_s[imus[first]]
+        dt = stamps - previous
         dt = np.where(np.isfinite(dt) & (dt > 0.0) & (dt <= self.config.interval_s), dt, 0.0)
-        self._imu_stamp_s[imus] = stamp_s
-        self._imu_turn[imus] = self._imu_turn[imus] @ rotation_exp(gyro_rad_s * dt[:, None])
-        self._imu_measured[imus] |= dt > 0.0
+        last = np.ones(imus.size, dtype=bool)
+        last[:-1] = first[1:]
+        self._imu_stamp_s[imus[last]] = stamps[last]
+        np.logical_or.at(self._imu_measured, imus, dt > 0.0)
+        group = np.cumsum(first) - 1  # each sample's IMU group, and its place in it
+        place = np.arange(imus.size) - np.flatnonzero(first)[group]
+        turns = np.tile(np.eye(3), (int(group[-1]) + 1, int(place.max()) + 1, 1, 1))
+        turns[group, place] = rotation_exp(gyro * dt[:, None])
+        while turns.shape[1] > 1:  # pairwise, keeping the order: (R₁ R₂)(R₃ R₄)…
+            if turns.shape[1] % 2:
+                turns = np.concatenate([turns, np.tile(np.eye(3), (turns.shape[0], 1, 1, 1))], axis=1)
+            turns = turns[:, 0::2] @ turns[:, 1::2]
+        owners = imus[first]
+        self._imu_turn[owners] = self._imu_turn[owners] @ turns[:, 0]
 
     def add_markers(self, stamp_s: float, indices: np.ndarray, positions_m: np.ndarray) -> list[Disagreement]:
         """A marker frame's visible markers (model indices, world positions); at the end of a
         window, the IMUs found disagreeing (then a new window starts)."""
         if self.config.window_s <= 0.0 or stamp_s - self._fit_s < self.config.interval_s:
             return []
+        self._integrate()
         orientation, fitted = self._fit(indices, positions_m)
         interval_s = stamp_s - self._fit_s
         both = fitted & self._fitted
