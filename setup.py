@@ -40,6 +40,7 @@ setup(
         "numpy>=1.24",
         "scipy>=1.10",
         "pin>=3.0",
+        "numba>=0.59",  # the compiled per-sensor kernels of the update (biomech_ekf/*/kernels, *_equations)
         "rosbags>=0.10",
         "pyyaml>=6.0",
         "threadpoolctl>=3.1",

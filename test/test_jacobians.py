@@ -125,8 +125,8 @@ def test_gravity_from_the_root_translation_columns_equals_the_one_from_the_place
     state = [rng.normal(0, 0.6, n), rng.normal(0, 2.0, n), rng.normal(0, 10.0, n)]
     imus = np.arange(len(full_body_model.imus))
     shortcut, general = MeasurementModel(full_body_model), MeasurementModel(full_body_model)
-    assert shortcut._world_translation_columns is not None
-    general._world_translation_columns = None
+    assert shortcut._world_translation_columns.size == 3
+    general._world_translation_columns = np.empty(0, dtype=np.int64)
     for mm in (shortcut, general):
         mm.update(*state, imu_derivatives=True)
     for a, b in zip(shortcut.imu_jacobian_stack(imus, True), general.imu_jacobian_stack(imus, True), strict=True):

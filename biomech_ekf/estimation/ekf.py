@@ -74,6 +74,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.linalg import lapack
 
+from biomech_ekf.estimation.kernels import (
+    add_diagonal_blocks,
+    block_nis,
+    marker_innovation_covariances,
+    subtract_symmetrised,
+)
 from biomech_ekf.estimation.plant import ConstantAccelerationPlant, jerk_noise_block
 from biomech_ekf.estimation.root_chart import ChartSet, ChartState, EulerChart
 from biomech_ekf.model.body_model import (
@@ -528,11 +534,9 @@ class MotionEKF:
         variance = std_m * std_m * self.marker_noise_scale
         P_zz = self.P[:n, :n]
         HP = (H.reshape(-1, n) @ P_zz).reshape(-1, 3, n)
-        S = HP @ H.transpose(0, 2, 1)  # per-marker 3×3 innovation covariances
-        S[:, [0, 1, 2], [0, 1, 2]] += variance[:, None]
-        try:
-            nis = np.einsum("ki,ki->k", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
-        except np.linalg.LinAlgError:
+        S = marker_innovation_covariances(HP, H, variance)  # per-marker 3×3 innovation covariances
+        nis = block_nis(S, innovation)
+        if np.isnan(nis).any():  # a block not positive definite, or a NaN in the prediction
             report.rejected_numerics = True
             return report
         report.nis = nis
@@ -581,9 +585,14 @@ class MotionEKF:
                 if posture_weight is not None:  # posture prior z_j = z̄_j: Λ += σ_p⁻², b += σ_p⁻² (z̄ − z⁻)
                     information[self._diagonal, self._diagonal] += posture_weight
                     b += posture_weight * (self._posture - prior_z)
-                M = information @ P_zz
-                M[self._diagonal, self._diagonal] += 1.0  # I + Λ P_zz
-                _, _, solved, info = lapack.dgesv(M, np.column_stack([information, b]))
+                # I + Λ P_zz, as the transpose of I + P_zz Λ (Λ, P_zz symmetric): the Fortran-ordered
+                # matrix dgesv takes without a copy; so is the right-hand side [Λ, b]
+                M = (P_zz @ information).T
+                M[self._diagonal, self._diagonal] += 1.0
+                rhs = np.empty((n, n + 1), order="F")
+                rhs[:, :n] = information
+                rhs[:, n] = b
+                _, _, solved, info = lapack.dgesv(M, rhs, overwrite_a=1, overwrite_b=1)
                 if info != 0:
                     raise np.linalg.LinAlgError("singular I + Λ P_zz")
                 dx = C @ solved[:, n]
@@ -702,19 +711,20 @@ class MotionEKF:
         innovation = (measured - h).reshape(-1)
         width = H.shape[2]  # 3n, or 2n for gyros alone (they do not touch z̈)
         H = H.reshape(count * d, width)
-        HP = H @ self.P[:width, :]  # (m, 3n)
-        S = HP[:, :width] @ H.T
+        m, states = count * d, 3 * self.n
+        # Rows (H P)ᵀ, then y: its transpose is [H P, y] in Fortran order, what LAPACK's triangular
+        # solve below takes without a copy. P is symmetric: (H P)ᵀ = P[:, :width] Hᵀ.
+        rhs_t = np.empty((states + 1, m))
+        np.matmul(self.P[:, :width], H.T, out=rhs_t[:states])
+        rhs_t[states] = innovation
+        S = H @ rhs_t[:width]
         blocks = np.arange(count)[:, None] * d + np.arange(d)
         base_noise = noise_covariance
         if cfg.imu_noise_gain > 0.0:  # the matched factors (_match_imu_noise): D^½ R D^½ per IMU
             root = np.sqrt(np.repeat(self.imu_noise_scale[imu_indices, : d // 3], 3, axis=1))  # (s, d)
             noise_covariance = noise_covariance * root[:, :, None] * root[:, None, :]
-        S[blocks[:, :, None], blocks[:, None, :]] += noise_covariance
-        S_blocks = S.reshape(count, d, count, d)[np.arange(count), :, np.arange(count), :]
-        y_blocks = innovation.reshape(count, d)
-        try:
-            nis = np.einsum("ki,ki->k", y_blocks, np.linalg.solve(S_blocks, y_blocks[..., None])[..., 0])
-        except np.linalg.LinAlgError:
+        nis = block_nis(add_diagonal_blocks(S, noise_covariance), innovation.reshape(count, d))
+        if np.isnan(nis).any():  # a block not positive definite, or a NaN in the prediction
             report.rejected_numerics = True
             return report
         report.nis = nis
@@ -737,14 +747,16 @@ class MotionEKF:
         if inflation.any():
             S[blocks[:, :, None], blocks[:, None, :]] += inflation[:, None, None] * noise_covariance
             report.downweighted = int(np.sum(accepted & beyond))
+        rhs = rhs_t.T  # [H P, y], Fortran order
         if not accepted.all():
             keep = blocks[accepted].ravel()
-            HP, S, innovation = HP[keep], S[np.ix_(keep, keep)], innovation[keep]
+            rhs, S = np.asfortranarray(rhs[keep]), S[np.ix_(keep, keep)]
         # K = P Hᵀ S⁻¹ with S = L Lᵀ:  W = L⁻¹ H P,  ΔP = Wᵀ W,  Δx = Wᵀ L⁻¹ y (LAPACK potrf and
-        # trtrs called directly: the checking wrappers cost as much as the factorisation here)
-        L, info = lapack.dpotrf(S, lower=1, clean=0)
+        # trtrs called directly: the checking wrappers cost as much as the factorisation here;
+        # Sᵀ, the same matrix, is the Fortran-ordered one potrf takes without a copy)
+        L, info = lapack.dpotrf(S.T, lower=1, clean=0)
         if info == 0:
-            W, info = lapack.dtrtrs(L, np.column_stack([HP, innovation]), lower=1)
+            W, info = lapack.dtrtrs(L, rhs, lower=1, overwrite_b=1)
         if info != 0:  # S not positive definite (a NaN passes through, to the check in _apply)
             report.rejected_numerics = True
             return report
@@ -866,10 +878,9 @@ class MotionEKF:
         A step that would give NaN or a non-positive variance is refused (False).
         """
         x = self.x + dx
-        P = self.P - dP
-        P = 0.5 * (P + P.T)
-        # A NaN or inf anywhere makes the sum non-finite: one reduction instead of an elementwise check.
-        if not (math.isfinite(float(x.sum() + P.sum())) and P.diagonal().min() > 0.0):
+        P, usable = subtract_symmetrised(np.ascontiguousarray(self.P), dP)
+        # A NaN or inf anywhere in x makes its sum non-finite: one reduction instead of an elementwise check.
+        if not (usable and math.isfinite(float(x.sum()))):
             report.rejected_numerics = True
             return False
         reduction = dP.diagonal()

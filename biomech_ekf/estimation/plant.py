@@ -13,8 +13,8 @@ and ``Q = Q₁ ⊗ diag(q_c)`` with ``q_c`` the jerk power spectral density of e
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-from numpy.lib.stride_tricks import as_strided
 
 
 def transition_block(dt_s: float) -> np.ndarray:
@@ -47,23 +47,44 @@ class ConstantAccelerationPlant:
         return (transition_block(dt_s) @ x.reshape(3, self.n)).ravel()
 
     def predict_covariance(self, P: np.ndarray, dt_s: float) -> np.ndarray:
-        """P⁻ = F P Fᵀ + Q, blockwise.
+        """P⁻ = F P Fᵀ + Q, blockwise (:func:`predict_covariance`)."""
+        psd = np.ascontiguousarray(self.jerk_psd, dtype=float)
+        return predict_covariance(np.ascontiguousarray(P, dtype=float), float(dt_s), psd)
 
-        With ``f`` upper triangular (1, dt, dt²/2 / 1, dt / 1), ``F P`` is three axpy's on the
-        block rows; P being symmetric, ``F P Fᵀ = F (F P)ᵀ`` is three more on the block rows of
-        the transpose (contiguous rows, no strided column passes); Q is added on a strided view
-        of the 9 block diagonals. ~6 passes over P, no products.
-        """
-        n = self.n
-        half = 0.5 * dt_s * dt_s
-        # In place on one copy, each block updated before the blocks it reads are.
-        rows = P.copy()
-        rows[:n] += dt_s * rows[n : 2 * n] + half * rows[2 * n :]  # P₀ + dt P₁ + dt²/2 P₂
-        rows[n : 2 * n] += dt_s * rows[2 * n :]  # P₁ + dt P₂
-        predicted = rows.T.copy()  # (F P)ᵀ = P Fᵀ
-        predicted[:n] += dt_s * predicted[n : 2 * n] + half * predicted[2 * n :]
-        predicted[n : 2 * n] += dt_s * predicted[2 * n :]
-        item = predicted.itemsize
-        diagonals = as_strided(predicted, shape=(3, 3, n), strides=(3 * n * n * item, n * item, (3 * n + 1) * item))
-        diagonals += jerk_noise_block(dt_s)[:, :, None] * self.jerk_psd
-        return predicted
+
+@numba.njit(cache=True, nogil=True)
+def predict_covariance(P: np.ndarray, dt_s: float, jerk_psd: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+    """``P⁻ = F P Fᵀ + Q`` for ``F = f(dt) ⊗ I_n``, ``Q = Q₁(dt) ⊗ diag(q_c)`` (the module docstring).
+
+    With ``f`` upper triangular (1, dt, dt²/2 / 1, dt / 1), ``F P`` is two axpy's on P's block rows
+    (``P₀ + dt P₁ + dt²/2 P₂``, ``P₁ + dt P₂``) and ``(F P) Fᵀ`` the same on its block columns, stored
+    transposed (``F (F P)ᵀ``, the rounding of the block-row form for a symmetric P); Q goes on the 9
+    block diagonals. One compiled pass (a 102-state update: ~10 µs, against ~50 µs for the six
+    numpy passes it replaces; docs/benchmarks.md, section 5).
+    """
+    m = P.shape[0]
+    n = m // 3
+    half = 0.5 * dt_s * dt_s
+    rows = np.empty_like(P)  # F P
+    for i in range(n):
+        for j in range(m):
+            a, b, c = P[i, j], P[n + i, j], P[2 * n + i, j]
+            rows[i, j] = a + (dt_s * b + half * c)
+            rows[n + i, j] = b + dt_s * c
+            rows[2 * n + i, j] = c
+    predicted = np.empty_like(P)  # F (F P)ᵀ
+    for i in range(m):
+        for j in range(n):
+            a, b, c = rows[i, j], rows[i, n + j], rows[i, 2 * n + j]
+            predicted[j, i] = a + (dt_s * b + half * c)
+            predicted[n + j, i] = b + dt_s * c
+            predicted[2 * n + j, i] = c
+    d2 = dt_s * dt_s
+    d3 = d2 * dt_s
+    block = ((d3 * d2 / 20.0, d2 * d2 / 8.0, d3 / 6.0), (d2 * d2 / 8.0, d3 / 3.0, d2 / 2.0), (d3 / 6.0, d2 / 2.0, dt_s))
+    for a in range(3):
+        for b in range(3):
+            q = block[a][b]
+            for k in range(n):
+                predicted[a * n + k, b * n + k] += q * jerk_psd[k]
+    return predicted

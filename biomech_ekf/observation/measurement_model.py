@@ -30,8 +30,9 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from biomech_ekf.geometry import skew
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.observation.imu_equations import imu_predictions_and_jacobian
+from biomech_ekf.observation.marker_equations import marker_jacobian, marker_positions
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 
@@ -100,7 +101,7 @@ class MeasurementModel:
         self._world_translation_columns = _world_translation_columns(pm)
         self._derivatives_ready = False
         self._jacobians_ready = False
-        self._marker_cache: tuple[np.ndarray, np.ndarray] | None = None
+        self._marker_cache: np.ndarray | None = None
 
     # ------------------------------------------------------------------ kinematics
     def update(self, z: np.ndarray, zd: np.ndarray, zdd: np.ndarray, imu_derivatives: bool = False) -> None:
@@ -145,21 +146,16 @@ class MeasurementModel:
         return np.array([oMi[j].homogeneous for j in joints]).reshape(-1, 4, 4)
 
     # ------------------------------------------------------------------ markers
-    def _marker_offsets(self) -> tuple[np.ndarray, np.ndarray]:
-        """Joint origins (J, 3) and world-aligned offsets A p (k, 3) of the placed markers.
-
-        Computed once per :meth:`update` and shared by the positions and the Jacobian.
-        """
-        if self._marker_cache is None:
-            homogeneous = self._placements(self._marker_joints)
-            offsets = np.einsum("kij,kj->ki", homogeneous[self._marker_slot, :3, :3], self._marker_point_in_joint)
-            self._marker_cache = (homogeneous[:, :3, 3], offsets)
-        return self._marker_cache
-
     def marker_positions(self) -> np.ndarray:
-        """h_m = r_i + A_i p for every placed marker: (k, 3), metres in the world frame."""
-        origins, offsets = self._marker_offsets()
-        return origins[self._marker_slot] + offsets
+        """h_m = r_i + A_i p for every placed marker: (k, 3), metres in the world frame.
+
+        Computed once per kinematics pass (:mod:`~biomech_ekf.observation.marker_equations`) and
+        shared with :meth:`marker_jacobian`."""
+        if self._marker_cache is None:
+            self._marker_cache = marker_positions(
+                self._placements(self._marker_joints), self._marker_slot, self._marker_point_in_joint
+            )
+        return self._marker_cache
 
     def marker_jacobian(self) -> np.ndarray:
         """∂h_m/∂z for every placed marker: (k, 3, n). Requires :meth:`update` or :meth:`update_geometry`.
@@ -167,15 +163,12 @@ class MeasurementModel:
         From the WORLD-frame Jacobian of all joints that these computed (``data.J``: column
         c is joint c's motion (v_c, ω_c) at the world origin): ``∂h_m/∂z_c = v_c + ω_c × h_m`` on
         the columns that move the marker's segment, 0 elsewhere (one array read, no look-up per
-        joint)."""
+        joint; :func:`~biomech_ekf.observation.marker_equations.marker_jacobian`)."""
         if not self._jacobians_ready:
             raise RuntimeError(
                 "marker_jacobian needs update() or update_geometry() first (update_positions computes no Jacobian)"
             )
-        positions = self.marker_positions()
-        world_jacobian = self.data.J
-        moment = (skew(positions).reshape(-1, 3) @ world_jacobian[3:]).reshape(-1, 3, self.n)  # [h]× J_ω
-        return (world_jacobian[:3] - moment) * self._marker_support[:, None, :]
+        return marker_jacobian(self.marker_positions(), self.data.J, self._marker_support)
 
     # ------------------------------------------------------------------ IMUs
     def _imu_motion(self, indices: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -228,12 +221,12 @@ class MeasurementModel:
 
     def imu_jacobian_stack(self, imus: np.ndarray, with_accel: bool) -> tuple[np.ndarray, np.ndarray]:
         """``(h, H)``: predictions (s, d) and ``H = [∂h/∂z, ∂h/∂ż(, ∂h/∂z̈)]`` (s, d, 2n or 3n) of
-        the module docstring's equations, from one Pinocchio look-up per IMU and a few batched
-        products (the update's H, written once)."""
+        the module docstring's equations, from one Pinocchio look-up per IMU and one compiled pass
+        (:func:`~biomech_ekf.observation.imu_equations.imu_predictions_and_jacobian`; the update's
+        H, written once)."""
         if not self._derivatives_ready:
             raise RuntimeError("imu_jacobians needs update(..., imu_derivatives=True) first")
         indices = self._indices(imus)
-        count, n = len(indices), self.n
         derivatives = np.array(
             [
                 pin.getFrameAccelerationDerivatives(
@@ -241,58 +234,37 @@ class MeasurementModel:
                 )
                 for s in indices
             ]
-        ).reshape(count, 4, 6, n)  # per IMU: ∂v/∂z, ∂α/∂z, ∂α/∂ż, J (rows linear then angular)
-        velocity_dq, acceleration_dq, acceleration_dv, jacobian = derivatives.transpose(1, 0, 2, 3)
-        # The frame's motion from the same derivatives (no further Pinocchio look-ups): v = J ż,
-        # and, the bias acceleration being quadratic in ż (so ∂/∂ż · ż = 2×), α = J z̈ + ½ (∂α/∂ż) ż.
-        velocity = jacobian @ self._zd
-        omega = velocity[:, 3:]
-        if not with_accel:
-            return omega, np.concatenate([velocity_dq[:, 3:], jacobian[:, 3:]], axis=2)
-        linear = velocity[:, :3]
-        linear_acceleration = jacobian[:, :3] @ self._zdd + 0.5 * (acceleration_dv[:, :3] @ self._zd)
-        gravity_local = self._gravity_in_imu_frames(indices, jacobian)
-        # [ω]×, −[v]×, −[A_sᵀ g]× side by side (s, 3, 9): one product with [∂v/∂z; ∂ω/∂z; J_ω].
-        vectors = np.stack([omega, -linear, -gravity_local], axis=1)  # (s, 3, 3)
-        skews = skew(vectors.reshape(-1, 3)).reshape(count, 3, 3, 3).transpose(0, 2, 1, 3).reshape(count, 3, 9)
-        h = np.empty((count, 6))
-        h[:, :3] = omega
-        h[:, 3:] = linear_acceleration + cross(omega, linear) - gravity_local
-        H = np.empty((count, 6, 3 * n))
-        H[:, :3, :n] = velocity_dq[:, 3:]
-        H[:, :3, n : 2 * n] = jacobian[:, 3:]
-        H[:, :3, 2 * n :] = 0.0
-        H[:, 3:, :n] = acceleration_dq[:, :3] + skews[:, :, :6] @ velocity_dq + skews[:, :, 6:] @ jacobian[:, 3:]
-        H[:, 3:, n : 2 * n] = acceleration_dv[:, :3] + skews[:, :, :6] @ jacobian
-        H[:, 3:, 2 * n :] = jacobian[:, :3]
-        return h, H
-
-    def _gravity_in_imu_frames(self, indices: list[int], jacobian: np.ndarray) -> np.ndarray:
-        """A_sᵀ g_pin (s, 3). With the root's translations prismatic along the world axes, their
-        LOCAL Jacobian columns are A_sᵀ itself (read from the Jacobian at hand); otherwise from the
-        joints' placements."""
-        if self._world_translation_columns is not None:
-            return jacobian[:, :3, self._world_translation_columns] @ self._gravity
-        rotation = self._placements([self._imu_joint[s] for s in indices])[:, :3, :3] @ self._imu_rotation[indices]
-        return np.einsum("kji,j->ki", rotation, self._gravity)
+        ).reshape(len(indices), 4, 6, self.n)  # per IMU: ∂v/∂z, ∂α/∂z, ∂α/∂ż, J (rows linear then angular)
+        if with_accel and self._world_translation_columns.size != 3:
+            rotation = self._placements([self._imu_joint[s] for s in indices])[:, :3, :3] @ self._imu_rotation[indices]
+            gravity_local = np.ascontiguousarray(np.einsum("kji,j->ki", rotation, self._gravity))
+        else:  # A_sᵀ g_pin from the Jacobian's root-translation columns (or no accelerometer)
+            gravity_local = _NO_GRAVITY
+        return imu_predictions_and_jacobian(
+            derivatives, self._zd, self._zdd, self._world_translation_columns, self._gravity, gravity_local, with_accel
+        )
 
 
-def _world_translation_columns(pm: pin.Model) -> np.ndarray | None:
+_NO_GRAVITY = np.empty((0, 3))
+_NO_COLUMNS = np.empty(0, dtype=np.int64)
+
+
+def _world_translation_columns(pm: pin.Model) -> np.ndarray:
     """The tangent columns of prismatic X, Y, Z joints that lead the tree from the universe with
-    unrotated placements (the root's translation), in axis order; None when the model has none.
+    unrotated placements (the root's translation), in axis order; empty when the model has none.
 
     Every link moves with them, so the LOCAL linear Jacobian of any frame in their columns is
     ``A_fᵀ [e_x e_y e_z] = A_fᵀ``."""
     kinds = ("JointModelPX", "JointModelPY", "JointModelPZ")
     if pm.njoints < 4:
-        return None
+        return _NO_COLUMNS
     for joint, kind in enumerate(kinds, start=1):
         if (
             pm.joints[joint].shortname() != kind
             or pm.parents[joint] != joint - 1
             or not np.array_equal(pm.jointPlacements[joint].rotation, np.eye(3))
         ):
-            return None
+            return _NO_COLUMNS
     if any(pm.parents[j] < 3 for j in range(4, pm.njoints)):  # something beside the chain
-        return None
-    return np.array([pm.joints[j].idx_v for j in (1, 2, 3)], dtype=int)
+        return _NO_COLUMNS
+    return np.array([pm.joints[j].idx_v for j in (1, 2, 3)], dtype=np.int64)
