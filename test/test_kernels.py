@@ -50,7 +50,7 @@ def test_add_diagonal_blocks_adds_in_place_and_returns_the_blocks() -> None:
         np.testing.assert_array_equal(blocks[k], expected[k * d : (k + 1) * d, k * d : (k + 1) * d])
 
 
-def test_marker_innovation_covariances_equal_H_P_Ht_plus_the_variance() -> None:
+def test_marker_innovation_covariances_equal_h_p_ht_plus_the_variance() -> None:
     rng = np.random.default_rng(3)
     n = 34
     A = rng.normal(size=(n, n))

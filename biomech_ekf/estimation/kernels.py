@@ -19,9 +19,14 @@ import math
 
 import numba
 import numpy as np
+from numba import types
+
+#: Signatures are given, so the kernels compile (or load from numba's cache) at import, never at a
+#: message; inputs are read-only arrays of any layout (any numpy array converts to one).
+_IN1, _IN2, _IN3 = (types.Array(types.float64, dims, "A", readonly=True) for dims in (1, 2, 3))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(types.float64[::1](_IN3, _IN2), cache=True, nogil=True)
 def block_nis(blocks: np.ndarray, residuals: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """``ν_k = y_kᵀ S_k⁻¹ y_k`` for blocks ``S`` (k, d, d) and residuals ``y`` (k, d), by the
     Cholesky factor of each block (``ν = |L⁻¹ y|²``). NaN where a block is not positive definite
@@ -55,7 +60,7 @@ def block_nis(blocks: np.ndarray, residuals: np.ndarray) -> np.ndarray:  # pragm
     return nis
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(types.float64[:, :, ::1](types.float64[:, ::1], _IN3), cache=True, nogil=True)
 def add_diagonal_blocks(S: np.ndarray, noise: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """``S_kk += R_k`` in place for the k = 0…s−1 diagonal blocks of size d (``noise`` (s, d, d));
     returns the blocks (s, d, d) after the addition."""
@@ -70,7 +75,7 @@ def add_diagonal_blocks(S: np.ndarray, noise: np.ndarray) -> np.ndarray:  # prag
     return blocks
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(types.float64[:, :, ::1](_IN3, _IN3, _IN1), cache=True, nogil=True)
 def marker_innovation_covariances(
     HP: np.ndarray, H: np.ndarray, variance: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - compiled
@@ -89,7 +94,7 @@ def marker_innovation_covariances(
     return S
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(types.Tuple((types.float64[:, ::1], types.boolean))(_IN2, _IN2), cache=True, nogil=True)
 def subtract_symmetrised(P: np.ndarray, dP: np.ndarray) -> tuple[np.ndarray, bool]:  # pragma: no cover - compiled
     """``(P⁺, usable)``: ``P⁺ = ½ ((P − ΔP) + (P − ΔP)ᵀ)`` (a new array), and False when an entry
     is not finite or a variance is not positive (the update is then refused)."""

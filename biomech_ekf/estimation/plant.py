@@ -15,6 +15,10 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import types
+
+#: P and q_c, C-contiguous (read-only accepted); the signature compiles (or loads from cache) at import
+_READ_ONLY_C1, _READ_ONLY_C2 = (types.Array(types.float64, dims, "C", readonly=True) for dims in (1, 2))
 
 
 def transition_block(dt_s: float) -> np.ndarray:
@@ -52,7 +56,11 @@ class ConstantAccelerationPlant:
         return predict_covariance(np.ascontiguousarray(P, dtype=float), float(dt_s), psd)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(
+    types.float64[:, ::1](_READ_ONLY_C2, types.float64, _READ_ONLY_C1),
+    cache=True,
+    nogil=True,
+)
 def predict_covariance(P: np.ndarray, dt_s: float, jerk_psd: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
     """``P⁻ = F P Fᵀ + Q`` for ``F = f(dt) ⊗ I_n``, ``Q = Q₁(dt) ⊗ diag(q_c)`` (the module docstring).
 

@@ -20,9 +20,16 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import types
+
+_IN = {dims: types.Array(types.float64, dims, "A", readonly=True) for dims in (1, 2, 4)}
+_COLUMNS = types.Array(types.int64, 1, "A", readonly=True)
+_SIGNATURE = types.Tuple((types.float64[:, ::1], types.float64[:, :, ::1]))(
+    _IN[4], _IN[1], _IN[1], _COLUMNS, _IN[1], _IN[2], types.boolean
+)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(_SIGNATURE, cache=True, nogil=True)  # compiled (or loaded from cache) at import
 def imu_predictions_and_jacobian(
     derivatives: np.ndarray,
     zd: np.ndarray,

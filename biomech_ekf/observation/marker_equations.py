@@ -15,9 +15,14 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from numba import types
+
+#: given signatures: compiled (or loaded from numba's cache) at import; inputs of any layout
+_IN2, _IN3 = (types.Array(types.float64, dims, "A", readonly=True) for dims in (2, 3))
+_SLOTS = types.Array(types.int64, 1, "A", readonly=True)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(types.float64[:, ::1](_IN3, _SLOTS, _IN2), cache=True, nogil=True)
 def marker_positions(
     placements: np.ndarray, slot: np.ndarray, point_in_joint: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - compiled (tested through MeasurementModel)
@@ -33,7 +38,7 @@ def marker_positions(
     return positions
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(types.float64[:, :, ::1](_IN2, _IN2, _IN2), cache=True, nogil=True)
 def marker_jacobian(
     positions: np.ndarray, world_jacobian: np.ndarray, support: np.ndarray
 ) -> np.ndarray:  # pragma: no cover - compiled (tested through MeasurementModel)
