@@ -167,6 +167,18 @@ def test_a_singular_imu_update_is_a_counted_rejection(rigid_body_model: BodyMode
     np.testing.assert_array_equal(ekf.x, before)
 
 
+def test_a_singular_marker_update_is_a_counted_rejection(rigid_body_model: BodyModel) -> None:
+    ekf = _at_rest(rigid_body_model)
+    ekf.P[:] = 0.0  # with zero marker noise, every marker's 3×3 innovation covariance is exactly singular
+    before = ekf.x.copy()
+    ekf.measurement_model.update_geometry(ekf.z)
+    markers = np.arange(len(rigid_body_model.markers))
+    positions = ekf.measurement_model.marker_positions() + 0.001
+    report = ekf.update_markers(markers, positions, np.zeros(markers.size))
+    assert report.rejected_numerics and report.used == 0
+    np.testing.assert_array_equal(ekf.x, before)
+
+
 def test_an_isolated_gyro_spike_is_rejected_a_sustained_rotation_is_weighted(rigid_body_model: BodyModel) -> None:
     ekf = _at_rest(rigid_body_model)
     noise = np.diag([0.01**2] * 3)[None]

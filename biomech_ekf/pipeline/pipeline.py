@@ -762,7 +762,8 @@ class Pipeline:
                 for i in report.gated:
                     self.stats.gated_markers[self.model.marker_labels[i]] += 1
                 self.stats.swapped_markers += report.swapped
-                self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
+                if report.nis.size:  # none when the update was refused before its gate (numerics)
+                    self.stats.marker_nis_mean = float(np.mean(report.nis) / 3.0)
                 self.stats.marker_gate_scale = report.gate_scale
                 self.stats.downweighted_markers += report.downweighted
                 self.stats.soft_limit_updates += report.limited
@@ -860,7 +861,8 @@ class Pipeline:
             imus, gyro - self.gyro_bias[imus], accel if with_accel else None, covariance, time_offsets_s=offsets
         )
         self.stats.numerical_rejections += int(report.rejected_numerics)
-        self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
+        if report.nis.size:  # none when the update was refused before its gate (numerics)
+            self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
         self.stats.imu_noise_scale = self.ekf.imu_noise_scale  # replaced, never changed in place, by the filter
         self.stats.downweighted_imu_samples += report.downweighted
         self.stats.saturated_gyro_samples += report.saturated
