@@ -151,6 +151,7 @@ def test_the_marker_reader_s_remembered_layouts_give_the_typestore_s_fields() ->
     must be parsed afresh, and every message read gives the typestore's fields."""
     rng = np.random.default_rng(4)
     fast_cdr._RECORDS.clear()
+    fast_cdr._LAYOUTS.clear()
     messages = []
     label_sets = (["LASI", "RASI"], ["LASJ", "RASI"], ["RASI", "LASI"], ["A", "RASI"], ["ABCDE", "RASI", "LASI"])
     for labels, frame in ((labels, "world") for labels in label_sets):
@@ -173,8 +174,13 @@ def test_the_marker_reader_s_remembered_layouts_give_the_typestore_s_fields() ->
     messages.append(cv.marker_array_msg(13.0, [], np.zeros((0, 3)), "world"))
     for msg in messages:
         raw = ts.serialize(msg)
-        assert _marker_fields(fast_cdr.marker_array_view(raw)) == _marker_fields(ts.deserialize(raw, ts.MARKER_ARRAY))
+        view, typed = fast_cdr.marker_array_view(raw), ts.deserialize(raw, ts.MARKER_ARRAY)
+        assert _marker_fields(view) == _marker_fields(typed)
+        fast, slow = (cv.marker_frame_from_marker_array(m, arrival_s=1.0) for m in (view, typed))  # columns / markers
+        assert (fast.stamp_s, fast.labels, fast.frame_id) == (slow.stamp_s, slow.labels, slow.frame_id)
+        np.testing.assert_array_equal(fast.positions_m, slow.positions_m)
     assert len(fast_cdr._RECORDS) >= 4  # the layouts were remembered (and read from)
+    assert len(fast_cdr._LAYOUTS) >= 4  # and the whole messages' (the repeated frames read at their offsets)
 
 
 def test_the_fast_imu_reader_gives_the_typestore_s_sample() -> None:

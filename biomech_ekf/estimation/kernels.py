@@ -101,13 +101,13 @@ def subtract_symmetrised(P: np.ndarray, dP: np.ndarray) -> tuple[np.ndarray, boo
     m = P.shape[0]
     out = np.empty((m, m))
     usable = True
+    total = 0.0  # a NaN or an infinity anywhere makes the sum non-finite (no test per entry)
     for i in range(m):
         for j in range(i, m):
             value = 0.5 * ((P[i, j] - dP[i, j]) + (P[j, i] - dP[j, i]))
             out[i, j] = value
             out[j, i] = value
-            if not math.isfinite(value):
-                usable = False
+            total += value
         if not out[i, i] > 0.0:
             usable = False
-    return out, usable
+    return out, usable and math.isfinite(total)

@@ -146,34 +146,44 @@ def marker_frame_from_marker_array(
       labels, a total occlusion, stamped ``arrival_s`` (the bag's log time, the node clock) and
       marked ``stamped_at_arrival``; without ``arrival_s`` it raises MeasurementError (no stamp).
     """
-    markers = list(msg.markers)
-    if not markers:
+    columns = getattr(msg, "columns", None)  # a reader that has them as arrays (msgs/fast_cdr.py)
+    stamp, labels, positions, actions, frame_ids = columns() if columns is not None else _marker_columns(msg)
+    if not labels:
         if arrival_s is None:
             raise MeasurementError("MarkerArray holds no marker, so it has no stamp and no arrival time; ignored")
         return MarkerFrame(stamp_s=float(arrival_s), labels=(), positions_m=np.zeros((0, 3)), stamped_at_arrival=True)
-    first = markers[0].header
-    frame_id = str(first.frame_id)
-    labels: list[str] = []
-    positions = np.empty((len(markers), 3))
-    for i, m in enumerate(markers):
-        labels.append(str(m.ns) or str(m.text) or str(m.id))
-        p = m.pose.position
-        if int(m.action) in (MARKER_DELETE, MARKER_DELETEALL):
-            positions[i] = np.nan
-        else:
-            positions[i] = (p.x, p.y, p.z)
-            if str(m.header.frame_id) != frame_id and np.all(np.isfinite(positions[i])):
-                raise MeasurementError(
-                    f"MarkerArray mixes frames: marker {labels[-1]!r} is in "
-                    f"{m.header.frame_id!r}, the first marker in {frame_id!r}"
-                )
+    frame_id = frame_ids[0]
+    positions[(actions == MARKER_DELETE) | (actions == MARKER_DELETEALL)] = np.nan
+    for i, other in enumerate(frame_ids):
+        if other != frame_id and np.all(np.isfinite(positions[i])):
+            raise MeasurementError(
+                f"MarkerArray mixes frames: marker {labels[i]!r} is in {other!r}, the first marker in {frame_id!r}"
+            )
     labels, positions, ambiguous = _unambiguous(labels, positions, "MarkerArray")
     return MarkerFrame(
-        stamp_s=seconds_from_stamp(first.stamp),
+        stamp_s=seconds_from_stamp(stamp),
         labels=tuple(labels),
         positions_m=_occlude(positions, zero_is_occluded),
         frame_id=frame_id,
         ambiguous_labels=ambiguous,
+    )
+
+
+def _marker_columns(msg: Any) -> tuple[Any, list[str], np.ndarray, np.ndarray, tuple[str, ...]]:
+    """(the first marker's stamp or None, labels, positions (k, 3), actions (k,), frame_ids) of a
+    MarkerArray message's markers (the form :class:`~biomech_ekf.msgs.fast_cdr.FastMarkerArray`
+    reads directly)."""
+    markers = list(msg.markers)
+    positions = np.empty((len(markers), 3))
+    for i, m in enumerate(markers):
+        p = m.pose.position
+        positions[i] = (p.x, p.y, p.z)
+    return (
+        markers[0].header.stamp if markers else None,
+        [str(m.ns) or str(m.text) or str(m.id) for m in markers],
+        positions,
+        np.array([int(m.action) for m in markers], dtype=np.int32),
+        tuple(str(m.header.frame_id) for m in markers),
     )
 
 

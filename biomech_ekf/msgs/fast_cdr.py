@@ -3,13 +3,17 @@ bytes, for the live node and the bag reader (replay).
 
 A mocap frame of 47 markers is ~20 kB of CDR with a dozen fields per marker that the
 conversion never reads (texture, mesh, colours, ...). Building every field with the generic
-deserialiser costs ~1.6 ms a frame; this reader builds only what
-:func:`~biomech_ekf.msgs.conversions.marker_frame_from_marker_array` reads (header, ns, id,
-action, position, text) in ~0.5 ms, as light objects with the same attribute names, so the one
-conversion function serves both and the results are identical. A mocap stream repeats its
-markers' layouts frame after frame (the same labels, the same empty fields), whichever of them
-are visible: each marker's layout is remembered (:class:`_MarkerRecord`) and a marker that
-repeats one is read at its offsets.
+deserialiser costs ~1.6 ms a frame; this reader gives what
+:func:`~biomech_ekf.msgs.conversions.marker_frame_from_marker_array` reads (stamp, labels,
+positions, actions, frames) as arrays (:meth:`FastMarkerArray.columns`; the markers themselves,
+with the typestore's attribute names, on demand), and the results are identical. A mocap stream
+repeats its markers' layouts frame after frame (the same labels, the same empty fields),
+whichever of them are visible: each marker's layout is remembered (:class:`_MarkerRecord`) and a
+marker that repeats one is found at its offsets; a whole message that repeats the layout of the
+last one of its size (:class:`_FrameLayout`: the same markers visible) is read in three numpy
+calls. 86-marker frames of the demo's session (1 % random dropouts, so 43 % of the frames repeat
+a layout): 254 µs a frame marker by marker, 147 µs with the frames' layouts; the conversion after
+it 108 → 47 µs.
 
 CDR (XCDR1, little-endian): after the 4-byte encapsulation header, every primitive is aligned
 to its size relative to the start of the data; a string is a uint32 length (with its NUL)
@@ -33,6 +37,8 @@ from collections import namedtuple
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from biomech_ekf.msgs import typestore as ts
 
 _U32 = struct.Struct("<I").unpack_from
@@ -49,7 +55,6 @@ _Header = namedtuple("_Header", "stamp frame_id")
 _Point = namedtuple("_Point", "x y z")
 _Pose = namedtuple("_Pose", "position")
 _Marker = namedtuple("_Marker", "header ns id action pose text")
-_MarkerArray = namedtuple("_MarkerArray", "markers")
 _Quaternion = namedtuple("_Quaternion", "x y z w")
 _Vector3 = namedtuple("_Vector3", "x y z")
 _Imu = namedtuple(
@@ -81,43 +86,127 @@ _RECORDS: dict[tuple[int, bytes], _MarkerRecord] = {}
 _MAX_RECORDS = 4096
 
 
+@dataclass(frozen=True)
+class _FrameLayout:
+    """A whole MarkerArray's layout: the markers' records and offsets, the byte positions whose
+    values every message of this layout repeats (the count, every frame_id and ns, every tail after
+    ``frame_locked``: all but the markers' stamps and their fixed-size fields from ``id`` to
+    ``frame_locked``), and where the variable fields the conversion reads are."""
+
+    records: tuple[_MarkerRecord, ...]
+    offsets: tuple[int, ...]
+    fixed_at: np.ndarray  # byte positions that must repeat
+    fixed: np.ndarray  # their bytes
+    ints_at: np.ndarray  # (k · 12) byte positions of id, type, action
+    position_at: np.ndarray  # (k · 24) byte positions of pose.position
+
+    @classmethod
+    def of(cls, data: bytes, records: list[_MarkerRecord], offsets: list[int]) -> _FrameLayout:
+        variable = np.zeros(len(data), dtype=bool)
+        for record, offset in zip(records, offsets, strict=True):
+            variable[offset : offset + 8] = True  # the stamp
+            variable[offset + record.id_at : offset + record.tail_at] = True  # id … frame_locked
+        fixed_at = np.flatnonzero(~variable)
+        starts = np.array(offsets, dtype=np.intp)
+        ints_at = (starts + np.array([r.id_at for r in records], dtype=np.intp))[:, None] + np.arange(12)
+        position_at = (starts + np.array([r.position_at for r in records], dtype=np.intp))[:, None] + np.arange(24)
+        return cls(
+            tuple(records),
+            tuple(offsets),
+            fixed_at,
+            np.frombuffer(data, dtype=np.uint8)[fixed_at].copy(),
+            ints_at.ravel(),
+            position_at.ravel(),
+        )
+
+    def matches(self, data: bytes) -> bool:
+        return bool(np.array_equal(np.frombuffer(data, dtype=np.uint8)[self.fixed_at], self.fixed))
+
+
+#: (message length, marker count) → the layout of the last MarkerArray of that size (cleared when full)
+_LAYOUTS: dict[tuple[int, int], _FrameLayout] = {}
+_MAX_LAYOUTS = 256
+
+
+class FastMarkerArray:
+    """A MarkerArray read at its layout's offsets: :meth:`columns`, what the conversion reads, as
+    arrays; ``markers`` (built on demand) with the typestore message's attribute names."""
+
+    __slots__ = ("_data", "_ints", "_layout", "_positions")
+
+    def __init__(self, data: bytes, layout: _FrameLayout) -> None:
+        raw = np.frombuffer(data, dtype=np.uint8)
+        self._data, self._layout = data, layout
+        self._ints = raw[layout.ints_at].view("<i4").reshape(-1, 3)  # id, type, action
+        self._positions = raw[layout.position_at].view("<f8").reshape(-1, 3)
+
+    def columns(self) -> tuple[Any, list[str], np.ndarray, np.ndarray, tuple[str, ...]]:
+        """(the first marker's stamp or None, labels (``ns``, else ``text``, else ``str(id)``),
+        positions (k, 3) (a new array), actions (k,), frame_ids)."""
+        records = self._layout.records
+        if not records:
+            return None, [], np.zeros((0, 3)), np.zeros(0, dtype=np.int32), ()
+        ids = self._ints[:, 0]
+        labels = [r.ns or r.text or str(int(ids[k])) for k, r in enumerate(records)]
+        stamp = _Stamp(*_STAMP(self._data, self._layout.offsets[0]))
+        return stamp, labels, self._positions.copy(), self._ints[:, 2], tuple(r.frame_id for r in records)
+
+    @property
+    def markers(self) -> list[Any]:
+        data, markers = self._data, []
+        for k, (record, offset) in enumerate(zip(self._layout.records, self._layout.offsets, strict=True)):
+            marker_id, _, action = (int(v) for v in self._ints[k])
+            header = _Header(_Stamp(*_STAMP(data, offset)), record.frame_id)
+            position = _Point(*(float(v) for v in self._positions[k]))
+            markers.append(_Marker(header, record.ns, marker_id, action, _Pose(position), record.text))
+        return markers
+
+
 def marker_array_view(raw: bytes | memoryview) -> Any:
     """The fields of a MarkerArray that the conversion reads (a typestore message if big-endian).
 
-    A marker laid out as one seen before (same frame, label and alignment, the same bytes after
-    ``frame_locked``: see :class:`_MarkerRecord`) is read with three ``struct`` calls; any other
-    is parsed field by field (and its layout remembered)."""
+    A message of the same size and layout as the last one of its size (a mocap stream repeats its
+    labels frame after frame) is read at that layout's offsets, its fixed bytes compared in one
+    numpy call (:class:`_FrameLayout`, :class:`FastMarkerArray`). Any other is read marker by marker:
+    a marker laid out as one seen before (same frame, label and alignment, the same bytes after
+    ``frame_locked``: see :class:`_MarkerRecord`) at its offsets, any other field by field, and the
+    layouts remembered."""
     if len(raw) < 8 or raw[1] != _LITTLE_ENDIAN:
         return ts.deserialize(bytes(raw), ts.MARKER_ARRAY)
     data = bytes(raw)
     base = 4  # CDR alignment counts from the end of the encapsulation header
+    count = _U32(data, base)[0]
+    key = (len(data), count)
+    layout = _LAYOUTS.get(key)
+    if layout is not None and layout.matches(data):
+        return FastMarkerArray(data, layout)
     records = _RECORDS
-    markers = []
+    found, offsets = [], []
     try:
-        count = _U32(data, base)[0]
         offset = base + 4
         for _ in range(count):
             offset = base + ((offset - base + 3) & ~3)
             frame_id_length = _U32(data, offset + 8)[0]
             ns_at = base + ((offset + 12 + frame_id_length - base + 3) & ~3)
-            key = ((offset - base) & 7, data[offset + 8 : ns_at + 4 + _U32(data, ns_at)[0]])
-            record = records.get(key)
+            marker_key = ((offset - base) & 7, data[offset + 8 : ns_at + 4 + _U32(data, ns_at)[0]])
+            record = records.get(marker_key)
             if record is None or data[offset + record.tail_at : offset + record.length] != record.tail:
                 record = _parse_marker(data, offset)
                 if len(records) >= _MAX_RECORDS:
                     records.clear()
-                records[key] = record
-            sec, nanosec = _STAMP(data, offset)
-            marker_id, _, action = _ID_TYPE_ACTION(data, offset + record.id_at)
-            position = _Point(*_POINT(data, offset + record.position_at))
-            header = _Header(_Stamp(sec, nanosec), record.frame_id)
-            markers.append(_Marker(header, record.ns, marker_id, action, _Pose(position), record.text))
+                records[marker_key] = record
+            found.append(record)
+            offsets.append(offset)
             offset += record.length
     except (struct.error, UnicodeDecodeError) as exc:
         raise ValueError(f"a visualization_msgs/MarkerArray of {len(data)} bytes is corrupt: {exc}") from exc
     if offset > len(data):
         raise ValueError(f"a visualization_msgs/MarkerArray of {len(data)} bytes is truncated")
-    return _MarkerArray(markers)
+    layout = _FrameLayout.of(data, found, offsets)
+    if len(_LAYOUTS) >= _MAX_LAYOUTS:
+        _LAYOUTS.clear()
+    _LAYOUTS[key] = layout
+    return FastMarkerArray(data, layout)
 
 
 def _parse_marker(data: bytes, start: int) -> _MarkerRecord:
