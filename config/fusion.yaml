@@ -63,8 +63,10 @@ fusion_node:
       unobserved_decay_motion_ratio: 0.4
       # The longest decay time constant unobserved_decay_motion_ratio gives (s). [runtime]
       unobserved_decay_max_s: 0.3
-      # Window of the running σ(ż), σ(z̈) of each coordinate while observed (s). [runtime]
+      # Window of the running mean z, ż and σ(ż), σ(z̈) of each coordinate while observed (s). [runtime]
       unobserved_motion_window_s: 1.0
+      # Damping ratio ζ of the oscillator an unobserved coordinate follows when its observed motion oscillated (0.3-8 Hz, little drift): it continues its swing about its mean pose, then settles there (0 = the decay only; below 1). Causal filter only: the smoothed pass and the fixed lag keep their decay. [runtime]
+      unobserved_oscillator_damping: 0.7
     limits:
       # Std (rad or m) of the soft URDF-limit pseudo-measurement on unobserved coordinates past a limit (0 = off). [runtime]
       joint_std: 0.05

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from biomech_ekf.errors import ConfigError
+from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline.parameters import (
     PARAMETERS,
     PASSED_TO_CONFIG,
@@ -96,3 +97,16 @@ def test_every_passed_parameter_is_declared_and_defaults_to_its_config_field() -
         defaults = {f.name: f.default for f in fields(config)}
         assert field in defaults, (name, config.__name__, field)
         assert declared[name].default == defaults[field], (name, field)
+
+
+def test_a_damping_ratio_of_one_or_more_is_refused_with_its_bound(rigid_body_model: BodyModel) -> None:
+    """ζ ≥ 1 is no oscillator (its damped frequency would be 0 or imaginary): the parameter table
+    names the bound, and the filter refuses such a config made in Python."""
+    from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+
+    name = "process_noise.unobserved_oscillator_damping"
+    assert check_values({name: 0.0})[name] == 0.0 and check_values({name: 0.99})[name] == 0.99
+    with pytest.raises(ConfigError, match="must be below 1"):
+        check_values({name: 1.0})
+    with pytest.raises(ValueError, match=r"damping ratio in \[0, 1\)"):
+        MotionEKF(rigid_body_model, FilterConfig(unobserved_oscillator_damping=1.2))

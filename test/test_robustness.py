@@ -63,10 +63,16 @@ def test_a_truth_past_the_joint_limits_is_tracked_without_reinitialisation(
     assert np.abs(series.effort[:, joints]).max() < torque_bound
 
 
+#: the oscillator's gap error at most this share of the better of holding and the decay (measured
+#: when it was made the default: 7.3° against the decay's 8.5° and holding's 8.2°)
+OSCILLATOR_SHARE = 0.95
+
+
 def test_markers_only_gaps_stay_near_holding_the_last_pose(full_body_model: BodyModel) -> None:
-    """Four 1 s forearm gaps, no IMUs: velocity and acceleration of the unobserved coordinates
-    decay, so the estimate stays near its last pose; constant-acceleration extrapolation (the
-    decay switched off) goes far beyond it."""
+    """Four 1 s forearm gaps, no IMUs: the unobserved coordinates follow the oscillator of their
+    motion (the default), better than holding the last pose; with the decay alone (no oscillator)
+    their velocity and acceleration decay, so the estimate stays near its last pose;
+    constant-acceleration extrapolation (neither) goes far beyond it."""
     starts = (3.5, 5.3, 7.1, 8.9)
     gaps = tuple(("l_forearm", start, 1.0) for start in starts)
     session = simulate_session(full_body_model, SimulationConfig(duration_s=11.0, seed=5, gaps=gaps))
@@ -88,11 +94,15 @@ def test_markers_only_gaps_stay_near_holding_the_last_pose(full_body_model: Body
         rms = [float(np.sqrt(np.mean(np.concatenate(e) ** 2))) for e in (estimate, hold)]
         return rms[0], rms[1], pipeline.ekf
 
-    decaying, holding, ekf = gap_rms(FilterConfig())
+    oscillating, holding, ekf = gap_rms(FilterConfig())
+    decaying, _, _ = gap_rms(FilterConfig(unobserved_oscillator_damping=0.0))
     extrapolating, _, _ = gap_rms(FilterConfig(unobserved_after_s=np.inf, posture_prior_std_rad=0.0))
     # A causal filter extrapolates for the frames before it knows the markers are gone (≈ 20 ms
     # and the decay's 50 ms): within 25 % of an oracle that holds the pose from the gap's start.
     assert decaying <= 1.25 * holding, f"{np.degrees(decaying):.1f}° vs hold {np.degrees(holding):.1f}°"
+    assert oscillating < OSCILLATOR_SHARE * min(holding, decaying), (
+        f"oscillator {np.degrees(oscillating):.1f}°, decay {np.degrees(decaying):.1f}°, hold {np.degrees(holding):.1f}°"
+    )
     assert extrapolating > 3.0 * holding
     assert not ekf.unobserved.any(), "observed again after the gaps"
 
@@ -122,8 +132,8 @@ def test_the_decay_follows_the_motion_seen_before_a_total_marker_loss(
         last = np.flatnonzero(series.times_s < start)[-1]
         return float(np.abs(series.position[inside][:, rotation] - series.position[last, rotation]).max())
 
-    following = travel_rad(FilterConfig())
-    fixed = travel_rad(FilterConfig(unobserved_decay_motion_ratio=0.0))
+    following = travel_rad(FilterConfig(unobserved_oscillator_damping=0.0))  # the decay alone
+    fixed = travel_rad(FilterConfig(unobserved_decay_motion_ratio=0.0, unobserved_oscillator_damping=0.0))
     if speed_factor > 1.0:
         assert following < 0.8 * fixed, (following, fixed)
     else:

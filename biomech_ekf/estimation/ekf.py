@@ -134,6 +134,7 @@ class FilterConfig:
     unobserved_decay_motion_ratio: float = 0.4  # > 0: that time constant is this × σ(ż)/σ(z̈) of the observed motion
     unobserved_decay_max_s: float = 0.3  # the longest such time constant
     unobserved_motion_window_s: float = 1.0  # σ(ż), σ(z̈): running over this window while observed
+    unobserved_oscillator_damping: float = 0.7  # ζ of an unobserved swinging coordinate's oscillator (0: off)
     joint_limit_std: float = 0.05  # rad or m: std of the soft-limit pseudo-measurement (0 = no limits)
     joint_limit_margin_rad: float = 0.5  # beyond a limit by more than this (~29°), pulled back even if observed
     posture_prior_std_rad: float = 1.0  # each marker update's weak prior on neutral joint angles (0 = none)
@@ -205,6 +206,10 @@ class MotionEKF:
     def __init__(
         self, model: BodyModel, config: FilterConfig, measurement_model: MeasurementModel | None = None
     ) -> None:
+        if not 0.0 <= config.unobserved_oscillator_damping < 1.0:
+            raise ValueError(
+                f"unobserved_oscillator_damping = {config.unobserved_oscillator_damping}: a damping ratio in [0, 1)"
+            )
         self.model = model
         self.config = config
         self.n = model.n
@@ -228,6 +233,7 @@ class MotionEKF:
         self._diagonal = np.arange(self.n)
         self._posture = np.clip(model.neutral_z(), self._lower, self._upper)
         joints = np.array([g == GROUP_JOINT for g in model.coordinate_groups])
+        self._joints = joints  # the oscillator's coordinates (_oscillate): not the root's world pose
         std = config.posture_prior_std_rad
         self._posture_weight = np.where(joints, 1.0 / (std * std), 0.0) if std > 0.0 and joints.any() else None
         segment_ids = {name: k for k, name in enumerate(sorted({m.segment for m in model.markers}))}
@@ -302,7 +308,8 @@ class MotionEKF:
         # per coordinate: mean squares of ż and z̈ while observed, the averaging weight so far
         # (the smoothed pass's stationary gaps, the decay time constants of the motion)
         tracked = window > 0.0 or self.config.unobserved_decay_motion_ratio > 0.0
-        self._motion = np.zeros((3, n)) if tracked else None
+        # rows: E[ż²], E[z̈²], the averaging weight, E[z], E[ż] (the oscillator's centre and drift)
+        self._motion = np.zeros((5, n)) if tracked else None
 
     @property
     def initialised(self) -> bool:
@@ -419,6 +426,8 @@ class MotionEKF:
                     stationary = tau < self.config.unobserved_decay_s
                     if stationary.any():
                         x, P = self._stationary_gap(x, P, dt, unobserved, stationary, decay)
+                if self.observer is None and self.gap_decay_s is None and self._motion is not None:
+                    x, P = self._oscillate(self.x, self.P, x, P, dt, unobserved, decay)
             if self._motion is not None:
                 self._observe_motion(dt, None if decay is None else ~unobserved)
             if self.observer is not None:  # x⁻ = D F x, P⁻ = D (F P Fᵀ + Q) D, before any re-centring
@@ -427,6 +436,94 @@ class MotionEKF:
             self._recentre()
             self._informed_s += dt
             self.time_s = float(time_s)
+
+    def _oscillate(
+        self,
+        prior_x: np.ndarray,
+        prior_P: np.ndarray,
+        x: np.ndarray,
+        P: np.ndarray,
+        dt: float,
+        unobserved: np.ndarray,
+        decay: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """An unobserved joint coordinate whose observed motion oscillated (its mean velocity below
+        ``_DRIFT_RATIO`` × its RMS velocity, at 0.3–8 Hz) follows a damped oscillator about the mean
+        pose of that motion, a stationary second-order Gauss–Markov process (Singer 1970; Bar-Shalom et al. 2001,
+        section 8.2), instead of the decayed white jerk:
+
+            (z − μ)'' = −ω² (z − μ) − 2ζω ż + w,    ω² = E[z̈²] / E[ż²],  ζ = ``unobserved_oscillator_damping``,
+
+        with w white, of the density that makes the stationary variances the motion's
+        (``var ż = E[ż²] − E[ż]²``, ``var z = var ż / ω²``). Over dt the state (z − μ, ż) goes by
+        Φ = e^{A dt}, ``A = [[0, 1], [−ω², −2ζω]]``, with ``z̈ = −ω² (z − μ) − 2ζω ż``, and
+        ``Q = Σ − Φ Σ Φᵀ``. Where the data stop, the coordinate continues its swing for about a
+        period, then settles at the mean pose (not the last one): on the truth of the simulated
+        gait's forearm the prediction's error over 1 s gaps is half of holding the last pose's
+        (docs/benchmarks.md, section 6e). Joints only: a joint angle swings about a posture, the
+        root's world pose walks and turns (and a hand-held object's root, whose gaps are bridged by
+        the oscillator better, was re-acquired slower after them: section 6e). ``x``, ``P``: the
+        plant's prediction of the others; their rows and columns of these coordinates are replaced
+        (``G P Gᵀ`` with G the plant's transition but for the oscillators' rows)."""
+        zeta = self.config.unobserved_oscillator_damping
+        if zeta <= 0.0:
+            return x, P
+        n, motion = self.n, self._motion
+        assert motion is not None
+        mean_v2, mean_a2, weight, centre, drift = motion
+        candidates = np.flatnonzero(unobserved & self._joints)
+        seen = (weight[candidates] > 0.0) & (mean_v2[candidates] > 0.0) & (mean_a2[candidates] > 0.0)
+        candidates = candidates[seen]
+        omega = np.sqrt(mean_a2[candidates] / mean_v2[candidates])
+        oscillating = np.abs(drift[candidates]) < _DRIFT_RATIO * np.sqrt(mean_v2[candidates])
+        oscillating &= (omega >= 2.0 * np.pi * _OSCILLATION_HZ[0]) & (omega <= 2.0 * np.pi * _OSCILLATION_HZ[1])
+        js, omega = candidates[oscillating], omega[oscillating]
+        if js.size == 0:
+            return x, P
+        var_v = np.maximum(mean_v2[js] - drift[js] ** 2, 0.0)
+        mu = centre[js]
+        damped = omega * np.sqrt(1.0 - zeta * zeta)
+        envelope = np.exp(-zeta * omega * dt)
+        cos, sin = np.cos(damped * dt), np.sin(damped * dt)
+        phi = np.empty((js.size, 2, 2))
+        phi[:, 0, 0] = envelope * (cos + zeta * omega / damped * sin)
+        phi[:, 0, 1] = envelope * sin / damped
+        phi[:, 1, 0] = -omega * omega * envelope * sin / damped
+        phi[:, 1, 1] = envelope * (cos - zeta * omega / damped * sin)
+        # (z, ż, z̈)⁻ = L Φ (z − μ, ż) (+ μ on z), L = [[1, 0], [0, 1], [−ω², −2ζω]]
+        L = np.zeros((js.size, 3, 2))
+        L[:, 0, 0] = L[:, 1, 1] = 1.0
+        L[:, 2, 0], L[:, 2, 1] = -omega * omega, -2.0 * zeta * omega
+        G = L @ phi  # (k, 3, 2): the oscillators' rows of the transition, on (z_j, ż_j)
+        rows = np.stack([js, n + js, 2 * n + js], axis=1)  # (k, 3)
+        deviation = np.stack([prior_x[js] - mu, prior_x[n + js]], axis=1)
+        x = x.copy()
+        x[rows] = np.einsum("kab,kb->ka", G, deviation)
+        x[js] += mu
+        # G P: the oscillators' rows from the prior's rows z_j, ż_j; then (G (G P)ᵀ)ᵀ: the plant's
+        # transition on the columns (D F), the oscillators' rows again
+        GP = np.einsum("kab,kbm->kam", G, np.stack([prior_P[js], prior_P[n + js]], axis=1)).reshape(-1, 3 * n)
+        columns = GP.T  # (3n, 3k)
+        half = 0.5 * dt * dt
+        transformed = np.empty_like(columns)
+        transformed[:n] = columns[:n] + dt * columns[n : 2 * n] + half * columns[2 * n :]
+        transformed[n : 2 * n] = columns[n : 2 * n] + dt * columns[2 * n :]
+        transformed[2 * n :] = columns[2 * n :]
+        transformed *= decay[:, None]
+        transformed[rows.ravel()] = np.einsum(
+            "kab,kbm->kam", G, np.stack([columns[js], columns[n + js]], axis=1)
+        ).reshape(-1, 3 * js.size)
+        P = P.copy()
+        flat = rows.ravel()
+        P[flat, :] = transformed.T
+        P[:, flat] = transformed
+        # Q = L (Σ − Φ Σ Φᵀ) Lᵀ, Σ = diag(var ż / ω², var ż)
+        sigma = np.zeros((js.size, 2, 2))
+        sigma[:, 0, 0], sigma[:, 1, 1] = var_v / (omega * omega), var_v
+        Q2 = sigma - phi @ sigma @ phi.transpose(0, 2, 1)
+        Q3 = L @ Q2 @ L.transpose(0, 2, 1)
+        P[rows[:, :, None], rows[:, None, :]] += Q3
+        return x, P
 
     def _decay_time_constants(self, time_s: float, unobserved: np.ndarray) -> np.ndarray:
         """τ of each unobserved coordinate's rates decaying toward 0 (``D = e^{−dt/τ}``).
@@ -465,6 +562,8 @@ class MotionEKF:
         motion[2, columns] = weight
         motion[0, columns] += gain * (self.x[n : 2 * n][columns] ** 2 - motion[0, columns])
         motion[1, columns] += gain * (self.x[2 * n :][columns] ** 2 - motion[1, columns])
+        motion[3, columns] += gain * (self.x[:n][columns] - motion[3, columns])
+        motion[4, columns] += gain * (self.x[n : 2 * n][columns] - motion[4, columns])
 
     def _stationary_gap(
         self,
@@ -931,6 +1030,12 @@ class MotionEKF:
 
 #: the shortest decay time constant of the motion's (below a marker period the decay is a hold)
 _DECAY_MIN_S = 0.005
+#: a coordinate's observed motion oscillates (an unobserved oscillator, not a decay) while its mean
+#: velocity stays below this × its RMS velocity (a pure swing: 0; walking forward: ~1)
+_DRIFT_RATIO = 0.5
+#: ... and its frequency ω / 2π (from E[z̈²] / E[ż²]) is a human one: slower, its velocity would
+#: persist for seconds (the decay instead); faster, it is the acceleration's noise
+_OSCILLATION_HZ = (0.3, 8.0)
 
 
 def _lower_quartile(values: np.ndarray) -> float:

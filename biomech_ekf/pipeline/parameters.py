@@ -36,6 +36,7 @@ class Parameter:
     description: str
     runtime: bool = False  # noise-type parameters take effect while running
     allow_zero: bool = False  # 0 is a meaning (off, unknown), not a mistake
+    below: float | None = None  # a number must stay below this (None: no upper bound)
 
 
 # Defaults of the filter and pipeline tunables are the dataclasses' own (written once, there).
@@ -171,8 +172,18 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "process_noise.unobserved_motion_window_s",
         _F.unobserved_motion_window_s,
-        "Window of the running σ(ż), σ(z̈) of each coordinate while observed (s).",
+        "Window of the running mean z, ż and σ(ż), σ(z̈) of each coordinate while observed (s).",
         True,
+    ),
+    Parameter(
+        "process_noise.unobserved_oscillator_damping",
+        _F.unobserved_oscillator_damping,
+        "Damping ratio ζ of the oscillator an unobserved coordinate follows when its observed motion oscillated "
+        "(0.3-8 Hz, little drift): it continues its swing about its mean pose, then settles there (0 = the decay "
+        "only; below 1). Causal filter only: the smoothed pass and the fixed lag keep their decay.",
+        True,
+        allow_zero=True,
+        below=1.0,
     ),
     Parameter(
         "limits.joint_std",
@@ -603,6 +614,8 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be a whole number (write it as {default}).")
         if value < 0 or (value == 0 and not spec.allow_zero):
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
+        if spec.below is not None and value >= spec.below:
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be below {spec.below:g}.")
         return type(default)(value)
     if isinstance(default, list):
         if isinstance(value, str):
@@ -668,6 +681,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "process_noise.unobserved_decay_motion_ratio": (FilterConfig, "unobserved_decay_motion_ratio"),
     "process_noise.unobserved_decay_max_s": (FilterConfig, "unobserved_decay_max_s"),
     "process_noise.unobserved_motion_window_s": (FilterConfig, "unobserved_motion_window_s"),
+    "process_noise.unobserved_oscillator_damping": (FilterConfig, "unobserved_oscillator_damping"),
     "limits.joint_std": (FilterConfig, "joint_limit_std"),
     "limits.margin_rad": (FilterConfig, "joint_limit_margin_rad"),
     "limits.posture_prior_std_rad": (FilterConfig, "posture_prior_std_rad"),
