@@ -426,7 +426,7 @@ class MotionEKF:
                     stationary = tau < self.config.unobserved_decay_s
                     if stationary.any():
                         x, P = self._stationary_gap(x, P, dt, unobserved, stationary, decay)
-                if self.observer is None and self.gap_decay_s is None and self._motion is not None:
+                if self.observer is None and self._motion is not None:  # (an observer's RTS pass knows only D F)
                     x, P = self._oscillate(self.x, self.P, x, P, dt, unobserved, decay)
             if self._motion is not None:
                 self._observe_motion(dt, None if decay is None else ~unobserved)

@@ -356,6 +356,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         values["adaptive_process_noise_max"] = 1.0
     values["unobserved_decay_s"] = smoothing.unobserved_decay_s
     values["unobserved_decay_motion_ratio"] = 0.0  # its own memory and gap schedule (long_gap_s)
+    values["unobserved_oscillator_damping"] = 0.0  # and no oscillator: the RTS pass's transitions are the decay's
     weights = None
     if smoothing.inertia_reference_kg_m2 > 0.0:
         weights = tuple(
