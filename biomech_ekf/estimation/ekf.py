@@ -25,7 +25,8 @@ noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the config
   Singer plant, F ← D F with ``D = diag(1, e^{−dt/τ}, e^{−dt/τ})``), so a segment whose markers
   vanish stays near its last pose instead of flying away: τ = ``unobserved_decay_motion_ratio`` ×
   σ(ż)/σ(z̈) of the coordinate's motion before the gap, shorter for faster motion
-  (:meth:`MotionEKF._decay_time_constants`).
+  (:meth:`MotionEKF._decay_time_constants`); a joint whose motion oscillated follows a damped
+  oscillator about its mean pose instead (:meth:`MotionEKF._oscillate`).
 
 Marker update (markers depend on z only, ``H = [H_z, 0, 0]``), with diagonal ``R`` and
 ``C = P[:, :n]``, by the Woodbury / push-through identity every matrix stays n×n::
