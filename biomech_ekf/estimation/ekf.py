@@ -214,6 +214,9 @@ class MotionEKF:
         self.model = model
         self.config = config
         self.n = model.n
+        # Unobserved oscillating joints follow _oscillate. A smoother switches it off: its RTS pass
+        # knows the plant's transition D F only (pipeline/smoothing.py).
+        self.oscillator = config.unobserved_oscillator_damping > 0.0
         # A Pinocchio model copy of the filter's own: its charts move joint placements.
         self.measurement_model = measurement_model or MeasurementModel(model, pin_model=EulerChart.model_copy(model))
         self.charts = ChartSet.build(
@@ -427,7 +430,7 @@ class MotionEKF:
                     stationary = tau < self.config.unobserved_decay_s
                     if stationary.any():
                         x, P = self._stationary_gap(x, P, dt, unobserved, stationary, decay)
-                if self.observer is None and self._motion is not None:  # (an observer's RTS pass knows only D F)
+                if self.oscillator and self._motion is not None:
                     x, P = self._oscillate(self.x, self.P, x, P, dt, unobserved, decay)
             if self._motion is not None:
                 self._observe_motion(dt, None if decay is None else ~unobserved)
@@ -467,8 +470,6 @@ class MotionEKF:
         plant's prediction of the others; their rows and columns of these coordinates are replaced
         (``G P Gᵀ`` with G the plant's transition but for the oscillators' rows)."""
         zeta = self.config.unobserved_oscillator_damping
-        if zeta <= 0.0:
-            return x, P
         n, motion = self.n, self._motion
         assert motion is not None
         mean_v2, mean_a2, weight, centre, drift = motion

@@ -163,6 +163,7 @@ class FixedLagSmoother:
         self.pipeline = pipeline
         self.converter = OutputConverter(pipeline)
         pipeline.ekf.observer = self.recorder
+        pipeline.ekf.oscillator = False  # the RTS pass knows the decay's transitions only
 
     def register(self, estimate: Estimate) -> None:
         node = self.recorder.sync(self.pipeline.ekf)
@@ -356,7 +357,6 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         values["adaptive_process_noise_max"] = 1.0
     values["unobserved_decay_s"] = smoothing.unobserved_decay_s
     values["unobserved_decay_motion_ratio"] = 0.0  # its own memory and gap schedule (long_gap_s)
-    values["unobserved_oscillator_damping"] = 0.0  # and no oscillator: the RTS pass's transitions are the decay's
     weights = None
     if smoothing.inertia_reference_kg_m2 > 0.0:
         weights = tuple(
@@ -578,6 +578,7 @@ class FixedIntervalSmoother:
             raise ConfigError("a smoothed replay cannot change the calibration or filter settings while it runs.")
         self._ekf = ekf
         ekf.observer = None  # (a fixed-lag smoother the pipeline made is replaced by this one)
+        ekf.oscillator = False  # the RTS pass knows the decay's transitions only
         for name in _OPS:
             setattr(ekf, name, self._logged(name, getattr(type(ekf), name).__get__(ekf)))
 
@@ -693,6 +694,7 @@ class FixedIntervalSmoother:
         pipeline = self.pipeline
         model = pipeline.model
         ekf = MotionEKF(model, pipeline.config.filter)  # its own measurement model and Pinocchio copy
+        ekf.oscillator = False  # as the forward pass (attach)
         if self._schedule is not None:
             ekf.gap_decay_s = self._schedule
         return ekf
