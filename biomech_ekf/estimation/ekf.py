@@ -460,13 +460,14 @@ class MotionEKF:
 
         with w white, of the density that makes the stationary variances the motion's
         (``var ż = E[ż²] − E[ż]²``, ``var z = var ż / ω²``). Over dt the state (z − μ, ż) goes by
-        Φ = e^{A dt}, ``A = [[0, 1], [−ω², −2ζω]]``, with ``z̈ = −ω² (z − μ) − 2ζω ż``, and
-        ``Q = Σ − Φ Σ Φᵀ``. Where the data stop, the coordinate continues its swing for about a
-        period, then settles at the mean pose (not the last one): on the truth of the simulated
-        gait's forearm the prediction's error over 1 s gaps is half of holding the last pose's
-        (docs/benchmarks.md, section 6e). Joints only: a joint angle swings about a posture, the
-        root's world pose walks and turns (and a hand-held object's root, whose gaps are bridged by
-        the oscillator better, was re-acquired slower after them: section 6e). ``x``, ``P``: the
+        Φ = e^{A dt}, ``A = [[0, 1], [−ω², −2ζω]]``, and ``Q = Σ − Φ Σ Φᵀ``; z̈ is the model's mean
+        ``−ω² (z − μ) − 2ζω ż``, with the variance E[z̈²], uncorrelated. Where the data stop, the
+        coordinate continues its swing for about a period, then settles at the mean pose (not the
+        last one): on the truth of the simulated gait's forearm the prediction's error over 1 s gaps
+        is half of holding the last pose's (docs/benchmarks.md, section 6e). Joints only: a joint
+        angle swings about a posture, the root's world pose walks and turns (a hand-held object's
+        root, whose gaps the oscillator bridged better, cost BROAD's real box more after them and,
+        with accelerometers, the root translation's figures: section 6e). ``x``, ``P``: the
         plant's prediction of the others; their rows and columns of these coordinates are replaced
         (``G P Gᵀ`` with G the plant's transition but for the oscillators' rows)."""
         zeta = self.config.unobserved_oscillator_damping
@@ -502,6 +503,11 @@ class MotionEKF:
         x = x.copy()
         x[rows] = np.einsum("kab,kb->ka", G, deviation)
         x[js] += mu
+        # z̈'s covariance: its stationary variance, uncorrelated (z̈ = −ω² (z − μ) − 2ζω ż is the
+        # model's mean, not a certainty: tied to z, a large correction of z on the markers' return
+        # would move z̈ by −ω² times it)
+        G = G.copy()
+        G[:, 2, :] = 0.0
         # G P: the oscillators' rows from the prior's rows z_j, ż_j; then (G (G P)ᵀ)ᵀ: the plant's
         # transition on the columns (D F), the oscillators' rows again
         GP = np.einsum("kab,kbm->kam", G, np.stack([prior_P[js], prior_P[n + js]], axis=1)).reshape(-1, 3 * n)
@@ -522,8 +528,9 @@ class MotionEKF:
         # Q = L (Σ − Φ Σ Φᵀ) Lᵀ, Σ = diag(var ż / ω², var ż)
         sigma = np.zeros((js.size, 2, 2))
         sigma[:, 0, 0], sigma[:, 1, 1] = var_v / (omega * omega), var_v
-        Q2 = sigma - phi @ sigma @ phi.transpose(0, 2, 1)
-        Q3 = L @ Q2 @ L.transpose(0, 2, 1)
+        Q3 = np.zeros((js.size, 3, 3))
+        Q3[:, :2, :2] = sigma - phi @ sigma @ phi.transpose(0, 2, 1)
+        Q3[:, 2, 2] = mean_a2[js]
         P[rows[:, :, None], rows[:, None, :]] += Q3
         return x, P
 
