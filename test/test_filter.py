@@ -511,3 +511,12 @@ def test_message_covariance_is_used_above_the_configured_floor(rigid_body_model:
     off = Pipeline(rigid_body_model, PipelineConfig(filter=FilterConfig(use_message_covariance=False)))
     covariance = off._imu_covariance(np.array([0]), [sample], True, ["/imu/body_imu"])
     np.testing.assert_allclose(np.diag(covariance[0]), [1e-4] * 3 + [0.0225] * 3)
+
+
+def test_the_state_prediction_applies_to_every_column_alike() -> None:
+    """``predict_state`` on a (3n, k) array is F applied to each column (the oscillator's G P Gᵀ)."""
+    n, dt = 4, 0.01
+    plant = ConstantAccelerationPlant(np.ones(n))
+    columns = np.random.default_rng(2).normal(size=(3 * n, 5))
+    F = np.kron(transition_block(dt), np.eye(n))
+    np.testing.assert_allclose(plant.predict_state(columns, dt), F @ columns, rtol=1e-13, atol=1e-15)

@@ -511,13 +511,8 @@ class MotionEKF:
         # G P: the oscillators' rows from the prior's rows z_j, ż_j; then (G (G P)ᵀ)ᵀ: the plant's
         # transition on the columns (D F), the oscillators' rows again
         GP = np.einsum("kab,kbm->kam", G, np.stack([prior_P[js], prior_P[n + js]], axis=1)).reshape(-1, 3 * n)
-        columns = GP.T  # (3n, 3k)
-        half = 0.5 * dt * dt
-        transformed = np.empty_like(columns)
-        transformed[:n] = columns[:n] + dt * columns[n : 2 * n] + half * columns[2 * n :]
-        transformed[n : 2 * n] = columns[n : 2 * n] + dt * columns[2 * n :]
-        transformed[2 * n :] = columns[2 * n :]
-        transformed *= decay[:, None]
+        columns = np.ascontiguousarray(GP.T)  # (3n, 3k)
+        transformed = self.plant.predict_state(columns, dt) * decay[:, None]
         transformed[rows.ravel()] = np.einsum(
             "kab,kbm->kam", G, np.stack([columns[js], columns[n + js]], axis=1)
         ).reshape(-1, 3 * js.size)

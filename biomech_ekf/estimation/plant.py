@@ -47,8 +47,8 @@ class ConstantAccelerationPlant:
         self.n = self.jerk_psd.size
 
     def predict_state(self, x: np.ndarray, dt_s: float) -> np.ndarray:
-        """x⁻ = F x."""
-        return (transition_block(dt_s) @ x.reshape(3, self.n)).ravel()
+        """x⁻ = F x, for a state (3n,) or for every column of a (3n, k) array."""
+        return (transition_block(dt_s) @ x.reshape(3, -1)).reshape(x.shape)
 
     def predict_covariance(self, P: np.ndarray, dt_s: float) -> np.ndarray:
         """P⁻ = F P Fᵀ + Q, blockwise (:func:`predict_covariance`)."""
