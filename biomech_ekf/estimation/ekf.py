@@ -493,23 +493,19 @@ class MotionEKF:
         phi[:, 0, 1] = envelope * sin / damped
         phi[:, 1, 0] = -omega * omega * envelope * sin / damped
         phi[:, 1, 1] = envelope * (cos - zeta * omega / damped * sin)
-        # (z, ż, z̈)⁻ = L Φ (z − μ, ż) (+ μ on z), L = [[1, 0], [0, 1], [−ω², −2ζω]]
-        L = np.zeros((js.size, 3, 2))
-        L[:, 0, 0] = L[:, 1, 1] = 1.0
-        L[:, 2, 0], L[:, 2, 1] = -omega * omega, -2.0 * zeta * omega
-        G = L @ phi  # (k, 3, 2): the oscillators' rows of the transition, on (z_j, ż_j)
         rows = np.stack([js, n + js, 2 * n + js], axis=1)  # (k, 3)
-        deviation = np.stack([prior_x[js] - mu, prior_x[n + js]], axis=1)
+        # the mean: (z − μ, ż)⁻ = Φ (z − μ, ż), z̈⁻ = −ω² (z − μ)⁻ − 2ζω ż⁻
+        predicted = np.einsum("kab,kb->ka", phi, np.stack([prior_x[js] - mu, prior_x[n + js]], axis=1))
         x = x.copy()
-        x[rows] = np.einsum("kab,kb->ka", G, deviation)
-        x[js] += mu
-        # z̈'s covariance: its stationary variance, uncorrelated (z̈ = −ω² (z − μ) − 2ζω ż is the
-        # model's mean, not a certainty: tied to z, a large correction of z on the markers' return
-        # would move z̈ by −ω² times it)
-        G = G.copy()
-        G[:, 2, :] = 0.0
-        # G P: the oscillators' rows from the prior's rows z_j, ż_j; then (G (G P)ᵀ)ᵀ: the plant's
-        # transition on the columns (D F), the oscillators' rows again
+        x[js], x[n + js] = mu + predicted[:, 0], predicted[:, 1]
+        x[2 * n + js] = -omega * omega * predicted[:, 0] - 2.0 * zeta * omega * predicted[:, 1]
+        # the covariance: G, the oscillators' rows of the transition on (z_j, ż_j), is Φ with a zero
+        # row for z̈, whose variance is its own stationary one, uncorrelated (the model's z̈ is a mean,
+        # not a certainty: tied to z, a large correction of z on the markers' return would move z̈
+        # by −ω² times it). G P from the prior's rows z_j, ż_j; then (G (G P)ᵀ)ᵀ: the plant's
+        # transition on the columns (D F), the oscillators' rows again.
+        G = np.zeros((js.size, 3, 2))
+        G[:, :2] = phi
         GP = np.einsum("kab,kbm->kam", G, np.stack([prior_P[js], prior_P[n + js]], axis=1)).reshape(-1, 3 * n)
         columns = np.ascontiguousarray(GP.T)  # (3n, 3k)
         transformed = self.plant.predict_state(columns, dt) * decay[:, None]
@@ -520,7 +516,7 @@ class MotionEKF:
         flat = rows.ravel()
         P[flat, :] = transformed.T
         P[:, flat] = transformed
-        # Q = L (Σ − Φ Σ Φᵀ) Lᵀ, Σ = diag(var ż / ω², var ż)
+        # Q: Σ − Φ Σ Φᵀ on (z, ż), Σ = diag(var ż / ω², var ż); E[z̈²] on z̈
         sigma = np.zeros((js.size, 2, 2))
         sigma[:, 0, 0], sigma[:, 1, 1] = var_v / (omega * omega), var_v
         Q3 = np.zeros((js.size, 3, 3))
