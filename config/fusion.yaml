@@ -27,10 +27,15 @@ fusion_node:
       marker_std_overrides: [""]
       # Per-IMU std, entries 'NAME=GYRO_STD_RAD_S,ACCEL_STD_M_S2'. [runtime]
       imu_std_overrides: [""]
-      # Weight of one frame in the marker variance matched to the post-fit residuals (0 = the std as configured). [runtime]
+      # Weight of one frame in the marker variance matched to the post-fit residuals (covariance matching,
+      # R = mean(eps eps^T + H P+ H^T), one factor on every marker's variance; 0 = the std as configured). [runtime]
       marker_matching_gain: 0.02
-      # Smallest factor on the configured marker variance the matching may reach (it never raises it). [runtime]
+      # Smallest factor on the configured marker variance the matching may reach. [runtime]
       marker_matching_min_scale: 0.1
+      # Largest factor on it (1 = never above the std). Markers noisier than their std, left at it, were read as
+      # motion: markers only, 3 mm noise under the 2 mm std, accelerations 9000 deg/s², torques 90 N·m RMS on the
+      # stress motion (matched: 220 deg/s², 4.3 N·m; docs/benchmarks.md). [runtime]
+      marker_matching_max_scale: 25.0
       # Weight of one sample in each IMU's gyro and accelerometer variances matched to its post-fit residuals
       # (covariance matching, R = mean(eps eps^T + H P+ H^T), a factor per IMU and sensor kind on the std
       # as configured or sent; 0 = off). Opt-in: for a sensor noisier than its std (a gyro at 4x: rotation

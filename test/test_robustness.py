@@ -305,7 +305,8 @@ def test_markers_noisier_than_configured_are_not_downweighted_but_an_outlier_sti
     runs = {}
     for robust in (False, True):
         mode = "markers_only" if robust else "off"  # the default applies it: no IMU in use here
-        filter_config = dataclasses.replace(FilterConfig(), gate_marker_robust_scale=mode)
+        # the gate alone: the variance matching, which would raise the std to the noise, held at the std
+        filter_config = dataclasses.replace(FilterConfig(), gate_marker_robust_scale=mode, marker_noise_scale_max=1.0)
         series, pipeline = ekf_series(model, frames, [], Variant.MARKERS, None, PipelineConfig(filter=filter_config))
         runs[robust] = (_joint_rms_deg(model, series, session, after_s=1.0), pipeline.stats)
     (rms_plain, plain), (rms_robust, robust) = runs[False], runs[True]
@@ -317,6 +318,31 @@ def test_markers_noisier_than_configured_are_not_downweighted_but_an_outlier_sti
     assert robust.gated_markers["RTHI"] >= max(3, plain.gated_markers["RTHI"])
     assert sum(robust.gated_markers.values()) == robust.gated_markers["RTHI"]
     assert rms_robust <= rms_plain + 0.01, (rms_robust, rms_plain)
+
+
+@pytest.mark.parametrize("noise_m", [0.001, 0.003], ids=["1mm", "3mm"])
+def test_the_marker_variance_is_matched_to_the_noise_up_or_down(noise_m: float) -> None:
+    """Markers at 1 or 3 mm under the default 2 mm std, markers only, on the stress motion: the
+    matched factor on the variance reaches (noise / std)² (0.25, 2.25), and the joint accelerations
+    stay within twice the IK + 6 Hz pipeline's (a causal filter against a zero-phase one). Left at the std, 3 mm markers were read as motion by the
+    adaptive process noise (jerk densities 10⁴×, accelerations 9000 °/s², torques 90 N·m RMS)."""
+    from biomech_ekf.bench.baselines import standard_pipeline
+
+    case = StressCase(
+        "stress", default_model_file(), 1.0, 8, beyond_limits_rad=BEYOND_LIMITS_RAD, marker_noise_m=noise_m
+    )
+    model, _, session = simulate_case(case, duration_s=7.0)
+    truth = session.truth_series()
+
+    def acceleration_rms(series: TimeSeries) -> float:
+        result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= 4.0)
+        return result.overall("acceleration")
+
+    series, pipeline = ekf_series(model, session.marker_frames, [], Variant.MARKERS, None, PipelineConfig())
+    expected = (noise_m / FilterConfig().marker_std_m) ** 2
+    assert pipeline.ekf.marker_noise_scale == pytest.approx(expected, rel=0.15)
+    assert pipeline.stats.resets == 0
+    assert acceleration_rms(series) < 2.0 * acceleration_rms(standard_pipeline(model, session.marker_frames))
 
 
 def test_the_lower_quartile_is_numpys() -> None:

@@ -9,7 +9,8 @@ marker noise, 1 % random marker dropouts, IMU noise and gyro biases as
 :class:`~biomech_ekf.simulation.session.SimulationConfig` defaults. Cases:
 
 * ``stress``: the default full-body model at speed factors 1×, 2× (and 3× in full mode), two
-  seeds (one in quick mode);
+  seeds (one in quick mode); in full mode also 1× seed 1 with 3 mm marker noise, above the default
+  2 mm std the filter assumes (``stress 1× s1 3mm``);
 * ``stand``: the full body standing still with a small sway (stress style at amplitude × 0.05,
   frequencies × 0.3, no progression, inside the limits);
 * ``hand-held``: the ``rigid_body`` model (a hand-held object) in the stress style at 2×: fast
@@ -98,10 +99,12 @@ class StressCase:
     amplitude_scale: float = 1.0
     beyond_limits_rad: float = BEYOND_LIMITS_RAD
     speed_m_s: float | None = None  # None: the stress style's default drift
+    marker_noise_m: float = MARKER_NOISE_M
 
     @property
     def label(self) -> str:
-        return f"{self.name} {self.speed_factor:g}× s{self.seed}"
+        noise = "" if self.marker_noise_m == MARKER_NOISE_M else f" {self.marker_noise_m * 1000:g}mm"
+        return f"{self.name} {self.speed_factor:g}× s{self.seed}{noise}"
 
 
 @dataclass(frozen=True)
@@ -125,6 +128,8 @@ def stress_cases(quick: bool) -> list[StressCase]:
     speeds = (1.0, 2.0) if quick else (1.0, 2.0, 3.0)
     seeds = (1,) if quick else (1, 2)
     cases = [StressCase("stress", full_body, speed, seed) for speed in speeds for seed in seeds]
+    if not quick:  # markers noisier than the configured std
+        cases.append(StressCase("stress", full_body, 1.0, 1, marker_noise_m=0.003))
     cases.append(StressCase("stand", full_body, 0.3, 1, amplitude_scale=0.05, beyond_limits_rad=0.0, speed_m_s=0.0))
     cases.append(StressCase("hand-held", rigid, 2.0, 1))
     return cases
@@ -157,7 +162,7 @@ def simulate_case(case: StressCase, duration_s: float) -> tuple[BodyModel, BodyM
     config = SimulationConfig(
         duration_s=duration_s,
         seed=case.seed,
-        marker_noise_m=MARKER_NOISE_M,
+        marker_noise_m=case.marker_noise_m,
         still_s=STILL_S,
         motion_style="stress",
         speed_m_s=case.speed_m_s,
@@ -401,7 +406,8 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
     duration_s = 8.0 if quick else 12.0
     print(
         f"\n## Stress A. Motion unlike gait, default filter (no tuning): {duration_s:g} s sessions, {STILL_S:g} s "
-        f"still stand, truth up to {math.degrees(BEYOND_LIMITS_RAD):.0f}° past the joint limits, 1 mm markers; "
+        f"still stand, truth up to {math.degrees(BEYOND_LIMITS_RAD):.0f}° past the joint limits, "
+        "1 mm markers (3 mm where named); "
         f"IMUs mounted {IMU_ROTATION_DEG[0]:.0f}–{IMU_ROTATION_DEG[1]:.0f}° and "
         f"{IMU_OFFSET_M[0] * 100:.0f}–{IMU_OFFSET_M[1] * 100:.0f} cm off nominal, statically calibrated; "
         "scored over the motion"

@@ -2,7 +2,7 @@
 
 Prediction: :class:`~biomech_ekf.estimation.plant.ConstantAccelerationPlant` (white jerk), with
 two additions that keep the plant honest on motion nobody tuned it for (and a matched marker
-noise, :meth:`MotionEKF._match_marker_noise`, for cameras better than the configured std; opt-in,
+noise, :meth:`MotionEKF._match_marker_noise`, for cameras better or worse than the configured std; opt-in,
 ``imu_noise_gain``, a matched noise per IMU and sensor kind, :meth:`MotionEKF._match_imu_noise`):
 
 * **adaptive process noise per coordinate** (covariance matching, Mehra 1972): after an update
@@ -104,6 +104,9 @@ _INFORMED_FRACTION = 0.1
 _CHI2_3_QUARTILE = 1.2125
 #: Fewest visible markers whose lower quartile ν is a scale estimate (a 4-marker body is not).
 _ROBUST_SCALE_MIN_MARKERS = 8
+#: Longest time between two marker frames whose post-fit residuals are differenced (_match_marker_noise):
+#: skin artefact moves a marker by a fraction of a millimetre in it (a mocap at 20 Hz or faster).
+POST_FIT_DIFFERENCE_MAX_S = 0.05
 #: ``gate_marker_robust_scale``: while no IMU is in use (markers variant), with IMUs too, never.
 ROBUST_SCALE_MODES = ("markers_only", "always", "off")
 
@@ -127,6 +130,7 @@ class FilterConfig:
     adaptation_gain: float = 0.1  # weight of one update in the averaged consistency ratio
     marker_noise_gain: float = 0.02  # weight of one frame in the matched marker variance (0 = fixed)
     marker_noise_scale_min: float = 0.1  # smallest factor on the configured marker variances
+    marker_noise_scale_max: float = 25.0  # largest factor on them (std × 5)
     imu_noise_gain: float = 0.0  # weight of one sample in each IMU's matched gyro / accel variance (0 = fixed)
     imu_noise_scale_min: float = 1.0  # smallest factor on an IMU's configured (or message) variances
     imu_noise_scale_max: float = 100.0  # largest factor on them
@@ -210,6 +214,11 @@ class MotionEKF:
         if not 0.0 <= config.unobserved_oscillator_damping < 1.0:
             raise ValueError(
                 f"unobserved_oscillator_damping = {config.unobserved_oscillator_damping}: a damping ratio in [0, 1)"
+            )
+        if not 0.0 < config.marker_noise_scale_min <= 1.0 <= config.marker_noise_scale_max:
+            raise ValueError(
+                f"marker noise matching: min_scale {config.marker_noise_scale_min} and max_scale "
+                f"{config.marker_noise_scale_max} must bracket 1 (0 < min <= 1 <= max)"
             )
         self.model = model
         self.config = config
@@ -302,7 +311,8 @@ class MotionEKF:
     def _reset_adaptation(self) -> None:
         n = self.n
         self.process_noise_scale = np.ones(n)  # adaptive factor on each jerk density
-        self.marker_noise_scale = 1.0  # matched factor on the marker variances (≤ 1)
+        self.marker_noise_scale = 1.0  # matched factor on the marker variances
+        self._forget_post_fit()
         self.imu_noise_scale = np.ones((len(self.model.imus), 2))  # per IMU: gyro, accel (_match_imu_noise)
         self._consistency = np.ones(n)  # per coordinate: the averaged r_j (see the module docstring)
         self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
@@ -373,6 +383,7 @@ class MotionEKF:
 
     def restore(self, snapshot: FilterSnapshot) -> None:
         """Continue from a snapshot (smooth_lagged_data re-filters from one)."""
+        self._forget_post_fit()
         self.x, self.P, self.time_s = snapshot.x.copy(), snapshot.P.copy(), snapshot.time_s
         self._gated_streak[:] = snapshot.gated_streak
         self._imu_gated_streak[:] = snapshot.imu_gated_streak
@@ -705,27 +716,71 @@ class MotionEKF:
         if self._apply(dx, C @ solved[:, :n] @ C.T, report):
             report.used = int(accepted.sum())
             report.limited = self._soft_limits()
-            self._match_marker_noise(residual - H @ dx[:n], std_m[accepted], n)
+            post_fit = residual - H @ dx[:n]
+            self._match_marker_noise(marker_indices[accepted], post_fit, H, std_m[accepted], weight[accepted])
         return report
 
-    def _match_marker_noise(self, post_fit: np.ndarray, configured_std_m: np.ndarray, n: int) -> None:
-        """Scale the marker variances down toward what the markers show (never above the configured).
+    def _forget_post_fit(self) -> None:
+        """No previous frame's post-fit residuals to difference with (_match_marker_noise)."""
+        self._post_fit_m = np.full((len(self.model.markers), 3), np.nan)
+        self._post_fit_time_s = -math.inf
 
-        The post-fit residuals of m = 3k marker rows after estimating n coordinates have
-        ``E Σ (e_r / σ_r)² ≈ (m − n) s`` (the least-squares degrees of freedom; the prior's
-        information makes it slightly conservative), so ``ŝ = Σ (e_r/σ_r)² / (m − n)`` is averaged
-        over frames (gain ``marker_noise_gain``) into ``marker_noise_scale`` ∈ [``marker_noise_scale_min``, 1].
-        A lab whose cameras are better than the configured std gets their real noise without
-        tuning; markers noisier than configured are left to the Huber weights.
+    def _match_marker_noise(
+        self,
+        markers: np.ndarray,
+        post_fit_m: np.ndarray,
+        H: np.ndarray,
+        configured_std_m: np.ndarray,
+        weight: np.ndarray,
+    ) -> None:
+        """Match the marker variances to the post-fit residuals ε: down as far as all of ε allows,
+        up as far as its white part demands.
+
+        With every marker's variance ``s σ_r²`` (σ: the configured std), two samples per frame:
+
+        * all of ε: ``ŝ_all = Σ_r (ε_r / σ_r)² / (m − n)`` over the frame's m rows (the least-squares
+          degrees of freedom; the prior's information makes it slightly high);
+        * its white part (covariance matching, Mehra 1972, ``R̂ = E[ε εᵀ] + H P⁺ Hᵀ``, on the change
+          since the previous frame, ``E[(ε_t − ε_{t−1})²] ≈ 2 E[ε²]`` for white noise):
+          ``ŝ_white = mean_r ((ε_t − ε_{t−1})_r² / 2 + (H P⁺ Hᵀ)_rr) / σ_r²`` over the rows of markers at
+          full weight in both frames (one beyond the gate does not count).
+
+        ``min(ŝ_all, max(ŝ_white, 1))`` is averaged (gain ``marker_noise_gain``) into
+        ``marker_noise_scale`` ∈ [``marker_noise_scale_min``, ``marker_noise_scale_max``]. Both agree
+        on white noise: cameras better than the configured std get their real noise without tuning,
+        markers noisier than it get theirs too (left at the std, their innovations were read as motion
+        by the adaptive process noise: markers only, 3 mm noise under the default 2 mm std, jerk
+        densities 10⁴×, accelerations 9000 °/s², torques 90 N·m RMS on simulated gait and the stress
+        motion). Skin artefact and a lagging prior move a marker's residual smoothly, by a fraction
+        of a millimetre a frame: ŝ_all grows, ŝ_white does not, and the configured std stays (taken as
+        noise, the mismatch subject's markers-only estimate went 2.58 → 2.72°; as no noise at all,
+        its accelerations 357 → 2034 °/s²; docs/benchmarks.md). Only with twice as many rows as
+        coordinates, the redundancy the samples rest on.
         """
         cfg = self.config
-        dof = post_fit.size - n
-        if cfg.marker_noise_gain <= 0.0 or dof < n:
+        n = self.n
+        previous = self._post_fit_m[markers]
+        time_s = self.time_s if self.time_s is not None else -math.inf
+        consecutive = time_s - self._post_fit_time_s <= POST_FIT_DIFFERENCE_MAX_S
+        full_weight = weight >= 1.0
+        residual = post_fit_m.reshape(-1, 3)
+        self._post_fit_m[:] = np.nan
+        self._post_fit_m[markers[full_weight]] = residual[full_weight]
+        self._post_fit_time_s = time_s
+        if cfg.marker_noise_gain <= 0.0 or post_fit_m.size < 2 * n:
             return
-        sample = float(np.sum((post_fit / np.repeat(configured_std_m, 3)) ** 2)) / dof
+        sample = float(np.sum((post_fit_m / np.repeat(configured_std_m, 3)) ** 2)) / (post_fit_m.size - n)
+        both = full_weight & np.isfinite(previous[:, 0])
+        white = 1.0
+        if consecutive and 3 * int(both.sum()) >= 2 * n:
+            rows = np.repeat(both, 3)
+            spread = np.einsum("ij,ij->i", H[rows] @ self.P[:n, :n], H[rows])  # (H P⁺ Hᵀ)_rr
+            change = (residual[both] - previous[both]).reshape(-1)
+            white = float(np.mean((0.5 * change**2 + spread) / np.repeat(configured_std_m[both], 3) ** 2))
+        sample = min(sample, max(white, 1.0))
         gain = cfg.marker_noise_gain
         scale = (1.0 - gain) * self.marker_noise_scale + gain * sample
-        self.marker_noise_scale = min(max(scale, cfg.marker_noise_scale_min), 1.0)
+        self.marker_noise_scale = min(max(scale, cfg.marker_noise_scale_min), cfg.marker_noise_scale_max)
 
     def _marker_weights(
         self,

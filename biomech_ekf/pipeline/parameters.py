@@ -118,7 +118,13 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "noise.marker_matching_min_scale",
         _F.marker_noise_scale_min,
-        "Smallest factor on the configured marker variance the matching may reach (it never raises it).",
+        "Smallest factor on the configured marker variance the matching may reach.",
+        True,
+    ),
+    Parameter(
+        "noise.marker_matching_max_scale",
+        _F.marker_noise_scale_max,
+        "Largest factor on the configured marker variance the matching may reach (1 = never above the std).",
         True,
     ),
     Parameter(
@@ -673,6 +679,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "process_noise.adaptation_gain": (FilterConfig, "adaptation_gain"),
     "noise.marker_matching_gain": (FilterConfig, "marker_noise_gain"),
     "noise.marker_matching_min_scale": (FilterConfig, "marker_noise_scale_min"),
+    "noise.marker_matching_max_scale": (FilterConfig, "marker_noise_scale_max"),
     "noise.imu_matching_gain": (FilterConfig, "imu_noise_gain"),
     "noise.imu_matching_min_scale": (FilterConfig, "imu_noise_scale_min"),
     "noise.imu_matching_max_scale": (FilterConfig, "imu_noise_scale_max"),
