@@ -104,7 +104,10 @@ def test_static_cluster_calibration_recovers_the_true_pose(model: BodyModel, key
 def test_moving_subject_is_refused_with_the_numbers(model: BodyModel) -> None:
     _, session = _session(model, "x180")
     window = collect_window(session.measurements, 1.5, 4.5)
-    with pytest.raises(CalibrationError, match=r"'body' markers moved \d+\.\d mm during the window \(limit 5\.0 mm\)"):
+    with pytest.raises(
+        CalibrationError,
+        match=r"'body' markers moved \d+\.\d mm during the window \(limit 5\.0 mm, beyond their \d\.\d mm noise\)",
+    ):
         calibrate_static(model, window.marker_frames, window.imu_samples)
     with pytest.raises(CalibrationError, match=r"IMU 'body_imu' gyro spread \d+\.\d+ rad/s"):
         calibrate_static(model, window.marker_frames, window.imu_samples)
@@ -404,6 +407,28 @@ def test_full_body_static_cluster_calibration(full_body_model: BodyModel) -> Non
         assert rotation_angle_deg(entry.rotation.T @ spec.rotation) <= 1.0, entry.name
         assert np.linalg.norm(entry.position_m - spec.position_m) <= 0.005, entry.name
         assert np.linalg.norm(entry.gyro_bias_rad_s - session.gyro_biases[spec.name]) <= 0.005, entry.name
+
+
+@pytest.mark.parametrize("noise_m", [0.003, 0.005], ids=["3mm", "5mm"])
+def test_noisy_markers_of_a_still_subject_are_not_motion_but_a_moving_one_is(
+    full_body_model: BodyModel, noise_m: float
+) -> None:
+    """Cameras at 3 or 5 mm: a subject standing still is accepted (a 0.1 s average of 5 mm noise
+    wanders by more than the 5 mm limit: the marker's own noise is allowed for), its IMUs found as
+    well as that noise allows (0.45° and 0.3 mm per mm of noise); the same subject moving after the stand is refused, its noise named."""
+    session = simulate_session(
+        full_body_model, SimulationConfig(duration_s=5.0, seed=4, still_s=2.5, marker_noise_m=noise_m)
+    )
+    result = calibrate_static(full_body_model, *_window_lists(session, (0.1, 2.4)))
+    for entry, spec in zip(result.imus, full_body_model.imus, strict=True):  # 0.31° and 0.17 mm at 1 mm
+        assert rotation_angle_deg(entry.rotation.T @ spec.rotation) <= 450.0 * noise_m, entry.name
+        assert np.linalg.norm(entry.position_m - spec.position_m) <= 0.3 * noise_m, entry.name
+    noise = rf"{noise_m * 1000 - 0.5:.0f}\.\d|{noise_m * 1000:.0f}\.\d"
+    with pytest.raises(
+        CalibrationError,
+        match=rf"markers moved \d+\.\d mm during the window \(limit 5\.0 mm, beyond their ({noise}) mm noise\)",
+    ):
+        calibrate_static(full_body_model, *_window_lists(session, (2.5, 4.9)))
 
 
 # ---------------------------------------------------------------------- node

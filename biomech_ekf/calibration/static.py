@@ -3,8 +3,10 @@
 From the window's marker frames and IMU samples:
 
 1. **Stillness.** Each marker track is smoothed by a moving average over ``smoothing_s``
-   (so marker noise does not count as motion) and its largest distance from its mean is taken;
-   the largest per segment (and per IMU cluster) must stay below ``max_marker_motion_m``. Each
+   and its largest distance from its mean, beyond what its own noise explains, is taken (the
+   noise σ from the track's second differences, robustly; ``NOISE_ALLOWANCE_SIGMAS`` × σ/√k allowed
+   for a k-frame average, so noisy cameras do not read as a moving subject); the largest per segment
+   (and per IMU cluster) must stay below ``max_marker_motion_m``. Each
    IMU's gyro spread (largest per-axis standard deviation of the raw readings) must stay below
    ``max_gyro_std_rad_s``. Otherwise CalibrationError with the numbers.
 2. **Pose.** Marker means → IK of the model (:func:`~biomech_ekf.estimation.initialisation.solve_ik`)
@@ -138,14 +140,32 @@ def _copy(entry: ImuCalibration) -> ImuCalibration:
     )
 
 
-def _smoothed(stamps: np.ndarray, track: np.ndarray, smoothing_s: float) -> np.ndarray:
-    """NaN-aware moving average of a (T, 3) track over about ``smoothing_s``."""
+#: Noise allowed for in the stillness test: this many σ/√k on a k-frame average's distance from the
+#: mean (the largest of a few hundred χ₃ draws stays below it).
+NOISE_ALLOWANCE_SIGMAS = 4.5
+
+
+def _noise_std_m(track: np.ndarray) -> float:
+    """A (T, 3) track's white noise σ per axis (m), from its second differences, which a still or
+    slowly moving marker leaves at noise only: ``Var(x_{t+1} − 2 x_t + x_{t−1}) = 6 σ²``; robust
+    (median absolute value, × 1.4826). 0 with fewer than 10 second differences."""
+    second = track[2:] - 2.0 * track[1:-1] + track[:-2]
+    second = second[np.all(np.isfinite(second), axis=1)]
+    if len(second) < 10:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(second)) / np.sqrt(6.0))
+
+
+def _smoothed(stamps: np.ndarray, track: np.ndarray, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """NaN-aware moving average of a (T, 3) track over about ``smoothing_s``, and how many frames
+    each average is of."""
+    ones = np.all(np.isfinite(track), axis=1).astype(float)
     if len(stamps) < 2 or smoothing_s <= 0.0:
-        return track
+        return track, ones
     dt = float(np.median(np.diff(stamps)))
     width = max(1, int(np.rint(smoothing_s / dt))) if dt > 0 else 1
     if width <= 1:
-        return track
+        return track, ones
     visible = np.all(np.isfinite(track), axis=1)
     values = np.where(visible[:, None], track, 0.0)
     kernel = np.ones(width)
@@ -154,7 +174,7 @@ def _smoothed(stamps: np.ndarray, track: np.ndarray, smoothing_s: float) -> np.n
     out = np.full_like(track, np.nan)
     ok = visible & (counts > 0.5 * width)
     out[ok] = sums[ok] / counts[ok, None]
-    return out
+    return out, counts
 
 
 def _names(labels: list[str], limit: int = 8) -> str:
@@ -237,19 +257,23 @@ def calibrate_static(
     usable = fraction >= cfg.min_visible_fraction
     means = np.full((len(labels), 3), np.nan)
     motion = np.zeros(len(labels))
+    noise = np.zeros(len(labels))
     for col in np.flatnonzero(usable).tolist():
         means[col] = np.nanmean(tracks[:, col], axis=0)
-        smooth = _smoothed(stamps, tracks[:, col], cfg.smoothing_s)
-        deviation = np.linalg.norm(smooth - means[col], axis=1)
-        motion[col] = float(np.nanmax(deviation)) if np.isfinite(deviation).any() else 0.0
+        smooth, counts = _smoothed(stamps, tracks[:, col], cfg.smoothing_s)
+        noise[col] = _noise_std_m(tracks[:, col])
+        allowed = NOISE_ALLOWANCE_SIGMAS * noise[col] / np.sqrt(np.maximum(counts, 1.0))
+        deviation = np.linalg.norm(smooth - means[col], axis=1) - allowed
+        motion[col] = max(0.0, float(np.nanmax(deviation))) if np.isfinite(deviation).any() else 0.0
     groups: dict[str, list[int]] = {}
     for label, col in column.items():
         group = f"IMU '{cluster_of[label]}' cluster" if label in cluster_of else model.markers[col].segment
         groups.setdefault(group, []).append(col)
     group_motion = {g: float(motion[cols].max()) for g, cols in groups.items() if usable[cols].any()}
+    group_noise = {g: float(noise[cols].max()) for g, cols in groups.items()}
     still_problems = [
         f"{g if g.startswith('IMU') else repr(g)} markers moved {m * 1000:.1f} mm during the window "
-        f"(limit {cfg.max_marker_motion_m * 1000:.1f} mm)"
+        f"(limit {cfg.max_marker_motion_m * 1000:.1f} mm, beyond their {group_noise[g] * 1000:.1f} mm noise)"
         for g, m in sorted(group_motion.items(), key=lambda kv: -kv[1])
         if m > cfg.max_marker_motion_m
     ]
