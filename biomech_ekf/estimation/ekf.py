@@ -691,8 +691,10 @@ class MotionEKF:
                     residual = innovation[accepted].ravel()
                 Hw = H * row_weight[:, None]
                 information = Hw.T @ H  # Λ = H_zᵀ R⁻¹ H_z
+                fit_information = information  # the markers' own, for _match_marker_noise
                 b = Hw.T @ residual
                 if posture_weight is not None:  # posture prior z_j = z̄_j: Λ += σ_p⁻², b += σ_p⁻² (z̄ − z⁻)
+                    fit_information = information.copy()
                     information[self._diagonal, self._diagonal] += posture_weight
                     b += posture_weight * (self._posture - prior_z)
                 # I + Λ P_zz, as the transpose of I + P_zz Λ (Λ, P_zz symmetric): the Fortran-ordered
@@ -716,8 +718,10 @@ class MotionEKF:
         if self._apply(dx, C @ solved[:, :n] @ C.T, report):
             report.used = int(accepted.sum())
             report.limited = self._soft_limits()
-            post_fit = residual - H @ dx[:n]
-            self._match_marker_noise(marker_indices[accepted], post_fit, H, std_m[accepted], weight[accepted])
+            post_fit = (residual - H @ dx[:n]).reshape(-1, 3)
+            self._match_marker_noise(
+                marker_indices[accepted], post_fit, fit_information, std_m[accepted], weight[accepted]
+            )
         return report
 
     def _forget_post_fit(self) -> None:
@@ -729,7 +733,7 @@ class MotionEKF:
         self,
         markers: np.ndarray,
         post_fit_m: np.ndarray,
-        H: np.ndarray,
+        information: np.ndarray,
         configured_std_m: np.ndarray,
         weight: np.ndarray,
     ) -> None:
@@ -743,7 +747,9 @@ class MotionEKF:
         * its white part (covariance matching, Mehra 1972, ``R̂ = E[ε εᵀ] + H P⁺ Hᵀ``, on the change
           since the previous frame, ``E[(ε_t − ε_{t−1})²] ≈ 2 E[ε²]`` for white noise):
           ``ŝ_white = mean_r ((ε_t − ε_{t−1})_r² / 2 + (H P⁺ Hᵀ)_rr) / σ_r²`` over the rows of markers at
-          full weight in both frames (one beyond the gate does not count).
+          full weight in both frames (one beyond the gate does not count); the spread's sum over the
+          frame's rows is ``s Σ_ij P⁺_ij Λ_ij`` (Λ = Hᵀ W H, the update's marker information with its
+          weights ``W = w / (s σ²)``), n × n products instead of the rows', and is taken pro rata.
 
         ``min(ŝ_all, max(ŝ_white, 1))`` is averaged (gain ``marker_noise_gain``) into
         ``marker_noise_scale`` ∈ [``marker_noise_scale_min``, ``marker_noise_scale_max``]. Both agree
@@ -763,20 +769,24 @@ class MotionEKF:
         time_s = self.time_s if self.time_s is not None else -math.inf
         consecutive = time_s - self._post_fit_time_s <= POST_FIT_DIFFERENCE_MAX_S
         full_weight = weight >= 1.0
-        residual = post_fit_m.reshape(-1, 3)
-        self._post_fit_m[:] = np.nan
-        self._post_fit_m[markers[full_weight]] = residual[full_weight]
+        self._post_fit_m.fill(np.nan)
+        self._post_fit_m[markers[full_weight]] = post_fit_m[full_weight]
         self._post_fit_time_s = time_s
-        if cfg.marker_noise_gain <= 0.0 or post_fit_m.size < 2 * n:
+        rows = post_fit_m.size
+        if cfg.marker_noise_gain <= 0.0 or rows < 2 * n:
             return
-        sample = float(np.sum((post_fit_m / np.repeat(configured_std_m, 3)) ** 2)) / (post_fit_m.size - n)
-        both = full_weight & np.isfinite(previous[:, 0])
+        inverse_variance = 1.0 / (configured_std_m * configured_std_m)
+        normalised = np.sum(post_fit_m * post_fit_m, axis=1) * inverse_variance  # Σ over a marker's 3 rows
+        sample = float(normalised.sum()) / (rows - n)
         white = 1.0
-        if consecutive and 3 * int(both.sum()) >= 2 * n:
-            rows = np.repeat(both, 3)
-            spread = np.einsum("ij,ij->i", H[rows] @ self.P[:n, :n], H[rows])  # (H P⁺ Hᵀ)_rr
-            change = (residual[both] - previous[both]).reshape(-1)
-            white = float(np.mean((0.5 * change**2 + spread) / np.repeat(configured_std_m[both], 3) ** 2))
+        if consecutive:
+            change = post_fit_m - previous  # NaN where the marker was not at full weight before
+            changed = np.sum(change * change, axis=1) * inverse_variance
+            both = full_weight & np.isfinite(changed)
+            count = int(both.sum())
+            if 3 * count >= 2 * n:
+                spread = self.marker_noise_scale * float(np.sum(self.P[:n, :n] * information))
+                white = (0.5 * float(changed[both].sum()) + spread * count / len(markers)) / (3 * count)
         sample = min(sample, max(white, 1.0))
         gain = cfg.marker_noise_gain
         scale = (1.0 - gain) * self.marker_noise_scale + gain * sample
