@@ -415,7 +415,8 @@ def test_noisy_markers_of_a_still_subject_are_not_motion_but_a_moving_one_is(
 ) -> None:
     """Cameras at 3 or 5 mm: a subject standing still is accepted (a 0.1 s average of 5 mm noise
     wanders by more than the 5 mm limit: the marker's own noise is allowed for), its IMUs found as
-    well as that noise allows (0.45° and 0.3 mm per mm of noise); the same subject moving after the stand is refused, its noise named."""
+    well as that noise allows (0.45° and 0.3 mm per mm of noise); the same subject moving after the
+    stand is refused, its noise named."""
     session = simulate_session(
         full_body_model, SimulationConfig(duration_s=5.0, seed=4, still_s=2.5, marker_noise_m=noise_m)
     )

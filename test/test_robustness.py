@@ -324,8 +324,9 @@ def test_markers_noisier_than_configured_are_not_downweighted_but_an_outlier_sti
 def test_the_marker_variance_is_matched_to_the_noise_up_or_down(noise_m: float) -> None:
     """Markers at 1 or 3 mm under the default 2 mm std, markers only, on the stress motion: the
     matched factor on the variance reaches (noise / std)² (0.25, 2.25), and the joint accelerations
-    stay within twice the IK + 6 Hz pipeline's (a causal filter against a zero-phase one). Left at the std, 3 mm markers were read as motion by the
-    adaptive process noise (jerk densities 10⁴×, accelerations 9000 °/s², torques 90 N·m RMS)."""
+    stay within twice the IK + 6 Hz pipeline's (a causal filter against a zero-phase one). Left at
+    the std, 3 mm markers were read as motion by the adaptive process noise (jerk densities 10⁴×,
+    accelerations 9000 °/s², torques 90 N·m RMS)."""
     from biomech_ekf.bench.baselines import standard_pipeline
 
     case = StressCase(
