@@ -100,6 +100,24 @@ def rotation_exp(rotation_vectors: np.ndarray) -> np.ndarray:
     return np.eye(3) + sin * k + one_minus_cos * (k @ k)
 
 
+def rotation_log(rotations: np.ndarray) -> np.ndarray:
+    """The rotation vector (k, 3) of each rotation of a (k, 3, 3) array: its axis times its angle,
+    from the skew part ``(R − Rᵀ)/2 = sin θ [a]×``; exact below θ = π − 10⁻⁶ (at π the axis is
+    not in the skew part: callers keep to smaller turns)."""
+    angle = rotation_angle(rotations)
+    vee = 0.5 * np.stack(
+        [
+            rotations[:, 2, 1] - rotations[:, 1, 2],
+            rotations[:, 0, 2] - rotations[:, 2, 0],
+            rotations[:, 1, 0] - rotations[:, 0, 1],
+        ],
+        axis=1,
+    )
+    sine = np.sin(angle)
+    factor = np.where(angle < 1e-8, 1.0, angle / np.where(sine > 1e-12, sine, 1.0))
+    return vee * factor[:, None]
+
+
 def rotation_angle(rotations: np.ndarray) -> np.ndarray:
     """The angle (rad, in [0, π]) of each rotation of a (k, 3, 3) array."""
     cosine = (np.trace(rotations, axis1=1, axis2=2) - 1.0) / 2.0

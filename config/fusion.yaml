@@ -159,6 +159,10 @@ fusion_node:
       max_fit_rms_m: 0.01
       # Each IMU's gyro turn is also compared as a rotation, in its calibrated frame, with its segment's (an IMU swapped with one on a segment turning alike); a mount off by this (deg) is tolerated (180 = that test off).
       mount_tolerance_deg: 5.0
+      # An IMU found turned by more than this (deg) on its segment since its calibration (a strap that slipped) has its samples rotated back, from its segment's markers; counted and warned (0 = off). (Simulated full body, a thigh IMU turned 30 deg at 6 s: 2 re-initialisations and 3.4 deg RMS before; found 29.8 deg 1.25 s later, 0.2 deg.)
+      realign_deg: 8.0
+      # Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).
+      realign_window_s: 1.0
     markers:
       # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.
       zero_is_occluded: false

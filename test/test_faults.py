@@ -20,11 +20,13 @@ from biomech_ekf.bag.reader import BagReader, iter_raw
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
+from biomech_ekf.geometry import quaternion_xyzw, rotation_exp
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.msgs import conversions as cv
 from biomech_ekf.msgs import typestore as ts
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant, diagnostics
+from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.replay import replay_bag
 from biomech_ekf.simulation import write_session_bag
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
@@ -545,8 +547,43 @@ def test_swapped_imus_of_segments_turning_alike_are_named_and_dropped(
 def test_a_healthy_session_drops_no_imu(full_body_model: BodyModel, gait: SimulatedSession) -> None:
     estimates, pipeline = _run(full_body_model, gait, _arrivals(gait))
     assert pipeline.stats.dropped_imus == {}
+    assert pipeline.stats.realigned_imus == {}
     assert pipeline.stats.resets == 0
     _settled(full_body_model, gait, estimates, end_s=0.0)
+
+
+SLIPPED_IMU, SLIP_DEG = "l_thigh_imu", 30.0
+
+
+def test_an_imu_whose_strap_slips_is_realigned_from_its_segments_markers(
+    full_body_model: BodyModel, gait: SimulatedSession
+) -> None:
+    """The left thigh's IMU turns 30° on the thigh at 2 s and stays so (a strap that slipped): the
+    check finds the turn from the thigh's markers and the gyro within 1.5 s, to 2°, rotates its
+    samples back (counted in the summary, warned by name), and the estimate is back under 1°
+    within 0.5 s; with the realignment off it is not (the filter trusts the gyro's wrong axes)."""
+    specs = list(full_body_model.imus)
+    k = full_body_model.imu_names.index(SLIPPED_IMU)
+    turn = rotation_exp(np.radians(SLIP_DEG) * np.array([[0.6, 0.8, 0.0]]))[0]
+    specs[k] = dataclasses.replace(specs[k], orientation_xyzw=quaternion_xyzw(specs[k].rotation @ turn))
+    slipped = simulate_session(full_body_model.with_imus(tuple(specs)), gait.config)
+    frame_id = specs[k].frame_id
+    imus = [s for s in gait.imu_samples if not (s.frame_id == frame_id and s.stamp_s >= FAULT_START_S)]
+    imus += [s for s in slipped.imu_samples if s.frame_id == frame_id and s.stamp_s >= FAULT_START_S]
+    arrivals = _arrivals(gait, imus=imus)
+    estimates, pipeline = _run(full_body_model, gait, arrivals)
+    [(when, angle_deg)] = pipeline.stats.realigned_imus[SLIPPED_IMU]
+    assert FAULT_START_S < when <= FAULT_START_S + 1.5
+    assert angle_deg == pytest.approx(SLIP_DEG, abs=2.0)
+    assert _shown(pipeline, "imu_realignments") == 1
+    assert any(w.startswith(f"IMU '{SLIPPED_IMU}'") and "turned" in w for w in pipeline.warnings)
+    assert pipeline.stats.resets == 0
+    _settled(full_body_model, gait, estimates, end_s=when)
+    off = PipelineConfig(variant=Variant.FULL, imu_check=ImuCheckConfig(realign_deg=0.0))
+    unaligned, _ = _run(full_body_model, gait, arrivals, off)
+    assert _rms_deg(full_body_model, gait, unaligned, when + SETTLE_S) > 2.0 * _rms_deg(
+        full_body_model, gait, estimates, when + SETTLE_S
+    )
 
 
 def test_fast_motion_through_a_full_scale_value_is_not_clipped(full_body_model: BodyModel) -> None:

@@ -41,6 +41,20 @@ matching the other: a swap. One IMU alone off in direction is a mount off by mor
 tolerance (uncalibrated, 20–60° off nominal in the stress suite), which its own calibration fixes,
 and is not dropped. The segments' fit noise bounds both tests
 (the turn noise above is that of the whole rotation vector, whose norm the direction error is).
+
+**A strap that slips** turns the IMU on its segment: its mount is no longer the calibrated A̅_s. The
+same turns tell by how much: the segment's turn T = R(t₀)ᵀ R(t₁) (segment frame) and the gyro's G
+(IMU frame) have rotation vectors ``log T = A log G`` for the IMU's true mount A. Over
+``realign_window_s`` the pairs ``(φ_k = log T_k, v_k = A̅_s log G_k)`` of the intervals in which the
+IMU's own segment was fitted give the mount's turn δ (segment frame, ``A = exp([δ]×) A̅_s``) by
+Gauss–Newton on ``Σ |φ_k − exp([δ]×) v_k|² + λ |δ|²`` (each step ``(Σ (|v|² I − v vᵀ) + λ I) Δ =
+Σ v × r − λ δ`` at the current δ; the ridge λ keeps a direction the turns scarcely excite near the
+calibrated mount: a turn of the mount about the axis the segment turns about is hardly seen, and
+hardly felt, by the gyro). A δ larger than ``realign_deg`` that explains the pairs (residual at most half
+of the calibrated mount's) and that the previous window found too (within half the larger of
+``realign_deg`` and the turn), or that leaves a quarter of that residual in one window, is a
+:class:`Realignment`: the pipeline rotates the IMU's samples from then on by ``C = A̅_sᵀ exp([δ]×)
+A̅_s`` (IMU frame), and its turns here are those rotated samples' (so a realigned IMU finds δ ≈ 0).
 """
 
 from __future__ import annotations
@@ -51,11 +65,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.geometry import rotation_angle, rotation_exp
+from biomech_ekf.geometry import rotation_angle, rotation_exp, rotation_log
 from biomech_ekf.model.body_model import BodyModel
 
 #: gyro stamps kept before they are folded into the turns without waiting for a fit
 _MAX_PENDING_STAMPS = 128
+#: fewest fitted intervals in a slip window for its estimate
+_MIN_MOUNT_PAIRS = 4
+#: largest turn over an interval that enters the slip estimate (its rotation vector is exact)
+_MAX_MOUNT_TURN_RAD = 2.5
+#: a turned mount counts when it leaves at most this share of the calibrated mount's residual, in
+#: two windows in a row (agreeing within half the larger of realign_deg and the turn), or in one
+#: window when it leaves at most _MOUNT_EXPLAINS_AT_ONCE (healthy IMUs: 0.6 and above)
+_MOUNT_EXPLAINS = 0.5
+_MOUNT_EXPLAINS_AT_ONCE = 0.25
 
 
 @dataclass(frozen=True)
@@ -68,6 +91,8 @@ class ImuCheckConfig:
     min_error_rad_s: float = 0.5  # own-segment mean error below which an IMU is never reported
     max_fit_rms_m: float = 0.01  # a segment's markers fit it within this: they track
     mount_tolerance_deg: float = 5.0  # calibrated mounts trusted to this: direction error it explains not counted
+    realign_deg: float = 8.0  # an IMU found turned by more on its segment (a slipped strap) is realigned; 0 = off
+    realign_window_s: float = 1.0  # stamp time over which a slip is estimated (twice in a row before it counts)
 
     def __post_init__(self) -> None:
         valid = (
@@ -77,12 +102,15 @@ class ImuCheckConfig:
             and self.min_error_rad_s > 0.0
             and self.max_fit_rms_m > 0.0
             and 0.0 <= self.mount_tolerance_deg <= 180.0
+            and 0.0 <= self.realign_deg <= 90.0
+            and self.realign_window_s > self.interval_s
         )
         if not valid:
             raise ConfigError(
                 f"imu_check: window_s {self.window_s} must be >= 0 s, interval_s {self.interval_s} > 0 s, "
                 f"ratio {self.ratio} > 1, min_error_rad_s {self.min_error_rad_s} > 0, max_fit_rms_m "
-                f"{self.max_fit_rms_m} > 0 and mount_tolerance_deg {self.mount_tolerance_deg} in [0, 180]."
+                f"{self.max_fit_rms_m} > 0, mount_tolerance_deg {self.mount_tolerance_deg} in [0, 180], realign_deg "
+                f"{self.realign_deg} in [0, 90] and realign_window_s {self.realign_window_s} > interval_s."
             )
 
 
@@ -95,6 +123,46 @@ class Disagreement:
     own_error_rad_s: float  # mean error against its own segment over the window (rad/s)
     matching_error_rad_s: float  # ... against the segment it matches
     direction: bool = False  # False: the turn angles disagree; True: they agree, the rotations do not
+
+
+@dataclass(frozen=True)
+class Realignment:
+    """An IMU turned on its segment since its calibration (a slipped strap), and the rotation that
+    puts its samples back into its calibrated frame."""
+
+    imu: int
+    angle_deg: float  # how far its mount turned (this realignment)
+    correction: np.ndarray  # C (IMU frame): the samples to use are C ω, C a
+    residual_before_rad: float  # mean |φ − v| of the window's turns with the mount as it was
+    residual_after_rad: float  # ... with the mount turned
+
+
+#: Ridge λ on the mount's turn (rad²): a direction the window's turns excite less than a
+#: turn of 0.07 rad does stays near the calibrated mount (gait: the thigh turns about one axis).
+_MOUNT_RIDGE_RAD2 = 5e-3
+_MOUNT_STEPS = 10
+
+
+def mount_turn(segment_turns: np.ndarray, imu_turns: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """The rotation vector δ (segment frame) minimising ``Σ |φ_k − exp([δ]×) v_k|² + λ |δ|²`` for the
+    (k, 3) segment turns φ and the IMU's turns in the segment frame by its calibrated mount v
+    (Gauss–Newton, module docstring; λ the ridge); and the mean residual ``|φ − v|`` before and
+    ``|φ − exp([δ]×) v|`` after."""
+    delta = np.zeros(3)
+    identity = np.eye(3)
+    for _ in range(_MOUNT_STEPS):
+        turned = imu_turns @ rotation_exp(delta[None])[0].T
+        residual = segment_turns - turned
+        normal = np.einsum("ki,ki->", turned, turned) * identity - turned.T @ turned + _MOUNT_RIDGE_RAD2 * identity
+        step = np.linalg.solve(normal, np.cross(turned, residual).sum(axis=0) - _MOUNT_RIDGE_RAD2 * delta)
+        # the step is a left perturbation of exp([δ]×); added to δ, the iteration stops where the
+        # left gradient Σ v' × r equals λ δ, the ridge's optimum
+        delta = delta + step
+        if np.linalg.norm(step) < 1e-6:
+            break
+    before = float(np.linalg.norm(segment_turns - imu_turns, axis=1).mean())
+    after = float(np.linalg.norm(segment_turns - imu_turns @ rotation_exp(delta[None])[0].T, axis=1).mean())
+    return delta, before, after
 
 
 class ImuDisagreement:
@@ -128,6 +196,12 @@ class ImuDisagreement:
         self._direction_error = np.zeros((count, count))
         self._samples = np.zeros((count, count))
         self._window_start_s = math.nan
+        # the slip estimate: each IMU's pairs (segment turn, IMU turn in the segment frame) over a window
+        capacity = math.ceil(config.realign_window_s / config.interval_s) + 2
+        self._pairs = np.zeros((count, capacity, 2, 3))
+        self._pair_count = np.zeros(count, dtype=int)
+        self._candidate = np.full((count, 3), np.nan)  # the previous window's δ per IMU
+        self._mount_window_start_s = math.nan
 
     def restart(self) -> None:
         """Forget the window and the last fit (the filter was reset: its clock may have jumped)."""
@@ -141,6 +215,14 @@ class ImuDisagreement:
         self._direction_error[:] = 0.0
         self._samples[:] = 0.0
         self._window_start_s = math.nan
+        self._pair_count[:] = 0
+        self._candidate[:] = np.nan
+        self._mount_window_start_s = math.nan
+
+    def realigned(self, imu: int) -> None:
+        """The IMU's samples are rotated from now on: its pairs and candidate are of its old frame."""
+        self._pair_count[imu] = 0
+        self._candidate[imu] = np.nan
 
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
         """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``; kept until the
@@ -186,9 +268,12 @@ class ImuDisagreement:
         owners = imus[first]
         self._imu_turn[owners] = self._imu_turn[owners] @ turns[:, 0]
 
-    def add_markers(self, stamp_s: float, indices: np.ndarray, positions_m: np.ndarray) -> list[Disagreement]:
+    def add_markers(
+        self, stamp_s: float, indices: np.ndarray, positions_m: np.ndarray
+    ) -> list[Disagreement | Realignment]:
         """A marker frame's visible markers (model indices, world positions); at the end of a
-        window, the IMUs found disagreeing (then a new window starts)."""
+        window, the IMUs found disagreeing (then a new window starts), at the end of a slip window
+        the IMUs found turned on their segments."""
         if self.config.window_s <= 0.0 or stamp_s - self._fit_s < self.config.interval_s:
             return []
         self._integrate()
@@ -208,14 +293,56 @@ class ImuDisagreement:
         distance = np.arccos(np.clip(cosine, -1.0, 1.0)) - self._mount_slack * imu_angle[:, None]
         self._direction_error += np.where(pairs, np.maximum(distance, 0.0) / interval_s, 0.0)
         self._samples += pairs
+        found: list[Disagreement | Realignment] = []
+        if self.config.realign_deg > 0.0:
+            found += self._track_mounts(stamp_s, segment_turn, np.diag(pairs))
         self._imu_turn[:] = np.eye(3)
         self._imu_measured[:] = False
         self._orientation, self._fitted, self._fit_s = orientation, fitted, stamp_s
         if math.isnan(self._window_start_s):
             self._window_start_s = stamp_s
         if stamp_s - self._window_start_s < self.config.window_s:
+            return found
+        return found + self._verdict()
+
+    def _track_mounts(self, stamp_s: float, segment_turn: np.ndarray, own: np.ndarray) -> list[Realignment]:
+        """Add the interval's turns of the IMUs whose own segment was fitted (``own``); at the end of
+        a slip window, the IMUs found turned on their segments twice in a row (module docstring)."""
+        small = np.maximum(rotation_angle(segment_turn), rotation_angle(self._imu_turn)) < _MAX_MOUNT_TURN_RAD
+        imus = np.flatnonzero(own & small & (self._pair_count < self._pairs.shape[1]))
+        if imus.size:
+            segment = rotation_log(segment_turn[imus])
+            imu = np.einsum("kij,kj->ki", self._mount[imus], rotation_log(self._imu_turn[imus]))
+            self._pairs[imus, self._pair_count[imus], 0] = segment
+            self._pairs[imus, self._pair_count[imus], 1] = imu
+            self._pair_count[imus] += 1
+        if math.isnan(self._mount_window_start_s):
+            self._mount_window_start_s = stamp_s
+        if stamp_s - self._mount_window_start_s < self.config.realign_window_s:
             return []
-        return self._verdict()
+        found = []
+        limit = math.radians(self.config.realign_deg)
+        for imu in range(self._pair_count.size):
+            count = int(self._pair_count[imu])
+            previous = self._candidate[imu].copy()
+            self._candidate[imu] = np.nan
+            if count < _MIN_MOUNT_PAIRS:
+                continue
+            pairs = self._pairs[imu, :count]
+            delta, before, after = mount_turn(pairs[:, 0], pairs[:, 1])
+            angle = float(np.linalg.norm(delta))
+            if angle < limit or after > _MOUNT_EXPLAINS * before:
+                continue
+            agrees = np.all(np.isfinite(previous)) and np.linalg.norm(delta - previous) <= 0.5 * max(limit, angle)
+            if agrees or after <= _MOUNT_EXPLAINS_AT_ONCE * before:
+                mount = self._mount[imu]
+                correction = mount.T @ rotation_exp(delta[None])[0] @ mount
+                found.append(Realignment(imu, math.degrees(angle), correction, before, after))
+            else:
+                self._candidate[imu] = delta
+        self._pair_count[:] = 0
+        self._mount_window_start_s = math.nan
+        return found
 
     def _fit(self, indices: np.ndarray, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(S, 3, 3) orientation of each IMU segment from its visible markers (weighted Kabsch),

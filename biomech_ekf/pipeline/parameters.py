@@ -394,6 +394,18 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "imu_check.realign_deg",
+        _P.imu_check.realign_deg,
+        "An IMU found turned by more than this (deg) on its segment since its calibration (a strap that slipped) "
+        "has its samples rotated back, from its segment's markers; counted and warned (0 = off).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "imu_check.realign_window_s",
+        _P.imu_check.realign_window_s,
+        "Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).",
+    ),
+    Parameter(
         "markers.zero_is_occluded",
         False,
         "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.",
@@ -794,6 +806,8 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             min_error_rad_s=values["imu_check.min_error_rad_s"],
             max_fit_rms_m=values["imu_check.max_fit_rms_m"],
             mount_tolerance_deg=values["imu_check.mount_tolerance_deg"],
+            realign_deg=values["imu_check.realign_deg"],
+            realign_window_s=values["imu_check.realign_window_s"],
         ),
         divergence_frames=int(values["divergence.frames"]),
         force_plates=plates,

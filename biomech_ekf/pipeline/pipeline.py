@@ -34,7 +34,7 @@ from biomech_ekf.measurements import (
 )
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
-from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement
+from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement, Realignment
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
 
@@ -154,6 +154,8 @@ class PipelineStats:
     arrival_stamped_frames: int = 0  # empty marker frames (no marker visible) stamped at arrival
     dropped_imus: dict[str, float] = field(default_factory=dict)  # IMU → stamp it was dropped (disagreeing)
     dropped_imu_samples: int = 0  # samples of dropped IMUs, rejected
+    # IMU → (stamp, degrees) of each time it was found turned on its segment and realigned (imu_check.py)
+    realigned_imus: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
     # alignment.imu_window_s: IMU updates that fused samples of several stamps, and the samples
     # fused with a later one of their IMU (gyro averaged in, accelerometer superseded)
@@ -189,6 +191,7 @@ class PipelineStats:
             "imu_samples_in_clipped_bursts": self.clipped_burst_samples,
             "imus_dropped_as_disagreeing": len(self.dropped_imus),
             "imu_samples_of_dropped_imus": self.dropped_imu_samples,
+            "imu_realignments": sum(len(v) for v in self.realigned_imus.values()),
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
@@ -286,6 +289,9 @@ class Pipeline:
         # A new calibration (a new model) admits every IMU again.
         self._imu_check = ImuDisagreement(model, self.config.imu_check)
         self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
+        # per IMU: the rotation its samples get (identity until it is found turned on its segment)
+        self._imu_correction = np.tile(np.eye(3), (len(model.imus), 1, 1))
+        self._realigned = np.zeros(len(model.imus), dtype=bool)
         self._use_imu_coordinates()
         clip = (self.config.clip_gyro_above_rad_s or np.inf, self.config.clip_accel_above_m_s2 or np.inf)
         self._clip_threshold = np.repeat(clip, 3)  # per axis: gyro x y z, accelerometer x y z
@@ -746,7 +752,10 @@ class Pipeline:
         self.stats.visible_markers = int(indices.size)
         counters.last_stamp_s = frame.stamp_s
         for found in self._imu_check.add_markers(frame.stamp_s, indices, positions):
-            self._drop_imu(found, frame.stamp_s)
+            if isinstance(found, Realignment):
+                self._realign_imu(found, frame.stamp_s)
+            else:
+                self._drop_imu(found, frame.stamp_s)
         if not self.ekf.initialised:
             if not self._try_initialise(frame.stamp_s, indices, positions, near=self._resume_near):
                 counters.processed += 1
@@ -856,10 +865,11 @@ class Pipeline:
             stamp_s = at_s
         with_accel = self.config.variant is Variant.FULL
         started = time.perf_counter()
+        gyro = gyro - self.gyro_bias[imus]
+        if self._realigned[imus].any():
+            gyro, accel, covariance = self._realigned_samples(imus, gyro, accel, covariance)
         self.ekf.predict(stamp_s)
-        report = self.ekf.update_imus(
-            imus, gyro - self.gyro_bias[imus], accel if with_accel else None, covariance, time_offsets_s=offsets
-        )
+        report = self.ekf.update_imus(imus, gyro, accel if with_accel else None, covariance, time_offsets_s=offsets)
         self.stats.numerical_rejections += int(report.rejected_numerics)
         if report.nis.size:  # none when the update was refused before its gate (numerics)
             self.stats.imu_nis_mean = float(np.mean(report.nis) / covariance.shape[1])
@@ -869,7 +879,7 @@ class Pipeline:
         position = {imu: k for k, imu in enumerate(imus.tolist())}
         for i in report.gated:
             self.stats.sources[sources[position[i]]].gated += 1
-        self._imu_check.add_imus(checked.stamp_s, imus, gyro - self.gyro_bias[imus])
+        self._imu_check.add_imus(checked.stamp_s, imus, gyro)
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
         self.stats.step_time_s = time.perf_counter() - started
         return stamp_s
@@ -952,6 +962,36 @@ class Pipeline:
                 if not self._dropped_imus[k]:
                     mask[self.model.segment_coordinates(spec.segment)] = True
         self.ekf.imu_coordinates = mask
+
+    def _realigned_samples(
+        self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, covariance: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The samples (bias-corrected gyro, accelerometer) and their noise in each IMU's calibrated
+        frame: ``C ω``, ``C a``, ``blockdiag(C) Σ blockdiag(C)ᵀ`` with C its realignment."""
+        C = self._imu_correction[imus]
+        gyro_rad_s = np.einsum("kij,kj->ki", C, gyro_rad_s)
+        accel_m_s2 = np.einsum("kij,kj->ki", C, accel_m_s2)
+        d = covariance.shape[1]
+        block = np.zeros((imus.size, d, d))
+        for start in range(0, d, 3):
+            block[:, start : start + 3, start : start + 3] = C
+        return gyro_rad_s, accel_m_s2, block @ covariance @ block.transpose(0, 2, 1)
+
+    def _realign_imu(self, found: Realignment, stamp_s: float) -> None:
+        """Rotate an IMU's samples from now on by the realignment the IMU check found (a strap that
+        turned on its segment), counted and warned."""
+        self._imu_correction[found.imu] = found.correction @ self._imu_correction[found.imu]
+        self._realigned[found.imu] = True
+        self._imu_check.realigned(found.imu)
+        spec = self.model.imus[found.imu]
+        self.stats.realigned_imus.setdefault(spec.name, []).append((stamp_s, found.angle_deg))
+        self._warn_once(
+            f"realigned {spec.name} {len(self.stats.realigned_imus[spec.name])}",
+            f"IMU '{spec.name}' (frame_id '{spec.frame_id}') has turned {found.angle_deg:.1f}° on its segment "
+            f"'{spec.segment}' since its calibration (a strap that slipped?): its rates fit the segment's markers "
+            f"{found.residual_before_rad:.3f} rad per turn off, {found.residual_after_rad:.3f} turned; its samples are "
+            f"rotated back from {stamp_s:.3f} s (recalibrate to be sure)",
+        )
 
     def _drop_imu(self, found: Disagreement, stamp_s: float) -> None:
         """Stop using an IMU that measures another segment's rates, or its rotations in another
