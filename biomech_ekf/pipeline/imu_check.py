@@ -219,11 +219,6 @@ class ImuDisagreement:
         self._candidate[:] = np.nan
         self._mount_window_start_s = math.nan
 
-    def realigned(self, imu: int) -> None:
-        """The IMU's samples are rotated from now on: its pairs and candidate are of its old frame."""
-        self._pair_count[imu] = 0
-        self._candidate[imu] = np.nan
-
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
         """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``; kept until the
         next fit needs the turns (:meth:`_integrate`), the arrays as given (not copied)."""
@@ -307,7 +302,9 @@ class ImuDisagreement:
 
     def _track_mounts(self, stamp_s: float, segment_turn: np.ndarray, own: np.ndarray) -> list[Realignment]:
         """Add the interval's turns of the IMUs whose own segment was fitted (``own``); at the end of
-        a slip window, the IMUs found turned on their segments twice in a row (module docstring)."""
+        a slip window, the IMUs found turned on their segments, in two windows in a row or clearly in
+        this one (module docstring). Every IMU's pairs start afresh with the next window, a realigned
+        one's in its rotated frame (its candidate cleared)."""
         small = np.maximum(rotation_angle(segment_turn), rotation_angle(self._imu_turn)) < _MAX_MOUNT_TURN_RAD
         imus = np.flatnonzero(own & small & (self._pair_count < self._pairs.shape[1]))
         if imus.size:
