@@ -110,3 +110,19 @@ def test_a_damping_ratio_of_one_or_more_is_refused_with_its_bound(rigid_body_mod
         check_values({name: 1.0})
     with pytest.raises(ValueError, match=r"damping ratio in \[0, 1\)"):
         MotionEKF(rigid_body_model, FilterConfig(unobserved_oscillator_damping=1.2))
+
+
+def test_the_marker_matching_bounds_must_bracket_one(rigid_body_model: BodyModel) -> None:
+    """The matched marker variance may go down to min_scale and up to max_scale: a min above 1 or a
+    max below 1 is refused by the parameter table with its bound, and by the filter in Python."""
+    from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
+
+    low, high = "noise.marker_matching_min_scale", "noise.marker_matching_max_scale"
+    checked = check_values({low: 1.0, high: 1.0})
+    assert (checked[low], checked[high]) == (1.0, 1.0)
+    with pytest.raises(ConfigError, match="must be at most 1"):
+        check_values({low: 1.5})
+    with pytest.raises(ConfigError, match="must be at least 1"):
+        check_values({high: 0.5})
+    with pytest.raises(ValueError, match="must bracket 1"):
+        MotionEKF(rigid_body_model, FilterConfig(marker_noise_scale_max=0.5))

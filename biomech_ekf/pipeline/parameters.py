@@ -37,6 +37,8 @@ class Parameter:
     runtime: bool = False  # noise-type parameters take effect while running
     allow_zero: bool = False  # 0 is a meaning (off, unknown), not a mistake
     below: float | None = None  # a number must stay below this (None: no upper bound)
+    at_least: float | None = None  # ... and at or above this (None: any positive number)
+    at_most: float | None = None  # ... and at or below this (None: no upper bound)
 
 
 # Defaults of the filter and pipeline tunables are the dataclasses' own (written once, there).
@@ -120,12 +122,14 @@ PARAMETERS: tuple[Parameter, ...] = (
         _F.marker_noise_scale_min,
         "Smallest factor on the configured marker variance the matching may reach.",
         True,
+        at_most=1.0,
     ),
     Parameter(
         "noise.marker_matching_max_scale",
         _F.marker_noise_scale_max,
         "Largest factor on the configured marker variance the matching may reach (1 = never above the std).",
         True,
+        at_least=1.0,
     ),
     Parameter(
         "noise.imu_matching_gain",
@@ -634,6 +638,10 @@ def _coerce(spec: Parameter, value: Any) -> Any:
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be positive.")
         if spec.below is not None and value >= spec.below:
             raise ConfigError(f"parameter {spec.name} = {value!r}: must be below {spec.below:g}.")
+        if spec.at_least is not None and value < spec.at_least:
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be at least {spec.at_least:g}.")
+        if spec.at_most is not None and value > spec.at_most:
+            raise ConfigError(f"parameter {spec.name} = {value!r}: must be at most {spec.at_most:g}.")
         return type(default)(value)
     if isinstance(default, list):
         if isinstance(value, str):
