@@ -44,7 +44,12 @@ stress style at 1×–4× (up to ≈ 9 rad/s), markers only, every marker gone f
 three times each, three seeds; the rotation RMS inside the gaps against holding the filter's own
 last estimate from each gap's start (what the issue asks the decay to stay within).
 
-``python -m biomech_ekf.bench.stress [--quick]`` prints the three tables (quick: about a minute on
+Table D, an IMU whose strap slips (:func:`run_slips`): stress 1× seed 1, the full variant; from
+``SLIP_AT_S`` one IMU's samples are those of the same session simulated with that IMU turned by 30°
+or 10° on its segment; joint RMS from 2 s after the slip to the end, with the check's realignment
+(``imu_check.realign_deg``, the default) and without it (0), and when and how far it was found.
+
+``python -m biomech_ekf.bench.stress [--quick]`` prints the four tables (quick: about a minute on
 two cores, full: about four); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``stress``.
 """
 
@@ -69,6 +74,7 @@ from biomech_ekf.calibration import calibrate_static, collect_window
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import Score, TimeSeries, score
 from biomech_ekf.geometry import quaternion_xyzw, rotation_angle_deg
+from biomech_ekf.measurements import ImuSample
 from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, BodyModel, ImuSpec
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import default_model_file
@@ -86,6 +92,8 @@ TOTAL_LOSS_GAPS_S = (0.25, 0.5, 1.0, 2.0)
 TOTAL_LOSS_SPACING_S = 3.0  # a gap starts every 3 s, the first at 2 s
 BROAD_TRIALS = ("02", "15")
 BROAD_GAPS_S = (1.0, 2.0, 5.0, 10.0)
+SLIP_AT_S = 6.0
+SLIP_AXIS = np.array([0.6, 0.8, 0.0])  # in the IMU frame
 
 
 @dataclass(frozen=True)
@@ -399,8 +407,64 @@ def run_total_loss(quick: bool) -> list[dict]:
     return rows
 
 
+def slipped_samples(
+    true_model: BodyModel, session: SimulatedSession, imu: str, turn_deg: float, at_s: float
+) -> list[ImuSample]:
+    """The session's IMU samples, those of ``imu`` from ``at_s`` on replaced by a simulation of the
+    same session (same seed and motion) with that IMU turned by ``turn_deg`` about :data:`SLIP_AXIS`."""
+    specs = list(true_model.imus)
+    k = true_model.imu_names.index(imu)
+    turned = specs[k].rotation @ pin.exp3(math.radians(turn_deg) * SLIP_AXIS / np.linalg.norm(SLIP_AXIS))
+    specs[k] = dataclasses.replace(specs[k], orientation_xyzw=quaternion_xyzw(turned))
+    slipped = simulate_session(true_model.with_imus(tuple(specs)), session.config)
+    frame_id = specs[k].frame_id
+    kept = [s for s in session.imu_samples if not (s.frame_id == frame_id and s.stamp_s >= at_s)]
+    kept += [s for s in slipped.imu_samples if s.frame_id == frame_id and s.stamp_s >= at_s]
+    return sorted(kept, key=lambda s: s.stamp_s)
+
+
+def run_slips(quick: bool) -> list[dict]:
+    """Table D (module docstring)."""
+    from biomech_ekf.pipeline.imu_check import ImuCheckConfig
+
+    duration_s = 10.0 if quick else 12.0
+    imus = ("l_thigh_imu", "pelvis_imu") if quick else ("l_thigh_imu", "pelvis_imu", "r_forearm_imu", "l_foot_imu")
+    turns = (30.0,) if quick else (30.0, 10.0)
+    nominal, true_model, session = simulate_case(StressCase("stress", default_model_file(), 1.0, 1), duration_s)
+    calibrated, bias, _ = calibrate(nominal, true_model, session)
+    truth = session.truth_series()
+    after_s = SLIP_AT_S + 2.0
+    print(
+        f"\n## Stress D. An IMU whose strap slips: stress 1× s1, {duration_s:g} s, full variant; one IMU turned on its "
+        f"segment at {SLIP_AT_S:g} s for good; joint RMS from {after_s:g} s, realignment off "
+        "(imu_check.realign_deg 0) / on"
+    )
+    print(f"{'IMU':<16}{'turn °':>7}{'off °':>9}{'resets':>8}{'on °':>9}{'resets':>8}  found")
+    rows = []
+    for imu in imus:
+        for turn in turns:
+            samples = slipped_samples(true_model, session, imu, turn, SLIP_AT_S)
+            row: dict[str, Any] = {"imu": imu, "turn_deg": turn}
+            for label, realign in (("off", 0.0), ("on", ImuCheckConfig().realign_deg)):
+                config = PipelineConfig(imu_check=ImuCheckConfig(realign_deg=realign))
+                series, pipeline = ekf_series(calibrated, session.marker_frames, samples, Variant.FULL, bias, config)
+                result = score_row(series, truth, nominal, lambda t: (t >= after_s) & (t <= duration_s - 0.5))
+                row[label] = {
+                    "angle_deg": result["angle_deg"],
+                    "resets": pipeline.stats.resets,
+                    "realigned": pipeline.stats.realigned_imus.get(imu, []),
+                }
+            found = ", ".join(f"{deg:.1f}° at {t:.2f} s" for t, deg in row["on"]["realigned"]) or "not found"
+            print(
+                f"{imu:<16}{turn:>7g}{row['off']['angle_deg']:>9.2f}{row['off']['resets']:>8}"
+                f"{row['on']['angle_deg']:>9.2f}{row['on']['resets']:>8}  {found}"
+            )
+            rows.append(row)
+    return rows
+
+
 def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict:
-    """The three tables of the stress suite (module docstring); a JSON-able dict of their figures."""
+    """The four tables of the stress suite (module docstring); a JSON-able dict of their figures."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     duration_s = 8.0 if quick else 12.0
@@ -440,7 +504,15 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
         smoothed=not quick,
     )
     total_loss = run_total_loss(quick)
-    return {"duration_s": duration_s, "cases": cases, "rows": rows, "broad": broad_result, "total_loss": total_loss}
+    slips = run_slips(quick)
+    return {
+        "duration_s": duration_s,
+        "cases": cases,
+        "rows": rows,
+        "broad": broad_result,
+        "total_loss": total_loss,
+        "slips": slips,
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:
