@@ -50,9 +50,9 @@ IMU's own segment was fitted give the mount's turn δ (segment frame, ``A = exp(
 Gauss–Newton on ``Σ |φ_k − exp([δ]×) v_k|² + λ |δ|²`` (each step ``(Σ (|v|² I − v vᵀ) + λ I) Δ =
 Σ v × r − λ δ`` at the current δ; the ridge λ keeps a direction the turns scarcely excite near the
 calibrated mount: a turn of the mount about the axis the segment turns about is hardly seen, and
-hardly felt, by the gyro). A δ larger than ``realign_deg`` that explains the pairs (residual at most half
-of the calibrated mount's) and that the previous window found too (within half the larger of
-``realign_deg`` and the turn), or that leaves a quarter of that residual in one window, is a
+hardly felt, by the gyro). A δ larger than ``realign_deg`` that explains the pairs (residual at
+most half of the calibrated mount's), fitted to the pairs of two windows in a row of which the
+first found it too, or that leaves a quarter of that residual in one window, is a
 :class:`Realignment`: the pipeline rotates the IMU's samples from then on by ``C = A̅_sᵀ exp([δ]×)
 A̅_s`` (IMU frame), and its turns here are those rotated samples' (so a realigned IMU finds δ ≈ 0).
 """
@@ -74,9 +74,9 @@ _MAX_PENDING_STAMPS = 128
 _MIN_MOUNT_PAIRS = 4
 #: largest turn over an interval that enters the slip estimate (its rotation vector is exact)
 _MAX_MOUNT_TURN_RAD = 2.5
-#: a turned mount counts when it leaves at most this share of the calibrated mount's residual, in
-#: two windows in a row (agreeing within half the larger of realign_deg and the turn), or in one
-#: window when it leaves at most _MOUNT_EXPLAINS_AT_ONCE (healthy IMUs: 0.6 and above)
+#: a turned mount counts when it leaves at most this share of the calibrated mount's residual over
+#: two windows in a row, the first of which found it too, or at most _MOUNT_EXPLAINS_AT_ONCE of it
+#: in one window (healthy IMUs: 0.6 and above)
 _MOUNT_EXPLAINS = 0.5
 _MOUNT_EXPLAINS_AT_ONCE = 0.25
 
@@ -200,7 +200,8 @@ class ImuDisagreement:
         capacity = math.ceil(config.realign_window_s / config.interval_s) + 2
         self._pairs = np.zeros((count, capacity, 2, 3))
         self._pair_count = np.zeros(count, dtype=int)
-        self._candidate = np.full((count, 3), np.nan)  # the previous window's δ per IMU
+        self._held = np.zeros_like(self._pairs)  # the previous window's pairs, where they found a turn
+        self._held_count = np.zeros(count, dtype=int)
         self._mount_window_start_s = math.nan
 
     def restart(self) -> None:
@@ -216,7 +217,7 @@ class ImuDisagreement:
         self._samples[:] = 0.0
         self._window_start_s = math.nan
         self._pair_count[:] = 0
-        self._candidate[:] = np.nan
+        self._held_count[:] = 0
         self._mount_window_start_s = math.nan
 
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
@@ -302,9 +303,9 @@ class ImuDisagreement:
 
     def _track_mounts(self, stamp_s: float, segment_turn: np.ndarray, own: np.ndarray) -> list[Realignment]:
         """Add the interval's turns of the IMUs whose own segment was fitted (``own``); at the end of
-        a slip window, the IMUs found turned on their segments, in two windows in a row or clearly in
+        a slip window, the IMUs found turned on their segments, over two windows in a row or clearly in
         this one (module docstring). Every IMU's pairs start afresh with the next window, a realigned
-        one's in its rotated frame (its candidate cleared)."""
+        one's in its rotated frame; a window that found a turn unconfirmed is held for the next."""
         small = np.maximum(rotation_angle(segment_turn), rotation_angle(self._imu_turn)) < _MAX_MOUNT_TURN_RAD
         imus = np.flatnonzero(own & small & (self._pair_count < self._pairs.shape[1]))
         if imus.size:
@@ -320,23 +321,30 @@ class ImuDisagreement:
         found = []
         limit = math.radians(self.config.realign_deg)
         for imu in range(self._pair_count.size):
-            count = int(self._pair_count[imu])
-            previous = self._candidate[imu].copy()
-            self._candidate[imu] = np.nan
+            count, held = int(self._pair_count[imu]), int(self._held_count[imu])
+            self._held_count[imu] = 0
             if count < _MIN_MOUNT_PAIRS:
                 continue
             pairs = self._pairs[imu, :count]
-            delta, before, after = mount_turn(pairs[:, 0], pairs[:, 1])
-            angle = float(np.linalg.norm(delta))
-            if angle < limit or after > _MOUNT_EXPLAINS * before:
-                continue
-            agrees = np.all(np.isfinite(previous)) and np.linalg.norm(delta - previous) <= 0.5 * max(limit, angle)
-            if agrees or after <= _MOUNT_EXPLAINS_AT_ONCE * before:
-                mount = self._mount[imu]
-                correction = mount.T @ rotation_exp(delta[None])[0] @ mount
-                found.append(Realignment(imu, math.degrees(angle), correction, before, after))
-            else:
-                self._candidate[imu] = delta
+            turn = None
+            if held:  # the previous window found a turn: both windows' pairs together
+                both = np.concatenate([self._held[imu, :held], pairs])
+                delta, before, after = mount_turn(both[:, 0], both[:, 1])
+                if np.linalg.norm(delta) >= limit and after <= _MOUNT_EXPLAINS * before:
+                    turn = delta, before, after
+            if turn is None:
+                delta, before, after = mount_turn(pairs[:, 0], pairs[:, 1])
+                if np.linalg.norm(delta) < limit or after > _MOUNT_EXPLAINS * before:
+                    continue
+                if after > _MOUNT_EXPLAINS_AT_ONCE * before:  # to be confirmed by the next window
+                    self._held[imu, :count] = pairs
+                    self._held_count[imu] = count
+                    continue
+                turn = delta, before, after
+            delta, before, after = turn
+            mount = self._mount[imu]
+            correction = mount.T @ rotation_exp(delta[None])[0] @ mount
+            found.append(Realignment(imu, math.degrees(float(np.linalg.norm(delta))), correction, before, after))
         self._pair_count[:] = 0
         self._mount_window_start_s = math.nan
         return found
