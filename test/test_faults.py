@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 from biomech_ekf.bag.reader import BagReader, iter_raw
+from biomech_ekf.bench.stress import slipped_samples
 from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.estimation.ekf import FilterConfig
 from biomech_ekf.evaluation import TimeSeries, score, series_from_estimates
-from biomech_ekf.geometry import quaternion_xyzw, rotation_exp
 from biomech_ekf.measurements import Estimate, ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.msgs import conversions as cv
@@ -562,14 +562,7 @@ def test_an_imu_whose_strap_slips_is_realigned_from_its_segments_markers(
     check finds the turn from the thigh's markers and the gyro within 1.5 s, to 2°, rotates its
     samples back (counted in the summary, warned by name), and the estimate is back under 1°
     within 0.5 s; with the realignment off it is not (the filter trusts the gyro's wrong axes)."""
-    specs = list(full_body_model.imus)
-    k = full_body_model.imu_names.index(SLIPPED_IMU)
-    turn = rotation_exp(np.radians(SLIP_DEG) * np.array([[0.6, 0.8, 0.0]]))[0]
-    specs[k] = dataclasses.replace(specs[k], orientation_xyzw=quaternion_xyzw(specs[k].rotation @ turn))
-    slipped = simulate_session(full_body_model.with_imus(tuple(specs)), gait.config)
-    frame_id = specs[k].frame_id
-    imus = [s for s in gait.imu_samples if not (s.frame_id == frame_id and s.stamp_s >= FAULT_START_S)]
-    imus += [s for s in slipped.imu_samples if s.frame_id == frame_id and s.stamp_s >= FAULT_START_S]
+    imus = slipped_samples(full_body_model, gait, SLIPPED_IMU, SLIP_DEG, FAULT_START_S)
     arrivals = _arrivals(gait, imus=imus)
     estimates, pipeline = _run(full_body_model, gait, arrivals)
     [(when, angle_deg)] = pipeline.stats.realigned_imus[SLIPPED_IMU]
