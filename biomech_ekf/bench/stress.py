@@ -77,6 +77,7 @@ from biomech_ekf.geometry import quaternion_xyzw, rotation_angle_deg
 from biomech_ekf.measurements import ImuSample
 from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, BodyModel, ImuSpec
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
+from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.parameters import default_model_file
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
@@ -425,8 +426,6 @@ def slipped_samples(
 
 def run_slips(quick: bool) -> list[dict]:
     """Table D (module docstring)."""
-    from biomech_ekf.pipeline.imu_check import ImuCheckConfig
-
     duration_s = 10.0 if quick else 12.0
     imus = ("l_thigh_imu", "pelvis_imu") if quick else ("l_thigh_imu", "pelvis_imu", "r_forearm_imu", "l_foot_imu")
     turns = (30.0,) if quick else (30.0, 10.0)

@@ -278,7 +278,8 @@ class ImuDisagreement:
         both = fitted & self._fitted
         segment_turn = np.einsum("sji,sjk->sik", self._orientation, orientation)[self._imu_segment]  # R(t₀)ᵀ R(t₁)
         imu_angle = rotation_angle(self._imu_turn)
-        segment_rate = rotation_angle(segment_turn) / interval_s
+        segment_angle = rotation_angle(segment_turn)
+        segment_rate = segment_angle / interval_s
         measured = self._imu_measured
         pairs = measured[:, None] & both[self._imu_segment][None, :]
         self._error += np.where(pairs, np.abs(imu_angle[:, None] / interval_s - segment_rate[None, :]), 0.0)
@@ -291,7 +292,8 @@ class ImuDisagreement:
         self._samples += pairs
         found: list[Disagreement | Realignment] = []
         if self.config.realign_deg > 0.0:
-            found += self._track_mounts(stamp_s, segment_turn, np.diag(pairs))
+            small = np.maximum(segment_angle, imu_angle) < _MAX_MOUNT_TURN_RAD  # their rotation vectors exact
+            found += self._track_mounts(stamp_s, segment_turn, np.diag(pairs) & small)
         self._imu_turn[:] = np.eye(3)
         self._imu_measured[:] = False
         self._orientation, self._fitted, self._fit_s = orientation, fitted, stamp_s
@@ -302,12 +304,12 @@ class ImuDisagreement:
         return found + self._verdict()
 
     def _track_mounts(self, stamp_s: float, segment_turn: np.ndarray, own: np.ndarray) -> list[Realignment]:
-        """Add the interval's turns of the IMUs whose own segment was fitted (``own``); at the end of
-        a slip window, the IMUs found turned on their segments, over two windows in a row or clearly in
-        this one (module docstring). Every IMU's pairs start afresh with the next window, a realigned
-        one's in its rotated frame; a window that found a turn unconfirmed is held for the next."""
-        small = np.maximum(rotation_angle(segment_turn), rotation_angle(self._imu_turn)) < _MAX_MOUNT_TURN_RAD
-        imus = np.flatnonzero(own & small & (self._pair_count < self._pairs.shape[1]))
+        """Add the interval's turns of the IMUs whose own segment was fitted, both turns below
+        ``_MAX_MOUNT_TURN_RAD`` (``own``); at the end of a slip window, the IMUs found turned on
+        their segments, over two windows in a row or clearly in this one (module docstring). Every
+        IMU's pairs start afresh with the next window, a realigned one's in its rotated frame; a
+        window that found a turn unconfirmed is held for the next."""
+        imus = np.flatnonzero(own & (self._pair_count < self._pairs.shape[1]))
         if imus.size:
             segment = rotation_log(segment_turn[imus])
             imu = np.einsum("kij,kj->ki", self._mount[imus], rotation_log(self._imu_turn[imus]))
