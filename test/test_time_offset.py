@@ -20,6 +20,7 @@ from biomech_ekf.measurements import ImuSample
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.pipeline.diagnostics import statuses
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 from biomech_ekf.simulation import SimulationConfig, simulate_session
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -115,9 +116,12 @@ def test_an_offset_beyond_the_search_range_is_refused(rigid) -> None:
         )
 
 
-def _angle_error_deg(model: BodyModel, session, samples: list[ImuSample]) -> float:
+def _angle_error_deg(
+    model: BodyModel, session, samples: list[ImuSample], config: PipelineConfig | None = None
+) -> float:
     """RMS of the root rotation error (deg) of the full variant over the movement."""
-    series, _ = ekf_series(model, session.marker_frames, samples, Variant.FULL, session.gyro_biases, PipelineConfig())
+    config = config or PipelineConfig()
+    series, _ = ekf_series(model, session.marker_frames, samples, Variant.FULL, session.gyro_biases, config)
     truth = session.truth_series()
     result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= MOVING[0])
     rotation = np.array([g == GROUP_ROOT_ROTATION for g in result.groups])
@@ -130,7 +134,10 @@ def test_the_pipeline_puts_imu_stamps_on_the_marker_clock(rigid) -> None:
     synced = model.with_imus((replace(spec, time_offset_s=-IMU_LATE_S),))
     on_time = _angle_error_deg(model, session, session.imu_samples)
     shifted_back = _angle_error_deg(synced, session, late)
-    as_recorded = _angle_error_deg(model, session, late)
+    # as stamped: without the pipeline's own search for the offset (test_imu_clock.py)
+    as_recorded = _angle_error_deg(
+        model, session, late, PipelineConfig(alignment=AlignmentConfig(imu_clock_window_s=0))
+    )
     assert shifted_back == pytest.approx(on_time, rel=0.02, abs=1e-4)
     assert as_recorded > 10.0 * on_time  # measured: 0.63° against 0.02°
     # diagnostics say which stamps were moved

@@ -35,6 +35,7 @@ import numpy as np
 import pinocchio as pin
 
 from biomech_ekf.calibration.calibration_file import ImuCalibration
+from biomech_ekf.calibration.rate_correlation import smooth_rate
 from biomech_ekf.calibration.windows import split_imu_samples
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.estimation.ekf import FilterConfig
@@ -43,7 +44,6 @@ from biomech_ekf.geometry import quaternion_xyzw, skew
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
-from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig, Variant
 
 _LOCAL = pin.ReferenceFrame.LOCAL
 
@@ -89,6 +89,9 @@ class SegmentKinematics:
 
 def _run_filter(model: BodyModel, frames: list[MarkerFrame], cfg: FunctionalConfig, backwards: bool) -> tuple:
     """Markers-only filter estimates (stamps, z, ż, z̈) over the frames, in forward time."""
+    # here, not at the top: the pipeline imports the calibration package (its IMU clock search)
+    from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig, Variant
+
     config = PipelineConfig(variant=Variant.MARKERS, with_estimated_markers=False)
     if cfg.filter is not None:
         config.filter = cfg.filter
@@ -235,21 +238,6 @@ def solve_wahba(
     if bias is None:
         bias = measured.mean(axis=0) - R.T @ reference.mean(axis=0)
     return R, np.asarray(bias, dtype=float), S
-
-
-def smooth_rate(stamps: np.ndarray, gyro: np.ndarray, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Savitzky–Golay smoothed angular rate and its derivative at the sample stamps."""
-    from scipy.signal import savgol_filter
-
-    dt = float(np.median(np.diff(stamps)))
-    grid = stamps[0] + dt * np.arange(int(np.rint((stamps[-1] - stamps[0]) / dt)) + 1)
-    values = np.stack([np.interp(grid, stamps, gyro[:, k]) for k in range(3)], axis=1)
-    width = max(5, int(np.rint(smoothing_s / dt)) | 1)
-    width = min(width, (len(grid) - 1) | 1 if len(grid) % 2 == 0 else len(grid))
-    rate = savgol_filter(values, width, 3, axis=0)
-    rate_dot = savgol_filter(values, width, 3, deriv=1, delta=dt, axis=0)
-    back = [np.stack([np.interp(stamps, grid, v[:, k]) for k in range(3)], axis=1) for v in (rate, rate_dot)]
-    return back[0], back[1]
 
 
 def _axis(v: np.ndarray) -> str:

@@ -37,58 +37,24 @@ with none found a :class:`~biomech_ekf.errors.CalibrationError` gives every reas
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
 from biomech_ekf.calibration.calibration_file import Calibration
-from biomech_ekf.calibration.functional import FunctionalConfig, ik_trajectory, segment_kinematics, smooth_rate
+from biomech_ekf.calibration.functional import FunctionalConfig, ik_trajectory, segment_kinematics
+from biomech_ekf.calibration.rate_correlation import (
+    TimeOffset,
+    TimeOffsetConfig,
+    correlate_rates,
+    rigid_segment_offset,
+    segment_labels,
+)
 from biomech_ekf.calibration.windows import ImuData, imu_index, split_imu_samples, stack_markers
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.model.description import MAX_IMU_TIME_OFFSET_S
-
-
-@dataclass(frozen=True)
-class TimeOffsetConfig:
-    """Search range and acceptance limits of :func:`estimate_time_offsets`."""
-
-    max_offset_s: float = 0.1  # searched over ±this
-    resolution_s: float = 0.0005  # grid step before the parabolic refinement
-    smoothing_s: float = 0.15  # Savitzky–Golay width of both angular speeds
-    min_rate_rad_s: float = 0.2  # the segment's angular speed must vary by this RMS
-    min_correlation: float = 0.8  # peak Pearson correlation below which the estimate is refused
-    min_duration_s: float = 2.0
-
-
-@dataclass(frozen=True)
-class TimeOffset:
-    """One IMU's estimate: the offset (s, added to its stamps), the peak correlation, the
-    segment's angular velocity variation (rad/s RMS) and the marker-grid points compared; or, when
-    its own was refused (``shared_because``), the median of the IMUs found (NaN figures)."""
-
-    imu: str
-    offset_s: float
-    correlation: float
-    rate_rms_rad_s: float
-    samples: int
-    # why this IMU's own estimate was refused, when it took the others' median (else empty)
-    shared_because: str = ""
-
-
-def _rotation_free_correlation(reference: np.ndarray, shifted: np.ndarray) -> np.ndarray:
-    """Correlation of the (T, 3) vectors ``reference`` with each (T, 3) of ``shifted`` (K, T, 3)
-    after the best rotation between them (Procrustes): both centred, ``(s₁ + s₂ ± s₃) / (‖a‖ ‖b‖)``
-    with ``s`` the singular values of ``aᵀ b`` (the sign of the third that of ``det``, a proper
-    rotation). 1 when ``b`` is ``a`` rotated; the IMU's orientation in its segment is not used."""
-    a = reference - reference.mean(axis=0)
-    b = shifted - shifted.mean(axis=1, keepdims=True)
-    cross = np.einsum("ti,ktj->kij", a, b)
-    singular = np.linalg.svd(cross, compute_uv=False)
-    singular[:, 2] *= np.sign(np.linalg.det(cross))
-    norms = np.linalg.norm(a) * np.linalg.norm(b.reshape(len(b), -1), axis=1)
-    return singular.sum(axis=1) / np.maximum(norms, 1e-300)
 
 
 def _away_from_gaps(grid: np.ndarray, seen_s: np.ndarray, period_s: float, half_width_s: float) -> np.ndarray:
@@ -110,9 +76,13 @@ def estimate_time_offsets(
     gyro_bias_rad_s: dict[str, np.ndarray] | None = None,
     config: TimeOffsetConfig | None = None,
     imus: tuple[str, ...] | None = None,
+    rigid_segments: bool = False,
 ) -> dict[str, TimeOffset]:
     """δ_s of every IMU in ``imus`` (default: all that sent samples) over a movement window; see
-    the module docstring. ``gyro_bias_rad_s`` (a static window's) is subtracted where given."""
+    the module docstring. ``gyro_bias_rad_s`` (a static window's) is subtracted where given.
+    ``rigid_segments``: each segment's angular velocity from a rigid fit of its own markers
+    (:func:`.rate_correlation.segment_rate_from_markers`, no IK: ~100× cheaper, what the pipeline runs online)
+    instead of step 1's IK of the whole body."""
     cfg = config or TimeOffsetConfig()
     if not (math.isfinite(cfg.max_offset_s) and 0.0 < cfg.max_offset_s <= MAX_IMU_TIME_OFFSET_S):
         raise CalibrationError(
@@ -130,7 +100,7 @@ def estimate_time_offsets(
     silent = [n for n in selected if n not in model.imu_names or model.imu_names.index(n) not in data]
     if silent:
         raise CalibrationError(f"time offsets: IMUs {', '.join(map(repr, silent))} sent no sample in the window.")
-    trajectory = ik_trajectory(model, frames, FunctionalConfig(smoothing_s=cfg.smoothing_s))
+    trajectory = None if rigid_segments else ik_trajectory(model, frames, FunctionalConfig(smoothing_s=cfg.smoothing_s))
     biases = gyro_bias_rad_s or {}
     results: dict[str, TimeOffset] = {}
     refused: dict[str, str] = {}
@@ -138,7 +108,10 @@ def estimate_time_offsets(
         index = model.imu_names.index(name)
         bias = np.asarray(biases.get(name, np.zeros(3)), dtype=float)
         try:
-            results[name] = _estimate_one(model, frames, trajectory, name, data[index], bias, cfg)
+            if trajectory is None:
+                results[name] = rigid_segment_offset(model, frames, name, data[index], bias, cfg)
+            else:
+                results[name] = _estimate_one(model, frames, trajectory, name, data[index], bias, cfg)
         except CalibrationError as exc:
             refused[name] = str(exc)
     if not results:
@@ -163,10 +136,7 @@ def _estimate_one(
     """One IMU's δ_s (steps 1–3 of the module docstring); CalibrationError saying why not."""
     grid = trajectory[0]
     period_s = float(np.median(np.diff(grid)))
-    steps = round(cfg.max_offset_s / cfg.resolution_s)
-    offsets = cfg.resolution_s * np.arange(-steps, steps + 1)
-    spec = model.imus[model.imu_names.index(name)]
-    labels = [m.label for m in model.markers if m.segment == spec.segment] + list(spec.cluster_m)
+    segment, labels = segment_labels(model, name)
     stamps, positions, _ = stack_markers(frames, labels)
     # a frame sees the segment with 3 of its markers (all, if it has fewer; every frame, if none)
     needed = min(3, len(labels))
@@ -175,37 +145,12 @@ def _estimate_one(
     usable = inside & _away_from_gaps(grid, seen_s, period_s, 0.5 * cfg.smoothing_s)
     if usable.sum() < 10:
         raise CalibrationError(
-            f"IMU '{name}' and the markers of segment '{spec.segment}' overlap on "
+            f"IMU '{name}' and the markers of segment '{segment}' overlap on "
             f"{int(usable.sum())} frames only; record both through the movement"
         )
     at = grid[usable]
-    marker_rate = segment_kinematics(model, spec.segment, *trajectory, at).omega
-    variation = float(np.sqrt(np.mean(np.sum((marker_rate - marker_rate.mean(axis=0)) ** 2, axis=1))))
-    if variation < cfg.min_rate_rad_s:
-        raise CalibrationError(
-            f"segment '{spec.segment}' (IMU '{name}') turned too steadily (angular velocity varies "
-            f"by {variation:.2f} rad/s RMS, need {cfg.min_rate_rad_s:.2f}); turn it back and forth, faster"
-        )
-    rate, _ = smooth_rate(imu.stamps, imu.gyro - bias, cfg.smoothing_s)
-    shifted = np.stack([np.interp(at[None, :] - offsets[:, None], imu.stamps, rate[:, k]) for k in range(3)], axis=2)
-    rho = _rotation_free_correlation(marker_rate, shifted)
-    best = int(np.argmax(rho))
-    if best in (0, len(offsets) - 1):
-        raise CalibrationError(
-            f"IMU '{name}' matches its segment best at the end of the search range "
-            f"({offsets[best] * 1000:+.1f} ms, ±{cfg.max_offset_s * 1000:.0f} ms searched); its clock is "
-            "further off, or it is not on that segment"
-        )
-    if rho[best] < cfg.min_correlation:
-        raise CalibrationError(
-            f"IMU '{name}' angular speed correlates with segment '{spec.segment}''s at "
-            f"{rho[best]:.2f} at best (need {cfg.min_correlation:.2f}); is the IMU on that segment, and did "
-            "the segment move?"
-        )
-    left, peak, right = rho[best - 1 : best + 2]
-    curvature = left - 2.0 * peak + right
-    vertex = 0.5 * (left - right) / curvature if curvature < 0.0 else 0.0
-    return TimeOffset(name, float(offsets[best] + vertex * cfg.resolution_s), float(peak), variation, int(usable.sum()))
+    marker_rate = segment_kinematics(model, segment, *trajectory, at).omega
+    return correlate_rates(name, segment, at, marker_rate, imu, bias, cfg)
 
 
 def shifted_imu_samples(model: BodyModel, samples: list[ImuSample], offsets: dict[str, TimeOffset]) -> list[ImuSample]:

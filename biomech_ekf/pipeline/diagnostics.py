@@ -166,6 +166,7 @@ def _filter_status(pipeline: Pipeline, silent: set[str], inputs: InputCounters, 
         "imu_time_offsets_ms": ",".join(
             f"{spec.name}={spec.time_offset_s * 1000.0:+.2f}" for spec in pipeline.model.imus if spec.time_offset_s
         ),
+        "imu_clock_offset_ms": _imu_clock(pipeline),
         "marker_rms_residual_mm": f"{stats.marker_rms_residual_m * 1000.0:.2f}",
         "step_time_ms": f"{stats.step_time_s * 1000.0:.3f}",
         "unknown_labels": str(sum(stats.unknown_labels.values())),
@@ -189,6 +190,18 @@ def _filter_status(pipeline: Pipeline, silent: set[str], inputs: InputCounters, 
         "internal_errors": str(inputs.internal_errors),
     }
     return DiagnosticEntry(f"{prefix}: filter", level, "; ".join([pipeline.status_message, *notes]), values)
+
+
+def _imu_clock(pipeline: Pipeline) -> str:
+    """The IMU clock search's state (alignment.imu_clock_window_s, pipeline/imu_clock.py)."""
+    if pipeline.imu_clock is None:
+        return "off (IMU time offsets configured, no IMU in use, or alignment.imu_clock_window_s 0)"
+    stats = pipeline.stats
+    passed = f"windows passed over: {stats.imu_clock_windows_still} still, {stats.imu_clock_windows_failed} failed"
+    if math.isnan(stats.imu_clock_offset_s):
+        return f"not estimated yet ({passed})"
+    verdict = "applied" if stats.imu_clock_offset_applied else "not applied, within the estimate's resolution"
+    return f"{stats.imu_clock_offset_s * 1000.0:+.2f} {verdict} ({stats.imu_clock_windows} windows averaged, {passed})"
 
 
 def summary_lines(entries: Sequence[DiagnosticEntry]) -> list[str]:

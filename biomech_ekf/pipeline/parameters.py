@@ -336,6 +336,23 @@ PARAMETERS: tuple[Parameter, ...] = (
         "only (s).",
         allow_zero=True,
     ),
+    Parameter(
+        "alignment.imu_clock_window_s",
+        AlignmentConfig().imu_clock_window_s,
+        "While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is "
+        "estimated on windows of this much marker time until one has movement (pipeline/imu_clock.py: each IMU "
+        "segment's rate from its own markers against its gyro; the median over the IMUs, one clock), then added to "
+        "every IMU stamp, ramped in. Left as stamped, 5 ms cost the full variant 4.5x its error on the stress motion "
+        "and 50 ms lost the body. Not in markers only. 0: off, stamps as they come (s).",
+        allow_zero=True,
+    ),
+    Parameter(
+        "alignment.imu_clock_min_offset_s",
+        AlignmentConfig().imu_clock_min_offset_s,
+        "The IMU clock offset found is applied only from this size, and (with 3 IMUs or more) from 3 standard "
+        "errors of the median over the IMUs: a smaller one is the estimate's resolution, the clocks agree (s).",
+        allow_zero=True,
+    ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
     Parameter("init.max_rms_m", _P.init_max_rms_m, "Largest IK marker residual accepted for initialisation (m)."),
@@ -806,6 +823,8 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             history_length_s=values["alignment.history_length_s"],
             imu_window_s=values["alignment.imu_window_s"],
             imu_after_frame_s=values["alignment.imu_after_frame_s"],
+            imu_clock_window_s=values["alignment.imu_clock_window_s"],
+            imu_clock_min_offset_s=values["alignment.imu_clock_min_offset_s"],
         ),
         imu_check=ImuCheckConfig(
             window_s=values["imu_check.window_s"],

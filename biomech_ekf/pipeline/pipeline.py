@@ -35,6 +35,7 @@ from biomech_ekf.measurements import (
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement, Realignment
+from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
 
@@ -173,6 +174,13 @@ class PipelineStats:
     # per model IMU (model.imu_names): the matched factors on its gyro, accelerometer variances
     # (noise.imu_matching_gain; 1 while it is off)
     imu_noise_scale: np.ndarray = field(default_factory=lambda: np.ones((0, 2)))
+    # alignment.imu_clock_window_s (pipeline/imu_clock.py): the IMU clock's offset estimated from the markers
+    # (s, NaN until found), whether it was applied to the IMU stamps, and the windows passed over
+    imu_clock_offset_s: float = float("nan")
+    imu_clock_offset_applied: bool = False
+    imu_clock_windows: int = 0  # windows of movement averaged into the offset
+    imu_clock_windows_still: int = 0
+    imu_clock_windows_failed: int = 0
     step_time_s: float = float("nan")  # wall time of the last filter step
     marker_rms_residual_m: float = float("nan")
 
@@ -270,6 +278,7 @@ class Pipeline:
         self.gyro_bias = np.zeros((len(model.imus), 3))
         for name, bias in gyro_bias_rad_s.items():
             self.gyro_bias[model.imu_names.index(name)] = bias
+        self._imu_clock = self._imu_clock_search(offsets)
         cfg = self.config.filter
         self._marker_std = np.array([cfg.marker_std_overrides_m.get(m.label, cfg.marker_std_m) for m in model.markers])
         self._gyro_std = np.array([cfg.gyro_std_overrides_rad_s.get(s.name, cfg.gyro_std_rad_s) for s in model.imus])
@@ -335,6 +344,38 @@ class Pipeline:
         self._set_model(self.model, bias)
         self.ekf.restore(snapshot)
 
+    @property
+    def imu_clock(self) -> ImuClockSearch | None:
+        """The search for the IMU clock's offset (None: off; pipeline/imu_clock.py)."""
+        return self._imu_clock
+
+    def _imu_clock_search(self, configured_s: np.ndarray) -> ImuClockSearch | None:
+        """The search for the IMU clock's offset (pipeline/imu_clock.py), while no IMU has one
+        configured and the variant uses IMUs; a new calibration keeps the one under way (the clocks
+        did not change)."""
+        alignment = self.config.alignment
+        if configured_s.any() or not alignment.imu_clock_window_s or self.config.variant is Variant.MARKERS:
+            return None
+        previous: ImuClockSearch | None = getattr(self, "_imu_clock", None)
+        if previous is not None and previous.result is not None:
+            return previous
+        window_s, min_offset_s = alignment.imu_clock_window_s, alignment.imu_clock_min_offset_s
+        return ImuClockSearch(self.model, self.gyro_bias, window_s, min_offset_s)
+
+    def _imu_clock_found(self, found: ClockEstimate) -> None:
+        """Record the IMU clock offset a window refined, and say once when it is first applied."""
+        self.stats.imu_clock_offset_s = found.offset_s
+        self.stats.imu_clock_offset_applied = found.applied
+        self.stats.imu_clock_windows = found.windows
+        if found.applied:
+            self._warn_once(
+                "imu clock",
+                f"IMU clock {found.offset_s * 1000:+.2f} ± {found.standard_error_s * 1000:.2f} ms off the markers' "
+                f"(median of {found.imus} IMUs, {found.windows} windows of movement up to {found.at_s:.2f} s): "
+                "added to every IMU stamp from then on, ramped in, refined over the next windows "
+                "(alignment.imu_clock_window_s; calibrate --time-offsets finds one offset per IMU)",
+            )
+
     def reset(self, reason: str = "reset requested") -> None:
         """Re-initialise from the next marker frame."""
         self.ekf.reset()
@@ -363,9 +404,20 @@ class Pipeline:
 
     def push(self, measurement: Measurement, arrival_s: float) -> list[Estimate]:
         """Take one measurement as it arrives; returns the estimates produced. An IMU sample's
-        stamp is put on the marker clock first (its IMU's ``time_offset_s``)."""
-        if self._imu_time_offset_s is not None and isinstance(measurement, ImuSample):
-            measurement = self._on_marker_clock(measurement)
+        stamp is put on the marker clock first (its IMU's ``time_offset_s``, or the offset the IMU
+        clock search found: pipeline/imu_clock.py)."""
+        if self._imu_clock is not None and self._imu_clock.searching:  # until its windows are averaged
+            found = self._imu_clock.add(measurement)
+            self.stats.imu_clock_windows_still = self._imu_clock.windows_still
+            self.stats.imu_clock_windows_failed = self._imu_clock.windows_failed
+            if found is not None:
+                self._imu_clock_found(found)
+        if isinstance(measurement, ImuSample):
+            if self._imu_time_offset_s is not None:
+                measurement = self._on_marker_clock(measurement)
+            elif self._imu_clock is not None and self._imu_clock.applied:
+                offset_s = self._imu_clock.offset_at(measurement.stamp_s)
+                measurement = replace(measurement, stamp_s=measurement.stamp_s + offset_s)
         source = self.source_of(measurement)
         counters = self.stats.sources[source]
         counters.received += 1

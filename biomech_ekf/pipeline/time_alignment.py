@@ -59,6 +59,11 @@ class AlignmentConfig:
     # previous one, joins the frame's update (Pipeline._FrameFollowers); the frame is released with the
     # samples up to it (TimeAligner._lookahead_reached). 5 ms: the nearest sample at IMU rates from 100 Hz.
     imu_after_frame_s: float = 0.005
+    # While no IMU has a time_offset_s of its own: windows of this much marker time in which the IMU
+    # clock's offset is estimated from the first movement (pipeline/imu_clock.py; 0 = off), and the
+    # smallest offset applied.
+    imu_clock_window_s: float = 2.0
+    imu_clock_min_offset_s: float = 0.001
 
     def __post_init__(self) -> None:
         for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
@@ -75,6 +80,16 @@ class AlignmentConfig:
                 f"alignment imu_after_frame_s = {self.imu_after_frame_s}: must be >= 0 s (0: a marker frame's "
                 f"estimate has only the IMU samples up to its stamp) and below max_delay_s ({self.max_delay_s} s); "
                 "e.g. 0.005 puts the IMU sample nearest each frame into its estimate at IMU rates from 100 Hz."
+            )
+        if not (self.imu_clock_window_s == 0.0 or 1.0 <= self.imu_clock_window_s <= 60.0):
+            raise ConfigError(
+                f"alignment imu_clock_window_s = {self.imu_clock_window_s}: must be 0 (off) or 1-60 s of marker "
+                "time; e.g. 2 estimates the IMU clock's offset from the first 2 s of movement."
+            )
+        if not 0.0 <= self.imu_clock_min_offset_s < 1.0:
+            raise ConfigError(
+                f"alignment imu_clock_min_offset_s = {self.imu_clock_min_offset_s}: must be in [0, 1) s; "
+                "e.g. 0.001 leaves an IMU clock less than 1 ms off the markers' as stamped."
             )
         if self.jump_confirm_messages < 1:
             raise ConfigError(

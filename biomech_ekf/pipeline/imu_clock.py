@@ -1,0 +1,197 @@
+"""The IMU clock's offset from the markers', found online from the movement (issue 8).
+
+An IMU system stamps on its own clock, with its own latency; a bridge that stamps at arrival adds
+its transport's. Read at face value, a gyro δ late disagrees with the markers by δ times the
+angular acceleration, and the filter fuses the two as if both were right: on the stress motion
+(docs/benchmarks.md, section 6h) the full variant's 0.08° grew to 0.37° at δ = 5 ms, 1.36° at 20 ms,
+and at 50 ms it lost the body (36°, 11 re-initialisations). BROAD's real streams are 3.5–4.2 ms
+apart.
+
+While no IMU has an offset of its own (``time_offset_s``, from ``calibrate --time-offsets``), the
+pipeline hands every measurement to :class:`ImuClockSearch`. It cuts the marker time into windows
+of ``window_s`` and estimates the offset on each window in which some IMU turned, with the
+temporal calibration's estimator
+(:func:`~biomech_ekf.calibration.rate_correlation.rigid_segment_offset` per IMU: its segment's
+rate from the segment's own markers, no IK, ~0.1 s of CPU for the full body):
+
+* a window's δ is the median of the IMUs' own offsets (one IMU system, one clock; IMUs on several
+  clocks need ``calibrate --time-offsets``, which keeps one per IMU), with three or more IMUs its
+  standard error ``1.2533 · 1.4826 · MAD / √n``;
+* the offset is the mean of the windows' δ so far, its standard error that of the mean (the
+  windows' own errors combined; with fewer than three IMUs, the windows' spread, so one window
+  alone decides nothing there: a hand-held object at 7 rad/s, IMU on time, gave +2.1 ms from a
+  window holding its first second of motion, +0.3 ms from the next);
+* applied to every IMU's stamps once ``|δ| ≥ min_offset_s`` and ``|δ| ≥ 3`` standard errors (the
+  clocks disagree beyond what the estimate resolves), and from then on moved to each new mean;
+  refined over :data:`REFINING_WINDOWS` windows, then the search ends (a still session keeps
+  waiting, at the cost of a gyro check per window);
+* moved gradually: each change ``Δ`` of the applied offset is ramped in from the end of the
+  window that gave it over ``T = max(RAMP_MIN_S, |Δ| / RAMP_SLOPE)``. A step would hand the
+  filter, at once, gyros δ·α off the velocity it had fused from them (stress motion, δ = −20 ms
+  stepped: z̈ 229 rad/s² off and 1230 N·m for two frames); ramped, the IMU's time runs 25 % fast
+  or slow for ``T`` (80 ms for 20 ms), and the stamps stay in order (no sample made late).
+  Slower ramps held the filter longer on the wrong clock: 2 % (1 s for 20 ms) lost the body at
+  twice the stress motion's speed (3 re-initialisations; 25 %: none).
+
+A window whose IMUs' gyros barely turn (a still stand: no IMU's rate varies by the estimator's
+``min_rate_rad_s``) is passed over without computing; one whose estimate fails is counted and the
+next tried. The measurements are taken as they come, before the pipeline's checks: the estimator
+leaves out frames whose markers misfit their segment's shape (a marker at the origin, swapped
+labels) and stamps that repeat or go back.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from biomech_ekf.calibration.rate_correlation import TimeOffsetConfig, rigid_segment_offset
+from biomech_ekf.calibration.windows import split_imu_samples
+from biomech_ekf.errors import CalibrationError
+from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement
+from biomech_ekf.model.body_model import BodyModel
+
+#: Standard errors beyond which an offset is the clocks', not the estimate's noise.
+SIGNIFICANT_STANDARD_ERRORS = 3.0
+#: Fewest IMUs with estimates of their own whose spread gives a window's standard error.
+_MIN_IMUS_FOR_SPREAD = 3
+#: Windows with movement whose estimates are averaged; after them the search ends.
+REFINING_WINDOWS = 5
+#: Each change of the applied offset is ramped in over at least this long ...
+RAMP_MIN_S = 0.05
+#: ... and at most this fraction of a second per second (the IMU's time runs this much fast or slow).
+RAMP_SLOPE = 0.25
+
+
+@dataclass(frozen=True)
+class ClockEstimate:
+    """The offset (s, added to IMU stamps) after some windows: the mean of their δ, its standard
+    error (NaN while undecidable), the windows averaged, the fewest IMUs with estimates of their
+    own in one of them, whether it is applied, and the marker stamp that ended the last window."""
+
+    offset_s: float
+    standard_error_s: float
+    windows: int
+    imus: int
+    applied: bool
+    at_s: float
+
+
+class ImuClockSearch:
+    """Collects windows of measurements and estimates the IMU clock's offset (module docstring)."""
+
+    def __init__(self, model: BodyModel, gyro_bias_rad_s: np.ndarray, window_s: float, min_offset_s: float) -> None:
+        self.model = model
+        self.window_s = float(window_s)
+        self.min_offset_s = float(min_offset_s)
+        self.config = TimeOffsetConfig(resolution_s=0.001, min_duration_s=0.9 * self.window_s)
+        self._bias = {name: gyro_bias_rad_s[i] for i, name in enumerate(model.imu_names)}
+        self._frames: list[MarkerFrame] = []
+        self._samples: list[ImuSample] = []
+        self._windows: list[tuple[float, float, int]] = []  # (δ, its standard error, IMUs) per window
+        # the applied offset: it goes from the first value to the second from the stamp, over the ramp
+        self._ramp = (0.0, 0.0, math.inf)
+        self.windows_still = 0  # windows passed over: no IMU's segment turned enough
+        self.windows_failed = 0  # windows whose estimate failed (the reasons: last_failure)
+        self.last_failure = ""
+        self.result: ClockEstimate | None = None  # the latest estimate (None before the first window)
+
+    @property
+    def searching(self) -> bool:
+        return len(self._windows) < REFINING_WINDOWS
+
+    @property
+    def applied(self) -> bool:
+        return self.result is not None and self.result.applied
+
+    def offset_at(self, stamp_s: float) -> float:
+        """The offset (s) to add to an IMU stamp ``stamp_s`` of its clock: the applied estimate,
+        each change ramped in (module docstring); 0 while none is applied."""
+        start, end, at_s = self._ramp
+        if stamp_s <= at_s:
+            return start
+        ramp_s = max(RAMP_MIN_S, abs(end - start) / RAMP_SLOPE)
+        return start + (end - start) * min(1.0, (stamp_s - at_s) / ramp_s)
+
+    def add(self, measurement: Measurement) -> ClockEstimate | None:
+        """Take one measurement as it came (its stamp unshifted; a marker frame not after the last
+        one is left out); the new estimate when this one ended a window that gave one, else None."""
+        if not math.isfinite(measurement.stamp_s):
+            return None
+        if isinstance(measurement, ImuSample):
+            self._samples.append(measurement)
+            return None
+        if not isinstance(measurement, MarkerFrame) or not measurement.labels:
+            return None
+        if self._frames and measurement.stamp_s <= self._frames[-1].stamp_s:
+            return None  # a repeated or out-of-order stamp (the pipeline counts it): no rate from it
+        found = None
+        if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
+            found = self._update(measurement.stamp_s)
+            self._frames, self._samples = [], []
+        self._frames.append(measurement)
+        return found
+
+    def _update(self, at_s: float) -> ClockEstimate | None:
+        """Estimate the window just ended; the mean over the windows, applied or not."""
+        window = self._estimate()
+        if window is None:
+            return None
+        self._windows.append(window)
+        offsets = np.array([w[0] for w in self._windows])
+        errors = np.array([w[1] for w in self._windows])
+        offset = float(offsets.mean())
+        if np.isfinite(errors).all():
+            error = float(np.sqrt(np.sum(errors**2))) / len(errors)
+        elif len(offsets) >= 2:
+            error = float(offsets.std(ddof=1)) / math.sqrt(len(offsets))
+        else:
+            error = math.nan  # one window of fewer than three IMUs decides nothing
+        significant = abs(offset) >= self.min_offset_s and abs(offset) >= SIGNIFICANT_STANDARD_ERRORS * error
+        applied = self.applied or bool(significant)
+        if applied:
+            self._ramp = (self.offset_at(at_s), offset, at_s)
+        imus = min(w[2] for w in self._windows)
+        self.result = ClockEstimate(offset, error, len(self._windows), imus, applied, at_s)
+        return self.result
+
+    def _estimate(self) -> tuple[float, float, int] | None:
+        """The window's δ (the IMUs' median), its standard error and the IMUs with estimates of
+        their own; None (counted) when it did not move or the estimate failed."""
+        if not self._turned():
+            self.windows_still += 1
+            return None
+        data, _ = split_imu_samples(self.model, self._samples)
+        found, refused = [], []
+        for index, imu in sorted(data.items()):
+            name = self.model.imu_names[index]
+            try:
+                found.append(rigid_segment_offset(self.model, self._frames, name, imu, self._bias[name], self.config))
+            except CalibrationError as exc:
+                refused.append(str(exc))
+        if not found:
+            self.windows_failed += 1
+            self.last_failure = "; ".join(refused) or "no IMU sample in the window"
+            return None
+        own = np.array([f.offset_s for f in found])
+        offset = float(np.median(own))
+        error = math.nan
+        if own.size >= _MIN_IMUS_FOR_SPREAD:
+            error = 1.2533 * 1.4826 * float(np.median(np.abs(own - offset))) / math.sqrt(own.size)
+        return offset, error, int(own.size)
+
+    def _turned(self) -> bool:
+        """Whether some IMU's gyro varied by the estimator's min_rate_rad_s in the window."""
+        by_frame: dict[str, list[np.ndarray]] = {}
+        for sample in self._samples:
+            by_frame.setdefault(sample.frame_id, []).append(sample.angular_velocity_rad_s)
+        for rates in by_frame.values():
+            values = np.asarray(rates, dtype=float)
+            values = values[np.isfinite(values).all(axis=1)]
+            if len(values) > 1 and np.sqrt(np.mean(np.sum((values - values.mean(axis=0)) ** 2, axis=1))) >= (
+                self.config.min_rate_rad_s
+            ):
+                return True
+        return False

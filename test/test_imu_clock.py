@@ -1,0 +1,173 @@
+"""The IMU clock's offset found online (pipeline/imu_clock.py) and the rigid-segment rates it uses."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from biomech_ekf.bench.baselines import ekf_series
+from biomech_ekf.calibration.rate_correlation import TimeOffsetConfig, segment_rate_from_markers
+from biomech_ekf.calibration.time_offset import estimate_time_offsets
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.evaluation import score
+from biomech_ekf.geometry import rotation_exp
+from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
+from biomech_ekf.pipeline.diagnostics import statuses
+from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.time_alignment import AlignmentConfig
+from biomech_ekf.simulation import SimulationConfig, simulate_session
+
+ROOT = Path(__file__).resolve().parents[1]
+RIGID = ROOT / "config" / "models" / "rigid_body" / "rigid_body.yaml"
+IMU_LATE_S = 0.02  # the IMU stamps its samples this late: the offset to find is -0.02 s
+MOVING_FROM_S = 2.5  # the simulator holds the start pose for still_s = 2.5 s
+
+
+@pytest.fixture(scope="module")
+def rigid() -> BodyModel:
+    return BodyModel.load(RIGID)
+
+
+def _session(model: BodyModel, late_s: float, duration_s: float = 10.0, **kw):
+    return simulate_session(model, SimulationConfig(duration_s=duration_s, seed=4, imu_stamp_delay_s=late_s, **kw))
+
+
+def _run(model: BodyModel, session, config: PipelineConfig | None = None):
+    return ekf_series(
+        model, session.marker_frames, session.imu_samples, Variant.FULL, session.gyro_biases, config or PipelineConfig()
+    )
+
+
+def _rotation_error_deg(model: BodyModel, session, series, from_s: float) -> float:
+    truth = session.truth_series()
+    result = score(series, truth, model.coordinate_kinds, model.coordinate_groups, mask=series.times_s >= from_s)
+    rotation = np.array([g == GROUP_ROOT_ROTATION for g in result.groups])
+    return float(np.sqrt(np.mean(result.rms["position"][rotation] ** 2)))
+
+
+def _search_off() -> PipelineConfig:
+    return PipelineConfig(alignment=AlignmentConfig(imu_clock_window_s=0.0))
+
+
+def test_segment_rate_from_markers_is_the_body_frame_rate() -> None:
+    # four markers on a body turning about a body-fixed axis whose rate varies: ω(t) = (1 + sin t) a
+    rng = np.random.default_rng(0)
+    local = rng.normal(scale=0.1, size=(4, 3))
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    start = rotation_exp(np.array([[0.4, 0.1, -0.7]]))[0]
+    stamps = np.arange(0.0, 3.0, 0.01)
+    angle = stamps - np.cos(stamps) + 1.0  # ∫ (1 + sin t) dt
+    rotations = start @ rotation_exp(angle[:, None] * axis)
+    positions = np.einsum("tij,lj->tli", rotations, local) + np.array([1.0, 2.0, 0.5])
+    positions[100:110, 0] = np.nan  # a marker seen in 97 % of the frames: those 10 are a gap
+    positions[200:205, 1] = 0.0  # a marker at the origin: the shape misfits, those 5 are a gap too
+    at, rate = segment_rate_from_markers(stamps, positions, 0.15)
+    assert len(at) > 150
+    assert not np.any((at > 0.95) & (at < 1.15))  # the gap, and half a smoothing width each side
+    assert not np.any((at > 1.95) & (at < 2.1))
+    # the body-frame rate, rotated by the first frame's orientation (a constant)
+    expected = (1.0 + np.sin(at))[:, None] * (rotations[0] @ axis)
+    assert np.max(np.abs(rate - expected)) < 2e-3
+    # two markers seen: no rate
+    assert segment_rate_from_markers(stamps, positions[:, :2], 0.15)[0].size == 0
+
+
+def test_rigid_segments_find_a_full_body_clock(full_body_model: BodyModel) -> None:
+    session = simulate_session(
+        full_body_model,
+        SimulationConfig(duration_s=6.0, seed=1, still_s=3.0, motion_style="stress", imu_stamp_delay_s=IMU_LATE_S),
+    )
+    frames = [f for f in session.marker_frames if 3.5 <= f.stamp_s <= 5.5]
+    samples = [s for s in session.imu_samples if 3.5 <= s.stamp_s <= 5.5]
+    found = estimate_time_offsets(full_body_model, frames, samples, session.gyro_biases, rigid_segments=True)
+    own = np.array([f.offset_s for f in found.values() if not f.shared_because])
+    assert len(own) >= 10
+    assert abs(np.median(own) + IMU_LATE_S) < 1e-3  # measured: 0.2-0.8 ms on 2 s windows
+
+
+def test_the_pipeline_finds_and_applies_a_late_imu_clock(rigid: BodyModel) -> None:
+    late = _session(rigid, IMU_LATE_S, duration_s=12.0)
+    on_time = _session(rigid, 0.0, duration_s=12.0)
+    series, pipeline = _run(rigid, late)
+    stats = pipeline.stats
+    assert stats.imu_clock_offset_applied
+    assert abs(stats.imu_clock_offset_s + IMU_LATE_S) < 1e-3
+    assert stats.imu_clock_windows_still >= 1  # the still start is passed over
+    assert sum(c.late for c in stats.sources.values()) == 0  # the ramp keeps the stamps in order
+    assert any("IMU clock -" in w and "added to every IMU stamp" in w for w in pipeline.warnings)
+    assert statuses(pipeline)[-1].values["imu_clock_offset_ms"].startswith(f"{stats.imu_clock_offset_s * 1000:+.2f}")
+    # one IMU: applied after two windows of movement (at 6 s), refined over five. Settled, the
+    # estimate is near that with the IMU on time, and far better than with the clock as stamped
+    settled_s = 9.0
+    on_time_deg = _rotation_error_deg(rigid, on_time, _run(rigid, on_time)[0], settled_s)
+    synced_deg = _rotation_error_deg(rigid, late, series, settled_s)
+    unsynced_deg = _rotation_error_deg(rigid, late, _run(rigid, late, _search_off())[0], settled_s)
+    assert synced_deg < on_time_deg + 0.03  # measured from 9 s: 0.020°, 0.038°, 1.84°
+    assert unsynced_deg > 10.0 * synced_deg
+
+
+def test_an_early_imu_clock_is_moved_later_without_a_jump(full_body_model: BodyModel) -> None:
+    # IMU stamps 20 ms early on the full body's stress motion: moved 20 ms later at once, the gyros
+    # disagreed at once with the velocities fused from them (z̈ 229 rad/s² off, τ 1230 N·m at 4.02 s)
+    session = simulate_session(
+        full_body_model,
+        SimulationConfig(duration_s=6.0, seed=1, still_s=3.0, motion_style="stress", imu_stamp_delay_s=-IMU_LATE_S),
+    )
+    series, pipeline = ekf_series(
+        full_body_model, session.marker_frames, session.imu_samples, Variant.FULL, session.gyro_biases
+    )
+    assert pipeline.stats.imu_clock_offset_applied
+    assert abs(pipeline.stats.imu_clock_offset_s - IMU_LATE_S) < 1.5e-3  # measured: 1.06 ms off
+    assert pipeline.stats.resets == 0
+    truth = session.truth_series()
+    after = series.times_s >= 4.0
+    index = np.searchsorted(truth.times_s, series.times_s[after] - 1e-9)
+    error = np.abs(series.acceleration[after] - truth.acceleration[index])
+    assert np.max(error) < 20.0  # rad/s² or m/s²
+
+
+def test_clocks_that_agree_change_nothing(rigid: BodyModel) -> None:
+    session = _session(rigid, 0.0, duration_s=7.0)
+    series, pipeline = _run(rigid, session)
+    assert not pipeline.stats.imu_clock_offset_applied
+    assert abs(pipeline.stats.imu_clock_offset_s) < 1e-3  # estimated, within its resolution
+    assert "not applied" in statuses(pipeline)[-1].values["imu_clock_offset_ms"]
+    off, _ = _run(rigid, session, _search_off())
+    assert np.array_equal(series.position, off.position)
+    assert np.array_equal(series.effort, off.effort)
+
+
+def test_no_search_while_still_with_offsets_configured_or_markers_only(rigid: BodyModel) -> None:
+    still = _session(rigid, IMU_LATE_S, duration_s=2.4)
+    _, pipeline = _run(rigid, still)
+    assert pipeline.stats.imu_clock_windows_still >= 1
+    assert not pipeline.stats.imu_clock_offset_applied
+    assert "not estimated" in statuses(pipeline)[-1].values["imu_clock_offset_ms"]
+    (spec,) = rigid.imus
+    configured = rigid.with_imus((replace(spec, time_offset_s=-IMU_LATE_S),))
+    late = _session(rigid, IMU_LATE_S, duration_s=6.0)
+    _, pipeline = _run(configured, late)
+    assert pipeline.imu_clock is None
+    assert statuses(pipeline)[-1].values["imu_clock_offset_ms"].startswith("off")
+    _, pipeline = ekf_series(rigid, late.marker_frames, late.imu_samples, Variant.MARKERS)
+    assert pipeline.imu_clock is None
+
+
+@pytest.mark.parametrize("window_s", [0.5, -1.0, 120.0])
+def test_a_bad_search_window_is_refused(window_s: float) -> None:
+    with pytest.raises(ConfigError, match="imu_clock_window_s"):
+        AlignmentConfig(imu_clock_window_s=window_s)
+    with pytest.raises(ConfigError, match="imu_clock_min_offset_s"):
+        AlignmentConfig(imu_clock_min_offset_s=-0.001)
+
+
+def test_the_rigid_estimate_refuses_a_segment_with_too_few_markers(rigid: BodyModel) -> None:
+    session = _session(rigid, IMU_LATE_S, duration_s=6.0)
+    frames = [replace(f, positions_m=np.asarray(f.positions_m)[:2], labels=f.labels[:2]) for f in session.marker_frames]
+    frames = [f for f in frames if 3.0 <= f.stamp_s <= 5.0]
+    samples = [s for s in session.imu_samples if 3.0 <= s.stamp_s <= 5.0]
+    with pytest.raises(Exception, match="overlap on 0 frames"):
+        estimate_time_offsets(rigid, frames, samples, session.gyro_biases, TimeOffsetConfig(), rigid_segments=True)
