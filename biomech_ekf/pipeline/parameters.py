@@ -340,17 +340,19 @@ PARAMETERS: tuple[Parameter, ...] = (
         "alignment.imu_clock_window_s",
         AlignmentConfig().imu_clock_window_s,
         "While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is "
-        "estimated on windows of this much marker time until one has movement (pipeline/imu_clock.py: each IMU "
-        "segment's rate from its own markers against its gyro; the median over the IMUs, one clock), then added to "
-        "every IMU stamp, ramped in. Left as stamped, 5 ms cost the full variant 4.5x its error on the stress motion "
-        "and 50 ms lost the body. Not in markers only. 0: off, stamps as they come (s).",
+        "estimated on each window of this much marker time with movement (pipeline/imu_clock.py: each IMU "
+        "segment's rate from its own markers against its gyro; the median over the IMUs, one clock), averaged over "
+        "5 such windows, and added to every IMU stamp, ramped in, once significant. Left as stamped, 5 ms cost the "
+        "full variant 4.5x its error on the stress motion and 50 ms lost the body. Not in markers only. 0: off, "
+        "stamps as they come (s).",
         allow_zero=True,
     ),
     Parameter(
         "alignment.imu_clock_min_offset_s",
         AlignmentConfig().imu_clock_min_offset_s,
-        "The IMU clock offset found is applied only from this size, and (with 3 IMUs or more) from 3 standard "
-        "errors of the median over the IMUs: a smaller one is the estimate's resolution, the clocks agree (s).",
+        "The IMU clock offset found is applied only from this size and 3 standard errors (of the mean over the "
+        "windows: from the IMUs' spread, with fewer than 3 IMUs from the windows' own, so after 2 windows): a "
+        "smaller one is the estimate's resolution, the clocks agree (s).",
         allow_zero=True,
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
