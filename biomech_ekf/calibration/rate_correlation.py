@@ -13,10 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from biomech_ekf.calibration.windows import ImuData, stack_markers
+from biomech_ekf.calibration.windows import ImuData
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.geometry import fit_rigid, rotation_log
-from biomech_ekf.measurements import MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 
 
@@ -95,9 +94,9 @@ def segment_rate_from_markers(
     """A segment's angular velocity in a frame fixed to it, from its markers alone: (stamps, (T, 3)).
 
     ``positions_m`` (T, L, 3) (NaN: unseen). The markers seen in 90 % of the frames are fitted
-    rigidly (Kabsch) to their positions in a reference frame that sees them all (of the first, the
-    middle and the last such frames, the one the others fit best): ``Rₖ = R(tₖ) R(t₀)ᵀ`` with ``R``
-    the segment's orientation; a frame they fit worse than ``RIGID_MISFIT_M`` RMS (and
+    rigidly (Kabsch) to their positions in a reference frame that sees them all (the first such
+    frame; if the others misfit it, of it, the middle and the last, the one they fit best):
+    ``Rₖ = R(tₖ) R(t₀)ᵀ`` with ``R`` the segment's orientation; a frame they fit worse than ``RIGID_MISFIT_M`` RMS (and
     ``RIGID_MISFIT_RATIO`` × the median) counts as unseen; between two consecutive such frames
     ``ω = log(Rₖᵀ Rₖ₊₁) / Δt`` at their mid-stamp: the segment-frame rate rotated by ``R(t₀)``, a
     constant rotation (as the IMU's mounting is), which the correlation's rotation absorbs;
@@ -117,9 +116,12 @@ def segment_rate_from_markers(
         return np.empty(0), np.empty((0, 3))
     # the reference shape: of the first, middle and last frames seen, the one the others fit best
     # (a marker off its place in the reference would misfit every frame)
-    candidates = np.flatnonzero(seen)[[0, seen.sum() // 2, -1]]
-    fits = [fit_rigid(points[k], points[seen]) for k in candidates]
-    residuals = [float(np.median(fit[2])) for fit in fits]
+    fits, residuals = [], []
+    for k in np.flatnonzero(seen)[[0, seen.sum() // 2, -1]]:
+        fits.append(fit_rigid(points[k], points[seen]))
+        residuals.append(float(np.median(fits[-1][2])))
+        if residuals[-1] <= RIGID_MISFIT_M:
+            break  # a reference the frames fit
     best = int(np.argmin(residuals))
     rotation, _, rms_m = fits[best]
     # a frame the shape does not fit (a marker at the origin, swapped labels, a ghost) is unseen
@@ -144,12 +146,18 @@ def segment_rate_from_markers(
 
 
 def rigid_segment_offset(
-    model: BodyModel, frames: list[MarkerFrame], name: str, imu: ImuData, bias: np.ndarray, cfg: TimeOffsetConfig
+    name: str,
+    segment: str,
+    stamps_s: np.ndarray,
+    positions_m: np.ndarray,
+    imu: ImuData,
+    bias: np.ndarray,
+    cfg: TimeOffsetConfig,
 ) -> TimeOffset:
-    """One IMU's δ_s with its segment's rate from its own markers (:func:`segment_rate_from_markers`)."""
-    segment, labels = segment_labels(model, name)
-    stamps, positions, _ = stack_markers(frames, labels)
-    at, marker_rate = segment_rate_from_markers(stamps, positions, cfg.smoothing_s)
+    """One IMU's δ_s from its segment's markers (``positions_m`` (T, L, 3) at ``stamps_s``, those of
+    :func:`segment_labels`): their rate by :func:`segment_rate_from_markers`, then
+    :func:`correlate_rates`."""
+    at, marker_rate = segment_rate_from_markers(stamps_s, positions_m, cfg.smoothing_s)
     inside = (at - cfg.max_offset_s >= imu.stamps[0]) & (at + cfg.max_offset_s <= imu.stamps[-1])
     if inside.sum() < 10:
         raise CalibrationError(

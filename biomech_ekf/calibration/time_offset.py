@@ -109,7 +109,9 @@ def estimate_time_offsets(
         bias = np.asarray(biases.get(name, np.zeros(3)), dtype=float)
         try:
             if trajectory is None:
-                results[name] = rigid_segment_offset(model, frames, name, data[index], bias, cfg)
+                segment, labels = segment_labels(model, name)
+                stamps, positions, _ = stack_markers(frames, labels)
+                results[name] = rigid_segment_offset(name, segment, stamps, positions, data[index], bias, cfg)
             else:
                 results[name] = _estimate_one(model, frames, trajectory, name, data[index], bias, cfg)
         except CalibrationError as exc:

@@ -224,17 +224,21 @@ def nonfinite_counts(model: BodyModel, samples: Iterable[ImuSample]) -> dict[int
 
 def stack_markers(frames: list[MarkerFrame], labels: Iterable[str]) -> tuple[np.ndarray, np.ndarray, set[str]]:
     """(T,) stamps, (T, L, 3) positions of ``labels`` (NaN: occluded or absent), and the labels
-    present in the frames but not in ``labels``."""
+    present in the frames but not in ``labels``. A stream's frames share a few label tuples: each
+    tuple's rows are looked up once."""
     labels = list(labels)
     column = {label: i for i, label in enumerate(labels)}
     positions = np.full((len(frames), len(labels), 3), np.nan)
     extra: set[str] = set()
+    layouts: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
     for k, frame in enumerate(frames):
-        values = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)
-        for row, label in enumerate(frame.labels):
-            col = column.get(label)
-            if col is None:
-                extra.add(label)
-            else:
-                positions[k, col] = values[row]
+        layout = layouts.get(frame.labels)
+        if layout is None:
+            rows = [row for row, label in enumerate(frame.labels) if label in column]
+            extra.update(label for label in frame.labels if label not in column)
+            layout = (np.array(rows, dtype=int), np.array([column[frame.labels[r]] for r in rows], dtype=int))
+            layouts[frame.labels] = layout
+        rows_k, columns_k = layout
+        if rows_k.size:
+            positions[k, columns_k] = np.asarray(frame.positions_m, dtype=float).reshape(-1, 3)[rows_k]
     return np.array([f.stamp_s for f in frames], dtype=float), positions, extra

@@ -47,8 +47,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from biomech_ekf.calibration.rate_correlation import TimeOffsetConfig, rigid_segment_offset
-from biomech_ekf.calibration.windows import split_imu_samples
+from biomech_ekf.calibration.rate_correlation import TimeOffsetConfig, rigid_segment_offset, segment_labels
+from biomech_ekf.calibration.windows import ImuData, stack_markers
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
@@ -89,7 +89,13 @@ class ImuClockSearch:
         self.config = TimeOffsetConfig(resolution_s=0.001, min_duration_s=0.9 * self.window_s)
         self._bias = {name: gyro_bias_rad_s[i] for i, name in enumerate(model.imu_names)}
         self._frames: list[MarkerFrame] = []
-        self._samples: list[ImuSample] = []
+        # per model IMU: the window's (stamp, gyro) samples with a finite gyro
+        self._samples: dict[int, list[tuple[float, np.ndarray]]] = {}
+        # per model IMU: its segment, and the columns of its markers among all IMU segments' labels
+        segments = [segment_labels(model, name) for name in model.imu_names]
+        self._labels = sorted({label for _, labels in segments for label in labels})
+        column = {label: i for i, label in enumerate(self._labels)}
+        self._segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
         self._windows: list[tuple[float, float, int]] = []  # (δ, its standard error, IMUs) per window
         # the applied offset: it goes from the first value to the second from the stamp, over the ramp
         self._ramp = (0.0, 0.0, math.inf)
@@ -121,7 +127,10 @@ class ImuClockSearch:
         if not math.isfinite(measurement.stamp_s):
             return None
         if isinstance(measurement, ImuSample):
-            self._samples.append(measurement)
+            index = self.model.imu_index_of(measurement.source, measurement.frame_id)
+            gyro = np.asarray(measurement.angular_velocity_rad_s, dtype=float)
+            if index is not None and np.isfinite(gyro).all():
+                self._samples.setdefault(index, []).append((measurement.stamp_s, gyro))
             return None
         if not isinstance(measurement, MarkerFrame) or not measurement.labels:
             return None
@@ -130,7 +139,7 @@ class ImuClockSearch:
         found = None
         if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
             found = self._update(measurement.stamp_s)
-            self._frames, self._samples = [], []
+            self._frames, self._samples = [], {}
         self._frames.append(measurement)
         return found
 
@@ -163,12 +172,20 @@ class ImuClockSearch:
         if not self._turned():
             self.windows_still += 1
             return None
-        data, _ = split_imu_samples(self.model, self._samples)
+        stamps, positions, _ = stack_markers(self._frames, self._labels)
         found, refused = [], []
-        for index, imu in sorted(data.items()):
+        for index, samples in sorted(self._samples.items()):
+            samples.sort(key=lambda sample: sample[0])
+            gyro = np.array([rate for _, rate in samples])
+            imu = ImuData(np.array([stamp for stamp, _ in samples]), gyro, np.full_like(gyro, np.nan), np.empty((0, 4)))
             name = self.model.imu_names[index]
+            segment, columns = self._segments[index]
             try:
-                found.append(rigid_segment_offset(self.model, self._frames, name, imu, self._bias[name], self.config))
+                found.append(
+                    rigid_segment_offset(
+                        name, segment, stamps, positions[:, columns], imu, self._bias[name], self.config
+                    )
+                )
             except CalibrationError as exc:
                 refused.append(str(exc))
         if not found:
@@ -176,20 +193,16 @@ class ImuClockSearch:
             self.last_failure = "; ".join(refused) or "no IMU sample in the window"
             return None
         own = np.array([f.offset_s for f in found])
-        offset = float(np.median(own))
+        median = float(np.median(own))
         error = math.nan
         if own.size >= _MIN_IMUS_FOR_SPREAD:
-            error = 1.2533 * 1.4826 * float(np.median(np.abs(own - offset))) / math.sqrt(own.size)
-        return offset, error, int(own.size)
+            error = 1.2533 * 1.4826 * float(np.median(np.abs(own - median))) / math.sqrt(own.size)
+        return median, error, int(own.size)
 
     def _turned(self) -> bool:
         """Whether some IMU's gyro varied by the estimator's min_rate_rad_s in the window."""
-        by_frame: dict[str, list[np.ndarray]] = {}
-        for sample in self._samples:
-            by_frame.setdefault(sample.frame_id, []).append(sample.angular_velocity_rad_s)
-        for rates in by_frame.values():
-            values = np.asarray(rates, dtype=float)
-            values = values[np.isfinite(values).all(axis=1)]
+        for samples in self._samples.values():
+            values = np.array([rate for _, rate in samples])
             if len(values) > 1 and np.sqrt(np.mean(np.sum((values - values.mean(axis=0)) ** 2, axis=1))) >= (
                 self.config.min_rate_rad_s
             ):
