@@ -14,8 +14,10 @@ from biomech_ekf.calibration.time_offset import estimate_time_offsets
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.evaluation import score
 from biomech_ekf.geometry import rotation_exp
+from biomech_ekf.measurements import MarkerFrame
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.pipeline.diagnostics import statuses
+from biomech_ekf.pipeline.imu_clock import ImuClockSearch
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 from biomech_ekf.simulation import SimulationConfig, simulate_session
@@ -171,3 +173,29 @@ def test_the_rigid_estimate_refuses_a_segment_with_too_few_markers(rigid: BodyMo
     samples = [s for s in session.imu_samples if 3.0 <= s.stamp_s <= 5.0]
     with pytest.raises(Exception, match="overlap on 0 frames"):
         estimate_time_offsets(rigid, frames, samples, session.gyro_biases, TimeOffsetConfig(), rigid_segments=True)
+
+
+def test_a_window_is_estimated_a_part_per_frame(full_body_model: BodyModel) -> None:
+    """No marker frame carries a whole window's estimate (60-90 ms for the full body): the frame
+    after the window stacks its markers, each of the next ones estimates one IMU."""
+    session = simulate_session(
+        full_body_model,
+        SimulationConfig(duration_s=5.0, seed=1, still_s=1.0, motion_style="stress", imu_stamp_delay_s=IMU_LATE_S),
+    )
+    search = ImuClockSearch(full_body_model, np.zeros((len(full_body_model.imus), 3)), 2.0, 0.001)
+    measurements = sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s)
+    window_closed_at: list[int] = []  # marker frame numbers: the frame that closed a window (2 s of them)
+    estimated_at: list[int] = []  # ... the frame with which a window's estimate came
+    frames = 0
+    for measurement in measurements:
+        if isinstance(measurement, MarkerFrame):
+            frames += 1
+            if measurement.stamp_s >= 2.0 * (len(window_closed_at) + 1):
+                window_closed_at.append(frames)
+        if search.add(measurement) is not None:
+            estimated_at.append(frames)
+    assert search.windows_still == 0 and search.windows_failed == 0
+    assert len(estimated_at) == 2  # the windows ending at 2 and 4 s (the motion starts at 1 s)
+    parts = 1 + len(full_body_model.imus)  # the markers stacked, then one IMU per frame
+    assert [e - c for e, c in zip(estimated_at, window_closed_at, strict=False)] == [parts, parts]
+    assert search.result is not None and abs(search.result.offset_s + IMU_LATE_S) < 1.5e-3

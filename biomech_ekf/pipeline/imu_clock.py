@@ -12,7 +12,8 @@ pipeline hands every measurement to :class:`ImuClockSearch`. It cuts the marker 
 of ``window_s`` and estimates the offset on each window in which some IMU turned, with the
 temporal calibration's estimator
 (:func:`~biomech_ekf.calibration.rate_correlation.rigid_segment_offset` per IMU: its segment's
-rate from the segment's own markers, no IK, ~0.1 s of CPU for the full body):
+rate from the segment's own markers, no IK; 60–90 ms of CPU for a full-body window, done over the
+marker frames that follow it, its markers stacked in one, then one IMU per frame, 3–7 ms each):
 
 * a window's δ is the median of the IMUs' own offsets (one IMU system, one clock; IMUs on several
   clocks need ``calibrate --time-offsets``, which keeps one per IMU), with three or more IMUs its
@@ -103,6 +104,7 @@ class ImuClockSearch:
         self.windows_failed = 0  # windows whose estimate failed (the reasons: last_failure)
         self.last_failure = ""
         self.result: ClockEstimate | None = None  # the latest estimate (None before the first window)
+        self._job: _WindowEstimate | None = None  # the last window's estimate, under way
 
     @property
     def searching(self) -> bool:
@@ -137,15 +139,26 @@ class ImuClockSearch:
         if self._frames and measurement.stamp_s <= self._frames[-1].stamp_s:
             return None  # a repeated or out-of-order stamp (the pipeline counts it): no rate from it
         found = None
+        if self._job is not None:  # one part of the last window's estimate per frame
+            window = self._job.step()
+            if self._job.done:
+                self._job = None
+                found = self._update(window, measurement.stamp_s)
         if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
-            found = self._update(measurement.stamp_s)
+            if self._job is not None:  # a window shorter than its IMUs: finish the last one now
+                window = self._job.finish()
+                self._job = None
+                found = self._update(window, measurement.stamp_s)
+            if self._turned():
+                self._job = _WindowEstimate(self, self._frames, self._samples)
+            else:
+                self.windows_still += 1
             self._frames, self._samples = [], {}
         self._frames.append(measurement)
         return found
 
-    def _update(self, at_s: float) -> ClockEstimate | None:
-        """Estimate the window just ended; the mean over the windows, applied or not."""
-        window = self._estimate()
+    def _update(self, window: tuple[float, float, int] | None, at_s: float) -> ClockEstimate | None:
+        """The mean over the windows with the one just estimated (None: it failed), applied or not."""
         if window is None:
             return None
         self._windows.append(window)
@@ -166,39 +179,6 @@ class ImuClockSearch:
         self.result = ClockEstimate(offset, error, len(self._windows), imus, applied, at_s)
         return self.result
 
-    def _estimate(self) -> tuple[float, float, int] | None:
-        """The window's δ (the IMUs' median), its standard error and the IMUs with estimates of
-        their own; None (counted) when it did not move or the estimate failed."""
-        if not self._turned():
-            self.windows_still += 1
-            return None
-        stamps, positions, _ = stack_markers(self._frames, self._labels)
-        found, refused = [], []
-        for index, samples in sorted(self._samples.items()):
-            samples.sort(key=lambda sample: sample[0])
-            gyro = np.array([rate for _, rate in samples])
-            imu = ImuData(np.array([stamp for stamp, _ in samples]), gyro, np.full_like(gyro, np.nan), np.empty((0, 4)))
-            name = self.model.imu_names[index]
-            segment, columns = self._segments[index]
-            try:
-                found.append(
-                    rigid_segment_offset(
-                        name, segment, stamps, positions[:, columns], imu, self._bias[name], self.config
-                    )
-                )
-            except CalibrationError as exc:
-                refused.append(str(exc))
-        if not found:
-            self.windows_failed += 1
-            self.last_failure = "; ".join(refused) or "no IMU sample in the window"
-            return None
-        own = np.array([f.offset_s for f in found])
-        median = float(np.median(own))
-        error = math.nan
-        if own.size >= _MIN_IMUS_FOR_SPREAD:
-            error = 1.2533 * 1.4826 * float(np.median(np.abs(own - median))) / math.sqrt(own.size)
-        return median, error, int(own.size)
-
     def _turned(self) -> bool:
         """Whether some IMU's gyro varied by the estimator's min_rate_rad_s in the window."""
         for samples in self._samples.values():
@@ -208,3 +188,63 @@ class ImuClockSearch:
             ):
                 return True
         return False
+
+
+class _WindowEstimate:
+    """One window's estimate, done a part per marker frame (the markers stacked, then one IMU each:
+    a few milliseconds each, where the whole window took 60-90 ms of the full body's step)."""
+
+    def __init__(
+        self, search: ImuClockSearch, frames: list[MarkerFrame], samples: dict[int, list[tuple[float, np.ndarray]]]
+    ) -> None:
+        self.search = search
+        self.frames = frames
+        self.samples = samples
+        self.pending = sorted(samples)
+        self.stacked: tuple[np.ndarray, np.ndarray] | None = None
+        self.found: list[float] = []
+        self.refused: list[str] = []
+        self.done = False
+
+    def step(self) -> tuple[float, float, int] | None:
+        """Do the next part; once done, the window's δ (the IMUs' median), its standard error and
+        the IMUs with estimates of their own (None, counted, when none had one)."""
+        search = self.search
+        if self.stacked is None:
+            stamps, positions, _ = stack_markers(self.frames, search._labels)
+            self.stacked = (stamps, positions)
+        elif self.pending:
+            index = self.pending.pop(0)
+            samples = sorted(self.samples[index], key=lambda sample: sample[0])
+            gyro = np.array([rate for _, rate in samples])
+            imu = ImuData(np.array([stamp for stamp, _ in samples]), gyro, np.full_like(gyro, np.nan), np.empty((0, 4)))
+            name = search.model.imu_names[index]
+            segment, columns = search._segments[index]
+            stamps, positions = self.stacked
+            try:
+                offset = rigid_segment_offset(
+                    name, segment, stamps, positions[:, columns], imu, search._bias[name], search.config
+                )
+                self.found.append(offset.offset_s)
+            except CalibrationError as exc:
+                self.refused.append(str(exc))
+        if self.pending:
+            return None
+        self.done = True
+        if not self.found:
+            search.windows_failed += 1
+            search.last_failure = "; ".join(self.refused) or "no IMU sample in the window"
+            return None
+        own = np.array(self.found)
+        median = float(np.median(own))
+        error = math.nan
+        if own.size >= _MIN_IMUS_FOR_SPREAD:
+            error = 1.2533 * 1.4826 * float(np.median(np.abs(own - median))) / math.sqrt(own.size)
+        return median, error, int(own.size)
+
+    def finish(self) -> tuple[float, float, int] | None:
+        """Every remaining part at once."""
+        while True:
+            window = self.step()
+            if self.done:
+                return window
