@@ -199,3 +199,17 @@ def test_a_window_is_estimated_a_part_per_frame(full_body_model: BodyModel) -> N
     parts = 1 + len(full_body_model.imus)  # the markers stacked, then one IMU per frame
     assert [e - c for e, c in zip(estimated_at, window_closed_at, strict=False)] == [parts, parts]
     assert search.result is not None and abs(search.result.offset_s + IMU_LATE_S) < 1.5e-3
+
+
+def test_the_offset_holds_across_a_clock_jump_back(rigid: BodyModel) -> None:
+    """A looped bag: time jumps back, the filter resets; the offset found stays applied whole."""
+    late = _session(rigid, IMU_LATE_S, duration_s=8.0)
+    _, pipeline = _run(rigid, late)
+    offset = pipeline.stats.imu_clock_offset_s
+    assert pipeline.stats.imu_clock_offset_applied
+    assert pipeline.imu_clock is not None and pipeline.imu_clock.offset_at(7.9) == pytest.approx(offset)
+    resets = pipeline.stats.resets
+    for measurement in sorted([*late.marker_frames[:50], *late.imu_samples[:100]], key=lambda m: m.stamp_s):
+        pipeline.push(measurement, measurement.stamp_s)
+    assert pipeline.stats.clock_jumps == 1 and pipeline.stats.resets == resets + 1
+    assert pipeline.imu_clock.offset_at(0.1) == pytest.approx(offset)  # before the stamp it was found at

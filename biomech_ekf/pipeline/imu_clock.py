@@ -123,6 +123,14 @@ class ImuClockSearch:
         ramp_s = max(RAMP_MIN_S, abs(end - start) / RAMP_SLOPE)
         return start + (end - start) * min(1.0, (stamp_s - at_s) / ramp_s)
 
+    def restart(self) -> None:
+        """After a filter reset (a clock jump, a re-initialisation): the window under way dropped (its
+        stamps may be from before a jump), the applied offset taken whole from then on (no filter
+        state to ramp it for; a ramp anchored at a stamp would not hold across a jump back)."""
+        self._frames, self._samples, self._job = [], {}, None
+        end = self._ramp[1]
+        self._ramp = (end, end, -math.inf)
+
     def add(self, measurement: Measurement) -> ClockEstimate | None:
         """Take one measurement as it came (its stamp unshifted; a marker frame not after the last
         one is left out); the new estimate when this one ended a window that gave one, else None."""

@@ -351,8 +351,8 @@ class Pipeline:
 
     def _imu_clock_search(self, configured_s: np.ndarray) -> ImuClockSearch | None:
         """The search for the IMU clock's offset (pipeline/imu_clock.py), while no IMU has one
-        configured and the variant uses IMUs; a new calibration keeps the one under way (the clocks
-        did not change)."""
+        configured and the variant uses IMUs; a new calibration keeps one that has an estimate (the
+        clocks did not change)."""
         alignment = self.config.alignment
         if configured_s.any() or not alignment.imu_clock_window_s or self.config.variant is Variant.MARKERS:
             return None
@@ -391,6 +391,8 @@ class Pipeline:
         self._last_clipped_s[:] = -np.inf  # stamps before a clock jump say nothing of those after it
         self._last_imu_s[:] = -np.inf
         self._imu_check.restart()
+        if self._imu_clock is not None:
+            self._imu_clock.restart()
 
     # ------------------------------------------------------------------ input
     @staticmethod
