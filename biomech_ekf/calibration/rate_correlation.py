@@ -96,13 +96,13 @@ def segment_rate_from_markers(
     ``positions_m`` (T, L, 3) (NaN: unseen). The markers seen in 90 % of the frames are fitted
     rigidly (Kabsch) to their positions in a reference frame that sees them all (the first such
     frame; if the others misfit it, of it, the middle and the last, the one they fit best):
-    ``Rₖ = R(tₖ) R(t₀)ᵀ`` with ``R`` the segment's orientation; a frame they fit worse than ``RIGID_MISFIT_M`` RMS (and
-    ``RIGID_MISFIT_RATIO`` × the median) counts as unseen; between two consecutive such frames
-    ``ω = log(Rₖᵀ Rₖ₊₁) / Δt`` at their mid-stamp: the segment-frame rate rotated by ``R(t₀)``, a
-    constant rotation (as the IMU's mounting is), which the correlation's rotation absorbs;
-    Savitzky–Golay smoothed (cubic, ``smoothing_s`` wide, as
-    :func:`.functional.smooth_rate` smooths the gyro: both kernels symmetric, so neither lags).
-    Only the mid-stamps whose smoothing window holds no unseen frame are returned."""
+    ``Rₖ = R(tₖ) R(t₀)ᵀ`` with ``R`` the segment's orientation. A frame they fit worse than
+    ``RIGID_MISFIT_M`` RMS (and ``RIGID_MISFIT_RATIO`` × the median) counts as unseen. Between two
+    consecutive seen frames ``ω = log(Rₖᵀ Rₖ₊₁) / Δt`` at their mid-stamp: the segment-frame rate
+    rotated by ``R(t₀)``, a constant rotation (as the IMU's mounting is), which the correlation's
+    rotation absorbs; Savitzky–Golay smoothed (cubic, ``smoothing_s`` wide, as :func:`smooth_rate`
+    smooths the gyro: both kernels symmetric, so neither lags). Only the mid-stamps whose smoothing
+    window holds no unseen frame are returned."""
     from scipy.signal import savgol_filter
 
     visible = np.isfinite(positions_m).all(axis=2)
@@ -110,12 +110,11 @@ def segment_rate_from_markers(
     if used.sum() < 3:
         return np.empty(0), np.empty((0, 3))
     seen = visible[:, used].all(axis=1)
-    points = positions_m[:, used]
-    rotations = np.full((len(stamps_s), 3, 3), np.nan)
     if not seen.any():
         return np.empty(0), np.empty((0, 3))
-    # the reference shape: of the first, middle and last frames seen, the one the others fit best
-    # (a marker off its place in the reference would misfit every frame)
+    points = positions_m[:, used]
+    # the reference shape: the first frame seen, unless the others misfit it (a marker off its
+    # place in the reference misfits every frame); then the best of it, the middle and the last
     fits, residuals = [], []
     for k in np.flatnonzero(seen)[[0, seen.sum() // 2, -1]]:
         fits.append(fit_rigid(points[k], points[seen]))
@@ -126,6 +125,7 @@ def segment_rate_from_markers(
     rotation, _, rms_m = fits[best]
     # a frame the shape does not fit (a marker at the origin, swapped labels, a ghost) is unseen
     fitted = rms_m <= max(RIGID_MISFIT_M, RIGID_MISFIT_RATIO * residuals[best])
+    rotations = np.full((len(stamps_s), 3, 3), np.nan)
     rotations[np.flatnonzero(seen)[fitted]] = rotation[fitted]
     seen[np.flatnonzero(seen)[~fitted]] = False
     pair = seen[:-1] & seen[1:] & (np.diff(stamps_s) > 0.0)

@@ -88,15 +88,15 @@ class ImuClockSearch:
         self.window_s = float(window_s)
         self.min_offset_s = float(min_offset_s)
         self.config = TimeOffsetConfig(resolution_s=0.001, min_duration_s=0.9 * self.window_s)
-        self._bias = {name: gyro_bias_rad_s[i] for i, name in enumerate(model.imu_names)}
+        self.bias = {name: gyro_bias_rad_s[i] for i, name in enumerate(model.imu_names)}  # subtracted per IMU
         self._frames: list[MarkerFrame] = []
         # per model IMU: the window's (stamp, gyro) samples with a finite gyro
         self._samples: dict[int, list[tuple[float, np.ndarray]]] = {}
         # per model IMU: its segment, and the columns of its markers among all IMU segments' labels
         segments = [segment_labels(model, name) for name in model.imu_names]
-        self._labels = sorted({label for _, labels in segments for label in labels})
-        column = {label: i for i, label in enumerate(self._labels)}
-        self._segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
+        self.labels = sorted({label for _, labels in segments for label in labels})
+        column = {label: i for i, label in enumerate(self.labels)}
+        self.segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
         self._windows: list[tuple[float, float, int]] = []  # (δ, its standard error, IMUs) per window
         # the applied offset: it goes from the first value to the second from the stamp, over the ramp
         self._ramp = (0.0, 0.0, math.inf)
@@ -150,13 +150,10 @@ class ImuClockSearch:
         if self._job is not None:  # one part of the last window's estimate per frame
             window = self._job.step()
             if self._job.done:
-                self._job = None
                 found = self._update(window, measurement.stamp_s)
         if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
             if self._job is not None:  # a window shorter than its IMUs: finish the last one now
-                window = self._job.finish()
-                self._job = None
-                found = self._update(window, measurement.stamp_s)
+                found = self._update(self._job.finish(), measurement.stamp_s)
             if self._turned():
                 self._job = _WindowEstimate(self, self._frames, self._samples)
             else:
@@ -166,8 +163,12 @@ class ImuClockSearch:
         return found
 
     def _update(self, window: tuple[float, float, int] | None, at_s: float) -> ClockEstimate | None:
-        """The mean over the windows with the one just estimated (None: it failed), applied or not."""
+        """The mean over the windows with the one just estimated (None: it failed, counted), applied
+        or not."""
+        job, self._job = self._job, None
         if window is None:
+            self.windows_failed += 1
+            self.last_failure = "; ".join(job.refused) if job is not None and job.refused else "no IMU sample"
             return None
         self._windows.append(window)
         offsets = np.array([w[0] for w in self._windows])
@@ -205,7 +206,8 @@ class _WindowEstimate:
     def __init__(
         self, search: ImuClockSearch, frames: list[MarkerFrame], samples: dict[int, list[tuple[float, np.ndarray]]]
     ) -> None:
-        self.search = search
+        self.imu_names = search.model.imu_names
+        self.labels, self.segments, self.bias, self.config = search.labels, search.segments, search.bias, search.config
         self.frames = frames
         self.samples = samples
         self.pending = sorted(samples)
@@ -216,22 +218,21 @@ class _WindowEstimate:
 
     def step(self) -> tuple[float, float, int] | None:
         """Do the next part; once done, the window's δ (the IMUs' median), its standard error and
-        the IMUs with estimates of their own (None, counted, when none had one)."""
-        search = self.search
+        the IMUs with estimates of their own (None when none had one: ``refused`` says why)."""
         if self.stacked is None:
-            stamps, positions, _ = stack_markers(self.frames, search._labels)
+            stamps, positions, _ = stack_markers(self.frames, self.labels)
             self.stacked = (stamps, positions)
         elif self.pending:
             index = self.pending.pop(0)
             samples = sorted(self.samples[index], key=lambda sample: sample[0])
             gyro = np.array([rate for _, rate in samples])
             imu = ImuData(np.array([stamp for stamp, _ in samples]), gyro, np.full_like(gyro, np.nan), np.empty((0, 4)))
-            name = search.model.imu_names[index]
-            segment, columns = search._segments[index]
+            name = self.imu_names[index]
+            segment, columns = self.segments[index]
             stamps, positions = self.stacked
             try:
                 offset = rigid_segment_offset(
-                    name, segment, stamps, positions[:, columns], imu, search._bias[name], search.config
+                    name, segment, stamps, positions[:, columns], imu, self.bias[name], self.config
                 )
                 self.found.append(offset.offset_s)
             except CalibrationError as exc:
@@ -240,8 +241,6 @@ class _WindowEstimate:
             return None
         self.done = True
         if not self.found:
-            search.windows_failed += 1
-            search.last_failure = "; ".join(self.refused) or "no IMU sample in the window"
             return None
         own = np.array(self.found)
         median = float(np.median(own))
