@@ -371,7 +371,8 @@ class Pipeline:
             self._warn_once(
                 "imu clock",
                 f"IMU clock {found.offset_s * 1000:+.2f} ± {found.standard_error_s * 1000:.2f} ms off the markers' "
-                f"(median of {found.imus} IMUs, {found.windows} windows of movement up to {found.at_s:.2f} s): "
+                f"(median of {found.imus} IMUs, {found.windows} window{'s' if found.windows > 1 else ''} of movement "
+                f"up to {found.at_s:.2f} s): "
                 "added to every IMU stamp from then on, ramped in, refined over the next windows "
                 "(alignment.imu_clock_window_s; calibrate --time-offsets finds one offset per IMU)",
             )
