@@ -13,6 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# at import, not at the first use: importing scipy.signal takes ~0.5 s, which the live node's first
+# IMU clock estimate would stall on (pipeline/imu_clock.py)
+from scipy.signal import savgol_filter
+
 from biomech_ekf.calibration.windows import ImuData
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.geometry import fit_rigid, rotation_log
@@ -49,17 +53,24 @@ class TimeOffset:
 
 def smooth_rate(stamps: np.ndarray, gyro: np.ndarray, smoothing_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Savitzky–Golay smoothed angular rate and its derivative at the sample stamps."""
-    from scipy.signal import savgol_filter
+    rate, rate_dot = _savgol_at_stamps(stamps, gyro, smoothing_s, (0, 1), "interp")
+    return rate, rate_dot
 
+
+def _savgol_at_stamps(
+    stamps: np.ndarray, values: np.ndarray, smoothing_s: float, derivatives: tuple[int, ...], edges: str
+) -> list[np.ndarray]:
+    """The (T, 3) ``values`` resampled on a uniform grid, Savitzky–Golay smoothed (cubic,
+    ``smoothing_s`` wide; each of ``derivatives``) and brought back to their stamps. ``edges``:
+    scipy's mode ("interp" fits the ends; "nearest" pads them, for callers that use no value
+    within half a width of an end, at a third of the cost)."""
     dt = float(np.median(np.diff(stamps)))
     grid = stamps[0] + dt * np.arange(int(np.rint((stamps[-1] - stamps[0]) / dt)) + 1)
-    values = np.stack([np.interp(grid, stamps, gyro[:, k]) for k in range(3)], axis=1)
+    gridded = np.stack([np.interp(grid, stamps, values[:, k]) for k in range(3)], axis=1)
     width = max(5, int(np.rint(smoothing_s / dt)) | 1)
     width = min(width, (len(grid) - 1) | 1 if len(grid) % 2 == 0 else len(grid))
-    rate = savgol_filter(values, width, 3, axis=0)
-    rate_dot = savgol_filter(values, width, 3, deriv=1, delta=dt, axis=0)
-    back = [np.stack([np.interp(stamps, grid, v[:, k]) for k in range(3)], axis=1) for v in (rate, rate_dot)]
-    return back[0], back[1]
+    smoothed = [savgol_filter(gridded, width, 3, deriv=d, delta=dt, axis=0, mode=edges) for d in derivatives]
+    return [np.stack([np.interp(stamps, grid, v[:, k]) for k in range(3)], axis=1) for v in smoothed]
 
 
 def rotation_free_correlation(reference: np.ndarray, shifted: np.ndarray) -> np.ndarray:
@@ -102,9 +113,7 @@ def segment_rate_from_markers(
     rotated by ``R(t₀)``, a constant rotation (as the IMU's mounting is), which the correlation's
     rotation absorbs; Savitzky–Golay smoothed (cubic, ``smoothing_s`` wide, as :func:`smooth_rate`
     smooths the gyro: both kernels symmetric, so neither lags). Only the mid-stamps whose smoothing
-    window holds no unseen frame are returned."""
-    from scipy.signal import savgol_filter
-
+    window holds no unseen frame and no end are returned."""
     visible = np.isfinite(positions_m).all(axis=2)
     used = visible.mean(axis=0) >= 0.9
     if used.sum() < 3:
@@ -140,8 +149,10 @@ def segment_rate_from_markers(
     if width >= len(mid_s):
         return np.empty(0), np.empty((0, 3))
     filled = np.stack([np.interp(mid_s, mid_s[pair], omega[pair, k]) for k in range(3)], axis=1)
-    smooth = savgol_filter(filled, width, 3, axis=0)
+    smooth = savgol_filter(filled, width, 3, axis=0, mode="nearest")
+    # no unseen frame within half a width, nor an end (whose padding the filter used)
     clean = np.convolve((~pair).astype(float), np.ones(width), mode="same") == 0
+    clean[: width // 2] = clean[len(clean) - width // 2 :] = False
     return mid_s[clean], smooth[clean]
 
 
@@ -186,7 +197,8 @@ def correlate_rates(
         )
     steps = round(cfg.max_offset_s / cfg.resolution_s)
     offsets = cfg.resolution_s * np.arange(-steps, steps + 1)
-    rate, _ = smooth_rate(imu.stamps, imu.gyro - bias, cfg.smoothing_s)
+    # rate only, ends padded: the shifts keep ``at`` max_offset_s (> half a width) from the gyro's ends
+    (rate,) = _savgol_at_stamps(imu.stamps, imu.gyro - bias, cfg.smoothing_s, (0,), "nearest")
     shifted = np.stack([np.interp(at[None, :] - offsets[:, None], imu.stamps, rate[:, k]) for k in range(3)], axis=2)
     rho = rotation_free_correlation(marker_rate, shifted)
     best = int(np.argmax(rho))
