@@ -49,7 +49,12 @@ Table D, an IMU whose strap slips (:func:`run_slips`): stress 1× seed 1, the fu
 or 10° on its segment; joint RMS from 2 s after the slip to the end, with the check's realignment
 (``imu_check.realign_deg``, the default) and without it (0), and when and how far it was found.
 
-``python -m biomech_ekf.bench.stress [--quick]`` prints the four tables (quick: about a minute on
+Table E, an IMU clock off the markers' (:func:`run_clock_offsets`): stress 1× s1, stress 2× s2 and
+gait s3, 12 s, every IMU stamp late by 0, ±5, ±20, ±50 ms; the full variant (and the gyro variant
+at 1×) with the online search for the offset (``alignment.imu_clock_window_s``, the default) and
+without it (0): joint RMS over the motion and from 6 s, re-initialisations, the offset found.
+
+``python -m biomech_ekf.bench.stress [--quick]`` prints the five tables (quick: about a minute on
 two cores, full: about four); :func:`biomech_ekf.bench.run_benchmarks` runs it as the section ``stress``.
 """
 
@@ -59,7 +64,7 @@ import argparse
 import dataclasses
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +84,7 @@ from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, BodyM
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.parameters import default_model_file
+from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
 STILL_S = 3.0
@@ -462,8 +468,69 @@ def run_slips(quick: bool) -> list[dict]:
     return rows
 
 
+def _between(start_s: float, end_s: float) -> Callable[[np.ndarray], np.ndarray]:
+    """The mask of the stamps from ``start_s`` to ``end_s`` (score_row's ``mask_fn``)."""
+    return lambda t: (t >= start_s) & (t <= end_s)
+
+
+def run_clock_offsets(quick: bool) -> list[dict]:
+    """Table E (module docstring); quick: stress 1× s1 at 0 and +20 ms, full variant, 10 s."""
+    duration_s = 10.0 if quick else 12.0
+    sessions = [("stress", 1.0, 1, ("full",) if quick else ("full", "gyro"))]
+    if not quick:
+        sessions += [("stress", 2.0, 2, ("full",)), ("gait", 1.0, 3, ("full",))]
+    late_ms = (0.0, 20.0) if quick else (0.0, 5.0, 20.0, -20.0, 50.0, -50.0)
+    settled_s = 6.0
+    print(
+        f"\n## Stress E. An IMU clock off the markers': {duration_s:g} s, every IMU stamp late by the given ms; joint "
+        f"RMS over the motion and from {settled_s:g} s, the IMU clock search off (alignment.imu_clock_window_s 0) / on"
+    )
+    head = f"{'session':<14}{'method':<7}{'late ms':>8}{'off °':>8}{'from 6 s':>9}{'resets':>7}"
+    print(head + f"{'on °':>8}{'from 6 s':>9}{'resets':>7}{'found ms':>10}{'applied':>9}")
+    nominal = BodyModel.load(default_model_file())
+    rows = []
+    for style, speed, seed, methods in sessions:
+        true_model = nominal.with_imus(perturbed_imus(nominal, np.random.default_rng(1000 + seed)))
+        for late in late_ms:
+            config = SimulationConfig(
+                duration_s=duration_s,
+                seed=seed,
+                still_s=STILL_S,
+                motion_style=style,
+                speed_factor=speed,
+                beyond_limits_rad=BEYOND_LIMITS_RAD if style == "stress" else 0.0,
+                imu_stamp_delay_s=late / 1000.0,
+            )
+            session = simulate_session(true_model, config)
+            calibrated, bias, _ = calibrate(nominal, true_model, session)
+            truth = session.truth_series()
+            for method in methods:
+                row: dict[str, Any] = {"session": f"{style} {speed:g}× s{seed}", "method": method, "late_ms": late}
+                for label, window_s in (("off", 0.0), ("on", AlignmentConfig().imu_clock_window_s)):
+                    pipeline_config = PipelineConfig(alignment=AlignmentConfig(imu_clock_window_s=window_s))
+                    series, pipeline = ekf_series(
+                        calibrated, session.marker_frames, session.imu_samples, Variant(method), bias, pipeline_config
+                    )
+                    end_s = duration_s - 0.5
+                    row[label] = {
+                        "angle_deg": score_row(series, truth, nominal, _between(STILL_S, end_s))["angle_deg"],
+                        "settled_deg": score_row(series, truth, nominal, _between(settled_s, end_s))["angle_deg"],
+                        "resets": pipeline.stats.resets,
+                        "found_ms": pipeline.stats.imu_clock_offset_s * 1000.0,
+                        "applied": pipeline.stats.imu_clock_offset_applied,
+                    }
+                off, on = row["off"], row["on"]
+                print(
+                    f"{row['session']:<14}{method:<7}{late:>+8.0f}{off['angle_deg']:>8.2f}{off['settled_deg']:>9.2f}"
+                    f"{off['resets']:>7}{on['angle_deg']:>8.2f}{on['settled_deg']:>9.2f}{on['resets']:>7}"
+                    f"{on['found_ms']:>+10.2f}{'yes' if on['applied'] else 'no':>9}"
+                )
+                rows.append(row)
+    return rows
+
+
 def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dict:
-    """The four tables of the stress suite (module docstring); a JSON-able dict of their figures."""
+    """The five tables of the stress suite (module docstring); a JSON-able dict of their figures."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     duration_s = 8.0 if quick else 12.0
@@ -504,6 +571,7 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
     )
     total_loss = run_total_loss(quick)
     slips = run_slips(quick)
+    clocks = run_clock_offsets(quick)
     return {
         "duration_s": duration_s,
         "cases": cases,
@@ -511,6 +579,7 @@ def run_stress(quick: bool, out_dir: Path, broad_dir: Path | None = None) -> dic
         "broad": broad_result,
         "total_loss": total_loss,
         "slips": slips,
+        "clock_offsets": clocks,
     }
 
 
