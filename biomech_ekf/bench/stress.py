@@ -115,6 +115,8 @@ class StressCase:
     beyond_limits_rad: float = BEYOND_LIMITS_RAD
     speed_m_s: float | None = None  # None: the stress style's default drift
     marker_noise_m: float = MARKER_NOISE_M
+    motion_style: str = "stress"
+    imu_stamp_delay_s: float = 0.0  # every IMU stamp this much later than its sample (Table E)
 
     @property
     def label(self) -> str:
@@ -179,11 +181,12 @@ def simulate_case(case: StressCase, duration_s: float) -> tuple[BodyModel, BodyM
         seed=case.seed,
         marker_noise_m=case.marker_noise_m,
         still_s=STILL_S,
-        motion_style="stress",
+        motion_style=case.motion_style,
         speed_m_s=case.speed_m_s,
         amplitude_scale=case.amplitude_scale,
         speed_factor=case.speed_factor,
         beyond_limits_rad=case.beyond_limits_rad,
+        imu_stamp_delay_s=case.imu_stamp_delay_s,
     )
     return nominal, true_model, simulate_session(true_model, config)
 
@@ -487,21 +490,19 @@ def run_clock_offsets(quick: bool) -> list[dict]:
     )
     head = f"{'session':<14}{'method':<7}{'late ms':>8}{'off °':>8}{'from 6 s':>9}{'resets':>7}"
     print(head + f"{'on °':>8}{'from 6 s':>9}{'resets':>7}{'found ms':>10}{'applied':>9}")
-    nominal = BodyModel.load(default_model_file())
     rows = []
     for style, speed, seed, methods in sessions:
-        true_model = nominal.with_imus(perturbed_imus(nominal, np.random.default_rng(1000 + seed)))
         for late in late_ms:
-            config = SimulationConfig(
-                duration_s=duration_s,
-                seed=seed,
-                still_s=STILL_S,
-                motion_style=style,
-                speed_factor=speed,
+            case = StressCase(
+                style,
+                default_model_file(),
+                speed,
+                seed,
                 beyond_limits_rad=BEYOND_LIMITS_RAD if style == "stress" else 0.0,
+                motion_style=style,
                 imu_stamp_delay_s=late / 1000.0,
             )
-            session = simulate_session(true_model, config)
+            nominal, true_model, session = simulate_case(case, duration_s)
             calibrated, bias, _ = calibrate(nominal, true_model, session)
             truth = session.truth_series()
             for method in methods:
