@@ -213,3 +213,24 @@ def test_the_offset_holds_across_a_clock_jump_back(rigid: BodyModel) -> None:
         pipeline.push(measurement, measurement.stamp_s)
     assert pipeline.stats.clock_jumps == 1 and pipeline.stats.resets == resets + 1
     assert pipeline.imu_clock.offset_at(0.1) == pytest.approx(offset)  # before the stamp it was found at
+
+
+def test_a_drifting_clock_is_followed(rigid: BodyModel) -> None:
+    """IMU stamps running 500 ppm slow (15 ms behind after 30 s): the offset is applied as a line
+    through the windows' estimates (every 2 s, then every 10 s), and the error after the fit of
+    22 s is near the on-time one (measured from 22 s: 0.028° against 0.021°; held at the mean of
+    the first windows instead, 0.28°)."""
+    drift = 500e-6
+    session = _session(rigid, 0.0, duration_s=30.0)
+    drifting = [replace(s, stamp_s=s.stamp_s * (1.0 + drift)) for s in session.imu_samples]
+    series, pipeline = ekf_series(
+        rigid, session.marker_frames, drifting, Variant.FULL, session.gyro_biases, PipelineConfig()
+    )
+    assert pipeline.stats.imu_clock_offset_applied
+    assert pipeline.imu_clock is not None
+    at_s = pipeline.imu_clock.result.at_s  # the last estimate's stamp
+    assert abs(pipeline.imu_clock.offset_at(at_s + 1.0) + drift * at_s) < 1.5e-3
+    on_time, _ = _run(rigid, session)
+    late_deg = _rotation_error_deg(rigid, session, series, 22.0)
+    on_time_deg = _rotation_error_deg(rigid, session, on_time, 22.0)
+    assert late_deg < 2.0 * on_time_deg + 0.02

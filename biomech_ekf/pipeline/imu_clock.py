@@ -58,12 +58,28 @@ from biomech_ekf.model.body_model import BodyModel
 SIGNIFICANT_STANDARD_ERRORS = 3.0
 #: Fewest IMUs with estimates of their own whose spread gives a window's standard error.
 _MIN_IMUS_FOR_SPREAD = 3
-#: Windows with movement whose estimates are averaged; after them the search ends.
+#: Windows with movement estimated one after another at the start ...
 REFINING_WINDOWS = 5
+#: ... then one window in this many (the clock's drift followed at a fraction of the cost) ...
+TRACKING_EVERY = 5
+#: ... and the offset fitted to the last this many estimates (a line in time once they span
+#: TRACKING_MIN_SPAN_S: a clock's drift; their mean before).
+TRACKED_WINDOWS = 8
+TRACKING_MIN_SPAN_S = 6.0
 #: Each change of the applied offset is ramped in over at least this long ...
 RAMP_MIN_S = 0.05
 #: ... and at most this fraction of a second per second (the IMU's time runs this much fast or slow).
 RAMP_SLOPE = 0.25
+
+
+#: An applied offset: (value s, slope s/s, at stamp s); the offset at stamp t is value + slope (t − at).
+_Line = tuple[float, float, float]
+_ZERO: _Line = (0.0, 0.0, 0.0)
+
+
+def _value(line: _Line, stamp_s: float) -> float:
+    value, slope, at_s = line
+    return value + slope * (stamp_s - at_s) if slope else value
 
 
 @dataclass(frozen=True)
@@ -97,9 +113,11 @@ class ImuClockSearch:
         self.labels = sorted({label for _, labels in segments for label in labels})
         column = {label: i for i, label in enumerate(self.labels)}
         self.segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
-        self._windows: list[tuple[float, float, int]] = []  # (δ, its standard error, IMUs) per window
-        # the applied offset: it goes from the first value to the second from the stamp, over the ramp
-        self._ramp = (0.0, 0.0, math.inf)
+        self._windows: list[tuple[float, float, int, float]] = []  # (δ, its standard error, IMUs, middle stamp)
+        self._skipped = 0  # moving windows passed over since the last one estimated (tracking)
+        # the applied offset: it goes from the first line to the second from the stamp, over the ramp;
+        # a line (value, slope, at stamp) is the offset at a stamp t: value + slope (t − at stamp)
+        self._ramp: tuple[_Line, _Line, float] = (_ZERO, _ZERO, math.inf)
         self.windows_still = 0  # windows passed over: no IMU's segment turned enough
         self.windows_failed = 0  # windows whose estimate failed (the reasons: last_failure)
         self.last_failure = ""
@@ -108,28 +126,44 @@ class ImuClockSearch:
 
     @property
     def searching(self) -> bool:
-        return len(self._windows) < REFINING_WINDOWS
+        """Always: the offset is followed for the whole session (its drift)."""
+        return True
+
+    def _estimating(self) -> bool:
+        """Whether the window just ended is estimated: every one at the start, then one in
+        TRACKING_EVERY (counted from the windows that had movement)."""
+        done = len(self._windows)
+        if done < REFINING_WINDOWS:
+            return True
+        self._skipped += 1
+        if self._skipped < TRACKING_EVERY:
+            return False
+        self._skipped = 0
+        return True
 
     @property
     def applied(self) -> bool:
         return self.result is not None and self.result.applied
 
     def offset_at(self, stamp_s: float) -> float:
-        """The offset (s) to add to an IMU stamp ``stamp_s`` of its clock: the applied estimate,
-        each change ramped in (module docstring); 0 while none is applied."""
-        start, end, at_s = self._ramp
+        """The offset (s) to add to an IMU stamp ``stamp_s`` of its clock: the applied estimate (a
+        line in time once the clock drifts), each change ramped in (module docstring); 0 while none
+        is applied."""
+        old, new, at_s = self._ramp
+        before = _value(old, stamp_s)
         if stamp_s <= at_s:
-            return start
-        ramp_s = max(RAMP_MIN_S, abs(end - start) / RAMP_SLOPE)
-        return start + (end - start) * min(1.0, (stamp_s - at_s) / ramp_s)
+            return before
+        change = _value(new, at_s) - _value(old, at_s)
+        ramp_s = max(RAMP_MIN_S, abs(change) / RAMP_SLOPE)
+        return before + (_value(new, stamp_s) - before) * min(1.0, (stamp_s - at_s) / ramp_s)
 
     def restart(self) -> None:
         """After a filter reset (a clock jump, a re-initialisation): the window under way dropped (its
         stamps may be from before a jump), the applied offset taken whole from then on (no filter
         state to ramp it for; a ramp anchored at a stamp would not hold across a jump back)."""
         self._frames, self._samples, self._job = [], {}, None
-        end = self._ramp[1]
-        self._ramp = (end, end, -math.inf)
+        line = self._ramp[1]
+        self._ramp = (line, line, -math.inf)
 
     def add(self, measurement: Measurement) -> ClockEstimate | None:
         """Take one measurement as it came (its stamp unshifted; a marker frame not after the last
@@ -154,15 +188,15 @@ class ImuClockSearch:
         if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
             if self._job is not None:  # a window shorter than its IMUs: finish the last one now
                 found = self._update(self._job.finish(), measurement.stamp_s)
-            if self._turned():
-                self._job = _WindowEstimate(self, self._frames, self._samples)
-            else:
+            if not self._turned():
                 self.windows_still += 1
+            elif self._estimating():
+                self._job = _WindowEstimate(self, self._frames, self._samples)
             self._frames, self._samples = [], {}
         self._frames.append(measurement)
         return found
 
-    def _update(self, window: tuple[float, float, int] | None, at_s: float) -> ClockEstimate | None:
+    def _update(self, window: tuple[float, float, int, float] | None, at_s: float) -> ClockEstimate | None:
         """The mean over the windows with the one just estimated (None: it failed, counted), applied
         or not."""
         job, self._job = self._job, None
@@ -170,20 +204,38 @@ class ImuClockSearch:
             self.windows_failed += 1
             self.last_failure = "; ".join(job.refused) if job is not None and job.refused else "no IMU sample"
             return None
-        self._windows.append(window)
+        self._windows = [*self._windows, window][-TRACKED_WINDOWS:]
         offsets = np.array([w[0] for w in self._windows])
         errors = np.array([w[1] for w in self._windows])
-        offset = float(offsets.mean())
-        if np.isfinite(errors).all():
+        stamps = np.array([w[3] for w in self._windows])
+        span = stamps - stamps.mean()
+        slope = 0.0
+        if len(offsets) >= 3 and stamps[-1] - stamps[0] >= TRACKING_MIN_SPAN_S:
+            # a drifting clock: the line through the estimates, where its slope is significant
+            fitted = float(np.sum(span * (offsets - offsets.mean())) / np.sum(span**2))
+            residual = offsets - offsets.mean() - fitted * span
+            scatter = float(np.sum(residual**2)) / (len(offsets) - 2)
+            if abs(fitted) >= SIGNIFICANT_STANDARD_ERRORS * math.sqrt(scatter / float(np.sum(span**2))):
+                slope = fitted
+        if slope:
+            ahead_s = at_s - stamps.mean()  # its value at the stamp just reached
+            offset = float(offsets.mean() + slope * ahead_s)
+            error = math.sqrt(scatter * (1.0 / len(offsets) + ahead_s**2 / float(np.sum(span**2))))
+            if np.isfinite(errors).all():
+                error = max(error, float(np.sqrt(np.sum(errors**2))) / len(errors))
+        elif np.isfinite(errors).all():
+            offset = float(offsets.mean())
             error = float(np.sqrt(np.sum(errors**2))) / len(errors)
         elif len(offsets) >= 2:
+            offset = float(offsets.mean())
             error = float(offsets.std(ddof=1)) / math.sqrt(len(offsets))
         else:
-            error = math.nan  # one window of fewer than three IMUs decides nothing
+            offset, error = float(offsets[0]), math.nan  # one window of fewer than three IMUs decides nothing
         significant = abs(offset) >= self.min_offset_s and abs(offset) >= SIGNIFICANT_STANDARD_ERRORS * error
         applied = self.applied or bool(significant)
         if applied:
-            self._ramp = (self.offset_at(at_s), offset, at_s)
+            current: _Line = (self.offset_at(at_s), self._ramp[1][1], at_s)
+            self._ramp = (current, (offset, slope, at_s), at_s)
         imus = min(w[2] for w in self._windows)
         self.result = ClockEstimate(offset, error, len(self._windows), imus, applied, at_s)
         return self.result
@@ -216,9 +268,10 @@ class _WindowEstimate:
         self.refused: list[str] = []
         self.done = False
 
-    def step(self) -> tuple[float, float, int] | None:
-        """Do the next part; once done, the window's δ (the IMUs' median), its standard error and
-        the IMUs with estimates of their own (None when none had one: ``refused`` says why)."""
+    def step(self) -> tuple[float, float, int, float] | None:
+        """Do the next part; once done, the window's δ (the IMUs' median), its standard error, the
+        IMUs with estimates of their own and the window's middle stamp (None when none had one:
+        ``refused`` says why)."""
         if self.stacked is None:
             stamps, positions, _ = stack_markers(self.frames, self.labels)
             self.stacked = (stamps, positions)
@@ -247,9 +300,9 @@ class _WindowEstimate:
         error = math.nan
         if own.size >= _MIN_IMUS_FOR_SPREAD:
             error = 1.2533 * 1.4826 * float(np.median(np.abs(own - median))) / math.sqrt(own.size)
-        return median, error, int(own.size)
+        return median, error, int(own.size), 0.5 * (self.frames[0].stamp_s + self.frames[-1].stamp_s)
 
-    def finish(self) -> tuple[float, float, int] | None:
+    def finish(self) -> tuple[float, float, int, float] | None:
         """Every remaining part at once."""
         while True:
             window = self.step()
