@@ -12,20 +12,25 @@ pipeline hands every measurement to :class:`ImuClockSearch`. It cuts the marker 
 of ``window_s`` and estimates the offset on each window in which some IMU turned, with the
 temporal calibration's estimator
 (:func:`~biomech_ekf.calibration.rate_correlation.rigid_segment_offset` per IMU: its segment's
-rate from the segment's own markers, no IK; 60–90 ms of CPU for a full-body window, done over the
-marker frames that follow it, its markers stacked in one, then one IMU per frame, 3–7 ms each):
+rate from the segment's own markers, no IK; 37 ms of CPU for a full-body window, done over the
+marker frames that follow it, its markers stacked in one, then one IMU per frame, 2–4 ms each):
 
 * a window's δ is the median of the IMUs' own offsets (one IMU system, one clock; IMUs on several
   clocks need ``calibrate --time-offsets``, which keeps one per IMU), with three or more IMUs its
   standard error ``1.2533 · 1.4826 · MAD / √n``;
-* the offset is the mean of the windows' δ so far, its standard error that of the mean (the
-  windows' own errors combined; with fewer than three IMUs, the windows' spread, so one window
-  alone decides nothing there: a hand-held object at 7 rad/s, IMU on time, gave +2.1 ms from a
-  window holding its first second of motion, +0.3 ms from the next);
+* the offset is the mean of the last :data:`TRACKED_WINDOWS` windows' δ, or, once they span
+  :data:`TRACKING_MIN_SPAN_S` and the line through them has a slope beyond 3 standard errors (a
+  clock that drifts: crystals are 20–100 ppm apart, 50 ppm is 3 ms a minute), that line, applied
+  as a line in time; its standard error that of the mean or of the line's value (the windows'
+  own errors combined; with fewer than three IMUs, the windows' spread, so one window alone
+  decides nothing there: a hand-held object at 7 rad/s, IMU on time, gave +2.1 ms from a window
+  holding its first second of motion, +0.3 ms from the next);
 * applied to every IMU's stamps once ``|δ| ≥ min_offset_s`` and ``|δ| ≥ 3`` standard errors (the
-  clocks disagree beyond what the estimate resolves), and from then on moved to each new mean;
-  refined over :data:`REFINING_WINDOWS` windows, then the search ends (a still session keeps
-  waiting, at the cost of a gyro check per window);
+  clocks disagree beyond what the estimate resolves), and from then on moved to each new estimate;
+  every window with movement is estimated at first (:data:`REFINING_WINDOWS`), then one in
+  :data:`TRACKING_EVERY` (one per 10 s at the default window: the drift is followed, at a fifth
+  of the cost; 60 s of gait with IMU stamps 200 ppm slow, 12 ms behind at the end: 0.58° in the
+  last 10 s with the first five windows only, 0.065° followed, 0.064° on time);
 * moved gradually: each change ``Δ`` of the applied offset is ramped in from the end of the
   window that gave it over ``T = max(RAMP_MIN_S, |Δ| / RAMP_SLOPE)``. A step would hand the
   filter, at once, gyros δ·α off the velocity it had fused from them (stress motion, δ = −20 ms
@@ -253,7 +258,7 @@ class ImuClockSearch:
 
 class _WindowEstimate:
     """One window's estimate, done a part per marker frame (the markers stacked, then one IMU each:
-    a few milliseconds each, where the whole window took 60-90 ms of the full body's step)."""
+    2–4 ms each, where the whole window takes 37 ms for the full body)."""
 
     def __init__(
         self, search: ImuClockSearch, frames: list[MarkerFrame], samples: dict[int, list[tuple[float, np.ndarray]]]

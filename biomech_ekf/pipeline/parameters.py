@@ -341,8 +341,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         AlignmentConfig().imu_clock_window_s,
         "While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is "
         "estimated on each window of this much marker time with movement (pipeline/imu_clock.py: each IMU "
-        "segment's rate from its own markers against its gyro; the median over the IMUs, one clock), averaged over "
-        "5 such windows, and added to every IMU stamp, ramped in, once significant. Left as stamped, 5 ms cost the "
+        "segment's rate from its own markers against its gyro; the median over the IMUs, one clock), every window at "
+        "first, then one in 5 for the whole session (a drifting clock followed as a line), and added to every IMU "
+        "stamp, ramped in, once significant. Left as stamped, 5 ms cost the "
         "full variant 4.5x its error on the stress motion and 50 ms lost the body. Not in markers only. 0: off, "
         "stamps as they come (s).",
         allow_zero=True,

@@ -60,8 +60,8 @@ class AlignmentConfig:
     # samples up to it (TimeAligner._lookahead_reached). 5 ms: the nearest sample at IMU rates from 100 Hz.
     imu_after_frame_s: float = 0.005
     # While no IMU has a time_offset_s of its own: windows of this much marker time in which the IMU
-    # clock's offset is estimated, averaged over the first five with movement (pipeline/imu_clock.py;
-    # 0 = off), and the smallest offset applied.
+    # clock's offset is estimated (every window with movement at first, then one in five, for the whole
+    # session: pipeline/imu_clock.py; 0 = off), and the smallest offset applied.
     imu_clock_window_s: float = 2.0
     imu_clock_min_offset_s: float = 0.001
 
