@@ -9,15 +9,14 @@ import numpy as np
 import pytest
 
 from biomech_ekf.bench.baselines import ekf_series
-from biomech_ekf.calibration.rate_correlation import TimeOffsetConfig, segment_rate_from_markers
-from biomech_ekf.calibration.time_offset import estimate_time_offsets
+from biomech_ekf.calibration.rate_correlation import segment_rate_from_markers
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.evaluation import score
 from biomech_ekf.geometry import rotation_exp
 from biomech_ekf.measurements import MarkerFrame
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.pipeline.diagnostics import statuses
-from biomech_ekf.pipeline.imu_clock import ImuClockSearch
+from biomech_ekf.pipeline.imu_clock import ImuClockSearch, _WindowEstimate
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 from biomech_ekf.simulation import SimulationConfig, simulate_session
@@ -77,6 +76,16 @@ def test_segment_rate_from_markers_is_the_body_frame_rate() -> None:
     assert segment_rate_from_markers(stamps, positions[:, :2], 0.15)[0].size == 0
 
 
+def _window_estimate(model: BodyModel, session, frames, samples):
+    """The search's estimate of one window (its parts all at once) and the IMUs' refusals."""
+    bias = np.array([session.gyro_biases.get(name, np.zeros(3)) for name in model.imu_names])
+    search = ImuClockSearch(model, bias, 2.0, 0.001)
+    for sample in samples:
+        search.add(sample)
+    job = _WindowEstimate(search, frames, search._samples)
+    return job.finish(), job.refused
+
+
 def test_rigid_segments_find_a_full_body_clock(full_body_model: BodyModel) -> None:
     session = simulate_session(
         full_body_model,
@@ -84,10 +93,11 @@ def test_rigid_segments_find_a_full_body_clock(full_body_model: BodyModel) -> No
     )
     frames = [f for f in session.marker_frames if 3.5 <= f.stamp_s <= 5.5]
     samples = [s for s in session.imu_samples if 3.5 <= s.stamp_s <= 5.5]
-    found = estimate_time_offsets(full_body_model, frames, samples, session.gyro_biases, rigid_segments=True)
-    own = np.array([f.offset_s for f in found.values() if not f.shared_because])
-    assert len(own) >= 10
-    assert abs(np.median(own) + IMU_LATE_S) < 1e-3  # measured: 0.2-0.8 ms on 2 s windows
+    window, _ = _window_estimate(full_body_model, session, frames, samples)
+    assert window is not None
+    median_s, _, imus, _ = window
+    assert imus >= 10
+    assert abs(median_s + IMU_LATE_S) < 1e-3  # measured: 0.2-0.8 ms on 2 s windows
 
 
 def test_the_pipeline_finds_and_applies_a_late_imu_clock(rigid: BodyModel) -> None:
@@ -171,8 +181,9 @@ def test_the_rigid_estimate_refuses_a_segment_with_too_few_markers(rigid: BodyMo
     frames = [replace(f, positions_m=np.asarray(f.positions_m)[:2], labels=f.labels[:2]) for f in session.marker_frames]
     frames = [f for f in frames if 3.0 <= f.stamp_s <= 5.0]
     samples = [s for s in session.imu_samples if 3.0 <= s.stamp_s <= 5.0]
-    with pytest.raises(Exception, match="overlap on 0 frames"):
-        estimate_time_offsets(rigid, frames, samples, session.gyro_biases, TimeOffsetConfig(), rigid_segments=True)
+    window, refused = _window_estimate(rigid, session, frames, samples)
+    assert window is None
+    assert any("overlap on 0 frames" in reason for reason in refused)
 
 
 def test_a_window_is_estimated_a_part_per_frame(full_body_model: BodyModel) -> None:

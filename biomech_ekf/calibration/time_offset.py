@@ -47,7 +47,6 @@ from biomech_ekf.calibration.rate_correlation import (
     TimeOffset,
     TimeOffsetConfig,
     correlate_rates,
-    rigid_segment_offset,
     segment_labels,
 )
 from biomech_ekf.calibration.windows import ImuData, imu_index, split_imu_samples, stack_markers
@@ -76,13 +75,11 @@ def estimate_time_offsets(
     gyro_bias_rad_s: dict[str, np.ndarray] | None = None,
     config: TimeOffsetConfig | None = None,
     imus: tuple[str, ...] | None = None,
-    rigid_segments: bool = False,
 ) -> dict[str, TimeOffset]:
     """δ_s of every IMU in ``imus`` (default: all that sent samples) over a movement window; see
-    the module docstring. ``gyro_bias_rad_s`` (a static window's) is subtracted where given.
-    ``rigid_segments``: each segment's angular velocity from a rigid fit of its own markers
-    (:func:`.rate_correlation.segment_rate_from_markers`, no IK: ~100× cheaper, what the pipeline runs online)
-    instead of step 1's IK of the whole body."""
+    the module docstring. ``gyro_bias_rad_s`` (a static window's) is subtracted where given. (The
+    pipeline's online search, :mod:`biomech_ekf.pipeline.imu_clock`, takes each segment's rate from
+    its own markers instead of step 1's IK: :func:`.rate_correlation.rigid_segment_offset`.)"""
     cfg = config or TimeOffsetConfig()
     if not (math.isfinite(cfg.max_offset_s) and 0.0 < cfg.max_offset_s <= MAX_IMU_TIME_OFFSET_S):
         raise CalibrationError(
@@ -100,7 +97,7 @@ def estimate_time_offsets(
     silent = [n for n in selected if n not in model.imu_names or model.imu_names.index(n) not in data]
     if silent:
         raise CalibrationError(f"time offsets: IMUs {', '.join(map(repr, silent))} sent no sample in the window.")
-    trajectory = None if rigid_segments else ik_trajectory(model, frames, FunctionalConfig(smoothing_s=cfg.smoothing_s))
+    trajectory = ik_trajectory(model, frames, FunctionalConfig(smoothing_s=cfg.smoothing_s))
     biases = gyro_bias_rad_s or {}
     results: dict[str, TimeOffset] = {}
     refused: dict[str, str] = {}
@@ -108,12 +105,7 @@ def estimate_time_offsets(
         index = model.imu_names.index(name)
         bias = np.asarray(biases.get(name, np.zeros(3)), dtype=float)
         try:
-            if trajectory is None:
-                segment, labels = segment_labels(model, name)
-                stamps, positions, _ = stack_markers(frames, labels)
-                results[name] = rigid_segment_offset(name, segment, stamps, positions, data[index], bias, cfg)
-            else:
-                results[name] = _estimate_one(model, frames, trajectory, name, data[index], bias, cfg)
+            results[name] = _estimate_one(model, frames, trajectory, name, data[index], bias, cfg)
         except CalibrationError as exc:
             refused[name] = str(exc)
     if not results:

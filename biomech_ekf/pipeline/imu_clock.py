@@ -129,11 +129,6 @@ class ImuClockSearch:
         self.result: ClockEstimate | None = None  # the latest estimate (None before the first window)
         self._job: _WindowEstimate | None = None  # the last window's estimate, under way
 
-    @property
-    def searching(self) -> bool:
-        """Always: the offset is followed for the whole session (its drift)."""
-        return True
-
     def _estimating(self) -> bool:
         """Whether the window just ended is estimated: every one at the start, then one in
         TRACKING_EVERY (counted from the windows that had movement)."""
@@ -222,15 +217,16 @@ class ImuClockSearch:
             scatter = float(np.sum(residual**2)) / (len(offsets) - 2)
             if abs(fitted) >= SIGNIFICANT_STANDARD_ERRORS * math.sqrt(scatter / float(np.sum(span**2))):
                 slope = fitted
+        # the windows' own errors combined (NaN where a window had fewer than three IMUs)
+        combined = float(np.sqrt(np.sum(errors**2))) / len(errors)
         if slope:
             ahead_s = at_s - stamps.mean()  # its value at the stamp just reached
             offset = float(offsets.mean() + slope * ahead_s)
             error = math.sqrt(scatter * (1.0 / len(offsets) + ahead_s**2 / float(np.sum(span**2))))
-            if np.isfinite(errors).all():
-                error = max(error, float(np.sqrt(np.sum(errors**2))) / len(errors))
-        elif np.isfinite(errors).all():
-            offset = float(offsets.mean())
-            error = float(np.sqrt(np.sum(errors**2))) / len(errors)
+            if math.isfinite(combined):
+                error = max(error, combined)
+        elif math.isfinite(combined):
+            offset, error = float(offsets.mean()), combined
         elif len(offsets) >= 2:
             offset = float(offsets.mean())
             error = float(offsets.std(ddof=1)) / math.sqrt(len(offsets))

@@ -409,7 +409,7 @@ class Pipeline:
         """Take one measurement as it arrives; returns the estimates produced. An IMU sample's
         stamp is put on the marker clock first (its IMU's ``time_offset_s``, or the offset the IMU
         clock search found: pipeline/imu_clock.py)."""
-        if self._imu_clock is not None and self._imu_clock.searching:  # until its windows are averaged
+        if self._imu_clock is not None:  # it follows the IMU clock for the whole session
             found = self._imu_clock.add(measurement)
             self.stats.imu_clock_windows_still = self._imu_clock.windows_still
             self.stats.imu_clock_windows_failed = self._imu_clock.windows_failed
