@@ -49,6 +49,13 @@ def summary_lines(
             f"IMU samples just after a marker frame (alignment.imu_after_frame_s): {stats.imu_samples_after_frame} "
             "taken into that frame's update, nearer to it than their IMU's previous sample"
         )
+    if stats.frames_interpolated or stats.held_frames_published_as_filtered:
+        lines.append(
+            f"marker frames between IMU updates (output.imu_interpolation_max_s): {stats.frames_interpolated} "
+            "published with accelerations interpolated between the IMU updates around them, "
+            f"{stats.held_frames_published_as_filtered} as filtered (no IMU update in time, a reset or a chart "
+            "re-centring in between)"
+        )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
         if c.message_covariance:

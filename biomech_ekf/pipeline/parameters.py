@@ -453,6 +453,16 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "output.imu_interpolation_max_s",
+        _P.imu_interpolation_max_s,
+        "A marker frame between two IMU updates at most this far apart (stamps) is published after the later one, "
+        "its accelerations interpolated linearly between theirs and its torques recomputed from them: the plant "
+        "holds z̈ constant between IMU stamps, so a frame between them had the last one's, extrapolated. Adds up to "
+        "an IMU period of latency; a frame at an IMU stamp (synchronised IMUs) is published at once, unchanged. Not "
+        "in markers only, nor with smoothing or alignment.smooth_lagged_data. 0 = off (s).",
+        allow_zero=True,
+    ),
+    Parameter(
         "smoothing.lag_s",
         _P.smoothing_lag_s,
         "Fixed-lag RTS smoothing: each estimate published this long (stamp time) after its measurement, with its "
@@ -747,6 +757,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "gating.clip_holdoff_s": (PipelineConfig, "clip_holdoff_s"),
     "output.rate_hz": (PipelineConfig, "output_rate_hz"),
     "output.std": (PipelineConfig, "with_std"),
+    "output.imu_interpolation_max_s": (PipelineConfig, "imu_interpolation_max_s"),
     "smoothing.lag_s": (PipelineConfig, "smoothing_lag_s"),
     "smoothing.lag_process_noise_scale": (PipelineConfig, "smoothing_lag_process_noise_scale"),
     "smoothing.process_noise_scale": (SmoothingConfig, "process_noise_scale"),

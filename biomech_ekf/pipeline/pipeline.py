@@ -34,6 +34,7 @@ from biomech_ekf.measurements import (
 )
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline.frame_interpolation import FrameInterpolation
 from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement, Realignment
 from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
@@ -96,6 +97,10 @@ class PipelineConfig:
     # While no marker frame has come for longer than 1 / output_rate_hz (header stamps), an
     # estimate after an IMU update, at its stamp, at most one per 1 / output_rate_hz (0 = off).
     output_rate_hz: float = 100.0
+    # A marker frame between two IMU updates at most this far apart (stamps) is published after the
+    # later one, its accelerations interpolated between theirs, its torques recomputed from them
+    # (pipeline/frame_interpolation.py); 0 = off: every frame at once, as filtered.
+    imu_interpolation_max_s: float = 0.025
     # Fixed-lag RTS smoothing (pipeline/smoothing.py): each estimate published this long (stamp
     # time) after its measurement, with its stamp, smoothed by what came since; 0 = off.
     smoothing_lag_s: float = 0.0
@@ -164,6 +169,9 @@ class PipelineStats:
     fused_imu_samples: int = 0
     # alignment.imu_after_frame_s: IMU samples fused into the update of the marker frame just before them
     imu_samples_after_frame: int = 0
+    # output.imu_interpolation_max_s: marker frames held for the next IMU update, by outcome
+    frames_interpolated: int = 0
+    held_frames_published_as_filtered: int = 0
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
     numerical_rejections: int = 0
@@ -246,6 +254,7 @@ class Pipeline:
         self._pending_since_s = -math.inf
         # What every estimate goes through (pipeline/smoothing.py): fixed-lag, or replay --smooth.
         self.smoother: Any = None
+        self._interpolation: FrameInterpolation | None = None
         self._set_model(model, gyro_bias_rad_s or {})
         if self.config.smoothing_lag_s > 0.0:
             from biomech_ekf.pipeline.smoothing import FixedLagSmoother
@@ -298,6 +307,17 @@ class Pipeline:
         # A new calibration (a new model) admits every IMU again.
         self._imu_check = ImuDisagreement(model, self.config.imu_check)
         self._dropped_imus = np.zeros(len(model.imus), dtype=bool)
+        interpolating = (
+            self.config.imu_interpolation_max_s > 0.0
+            and self.config.variant is not Variant.MARKERS
+            and not self.config.alignment.smooth_lagged_data
+        )
+        if self._interpolation is not None:  # a new filter: what it held is published as filtered
+            self._interpolation.set_model(model)
+        elif interpolating:
+            self._interpolation = FrameInterpolation(
+                model, self.config.force_plates, self.config.imu_interpolation_max_s
+            )
         # per IMU: the rotation its samples get (identity until it is found turned on its segment)
         self._imu_correction = np.tile(np.eye(3), (len(model.imus), 1, 1))
         self._realigned = np.zeros(len(model.imus), dtype=bool)
@@ -394,6 +414,8 @@ class Pipeline:
         self._imu_check.restart()
         if self._imu_clock is not None:
             self._imu_clock.restart()
+        if self._interpolation is not None:
+            self._interpolation.reset()
 
     # ------------------------------------------------------------------ input
     @staticmethod
@@ -566,6 +588,9 @@ class Pipeline:
     def flush(self) -> list[Estimate]:
         """Process everything still buffered (end of a recording)."""
         estimates = self._process_released(self.aligner.flush(), window_checked_at_s=math.inf)
+        if self._interpolation is not None:
+            self._interpolation.finish()
+            estimates += self._interpolated()
         return estimates if self.smoother is None else estimates + self.smoother.finish()
 
     def _reject(self, counters: SourceCounters, reason: str) -> list[Estimate]:
@@ -602,6 +627,7 @@ class Pipeline:
             if isinstance(first, ImuSample):
                 following = groups[position + 1][0][1] if position + 1 < len(groups) else None
                 updated_s = self._process_imus(group)  # type: ignore[arg-type]
+                estimates += self._interpolated()
                 frame_follows = isinstance(following, MarkerFrame) and following.stamp_s == updated_s
                 if updated_s is not None and not frame_follows and self._output_due(updated_s):
                     estimate = self._rate_estimate(updated_s)
@@ -612,17 +638,34 @@ class Pipeline:
                     # the IMUs go on alone (output_rate_hz) as through any marker gap
                     if len(group) > 1:
                         self._process_imus(group[1:])  # type: ignore[arg-type]
+                        estimates += self._interpolated()
                     continue
                 if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
                     interval = stamp_s - self._last_marker_s
                     self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
                 self._last_marker_s = self._last_output_s = stamp_s
                 estimate = self._process_markers(source, first, group[1:])  # type: ignore[arg-type]
-                if estimate is not None:
+                estimates += self._interpolated()  # held frames the samples after it closed
+                if estimate is None:
+                    continue
+                if self._interpolation is not None and self.smoother is None:
+                    wrenches = self.dynamics.world_wrenches if self.dynamics.plates else {}
+                    self._interpolation.frame(estimate, self.ekf, wrenches)
+                    estimates += self._interpolated()
+                else:
                     estimates.append(estimate)
             else:
                 self._process_wrench(source, first)
         return estimates if self.smoother is None else self.smoother.release(estimates)
+
+    def _interpolated(self) -> list[Estimate]:
+        """output.imu_interpolation_max_s: the held frame estimates now due (their counters kept)."""
+        interpolation = self._interpolation
+        if interpolation is None or not interpolation.ready:
+            return []
+        self.stats.frames_interpolated = interpolation.interpolated
+        self.stats.held_frames_published_as_filtered = interpolation.published_as_filtered
+        return interpolation.take()
 
     def _frame_followers(
         self, after_s: float, released: list[tuple[str, Measurement]], pending: list[tuple[str, Measurement]]
@@ -936,6 +979,8 @@ class Pipeline:
             self.stats.sources[sources[position[i]]].gated += 1
         self._imu_check.add_imus(checked.stamp_s, imus, gyro)
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
+        if self._interpolation is not None and self.smoother is None:
+            self._interpolation.imu_updated(stamp_s, self.ekf)
         self.stats.step_time_s = time.perf_counter() - started
         return stamp_s
 
@@ -1266,6 +1311,8 @@ class Pipeline:
         if np.isfinite(self._published_z).all():
             self._resume_near = self._published_z.copy()  # the model's convention, as IK gives it
         self.ekf.reset()
+        if self._interpolation is not None:
+            self._interpolation.reset()
         self.stats.resets += 1
         self.status_message = f"diverged ({kind} {detail}): re-initialising from the next marker frame"
         self._divergent_frames = 0

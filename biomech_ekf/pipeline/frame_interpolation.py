@@ -1,0 +1,159 @@
+"""A marker frame between two IMU updates: its accelerations interpolated between theirs
+(``output.imu_interpolation_max_s``).
+
+The plant holds z̈ constant between updates, so a frame that falls between two IMU stamps (a
+mocap at 120 Hz and IMUs at 100 Hz, IMUs on their own clock) is published with the accelerations
+of the last IMU update, extrapolated over up to an IMU period: the accelerometers pin z̈ at their
+stamps, and a marker frame says next to nothing about it (its noise over the frame interval
+squared is metres per second squared). Torques follow the accelerations, so the torque error
+grows with the frame's distance from the IMU stamps (stress motion at 2×, markers 120 Hz, IMUs
+100 Hz, full variant: 0.12 N·m at the frames that coincide with an IMU stamp, 1.46 N·m 5 ms from
+one; docs/benchmarks.md, 6i).
+
+So a frame at ``t`` after an IMU update at ``t₁ < t`` is held until the next IMU update, at
+``t₂``, and published then with the accelerations of the model's convention interpolated
+linearly between those of the two updates, ``z̈(t) = z̈(t₁) + (t − t₁)/(t₂ − t₁) (z̈(t₂) − z̈(t₁))``
+(the mean of the white-jerk prior between two updates that fix z̈, a Brownian bridge, when the
+frame adds nothing to it), and its torques recomputed by RNEA from its own z, ż and those
+accelerations with the plate wrenches of its instant. The interpolation is in the filter's
+coordinates; the published accelerations are affine in them at the frame's z, ż, so the frame's
+published z̈ moves by ``T δz̈`` (``T = J(b)⁻¹ J(a)``, :meth:`EulerChart.output_maps`, for a chart
+away from the identity; δz̈ itself elsewhere). Its positions, velocities, their std and
+the estimated markers are the filter's at ``t``. The latency this adds is ``t₂ − t``, at most an
+IMU period.
+
+A frame is published at once, as filtered, when it coincides with an IMU update (synchronised
+IMUs: nothing changes), before the first IMU update, when the last one is more than
+``max_interval_s`` before it, and in the variant without IMUs. A held frame is published as
+filtered when no IMU update comes within ``max_interval_s`` of ``t₁``, when the filter was reset
+or re-initialised, or a chart re-centred, in between, and at the end of the recording. Held
+frames are counted by outcome (``frames_interpolated``, ``held_frames_published_as_filtered`` in
+the replay summary and ``/diagnostics``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
+from biomech_ekf.estimation.ekf import MotionEKF
+from biomech_ekf.estimation.root_chart import EulerChart
+from biomech_ekf.measurements import Estimate
+from biomech_ekf.model.body_model import BodyModel
+
+_SAME_STAMP_S = 1e-9
+
+
+@dataclass(frozen=True)
+class _ImuUpdate:
+    """The filter right after an IMU update."""
+
+    stamp_s: float
+    zdd: np.ndarray  # in the filter's charts
+    chart_version: int  # re-centrings of every chart so far
+    run: int  # the filter's initialisations so far
+
+
+@dataclass
+class _HeldFrame:
+    estimate: Estimate
+    before: _ImuUpdate
+    zdd: np.ndarray  # the frame's own, in the filter's charts
+    rate_maps: list[tuple[np.ndarray, np.ndarray]]  # (indices, T) of each chart away from the identity
+    wrenches: dict[str, np.ndarray]
+
+
+class FrameInterpolation:
+    """Holds marker-frame estimates until the next IMU update, then interpolates their accelerations."""
+
+    def __init__(self, model: BodyModel, force_plates: tuple[ForcePlate, ...], max_interval_s: float) -> None:
+        self.max_interval_s = float(max_interval_s)
+        # RNEA in the model's own convention: what the held estimates are expressed in
+        self.dynamics = InverseDynamics(model, force_plates)
+        self.held: deque[_HeldFrame] = deque()
+        self.ready: list[Estimate] = []
+        self.interpolated = 0
+        self.published_as_filtered = 0
+        self._last_update: _ImuUpdate | None = None
+        self._run = 0
+
+    def set_model(self, model: BodyModel) -> None:
+        """A new model (calibration) and filter: what was held is published as filtered."""
+        self.reset()
+        self.dynamics = InverseDynamics(model, tuple(self.dynamics.plates.values()))
+
+    def reset(self) -> None:
+        """The filter was reset or re-initialised: nothing before carries over."""
+        self._run += 1
+        self._last_update = None
+        self._release_filtered()
+
+    def imu_updated(self, stamp_s: float, ekf: MotionEKF) -> None:
+        """After an IMU update at ``stamp_s``: the held frames it closes go to :attr:`ready`."""
+        update = _ImuUpdate(stamp_s, ekf.zdd.copy(), _chart_version(ekf), self._run)
+        while self.held and self.held[0].estimate.stamp_s <= stamp_s + _SAME_STAMP_S:
+            held = self.held.popleft()
+            before = held.before
+            if (
+                before.run != self._run
+                or before.chart_version != update.chart_version
+                or stamp_s - before.stamp_s > self.max_interval_s + _SAME_STAMP_S
+            ):
+                self._publish_filtered(held.estimate)
+                continue
+            weight = (held.estimate.stamp_s - before.stamp_s) / (stamp_s - before.stamp_s)
+            change = before.zdd + weight * (update.zdd - before.zdd) - held.zdd
+            for indices, rate_map in held.rate_maps:
+                change[indices] = rate_map @ change[indices]
+            acceleration = held.estimate.acceleration + change
+            self.dynamics.world_wrenches = held.wrenches
+            effort = self.dynamics.torques(held.estimate.position, held.estimate.velocity, acceleration)
+            self.ready.append(dataclasses.replace(held.estimate, acceleration=acceleration, effort=effort))
+            self.interpolated += 1
+        self._last_update = update
+
+    def frame(self, estimate: Estimate, ekf: MotionEKF, wrenches: dict[str, np.ndarray]) -> None:
+        """A marker frame's estimate: held for the next IMU update, or to :attr:`ready` at once."""
+        update = self._last_update
+        if self.held and (
+            update is None or estimate.stamp_s - self.held[0].before.stamp_s > self.max_interval_s + _SAME_STAMP_S
+        ):
+            self._release_filtered()  # no IMU update came in time
+        if (
+            update is None
+            or update.run != self._run
+            or estimate.stamp_s - update.stamp_s <= _SAME_STAMP_S
+            or estimate.stamp_s - update.stamp_s > self.max_interval_s
+            or update.chart_version != _chart_version(ekf)
+        ):
+            self._release_filtered()
+            self.ready.append(estimate)
+            return
+        moving: list[EulerChart] = [c for c in ekf.charts.charts if not c.identity] if ekf.charts else []
+        rate_maps = [(c.indices, c.output_maps(ekf.z[c.indices], estimate.position[c.indices])[0]) for c in moving]
+        self.held.append(_HeldFrame(estimate, update, ekf.zdd.copy(), rate_maps, wrenches))
+
+    def finish(self) -> None:
+        """End of the recording: every held frame, as filtered."""
+        self._release_filtered()
+
+    def take(self) -> list[Estimate]:
+        out, self.ready = self.ready, []
+        return out
+
+    def _release_filtered(self) -> None:
+        while self.held:
+            self._publish_filtered(self.held.popleft().estimate)
+
+    def _publish_filtered(self, estimate: Estimate) -> None:
+        """A held frame published without interpolation (counted)."""
+        self.ready.append(estimate)
+        self.published_as_filtered += 1
+
+
+def _chart_version(ekf: MotionEKF) -> int:
+    return ekf.charts.recentred if ekf.charts else 0

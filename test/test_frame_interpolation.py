@@ -1,0 +1,100 @@
+"""``output.imu_interpolation_max_s``: a marker frame between two IMU updates is published after the
+later one, its accelerations interpolated between theirs and its torques recomputed from them."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pipeline_runs import push_in_arrival_order, score_after_onset
+
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.pipeline import Pipeline
+from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
+
+
+def _session(model: BodyModel, marker_rate_hz: float, imu_rate_hz: float) -> SimulatedSession:
+    config = SimulationConfig(
+        duration_s=4.0,
+        still_s=1.0,
+        onset_s=0.5,
+        seed=4,
+        marker_rate_hz=marker_rate_hz,
+        imu_rate_hz=imu_rate_hz,
+        motion_style="stress",
+        speed_factor=2.0,
+    )
+    return simulate_session(model, config)
+
+
+def _run(model: BodyModel, session: SimulatedSession, max_interval_s: float, arrival_delay_s=None):
+    config = PipelineConfig(variant=Variant.FULL, imu_interpolation_max_s=max_interval_s)
+    pipeline = Pipeline(model, config, session.gyro_biases)
+    return push_in_arrival_order(pipeline, session, arrival_delay_s), pipeline
+
+
+def _rms(model: BodyModel, estimates, session: SimulatedSession) -> dict[str, float]:
+    result = score_after_onset(model, estimates, session)
+    return {q: float(np.sqrt(np.mean(result.rms[q] ** 2))) for q in ("position", "acceleration", "effort")}
+
+
+def test_frames_between_imu_stamps_get_interpolated_accelerations_and_better_torques(
+    rigid_body_model: BodyModel,
+) -> None:
+    """Markers 120 Hz, IMUs 100 Hz: 4 frames in 5 fall between two IMU stamps."""
+    model = rigid_body_model
+    session = _session(model, 120.0, 100.0)
+    off, _ = _run(model, session, 0.0)
+    on, pipeline = _run(model, session, 0.025)
+    assert [e.stamp_s for e in on] == [e.stamp_s for e in off], "every frame, at its stamp, in order"
+    for a, b in zip(on, off, strict=True):  # the filter is the same: only accelerations and torques move
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.velocity, b.velocity)
+    stats = pipeline.stats
+    between = sum(1 for e in on if abs(e.stamp_s * 100.0 - round(e.stamp_s * 100.0)) > 1e-6)
+    assert stats.frames_interpolated >= between - 5, (stats.frames_interpolated, between)
+    assert stats.held_frames_published_as_filtered <= 2  # at most the last frame, at the end
+    before, after = _rms(model, off, session), _rms(model, on, session)
+    assert after["acceleration"] < 0.7 * before["acceleration"], (before, after)
+    assert after["effort"] < 0.7 * before["effort"], (before, after)
+    from biomech_ekf.cli.replay import summary_lines
+    from biomech_ekf.pipeline import diagnostics
+
+    assert any("output.imu_interpolation_max_s" in line for line in summary_lines(pipeline))
+    assert diagnostics.statuses(pipeline)[-1].values["frames_interpolated"] == str(stats.frames_interpolated)
+
+
+def test_synchronised_imus_and_markers_only_are_unchanged(rigid_body_model: BodyModel) -> None:
+    """IMUs sampled with the frames: every frame coincides with an IMU update, nothing is held."""
+    model = rigid_body_model
+    session = _session(model, 100.0, 200.0)
+    off, _ = _run(model, session, 0.0)
+    on, pipeline = _run(model, session, 0.025)
+    assert pipeline.stats.frames_interpolated == 0
+    assert len(on) == len(off)
+    for a, b in zip(on, off, strict=True):
+        assert a.stamp_s == b.stamp_s
+        np.testing.assert_array_equal(a.acceleration, b.acceleration)
+        np.testing.assert_array_equal(a.effort, b.effort)
+    config = PipelineConfig(variant=Variant.MARKERS, imu_interpolation_max_s=0.025)
+    markers = Pipeline(model, config)
+    assert push_in_arrival_order(markers, session, None), "markers only publishes at once"
+    assert markers.stats.frames_interpolated == 0
+
+
+def test_live_arrival_gives_the_replay_and_silent_imus_release_held_frames(rigid_body_model: BodyModel) -> None:
+    model = rigid_body_model
+    session = _session(model, 120.0, 100.0)
+    replayed, _ = _run(model, session, 0.025)
+    rng = np.random.default_rng(3)
+    delays = rng.uniform(0.0, 0.02, len(session.marker_frames) + len(session.imu_samples))
+    live, _ = _run(model, session, 0.025, delays)
+    assert [e.stamp_s for e in live] == [e.stamp_s for e in replayed]
+    for a, b in zip(live, replayed, strict=True):
+        np.testing.assert_allclose(a.effort, b.effort, rtol=0, atol=1e-9)
+    # the IMUs stop at 2.5 s: the frames after keep coming, at once, none lost
+    cut = dataclasses.replace(session, imu_samples=[s for s in session.imu_samples if s.stamp_s < 2.5])
+    estimates, pipeline = _run(model, cut, 0.025)
+    assert [e.stamp_s for e in estimates] == [e.stamp_s for e in replayed]
+    assert pipeline.stats.held_frames_published_as_filtered >= 1
