@@ -125,8 +125,8 @@ fusion_node:
       # IMU samples stamped within this of the first of a group are fused in one update at its last stamp: per IMU the gyro samples averaged, the latest accelerometer sample (the earlier ones superseded, counted), each predicted at its own stamp through the plant. Unsynchronised IMUs, or IMUs above 1 / this, cost one kinematics pass per window instead of one per stamp; synchronised IMUs slower than 1 / this are never fused. 0: one update per distinct stamp (s).
       imu_window_s: 0.003
       # Each IMU's first sample stamped within this after a marker frame, when nearer to the frame than that IMU's previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised ones up to 1 / this hold a frame until each has sent its first sample after it, faster ones until nothing more can come within this. Not in markers only. 0: a frame's estimate has the IMU samples up to its stamp only (s).
-      # (Off by default since stop 27: output.imu_interpolation_max_s does better at every IMU rate measured, docs/benchmarks.md 6i.)
-      imu_after_frame_s: 0.0
+      # (Set it to 0 with output.imu_interpolation_max_s, which does better for IMUs synchronised among themselves at another rate or phase than the markers; docs/benchmarks.md 6i.)
+      imu_after_frame_s: 0.005
       # While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is estimated on each window of this much marker time with movement (pipeline/imu_clock.py: each IMU segment's rate from its own markers against its gyro; the median over the IMUs, one clock), every window at first, then one in 5 for the whole session (a drifting clock followed as a line), and added to every IMU stamp, ramped in, once significant. Left as stamped, 5 ms cost the full variant 4.5x its error on the stress motion and 50 ms lost the body. Not in markers only. 0: off, stamps as they come (s).
       # (Measured, docs/benchmarks.md section 6h.)
       imu_clock_window_s: 2.0
@@ -193,9 +193,10 @@ fusion_node:
       # (A silent marker source does not stop the output; with markers slower than rate_hz the
       # estimates between their frames are published too.)
       rate_hz: 100.0
-      # A marker frame between two IMU updates at most this far apart (stamps) is published after the later one, its accelerations interpolated linearly between theirs and its torques recomputed from them: the plant holds z̈ constant between IMU stamps, so a frame between them had the last one's, extrapolated. Adds up to an IMU period of latency; a frame at an IMU stamp (synchronised IMUs) is published at once, unchanged. Not in markers only, nor with smoothing or alignment.smooth_lagged_data. 0 = off (s).
-      # (Markers 120 Hz, IMUs 100 Hz, stress motion 2x, full: torque 0.88 -> 0.19 N·m; docs/benchmarks.md 6i.)
-      imu_interpolation_max_s: 0.025
+      # A marker frame between two IMU updates at most this far apart (stamps) is published after the later one, its accelerations interpolated linearly between theirs and its torques recomputed from them: the plant holds z̈ constant between IMU stamps, so a frame between them had the last one's, extrapolated. Adds up to an IMU period of latency; a frame at an IMU stamp (synchronised IMUs) is published at once, unchanged. Not in markers only, nor with smoothing or alignment.smooth_lagged_data. Use it with alignment.imu_after_frame_s 0, for IMUs synchronised among themselves at another rate or phase than the markers; unsynchronised IMUs do better with that lookahead. 0 = off (s).
+      # (With alignment.imu_after_frame_s 0. Markers 120 Hz, IMUs 100 Hz, stress motion 2x, full: torque 0.88 -> 0.19 N·m;
+      # unsynchronised IMUs (each its own phase) lose: 0.38 -> 0.78 N·m, so it is off by default; docs/benchmarks.md 6i.)
+      imu_interpolation_max_s: 0.0
     smoothing:
       # Fixed-lag RTS smoothing: each estimate published this long (stamp time) after its measurement, with its stamp, smoothed by the data of that lag (s; 0 = off: the filtered estimate at once).
       # (Latency for accuracy, full body, markers only: 0.05 s halves the acceleration error, 1 mm

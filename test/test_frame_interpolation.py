@@ -30,6 +30,7 @@ def _session(model: BodyModel, marker_rate_hz: float, imu_rate_hz: float) -> Sim
 
 def _run(model: BodyModel, session: SimulatedSession, max_interval_s: float, arrival_delay_s=None):
     config = PipelineConfig(variant=Variant.FULL, imu_interpolation_max_s=max_interval_s)
+    config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=0.0)  # as documented with it
     pipeline = Pipeline(model, config, session.gyro_biases)
     return push_in_arrival_order(pipeline, session, arrival_delay_s), pipeline
 

@@ -15,7 +15,7 @@ from biomech_ekf.pipeline.pipeline import Pipeline
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
-AFTER_S = 0.005  # the lookahead measured in docs/benchmarks.md 5c (off by default since output.imu_interpolation_max_s)
+AFTER_S = AlignmentConfig().imu_after_frame_s
 
 
 # --- the aligner: hold, then release with what follows -----------------------------------------
@@ -141,7 +141,7 @@ def _run(
     variant: Variant = Variant.FULL,
     arrival_delay_s: np.ndarray | None = None,
 ):
-    config = PipelineConfig(variant=variant, imu_interpolation_max_s=0.0)  # the lookahead alone
+    config = PipelineConfig(variant=variant)
     config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=after_s)
     pipeline = Pipeline(model, config, session.gyro_biases)
     estimates = push_in_arrival_order(pipeline, session, arrival_delay_s)

@@ -459,7 +459,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         "its accelerations interpolated linearly between theirs and its torques recomputed from them: the plant "
         "holds z̈ constant between IMU stamps, so a frame between them had the last one's, extrapolated. Adds up to "
         "an IMU period of latency; a frame at an IMU stamp (synchronised IMUs) is published at once, unchanged. Not "
-        "in markers only, nor with smoothing or alignment.smooth_lagged_data. 0 = off (s).",
+        "in markers only, nor with smoothing or alignment.smooth_lagged_data. Use it with alignment.imu_after_frame_s "
+        "0, for IMUs synchronised among themselves at another rate or phase than the markers; unsynchronised IMUs do "
+        "better with that lookahead. 0 = off (s).",
         allow_zero=True,
     ),
     Parameter(

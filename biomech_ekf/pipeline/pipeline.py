@@ -99,8 +99,9 @@ class PipelineConfig:
     output_rate_hz: float = 100.0
     # A marker frame between two IMU updates at most this far apart (stamps) is published after the
     # later one, its accelerations interpolated between theirs, its torques recomputed from them
-    # (pipeline/frame_interpolation.py); 0 = off: every frame at once, as filtered.
-    imu_interpolation_max_s: float = 0.025
+    # (pipeline/frame_interpolation.py), with alignment.imu_after_frame_s 0; 0 = off: every frame
+    # at once, as filtered. Opt-in: it loses to that lookahead with unsynchronised IMUs (benchmarks 6i).
+    imu_interpolation_max_s: float = 0.0
     # Fixed-lag RTS smoothing (pipeline/smoothing.py): each estimate published this long (stamp
     # time) after its measurement, with its stamp, smoothed by what came since; 0 = off.
     smoothing_lag_s: float = 0.0

@@ -58,7 +58,7 @@ class AlignmentConfig:
     # Each IMU's first sample stamped up to this after a marker frame, when nearer to it than the IMU's
     # previous one, joins the frame's update (Pipeline._FrameFollowers); the frame is released with the
     # samples up to it (TimeAligner._lookahead_reached). 5 ms: the nearest sample at IMU rates from 100 Hz.
-    imu_after_frame_s: float = 0.0
+    imu_after_frame_s: float = 0.005
     # While no IMU has a time_offset_s of its own: windows of this much marker time in which the IMU
     # clock's offset is estimated (every window with movement at first, then one in five, for the whole
     # session: pipeline/imu_clock.py; 0 = off), and the smallest offset applied.
