@@ -14,8 +14,11 @@ from biomech_ekf.pipeline.pipeline import Pipeline
 from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
 
 
-def _session(model: BodyModel, marker_rate_hz: float, imu_rate_hz: float) -> SimulatedSession:
+def _session(
+    model: BodyModel, marker_rate_hz: float, imu_rate_hz: float, imu_phase_spread_s: float = 0.0
+) -> SimulatedSession:
     config = SimulationConfig(
+        imu_phase_spread_s=imu_phase_spread_s,
         duration_s=4.0,
         still_s=1.0,
         onset_s=0.5,
@@ -28,9 +31,12 @@ def _session(model: BodyModel, marker_rate_hz: float, imu_rate_hz: float) -> Sim
     return simulate_session(model, config)
 
 
-def _run(model: BodyModel, session: SimulatedSession, max_interval_s: float, arrival_delay_s=None):
+def _run(
+    model: BodyModel, session: SimulatedSession, max_interval_s: float, arrival_delay_s=None, after_frame_s=None
+):
     config = PipelineConfig(variant=Variant.FULL, imu_interpolation_max_s=max_interval_s)
-    config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=0.0)  # as documented with it
+    if after_frame_s is not None:
+        config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=after_frame_s)
     pipeline = Pipeline(model, config, session.gyro_biases)
     return push_in_arrival_order(pipeline, session, arrival_delay_s), pipeline
 
@@ -46,10 +52,11 @@ def test_frames_between_imu_stamps_get_interpolated_accelerations_and_better_tor
     """Markers 120 Hz, IMUs 100 Hz: 4 frames in 5 fall between two IMU stamps."""
     model = rigid_body_model
     session = _session(model, 120.0, 100.0)
-    off, _ = _run(model, session, 0.0)
+    filtered, _ = _run(model, session, 0.0, after_frame_s=0.0)  # each frame with the IMU samples before it
+    off, _ = _run(model, session, 0.0)  # ... and the one just after it (alignment.imu_after_frame_s)
     on, pipeline = _run(model, session, 0.025)
-    assert [e.stamp_s for e in on] == [e.stamp_s for e in off], "every frame, at its stamp, in order"
-    for a, b in zip(on, off, strict=True):  # the filter is the same: only accelerations and torques move
+    assert [e.stamp_s for e in on] == [e.stamp_s for e in filtered], "every frame, at its stamp, in order"
+    for a, b in zip(on, filtered, strict=True):  # the filter is the same: only accelerations and torques move
         np.testing.assert_array_equal(a.position, b.position)
         np.testing.assert_array_equal(a.velocity, b.velocity)
     stats = pipeline.stats
@@ -57,8 +64,9 @@ def test_frames_between_imu_stamps_get_interpolated_accelerations_and_better_tor
     assert stats.frames_interpolated >= between - 5, (stats.frames_interpolated, between)
     assert stats.held_frames_published_as_filtered <= 2  # at most the last frame, at the end
     before, after = _rms(model, off, session), _rms(model, on, session)
-    assert after["acceleration"] < 0.7 * before["acceleration"], (before, after)
+    assert after["acceleration"] < 0.8 * before["acceleration"], (before, after)
     assert after["effort"] < 0.7 * before["effort"], (before, after)
+    assert after["effort"] < 0.7 * _rms(model, filtered, session)["effort"]
     from biomech_ekf.cli.replay import summary_lines
     from biomech_ekf.pipeline import diagnostics
 
@@ -99,3 +107,17 @@ def test_live_arrival_gives_the_replay_and_silent_imus_release_held_frames(rigid
     estimates, pipeline = _run(model, cut, 0.025)
     assert [e.stamp_s for e in estimates] == [e.stamp_s for e in replayed]
     assert pipeline.stats.held_frames_published_as_filtered >= 1
+
+
+def test_unsynchronised_imus_keep_the_samples_just_after_each_frame(full_body_model: BodyModel) -> None:
+    """IMUs each on its own phase: no single IMU stamp to interpolate between; the frame takes
+    each IMU's sample nearest it (alignment.imu_after_frame_s), exactly as without interpolation."""
+    model = full_body_model
+    session = _session(model, 100.0, 200.0, imu_phase_spread_s=0.0049)
+    off, _ = _run(model, session, 0.0)
+    on, pipeline = _run(model, session, 0.025)
+    assert pipeline.stats.frames_interpolated == 0
+    assert pipeline.stats.imu_samples_after_frame > 0
+    assert len(on) == len(off)
+    for a, b in zip(on, off, strict=True):
+        np.testing.assert_array_equal(a.effort, b.effort)

@@ -141,7 +141,7 @@ def _run(
     variant: Variant = Variant.FULL,
     arrival_delay_s: np.ndarray | None = None,
 ):
-    config = PipelineConfig(variant=variant)
+    config = PipelineConfig(variant=variant, imu_interpolation_max_s=0.0)  # the lookahead alone
     config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=after_s)
     pipeline = Pipeline(model, config, session.gyro_biases)
     estimates = push_in_arrival_order(pipeline, session, arrival_delay_s)

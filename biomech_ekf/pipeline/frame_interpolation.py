@@ -56,6 +56,7 @@ class _ImuUpdate:
     zdd: np.ndarray  # in the filter's charts
     chart_version: int  # re-centrings of every chart so far
     run: int  # the filter's initialisations so far
+    complete: bool  # every IMU in use sampled at this stamp, or a frame's samples just after it (final for it)
 
 
 @dataclass
@@ -92,9 +93,10 @@ class FrameInterpolation:
         self._last_update = None
         self._release_filtered()
 
-    def imu_updated(self, stamp_s: float, ekf: MotionEKF) -> None:
-        """After an IMU update at ``stamp_s``: the held frames it closes go to :attr:`ready`."""
-        update = _ImuUpdate(stamp_s, ekf.zdd.copy(), _chart_version(ekf), self._run)
+    def imu_updated(self, stamp_s: float, ekf: MotionEKF, complete: bool) -> None:
+        """After an IMU update at ``stamp_s`` (``complete``: of every IMU in use, sampled at that
+        stamp): the held frames it closes go to :attr:`ready`."""
+        update = _ImuUpdate(stamp_s, ekf.zdd.copy(), _chart_version(ekf), self._run, complete)
         while self.held and self.held[0].estimate.stamp_s <= stamp_s + _SAME_STAMP_S:
             held = self.held.popleft()
             before = held.before
@@ -126,7 +128,7 @@ class FrameInterpolation:
         if (
             update is None
             or update.run != self._run
-            or estimate.stamp_s - update.stamp_s <= _SAME_STAMP_S
+            or (update.complete and estimate.stamp_s - update.stamp_s <= _SAME_STAMP_S)
             or estimate.stamp_s - update.stamp_s > self.max_interval_s
             or update.chart_version != _chart_version(ekf)
         ):

@@ -332,8 +332,8 @@ PARAMETERS: tuple[Parameter, ...] = (
         "previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at "
         "the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised "
         "ones up to 1 / this hold a frame until each has sent its first sample after it, faster ones until nothing "
-        "more can come within this. Not in markers only. 0: a frame's estimate has the IMU samples up to its stamp "
-        "only (s).",
+        "more can come within this. Not in markers only. With output.imu_interpolation_max_s > 0: only while the IMUs "
+        "are unsynchronised. 0: a frame's estimate has the IMU samples up to its stamp only (s).",
         allow_zero=True,
     ),
     Parameter(
@@ -459,9 +459,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         "its accelerations interpolated linearly between theirs and its torques recomputed from them: the plant "
         "holds z̈ constant between IMU stamps, so a frame between them had the last one's, extrapolated. Adds up to "
         "an IMU period of latency; a frame at an IMU stamp (synchronised IMUs) is published at once, unchanged. Not "
-        "in markers only, nor with smoothing or alignment.smooth_lagged_data. Use it with alignment.imu_after_frame_s "
-        "0, for IMUs synchronised among themselves at another rate or phase than the markers; unsynchronised IMUs do "
-        "better with that lookahead. 0 = off (s).",
+        "in markers only, nor with smoothing or alignment.smooth_lagged_data. While the IMUs are synchronised among "
+        "themselves (their last samples at one stamp) it replaces alignment.imu_after_frame_s, which serves "
+        "unsynchronised ones. 0 = off (s).",
         allow_zero=True,
     ),
     Parameter(

@@ -99,9 +99,9 @@ class PipelineConfig:
     output_rate_hz: float = 100.0
     # A marker frame between two IMU updates at most this far apart (stamps) is published after the
     # later one, its accelerations interpolated between theirs, its torques recomputed from them
-    # (pipeline/frame_interpolation.py), with alignment.imu_after_frame_s 0; 0 = off: every frame
-    # at once, as filtered. Opt-in: it loses to that lookahead with unsynchronised IMUs (benchmarks 6i).
-    imu_interpolation_max_s: float = 0.0
+    # (pipeline/frame_interpolation.py) while the IMUs are synchronised among themselves (unsynchronised
+    # ones: alignment.imu_after_frame_s); 0 = off: every frame at once, as filtered.
+    imu_interpolation_max_s: float = 0.025
     # Fixed-lag RTS smoothing (pipeline/smoothing.py): each estimate published this long (stamp
     # time) after its measurement, with its stamp, smoothed by what came since; 0 = off.
     smoothing_lag_s: float = 0.0
@@ -659,6 +659,16 @@ class Pipeline:
                 self._process_wrench(source, first)
         return estimates if self.smoother is None else self.smoother.release(estimates)
 
+    def _imus_synchronised(self) -> bool:
+        """output.imu_interpolation_max_s in use and the IMUs in use last sampled at one stamp (those
+        heard from): a frame between their stamps is interpolated (frame_interpolation.py), so it takes
+        no samples after it."""
+        if self._interpolation is None or self.smoother is not None:
+            return False
+        last = self._last_imu_s[~self._dropped_imus]
+        last = last[np.isfinite(last)]  # an IMU not heard from yet does not count
+        return bool(np.all(last == last[0])) if last.size else True
+
     def _interpolated(self) -> list[Estimate]:
         """output.imu_interpolation_max_s: the held frame estimates now due (their counters kept)."""
         interpolation = self._interpolation
@@ -674,7 +684,7 @@ class Pipeline:
         """alignment.imu_after_frame_s: what makes the :class:`_FrameFollowers` of ``released`` at
         its first marker frame (index), from the samples before it (``pending``: an open window's);
         None when off."""
-        if after_s <= 0.0:
+        if after_s <= 0.0 or self._imus_synchronised():
             return None
         return lambda index: _FrameFollowers(self.model, after_s, self._last_imu_s, [*pending, *released[:index]])
 
@@ -981,7 +991,9 @@ class Pipeline:
         self._imu_check.add_imus(checked.stamp_s, imus, gyro)
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
         if self._interpolation is not None and self.smoother is None:
-            self._interpolation.imu_updated(stamp_s, self.ekf)
+            # at the stamp with every IMU in use, or with the samples just after a frame (final for it)
+            complete = at_s is not None or (checked.stamps_s is None and imus.size == int((~self._dropped_imus).sum()))
+            self._interpolation.imu_updated(stamp_s, self.ekf, complete)
         self.stats.step_time_s = time.perf_counter() - started
         return stamp_s
 
