@@ -31,9 +31,7 @@ def _session(
     return simulate_session(model, config)
 
 
-def _run(
-    model: BodyModel, session: SimulatedSession, max_interval_s: float, arrival_delay_s=None, after_frame_s=None
-):
+def _run(model: BodyModel, session: SimulatedSession, max_interval_s: float, arrival_delay_s=None, after_frame_s=None):
     config = PipelineConfig(variant=Variant.FULL, imu_interpolation_max_s=max_interval_s)
     if after_frame_s is not None:
         config.alignment = dataclasses.replace(config.alignment, imu_after_frame_s=after_frame_s)
