@@ -1,34 +1,36 @@
 """A marker frame between two IMU updates: its accelerations interpolated between theirs
 (``output.imu_interpolation_max_s``).
 
-The plant holds z̈ constant between updates, so a frame that falls between two IMU stamps (a
-mocap at 120 Hz and IMUs at 100 Hz, IMUs on their own clock) is published with the accelerations
-of the last IMU update, extrapolated over up to an IMU period: the accelerometers pin z̈ at their
-stamps, and a marker frame says next to nothing about it (its noise over the frame interval
-squared is metres per second squared). Torques follow the accelerations, so the torque error
-grows with the frame's distance from the IMU stamps (stress motion at 2×, markers 120 Hz, IMUs
-100 Hz, full variant: 0.12 N·m at the frames that coincide with an IMU stamp, 1.46 N·m 5 ms from
-one; docs/benchmarks.md, 6i).
+The plant holds z̈ constant between updates. So a frame that falls between two IMU stamps (a
+mocap at 120 Hz beside IMUs at 100 Hz) was published with the accelerations of the last IMU
+update, extrapolated over up to an IMU period. The accelerometers pin z̈ at their stamps; a
+marker frame says next to nothing about it (2 mm of noise over an 8 ms interval squared is
+~30 m/s²). Torques follow the accelerations, so the torque error grew with the frame's distance
+from the IMU stamps (stress motion at 2×, markers 120 Hz, IMUs 100 Hz, full variant: 0.12 N·m at
+the frames that coincide with an IMU stamp, 1.46 N·m 4–6 ms from one; docs/benchmarks.md 6i).
 
-So a frame at ``t`` after an IMU update at ``t₁ < t`` is held until the next IMU update, at
-``t₂``, and published then with the accelerations of the model's convention interpolated
-linearly between those of the two updates, ``z̈(t) = z̈(t₁) + (t − t₁)/(t₂ − t₁) (z̈(t₂) − z̈(t₁))``
-(the mean of the white-jerk prior between two updates that fix z̈, a Brownian bridge, when the
-frame adds nothing to it), and its torques recomputed by RNEA from its own z, ż and those
-accelerations with the plate wrenches of its instant. The interpolation is in the filter's
-coordinates; the published accelerations are affine in them at the frame's z, ż, so the frame's
-published z̈ moves by ``T δz̈`` (``T = J(b)⁻¹ J(a)``, :meth:`EulerChart.output_maps`, for a chart
-away from the identity; δz̈ itself elsewhere). Its positions, velocities, their std and
-the estimated markers are the filter's at ``t``. The latency this adds is ``t₂ − t``, at most an
-IMU period.
+A frame at ``t`` after an IMU update at ``t₁ < t`` is therefore held until the next IMU update, at
+``t₂``, and published then:
 
-A frame is published at once, as filtered, when it coincides with an IMU update (synchronised
-IMUs: nothing changes), before the first IMU update, when the last one is more than
-``max_interval_s`` before it, and in the variant without IMUs. A held frame is published as
-filtered when no IMU update comes within ``max_interval_s`` of ``t₁``, when the filter was reset
-or re-initialised, or a chart re-centred, in between, and at the end of the recording. Held
-frames are counted by outcome (``frames_interpolated``, ``held_frames_published_as_filtered`` in
-the replay summary and ``/diagnostics``).
+* z̈ interpolated linearly between the two updates, ``z̈(t) = z̈(t₁) + (t − t₁)/(t₂ − t₁)
+  (z̈(t₂) − z̈(t₁))``: the mean of the white-jerk prior between two updates that fix z̈ (a
+  Brownian bridge), when the frame adds nothing to it. The interpolation is in the filter's
+  coordinates; the published accelerations are affine in them at the frame's z, ż, so the
+  frame's published z̈ moves by ``T δz̈`` (``T = J(b)⁻¹ J(a)``, :meth:`EulerChart.output_maps`)
+  for a chart away from the identity, by δz̈ elsewhere;
+* torques by RNEA from its own z, ż and those accelerations, with the plate wrenches of its instant;
+* positions, velocities, their std and the estimated markers: the filter's at ``t``.
+
+The latency this adds is ``t₂ − t``, at most an IMU period.
+
+Published at once, as filtered: a frame at the stamp of an update of every IMU in use (IMUs
+sampled with the frames: nothing changes), or of the update that took the samples just after it
+(``alignment.imu_after_frame_s``, which the pipeline keeps for unsynchronised IMUs only); a frame
+before the first IMU update, or more than ``max_interval_s`` after the last. A held frame is
+published as filtered when no IMU update comes within ``max_interval_s`` of ``t₁``, when the
+filter was reset or re-initialised or a chart re-centred in between, and at the end of the
+recording. Held frames are counted by outcome (``frames_interpolated``,
+``held_frames_published_as_filtered``, in the replay summary and ``/diagnostics``).
 """
 
 from __future__ import annotations
