@@ -119,3 +119,21 @@ def test_unsynchronised_imus_keep_the_samples_just_after_each_frame(full_body_mo
     assert len(on) == len(off)
     for a, b in zip(on, off, strict=True):
         np.testing.assert_array_equal(a.effort, b.effort)
+
+
+def test_live_a_frame_held_when_the_streams_stop_is_published_by_the_timer(rigid_body_model: BodyModel) -> None:
+    model = rigid_body_model
+    session = _session(model, 120.0, 100.0)
+    pipeline = Pipeline(model, PipelineConfig(variant=Variant.FULL), session.gyro_biases)
+    items = sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s)
+    last_frame_s = max(f.stamp_s for f in session.marker_frames)
+    items = [m for m in items if m.stamp_s <= last_frame_s]  # the streams stop at the last frame
+    live = [e for m in items for e in pipeline.push(m, m.stamp_s)]
+    assert pipeline._interpolation is not None and pipeline._interpolation.held, "the last frame waits"
+    live += pipeline.poll(last_frame_s + 0.01)
+    assert live[-1].stamp_s < last_frame_s, "not before the interval and max_delay_s have passed"
+    live += pipeline.poll(last_frame_s + 0.3)  # the aligner releases it (max_delay_s); held from then
+    live += pipeline.poll(last_frame_s + 1.0)
+    assert live[-1].stamp_s == last_frame_s
+    assert pipeline.stats.held_frames_published_as_filtered >= 1
+    assert [e.stamp_s for e in live] == sorted({e.stamp_s for e in live}), "each once, in order"

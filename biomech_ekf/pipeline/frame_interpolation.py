@@ -68,6 +68,7 @@ class _HeldFrame:
     zdd: np.ndarray  # the frame's own, in the filter's charts
     rate_maps: list[tuple[np.ndarray, np.ndarray]]  # (indices, T) of each chart away from the identity
     wrenches: dict[str, np.ndarray]
+    held_at_s: float  # arrival clock
 
 
 class FrameInterpolation:
@@ -120,8 +121,9 @@ class FrameInterpolation:
             self.interpolated += 1
         self._last_update = update
 
-    def frame(self, estimate: Estimate, ekf: MotionEKF, wrenches: dict[str, np.ndarray]) -> None:
-        """A marker frame's estimate: held for the next IMU update, or to :attr:`ready` at once."""
+    def frame(self, estimate: Estimate, ekf: MotionEKF, wrenches: dict[str, np.ndarray], arrival_s: float) -> None:
+        """A marker frame's estimate: held for the next IMU update, or to :attr:`ready` at once
+        (``arrival_s``: the arrival clock, for :meth:`expire`)."""
         update = self._last_update
         if self.held and (
             update is None or estimate.stamp_s - self.held[0].before.stamp_s > self.max_interval_s + _SAME_STAMP_S
@@ -139,7 +141,12 @@ class FrameInterpolation:
             return
         moving: list[EulerChart] = [c for c in ekf.charts.charts if not c.identity] if ekf.charts else []
         rate_maps = [(c.indices, c.output_maps(ekf.z[c.indices], estimate.position[c.indices])[0]) for c in moving]
-        self.held.append(_HeldFrame(estimate, update, ekf.zdd.copy(), rate_maps, wrenches))
+        self.held.append(_HeldFrame(estimate, update, ekf.zdd.copy(), rate_maps, wrenches, arrival_s))
+
+    def expire(self, now_s: float, wait_s: float) -> None:
+        """Live, the IMUs silent: frames held longer than ``wait_s`` of arrival clock, as filtered."""
+        while self.held and now_s - self.held[0].held_at_s > wait_s:
+            self._publish_filtered(self.held.popleft().estimate)
 
     def finish(self) -> None:
         """End of the recording: every held frame, as filtered."""

@@ -583,8 +583,14 @@ class Pipeline:
 
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer); an
-        open IMU window (alignment.imu_window_s) waits max_delay_s at most too."""
-        return self._process_released(self.aligner.poll(now_s), window_checked_at_s=now_s)
+        open IMU window (alignment.imu_window_s) waits max_delay_s at most too, and so does a frame
+        held for the next IMU update (output.imu_interpolation_max_s), beyond that interval."""
+        estimates = self._process_released(self.aligner.poll(now_s), window_checked_at_s=now_s)
+        if self._interpolation is not None and self.smoother is None:  # no IMU update came for a held frame
+            wait_s = self._interpolation.max_interval_s + self.config.alignment.max_delay_s
+            self._interpolation.expire(now_s, wait_s)
+            estimates += self._interpolated()
+        return estimates
 
     def flush(self) -> list[Estimate]:
         """Process everything still buffered (end of a recording)."""
@@ -651,7 +657,7 @@ class Pipeline:
                     continue
                 if self._interpolation is not None and self.smoother is None:
                     wrenches = self.dynamics.world_wrenches if self.dynamics.plates else {}
-                    self._interpolation.frame(estimate, self.ekf, wrenches)
+                    self._interpolation.frame(estimate, self.ekf, wrenches, self.aligner.now_s)
                     estimates += self._interpolated()
                 else:
                     estimates.append(estimate)
