@@ -137,3 +137,29 @@ def test_live_a_frame_held_when_the_streams_stop_is_published_by_the_timer(rigid
     assert live[-1].stamp_s == last_frame_s
     assert pipeline.stats.held_frames_published_as_filtered >= 1
     assert [e.stamp_s for e in live] == sorted({e.stamp_s for e in live}), "each once, in order"
+
+
+def test_frames_across_a_chart_recentring_are_interpolated_too(rigid_body_model: BodyModel) -> None:
+    """A body turning about a tilted axis, its root chart re-centred every second or so: the
+    states before a re-centring are mapped into the new chart, so no held frame is left as filtered
+    (the last one aside) and the root's accelerations improve at no frame's expense."""
+    from test_root_chart import Tumble
+
+    model = rigid_body_model
+    config = SimulationConfig(duration_s=4.0, seed=2, dropout_probability=0.0, marker_rate_hz=120.0, imu_rate_hz=100.0)
+    session = simulate_session(model, config, motion=Tumble(rate=4.0, tilt=(1.0, 0.4, 0.2)))
+    lookahead, _ = _run(model, session, 0.0)
+    on, pipeline = _run(model, session, 0.025)
+    assert pipeline.stats.root_chart_recentrings >= 3
+    assert pipeline.stats.held_frames_published_as_filtered <= 1
+    truth = session.marker_truth
+    row = {round(float(t), 6): k for k, t in enumerate(truth.times)}
+
+    def errors(estimates) -> np.ndarray:
+        rows = [row[round(e.stamp_s, 6)] for e in estimates]
+        keep = truth.times[rows] > 0.5
+        return np.array([e.acceleration for e in estimates])[keep, 3:] - truth.zdd[rows][keep, 3:]
+
+    before, after = errors(lookahead), errors(on)
+    assert np.sqrt(np.mean(after**2)) < 0.9 * np.sqrt(np.mean(before**2))
+    assert np.abs(after).max() < 1.1 * np.abs(before).max(), "no frame worse at a re-centring"

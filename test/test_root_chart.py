@@ -100,6 +100,26 @@ def test_recentring_keeps_pose_body_motion_and_imu_readings(model: BodyModel, se
     np.testing.assert_array_equal(x_new[untouched], x[untouched])
 
 
+def test_a_state_from_before_a_recentring_maps_into_the_new_chart_with_its_motion(model: BodyModel) -> None:
+    """in_current_chart (frame interpolation across a re-centring): a state of the chart as it was,
+    mapped into the chart re-centred at another state, has the same pose, body motion and readings."""
+    rng = np.random.default_rng(3)
+    chart, mm = _chart(model)
+    old_reference = pin.exp3(rng.normal(size=3))
+    chart.set_reference(old_reference)
+    x = _random_state(model, rng)
+    before = _kinematics(mm, x)
+    elsewhere = x.copy()
+    elsewhere[chart.indices] += [0.2, -0.3, 0.1]  # re-centred where the chart was a little later
+    chart.recentre(elsewhere, np.eye(x.size))
+    mapped = x.copy()
+    mapped[chart.state_indices] = chart.in_current_chart(x[chart.state_indices], old_reference)
+    assert np.abs(mapped[chart.indices]).max() < 0.5  # near the new chart's centre, not in the old chart
+    after = _kinematics(mm, mapped)
+    for key, value in before.items():
+        np.testing.assert_allclose(after[key], value, rtol=0, atol=1e-9 * max(1.0, np.abs(value).max()), err_msg=key)
+
+
 def test_the_covariance_map_is_the_first_order_map_of_the_state(model: BodyModel) -> None:
     """G (P ← G P Gᵀ): a small perturbation δ of the old state and G δ of the new one give the same
     world motion to second order; G's diagonal blocks are T = J(0)⁻¹ J(a)."""

@@ -420,11 +420,12 @@ class EulerChart:
         return T, exact_J_b.T @ np.linalg.inv(J_a).T
 
     # ------------------------------------------------------------------ re-centring
-    def _map(self, a0: np.ndarray, states: np.ndarray) -> np.ndarray:
-        """The re-centring map, batched: (B, 9) chart states [a, ȧ, ä] → the same in the chart
-        with reference R_ref E(a0)."""
+    def _map(self, change: np.ndarray, states: np.ndarray) -> np.ndarray:
+        """The change of chart, batched: (B, 9) chart states [a, ȧ, ä] in the chart of reference
+        R_old → the same motion in the chart of reference R_new, ``change`` = R_newᵀ R_old (a
+        re-centring at a0: R_new = R_old E(a0), ``change`` = E(a0)ᵀ)."""
         a, ad, add = states[:, :3], states[:, 3:6], states[:, 6:]
-        relative = self.rotation(a0).T @ self.rotation(a)  # E(a0)ᵀ E(a)
+        relative = change @ self.rotation(a)  # E(b) = R_newᵀ R_old E(a)
         k1, k2, k3 = self.axes
         s = self._sign
         Rk3 = relative @ k3
@@ -449,11 +450,16 @@ class EulerChart:
         s0 = x[self.state_indices]
         step = 1e-6 * np.maximum(1.0, np.abs(s0))
         batch = np.vstack([s0, s0 + np.diag(step), s0 - np.diag(step)])
-        mapped = self._map(s0[:3], batch)
+        mapped = self._map(self.rotation(s0[:3]).T, batch)
         G = ((mapped[1:10] - mapped[10:]) / (2.0 * step[:, None])).T
         new = mapped[0].copy()
         new[:3] = 0.0  # exactly (the map gives it to rounding)
         return new, G
+
+    def in_current_chart(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """A chain state [a, ȧ, ä] (9,) in the chart of reference ``reference`` (this chart's
+        before a re-centring) → the same motion in this chart now."""
+        return self._map(self.reference.T @ reference, state[None])[0]
 
     def needs_recentring(self, x: np.ndarray) -> bool:
         return abs(float(x[self.indices[1]])) > self.threshold_rad

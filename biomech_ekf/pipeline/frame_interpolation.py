@@ -28,8 +28,9 @@ sampled with the frames: nothing changes), or of the update that took the sample
 (``alignment.imu_after_frame_s``, which the pipeline keeps for unsynchronised IMUs only); a frame
 before the first IMU update, or more than ``max_interval_s`` after the last. A held frame is
 published as filtered when no IMU update comes within ``max_interval_s`` of ``t₁``, when the
-filter was reset or re-initialised or a chart re-centred in between, and at the end of the
-recording. Held frames are counted by outcome (``frames_interpolated``,
+filter was reset or re-initialised in between, and at the end of the recording. A chart re-centred
+in between (root_chart.py) has the earlier states mapped into its new chart before the
+interpolation. Held frames are counted by outcome (``frames_interpolated``,
 ``held_frames_published_as_filtered``, in the replay summary and ``/diagnostics``).
 """
 
@@ -43,7 +44,6 @@ import numpy as np
 
 from biomech_ekf.dynamics.inverse_dynamics import ForcePlate, InverseDynamics
 from biomech_ekf.estimation.ekf import MotionEKF
-from biomech_ekf.estimation.root_chart import EulerChart
 from biomech_ekf.measurements import Estimate
 from biomech_ekf.model.body_model import BodyModel
 
@@ -51,12 +51,33 @@ _SAME_STAMP_S = 1e-9
 
 
 @dataclass(frozen=True)
+class _FilterState:
+    """What interpolation needs of the filter at one instant."""
+
+    z: np.ndarray  # in the filter's charts
+    zd: np.ndarray
+    zdd: np.ndarray
+    chart_versions: np.ndarray  # re-centrings of each chart so far
+    references: np.ndarray  # (k, 3, 3): each chart's R_ref
+
+    @classmethod
+    def of(cls, ekf: MotionEKF) -> _FilterState:
+        charts = ekf.charts.charts if ekf.charts else ()
+        versions = np.array([c.recentred for c in charts], dtype=int)
+        references = np.array([c.reference for c in charts]).reshape(len(charts), 3, 3)
+        return cls(ekf.z.copy(), ekf.zd.copy(), ekf.zdd.copy(), versions, references)
+
+    def chain(self, indices: np.ndarray) -> np.ndarray:
+        """[a, ȧ, ä] of one chart's coordinates (9,)."""
+        return np.concatenate([self.z[indices], self.zd[indices], self.zdd[indices]])
+
+
+@dataclass(frozen=True)
 class _ImuUpdate:
     """The filter right after an IMU update."""
 
     stamp_s: float
-    zdd: np.ndarray  # in the filter's charts
-    chart_version: int  # re-centrings of every chart so far
+    state: _FilterState
     run: int  # the filter's initialisations so far
     complete: bool  # every IMU in use sampled at this stamp, or a frame's samples just after it (final for it)
 
@@ -65,8 +86,8 @@ class _ImuUpdate:
 class _HeldFrame:
     estimate: Estimate
     before: _ImuUpdate
-    zdd: np.ndarray  # the frame's own, in the filter's charts
-    rate_maps: list[tuple[np.ndarray, np.ndarray]]  # (indices, T) of each chart away from the identity
+    state: _FilterState  # the filter's at the frame
+    rate_maps: dict[int, np.ndarray]  # chart index → T, for each chart away from the identity
     wrenches: dict[str, np.ndarray]
     held_at_s: float  # arrival clock
 
@@ -99,27 +120,45 @@ class FrameInterpolation:
     def imu_updated(self, stamp_s: float, ekf: MotionEKF, complete: bool) -> None:
         """After an IMU update at ``stamp_s`` (``complete``: of every IMU in use, sampled at that
         stamp): the held frames it closes go to :attr:`ready`."""
-        update = _ImuUpdate(stamp_s, ekf.zdd.copy(), _chart_version(ekf), self._run, complete)
+        update = _ImuUpdate(stamp_s, _FilterState.of(ekf), self._run, complete)
         while self.held and self.held[0].estimate.stamp_s <= stamp_s + _SAME_STAMP_S:
             held = self.held.popleft()
-            before = held.before
-            if (
-                before.run != self._run
-                or before.chart_version != update.chart_version
-                or stamp_s - before.stamp_s > self.max_interval_s + _SAME_STAMP_S
-            ):
+            if held.before.run != self._run or stamp_s - held.before.stamp_s > self.max_interval_s + _SAME_STAMP_S:
                 self._publish_filtered(held.estimate)
                 continue
-            weight = (held.estimate.stamp_s - before.stamp_s) / (stamp_s - before.stamp_s)
-            change = before.zdd + weight * (update.zdd - before.zdd) - held.zdd
-            for indices, rate_map in held.rate_maps:
-                change[indices] = rate_map @ change[indices]
-            acceleration = held.estimate.acceleration + change
+            acceleration = held.estimate.acceleration + self._change(held, update, ekf)
             self.dynamics.world_wrenches = held.wrenches
             effort = self.dynamics.torques(held.estimate.position, held.estimate.velocity, acceleration)
             self.ready.append(dataclasses.replace(held.estimate, acceleration=acceleration, effort=effort))
             self.interpolated += 1
         self._last_update = update
+
+    @staticmethod
+    def _change(held: _HeldFrame, update: _ImuUpdate, ekf: MotionEKF) -> np.ndarray:
+        """The published z̈'s change at a held frame: the interpolated z̈ minus the frame's own, in
+        the filter's coordinates, mapped by each moving chart's T. A chart re-centred between the
+        updates (or between the frame and the later update) has its earlier states mapped into its
+        chart now (:meth:`EulerChart.in_current_chart`) first."""
+        before, now, frame = held.before.state, update.state, held.state
+        weight = (held.estimate.stamp_s - held.before.stamp_s) / (update.stamp_s - held.before.stamp_s)
+        before_zdd, frame_zdd, rate_maps = before.zdd.copy(), frame.zdd.copy(), dict(held.rate_maps)
+        charts = ekf.charts.charts if ekf.charts else ()
+        recentred = (before.chart_versions != now.chart_versions) | (frame.chart_versions != now.chart_versions)
+        for k in np.flatnonzero(recentred).tolist():
+            chart = charts[k]
+            indices = chart.indices
+            if before.chart_versions[k] != now.chart_versions[k]:
+                before_zdd[indices] = chart.in_current_chart(before.chain(indices), before.references[k])[6:]
+            frame_chain = frame.chain(indices)
+            if frame.chart_versions[k] != now.chart_versions[k]:
+                frame_chain = chart.in_current_chart(frame_chain, frame.references[k])
+                frame_zdd[indices] = frame_chain[6:]
+            rate_maps[k] = chart.output_maps(frame_chain[:3], held.estimate.position[indices])[0]
+        change = before_zdd + weight * (now.zdd - before_zdd) - frame_zdd
+        for k, rate_map in rate_maps.items():
+            indices = charts[k].indices
+            change[indices] = rate_map @ change[indices]
+        return change
 
     def frame(self, estimate: Estimate, ekf: MotionEKF, wrenches: dict[str, np.ndarray], arrival_s: float) -> None:
         """A marker frame's estimate: held for the next IMU update, or to :attr:`ready` at once
@@ -134,14 +173,17 @@ class FrameInterpolation:
             or update.run != self._run
             or (update.complete and estimate.stamp_s - update.stamp_s <= _SAME_STAMP_S)
             or estimate.stamp_s - update.stamp_s > self.max_interval_s
-            or update.chart_version != _chart_version(ekf)
         ):
             self._release_filtered()
             self.ready.append(estimate)
             return
-        moving: list[EulerChart] = [c for c in ekf.charts.charts if not c.identity] if ekf.charts else []
-        rate_maps = [(c.indices, c.output_maps(ekf.z[c.indices], estimate.position[c.indices])[0]) for c in moving]
-        self.held.append(_HeldFrame(estimate, update, ekf.zdd.copy(), rate_maps, wrenches, arrival_s))
+        charts = ekf.charts.charts if ekf.charts else ()
+        rate_maps = {
+            k: c.output_maps(ekf.z[c.indices], estimate.position[c.indices])[0]
+            for k, c in enumerate(charts)
+            if not c.identity
+        }
+        self.held.append(_HeldFrame(estimate, update, _FilterState.of(ekf), rate_maps, wrenches, arrival_s))
 
     def expire(self, now_s: float, wait_s: float) -> None:
         """Live, the IMUs silent: frames held longer than ``wait_s`` of arrival clock, as filtered."""
@@ -164,7 +206,3 @@ class FrameInterpolation:
         """A held frame published without interpolation (counted)."""
         self.ready.append(estimate)
         self.published_as_filtered += 1
-
-
-def _chart_version(ekf: MotionEKF) -> int:
-    return ekf.charts.recentred if ekf.charts else 0
