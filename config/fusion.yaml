@@ -168,6 +168,13 @@ fusion_node:
       realign_deg: 8.0
       # Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).
       realign_window_s: 1.0
+    gyro_bias:
+      # Window (s) over which each IMU's integrated gyro is compared with the filter's turn of it, to follow its bias after the calibration (warm-up drift); 0 = off, the calibrated biases kept. (Simulated full body, every bias stepped 0.02 rad/s at 6 s: 0.43 deg RMS from 16 s off, 0.15 deg on; BROAD 02 in a 10 s gap 0.56 -> 0.43 deg.)
+      window_s: 5.0
+      # Fraction of each window's bias estimate applied (0-1].
+      gain: 0.3
+      # Largest change (rad/s) of a gyro bias from its calibrated value; beyond: held there, counted, warned.
+      max_change_rad_s: 0.1
     markers:
       # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.
       zero_is_occluded: false

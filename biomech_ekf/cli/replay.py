@@ -53,8 +53,15 @@ def summary_lines(
         lines.append(
             f"marker frames between IMU updates (output.imu_interpolation_max_s): {stats.frames_interpolated} "
             "published with accelerations interpolated between the IMU updates around them, "
-            f"{stats.held_frames_published_as_filtered} as filtered (no IMU update in time, a reset or a chart "
-            "re-centring in between)"
+            f"{stats.held_frames_published_as_filtered} as filtered (no IMU update in time or a reset in between, "
+            "the end of the recording)"
+        )
+    if stats.gyro_bias_windows:
+        moved = ", ".join(f"{name} {change:.4f}" for name, change in sorted(stats.gyro_bias_change_rad_s.items()))
+        lines.append(
+            f"gyro biases followed (gyro_bias.window_s): {stats.gyro_bias_windows} windows, {stats.gyro_bias_skipped} "
+            f"IMU windows skipped (a gap), {stats.gyro_bias_clamped} held at gyro_bias.max_change_rad_s; change "
+            f"since the calibration (rad/s): {moved}"
         )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:

@@ -193,6 +193,10 @@ class MeasurementModel:
         gravity_local = np.einsum("kji,j->ki", world_rotation, self._gravity)
         return linear, omega, linear_acceleration, gravity_local
 
+    def imu_orientations(self) -> np.ndarray:
+        """A_i A̅_s of every IMU (IMU → world), (s, 3, 3), after any kinematics pass."""
+        return self._placements(self._imu_joint)[:, :3, :3] @ self._imu_rotation
+
     def _indices(self, imus: np.ndarray | None) -> list[int]:
         return list(range(len(self.model.imus))) if imus is None else [int(i) for i in imus]
 

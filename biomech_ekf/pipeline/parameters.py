@@ -21,6 +21,7 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import ROBUST_SCALE_MODES, FilterConfig
 from biomech_ekf.model.resources import config_dir as config_dir  # re-exported
 from biomech_ekf.model.resources import default_model_file as default_model_file  # re-exported
+from biomech_ekf.pipeline.gyro_bias import GyroBiasConfig
 from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.smoothing import SmoothingConfig
@@ -428,6 +429,23 @@ PARAMETERS: tuple[Parameter, ...] = (
         "imu_check.realign_window_s",
         _P.imu_check.realign_window_s,
         "Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).",
+    ),
+    Parameter(
+        "gyro_bias.window_s",
+        _P.gyro_bias.window_s,
+        "Window (s) over which each IMU's integrated gyro is compared with the filter's turn of it, to follow its "
+        "bias after the calibration (warm-up drift); 0 = off, the calibrated biases kept.",
+        allow_zero=True,
+    ),
+    Parameter(
+        "gyro_bias.gain",
+        _P.gyro_bias.gain,
+        "Fraction of each window's bias estimate applied (0-1].",
+    ),
+    Parameter(
+        "gyro_bias.max_change_rad_s",
+        _P.gyro_bias.max_change_rad_s,
+        "Largest change (rad/s) of a gyro bias from its calibrated value; beyond: held there, counted, warned.",
     ),
     Parameter(
         "markers.zero_is_occluded",
@@ -851,6 +869,11 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             mount_tolerance_deg=values["imu_check.mount_tolerance_deg"],
             realign_deg=values["imu_check.realign_deg"],
             realign_window_s=values["imu_check.realign_window_s"],
+        ),
+        gyro_bias=GyroBiasConfig(
+            window_s=values["gyro_bias.window_s"],
+            gain=values["gyro_bias.gain"],
+            max_change_rad_s=values["gyro_bias.max_change_rad_s"],
         ),
         divergence_frames=int(values["divergence.frames"]),
         force_plates=plates,

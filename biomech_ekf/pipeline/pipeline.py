@@ -35,6 +35,7 @@ from biomech_ekf.measurements import (
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.frame_interpolation import FrameInterpolation
+from biomech_ekf.pipeline.gyro_bias import BiasWindowReport, GyroBiasConfig, GyroBiasTracker
 from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement, Realignment
 from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
@@ -76,6 +77,8 @@ class PipelineConfig:
     alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
     # An IMU measuring another segment's rates than its own (while the markers track) is dropped.
     imu_check: ImuCheckConfig = field(default_factory=ImuCheckConfig)
+    # The gyro biases followed after the calibration, from the filter's turns (pipeline/gyro_bias.py).
+    gyro_bias: GyroBiasConfig = field(default_factory=GyroBiasConfig)
     init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
     divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
     divergence_frames: int = 10
@@ -173,6 +176,12 @@ class PipelineStats:
     # output.imu_interpolation_max_s: marker frames held for the next IMU update, by outcome
     frames_interpolated: int = 0
     held_frames_published_as_filtered: int = 0
+    # gyro_bias.window_s (pipeline/gyro_bias.py): windows closed, IMUs skipped in them (a gap, or first
+    # heard within one), IMUs held at max_change_rad_s; per IMU its bias's change since the calibration
+    gyro_bias_windows: int = 0
+    gyro_bias_skipped: int = 0
+    gyro_bias_clamped: int = 0
+    gyro_bias_change_rad_s: dict[str, float] = field(default_factory=dict)
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
     numerical_rejections: int = 0
@@ -209,6 +218,7 @@ class PipelineStats:
             "imus_dropped_as_disagreeing": len(self.dropped_imus),
             "imu_samples_of_dropped_imus": self.dropped_imu_samples,
             "imu_realignments": sum(len(v) for v in self.realigned_imus.values()),
+            "gyro_biases_clamped": self.gyro_bias_clamped,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
@@ -288,6 +298,11 @@ class Pipeline:
         self.gyro_bias = np.zeros((len(model.imus), 3))
         for name, bias in gyro_bias_rad_s.items():
             self.gyro_bias[model.imu_names.index(name)] = bias
+        self._calibrated_gyro_bias = self.gyro_bias.copy()
+        tracking = self.config.gyro_bias.window_s > 0.0 and self.config.variant is not Variant.MARKERS and model.imus
+        self._bias_tracker = (
+            GyroBiasTracker(model, self.measurement_model.pin_model, self.config.gyro_bias) if tracking else None
+        )
         self._imu_clock = self._imu_clock_search(offsets)
         cfg = self.config.filter
         self._marker_std = np.array([cfg.marker_std_overrides_m.get(m.label, cfg.marker_std_m) for m in model.markers])
@@ -665,6 +680,34 @@ class Pipeline:
                 self._process_wrench(source, first)
         return estimates if self.smoother is None else self.smoother.release(estimates)
 
+    def _apply_bias_window(self, window: BiasWindowReport | None) -> None:
+        """A bias window's estimate (pipeline/gyro_bias.py) onto the raw gyro biases: ``b += Cᵀ Δ``
+        (Δ in the IMU's calibrated frame, C its realignment), each bias held within
+        ``gyro_bias.max_change_rad_s`` of its calibrated value (counted)."""
+        if window is None:
+            return
+        self.stats.gyro_bias_windows += 1
+        self.stats.gyro_bias_skipped += window.skipped
+        imus = window.imus
+        raw = np.einsum("kji,kj->ki", self._imu_correction[imus], window.change_rad_s)
+        change = self.gyro_bias[imus] + raw - self._calibrated_gyro_bias[imus]
+        size = np.linalg.norm(change, axis=1)
+        limit = self.config.gyro_bias.max_change_rad_s
+        beyond = size > limit
+        change[beyond] *= (limit / size[beyond])[:, None]
+        self.stats.gyro_bias_clamped += int(beyond.sum())
+        self.gyro_bias[imus] = self._calibrated_gyro_bias[imus] + change
+        for k, imu in enumerate(imus.tolist()):
+            self.stats.gyro_bias_change_rad_s[self.model.imu_names[imu]] = float(min(size[k], limit))
+        for imu in imus[beyond].tolist():
+            spec = self.model.imus[imu]
+            self._warn_once(
+                f"gyro bias clamped {spec.name}",
+                f"IMU '{spec.name}' (frame_id '{spec.frame_id}'): its gyro bias has moved {limit:g} rad/s "
+                "(gyro_bias.max_change_rad_s) from its calibration and is held there: recalibrate it, or "
+                "check its segment's markers",
+            )
+
     def _imus_synchronised(self) -> bool:
         """output.imu_interpolation_max_s in use and the IMUs in use last sampled at one stamp (those
         heard from): a frame between their stamps is interpolated (frame_interpolation.py), so it takes
@@ -926,6 +969,8 @@ class Pipeline:
             turns = np.round((near - z) / (2.0 * np.pi))
             z = np.where(continuous, z + 2.0 * np.pi * turns, z)
         self.ekf.initialise(stamp_s, z)
+        if self._bias_tracker is not None:
+            self._bias_tracker.restart()
         self._resume_near = None
         self.state = FilterState.RUNNING
         self.status_message = (
@@ -996,6 +1041,11 @@ class Pipeline:
             self.stats.sources[sources[position[i]]].gated += 1
         self._imu_check.add_imus(checked.stamp_s, imus, gyro)
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
+        if self._bias_tracker is not None:
+            gated = np.isin(imus, report.gated) | report.rejected_numerics
+            self._bias_tracker.add(self._last_imu_s[imus], imus, gyro, gated)
+            if self._bias_tracker.window_due(stamp_s):
+                self._apply_bias_window(self._bias_tracker.close_window(stamp_s, self.ekf.z))
         if self._interpolation is not None and self.smoother is None:
             # at the stamp with every IMU in use, or with the samples just after a frame (final for it)
             complete = at_s is not None or (checked.stamps_s is None and imus.size == int((~self._dropped_imus).sum()))

@@ -1,0 +1,125 @@
+"""``gyro_bias.*`` (pipeline/gyro_bias.py): a gyro bias that moves after the calibration is followed
+from the filter's turns; a steady one stays where the calibration put it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from pipeline_runs import push_in_arrival_order
+
+from biomech_ekf.errors import ConfigError
+from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline import PipelineConfig, Variant
+from biomech_ekf.pipeline.gyro_bias import GyroBiasConfig
+from biomech_ekf.pipeline.pipeline import Pipeline
+from biomech_ekf.simulation.session import SimulatedSession, SimulationConfig, simulate_session
+
+STEP_S = 2.0
+STEP_RAD_S = np.array([0.012, -0.015, 0.008])  # |b| 0.021 rad/s
+
+
+@pytest.fixture(scope="module")
+def session(rigid_body_model: BodyModel) -> SimulatedSession:
+    config = SimulationConfig(duration_s=36.0, still_s=1.0, onset_s=0.5, seed=5, motion_style="stress")
+    return simulate_session(rigid_body_model, config)
+
+
+def _stepped(session: SimulatedSession) -> SimulatedSession:
+    """Every IMU's bias moved by STEP_RAD_S (its own frame) at STEP_S, after the calibration."""
+    samples = [
+        dataclasses.replace(s, angular_velocity_rad_s=s.angular_velocity_rad_s + STEP_RAD_S * (s.stamp_s >= STEP_S))
+        for s in session.imu_samples
+    ]
+    return dataclasses.replace(session, imu_samples=samples)
+
+
+def _run(model: BodyModel, session: SimulatedSession, bias: GyroBiasConfig, variant: Variant = Variant.FULL):
+    pipeline = Pipeline(model, PipelineConfig(variant=variant, gyro_bias=bias), session.gyro_biases)
+    return push_in_arrival_order(pipeline, session), pipeline
+
+
+def _orientation_error_deg(model: BodyModel, estimates, session: SimulatedSession, from_s: float) -> float:
+    """RMS angle (°) between the estimated and the true orientation of the body (the rigid body's
+    last joint) from ``from_s``."""
+    data = model.create_data()
+    body = model.pin_model.njoints - 1
+    row = {round(float(t), 6): k for k, t in enumerate(session.marker_truth.times)}
+
+    def rotation(z: np.ndarray) -> np.ndarray:
+        pin.forwardKinematics(model.pin_model, data, model.q_from_z(z))
+        return data.oMi[body].rotation.copy()
+
+    angles = [
+        np.linalg.norm(pin.log3(rotation(e.position).T @ rotation(session.marker_truth.z[row[round(e.stamp_s, 6)]])))
+        for e in estimates
+        if e.stamp_s >= from_s
+    ]
+    return float(np.degrees(np.sqrt(np.mean(np.square(angles)))))
+
+
+@pytest.mark.parametrize("variant", [Variant.FULL, Variant.GYRO])
+def test_a_bias_step_after_the_calibration_is_followed(
+    rigid_body_model: BodyModel, session: SimulatedSession, variant: Variant
+) -> None:
+    model = rigid_body_model
+    stepped = _stepped(session)
+    held, off = _run(model, stepped, GyroBiasConfig(window_s=0.0), variant)
+    followed, on = _run(model, stepped, GyroBiasConfig(), variant)
+    truth = np.array([session.gyro_biases[name] for name in model.imu_names]) + STEP_RAD_S
+    assert np.linalg.norm(off.gyro_bias - truth, axis=1).max() > 0.9 * np.linalg.norm(STEP_RAD_S)
+    assert np.linalg.norm(on.gyro_bias - truth, axis=1).max() < 0.25 * np.linalg.norm(STEP_RAD_S)
+    stats = on.stats
+    assert stats.gyro_bias_windows >= 3 and stats.gyro_bias_clamped == 0
+    name = model.imu_names[0]
+    assert stats.gyro_bias_change_rad_s[name] == pytest.approx(np.linalg.norm(STEP_RAD_S), rel=0.3)
+    late = 20.0  # after a few windows
+    assert _orientation_error_deg(model, followed, stepped, late) < 0.7 * _orientation_error_deg(
+        model, held, stepped, late
+    )
+    from biomech_ekf.cli.replay import summary_lines
+    from biomech_ekf.pipeline import diagnostics
+
+    assert any("gyro_bias.window_s" in line for line in summary_lines(on))
+    assert diagnostics.statuses(on)[-1].values["gyro_bias_windows"] == str(stats.gyro_bias_windows)
+
+
+def test_a_steady_bias_stays_calibrated_and_the_estimates_hold(
+    rigid_body_model: BodyModel, session: SimulatedSession
+) -> None:
+    model = rigid_body_model
+    off_estimates, _ = _run(model, session, GyroBiasConfig(window_s=0.0))
+    on_estimates, on = _run(model, session, GyroBiasConfig())
+    truth = np.array([session.gyro_biases[name] for name in model.imu_names])
+    assert np.linalg.norm(on.gyro_bias - truth, axis=1).max() < 0.002  # rad/s
+    before = _orientation_error_deg(model, off_estimates, session, 2.0)
+    after = _orientation_error_deg(model, on_estimates, session, 2.0)
+    assert after < 1.1 * before, (before, after)
+
+
+def test_a_gap_in_an_imu_skips_its_window_and_markers_only_tracks_nothing(
+    rigid_body_model: BodyModel, session: SimulatedSession
+) -> None:
+    model = rigid_body_model
+    gapped = dataclasses.replace(session, imu_samples=[s for s in session.imu_samples if not 7.2 <= s.stamp_s < 7.7])
+    _, pipeline = _run(model, gapped, GyroBiasConfig())
+    assert pipeline.stats.gyro_bias_skipped >= 1
+    _, markers = _run(model, session, GyroBiasConfig(), Variant.MARKERS)
+    assert markers.stats.gyro_bias_windows == 0
+
+
+def test_the_change_is_held_within_its_bound_counted(rigid_body_model: BodyModel, session: SimulatedSession) -> None:
+    model = rigid_body_model
+    _, pipeline = _run(model, _stepped(session), GyroBiasConfig(max_change_rad_s=0.005))
+    truth = np.array([session.gyro_biases[name] for name in model.imu_names])
+    assert np.linalg.norm(pipeline.gyro_bias - truth, axis=1).max() <= 0.005 + 1e-12
+    assert pipeline.stats.gyro_bias_clamped >= 1
+    assert pipeline.stats.robustness()["gyro_biases_clamped"] == pipeline.stats.gyro_bias_clamped
+
+
+@pytest.mark.parametrize("values", [{"window_s": -1.0}, {"gain": 0.0}, {"gain": 1.5}, {"max_change_rad_s": 0.0}])
+def test_a_broken_setting_is_refused_with_what_to_do(values: dict) -> None:
+    with pytest.raises(ConfigError, match="gyro_bias"):
+        GyroBiasConfig(**values)
