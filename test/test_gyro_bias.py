@@ -123,3 +123,27 @@ def test_the_change_is_held_within_its_bound_counted(rigid_body_model: BodyModel
 def test_a_broken_setting_is_refused_with_what_to_do(values: dict) -> None:
     with pytest.raises(ConfigError, match="gyro_bias"):
         GyroBiasConfig(**values)
+
+
+def test_the_turn_and_its_transport_match_the_step_by_step_product_and_the_bias_they_see() -> None:
+    """G = Δ₁ ⋯ Δ_K and M (composed in blocks) equal the sample-by-sample recursion
+    (G ← G Δ, M ← Δᵀ M + I dt), and a small bias b on every rate turns G by exp([M b]×)."""
+    from biomech_ekf.geometry import rotation_exp, rotation_log
+    from biomech_ekf.pipeline.gyro_bias import _BLOCK, _turn_and_transport
+
+    rng = np.random.default_rng(2)
+    K = 3 * _BLOCK
+    t = np.arange(K) * 0.005
+    rates = np.stack([4.0 * np.sin(3.0 * t + p) for p in (0.0, 1.0, 2.0)], axis=1)[None]  # up to 4 rad/s
+    dt = np.full((1, K), 0.005)
+    dt[0, : _BLOCK // 2] = 0.0  # padding at the front is the identity
+    G, M = _turn_and_transport(rates, dt)
+    G_ref, M_ref = np.eye(3), np.zeros((3, 3))
+    for step, h in zip(rotation_exp(rates[0] * dt[0, :, None]), dt[0], strict=True):
+        G_ref, M_ref = G_ref @ step, step.T @ M_ref + np.eye(3) * h
+    np.testing.assert_allclose(G[0], G_ref, atol=1e-12)
+    np.testing.assert_allclose(M[0], M_ref, atol=1e-12)
+    bias = 1e-3 * rng.normal(size=3)
+    G_biased, _ = _turn_and_transport(rates + bias, dt)
+    seen = rotation_log((G[0].T @ G_biased[0])[None])[0]
+    np.testing.assert_allclose(seen, M[0] @ bias, atol=0.02 * np.linalg.norm(M[0] @ bias))

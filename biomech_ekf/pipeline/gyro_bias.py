@@ -24,6 +24,8 @@ realignment, :mod:`imu_check`), the total change from the calibrated bias held w
 
 A window starts at an IMU update and ends at the first IMU update ``window_s`` later: both ends are
 the posterior at an update's stamp, each IMU's turn extrapolated to that stamp from its last sample.
+The samples are kept as they come and integrated when the window closes (about 4 ms for 13 IMUs at
+200 Hz over 5 s, once per window; nothing per sample beyond keeping it).
 An IMU with a gap of more than MAX_SAMPLE_GAP_S in the window, or first heard within it, is skipped
 for it (counted). A reset or
 re-initialisation of the filter starts a new window.
@@ -44,6 +46,10 @@ from biomech_ekf.observation.measurement_model import MeasurementModel
 RIDGE = 0.25
 #: The largest gap between two samples of one IMU that is integrated (longer: the window is skipped).
 MAX_SAMPLE_GAP_S = 0.1
+#: Rows (IMU updates) the window's buffer starts with (doubled when full: 5 s at 200 Hz is 1000).
+_INITIAL_ROWS = 2048
+#: Steps composed together, every block at once, before the blocks are composed in turn.
+_BLOCK = 32
 
 
 @dataclass(frozen=True)
@@ -64,28 +70,33 @@ class GyroBiasConfig:
 
 @dataclass
 class BiasWindowReport:
-    """What one window did: the IMUs it moved and the change applied to each (rad/s, raw frame)."""
+    """What one window found: the IMUs it estimated and the change to apply to each (rad/s, in the
+    IMU's calibrated frame)."""
 
     imus: np.ndarray
     change_rad_s: np.ndarray  # (k, 3)
-    skipped: int  # IMUs not heard from over the window
-    clamped: int  # IMUs whose bias reached max_change_rad_s
+    skipped: int  # IMUs heard from in the window that had a gap in it or were first heard within it
 
 
 class GyroBiasTracker:
-    """Compares each IMU's integrated gyro with the filter's turn of it over windows (module docstring)."""
+    """Compares each IMU's integrated gyro with the filter's turn of it over windows (module docstring).
+
+    The samples of a window are only kept as they come (one list append per IMU update); the turns
+    are integrated when the window closes, every IMU at once."""
 
     def __init__(self, model: BodyModel, pin_model, config: GyroBiasConfig) -> None:
         self.config = config
-        self.model = model
         # Own kinematics data on the filter's model copy (its chart placements move with it).
         self._kinematics = MeasurementModel(model, pin_model=pin_model)
         n = len(model.imus)
-        self._turn = np.tile(np.eye(3), (n, 1, 1))
-        self._transport = np.zeros((n, 3, 3))
-        self._covered_s = np.zeros(n)
-        self._last_s = np.full(n, np.nan)
-        self._last_rate = np.zeros((n, 3))
+        self._n = n
+        # the window's samples, one row per IMU update: stamps (NaN: no sample of that IMU), rates (NaN:
+        # gated, held at the previous rate)
+        self._rows = 0
+        self._stamps = np.full((_INITIAL_ROWS, n), np.nan)
+        self._rates = np.zeros((_INITIAL_ROWS, n, 3))
+        self._last_s = np.full(n, np.nan)  # each IMU's turn is integrated to here (the last window's end)
+        self._last_rate = np.zeros((n, 3))  # ... with this rate there
         self._start_s = np.nan
         self._start_orientation = np.zeros((n, 3, 3))
 
@@ -93,24 +104,29 @@ class GyroBiasTracker:
         """The filter was reset or re-initialised: the next IMU update starts a window."""
         self._start_s = np.nan
         self._last_s[:] = np.nan
+        self._clear()
 
-    def add(self, stamps_s: np.ndarray, imus: np.ndarray, gyro_rad_s: np.ndarray, gated: np.ndarray) -> None:
+    def _clear(self) -> None:
+        self._stamps[: self._rows] = np.nan
+        self._rows = 0
+
+    def add(
+        self, stamps_s: np.ndarray, imus: np.ndarray, gyro_rad_s: np.ndarray, gated: list[int], refused: bool
+    ) -> None:
         """Bias-corrected gyro samples the filter took (calibrated frames), each at its stamp;
-        ``gated``: a mask of those the filter rejected (held at the previous rate)."""
-        rate = np.where(gated[:, None], self._last_rate[imus], gyro_rad_s)
-        self._integrate(imus, stamps_s, rate)
-
-    def _integrate(self, imus: np.ndarray, stamps_s: np.ndarray, rate: np.ndarray) -> None:
-        elapsed = stamps_s - self._last_s[imus]
-        heard = np.isfinite(elapsed) & (elapsed > 0.0) & (elapsed <= MAX_SAMPLE_GAP_S)
-        dt = np.where(heard, elapsed, 0.0)
-        step = rotation_exp(0.5 * (rate + self._last_rate[imus]) * dt[:, None])
-        self._turn[imus] = self._turn[imus] @ step
-        self._transport[imus] = np.transpose(step, (0, 2, 1)) @ self._transport[imus] + np.eye(3) * dt[:, None, None]
-        self._covered_s[imus] += dt
-        later = ~(elapsed <= 0.0)  # a repeated or earlier stamp leaves the IMU where it was
-        self._last_s[imus[later]] = stamps_s[later]
-        self._last_rate[imus[later]] = rate[later]
+        ``gated``: the IMUs whose samples it rejected, ``refused``: the update was refused (both
+        held at the IMU's previous rate)."""
+        if self._rows == self._stamps.shape[0]:  # twice the room
+            self._stamps = np.vstack([self._stamps, np.full_like(self._stamps, np.nan)])
+            self._rates = np.concatenate([self._rates, np.zeros_like(self._rates)])
+        row = self._rows
+        self._stamps[row, imus] = stamps_s
+        self._rates[row, imus] = gyro_rad_s
+        if refused:
+            self._rates[row, imus] = np.nan
+        elif gated:
+            self._rates[row, gated] = np.nan
+        self._rows += 1
 
     def window_due(self, stamp_s: float) -> bool:
         """True when an update at ``stamp_s`` ends a window (or starts the first)."""
@@ -121,22 +137,87 @@ class GyroBiasTracker:
         the window it ends (None for the first), and a new window started."""
         self._kinematics.update_positions(z)
         orientation = self._kinematics.imu_orientations()
-        report = None
-        if np.isfinite(self._start_s):
-            known = np.flatnonzero(np.isfinite(self._last_s))  # each IMU heard from, to the stamp
-            self._integrate(known, np.full(known.size, stamp_s), self._last_rate[known])
-            window_s = stamp_s - self._start_s
-            heard = self._covered_s >= window_s - 1e-9  # every instant integrated: no gap, no late start
-            imus = np.flatnonzero(heard)
-            turn = np.transpose(self._start_orientation[imus], (0, 2, 1)) @ orientation[imus]  # P
-            delta = rotation_log(np.transpose(turn, (0, 2, 1)) @ self._turn[imus])  # log(Pᵀ G)
-            M = self._transport[imus]
-            normal = np.transpose(M, (0, 2, 1)) @ M + (RIDGE * window_s) ** 2 * np.eye(3)
-            estimate = np.linalg.solve(normal, np.einsum("kji,kj->ki", M, delta)[..., None])[..., 0]
-            report = BiasWindowReport(imus, self.config.gain * estimate, int((~heard).sum()), 0)
+        sequences = self._sequences()
+        report = self._estimate(stamp_s, orientation, sequences) if np.isfinite(self._start_s) else None
+        for imu, (stamps, rates) in enumerate(sequences):
+            if stamps.size:  # each IMU heard from goes on from the window's end with its last rate
+                self._last_s[imu] = stamp_s
+                self._last_rate[imu] = rates[-1]
+        self._clear()
         self._start_s = stamp_s
         self._start_orientation = orientation
-        self._turn[:] = np.eye(3)
-        self._transport[:] = 0.0
-        self._covered_s[:] = 0.0
         return report
+
+    def _sequences(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each IMU's (stamps, rates) of the window in order, a gated sample's rate the one before it."""
+        stamps_all, rates_all = self._stamps[: self._rows], self._rates[: self._rows]
+        sequences = []
+        for imu in range(self._n):
+            mine = np.flatnonzero(np.isfinite(stamps_all[:, imu]))
+            stamps = stamps_all[mine, imu]
+            if np.any(np.diff(stamps) < 0.0):  # updates come in stamp order; a window's own stamps may not
+                order = np.argsort(stamps, kind="stable")
+                mine, stamps = mine[order], stamps[order]
+            own = rates_all[mine, imu]
+            held = np.isnan(own[:, 0])
+            if held.any():  # forward fill from the IMU's rate before the window
+                valid = np.where(held, -1, np.arange(own.shape[0]))
+                last = np.maximum.accumulate(valid)
+                own = np.where(last[:, None] >= 0, own[np.maximum(last, 0)], self._last_rate[imu])
+            sequences.append((stamps, own))
+        return sequences
+
+    def _estimate(
+        self, stamp_s: float, orientation: np.ndarray, sequences: list[tuple[np.ndarray, np.ndarray]]
+    ) -> BiasWindowReport:
+        """b̂ = (MᵀM + λ I)⁻¹ Mᵀ log(Pᵀ G) of each IMU with a whole window (module docstring)."""
+        window_s = stamp_s - self._start_s
+        longest = 1 + max(stamps.size for stamps, _ in sequences)
+        length = -(-longest // _BLOCK) * _BLOCK  # padded to whole blocks
+        dt = np.zeros((self._n, length))
+        mean_rate = np.zeros((self._n, length, 3))
+        estimated, skipped = [], 0
+        for imu, (stamps, rates) in enumerate(sequences):
+            if not stamps.size:
+                continue
+            times = np.concatenate([[self._last_s[imu]], stamps, [stamp_s]])
+            steps = np.maximum(np.diff(times), 0.0)  # a repeated stamp adds nothing
+            if not np.isfinite(times[0]) or steps.max() > MAX_SAMPLE_GAP_S:
+                skipped += 1  # first heard within the window, or a gap in it
+                continue
+            every = np.vstack([self._last_rate[imu], rates, rates[-1]])
+            k = steps.size  # right-aligned: the padding before is the identity
+            dt[imu, length - k :] = steps
+            mean_rate[imu, length - k :] = 0.5 * (every[:-1] + every[1:])
+            estimated.append(imu)
+        imus = np.array(estimated, dtype=int)
+        G, M = _turn_and_transport(mean_rate[imus], dt[imus])
+        turn = np.transpose(self._start_orientation[imus], (0, 2, 1)) @ orientation[imus]  # P
+        delta = rotation_log(np.transpose(turn, (0, 2, 1)) @ G)  # log(Pᵀ G)
+        normal = np.transpose(M, (0, 2, 1)) @ M + (RIDGE * window_s) ** 2 * np.eye(3)
+        estimate = np.linalg.solve(normal, np.einsum("kji,kj->ki", M, delta)[..., None])[..., 0]
+        return BiasWindowReport(imus, self.config.gain * estimate, skipped)
+
+
+def _turn_and_transport(mean_rate: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """G = Δ₁ ⋯ Δ_K and M = Σ_k (Δ_{k+1} ⋯ Δ_K)ᵀ dt_k of each IMU, Δ_k = exp([ω̄_k dt_k]×):
+    (m, K, 3) rates and (m, K) steps, K a multiple of _BLOCK → ((m, 3, 3), (m, 3, 3)).
+
+    In blocks of _BLOCK steps: each block's product P_b and transport M_b from its end, every block
+    at once; then M = Σ_b (P_{b+1} ⋯ P_B)ᵀ M_b and G = P_1 ⋯ P_B from the last block (_BLOCK + K/_BLOCK
+    batched products instead of K)."""
+    m, K = dt.shape
+    blocks = K // _BLOCK
+    steps = rotation_exp((mean_rate * dt[..., None]).reshape(-1, 3)).reshape(m, blocks, _BLOCK, 3, 3)
+    dt = dt.reshape(m, blocks, _BLOCK)
+    product = np.tile(np.eye(3), (m, blocks, 1, 1))
+    transport = np.zeros((m, blocks, 3, 3))
+    for i in range(_BLOCK - 1, -1, -1):
+        transport += np.swapaxes(product, -1, -2) * dt[:, :, i, None, None]
+        product = steps[:, :, i] @ product
+    G = np.tile(np.eye(3), (m, 1, 1))
+    M = np.zeros((m, 3, 3))
+    for b in range(blocks - 1, -1, -1):
+        M += np.swapaxes(G, -1, -2) @ transport[:, b]
+        G = product[:, b] @ G
+    return G, M

@@ -1042,8 +1042,7 @@ class Pipeline:
         self._imu_check.add_imus(checked.stamp_s, imus, gyro)
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
         if self._bias_tracker is not None:
-            gated = np.isin(imus, report.gated) | report.rejected_numerics
-            self._bias_tracker.add(self._last_imu_s[imus], imus, gyro, gated)
+            self._bias_tracker.add(self._last_imu_s[imus], imus, gyro, report.gated, report.rejected_numerics)
             if self._bias_tracker.window_due(stamp_s):
                 self._apply_bias_window(self._bias_tracker.close_window(stamp_s, self.ekf.z))
         if self._interpolation is not None and self.smoother is None:
