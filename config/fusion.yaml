@@ -169,7 +169,7 @@ fusion_node:
       # Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).
       realign_window_s: 1.0
     gyro_bias:
-      # Window (s) over which each IMU's integrated gyro is compared with the filter's turn of it, to follow its bias after the calibration (warm-up drift); 0 = off, the calibrated biases kept. (Simulated full body, every bias stepped 0.02 rad/s at 6 s: 0.43 deg RMS from 16 s off, 0.15 deg on; BROAD 02 in a 10 s gap 0.56 -> 0.43 deg.)
+      # Window (s) over which each IMU's integrated gyro is compared with the filter's turn of it, to follow its bias after the calibration (warm-up drift); 0 = off, the calibrated biases kept. (Simulated full body, every bias stepped 0.02 rad/s at 6 s: 0.43 deg RMS from 16 s off, 0.15 deg on; BROAD 02 in a 10 s gap 0.56 -> 0.44 deg.)
       window_s: 5.0
       # Fraction of each window's bias estimate applied (0-1].
       gain: 0.3

@@ -13,7 +13,8 @@ IMU, R(t), follows the markers (its lag offset is the same at both ends while th
 bias-corrected gyro integrated over the same window, ``G = Π exp([ω̄_k]× dt_k)`` (ω̄ the trapezoid
 mean of two samples), carries the bias error. Moving each step's ``exp([b]× dt)`` to the end of the
 product gives ``G ≈ P exp([M b]×)``, ``P = R(t₀)ᵀ R(t₁)``, with the transport
-``M = Σ_k R(t_k → t₁)ᵀ dt_k`` (kept as ``M ← Δᵀ M + I dt`` for each step Δ). So
+``M = Σ_k R(t_k → t₁)ᵀ dt_k`` (the recursion ``M ← Δᵀ M + I dt`` over the steps Δ, composed in
+blocks: :func:`_turn_and_transport`). So
 
     δ = log(Pᵀ G) ≈ M b,        b̂ = (MᵀM + λ I)⁻¹ Mᵀ δ,   λ = (RIDGE · T)²,
 
@@ -27,8 +28,9 @@ the posterior at an update's stamp, each IMU's turn extrapolated to that stamp f
 The samples are kept as they come and integrated when the window closes (about 4 ms for 13 IMUs at
 200 Hz over 5 s, once per window; nothing per sample beyond keeping it).
 An IMU with a gap of more than MAX_SAMPLE_GAP_S in the window, or first heard within it, is skipped
-for it (counted). A reset or
-re-initialisation of the filter starts a new window.
+for it (counted). After a reset or re-initialisation the first window starts SETTLE_S later: the
+posterior right after the IK initialisation is still settling (starting at once, the first window
+moved exact biases by up to 0.0015 rad/s on the simulated gait; 1 s later, by 0.0003).
 """
 
 from __future__ import annotations
@@ -46,6 +48,8 @@ from biomech_ekf.observation.measurement_model import MeasurementModel
 RIDGE = 0.25
 #: The largest gap between two samples of one IMU that is integrated (longer: the window is skipped).
 MAX_SAMPLE_GAP_S = 0.1
+#: The first window starts this long after the filter's (re-)initialisation (its posterior settles).
+SETTLE_S = 1.0
 #: Rows (IMU updates) the window's buffer starts with (doubled when full: 5 s at 200 Hz is 1000).
 _INITIAL_ROWS = 2048
 #: Steps composed together, every block at once, before the blocks are composed in turn.
@@ -99,10 +103,12 @@ class GyroBiasTracker:
         self._last_rate = np.zeros((n, 3))  # ... with this rate there
         self._start_s = np.nan
         self._start_orientation = np.zeros((n, 3, 3))
+        self._first_s = np.nan  # the first IMU update since the (re-)initialisation
 
     def restart(self) -> None:
         """The filter was reset or re-initialised: the next IMU update starts a window."""
         self._start_s = np.nan
+        self._first_s = np.nan
         self._last_s[:] = np.nan
         self._clear()
 
@@ -129,8 +135,13 @@ class GyroBiasTracker:
         self._rows += 1
 
     def window_due(self, stamp_s: float) -> bool:
-        """True when an update at ``stamp_s`` ends a window (or starts the first)."""
-        return bool(np.isnan(self._start_s) or stamp_s - self._start_s >= self.config.window_s)
+        """True when an update at ``stamp_s`` ends a window (or starts the first, SETTLE_S after the
+        first update since the filter's initialisation)."""
+        if np.isnan(self._first_s):
+            self._first_s = stamp_s
+        if np.isnan(self._start_s):
+            return stamp_s - self._first_s >= SETTLE_S
+        return stamp_s - self._start_s >= self.config.window_s
 
     def close_window(self, stamp_s: float, z: np.ndarray) -> BiasWindowReport | None:
         """At an IMU update at ``stamp_s`` with the filter's posterior ``z``: the bias estimate of
