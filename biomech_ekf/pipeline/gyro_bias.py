@@ -112,6 +112,10 @@ class GyroBiasTracker:
         self._last_s[:] = np.nan
         self._clear()
 
+    def restart_imu(self, imu: int) -> None:
+        """An IMU's samples are rotated from now on (a realignment): its window so far is not used."""
+        self._last_s[imu] = np.nan
+
     def _clear(self) -> None:
         self._stamps[: self._rows] = np.nan
         self._rows = 0

@@ -1150,6 +1150,8 @@ class Pipeline:
         turned on its segment), counted and warned."""
         self._imu_correction[found.imu] = found.correction @ self._imu_correction[found.imu]
         self._realigned[found.imu] = True
+        if self._bias_tracker is not None:
+            self._bias_tracker.restart_imu(found.imu)
         spec = self.model.imus[found.imu]
         self.stats.realigned_imus.setdefault(spec.name, []).append((stamp_s, found.angle_deg))
         self._warn_once(
