@@ -147,3 +147,20 @@ def test_the_turn_and_its_transport_match_the_step_by_step_product_and_the_bias_
     G_biased, _ = _turn_and_transport(rates + bias, dt)
     seen = rotation_log((G[0].T @ G_biased[0])[None])[0]
     np.testing.assert_allclose(seen, M[0] @ bias, atol=0.02 * np.linalg.norm(M[0] @ bias))
+
+
+def test_an_imu_saturated_in_a_window_is_skipped_there(rigid_body_model: BodyModel, session: SimulatedSession) -> None:
+    """A rate beyond the gyro's range (gating.gyro_range_rad_s) is unknown: the window skips the IMU
+    rather than read the held rate as a bias."""
+    from biomech_ekf.estimation.ekf import FilterConfig
+
+    model = rigid_body_model
+    speeds = np.array([np.abs(s.angular_velocity_rad_s).max() for s in session.imu_samples])
+    range_rad_s = float(np.quantile(speeds[speeds > 0.5], 0.9))  # the fastest tenth of the motion saturates
+    config = PipelineConfig(filter=FilterConfig(gyro_range_rad_s=range_rad_s), gyro_bias=GyroBiasConfig())
+    pipeline = Pipeline(model, config, session.gyro_biases)
+    push_in_arrival_order(pipeline, session)
+    assert pipeline.stats.saturated_gyro_samples > 0
+    assert pipeline.stats.gyro_bias_skipped >= pipeline.stats.gyro_bias_windows - 1 >= 3
+    truth = np.array([session.gyro_biases[name] for name in model.imu_names])
+    assert np.linalg.norm(pipeline.gyro_bias - truth, axis=1).max() < 0.002

@@ -21,16 +21,19 @@ blocks: :func:`_turn_and_transport`). So
 (an IMU that turns round an axis all window long scarcely observes the bias across it; the ridge
 keeps that direction where it was), and each window moves the IMU's bias by ``gain · Cᵀ b̂`` (C its
 realignment, :mod:`imu_check`), the total change from the calibrated bias held within
-``max_change_rad_s`` (a clamp, counted). Samples the filter gated are held at the previous rate.
+``max_change_rad_s`` (a clamp, counted).
 
 A window starts at an IMU update and ends at the first IMU update ``window_s`` later: both ends are
 the posterior at an update's stamp, each IMU's turn extrapolated to that stamp from its last sample.
 The samples are kept as they come and integrated when the window closes (about 4 ms for 13 IMUs at
 200 Hz over 5 s, once per window; nothing per sample beyond keeping it).
-An IMU with a gap of more than MAX_SAMPLE_GAP_S in the window, or first heard within it, is skipped
-for it (counted). After a reset or re-initialisation the first window starts SETTLE_S later: the
-posterior right after the IK initialisation is still settling (starting at once, the first window
-moved exact biases by up to 0.0015 rad/s on the simulated gait; 1 s later, by 0.0003).
+An IMU with a gap of more than MAX_SAMPLE_GAP_S in the window, first heard within it, realigned
+within it (:mod:`imu_check`) or with a sample clipped or saturated in it (the rate beyond the range
+is unknown: holding or bridging it would read as a bias) is skipped for it (counted). A sample the
+filter gated as a spike is held at the previous rate. After a reset or re-initialisation the first
+window starts SETTLE_S later: the posterior right after the IK initialisation is still settling
+(starting at once, the first window moved exact biases by up to 0.0015 rad/s on the simulated gait;
+1 s later, by 0.0003).
 """
 
 from __future__ import annotations
@@ -104,6 +107,7 @@ class GyroBiasTracker:
         self._start_s = np.nan
         self._start_orientation = np.zeros((n, 3, 3))
         self._first_s = np.nan  # the first IMU update since the (re-)initialisation
+        self._tainted = np.zeros(n, dtype=bool)  # a clipped or saturated sample in this window
 
     def restart(self) -> None:
         """The filter was reset or re-initialised: the next IMU update starts a window."""
@@ -115,6 +119,11 @@ class GyroBiasTracker:
     def restart_imu(self, imu: int) -> None:
         """An IMU's samples are rotated from now on (a realignment): its window so far is not used."""
         self._last_s[imu] = np.nan
+
+    def taint(self, imus: np.ndarray | list[int]) -> None:
+        """These IMUs had a sample clipped or saturated (its true rate unknown, beyond the range):
+        their window is not used."""
+        self._tainted[imus] = True
 
     def _clear(self) -> None:
         self._stamps[: self._rows] = np.nan
@@ -159,6 +168,7 @@ class GyroBiasTracker:
                 self._last_s[imu] = stamp_s
                 self._last_rate[imu] = rates[-1]
         self._clear()
+        self._tainted[:] = False
         self._start_s = stamp_s
         self._start_orientation = orientation
         return report
@@ -197,8 +207,8 @@ class GyroBiasTracker:
                 continue
             times = np.concatenate([[self._last_s[imu]], stamps, [stamp_s]])
             steps = np.maximum(np.diff(times), 0.0)  # a repeated stamp adds nothing
-            if not np.isfinite(times[0]) or steps.max() > MAX_SAMPLE_GAP_S:
-                skipped += 1  # first heard within the window, or a gap in it
+            if not np.isfinite(times[0]) or steps.max() > MAX_SAMPLE_GAP_S or self._tainted[imu]:
+                skipped += 1  # first heard within the window, a gap in it, or a rate beyond the range
                 continue
             every = np.vstack([self._last_rate[imu], rates, rates[-1]])
             k = steps.size  # right-aligned: the padding before is the identity

@@ -1043,6 +1043,8 @@ class Pipeline:
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
         if self._bias_tracker is not None:
             self._bias_tracker.add(self._last_imu_s[imus], imus, gyro, report.gated, report.rejected_numerics)
+            if report.saturated:  # at gating.gyro_range_rad_s
+                self._bias_tracker.taint(imus[np.abs(gyro).max(axis=1) >= self.config.filter.gyro_range_rad_s])
             if self._bias_tracker.window_due(stamp_s):
                 self._apply_bias_window(self._bias_tracker.close_window(stamp_s, self.ekf.z))
         if self._interpolation is not None and self.smoother is None:
@@ -1103,6 +1105,8 @@ class Pipeline:
         for k in np.flatnonzero(in_burst):
             self.stats.clipped_burst_samples += 1
             self._reject(self.stats.sources[sources[k]], "IMU sample in a clipped burst")
+        if self._bias_tracker is not None and (clipped.any() or in_burst.any()):
+            self._bias_tracker.taint([imus[k] for k in np.flatnonzero(clipped | in_burst)])
         finite &= ~clipped & ~in_burst
         if not finite.all():
             keep = np.flatnonzero(finite)
