@@ -25,8 +25,9 @@ realignment, :mod:`imu_check`), the total change from the calibrated bias held w
 
 A window starts at an IMU update and ends at the first IMU update ``window_s`` later: both ends are
 the posterior at an update's stamp, each IMU's turn extrapolated to that stamp from its last sample.
-The samples are kept as they come and integrated when the window closes (about 4 ms for 13 IMUs at
-200 Hz over 5 s, once per window; nothing per sample beyond keeping it).
+The samples are kept as they come; when a window closes, each IMU's turn is integrated at one of the
+IMU updates that follow, one IMU per update (0.3–0.5 ms each for 5 s at 200 Hz; all at once it was
+4–5 ms in one update), and its bias moves then.
 An IMU with a gap of more than MAX_SAMPLE_GAP_S in the window, first heard within it, realigned
 within it (:mod:`imu_check`) or with a sample clipped or saturated in it (the rate beyond the range
 is unknown: holding or bridging it would read as a bias) is skipped for it (counted). A sample the
@@ -77,19 +78,36 @@ class GyroBiasConfig:
 
 @dataclass
 class BiasWindowReport:
-    """What one window found: the IMUs it estimated and the change to apply to each (rad/s, in the
-    IMU's calibrated frame)."""
+    """What a closed window found for the IMUs estimated since the last report: the change to apply
+    to each (rad/s, in the IMU's calibrated frame)."""
 
     imus: np.ndarray
     change_rad_s: np.ndarray  # (k, 3)
-    skipped: int  # IMUs heard from in the window that had a gap in it or were first heard within it
+    skipped: int  # IMUs heard from in the window that had a gap in it, were first heard within it, ...
+    last: bool  # the window's last IMU
+
+
+@dataclass
+class _ClosedWindow:
+    """A window closed and not yet estimated for every IMU (:meth:`GyroBiasTracker.step`)."""
+
+    start_s: float
+    end_s: float
+    start_orientation: np.ndarray  # (s, 3, 3): the posterior's IMU orientations at its ends
+    end_orientation: np.ndarray
+    start_at_s: np.ndarray  # each IMU's turn integrated from here (NaN: first heard within the window)
+    start_rate: np.ndarray  # ... with this rate there
+    tainted: np.ndarray
+    sequences: list[tuple[np.ndarray, np.ndarray]]  # each IMU's (stamps, rates) in the window
+    remaining: list[int]  # IMUs heard from in it, still to estimate
 
 
 class GyroBiasTracker:
     """Compares each IMU's integrated gyro with the filter's turn of it over windows (module docstring).
 
-    The samples of a window are only kept as they come (one list append per IMU update); the turns
-    are integrated when the window closes, every IMU at once."""
+    The samples of a window are only kept as they come (a row of arrays per IMU update); when the
+    window closes, each IMU's turn is integrated at a later IMU update, one IMU per update
+    (:meth:`step`), so no update carries a whole window's work."""
 
     def __init__(self, model: BodyModel, pin_model, config: GyroBiasConfig) -> None:
         self.config = config
@@ -108,12 +126,14 @@ class GyroBiasTracker:
         self._start_orientation = np.zeros((n, 3, 3))
         self._first_s = np.nan  # the first IMU update since the (re-)initialisation
         self._tainted = np.zeros(n, dtype=bool)  # a clipped or saturated sample in this window
+        self._closed: _ClosedWindow | None = None
 
     def restart(self) -> None:
         """The filter was reset or re-initialised: the next IMU update starts a window."""
         self._start_s = np.nan
         self._first_s = np.nan
         self._last_s[:] = np.nan
+        self._closed = None
         self._clear()
 
     def restart_imu(self, imu: int) -> None:
@@ -156,13 +176,25 @@ class GyroBiasTracker:
             return stamp_s - self._first_s >= SETTLE_S
         return stamp_s - self._start_s >= self.config.window_s
 
-    def close_window(self, stamp_s: float, z: np.ndarray) -> BiasWindowReport | None:
-        """At an IMU update at ``stamp_s`` with the filter's posterior ``z``: the bias estimate of
-        the window it ends (None for the first), and a new window started."""
+    def close_window(self, stamp_s: float, z: np.ndarray) -> None:
+        """At an IMU update at ``stamp_s`` with the filter's posterior ``z``: the window it ends
+        is kept for :meth:`step` (none for the first), and a new window started."""
         self._kinematics.update_positions(z)
         orientation = self._kinematics.imu_orientations()
         sequences = self._sequences()
-        report = self._estimate(stamp_s, orientation, sequences) if np.isfinite(self._start_s) else None
+        if np.isfinite(self._start_s):
+            heard = [imu for imu, (stamps, _) in enumerate(sequences) if stamps.size]
+            self._closed = _ClosedWindow(
+                self._start_s,
+                stamp_s,
+                self._start_orientation,
+                orientation,
+                self._last_s.copy(),
+                self._last_rate.copy(),
+                self._tainted.copy(),
+                sequences,
+                heard,
+            )
         for imu, (stamps, rates) in enumerate(sequences):
             if stamps.size:  # each IMU heard from goes on from the window's end with its last rate
                 self._last_s[imu] = stamp_s
@@ -171,7 +203,23 @@ class GyroBiasTracker:
         self._tainted[:] = False
         self._start_s = stamp_s
         self._start_orientation = orientation
-        return report
+
+    def step(self) -> BiasWindowReport | None:
+        """The next IMU's estimate of the last closed window (None when there is none left)."""
+        closed = self._closed
+        if closed is None:
+            return None
+        if not closed.remaining:  # no IMU heard from in it
+            self._closed = None
+            return BiasWindowReport(np.zeros(0, dtype=int), np.zeros((0, 3)), 0, True)
+        imu = closed.remaining.pop(0)
+        last = not closed.remaining
+        if last:
+            self._closed = None
+        change = _estimate(closed, imu, self.config.gain)
+        if change is None:
+            return BiasWindowReport(np.zeros(0, dtype=int), np.zeros((0, 3)), 1, last)
+        return BiasWindowReport(np.array([imu]), change[None], 0, last)
 
     def _sequences(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Each IMU's (stamps, rates) of the window in order, a gated sample's rate the one before it."""
@@ -192,36 +240,28 @@ class GyroBiasTracker:
             sequences.append((stamps, own))
         return sequences
 
-    def _estimate(
-        self, stamp_s: float, orientation: np.ndarray, sequences: list[tuple[np.ndarray, np.ndarray]]
-    ) -> BiasWindowReport:
-        """b̂ = (MᵀM + λ I)⁻¹ Mᵀ log(Pᵀ G) of each IMU with a whole window (module docstring)."""
-        window_s = stamp_s - self._start_s
-        longest = 1 + max(stamps.size for stamps, _ in sequences)
-        length = -(-longest // _BLOCK) * _BLOCK  # padded to whole blocks
-        dt = np.zeros((self._n, length))
-        mean_rate = np.zeros((self._n, length, 3))
-        estimated, skipped = [], 0
-        for imu, (stamps, rates) in enumerate(sequences):
-            if not stamps.size:
-                continue
-            times = np.concatenate([[self._last_s[imu]], stamps, [stamp_s]])
-            steps = np.maximum(np.diff(times), 0.0)  # a repeated stamp adds nothing
-            if not np.isfinite(times[0]) or steps.max() > MAX_SAMPLE_GAP_S or self._tainted[imu]:
-                skipped += 1  # first heard within the window, a gap in it, or a rate beyond the range
-                continue
-            every = np.vstack([self._last_rate[imu], rates, rates[-1]])
-            k = steps.size  # right-aligned: the padding before is the identity
-            dt[imu, length - k :] = steps
-            mean_rate[imu, length - k :] = 0.5 * (every[:-1] + every[1:])
-            estimated.append(imu)
-        imus = np.array(estimated, dtype=int)
-        G, M = _turn_and_transport(mean_rate[imus], dt[imus])
-        turn = np.transpose(self._start_orientation[imus], (0, 2, 1)) @ orientation[imus]  # P
-        delta = rotation_log(np.transpose(turn, (0, 2, 1)) @ G)  # log(Pᵀ G)
-        normal = np.transpose(M, (0, 2, 1)) @ M + (RIDGE * window_s) ** 2 * np.eye(3)
-        estimate = np.linalg.solve(normal, np.einsum("kji,kj->ki", M, delta)[..., None])[..., 0]
-        return BiasWindowReport(imus, self.config.gain * estimate, skipped)
+
+def _estimate(window: _ClosedWindow, imu: int, gain: float) -> np.ndarray | None:
+    """gain · b̂, b̂ = (MᵀM + λ I)⁻¹ Mᵀ log(Pᵀ G), of one IMU over a closed window (module docstring);
+    None when the IMU has no whole window (first heard within it, a gap in it, or a rate beyond the
+    range)."""
+    stamps, rates = window.sequences[imu]
+    times = np.concatenate([[window.start_at_s[imu]], stamps, [window.end_s]])
+    steps = np.maximum(np.diff(times), 0.0)  # a repeated stamp adds nothing
+    if not np.isfinite(times[0]) or steps.max() > MAX_SAMPLE_GAP_S or window.tainted[imu]:
+        return None
+    every = np.vstack([window.start_rate[imu], rates, rates[-1]])
+    length = -(-steps.size // _BLOCK) * _BLOCK  # padded to whole blocks, at the front: the identity
+    dt = np.zeros((1, length))
+    mean_rate = np.zeros((1, length, 3))
+    dt[0, length - steps.size :] = steps
+    mean_rate[0, length - steps.size :] = 0.5 * (every[:-1] + every[1:])
+    G, M = _turn_and_transport(mean_rate, dt)
+    turn = window.start_orientation[imu].T @ window.end_orientation[imu]  # P
+    delta = rotation_log((turn.T @ G[0])[None])[0]  # log(Pᵀ G)
+    window_s = window.end_s - window.start_s
+    normal = M[0].T @ M[0] + (RIDGE * window_s) ** 2 * np.eye(3)
+    return gain * np.linalg.solve(normal, M[0].T @ delta)
 
 
 def _turn_and_transport(mean_rate: np.ndarray, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

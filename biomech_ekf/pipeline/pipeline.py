@@ -681,12 +681,12 @@ class Pipeline:
         return estimates if self.smoother is None else self.smoother.release(estimates)
 
     def _apply_bias_window(self, window: BiasWindowReport | None) -> None:
-        """A bias window's estimate (pipeline/gyro_bias.py) onto the raw gyro biases: ``b += Cᵀ Δ``
+        """A closed bias window's estimate of some IMUs (pipeline/gyro_bias.py) onto the raw gyro biases: ``b += Cᵀ Δ``
         (Δ in the IMU's calibrated frame, C its realignment), each bias held within
         ``gyro_bias.max_change_rad_s`` of its calibrated value (counted)."""
         if window is None:
             return
-        self.stats.gyro_bias_windows += 1
+        self.stats.gyro_bias_windows += int(window.last)
         self.stats.gyro_bias_skipped += window.skipped
         imus = window.imus
         raw = np.einsum("kji,kj->ki", self._imu_correction[imus], window.change_rad_s)
@@ -1046,7 +1046,9 @@ class Pipeline:
             if report.saturated:  # at gating.gyro_range_rad_s
                 self._bias_tracker.taint(imus[np.abs(gyro).max(axis=1) >= self.config.filter.gyro_range_rad_s])
             if self._bias_tracker.window_due(stamp_s):
-                self._apply_bias_window(self._bias_tracker.close_window(stamp_s, self.ekf.z))
+                self._bias_tracker.close_window(stamp_s, self.ekf.z)
+            else:
+                self._apply_bias_window(self._bias_tracker.step())
         if self._interpolation is not None and self.smoother is None:
             # at the stamp with every IMU in use, or with the samples just after a frame (final for it)
             complete = at_s is not None or (checked.stamps_s is None and imus.size == int((~self._dropped_imus).sum()))
