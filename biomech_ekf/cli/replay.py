@@ -60,7 +60,8 @@ def summary_lines(
         moved = ", ".join(f"{name} {change:.4f}" for name, change in sorted(stats.gyro_bias_change_rad_s.items()))
         lines.append(
             f"gyro biases followed (gyro_bias.window_s): {stats.gyro_bias_windows} windows, {stats.gyro_bias_skipped} "
-            f"IMU windows skipped (a gap), {stats.gyro_bias_clamped} held at gyro_bias.max_change_rad_s; change "
+            f"IMU windows skipped (a gap, a clipped sample, a realignment or a late start in it), "
+            f"{stats.gyro_bias_clamped} held at gyro_bias.max_change_rad_s; change "
             f"since the calibration (rad/s): {moved}"
         )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]

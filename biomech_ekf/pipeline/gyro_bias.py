@@ -26,7 +26,7 @@ realignment, :mod:`imu_check`), the total change from the calibrated bias held w
 A window starts at an IMU update and ends at the first IMU update ``window_s`` later: both ends are
 the posterior at an update's stamp, each IMU's turn extrapolated to that stamp from its last sample.
 The samples are kept as they come; when a window closes, each IMU's turn is integrated at one of the
-IMU updates that follow, one IMU per update (0.3–0.5 ms each for 5 s at 200 Hz; all at once it was
+IMU updates that follow, one IMU per update (0.6–0.7 ms each for 5 s at 200 Hz; all at once it was
 4–5 ms in one update), and its bias moves then.
 An IMU with a gap of more than MAX_SAMPLE_GAP_S in the window, first heard within it, realigned
 within it (:mod:`imu_check`) or with a sample clipped or saturated in it (the rate beyond the range
@@ -76,14 +76,12 @@ class GyroBiasConfig:
             )
 
 
-@dataclass
-class BiasWindowReport:
-    """What a closed window found for the IMUs estimated since the last report: the change to apply
-    to each (rad/s, in the IMU's calibrated frame)."""
+@dataclass(frozen=True)
+class BiasEstimate:
+    """A closed window's estimate for one IMU (:meth:`GyroBiasTracker.step`)."""
 
-    imus: np.ndarray
-    change_rad_s: np.ndarray  # (k, 3)
-    skipped: int  # IMUs heard from in the window that had a gap in it, were first heard within it, ...
+    imu: int | None  # None: no IMU was heard from in the window
+    change_rad_s: np.ndarray | None  # (3,), in the IMU's calibrated frame; None: skipped (module docstring)
     last: bool  # the window's last IMU
 
 
@@ -204,22 +202,18 @@ class GyroBiasTracker:
         self._start_s = stamp_s
         self._start_orientation = orientation
 
-    def step(self) -> BiasWindowReport | None:
+    def step(self) -> BiasEstimate | None:
         """The next IMU's estimate of the last closed window (None when there is none left)."""
         closed = self._closed
         if closed is None:
             return None
         if not closed.remaining:  # no IMU heard from in it
             self._closed = None
-            return BiasWindowReport(np.zeros(0, dtype=int), np.zeros((0, 3)), 0, True)
+            return BiasEstimate(None, None, True)
         imu = closed.remaining.pop(0)
-        last = not closed.remaining
-        if last:
+        if not closed.remaining:
             self._closed = None
-        change = _estimate(closed, imu, self.config.gain)
-        if change is None:
-            return BiasWindowReport(np.zeros(0, dtype=int), np.zeros((0, 3)), 1, last)
-        return BiasWindowReport(np.array([imu]), change[None], 0, last)
+        return BiasEstimate(imu, _estimate(closed, imu, self.config.gain), not closed.remaining)
 
     def _sequences(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Each IMU's (stamps, rates) of the window in order, a gated sample's rate the one before it."""

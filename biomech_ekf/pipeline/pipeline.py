@@ -35,7 +35,7 @@ from biomech_ekf.measurements import (
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.frame_interpolation import FrameInterpolation
-from biomech_ekf.pipeline.gyro_bias import BiasWindowReport, GyroBiasConfig, GyroBiasTracker
+from biomech_ekf.pipeline.gyro_bias import BiasEstimate, GyroBiasConfig, GyroBiasTracker
 from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement, Realignment
 from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
@@ -680,26 +680,25 @@ class Pipeline:
                 self._process_wrench(source, first)
         return estimates if self.smoother is None else self.smoother.release(estimates)
 
-    def _apply_bias_window(self, window: BiasWindowReport | None) -> None:
-        """A closed bias window's estimate of some IMUs (pipeline/gyro_bias.py) onto the raw gyro biases: ``b += Cᵀ Δ``
-        (Δ in the IMU's calibrated frame, C its realignment), each bias held within
-        ``gyro_bias.max_change_rad_s`` of its calibrated value (counted)."""
-        if window is None:
+    def _apply_bias_window(self, estimate: BiasEstimate | None) -> None:
+        """One IMU's estimate of a closed bias window (pipeline/gyro_bias.py) onto its raw gyro bias:
+        ``b += Cᵀ Δ`` (Δ in the IMU's calibrated frame, C its realignment), held within
+        ``gyro_bias.max_change_rad_s`` of its calibrated value (counted, warned)."""
+        if estimate is None:
             return
-        self.stats.gyro_bias_windows += int(window.last)
-        self.stats.gyro_bias_skipped += window.skipped
-        imus = window.imus
-        raw = np.einsum("kji,kj->ki", self._imu_correction[imus], window.change_rad_s)
-        change = self.gyro_bias[imus] + raw - self._calibrated_gyro_bias[imus]
-        size = np.linalg.norm(change, axis=1)
+        self.stats.gyro_bias_windows += int(estimate.last)
+        if estimate.change_rad_s is None:
+            self.stats.gyro_bias_skipped += int(estimate.imu is not None)
+            return
+        imu = estimate.imu
+        assert imu is not None  # a change is some IMU's
+        change = self.gyro_bias[imu] + self._imu_correction[imu].T @ estimate.change_rad_s
+        change -= self._calibrated_gyro_bias[imu]
+        size = float(np.linalg.norm(change))
         limit = self.config.gyro_bias.max_change_rad_s
-        beyond = size > limit
-        change[beyond] *= (limit / size[beyond])[:, None]
-        self.stats.gyro_bias_clamped += int(beyond.sum())
-        self.gyro_bias[imus] = self._calibrated_gyro_bias[imus] + change
-        for k, imu in enumerate(imus.tolist()):
-            self.stats.gyro_bias_change_rad_s[self.model.imu_names[imu]] = float(min(size[k], limit))
-        for imu in imus[beyond].tolist():
+        if size > limit:
+            change *= limit / size
+            self.stats.gyro_bias_clamped += 1
             spec = self.model.imus[imu]
             self._warn_once(
                 f"gyro bias clamped {spec.name}",
@@ -707,6 +706,8 @@ class Pipeline:
                 "(gyro_bias.max_change_rad_s) from its calibration and is held there: recalibrate it, or "
                 "check its segment's markers",
             )
+        self.gyro_bias[imu] = self._calibrated_gyro_bias[imu] + change
+        self.stats.gyro_bias_change_rad_s[self.model.imu_names[imu]] = min(size, limit)
 
     def _imus_synchronised(self) -> bool:
         """output.imu_interpolation_max_s in use and the IMUs in use last sampled at one stamp (those
