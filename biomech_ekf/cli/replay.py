@@ -64,6 +64,13 @@ def summary_lines(
             f"{stats.gyro_bias_clamped} held at gyro_bias.max_change_rad_s; change "
             f"since the calibration (rad/s): {moved}"
         )
+    if stats.gyro_alignments:
+        turned = ", ".join(f"{name} {angle:.2f}" for name, angle in sorted(stats.gyro_alignment_deg.items()))
+        lines.append(
+            f"gyro axes aligned to their segments' marker turns (imu_check.gyro_align_window_s): "
+            f"{stats.gyro_alignments} corrections, {stats.gyro_alignments_clamped} held at "
+            f"imu_check.gyro_align_max_deg; turn from the calibrated mount (deg): {turned}"
+        )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
         if c.message_covariance:

@@ -55,6 +55,21 @@ most half of the calibrated mount's), fitted to the pairs of two windows in a ro
 first found it too, or that leaves a quarter of that residual in one window, is a
 :class:`Realignment`: the pipeline rotates the IMU's samples from then on by ``C = A̅_sᵀ exp([δ]×)
 A̅_s`` (IMU frame), and its turns here are those rotated samples' (so a realigned IMU finds δ ≈ 0).
+
+**A gyro whose axes are not where the calibration put them.** The static calibration takes an IMU's
+mount from gravity and the segment's markers at rest; a gyro's own axes can sit a degree or two off
+its accelerometer's (a MEMS chip's cross-axis alignment; BROAD trial 15: the gyro 1.5° off the optical
+body frame, its accelerometer not), and a mount calibrated at rest can be off by tenths of a degree on
+a moving segment. Read at face value, such a gyro turns the segment about a slightly wrong axis: an
+error proportional to the motion, which no bias and no bridge through a marker gap removes. The same
+pairs of turns measure it: over each ``gyro_align_window_s`` the ridge fit above (:func:`mount_turn`)
+of that window's pairs, refitted without the pairs whose residual exceeds
+:data:`_ALIGN_OUTLIER_FACTOR` × the median (a marker blip, a clipped gyro), gives δ with the standard
+deviation along its own axis ``σ √(δ̂ᵀ (N + λI)⁻¹ δ̂)``, ``σ²`` the residual per coordinate and
+``N = Σ (|v|² I − v vᵀ)`` the pairs' information. A δ beyond :data:`_ALIGN_SIGNIFICANT` standard deviations is a
+:class:`GyroAlignment`: ``gyro_align_gain`` of it rotates the IMU's *gyro* samples from then on
+(``D = A̅_sᵀ exp([g δ]×) A̅_s``; the accelerometer's keep the calibrated frame), each window's
+correction on top of the last, within ``gyro_align_max_deg`` of the calibration (pipeline.py).
 """
 
 from __future__ import annotations
@@ -65,7 +80,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.geometry import rotation_angle, rotation_exp, rotation_log
+from biomech_ekf.geometry import rotation_angle, rotation_exp, rotation_log, skew
 from biomech_ekf.model.body_model import BodyModel
 
 #: gyro stamps kept before they are folded into the turns without waiting for a fit
@@ -79,6 +94,17 @@ _MAX_MOUNT_TURN_RAD = 2.5
 #: in one window (healthy IMUs: 0.6 and above)
 _MOUNT_EXPLAINS = 0.5
 _MOUNT_EXPLAINS_AT_ONCE = 0.25
+#: fewest fitted intervals in a gyro alignment window for its estimate
+_MIN_ALIGN_PAIRS = 8
+#: a pair whose residual exceeds this × the window's median residual is left out of the refit
+_ALIGN_OUTLIER_FACTOR = 4.0
+#: a gyro alignment counts when δᵀ C⁻¹ δ exceeds this (χ²(3) at 99.9 %)
+_ALIGN_SIGNIFICANT_CHI2 = 16.27
+#: prior std (rad) of a gyro's axes' turn within one window: keeps a direction the turns scarcely excite
+_ALIGN_PRIOR_RAD = math.radians(5.0)
+#: the markers' noise a segment fit's covariance assumes at least (m): a fit of 3 markers estimates its
+#: own σ from 3 degrees of freedom
+_FIT_NOISE_FLOOR_M = 2e-3
 
 
 @dataclass(frozen=True)
@@ -93,6 +119,9 @@ class ImuCheckConfig:
     mount_tolerance_deg: float = 5.0  # calibrated mounts trusted to this: direction error it explains not counted
     realign_deg: float = 8.0  # an IMU found turned by more on its segment (a slipped strap) is realigned; 0 = off
     realign_window_s: float = 1.0  # stamp time over which a slip is estimated (twice in a row before it counts)
+    gyro_align_window_s: float = 5.0  # stamp time over which a gyro's axes are fitted to its segment's turns; 0 = off
+    gyro_align_gain: float = 1.0  # fraction of each window's gyro alignment applied
+    gyro_align_max_deg: float = 5.0  # largest turn of a gyro's axes from its calibrated mount (beyond: held, counted)
 
     def __post_init__(self) -> None:
         valid = (
@@ -104,13 +133,18 @@ class ImuCheckConfig:
             and 0.0 <= self.mount_tolerance_deg <= 180.0
             and 0.0 <= self.realign_deg <= 90.0
             and self.realign_window_s > self.interval_s
+            and (self.gyro_align_window_s == 0.0 or self.gyro_align_window_s > self.interval_s)
+            and 0.0 < self.gyro_align_gain <= 1.0
+            and 0.0 < self.gyro_align_max_deg <= 90.0
         )
         if not valid:
             raise ConfigError(
                 f"imu_check: window_s {self.window_s} must be >= 0 s, interval_s {self.interval_s} > 0 s, "
                 f"ratio {self.ratio} > 1, min_error_rad_s {self.min_error_rad_s} > 0, max_fit_rms_m "
                 f"{self.max_fit_rms_m} > 0, mount_tolerance_deg {self.mount_tolerance_deg} in [0, 180], realign_deg "
-                f"{self.realign_deg} in [0, 90] and realign_window_s {self.realign_window_s} > interval_s."
+                f"{self.realign_deg} in [0, 90], realign_window_s {self.realign_window_s} > interval_s, "
+                f"gyro_align_window_s {self.gyro_align_window_s} 0 or > interval_s, gyro_align_gain "
+                f"{self.gyro_align_gain} in (0, 1] and gyro_align_max_deg {self.gyro_align_max_deg} in (0, 90]."
             )
 
 
@@ -135,6 +169,18 @@ class Realignment:
     correction: np.ndarray  # C (IMU frame): the samples to use are C ω, C a
     residual_before_rad: float  # mean |φ − v| of the window's turns with the mount as it was
     residual_after_rad: float  # ... with the mount turned
+
+
+@dataclass(frozen=True)
+class GyroAlignment:
+    """A gyro whose axes fit its segment's turns better turned (module docstring): the part of the
+    window's fit to apply now."""
+
+    imu: int
+    angle_deg: float  # the window's fitted turn of the gyro's axes (before the gain)
+    correction: np.ndarray  # D (IMU frame), the gain applied: the gyro samples to use are D ω
+    standard_deviation_deg: float  # of the fitted turn
+    pairs: int  # fitted intervals the estimate is made of (outliers left out)
 
 
 #: Ridge λ on the mount's turn (rad²): a direction the window's turns excite less than a
@@ -165,6 +211,37 @@ def mount_turn(segment_turns: np.ndarray, imu_turns: np.ndarray) -> tuple[np.nda
     return delta, before, after
 
 
+def weighted_turn(
+    segment_turns: np.ndarray, imu_turns: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rotation vector δ (segment frame) minimising ``Σ r_kᵀ W_k r_k + |δ|² / s²``,
+    ``r_k = φ_k − exp([δ]×) v_k``, for the (k, 3) segment turns φ, the IMU's turns v by its calibrated
+    mount and the (k, 3, 3) inverse covariances W of the φ's errors (Gauss–Newton: ``r`` moves by
+    ``[v']× Δ`` for a left step Δ, ``v' = exp([δ]×) v``; s = :data:`_ALIGN_PRIOR_RAD`); its covariance
+    ``(Σ [v']×ᵀ W [v']× + I/s²)⁻¹``, × the whitened residual per degree of freedom where above 1 (the
+    turns fit worse than the markers' noise says: soft tissue, a clock); and each pair's whitened
+    residual ``r_kᵀ W_k r_k``."""
+    delta = np.zeros(3)
+    prior = np.eye(3) / _ALIGN_PRIOR_RAD**2
+    for _ in range(_MOUNT_STEPS):
+        turned = imu_turns @ rotation_exp(delta[None])[0].T
+        residual = segment_turns - turned
+        jacobian = skew(turned)  # ∂r/∂Δ
+        weighted = np.einsum("kji,kjl->kil", jacobian, weights)  # [v']×ᵀ W
+        normal = np.einsum("kij,kjl->il", weighted, jacobian) + prior
+        step = -np.linalg.solve(normal, np.einsum("kij,kj->i", weighted, residual) + prior @ delta)
+        delta = delta + step
+        if np.linalg.norm(step) < 1e-7:
+            break
+    turned = imu_turns @ rotation_exp(delta[None])[0].T
+    residual = segment_turns - turned
+    whitened = np.einsum("ki,kij,kj->k", residual, weights, residual)
+    jacobian = skew(turned)
+    normal = np.einsum("kji,kjl,klm->im", jacobian, weights, jacobian) + prior
+    scale = max(1.0, float(whitened.sum()) / max(3 * len(whitened) - 3, 1))
+    return delta, scale * np.linalg.inv(normal), whitened
+
+
 class ImuDisagreement:
     """The segments' rates from their markers, the IMUs' from their gyros, and the window's errors."""
 
@@ -186,10 +263,13 @@ class ImuDisagreement:
         self._mount_slack = 2.0 * math.sin(math.radians(config.mount_tolerance_deg) / 2.0)
         count = len(model.imus)
         self._imu_turn = np.tile(np.eye(3), (count, 1, 1))  # each IMU's rotation since the last fit
-        self._imu_stamp_s = np.full(count, math.nan)  # its last sample
+        self._imu_stamp_s = np.full(count, math.nan)  # its last sample's stamp ...
+        self._imu_gyro = np.full((count, 3), math.nan)  # ... and rate
+        self._imu_tail = np.tile(np.eye(3), (count, 1, 1))  # its turn from its last sample to the last fit
         self._imu_measured = np.zeros(count, dtype=bool)  # it sent samples since the last fit
         self._pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, IMUs, gyro) not yet in the turns
         self._orientation = np.tile(np.eye(3), (len(segments), 1, 1))
+        self._covariance = np.tile(np.eye(3), (len(segments), 1, 1))  # of each fit's orientation error
         self._fitted = np.zeros(len(segments), dtype=bool)
         self._fit_s = -math.inf
         self._error = np.zeros((count, count))
@@ -203,11 +283,24 @@ class ImuDisagreement:
         self._held = np.zeros_like(self._pairs)  # the previous window's pairs, where they found a turn
         self._held_count = np.zeros(count, dtype=int)
         self._mount_window_start_s = math.nan
+        # the gyro alignment: each IMU's pairs over its window
+        capacity = math.ceil(config.gyro_align_window_s / config.interval_s) + 2
+        self._align_pairs = np.zeros((count, capacity, 2, 3))
+        self._align_weights = np.zeros((count, capacity, 3, 3))  # inverse covariance of each segment turn
+        self._align_count = np.zeros(count, dtype=int)
+        self._align_window_start_s = math.nan
+
+    @property
+    def tracks_mounts(self) -> bool:
+        """Whether the turns' pairs are kept: for a slip (realign_deg) or the gyros' axes (gyro_align_window_s)."""
+        return self.config.realign_deg > 0.0 or self.config.gyro_align_window_s > 0.0
 
     def restart(self) -> None:
         """Forget the window and the last fit (the filter was reset: its clock may have jumped)."""
         self._imu_turn[:] = np.eye(3)
         self._imu_stamp_s[:] = math.nan
+        self._imu_gyro[:] = math.nan
+        self._imu_tail[:] = np.eye(3)
         self._imu_measured[:] = False
         self._pending.clear()
         self._fitted[:] = False
@@ -219,6 +312,12 @@ class ImuDisagreement:
         self._pair_count[:] = 0
         self._held_count[:] = 0
         self._mount_window_start_s = math.nan
+        self._align_count[:] = 0
+        self._align_window_start_s = math.nan
+
+    def restart_imu(self, imu: int) -> None:
+        """Forget one IMU's gyro alignment pairs (its samples were just rotated: a realignment)."""
+        self._align_count[imu] = 0
 
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
         """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``; kept until the
@@ -231,8 +330,10 @@ class ImuDisagreement:
 
     def _integrate(self) -> None:
         """Append the pending samples to each IMU's turn: per sample its rotation since the IMU's
-        previous sample, ``exp([ω]× dt)`` (Rodrigues; dt = 0 where the gap to the previous sample is
-        not in (0, ``interval_s``]), all at once, then each IMU's in stamp order by pairwise products
+        previous sample, ``exp([½ (ω₋ + ω)]× dt)`` (Rodrigues, the trapezoid rule: the rectangle
+        ``exp([ω]× dt)`` puts the turn half a sample late, which at 2–3× the stress motion's speed read
+        as a gyro turned by tenths of a degree; dt = 0 where the gap to the previous sample is not in
+        (0, ``interval_s``]), all at once, then each IMU's in stamp order by pairwise products
         (⌈log₂ k⌉ batched products for k samples, not k; the same rotation to rounding)."""
         if not self._pending:
             return
@@ -249,14 +350,19 @@ class ImuDisagreement:
         previous[first] = self._imu_stamp_s[imus[first]]
         dt = stamps - previous
         dt = np.where(np.isfinite(dt) & (dt > 0.0) & (dt <= self.config.interval_s), dt, 0.0)
+        earlier = np.empty_like(gyro)  # each sample's IMU's previous sample: the trapezoid rule
+        earlier[1:] = gyro[:-1]
+        earlier[first] = self._imu_gyro[imus[first]]
+        rate = np.where((dt > 0.0)[:, None] & np.isfinite(earlier), 0.5 * (earlier + gyro), gyro)
         last = np.ones(imus.size, dtype=bool)
         last[:-1] = first[1:]
         self._imu_stamp_s[imus[last]] = stamps[last]
+        self._imu_gyro[imus[last]] = gyro[last]
         np.logical_or.at(self._imu_measured, imus, dt > 0.0)
         group = np.cumsum(first) - 1  # each sample's IMU group, and its place in it
         place = np.arange(imus.size) - np.flatnonzero(first)[group]
         turns = np.tile(np.eye(3), (int(group[-1]) + 1, int(place.max()) + 1, 1, 1))
-        turns[group, place] = rotation_exp(gyro * dt[:, None])
+        turns[group, place] = rotation_exp(rate * dt[:, None])
         while turns.shape[1] > 1:  # pairwise, keeping the order: (R₁ R₂)(R₃ R₄)…
             if turns.shape[1] % 2:
                 turns = np.concatenate([turns, np.tile(np.eye(3), (turns.shape[0], 1, 1, 1))], axis=1)
@@ -266,18 +372,27 @@ class ImuDisagreement:
 
     def add_markers(
         self, stamp_s: float, indices: np.ndarray, positions_m: np.ndarray
-    ) -> list[Disagreement | Realignment]:
+    ) -> list[Disagreement | Realignment | GyroAlignment]:
         """A marker frame's visible markers (model indices, world positions); at the end of a
         window, the IMUs found disagreeing (then a new window starts), at the end of a slip window
-        the IMUs found turned on their segments."""
+        the IMUs found turned on their segments, at the end of a gyro alignment window the gyros
+        whose axes fit their segments' turns better turned."""
         if self.config.window_s <= 0.0 or stamp_s - self._fit_s < self.config.interval_s:
             return []
         self._integrate()
-        orientation, fitted = self._fit(indices, positions_m)
+        # each IMU's turn from this frame's stamp back to the previous fit's: its last sample's rate
+        # carries it over the time between that sample and the stamp (either way), at both ends
+        lag_s = stamp_s - self._imu_stamp_s
+        tail = np.tile(np.eye(3), (lag_s.size, 1, 1))
+        timed = np.isfinite(lag_s) & (np.abs(lag_s) <= self.config.interval_s) & np.isfinite(self._imu_gyro).all(axis=1)
+        tail[timed] = rotation_exp(self._imu_gyro[timed] * lag_s[timed, None])
+        imu_turn = self._imu_tail.transpose(0, 2, 1) @ self._imu_turn @ tail
+        self._imu_tail = tail
+        orientation, covariance, fitted = self._fit(indices, positions_m)
         interval_s = stamp_s - self._fit_s
         both = fitted & self._fitted
         segment_turn = np.einsum("sji,sjk->sik", self._orientation, orientation)[self._imu_segment]  # R(t₀)ᵀ R(t₁)
-        imu_angle = rotation_angle(self._imu_turn)
+        imu_angle = rotation_angle(imu_turn)
         segment_angle = rotation_angle(segment_turn)
         segment_rate = segment_angle / interval_s
         measured = self._imu_measured
@@ -286,33 +401,44 @@ class ImuDisagreement:
         # IMU j's segment's turn in IMU j's frame, A̅ᵀ R(t₀)ᵀ R(t₁) A̅; the angle of Gᵀ (that) for
         # each IMU's turn G: cos = (tr(Gᵀ X) − 1) / 2, tr(Gᵀ X) = Σ G ∘ X
         expected = self._mount.transpose(0, 2, 1) @ segment_turn @ self._mount
-        cosine = (self._imu_turn.reshape(-1, 9) @ expected.reshape(-1, 9).T - 1.0) / 2.0
+        cosine = (imu_turn.reshape(-1, 9) @ expected.reshape(-1, 9).T - 1.0) / 2.0
         distance = np.arccos(np.clip(cosine, -1.0, 1.0)) - self._mount_slack * imu_angle[:, None]
         self._direction_error += np.where(pairs, np.maximum(distance, 0.0) / interval_s, 0.0)
         self._samples += pairs
-        found: list[Disagreement | Realignment] = []
-        if self.config.realign_deg > 0.0:
+        found: list[Disagreement | Realignment | GyroAlignment] = []
+        if self.tracks_mounts:
             small = np.maximum(segment_angle, imu_angle) < _MAX_MOUNT_TURN_RAD  # their rotation vectors exact
-            found += self._track_mounts(stamp_s, segment_turn, np.diag(pairs) & small)
+            imus = np.flatnonzero(np.diag(pairs) & small)
+            segment = rotation_log(segment_turn[imus])
+            imu = np.einsum("kij,kj->ki", self._mount[imus], rotation_log(imu_turn[imus]))
+            if self.config.realign_deg > 0.0:
+                found += self._track_mounts(stamp_s, imus, segment, imu)
+            if self.config.gyro_align_window_s > 0.0:
+                # the turn's error, right-perturbed: T̂ᵀ e₀ and e₁ of the two fits (segment frames)
+                turn, segments = segment_turn[imus], self._imu_segment[imus]
+                noise = turn.transpose(0, 2, 1) @ self._covariance[segments] @ turn + covariance[segments]
+                found += self._track_alignment(stamp_s, imus, segment, imu, np.linalg.inv(noise))
         self._imu_turn[:] = np.eye(3)
         self._imu_measured[:] = False
-        self._orientation, self._fitted, self._fit_s = orientation, fitted, stamp_s
+        self._orientation, self._covariance, self._fitted, self._fit_s = orientation, covariance, fitted, stamp_s
         if math.isnan(self._window_start_s):
             self._window_start_s = stamp_s
         if stamp_s - self._window_start_s < self.config.window_s:
             return found
         return found + self._verdict()
 
-    def _track_mounts(self, stamp_s: float, segment_turn: np.ndarray, own: np.ndarray) -> list[Realignment]:
-        """Add the interval's turns of the IMUs whose own segment was fitted, both turns below
-        ``_MAX_MOUNT_TURN_RAD`` (``own``); at the end of a slip window, the IMUs found turned on
-        their segments, over two windows in a row or clearly in this one (module docstring). Every
+    def _track_mounts(
+        self, stamp_s: float, imus: np.ndarray, segment: np.ndarray, imu: np.ndarray
+    ) -> list[Realignment]:
+        """Add the interval's turns (rotation vectors in the segment frame: ``segment`` its markers',
+        ``imu`` the gyro's by the calibrated mount) of the IMUs ``imus`` whose own segment was fitted,
+        both turns below ``_MAX_MOUNT_TURN_RAD``; at the end of a slip window, the IMUs found turned
+        on their segments, over two windows in a row or clearly in this one (module docstring). Every
         IMU's pairs start afresh with the next window, a realigned one's in its rotated frame; a
         window that found a turn unconfirmed is held for the next."""
-        imus = np.flatnonzero(own & (self._pair_count < self._pairs.shape[1]))
+        room = self._pair_count[imus] < self._pairs.shape[1]
+        imus, segment, imu = imus[room], segment[room], imu[room]
         if imus.size:
-            segment = rotation_log(segment_turn[imus])
-            imu = np.einsum("kij,kj->ki", self._mount[imus], rotation_log(self._imu_turn[imus]))
             self._pairs[imus, self._pair_count[imus], 0] = segment
             self._pairs[imus, self._pair_count[imus], 1] = imu
             self._pair_count[imus] += 1
@@ -351,9 +477,53 @@ class ImuDisagreement:
         self._mount_window_start_s = math.nan
         return found
 
-    def _fit(self, indices: np.ndarray, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(S, 3, 3) orientation of each IMU segment from its visible markers (weighted Kabsch),
-        and whether it is fitted (at least 3 markers, RMS residual within max_fit_rms_m)."""
+    def _track_alignment(
+        self, stamp_s: float, imus: np.ndarray, segment: np.ndarray, imu: np.ndarray, weight: np.ndarray
+    ) -> list[GyroAlignment]:
+        """Add the interval's turns as :meth:`_track_mounts` does, with the inverse covariance of the
+        segment turn's error (``weight``); at the end of a gyro alignment window, the gyros whose axes
+        are found turned beyond their estimate's noise (module docstring), the gain applied. Every
+        IMU's pairs start afresh with the next window."""
+        room = self._align_count[imus] < self._align_pairs.shape[1]
+        imus, segment, imu, weight = imus[room], segment[room], imu[room], weight[room]
+        self._align_pairs[imus, self._align_count[imus], 0] = segment
+        self._align_pairs[imus, self._align_count[imus], 1] = imu
+        self._align_weights[imus, self._align_count[imus]] = weight
+        self._align_count[imus] += 1
+        if math.isnan(self._align_window_start_s):
+            self._align_window_start_s = stamp_s
+        if stamp_s - self._align_window_start_s < self.config.gyro_align_window_s:
+            return []
+        found = []
+        for index in np.flatnonzero(self._align_count >= _MIN_ALIGN_PAIRS):
+            count = self._align_count[index]
+            estimate = self._alignment(int(index), self._align_pairs[index, :count], self._align_weights[index, :count])
+            if estimate is not None:
+                found.append(estimate)
+        self._align_count[:] = 0
+        self._align_window_start_s = math.nan
+        return found
+
+    def _alignment(self, imu: int, pairs: np.ndarray, weights: np.ndarray) -> GyroAlignment | None:
+        """One IMU's window: the weighted fit, refitted without outliers; None unless significant."""
+        delta, covariance, residual = weighted_turn(pairs[:, 0], pairs[:, 1], weights)
+        kept = residual <= _ALIGN_OUTLIER_FACTOR * np.median(residual) + 1e-12
+        if int(kept.sum()) < _MIN_ALIGN_PAIRS:
+            return None
+        if not kept.all():
+            delta, covariance, _ = weighted_turn(pairs[kept, 0], pairs[kept, 1], weights[kept])
+        if float(delta @ np.linalg.solve(covariance, delta)) < _ALIGN_SIGNIFICANT_CHI2:
+            return None
+        angle = float(np.linalg.norm(delta))
+        std = math.sqrt(float(delta @ covariance @ delta)) / angle  # along its own axis
+        mount = self._mount[imu]
+        correction = mount.T @ rotation_exp(self.config.gyro_align_gain * delta[None])[0] @ mount
+        return GyroAlignment(imu, math.degrees(angle), correction, math.degrees(std), int(kept.sum()))
+
+    def _fit(self, indices: np.ndarray, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(S, 3, 3) orientation of each IMU segment from its visible markers (weighted Kabsch), the
+        covariance ``σ² J⁻¹`` of its error (segment frame, σ not below ``_FIT_NOISE_FLOOR_M``), and
+        whether it is fitted (at least 3 markers, RMS residual within max_fit_rms_m)."""
         world = np.full((self._marker_count + 1, 3), np.nan)  # the last row: padding
         world[indices] = positions_m
         measured = world[self._marker]  # (S, M, 3)
@@ -384,7 +554,10 @@ class ImuDisagreement:
         inverse_trace = np.trace(np.linalg.inv(information[usable]), axis1=1, axis2=2)
         turn_noise_rad_s[usable] = np.sqrt(2.0 * variance[usable] * inverse_trace) / self.config.interval_s
         quiet = turn_noise_rad_s <= 0.5 * self.config.min_error_rad_s
-        return rotation, (count >= 3.0) & (rms <= self.config.max_fit_rms_m) & quiet
+        covariance = np.tile(np.eye(3), (len(count), 1, 1))  # where unusable: never fitted, never weighed
+        floor = np.maximum(variance[usable], _FIT_NOISE_FLOOR_M**2)
+        covariance[usable] = floor[:, None, None] * np.linalg.inv(information[usable])
+        return rotation, covariance, (count >= 3.0) & (rms <= self.config.max_fit_rms_m) & quiet
 
     def _verdict(self) -> list[Disagreement]:
         """The IMUs the window's angle errors report, then the swapped pairs its direction errors

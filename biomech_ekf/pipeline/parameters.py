@@ -431,6 +431,23 @@ PARAMETERS: tuple[Parameter, ...] = (
         "Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).",
     ),
     Parameter(
+        "imu_check.gyro_align_window_s",
+        _P.imu_check.gyro_align_window_s,
+        "Window (s) over which each gyro's turns are fitted to its segment's marker turns, to find its axes off "
+        "the calibrated mount (a gyro chip's own misalignment); 0 = off, the calibrated mount kept for the gyro.",
+        allow_zero=True,
+    ),
+    Parameter(
+        "imu_check.gyro_align_gain",
+        _P.imu_check.gyro_align_gain,
+        "Fraction of each window's significant gyro alignment applied (0-1].",
+    ),
+    Parameter(
+        "imu_check.gyro_align_max_deg",
+        _P.imu_check.gyro_align_max_deg,
+        "Largest turn (deg) of a gyro's axes from its accelerometer's; beyond: held there, counted, warned.",
+    ),
+    Parameter(
         "gyro_bias.window_s",
         _P.gyro_bias.window_s,
         "Window (s) over which each IMU's integrated gyro is compared with the filter's turn of it, to follow its "
@@ -869,6 +886,9 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             mount_tolerance_deg=values["imu_check.mount_tolerance_deg"],
             realign_deg=values["imu_check.realign_deg"],
             realign_window_s=values["imu_check.realign_window_s"],
+            gyro_align_window_s=values["imu_check.gyro_align_window_s"],
+            gyro_align_gain=values["imu_check.gyro_align_gain"],
+            gyro_align_max_deg=values["imu_check.gyro_align_max_deg"],
         ),
         gyro_bias=GyroBiasConfig(
             window_s=values["gyro_bias.window_s"],

@@ -24,6 +24,7 @@ from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.estimation.root_chart import OutputState, RootChart, published_state
 from biomech_ekf.estimation.uncertainty import output_std
+from biomech_ekf.geometry import rotation_exp, rotation_log
 from biomech_ekf.measurements import (
     MILLIMETRE_THRESHOLD,
     Estimate,
@@ -36,7 +37,13 @@ from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLA
 from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline.frame_interpolation import FrameInterpolation
 from biomech_ekf.pipeline.gyro_bias import BiasEstimate, GyroBiasConfig, GyroBiasTracker
-from biomech_ekf.pipeline.imu_check import Disagreement, ImuCheckConfig, ImuDisagreement, Realignment
+from biomech_ekf.pipeline.imu_check import (
+    Disagreement,
+    GyroAlignment,
+    ImuCheckConfig,
+    ImuDisagreement,
+    Realignment,
+)
 from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
@@ -182,6 +189,11 @@ class PipelineStats:
     gyro_bias_skipped: int = 0
     gyro_bias_clamped: int = 0
     gyro_bias_change_rad_s: dict[str, float] = field(default_factory=dict)
+    # imu_check.gyro_align_window_s (imu_check.py): gyro axes turned to fit their segments' turns, corrections
+    # held at gyro_align_max_deg; per IMU the angle (deg) its gyro's axes are turned from its calibrated mount
+    gyro_alignments: int = 0
+    gyro_alignments_clamped: int = 0
+    gyro_alignment_deg: dict[str, float] = field(default_factory=dict)
     resets: int = 0
     divergences: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → re-initialisations
     numerical_rejections: int = 0
@@ -219,6 +231,7 @@ class PipelineStats:
             "imu_samples_of_dropped_imus": self.dropped_imu_samples,
             "imu_realignments": sum(len(v) for v in self.realigned_imus.values()),
             "gyro_biases_clamped": self.gyro_bias_clamped,
+            "gyro_alignments_clamped": self.gyro_alignments_clamped,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
             "joint_chart_recentrings": self.joint_chart_recentrings,
@@ -334,8 +347,10 @@ class Pipeline:
             self._interpolation = FrameInterpolation(
                 model, self.config.force_plates, self.config.imu_interpolation_max_s
             )
-        # per IMU: the rotation its samples get (identity until it is found turned on its segment)
+        # per IMU: the rotation its accelerometer samples get (identity until it is found turned on its
+        # segment) and its gyro samples get (that, and the gyro's axes as its segment's turns put them)
         self._imu_correction = np.tile(np.eye(3), (len(model.imus), 1, 1))
+        self._gyro_correction = self._imu_correction.copy()
         self._realigned = np.zeros(len(model.imus), dtype=bool)
         self._use_imu_coordinates()
         clip = (self.config.clip_gyro_above_rad_s or np.inf, self.config.clip_accel_above_m_s2 or np.inf)
@@ -682,7 +697,7 @@ class Pipeline:
 
     def _apply_bias_window(self, estimate: BiasEstimate | None) -> None:
         """One IMU's estimate of a closed bias window (pipeline/gyro_bias.py) onto its raw gyro bias:
-        ``b += Cᵀ Δ`` (Δ in the IMU's calibrated frame, C its realignment), held within
+        ``b += Cᵀ Δ`` (Δ in the IMU's calibrated frame, C its gyro's rotation), held within
         ``gyro_bias.max_change_rad_s`` of its calibrated value (counted, warned)."""
         if estimate is None:
             return
@@ -692,7 +707,7 @@ class Pipeline:
             return
         imu = estimate.imu
         assert imu is not None  # a change is some IMU's
-        change = self.gyro_bias[imu] + self._imu_correction[imu].T @ estimate.change_rad_s
+        change = self.gyro_bias[imu] + self._gyro_correction[imu].T @ estimate.change_rad_s
         change -= self._calibrated_gyro_bias[imu]
         size = float(np.linalg.norm(change))
         limit = self.config.gyro_bias.max_change_rad_s
@@ -913,6 +928,8 @@ class Pipeline:
         for found in self._imu_check.add_markers(frame.stamp_s, indices, positions):
             if isinstance(found, Realignment):
                 self._realign_imu(found, frame.stamp_s)
+            elif isinstance(found, GyroAlignment):
+                self._align_gyro(found)
             else:
                 self._drop_imu(found, frame.stamp_s)
         if not self.ekf.initialised:
@@ -1142,21 +1159,49 @@ class Pipeline:
         self, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray, covariance: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The samples (bias-corrected gyro, accelerometer) and their noise in each IMU's calibrated
-        frame: ``C ω``, ``C a``, ``blockdiag(C) Σ blockdiag(C)ᵀ`` with C its realignment."""
-        C = self._imu_correction[imus]
-        gyro_rad_s = np.einsum("kij,kj->ki", C, gyro_rad_s)
+        frame: ``D ω``, ``C a``, ``blockdiag(D, C) Σ blockdiag(D, C)ᵀ`` with C its realignment and D
+        that and its gyro's alignment (imu_check.py)."""
+        C, D = self._imu_correction[imus], self._gyro_correction[imus]
+        gyro_rad_s = np.einsum("kij,kj->ki", D, gyro_rad_s)
         accel_m_s2 = np.einsum("kij,kj->ki", C, accel_m_s2)
         d = covariance.shape[1]
         block = np.zeros((imus.size, d, d))
         for start in range(0, d, 3):
-            block[:, start : start + 3, start : start + 3] = C
+            block[:, start : start + 3, start : start + 3] = D if start == 0 else C
         return gyro_rad_s, accel_m_s2, block @ covariance @ block.transpose(0, 2, 1)
+
+    def _align_gyro(self, found: GyroAlignment) -> None:
+        """Turn an IMU's gyro samples from now on by the alignment the IMU check found, the gyro's
+        axes held within ``imu_check.gyro_align_max_deg`` of its accelerometer's (counted, warned)."""
+        imu = found.imu
+        turned = found.correction @ self._gyro_correction[imu]
+        own = rotation_log((turned @ self._imu_correction[imu].T)[None])[0]  # the gyro's turn alone
+        angle = float(np.linalg.norm(own))
+        limit = math.radians(self.config.imu_check.gyro_align_max_deg)
+        spec = self.model.imus[imu]
+        if angle > limit:
+            own *= limit / angle
+            turned = rotation_exp(own[None])[0] @ self._imu_correction[imu]
+            self.stats.gyro_alignments_clamped += 1
+            self._warn_once(
+                f"gyro alignment clamped {spec.name}",
+                f"IMU '{spec.name}' (frame_id '{spec.frame_id}'): its gyro's axes fit its segment's turns "
+                f"{math.degrees(angle):.1f}° from its calibrated mount and are held at "
+                f"{self.config.imu_check.gyro_align_max_deg:g}° (imu_check.gyro_align_max_deg): recalibrate it, "
+                "or check its segment's markers",
+            )
+        self._gyro_correction[imu] = turned
+        self._realigned[imu] = True
+        self.stats.gyro_alignments += 1
+        self.stats.gyro_alignment_deg[spec.name] = math.degrees(min(angle, limit))
 
     def _realign_imu(self, found: Realignment, stamp_s: float) -> None:
         """Rotate an IMU's samples from now on by the realignment the IMU check found (a strap that
         turned on its segment), counted and warned."""
         self._imu_correction[found.imu] = found.correction @ self._imu_correction[found.imu]
+        self._gyro_correction[found.imu] = found.correction @ self._gyro_correction[found.imu]
         self._realigned[found.imu] = True
+        self._imu_check.restart_imu(found.imu)
         if self._bias_tracker is not None:
             self._bias_tracker.restart_imu(found.imu)
         spec = self.model.imus[found.imu]
