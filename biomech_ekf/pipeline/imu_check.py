@@ -287,6 +287,7 @@ class ImuDisagreement:
         capacity = math.ceil(config.gyro_align_window_s / config.interval_s) + 2
         self._align_pairs = np.zeros((count, capacity, 2, 3))
         self._align_weights = np.zeros((count, capacity, 3, 3))  # inverse covariance of each segment turn
+        self._align_queue: list[tuple[int, np.ndarray, np.ndarray]] = []  # closed windows' IMUs still to fit
         self._align_count = np.zeros(count, dtype=int)
         self._align_window_start_s = math.nan
 
@@ -314,10 +315,12 @@ class ImuDisagreement:
         self._mount_window_start_s = math.nan
         self._align_count[:] = 0
         self._align_window_start_s = math.nan
+        self._align_queue.clear()
 
     def restart_imu(self, imu: int) -> None:
         """Forget one IMU's gyro alignment pairs (its samples were just rotated: a realignment)."""
         self._align_count[imu] = 0
+        self._align_queue = [entry for entry in self._align_queue if entry[0] != imu]
 
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
         """Bias-corrected gyro samples (s, 3) of the IMUs ``imus`` at ``stamp_s``; kept until the
@@ -428,19 +431,19 @@ class ImuDisagreement:
         return found + self._verdict()
 
     def _track_mounts(
-        self, stamp_s: float, imus: np.ndarray, segment: np.ndarray, imu: np.ndarray
+        self, stamp_s: float, imus: np.ndarray, segment_turns: np.ndarray, imu_turns: np.ndarray
     ) -> list[Realignment]:
-        """Add the interval's turns (rotation vectors in the segment frame: ``segment`` its markers',
-        ``imu`` the gyro's by the calibrated mount) of the IMUs ``imus`` whose own segment was fitted,
+        """Add the interval's turns (rotation vectors in the segment frame: ``segment_turns`` its markers',
+        ``imu_turns`` the gyro's by the calibrated mount) of the IMUs ``imus`` whose own segment was fitted,
         both turns below ``_MAX_MOUNT_TURN_RAD``; at the end of a slip window, the IMUs found turned
         on their segments, over two windows in a row or clearly in this one (module docstring). Every
         IMU's pairs start afresh with the next window, a realigned one's in its rotated frame; a
         window that found a turn unconfirmed is held for the next."""
         room = self._pair_count[imus] < self._pairs.shape[1]
-        imus, segment, imu = imus[room], segment[room], imu[room]
+        imus, segment_turns, imu_turns = imus[room], segment_turns[room], imu_turns[room]
         if imus.size:
-            self._pairs[imus, self._pair_count[imus], 0] = segment
-            self._pairs[imus, self._pair_count[imus], 1] = imu
+            self._pairs[imus, self._pair_count[imus], 0] = segment_turns
+            self._pairs[imus, self._pair_count[imus], 1] = imu_turns
             self._pair_count[imus] += 1
         if math.isnan(self._mount_window_start_s):
             self._mount_window_start_s = stamp_s
@@ -478,30 +481,39 @@ class ImuDisagreement:
         return found
 
     def _track_alignment(
-        self, stamp_s: float, imus: np.ndarray, segment: np.ndarray, imu: np.ndarray, weight: np.ndarray
+        self, stamp_s: float, imus: np.ndarray, segment_turns: np.ndarray, imu_turns: np.ndarray, weight: np.ndarray
     ) -> list[GyroAlignment]:
         """Add the interval's turns as :meth:`_track_mounts` does, with the inverse covariance of the
-        segment turn's error (``weight``); at the end of a gyro alignment window, the gyros whose axes
-        are found turned beyond their estimate's noise (module docstring), the gain applied. Every
-        IMU's pairs start afresh with the next window."""
+        segment turn's error (``weight``); the gyros of a closed gyro alignment window whose axes are
+        found turned beyond their estimate's noise (module docstring), the gain applied, one IMU fitted
+        per call. Every IMU's pairs start afresh with the next window, and again when it is corrected."""
         room = self._align_count[imus] < self._align_pairs.shape[1]
-        imus, segment, imu, weight = imus[room], segment[room], imu[room], weight[room]
-        self._align_pairs[imus, self._align_count[imus], 0] = segment
-        self._align_pairs[imus, self._align_count[imus], 1] = imu
+        imus, segment_turns, imu_turns, weight = imus[room], segment_turns[room], imu_turns[room], weight[room]
+        self._align_pairs[imus, self._align_count[imus], 0] = segment_turns
+        self._align_pairs[imus, self._align_count[imus], 1] = imu_turns
         self._align_weights[imus, self._align_count[imus]] = weight
         self._align_count[imus] += 1
         if math.isnan(self._align_window_start_s):
             self._align_window_start_s = stamp_s
-        if stamp_s - self._align_window_start_s < self.config.gyro_align_window_s:
-            return []
+        if stamp_s - self._align_window_start_s >= self.config.gyro_align_window_s:
+            # a closed window's IMUs are fitted one per fit that follows (0.3-0.5 ms each), the rest at once
+            # when the next window closes
+            pending, self._align_queue = self._align_queue, []
+            for closed in np.flatnonzero(self._align_count >= _MIN_ALIGN_PAIRS).tolist():
+                pairs = int(self._align_count[closed])
+                self._align_queue.append(
+                    (closed, self._align_pairs[closed, :pairs].copy(), self._align_weights[closed, :pairs].copy())
+                )
+            self._align_count[:] = 0
+            self._align_window_start_s = math.nan
+        else:
+            pending, self._align_queue = self._align_queue[:1], self._align_queue[1:]
         found = []
-        for index in np.flatnonzero(self._align_count >= _MIN_ALIGN_PAIRS):
-            count = self._align_count[index]
-            estimate = self._alignment(int(index), self._align_pairs[index, :count], self._align_weights[index, :count])
+        for queued, queued_pairs, queued_weights in pending:
+            estimate = self._alignment(queued, queued_pairs, queued_weights)
             if estimate is not None:
+                self._align_count[queued] = 0  # its pairs so far are in the frame being corrected
                 found.append(estimate)
-        self._align_count[:] = 0
-        self._align_window_start_s = math.nan
         return found
 
     def _alignment(self, imu: int, pairs: np.ndarray, weights: np.ndarray) -> GyroAlignment | None:
