@@ -126,11 +126,14 @@ fusion_node:
       imu_window_s: 0.003
       # Each IMU's first sample stamped within this after a marker frame, when nearer to the frame than that IMU's previous sample, joins the frame's update (predicted at its own stamp through the plant): the estimate at the frame has the IMU sample nearest it. One IMU source or synchronised IMUs add no latency; unsynchronised ones up to 1 / this hold a frame until each has sent its first sample after it, faster ones until nothing more can come within this. Not in markers only. With output.imu_interpolation_max_s > 0: only while the IMUs are unsynchronised. 0: a frame's estimate has the IMU samples up to its stamp only (s).
       imu_after_frame_s: 0.005
-      # While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is estimated on each window of this much marker time with movement (pipeline/imu_clock.py: each IMU segment's rate from its own markers against its gyro; the median over the IMUs, one clock), every window at first, then one in 5 for the whole session (a drifting clock followed as a line), and added to every IMU stamp, ramped in, once significant. Left as stamped, 5 ms cost the full variant 4.5x its error on the stress motion and 50 ms lost the body. Not in markers only. 0: off, stamps as they come (s).
+      # While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is estimated on each window of this much marker time with movement (pipeline/imu_clock.py: each IMU segment's rate from its own markers against its gyro; the median over each clock's IMUs: imu_clock_groups), every window at first, then one in 5 for the whole session (a drifting clock followed as a line), and added to every IMU stamp, ramped in, once significant. Left as stamped, 5 ms cost the full variant 4.5x its error on the stress motion and 50 ms lost the body. Not in markers only. 0: off, stamps as they come (s).
       # (Measured, docs/benchmarks.md section 6h.)
       imu_clock_window_s: 2.0
       # The IMU clock offset found is applied only from this size and 3 standard errors (of the mean over the windows: from the IMUs' spread, with fewer than 3 IMUs from the windows' own, so after 2 windows): a smaller one is the estimate's resolution, the clocks agree (s).
       imu_clock_min_offset_s: 0.001
+      # Which IMUs share a clock for alignment.imu_clock_window_s: 'stamps' (IMUs whose samples carry the same stamps are one system, its offset found apart from another system's; an IMU sharing its stamps with none has its own) or 'one' (every IMU on one clock, the median over all).
+      # (Full body, the legs' IMUs on a second system 21.3 ms late: 0.039 deg from 7 s, one clock for all 1.05 deg; docs/benchmarks.md 6l.)
+      imu_clock_groups: "stamps"
       # Insert a late measurement by re-filtering from history.
       smooth_lagged_data: false
       # How far back smooth_lagged_data reaches (s).

@@ -11,15 +11,18 @@ from biomech_ekf.pipeline.imu_check import _MAX_PENDING_STAMPS, ImuCheckConfig, 
 
 
 def _sequential_turns(count: int, samples: list[tuple[float, np.ndarray, np.ndarray]], interval_s: float) -> np.ndarray:
-    """R ← R exp([ω]× dt) per sample, one at a time, dt = 0 where not in (0, interval_s]."""
+    """R ← R exp([½ (ω₋ + ω)]× dt) per sample (the trapezoid rule, ω₋ the IMU's previous sample), one
+    at a time, dt = 0 where not in (0, interval_s]."""
     turns = np.tile(np.eye(3), (count, 1, 1))
     last = np.full(count, np.nan)
+    previous = np.full((count, 3), np.nan)
     for stamp, imus, gyro in samples:
         for imu, rate in zip(imus, gyro, strict=True):
             dt = stamp - last[imu]
             dt = dt if np.isfinite(dt) and 0.0 < dt <= interval_s else 0.0
-            last[imu] = stamp
-            turns[imu] = turns[imu] @ rotation_exp((rate * dt)[None])[0]
+            mean = 0.5 * (previous[imu] + rate) if dt > 0.0 else rate
+            last[imu], previous[imu] = stamp, rate
+            turns[imu] = turns[imu] @ rotation_exp((mean * dt)[None])[0]
     return turns
 
 

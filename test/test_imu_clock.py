@@ -95,7 +95,7 @@ def test_rigid_segments_find_a_full_body_clock(full_body_model: BodyModel) -> No
     samples = [s for s in session.imu_samples if 3.5 <= s.stamp_s <= 5.5]
     window, _ = _window_estimate(full_body_model, session, frames, samples)
     assert window is not None
-    median_s, _, imus, _ = window
+    median_s, imus = float(np.median(list(window.values()))), len(window)  # each IMU's own offset
     assert imus >= 10
     assert abs(median_s + IMU_LATE_S) < 1e-3  # measured: 0.2-0.8 ms on 2 s windows
 
@@ -203,7 +203,7 @@ def test_a_window_is_estimated_a_part_per_frame(full_body_model: BodyModel) -> N
             frames += 1
             if measurement.stamp_s >= 2.0 * (len(window_closed_at) + 1):
                 window_closed_at.append(frames)
-        if search.add(measurement) is not None:
+        if search.add(measurement):
             estimated_at.append(frames)
     assert search.windows_still == 0 and search.windows_failed == 0
     assert len(estimated_at) == 2  # the windows ending at 2 and 4 s (the motion starts at 1 s)
@@ -245,3 +245,48 @@ def test_a_drifting_clock_is_followed(rigid: BodyModel) -> None:
     late_deg = _rotation_error_deg(rigid, session, series, 22.0)
     on_time_deg = _rotation_error_deg(rigid, session, on_time, 22.0)
     assert late_deg < 2.0 * on_time_deg + 0.02
+
+
+def _two_systems(full_body_model: BodyModel, late_s: float):
+    """The stress motion with the legs' IMUs (thighs, shanks, feet) on a second system whose stamps are
+    ``late_s`` late (and so never the upper body's), the others on time."""
+    session = simulate_session(
+        full_body_model, SimulationConfig(duration_s=10.0, seed=2, still_s=2.0, motion_style="stress")
+    )
+    legs = {s.frame_id for s in full_body_model.imus if any(k in s.segment for k in ("thigh", "shank", "foot"))}
+    samples = [replace(s, stamp_s=s.stamp_s + late_s) if s.frame_id in legs else s for s in session.imu_samples]
+    samples.sort(key=lambda s: s.stamp_s)
+    return replace(session, imu_samples=samples), legs
+
+
+def test_two_imu_systems_on_their_own_clocks_are_found_apart(full_body_model: BodyModel) -> None:
+    late_s = 0.0213  # off the 5 ms sample grid: the legs' stamps are never the upper body's
+    session, legs = _two_systems(full_body_model, late_s)
+    series, pipeline = _run(full_body_model, session)
+    search = pipeline.imu_clock
+    assert search is not None and len(search.clocks) == 2
+    leg_imus = [i for i, s in enumerate(full_body_model.imus) if s.frame_id in legs]
+    upper_imus = [i for i in range(len(full_body_model.imus)) if i not in leg_imus]
+    assert sorted(search.clocks[0].imus + search.clocks[1].imus) == list(range(len(full_body_model.imus)))
+    assert {tuple(sorted(c.imus)) for c in search.clocks} == {tuple(leg_imus), tuple(upper_imus)}
+    end_s = session.marker_frames[-1].stamp_s
+    assert all(abs(search.offset_at(end_s, i) + late_s) < 1.5e-3 for i in leg_imus)  # measured: 0.1-0.4 ms
+    assert all(abs(search.offset_at(end_s, i)) < 1e-3 for i in upper_imus)
+    assert len(pipeline.stats.imu_clock_offsets_s) == 2
+    assert any("the clock of" in w for w in pipeline.warnings)
+    # one clock for all: the median of 7 on time and 6 late IMUs leaves the legs' samples late
+    one, _ = _run(full_body_model, session, PipelineConfig(alignment=AlignmentConfig(imu_clock_groups="one")))
+    truth = session.truth_series()
+    kinds, groups = full_body_model.coordinate_kinds, full_body_model.coordinate_groups
+
+    def angle_deg(estimate) -> float:
+        result = score(estimate, truth, kinds, groups, mask=estimate.times_s >= 7.0)  # both clocks settled
+        return result.overall("position")
+
+    apart_deg, one_deg = angle_deg(series), angle_deg(one)
+    assert apart_deg < 0.2 * one_deg  # measured from 7 s: 0.039° against 1.05° (on time: 0.028°)
+
+
+def test_an_unknown_clock_grouping_is_refused() -> None:
+    with pytest.raises(ConfigError, match="imu_clock_groups"):
+        AlignmentConfig(imu_clock_groups="each")

@@ -208,7 +208,10 @@ def _imu_clock(pipeline: Pipeline) -> str:
     if math.isnan(stats.imu_clock_offset_s):
         return f"not estimated yet ({passed})"
     verdict = "applied" if stats.imu_clock_offset_applied else "not applied, within the estimate's resolution"
-    return f"{stats.imu_clock_offset_s * 1000.0:+.2f} {verdict} ({stats.imu_clock_windows} windows averaged, {passed})"
+    text = f"{stats.imu_clock_offset_s * 1000.0:+.2f} {verdict} ({stats.imu_clock_windows} windows averaged, {passed})"
+    if stats.imu_clock_offsets_s:
+        text += "; clocks: " + ", ".join(f"{k} {v * 1000.0:+.2f}" for k, v in sorted(stats.imu_clock_offsets_s.items()))
+    return text
 
 
 def summary_lines(entries: Sequence[DiagnosticEntry]) -> list[str]:

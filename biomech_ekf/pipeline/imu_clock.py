@@ -15,8 +15,12 @@ temporal calibration's estimator
 rate from the segment's own markers, no IK; 37 ms of CPU for a full-body window, done over the
 marker frames that follow it, its markers stacked in one, then one IMU per frame, 2–4 ms each):
 
-* a window's δ is the median of the IMUs' own offsets (one IMU system, one clock; IMUs on several
-  clocks need ``calibrate --time-offsets``, which keeps one per IMU), with three or more IMUs its
+* **one clock per IMU system**: IMUs whose samples carry the same stamps (≥ :data:`SHARED_STAMPS`
+  of them, in the first window in which they are heard) are one system on one clock; an IMU that
+  shares its stamps with no other has a clock of its own (``groups="stamps"``, the default;
+  ``"one"``: every IMU on one clock). Two systems (a wireless lower body, a wired upper body) are
+  followed apart: each clock below is one system's;
+* a window's δ is the median of the clock's IMUs' own offsets, with three or more IMUs its
   standard error ``1.2533 · 1.4826 · MAD / √n``;
 * the offset is the mean of the last :data:`TRACKED_WINDOWS` windows' δ, or, once they span
   :data:`TRACKING_MIN_SPAN_S` and the line through them has a slope beyond 3 standard errors (a
@@ -55,10 +59,14 @@ import numpy as np
 
 from biomech_ekf.calibration.rate_correlation import TimeOffsetConfig, rigid_segment_offset, segment_labels
 from biomech_ekf.calibration.windows import ImuData, stack_markers
-from biomech_ekf.errors import CalibrationError
+from biomech_ekf.errors import CalibrationError, ConfigError
 from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
 
+#: Share of an IMU's stamps in a window found among another's that makes them one system (one clock).
+SHARED_STAMPS = 0.9
+#: How IMUs are put on clocks: by their shared stamps, or every IMU on one.
+CLOCK_GROUPS = ("stamps", "one")
 #: Standard errors beyond which an offset is the clocks', not the estimate's noise.
 SIGNIFICANT_STANDARD_ERRORS = 3.0
 #: Fewest IMUs with estimates of their own whose spread gives a window's standard error.
@@ -99,57 +107,28 @@ class ClockEstimate:
     imus: int
     applied: bool
     at_s: float
+    clock: tuple[str, ...] = ()  # the IMUs on this clock (model names)
 
 
-class ImuClockSearch:
-    """Collects windows of measurements and estimates the IMU clock's offset (module docstring)."""
+class _Clock:
+    """One IMU system's clock: its windows' estimates, the offset applied to its IMUs' stamps."""
 
-    def __init__(self, model: BodyModel, gyro_bias_rad_s: np.ndarray, window_s: float, min_offset_s: float) -> None:
-        self.model = model
-        self.window_s = float(window_s)
-        self.min_offset_s = float(min_offset_s)
-        self.config = TimeOffsetConfig(resolution_s=0.001, min_duration_s=0.9 * self.window_s)
-        self.bias = {name: gyro_bias_rad_s[i] for i, name in enumerate(model.imu_names)}  # subtracted per IMU
-        self._frames: list[MarkerFrame] = []
-        # per model IMU: the window's (stamp, gyro) samples with a finite gyro
-        self._samples: dict[int, list[tuple[float, np.ndarray]]] = {}
-        # per model IMU: its segment, and the columns of its markers among all IMU segments' labels
-        segments = [segment_labels(model, name) for name in model.imu_names]
-        self.labels = sorted({label for _, labels in segments for label in labels})
-        column = {label: i for i, label in enumerate(self.labels)}
-        self.segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
-        self._windows: list[tuple[float, float, int, float]] = []  # (δ, its standard error, IMUs, middle stamp)
-        self._skipped = 0  # moving windows passed over since the last one estimated (tracking)
+    def __init__(self, imus: list[int], names: tuple[str, ...], min_offset_s: float) -> None:
+        self.imus = imus
+        self.names = names
+        self.min_offset_s = min_offset_s
+        self.windows: list[tuple[float, float, int, float]] = []  # (δ, its standard error, IMUs, middle stamp)
         # the applied offset: it goes from the first line to the second from the stamp, over the ramp;
         # a line (value, slope, at stamp) is the offset at a stamp t: value + slope (t − at stamp)
-        self._ramp: tuple[_Line, _Line, float] = (_ZERO, _ZERO, math.inf)
-        self.windows_still = 0  # windows passed over: no IMU's segment turned enough
-        self.windows_failed = 0  # windows whose estimate failed (the reasons: last_failure)
-        self.last_failure = ""
-        self.result: ClockEstimate | None = None  # the latest estimate (None before the first window)
-        self._job: _WindowEstimate | None = None  # the last window's estimate, under way
-
-    def _estimating(self) -> bool:
-        """Whether the window just ended is estimated: every one at the start, then one in
-        TRACKING_EVERY (counted from the windows that had movement)."""
-        done = len(self._windows)
-        if done < REFINING_WINDOWS:
-            return True
-        self._skipped += 1
-        if self._skipped < TRACKING_EVERY:
-            return False
-        self._skipped = 0
-        return True
+        self.ramp: tuple[_Line, _Line, float] = (_ZERO, _ZERO, math.inf)
+        self.result: ClockEstimate | None = None
 
     @property
     def applied(self) -> bool:
         return self.result is not None and self.result.applied
 
     def offset_at(self, stamp_s: float) -> float:
-        """The offset (s) to add to an IMU stamp ``stamp_s`` of its clock: the applied estimate (a
-        line in time once the clock drifts), each change ramped in (module docstring); 0 while none
-        is applied."""
-        old, new, at_s = self._ramp
+        old, new, at_s = self.ramp
         before = _value(old, stamp_s)
         if stamp_s <= at_s:
             return before
@@ -158,56 +137,15 @@ class ImuClockSearch:
         return before + (_value(new, stamp_s) - before) * min(1.0, (stamp_s - at_s) / ramp_s)
 
     def restart(self) -> None:
-        """After a filter reset (a clock jump, a re-initialisation): the window under way dropped (its
-        stamps may be from before a jump), the applied offset taken whole from then on (no filter
-        state to ramp it for; a ramp anchored at a stamp would not hold across a jump back)."""
-        self._frames, self._samples, self._job = [], {}, None
-        line = self._ramp[1]
-        self._ramp = (line, line, -math.inf)
+        line = self.ramp[1]
+        self.ramp = (line, line, -math.inf)
 
-    def add(self, measurement: Measurement) -> ClockEstimate | None:
-        """Take one measurement as it came (its stamp unshifted; a marker frame not after the last
-        one is left out); the new estimate when this one ended a window that gave one, else None."""
-        if not math.isfinite(measurement.stamp_s):
-            return None
-        if isinstance(measurement, ImuSample):
-            index = self.model.imu_index_of(measurement.source, measurement.frame_id)
-            gyro = np.asarray(measurement.angular_velocity_rad_s, dtype=float)
-            if index is not None and np.isfinite(gyro).all():
-                self._samples.setdefault(index, []).append((measurement.stamp_s, gyro))
-            return None
-        if not isinstance(measurement, MarkerFrame) or not measurement.labels:
-            return None
-        if self._frames and measurement.stamp_s <= self._frames[-1].stamp_s:
-            return None  # a repeated or out-of-order stamp (the pipeline counts it): no rate from it
-        found = None
-        if self._job is not None:  # one part of the last window's estimate per frame
-            window = self._job.step()
-            if self._job.done:
-                found = self._update(window, measurement.stamp_s)
-        if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
-            if self._job is not None:  # a window shorter than its IMUs: finish the last one now
-                found = self._update(self._job.finish(), measurement.stamp_s)
-            if not self._turned():
-                self.windows_still += 1
-            elif self._estimating():
-                self._job = _WindowEstimate(self, self._frames, self._samples)
-            self._frames, self._samples = [], {}
-        self._frames.append(measurement)
-        return found
-
-    def _update(self, window: tuple[float, float, int, float] | None, at_s: float) -> ClockEstimate | None:
-        """The mean over the windows with the one just estimated (None: it failed, counted), applied
-        or not."""
-        job, self._job = self._job, None
-        if window is None:
-            self.windows_failed += 1
-            self.last_failure = "; ".join(job.refused) if job is not None and job.refused else "no IMU sample"
-            return None
-        self._windows = [*self._windows, window][-TRACKED_WINDOWS:]
-        offsets = np.array([w[0] for w in self._windows])
-        errors = np.array([w[1] for w in self._windows])
-        stamps = np.array([w[3] for w in self._windows])
+    def update(self, window: tuple[float, float, int, float], at_s: float) -> ClockEstimate:
+        """The mean over the windows with the one just estimated, applied or not (module docstring)."""
+        self.windows = [*self.windows, window][-TRACKED_WINDOWS:]
+        offsets = np.array([w[0] for w in self.windows])
+        errors = np.array([w[1] for w in self.windows])
+        stamps = np.array([w[3] for w in self.windows])
         span = stamps - stamps.mean()
         slope = 0.0
         if len(offsets) >= 3 and stamps[-1] - stamps[0] >= TRACKING_MIN_SPAN_S:
@@ -235,11 +173,180 @@ class ImuClockSearch:
         significant = abs(offset) >= self.min_offset_s and abs(offset) >= SIGNIFICANT_STANDARD_ERRORS * error
         applied = self.applied or bool(significant)
         if applied:
-            current: _Line = (self.offset_at(at_s), self._ramp[1][1], at_s)
-            self._ramp = (current, (offset, slope, at_s), at_s)
-        imus = min(w[2] for w in self._windows)
-        self.result = ClockEstimate(offset, error, len(self._windows), imus, applied, at_s)
+            current: _Line = (self.offset_at(at_s), self.ramp[1][1], at_s)
+            self.ramp = (current, (offset, slope, at_s), at_s)
+        imus = min(w[2] for w in self.windows)
+        self.result = ClockEstimate(offset, error, len(self.windows), imus, applied, at_s, self.names)
         return self.result
+
+
+class ImuClockSearch:
+    """Collects windows of measurements and estimates each IMU clock's offset (module docstring)."""
+
+    def __init__(
+        self,
+        model: BodyModel,
+        gyro_bias_rad_s: np.ndarray,
+        window_s: float,
+        min_offset_s: float,
+        groups: str = "stamps",
+    ) -> None:
+        if groups not in CLOCK_GROUPS:
+            raise ConfigError(f"alignment imu_clock_groups = {groups!r}: must be one of {', '.join(CLOCK_GROUPS)}.")
+        self.model = model
+        self.window_s = float(window_s)
+        self.min_offset_s = float(min_offset_s)
+        self.groups = groups
+        self.config = TimeOffsetConfig(resolution_s=0.001, min_duration_s=0.9 * self.window_s)
+        self.bias = {name: gyro_bias_rad_s[i] for i, name in enumerate(model.imu_names)}  # subtracted per IMU
+        self._frames: list[MarkerFrame] = []
+        # per model IMU: the window's (stamp, gyro) samples with a finite gyro
+        self._samples: dict[int, list[tuple[float, np.ndarray]]] = {}
+        # per model IMU: its segment, and the columns of its markers among all IMU segments' labels
+        segments = [segment_labels(model, name) for name in model.imu_names]
+        self.labels = sorted({label for _, labels in segments for label in labels})
+        column = {label: i for i, label in enumerate(self.labels)}
+        self.segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
+        self.clocks: list[_Clock] = []
+        self._clock_of: dict[int, _Clock] = {}  # model IMU → its clock, from the first window it is heard in
+        self._estimated = 0  # windows estimated (the schedule: REFINING_WINDOWS, then one in TRACKING_EVERY)
+        self._skipped = 0  # moving windows passed over since the last one estimated (tracking)
+        self.windows_still = 0  # windows passed over: no IMU's segment turned enough
+        self.windows_failed = 0  # windows whose estimate failed (the reasons: last_failure)
+        self.last_failure = ""
+        self._job: _WindowEstimate | None = None  # the last window's estimate, under way
+
+    @property
+    def result(self) -> ClockEstimate | None:
+        """The latest estimate of the clock with the most IMUs (None before its first window)."""
+        clock = self._main_clock()
+        return None if clock is None else clock.result
+
+    def _main_clock(self) -> _Clock | None:
+        return max(self.clocks, key=lambda c: len(c.imus)) if self.clocks else None
+
+    def _estimating(self) -> bool:
+        """Whether the window just ended is estimated: every one at the start, then one in
+        TRACKING_EVERY (counted from the windows that had movement)."""
+        if self._estimated < REFINING_WINDOWS:
+            return True
+        self._skipped += 1
+        if self._skipped < TRACKING_EVERY:
+            return False
+        self._skipped = 0
+        return True
+
+    @property
+    def applied(self) -> bool:
+        """Whether some clock's offset is applied."""
+        return any(clock.applied for clock in self.clocks)
+
+    def offset_at(self, stamp_s: float, imu: int | None = None) -> float:
+        """The offset (s) to add to a stamp ``stamp_s`` of IMU ``imu``'s clock (None: the clock with the
+        most IMUs): the applied estimate (a line in time once the clock drifts), each change ramped in
+        (module docstring); 0 while none is applied, or for an IMU not on a clock yet."""
+        clock = self._main_clock() if imu is None else self._clock_of.get(imu)
+        return 0.0 if clock is None else clock.offset_at(stamp_s)
+
+    def clock_of(self, imu: int) -> ClockEstimate | None:
+        """The latest estimate of IMU ``imu``'s clock."""
+        clock = self._clock_of.get(imu)
+        return None if clock is None else clock.result
+
+    def restart(self) -> None:
+        """After a filter reset (a clock jump, a re-initialisation): the window under way dropped (its
+        stamps may be from before a jump), each applied offset taken whole from then on (no filter
+        state to ramp it for; a ramp anchored at a stamp would not hold across a jump back)."""
+        self._frames, self._samples, self._job = [], {}, None
+        for clock in self.clocks:
+            clock.restart()
+
+    def add(self, measurement: Measurement) -> list[ClockEstimate]:
+        """Take one measurement as it came (its stamp unshifted; a marker frame not after the last
+        one is left out); the new estimates (one per clock with IMUs in the window) when this one
+        ended a window that gave them, else none."""
+        if not math.isfinite(measurement.stamp_s):
+            return []
+        if isinstance(measurement, ImuSample):
+            index = self.model.imu_index_of(measurement.source, measurement.frame_id)
+            gyro = np.asarray(measurement.angular_velocity_rad_s, dtype=float)
+            if index is not None and np.isfinite(gyro).all():
+                self._samples.setdefault(index, []).append((measurement.stamp_s, gyro))
+            return []
+        if not isinstance(measurement, MarkerFrame) or not measurement.labels:
+            return []
+        if self._frames and measurement.stamp_s <= self._frames[-1].stamp_s:
+            return []  # a repeated or out-of-order stamp (the pipeline counts it): no rate from it
+        found: list[ClockEstimate] = []
+        if self._job is not None:  # one part of the last window's estimate per frame
+            window = self._job.step()
+            if self._job.done:
+                found = self._update(window, measurement.stamp_s)
+        if self._frames and measurement.stamp_s - self._frames[0].stamp_s >= self.window_s:
+            if self._job is not None:  # a window shorter than its IMUs: finish the last one now
+                found = self._update(self._job.finish(), measurement.stamp_s)
+            self._assign_clocks()
+            if not self._turned():
+                self.windows_still += 1
+            elif self._estimating():
+                self._job = _WindowEstimate(self, self._frames, self._samples)
+            self._frames, self._samples = [], {}
+        self._frames.append(measurement)
+        return found
+
+    def _assign_clocks(self) -> None:
+        """Put each IMU first heard in this window on a clock: that of an IMU it shares
+        SHARED_STAMPS of its stamps with (one system), else a new one with the IMUs it shares them
+        with (``groups="one"``: every IMU on the first clock)."""
+        new = sorted(i for i in self._samples if i not in self._clock_of)
+        if not new:
+            return
+        names = self.model.imu_names
+        if self.groups == "one":
+            if not self.clocks:
+                self.clocks.append(_Clock([], (), self.min_offset_s))
+            single = self.clocks[0]
+            for imu in new:
+                single.imus.append(imu)
+                self._clock_of[imu] = single
+            single.names = tuple(names[i] for i in single.imus)
+            return
+        stamps = {i: np.unique(np.round(np.array([t for t, _ in self._samples[i]]) * 1e6)) for i in self._samples}
+
+        def shared(a: int, b: int) -> bool:
+            common = np.intersect1d(stamps[a], stamps[b], assume_unique=True).size
+            return common >= SHARED_STAMPS * min(stamps[a].size, stamps[b].size)
+
+        for imu in new:
+            joined = next((c for c in self.clocks if any(j in stamps and shared(imu, j) for j in c.imus)), None)
+            clock = joined if joined is not None else _Clock([], (), self.min_offset_s)
+            if joined is None:
+                self.clocks.append(clock)
+            clock.imus.append(imu)
+            clock.names = tuple(names[i] for i in clock.imus)
+            self._clock_of[imu] = clock
+
+    def _update(self, window: dict[int, float] | None, at_s: float) -> list[ClockEstimate]:
+        """Each clock's estimate with the window just estimated (None: it failed, counted)."""
+        job, self._job = self._job, None
+        if not window:
+            self.windows_failed += 1
+            self.last_failure = "; ".join(job.refused) if job is not None and job.refused else "no IMU sample"
+            return []
+        self._estimated += 1
+        assert job is not None  # a window comes from a job
+        middle_s = 0.5 * (job.frames[0].stamp_s + job.frames[-1].stamp_s)
+        found = []
+        for clock in self.clocks:
+            own = np.array([window[i] for i in clock.imus if i in window])
+            if not own.size:
+                continue
+            median = float(np.median(own))
+            error = math.nan
+            if own.size >= _MIN_IMUS_FOR_SPREAD:
+                error = 1.2533 * 1.4826 * float(np.median(np.abs(own - median))) / math.sqrt(own.size)
+            found.append(clock.update((median, error, int(own.size), middle_s), at_s))
+        return found
 
     def _turned(self) -> bool:
         """Whether some IMU's gyro varied by the estimator's min_rate_rad_s in the window."""
@@ -265,14 +372,13 @@ class _WindowEstimate:
         self.samples = samples
         self.pending = sorted(samples)
         self.stacked: tuple[np.ndarray, np.ndarray] | None = None
-        self.found: list[float] = []
+        self.found: dict[int, float] = {}  # model IMU → its own offset
         self.refused: list[str] = []
         self.done = False
 
-    def step(self) -> tuple[float, float, int, float] | None:
-        """Do the next part; once done, the window's δ (the IMUs' median), its standard error, the
-        IMUs with estimates of their own and the window's middle stamp (None when none had one:
-        ``refused`` says why)."""
+    def step(self) -> dict[int, float] | None:
+        """Do the next part; once done, each IMU's own offset (None when none had one: ``refused``
+        says why)."""
         if self.stacked is None:
             stamps, positions, _ = stack_markers(self.frames, self.labels)
             self.stacked = (stamps, positions)
@@ -288,22 +394,15 @@ class _WindowEstimate:
                 offset = rigid_segment_offset(
                     name, segment, stamps, positions[:, columns], imu, self.bias[name], self.config
                 )
-                self.found.append(offset.offset_s)
+                self.found[index] = offset.offset_s
             except CalibrationError as exc:
                 self.refused.append(str(exc))
         if self.pending:
             return None
         self.done = True
-        if not self.found:
-            return None
-        own = np.array(self.found)
-        median = float(np.median(own))
-        error = math.nan
-        if own.size >= _MIN_IMUS_FOR_SPREAD:
-            error = 1.2533 * 1.4826 * float(np.median(np.abs(own - median))) / math.sqrt(own.size)
-        return median, error, int(own.size), 0.5 * (self.frames[0].stamp_s + self.frames[-1].stamp_s)
+        return self.found or None
 
-    def finish(self) -> tuple[float, float, int, float] | None:
+    def finish(self) -> dict[int, float] | None:
         """Every remaining part at once."""
         while True:
             window = self.step()

@@ -342,7 +342,8 @@ PARAMETERS: tuple[Parameter, ...] = (
         AlignmentConfig().imu_clock_window_s,
         "While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is "
         "estimated on each window of this much marker time with movement (pipeline/imu_clock.py: each IMU "
-        "segment's rate from its own markers against its gyro; the median over the IMUs, one clock), every window at "
+        "segment's rate from its own markers against its gyro; the median over each clock's IMUs: imu_clock_groups), "
+        "every window at "
         "first, then one in 5 for the whole session (a drifting clock followed as a line), and added to every IMU "
         "stamp, ramped in, once significant. Left as stamped, 5 ms cost the "
         "full variant 4.5x its error on the stress motion and 50 ms lost the body. Not in markers only. 0: off, "
@@ -356,6 +357,13 @@ PARAMETERS: tuple[Parameter, ...] = (
         "windows: from the IMUs' spread, with fewer than 3 IMUs from the windows' own, so after 2 windows): a "
         "smaller one is the estimate's resolution, the clocks agree (s).",
         allow_zero=True,
+    ),
+    Parameter(
+        "alignment.imu_clock_groups",
+        AlignmentConfig().imu_clock_groups,
+        "Which IMUs share a clock for alignment.imu_clock_window_s: 'stamps' (IMUs whose samples carry the same "
+        "stamps are one system, its offset found apart from another system's; an IMU sharing its stamps with none "
+        "has its own) or 'one' (every IMU on one clock, the median over all).",
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),
@@ -876,6 +884,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             imu_after_frame_s=values["alignment.imu_after_frame_s"],
             imu_clock_window_s=values["alignment.imu_clock_window_s"],
             imu_clock_min_offset_s=values["alignment.imu_clock_min_offset_s"],
+            imu_clock_groups=values["alignment.imu_clock_groups"],
         ),
         imu_check=ImuCheckConfig(
             window_s=values["imu_check.window_s"],

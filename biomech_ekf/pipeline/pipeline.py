@@ -211,6 +211,8 @@ class PipelineStats:
     imu_clock_windows: int = 0  # windows of movement averaged into the offset
     imu_clock_windows_still: int = 0
     imu_clock_windows_failed: int = 0
+    # with IMUs on several clocks (alignment.imu_clock_groups): each clock's offset, by its IMUs
+    imu_clock_offsets_s: dict[str, float] = field(default_factory=dict)
     step_time_s: float = float("nan")  # wall time of the last filter step
     marker_rms_residual_m: float = float("nan")
 
@@ -411,21 +413,28 @@ class Pipeline:
         if previous is not None and previous.result is not None:
             return previous
         window_s, min_offset_s = alignment.imu_clock_window_s, alignment.imu_clock_min_offset_s
-        return ImuClockSearch(self.model, self.gyro_bias, window_s, min_offset_s)
+        return ImuClockSearch(self.model, self.gyro_bias, window_s, min_offset_s, alignment.imu_clock_groups)
 
     def _imu_clock_found(self, found: ClockEstimate) -> None:
         """Record the IMU clock offset a window refined, and say once when it is first applied."""
-        self.stats.imu_clock_offset_s = found.offset_s
-        self.stats.imu_clock_offset_applied = found.applied
-        self.stats.imu_clock_windows = found.windows
+        clocks = self._imu_clock.clocks if self._imu_clock is not None else []
+        if len(clocks) > 1:
+            self.stats.imu_clock_offsets_s[_clock_label(found.clock)] = found.offset_s
+        main = self._imu_clock.result if self._imu_clock is not None else None
+        if main is found:
+            self.stats.imu_clock_offset_s = found.offset_s
+            self.stats.imu_clock_offset_applied = found.applied
+            self.stats.imu_clock_windows = found.windows
         if found.applied:
+            which = f"the clock of {_clock_label(found.clock)}" if len(clocks) > 1 else "IMU clock"
             self._warn_once(
-                "imu clock",
-                f"IMU clock {found.offset_s * 1000:+.2f} ± {found.standard_error_s * 1000:.2f} ms off the markers' "
+                f"imu clock {found.clock}",
+                f"{which} {found.offset_s * 1000:+.2f} ± {found.standard_error_s * 1000:.2f} ms off the markers' "
                 f"(median of {found.imus} IMUs, {found.windows} window{'s' if found.windows > 1 else ''} of movement "
                 f"up to {found.at_s:.2f} s): "
-                "added to every IMU stamp from then on, ramped in, refined over the next windows "
-                "(alignment.imu_clock_window_s; calibrate --time-offsets finds one offset per IMU)",
+                f"added to {'its IMUs' if len(clocks) > 1 else 'every IMU'} stamp from then on, ramped in, refined "
+                "over the next windows (alignment.imu_clock_window_s; calibrate --time-offsets finds one offset per "
+                "IMU)",
             )
 
     def reset(self, reason: str = "reset requested") -> None:
@@ -463,16 +472,16 @@ class Pipeline:
         stamp is put on the marker clock first (its IMU's ``time_offset_s``, or the offset the IMU
         clock search found: pipeline/imu_clock.py)."""
         if self._imu_clock is not None:  # it follows the IMU clock for the whole session
-            found = self._imu_clock.add(measurement)
+            for found in self._imu_clock.add(measurement):
+                self._imu_clock_found(found)
             self.stats.imu_clock_windows_still = self._imu_clock.windows_still
             self.stats.imu_clock_windows_failed = self._imu_clock.windows_failed
-            if found is not None:
-                self._imu_clock_found(found)
         if isinstance(measurement, ImuSample):
             if self._imu_time_offset_s is not None:
                 measurement = self._on_marker_clock(measurement)
             elif self._imu_clock is not None and self._imu_clock.applied:
-                offset_s = self._imu_clock.offset_at(measurement.stamp_s)
+                imu = self.model.imu_index_of(measurement.source, measurement.frame_id)
+                offset_s = self._imu_clock.offset_at(measurement.stamp_s, imu) if imu is not None else 0.0
                 measurement = replace(measurement, stamp_s=measurement.stamp_s + offset_s)
         source = self.source_of(measurement)
         counters = self.stats.sources[source]
@@ -1632,3 +1641,8 @@ def _valid_covariances(covariances: np.ndarray) -> np.ndarray:
             & (np.abs(c[:, 2] - c[:, 6]) <= 1e-9 * c[:, 0])
             & (np.abs(c[:, 5] - c[:, 7]) <= 1e-9 * c[:, 4])
         )
+
+
+def _clock_label(names: tuple[str, ...]) -> str:
+    """An IMU clock by its IMUs: ``a`` or ``a+b+c`` (``a+4 more`` beyond three)."""
+    return "+".join(names) if len(names) <= 3 else f"{names[0]}+{len(names) - 1} more"

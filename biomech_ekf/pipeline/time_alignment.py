@@ -64,6 +64,9 @@ class AlignmentConfig:
     # session: pipeline/imu_clock.py; 0 = off), and the smallest offset applied.
     imu_clock_window_s: float = 2.0
     imu_clock_min_offset_s: float = 0.001
+    # "stamps": IMUs sharing their stamps are one system on one clock, each found apart (an IMU that
+    # shares its stamps with none has its own); "one": every IMU on one clock.
+    imu_clock_groups: str = "stamps"
 
     def __post_init__(self) -> None:
         for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
@@ -90,6 +93,11 @@ class AlignmentConfig:
             raise ConfigError(
                 f"alignment imu_clock_min_offset_s = {self.imu_clock_min_offset_s}: must be in [0, 1) s; "
                 "e.g. 0.001 leaves an IMU clock less than 1 ms off the markers' as stamped."
+            )
+        if self.imu_clock_groups not in ("stamps", "one"):
+            raise ConfigError(
+                f"alignment imu_clock_groups = {self.imu_clock_groups!r}: must be 'stamps' (IMUs sharing their "
+                "stamps share a clock, each system's offset found apart) or 'one' (every IMU on one clock)."
             )
         if self.jump_confirm_messages < 1:
             raise ConfigError(
