@@ -131,7 +131,7 @@ fusion_node:
       imu_clock_window_s: 2.0
       # The IMU clock offset found is applied only from this size and 3 standard errors (of the mean over the windows: from the IMUs' spread, with fewer than 3 IMUs from the windows' own, so after 2 windows): a smaller one is the estimate's resolution, the clocks agree (s).
       imu_clock_min_offset_s: 0.001
-      # Which IMUs share a clock for alignment.imu_clock_window_s: 'stamps' (IMUs whose samples carry the same stamps are one system, its offset found apart from another system's; an IMU sharing its stamps with none has its own) or 'one' (every IMU on one clock, the median over all).
+      # Which IMUs share a clock for alignment.imu_clock_window_s: 'stamps' (IMUs whose samples carry the same stamps are one system, its offset found apart from another system's; the IMUs sharing their stamps with no other are on one clock together) or 'one' (every IMU on one clock, the median over all).
       # (Full body, the legs' IMUs on a second system 21.3 ms late: 0.039 deg from 7 s, one clock for all 1.05 deg; docs/benchmarks.md 6l.)
       imu_clock_groups: "stamps"
       # Insert a late measurement by re-filtering from history.

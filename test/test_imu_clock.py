@@ -290,3 +290,15 @@ def test_two_imu_systems_on_their_own_clocks_are_found_apart(full_body_model: Bo
 def test_an_unknown_clock_grouping_is_refused() -> None:
     with pytest.raises(ConfigError, match="imu_clock_groups"):
         AlignmentConfig(imu_clock_groups="each")
+
+
+def test_unsynchronised_imus_of_one_system_share_one_clock(full_body_model: BodyModel) -> None:
+    """IMUs each at its own phase share no stamps: they are one clock together, not one each (one IMU's
+    offset alone is too noisy: on time, one clock each applied −3.75 ms to some of them)."""
+    session = simulate_session(
+        full_body_model, SimulationConfig(duration_s=4.5, seed=1, still_s=1.0, imu_phase_spread_s=0.004)
+    )
+    search = ImuClockSearch(full_body_model, np.zeros((len(full_body_model.imus), 3)), 2.0, 0.001)
+    for measurement in sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s):
+        search.add(measurement)
+    assert len(search.clocks) == 1 and sorted(search.clocks[0].imus) == list(range(len(full_body_model.imus)))

@@ -16,10 +16,13 @@ rate from the segment's own markers, no IK; 37 ms of CPU for a full-body window,
 marker frames that follow it, its markers stacked in one, then one IMU per frame, 2–4 ms each):
 
 * **one clock per IMU system**: IMUs whose samples carry the same stamps (≥ :data:`SHARED_STAMPS`
-  of them, in the first window in which they are heard) are one system on one clock; an IMU that
-  shares its stamps with no other has a clock of its own (``groups="stamps"``, the default;
-  ``"one"``: every IMU on one clock). Two systems (a wireless lower body, a wired upper body) are
-  followed apart: each clock below is one system's;
+  of them, in the first window in which they are heard) are one system on one clock; the IMUs that
+  share their stamps with no other are on one clock together (unsynchronised IMUs, each sampled at
+  its own phase, are most often one system's; alone, one IMU's offset is too noisy to apply:
+  full body, 13 unsynchronised IMUs on time, one clock each applied −3.75 ms to some and took the
+  full variant from 0.023° to 0.14°) (``groups="stamps"``, the default; ``"one"``: every IMU on
+  one clock). Two systems (a wireless lower body, a wired upper body) are followed apart: each
+  clock below is one system's;
 * a window's δ is the median of the clock's IMUs' own offsets, with three or more IMUs its
   standard error ``1.2533 · 1.4826 · MAD / √n``;
 * the offset is the mean of the last :data:`TRACKED_WINDOWS` windows' δ, or, once they span
@@ -209,6 +212,7 @@ class ImuClockSearch:
         self.segments = [(segment, np.array([column[lb] for lb in labels], dtype=int)) for segment, labels in segments]
         self.clocks: list[_Clock] = []
         self._clock_of: dict[int, _Clock] = {}  # model IMU → its clock, from the first window it is heard in
+        self._unshared: _Clock | None = None  # the IMUs that share their stamps with no other IMU
         self._estimated = 0  # windows estimated (the schedule: REFINING_WINDOWS, then one in TRACKING_EVERY)
         self._skipped = 0  # moving windows passed over since the last one estimated (tracking)
         self.windows_still = 0  # windows passed over: no IMU's segment turned enough
@@ -295,21 +299,13 @@ class ImuClockSearch:
         return found
 
     def _assign_clocks(self) -> None:
-        """Put each IMU first heard in this window on a clock: that of an IMU it shares
-        SHARED_STAMPS of its stamps with (one system), else a new one with the IMUs it shares them
-        with (``groups="one"``: every IMU on the first clock)."""
+        """Put each IMU first heard in this window on a clock (``groups="stamps"``): that of the IMUs
+        it shares SHARED_STAMPS of its stamps with (one system), a new one for IMUs first heard
+        together that share them, and the IMUs that share their stamps with no other on one clock
+        together (unsynchronised IMUs of one system, each at its own phase: an IMU's offset alone is
+        too noisy to be its clock's; ``groups="one"``: every IMU there)."""
         new = sorted(i for i in self._samples if i not in self._clock_of)
         if not new:
-            return
-        names = self.model.imu_names
-        if self.groups == "one":
-            if not self.clocks:
-                self.clocks.append(_Clock([], (), self.min_offset_s))
-            single = self.clocks[0]
-            for imu in new:
-                single.imus.append(imu)
-                self._clock_of[imu] = single
-            single.names = tuple(names[i] for i in single.imus)
             return
         stamps = {i: np.unique(np.round(np.array([t for t, _ in self._samples[i]]) * 1e6)) for i in self._samples}
 
@@ -317,14 +313,36 @@ class ImuClockSearch:
             common = np.intersect1d(stamps[a], stamps[b], assume_unique=True).size
             return common >= SHARED_STAMPS * min(stamps[a].size, stamps[b].size)
 
+        systems = [c for c in self.clocks if c is not self._unshared]
+        clusters: list[list[int]] = []
         for imu in new:
-            joined = next((c for c in self.clocks if any(j in stamps and shared(imu, j) for j in c.imus)), None)
-            clock = joined if joined is not None else _Clock([], (), self.min_offset_s)
-            if joined is None:
+            joined = None
+            if self.groups == "stamps":
+                joined = next((c for c in systems if any(j in stamps and shared(imu, j) for j in c.imus)), None)
+            if joined is not None:
+                self._join(joined, imu)
+                continue
+            cluster = next((c for c in clusters if self.groups == "stamps" and shared(imu, c[0])), None)
+            if cluster is None:
+                clusters.append([imu])
+            else:
+                cluster.append(imu)
+        for cluster in clusters:
+            if len(cluster) >= 2:
+                clock = _Clock([], (), self.min_offset_s)
                 self.clocks.append(clock)
-            clock.imus.append(imu)
-            clock.names = tuple(names[i] for i in clock.imus)
-            self._clock_of[imu] = clock
+            else:
+                if self._unshared is None:
+                    self._unshared = _Clock([], (), self.min_offset_s)
+                    self.clocks.append(self._unshared)
+                clock = self._unshared
+            for imu in cluster:
+                self._join(clock, imu)
+
+    def _join(self, clock: _Clock, imu: int) -> None:
+        clock.imus.append(imu)
+        clock.names = tuple(self.model.imu_names[i] for i in clock.imus)
+        self._clock_of[imu] = clock
 
     def _update(self, window: dict[int, float] | None, at_s: float) -> list[ClockEstimate]:
         """Each clock's estimate with the window just estimated (None: it failed, counted)."""

@@ -362,8 +362,8 @@ PARAMETERS: tuple[Parameter, ...] = (
         "alignment.imu_clock_groups",
         AlignmentConfig().imu_clock_groups,
         "Which IMUs share a clock for alignment.imu_clock_window_s: 'stamps' (IMUs whose samples carry the same "
-        "stamps are one system, its offset found apart from another system's; an IMU sharing its stamps with none "
-        "has its own) or 'one' (every IMU on one clock, the median over all).",
+        "stamps are one system, its offset found apart from another system's; the IMUs sharing their stamps with no "
+        "other are on one clock together) or 'one' (every IMU on one clock, the median over all).",
     ),
     Parameter("alignment.smooth_lagged_data", False, "Insert a late measurement by re-filtering from history."),
     Parameter("alignment.history_length_s", 0.5, "How far back smooth_lagged_data reaches (s)."),

@@ -64,8 +64,8 @@ class AlignmentConfig:
     # session: pipeline/imu_clock.py; 0 = off), and the smallest offset applied.
     imu_clock_window_s: float = 2.0
     imu_clock_min_offset_s: float = 0.001
-    # "stamps": IMUs sharing their stamps are one system on one clock, each found apart (an IMU that
-    # shares its stamps with none has its own); "one": every IMU on one clock.
+    # "stamps": IMUs sharing their stamps are one system on one clock, each found apart (those sharing
+    # their stamps with no other are on one clock together); "one": every IMU on one clock.
     imu_clock_groups: str = "stamps"
 
     def __post_init__(self) -> None:
