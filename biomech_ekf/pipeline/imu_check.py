@@ -62,14 +62,18 @@ its accelerometer's (a MEMS chip's cross-axis alignment; BROAD trial 15: the gyr
 body frame, its accelerometer not), and a mount calibrated at rest can be off by tenths of a degree on
 a moving segment. Read at face value, such a gyro turns the segment about a slightly wrong axis: an
 error proportional to the motion, which no bias and no bridge through a marker gap removes. The same
-pairs of turns measure it: over each ``gyro_align_window_s`` the ridge fit above (:func:`mount_turn`)
-of that window's pairs, refitted without the pairs whose residual exceeds
-:data:`_ALIGN_OUTLIER_FACTOR` × the median (a marker blip, a clipped gyro), gives δ with the standard
-deviation along its own axis ``σ √(δ̂ᵀ (N + λI)⁻¹ δ̂)``, ``σ²`` the residual per coordinate and
-``N = Σ (|v|² I − v vᵀ)`` the pairs' information. A δ beyond :data:`_ALIGN_SIGNIFICANT` standard deviations is a
-:class:`GyroAlignment`: ``gyro_align_gain`` of it rotates the IMU's *gyro* samples from then on
-(``D = A̅_sᵀ exp([g δ]×) A̅_s``; the accelerometer's keep the calibrated frame), each window's
-correction on top of the last, within ``gyro_align_max_deg`` of the calibration (pipeline.py).
+pairs of turns measure it (:func:`weighted_turn`): each pair weighted by the inverse covariance of its
+segment turn (``T̂ᵀ Σ₀ T̂ + Σ₁`` of the two marker fits' ``σ² J⁻¹``, σ not below
+:data:`_FIT_NOISE_FLOOR_M`: an arm's few markers leave the turn about its long axis uncertain, and
+their residuals underestimate it), the gyro's turns kept in its calibrated frame, the last
+:data:`_ALIGN_MEMORY_S` of them. At the end of each ``gyro_align_window_s`` the gyro's turn δ is fitted
+to them all, and again without the pairs whose whitened residual exceeds :data:`_ALIGN_OUTLIER_FACTOR`
+× the median (a marker blip, a clipped gyro). Where δ differs from the turn applied so far by more
+than its noise (χ²(3) 99.9 % on the difference, with δ's covariance C), ``gyro_align_gain`` of the
+difference is applied: a :class:`GyroAlignment` rotates the IMU's *gyro* samples from then on
+(``D = A̅_sᵀ exp([δ]×) A̅_s`` in all; the accelerometer's keep the calibrated frame), held within
+``gyro_align_max_deg`` (counted). The estimate refines as the turns accumulate; one window's alone
+over- or undershot by a few tenths of a degree.
 """
 
 from __future__ import annotations
@@ -96,6 +100,8 @@ _MOUNT_EXPLAINS = 0.5
 _MOUNT_EXPLAINS_AT_ONCE = 0.25
 #: fewest fitted intervals in a gyro alignment window for its estimate
 _MIN_ALIGN_PAIRS = 8
+#: the gyro alignment is fitted to the pairs of this much stamp time at most (s)
+_ALIGN_MEMORY_S = 30.0
 #: a pair whose residual exceeds this × the window's median residual is left out of the refit
 _ALIGN_OUTLIER_FACTOR = 4.0
 #: a gyro alignment counts when δᵀ C⁻¹ δ exceeds this (χ²(3) at 99.9 %)
@@ -177,10 +183,11 @@ class GyroAlignment:
     window's fit to apply now."""
 
     imu: int
-    angle_deg: float  # the window's fitted turn of the gyro's axes (before the gain)
-    correction: np.ndarray  # D (IMU frame), the gain applied: the gyro samples to use are D ω
+    angle_deg: float  # the gyro's axes' turn from the calibrated mount, this change applied
+    correction: np.ndarray  # the change of D (IMU frame): the gyro samples to use are this times those used so far
     standard_deviation_deg: float  # of the fitted turn
     pairs: int  # fitted intervals the estimate is made of (outliers left out)
+    clamped: bool = False  # held at gyro_align_max_deg
 
 
 #: Ridge λ on the mount's turn (rad²): a direction the window's turns excite less than a
@@ -283,12 +290,16 @@ class ImuDisagreement:
         self._held = np.zeros_like(self._pairs)  # the previous window's pairs, where they found a turn
         self._held_count = np.zeros(count, dtype=int)
         self._mount_window_start_s = math.nan
-        # the gyro alignment: each IMU's pairs over its window
-        capacity = math.ceil(config.gyro_align_window_s / config.interval_s) + 2
+        # the gyro alignment: each IMU's last pairs (a ring; its turns in the calibrated gyro frame), and
+        # the turn applied to it so far (segment frame)
+        capacity = math.ceil(_ALIGN_MEMORY_S / config.interval_s)
         self._align_pairs = np.zeros((count, capacity, 2, 3))
         self._align_weights = np.zeros((count, capacity, 3, 3))  # inverse covariance of each segment turn
         self._align_queue: list[tuple[int, np.ndarray, np.ndarray]] = []  # closed windows' IMUs still to fit
-        self._align_count = np.zeros(count, dtype=int)
+        self._align_count = np.zeros(count, dtype=int)  # pairs held (at most capacity)
+        self._align_next = np.zeros(count, dtype=int)  # where the next goes
+        self._align_fresh = np.zeros(count, dtype=int)  # pairs since the IMU's last window
+        self._align_applied = np.zeros((count, 3))  # rotation vector of the turn applied (segment frame)
         self._align_window_start_s = math.nan
 
     @property
@@ -313,13 +324,12 @@ class ImuDisagreement:
         self._pair_count[:] = 0
         self._held_count[:] = 0
         self._mount_window_start_s = math.nan
-        self._align_count[:] = 0
         self._align_window_start_s = math.nan
         self._align_queue.clear()
 
     def restart_imu(self, imu: int) -> None:
         """Forget one IMU's gyro alignment pairs (its samples were just rotated: a realignment)."""
-        self._align_count[imu] = 0
+        self._align_count[imu] = self._align_next[imu] = self._align_fresh[imu] = 0
         self._align_queue = [entry for entry in self._align_queue if entry[0] != imu]
 
     def add_imus(self, stamp_s: float, imus: np.ndarray, gyro_rad_s: np.ndarray) -> None:
@@ -483,28 +493,31 @@ class ImuDisagreement:
     def _track_alignment(
         self, stamp_s: float, imus: np.ndarray, segment_turns: np.ndarray, imu_turns: np.ndarray, weight: np.ndarray
     ) -> list[GyroAlignment]:
-        """Add the interval's turns as :meth:`_track_mounts` does, with the inverse covariance of the
-        segment turn's error (``weight``); the gyros of a closed gyro alignment window whose axes are
-        found turned beyond their estimate's noise (module docstring), the gain applied, one IMU fitted
-        per call. Every IMU's pairs start afresh with the next window, and again when it is corrected."""
-        room = self._align_count[imus] < self._align_pairs.shape[1]
-        imus, segment_turns, imu_turns, weight = imus[room], segment_turns[room], imu_turns[room], weight[room]
-        self._align_pairs[imus, self._align_count[imus], 0] = segment_turns
-        self._align_pairs[imus, self._align_count[imus], 1] = imu_turns
-        self._align_weights[imus, self._align_count[imus]] = weight
-        self._align_count[imus] += 1
+        """Add the interval's turns as :meth:`_track_mounts` does (the gyro's taken back to its
+        calibrated frame), with the inverse covariance of the segment turn's error (``weight``); the
+        gyros of a closed gyro alignment window whose axes are found turned beyond their estimate's
+        noise from where they are (module docstring), one IMU fitted per call."""
+        applied = rotation_exp(self._align_applied[imus])
+        slot = self._align_next[imus]
+        self._align_pairs[imus, slot, 0] = segment_turns
+        self._align_pairs[imus, slot, 1] = np.einsum("kji,kj->ki", applied, imu_turns)  # exp(−[δ]×) v
+        self._align_weights[imus, slot] = weight
+        capacity = self._align_pairs.shape[1]
+        self._align_next[imus] = (slot + 1) % capacity
+        self._align_count[imus] = np.minimum(self._align_count[imus] + 1, capacity)
+        self._align_fresh[imus] += 1
         if math.isnan(self._align_window_start_s):
             self._align_window_start_s = stamp_s
         if stamp_s - self._align_window_start_s >= self.config.gyro_align_window_s:
-            # a closed window's IMUs are fitted one per fit that follows (0.3-0.5 ms each), the rest at once
+            # a closed window's IMUs are fitted one per fit that follows (0.3-0.8 ms each), the rest at once
             # when the next window closes
             pending, self._align_queue = self._align_queue, []
-            for closed in np.flatnonzero(self._align_count >= _MIN_ALIGN_PAIRS).tolist():
-                pairs = int(self._align_count[closed])
+            for closed in np.flatnonzero(self._align_fresh >= _MIN_ALIGN_PAIRS).tolist():
+                held = int(self._align_count[closed])
                 self._align_queue.append(
-                    (closed, self._align_pairs[closed, :pairs].copy(), self._align_weights[closed, :pairs].copy())
+                    (closed, self._align_pairs[closed, :held].copy(), self._align_weights[closed, :held].copy())
                 )
-            self._align_count[:] = 0
+            self._align_fresh[:] = 0
             self._align_window_start_s = math.nan
         else:
             pending, self._align_queue = self._align_queue[:1], self._align_queue[1:]
@@ -512,25 +525,35 @@ class ImuDisagreement:
         for queued, queued_pairs, queued_weights in pending:
             estimate = self._alignment(queued, queued_pairs, queued_weights)
             if estimate is not None:
-                self._align_count[queued] = 0  # its pairs so far are in the frame being corrected
                 found.append(estimate)
         return found
 
     def _alignment(self, imu: int, pairs: np.ndarray, weights: np.ndarray) -> GyroAlignment | None:
-        """One IMU's window: the weighted fit, refitted without outliers; None unless significant."""
+        """One IMU's pairs: the weighted fit, refitted without outliers; the change from the turn applied
+        so far, None unless significant."""
         delta, covariance, residual = weighted_turn(pairs[:, 0], pairs[:, 1], weights)
         kept = residual <= _ALIGN_OUTLIER_FACTOR * np.median(residual) + 1e-12
         if int(kept.sum()) < _MIN_ALIGN_PAIRS:
             return None
         if not kept.all():
             delta, covariance, _ = weighted_turn(pairs[kept, 0], pairs[kept, 1], weights[kept])
-        if float(delta @ np.linalg.solve(covariance, delta)) < _ALIGN_SIGNIFICANT_CHI2:
+        applied = self._align_applied[imu]
+        change = delta - applied
+        if float(change @ np.linalg.solve(covariance, change)) < _ALIGN_SIGNIFICANT_CHI2:
             return None
-        angle = float(np.linalg.norm(delta))
-        std = math.sqrt(float(delta @ covariance @ delta)) / angle  # along its own axis
+        target = applied + self.config.gyro_align_gain * change
+        angle = float(np.linalg.norm(target))
+        limit = math.radians(self.config.gyro_align_max_deg)
+        clamped = angle > limit
+        if clamped:
+            target *= limit / angle
+        std = math.sqrt(float(delta @ covariance @ delta)) / max(float(np.linalg.norm(delta)), 1e-12)
         mount = self._mount[imu]
-        correction = mount.T @ rotation_exp(self.config.gyro_align_gain * delta[None])[0] @ mount
-        return GyroAlignment(imu, math.degrees(angle), correction, math.degrees(std), int(kept.sum()))
+        turn = rotation_exp(np.stack([target, -applied]))
+        correction = mount.T @ turn[0] @ turn[1] @ mount  # exp([target]×) exp(−[applied]×), IMU frame
+        self._align_applied[imu] = target
+        total_deg = math.degrees(min(angle, limit))
+        return GyroAlignment(imu, total_deg, correction, math.degrees(std), int(kept.sum()), clamped)
 
     def _fit(self, indices: np.ndarray, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(S, 3, 3) orientation of each IMU segment from its visible markers (weighted Kabsch), the

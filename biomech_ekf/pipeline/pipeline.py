@@ -24,7 +24,6 @@ from biomech_ekf.estimation.ekf import FilterConfig, FilterSnapshot, MotionEKF
 from biomech_ekf.estimation.initialisation import solve_ik
 from biomech_ekf.estimation.root_chart import OutputState, RootChart, published_state
 from biomech_ekf.estimation.uncertainty import output_std
-from biomech_ekf.geometry import rotation_exp, rotation_log
 from biomech_ekf.measurements import (
     MILLIMETRE_THRESHOLD,
     Estimate,
@@ -1180,29 +1179,22 @@ class Pipeline:
         return gyro_rad_s, accel_m_s2, block @ covariance @ block.transpose(0, 2, 1)
 
     def _align_gyro(self, found: GyroAlignment) -> None:
-        """Turn an IMU's gyro samples from now on by the alignment the IMU check found, the gyro's
-        axes held within ``imu_check.gyro_align_max_deg`` of its accelerometer's (counted, warned)."""
+        """Turn an IMU's gyro samples from now on by the alignment the IMU check found (held within
+        ``imu_check.gyro_align_max_deg`` of the calibrated mount there: counted, warned)."""
         imu = found.imu
-        turned = found.correction @ self._gyro_correction[imu]
-        own = rotation_log((turned @ self._imu_correction[imu].T)[None])[0]  # the gyro's turn alone
-        angle = float(np.linalg.norm(own))
-        limit = math.radians(self.config.imu_check.gyro_align_max_deg)
+        self._gyro_correction[imu] = found.correction @ self._gyro_correction[imu]
+        self._realigned[imu] = True
+        self.stats.gyro_alignments += 1
         spec = self.model.imus[imu]
-        if angle > limit:
-            own *= limit / angle
-            turned = rotation_exp(own[None])[0] @ self._imu_correction[imu]
+        self.stats.gyro_alignment_deg[spec.name] = found.angle_deg
+        if found.clamped:
             self.stats.gyro_alignments_clamped += 1
             self._warn_once(
                 f"gyro alignment clamped {spec.name}",
                 f"IMU '{spec.name}' (frame_id '{spec.frame_id}'): its gyro's axes fit its segment's turns "
-                f"{math.degrees(angle):.1f}° from its calibrated mount and are held at "
-                f"{self.config.imu_check.gyro_align_max_deg:g}° (imu_check.gyro_align_max_deg): recalibrate it, "
-                "or check its segment's markers",
+                f"more than {self.config.imu_check.gyro_align_max_deg:g}° (imu_check.gyro_align_max_deg) from its "
+                "calibrated mount and are held there: recalibrate it, or check its segment's markers",
             )
-        self._gyro_correction[imu] = turned
-        self._realigned[imu] = True
-        self.stats.gyro_alignments += 1
-        self.stats.gyro_alignment_deg[spec.name] = math.degrees(min(angle, limit))
 
     def _realign_imu(self, found: Realignment, stamp_s: float) -> None:
         """Rotate an IMU's samples from now on by the realignment the IMU check found (a strap that
