@@ -171,9 +171,9 @@ fusion_node:
       realign_deg: 8.0
       # Window (s) of segment and gyro turns a slip is estimated from (confirmed by the next one unless clear).
       realign_window_s: 1.0
-      # Window (s) over which each gyro's turns are fitted to its segment's marker turns, to find its axes off the calibrated mount (a gyro chip's own misalignment); 0 = off, the calibrated mount kept for the gyro. (BROAD 15, full variant: its gyro is 1.5 deg off the optical frame; 10 s gap 0.54 -> 0.45 deg.)
+      # Every this much stamp time (s) each gyro's turns of the last 30 s are fitted to its segment's marker turns, to find its axes off the calibrated mount (a gyro chip's own misalignment); 0 = off, the calibrated mount kept for the gyro. (BROAD 15, full variant: its gyro is 1.5 deg off the optical frame; 10 s gap 0.54 -> 0.37 deg.)
       gyro_align_window_s: 5.0
-      # Fraction of each window's significant gyro alignment applied (0-1].
+      # Fraction of a significant change of a gyro's alignment applied (0-1].
       gyro_align_gain: 1.0
       # Largest turn (deg) of a gyro's axes from its accelerometer's; beyond: held there, counted, warned.
       gyro_align_max_deg: 5.0

@@ -441,14 +441,15 @@ PARAMETERS: tuple[Parameter, ...] = (
     Parameter(
         "imu_check.gyro_align_window_s",
         _P.imu_check.gyro_align_window_s,
-        "Window (s) over which each gyro's turns are fitted to its segment's marker turns, to find its axes off "
-        "the calibrated mount (a gyro chip's own misalignment); 0 = off, the calibrated mount kept for the gyro.",
+        "Every this much stamp time (s) each gyro's turns of the last 30 s are fitted to its segment's marker turns, "
+        "to find its axes off the calibrated mount (a gyro chip's own misalignment); 0 = off, the calibrated mount "
+        "kept for the gyro.",
         allow_zero=True,
     ),
     Parameter(
         "imu_check.gyro_align_gain",
         _P.imu_check.gyro_align_gain,
-        "Fraction of each window's significant gyro alignment applied (0-1].",
+        "Fraction of a significant change of a gyro's alignment applied (0-1].",
     ),
     Parameter(
         "imu_check.gyro_align_max_deg",
