@@ -11,6 +11,7 @@ import pytest
 from pipeline_runs import push_in_arrival_order
 from test_gyro_bias import _orientation_error_deg
 
+from biomech_ekf.cli.replay import summary_lines
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
@@ -62,6 +63,8 @@ def test_a_gyro_off_its_mount_is_turned_back(rigid_body_model: BodyModel, sessio
     )
     # the accelerometer keeps its calibrated frame
     np.testing.assert_array_equal(on._imu_correction[0], np.eye(3))
+    assert any("imu_check.gyro_align_window_s" in line for line in summary_lines(on))
+    assert not any("imu_check.gyro_align_window_s" in line for line in summary_lines(off))
     late = 12.0
     assert _orientation_error_deg(model, aligned, turned, late) < 0.7 * _orientation_error_deg(
         model, held, turned, late

@@ -274,6 +274,7 @@ def test_two_imu_systems_on_their_own_clocks_are_found_apart(full_body_model: Bo
     assert all(abs(search.offset_at(end_s, i)) < 1e-3 for i in upper_imus)
     assert len(pipeline.stats.imu_clock_offsets_s) == 2
     assert any("the clock of" in w for w in pipeline.warnings)
+    assert "clocks: " in statuses(pipeline)[-1].values["imu_clock_offset_ms"]  # /diagnostics names both
     # one clock for all: the median of 7 on time and 6 late IMUs leaves the legs' samples late
     one, _ = _run(full_body_model, session, PipelineConfig(alignment=AlignmentConfig(imu_clock_groups="one")))
     truth = session.truth_series()

@@ -102,11 +102,11 @@ _MOUNT_EXPLAINS_AT_ONCE = 0.25
 _MIN_ALIGN_PAIRS = 8
 #: the gyro alignment is fitted to the pairs of this much stamp time at most (s)
 _ALIGN_MEMORY_S = 30.0
-#: a pair whose residual exceeds this × the window's median residual is left out of the refit
+#: a pair whose whitened residual exceeds this × the pairs' median is left out of the refit
 _ALIGN_OUTLIER_FACTOR = 4.0
-#: a gyro alignment counts when δᵀ C⁻¹ δ exceeds this (χ²(3) at 99.9 %)
+#: a gyro alignment changes when (δ − δ_applied)ᵀ C⁻¹ (δ − δ_applied) exceeds this (χ²(3) at 99.9 %)
 _ALIGN_SIGNIFICANT_CHI2 = 16.27
-#: prior std (rad) of a gyro's axes' turn within one window: keeps a direction the turns scarcely excite
+#: prior std (rad) of a gyro's axes' turn from its calibrated mount: keeps a direction the turns scarcely excite
 _ALIGN_PRIOR_RAD = math.radians(5.0)
 #: the markers' noise a segment fit's covariance assumes at least (m): a fit of 3 markers estimates its
 #: own σ from 3 degrees of freedom
@@ -125,8 +125,8 @@ class ImuCheckConfig:
     mount_tolerance_deg: float = 5.0  # calibrated mounts trusted to this: direction error it explains not counted
     realign_deg: float = 8.0  # an IMU found turned by more on its segment (a slipped strap) is realigned; 0 = off
     realign_window_s: float = 1.0  # stamp time over which a slip is estimated (twice in a row before it counts)
-    gyro_align_window_s: float = 5.0  # stamp time over which a gyro's axes are fitted to its segment's turns; 0 = off
-    gyro_align_gain: float = 1.0  # fraction of each window's gyro alignment applied
+    gyro_align_window_s: float = 5.0  # how often (stamp s) a gyro's last turns are fitted to its segment's; 0 = off
+    gyro_align_gain: float = 1.0  # fraction of a significant change of a gyro's alignment applied
     gyro_align_max_deg: float = 5.0  # largest turn of a gyro's axes from its calibrated mount (beyond: held, counted)
 
     def __post_init__(self) -> None:
@@ -179,8 +179,7 @@ class Realignment:
 
 @dataclass(frozen=True)
 class GyroAlignment:
-    """A gyro whose axes fit its segment's turns better turned (module docstring): the part of the
-    window's fit to apply now."""
+    """A gyro whose axes fit its segment's turns better turned (module docstring): the change to apply now."""
 
     imu: int
     angle_deg: float  # the gyro's axes' turn from the calibrated mount, this change applied

@@ -65,11 +65,10 @@ from biomech_ekf.calibration.windows import ImuData, stack_markers
 from biomech_ekf.errors import CalibrationError, ConfigError
 from biomech_ekf.measurements import ImuSample, MarkerFrame, Measurement
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.pipeline.time_alignment import IMU_CLOCK_GROUPS
 
 #: Share of an IMU's stamps in a window found among another's that makes them one system (one clock).
 SHARED_STAMPS = 0.9
-#: How IMUs are put on clocks: by their shared stamps, or every IMU on one.
-CLOCK_GROUPS = ("stamps", "one")
 #: Standard errors beyond which an offset is the clocks', not the estimate's noise.
 SIGNIFICANT_STANDARD_ERRORS = 3.0
 #: Fewest IMUs with estimates of their own whose spread gives a window's standard error.
@@ -194,8 +193,8 @@ class ImuClockSearch:
         min_offset_s: float,
         groups: str = "stamps",
     ) -> None:
-        if groups not in CLOCK_GROUPS:
-            raise ConfigError(f"alignment imu_clock_groups = {groups!r}: must be one of {', '.join(CLOCK_GROUPS)}.")
+        if groups not in IMU_CLOCK_GROUPS:
+            raise ConfigError(f"alignment imu_clock_groups = {groups!r}: must be one of {', '.join(IMU_CLOCK_GROUPS)}.")
         self.model = model
         self.window_s = float(window_s)
         self.min_offset_s = float(min_offset_s)

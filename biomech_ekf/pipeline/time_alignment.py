@@ -41,6 +41,10 @@ from biomech_ekf.errors import ConfigError
 T = TypeVar("T")
 
 
+#: How the IMU clock search puts IMUs on clocks (pipeline/imu_clock.py): by their shared stamps, or all on one.
+IMU_CLOCK_GROUPS = ("stamps", "one")
+
+
 @dataclass(frozen=True)
 class AlignmentConfig:
     """Tunables of the time alignment (seconds)."""
@@ -94,7 +98,7 @@ class AlignmentConfig:
                 f"alignment imu_clock_min_offset_s = {self.imu_clock_min_offset_s}: must be in [0, 1) s; "
                 "e.g. 0.001 leaves an IMU clock less than 1 ms off the markers' as stamped."
             )
-        if self.imu_clock_groups not in ("stamps", "one"):
+        if self.imu_clock_groups not in IMU_CLOCK_GROUPS:
             raise ConfigError(
                 f"alignment imu_clock_groups = {self.imu_clock_groups!r}: must be 'stamps' (IMUs sharing their "
                 "stamps share a clock, each system's offset found apart) or 'one' (every IMU on one clock)."
