@@ -101,3 +101,16 @@ def test_the_fit_finds_a_turn_of_noisy_pairs() -> None:
 def test_a_broken_alignment_config_is_refused(changes: dict) -> None:
     with pytest.raises(ConfigError, match="gyro_align"):
         ImuCheckConfig(**changes)
+
+
+def test_an_alignment_beyond_its_bound_is_held_there_and_said(
+    rigid_body_model: BodyModel, session: SimulatedSession
+) -> None:
+    model = rigid_body_model
+    _, on = _run(model, _gyro_turned(session), ImuCheckConfig(gyro_align_max_deg=1.0))
+    stats = on.stats
+    assert stats.gyro_alignments_clamped >= 1
+    assert stats.gyro_alignment_deg[model.imu_names[0]] == pytest.approx(1.0)
+    assert np.degrees(np.linalg.norm(pin.log3(on._gyro_correction[0]))) == pytest.approx(1.0, abs=1e-6)
+    assert any("gyro_align_max_deg" in w for w in on.warnings)
+    assert on.stats.robustness()["gyro_alignments_clamped"] == stats.gyro_alignments_clamped
