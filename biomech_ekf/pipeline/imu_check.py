@@ -508,7 +508,7 @@ class ImuDisagreement:
         if math.isnan(self._align_window_start_s):
             self._align_window_start_s = stamp_s
         if stamp_s - self._align_window_start_s >= self.config.gyro_align_window_s:
-            # a closed window's IMUs are fitted one per fit that follows (0.3-0.8 ms each), the rest at once
+            # a closed window's IMUs are fitted one per fit that follows (0.3-0.6 ms each), the rest at once
             # when the next window closes
             pending, self._align_queue = self._align_queue, []
             for closed in np.flatnonzero(self._align_fresh >= _MIN_ALIGN_PAIRS).tolist():
