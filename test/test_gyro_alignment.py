@@ -84,7 +84,7 @@ def test_a_gyro_where_the_calibration_put_it_stays(rigid_body_model: BodyModel, 
 
 
 def test_the_fit_finds_a_turn_of_noisy_pairs() -> None:
-    """mount_turn on the pairs of a 2° turn (the estimator the alignment windows use), 1 mrad noise."""
+    """mount_turn on the pairs of a 2° turn (the Gauss–Newton fit the alignment shares, unit weights), 1 mrad noise."""
     rng = np.random.default_rng(3)
     truth = np.radians([0.5, 1.5, -1.0])
     imu = rng.normal(0.0, 0.4, (20, 3))

@@ -184,8 +184,6 @@ class GyroAlignment:
     imu: int
     angle_deg: float  # the gyro's axes' turn from the calibrated mount, this change applied
     correction: np.ndarray  # the change of D (IMU frame): the gyro samples to use are this times those used so far
-    standard_deviation_deg: float  # of the fitted turn
-    pairs: int  # fitted intervals the estimate is made of (outliers left out)
     clamped: bool = False  # held at gyro_align_max_deg
 
 
@@ -198,37 +196,23 @@ _MOUNT_STEPS = 10
 def mount_turn(segment_turns: np.ndarray, imu_turns: np.ndarray) -> tuple[np.ndarray, float, float]:
     """The rotation vector δ (segment frame) minimising ``Σ |φ_k − exp([δ]×) v_k|² + λ |δ|²`` for the
     (k, 3) segment turns φ and the IMU's turns in the segment frame by its calibrated mount v
-    (Gauss–Newton, module docstring; λ the ridge); and the mean residual ``|φ − v|`` before and
+    (:func:`_turn_fit` with unit weights; λ the ridge); and the mean residual ``|φ − v|`` before and
     ``|φ − exp([δ]×) v|`` after."""
-    delta = np.zeros(3)
-    identity = np.eye(3)
-    for _ in range(_MOUNT_STEPS):
-        turned = imu_turns @ rotation_exp(delta[None])[0].T
-        residual = segment_turns - turned
-        normal = np.einsum("ki,ki->", turned, turned) * identity - turned.T @ turned + _MOUNT_RIDGE_RAD2 * identity
-        step = np.linalg.solve(normal, np.cross(turned, residual).sum(axis=0) - _MOUNT_RIDGE_RAD2 * delta)
-        # the step is a left perturbation of exp([δ]×); added to δ, the iteration stops where the
-        # left gradient Σ v' × r equals λ δ, the ridge's optimum
-        delta = delta + step
-        if np.linalg.norm(step) < 1e-6:
-            break
+    unit = np.broadcast_to(np.eye(3), (len(segment_turns), 3, 3))
+    delta = _turn_fit(segment_turns, imu_turns, unit, _MOUNT_RIDGE_RAD2, 1e-6)
     before = float(np.linalg.norm(segment_turns - imu_turns, axis=1).mean())
     after = float(np.linalg.norm(segment_turns - imu_turns @ rotation_exp(delta[None])[0].T, axis=1).mean())
     return delta, before, after
 
 
-def weighted_turn(
-    segment_turns: np.ndarray, imu_turns: np.ndarray, weights: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rotation vector δ (segment frame) minimising ``Σ r_kᵀ W_k r_k + |δ|² / s²``,
-    ``r_k = φ_k − exp([δ]×) v_k``, for the (k, 3) segment turns φ, the IMU's turns v by its calibrated
-    mount and the (k, 3, 3) inverse covariances W of the φ's errors (Gauss–Newton: ``r`` moves by
-    ``[v']× Δ`` for a left step Δ, ``v' = exp([δ]×) v``; s = :data:`_ALIGN_PRIOR_RAD`); its covariance
-    ``(Σ [v']×ᵀ W [v']× + I/s²)⁻¹``, × the whitened residual per degree of freedom where above 1 (the
-    turns fit worse than the markers' noise says: soft tissue, a clock); and each pair's whitened
-    residual ``r_kᵀ W_k r_k``."""
+def _turn_fit(
+    segment_turns: np.ndarray, imu_turns: np.ndarray, weights: np.ndarray, ridge: float, tolerance_rad: float
+) -> np.ndarray:
+    """The rotation vector δ minimising ``Σ r_kᵀ W_k r_k + ridge |δ|²``, ``r_k = φ_k − exp([δ]×) v_k``, by
+    Gauss–Newton: ``r`` moves by ``[v']× Δ`` for a left step Δ of ``exp([δ]×)``, ``v' = exp([δ]×) v``;
+    added to δ, the iteration stops where the left gradient equals the ridge's pull (its optimum)."""
     delta = np.zeros(3)
-    prior = np.eye(3) / _ALIGN_PRIOR_RAD**2
+    prior = ridge * np.eye(3)
     for _ in range(_MOUNT_STEPS):
         turned = imu_turns @ rotation_exp(delta[None])[0].T
         residual = segment_turns - turned
@@ -237,13 +221,26 @@ def weighted_turn(
         normal = np.einsum("kij,kjl->il", weighted, jacobian) + prior
         step = -np.linalg.solve(normal, np.einsum("kij,kj->i", weighted, residual) + prior @ delta)
         delta = delta + step
-        if np.linalg.norm(step) < 1e-7:
+        if np.linalg.norm(step) < tolerance_rad:
             break
+    return delta
+
+
+def weighted_turn(
+    segment_turns: np.ndarray, imu_turns: np.ndarray, weights: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rotation vector δ (segment frame) minimising ``Σ r_kᵀ W_k r_k + |δ|² / s²``,
+    ``r_k = φ_k − exp([δ]×) v_k``, for the (k, 3) segment turns φ, the IMU's turns v by its calibrated
+    mount and the (k, 3, 3) inverse covariances W of the φ's errors (:func:`_turn_fit`;
+    s = :data:`_ALIGN_PRIOR_RAD`); its covariance ``(Σ [v']×ᵀ W [v']× + I/s²)⁻¹``, × the whitened
+    residual per degree of freedom where above 1 (the turns fit worse than the markers' noise says: soft
+    tissue, a clock); and each pair's whitened residual ``r_kᵀ W_k r_k``."""
+    delta = _turn_fit(segment_turns, imu_turns, weights, 1.0 / _ALIGN_PRIOR_RAD**2, 1e-7)
     turned = imu_turns @ rotation_exp(delta[None])[0].T
     residual = segment_turns - turned
     whitened = np.einsum("ki,kij,kj->k", residual, weights, residual)
     jacobian = skew(turned)
-    normal = np.einsum("kji,kjl,klm->im", jacobian, weights, jacobian) + prior
+    normal = np.einsum("kji,kjl,klm->im", jacobian, weights, jacobian) + np.eye(3) / _ALIGN_PRIOR_RAD**2
     scale = max(1.0, float(whitened.sum()) / max(3 * len(whitened) - 3, 1))
     return delta, scale * np.linalg.inv(normal), whitened
 
@@ -546,13 +543,11 @@ class ImuDisagreement:
         clamped = angle > limit
         if clamped:
             target *= limit / angle
-        std = math.sqrt(float(delta @ covariance @ delta)) / max(float(np.linalg.norm(delta)), 1e-12)
         mount = self._mount[imu]
         turn = rotation_exp(np.stack([target, -applied]))
         correction = mount.T @ turn[0] @ turn[1] @ mount  # exp([target]×) exp(−[applied]×), IMU frame
         self._align_applied[imu] = target
-        total_deg = math.degrees(min(angle, limit))
-        return GyroAlignment(imu, total_deg, correction, math.degrees(std), int(kept.sum()), clamped)
+        return GyroAlignment(imu, math.degrees(min(angle, limit)), correction, clamped)
 
     def _fit(self, indices: np.ndarray, positions_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(S, 3, 3) orientation of each IMU segment from its visible markers (weighted Kabsch), the

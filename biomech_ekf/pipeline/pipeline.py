@@ -416,11 +416,11 @@ class Pipeline:
 
     def _imu_clock_found(self, found: ClockEstimate) -> None:
         """Record the IMU clock offset a window refined, and say once when it is first applied."""
-        clocks = self._imu_clock.clocks if self._imu_clock is not None else []
+        assert self._imu_clock is not None  # its estimates are what is recorded
+        clocks = self._imu_clock.clocks
         if len(clocks) > 1:
             self.stats.imu_clock_offsets_s[_clock_label(found.clock)] = found.offset_s
-        main = self._imu_clock.result if self._imu_clock is not None else None
-        if main is found:
+        if self._imu_clock.result is found:  # the clock with the most IMUs
             self.stats.imu_clock_offset_s = found.offset_s
             self.stats.imu_clock_offset_applied = found.applied
             self.stats.imu_clock_windows = found.windows
