@@ -8,7 +8,7 @@ mappings flattened with dots), so ``--params`` of ``biomech-ekf replay`` and ``-
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -826,6 +826,12 @@ def _passed(values: dict[str, Any], config: type) -> dict[str, Any]:
     return {field: values[name] for name, (owner, field) in PASSED_TO_CONFIG.items() if owner is config}
 
 
+def _section(values: dict[str, Any], prefix: str, config: type) -> dict[str, Any]:
+    """The keyword arguments of the dataclass ``config`` whose every field is the parameter
+    ``<prefix>.<field>``."""
+    return {f.name: values[f"{prefix}.{f.name}"] for f in fields(config)}
+
+
 def filter_config(values: dict[str, Any]) -> FilterConfig:
     """FilterConfig from checked parameter values."""
     _robust_scale_mode(values)
@@ -887,24 +893,8 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             imu_clock_min_offset_s=values["alignment.imu_clock_min_offset_s"],
             imu_clock_groups=values["alignment.imu_clock_groups"],
         ),
-        imu_check=ImuCheckConfig(
-            window_s=values["imu_check.window_s"],
-            interval_s=values["imu_check.interval_s"],
-            ratio=values["imu_check.ratio"],
-            min_error_rad_s=values["imu_check.min_error_rad_s"],
-            max_fit_rms_m=values["imu_check.max_fit_rms_m"],
-            mount_tolerance_deg=values["imu_check.mount_tolerance_deg"],
-            realign_deg=values["imu_check.realign_deg"],
-            realign_window_s=values["imu_check.realign_window_s"],
-            gyro_align_window_s=values["imu_check.gyro_align_window_s"],
-            gyro_align_gain=values["imu_check.gyro_align_gain"],
-            gyro_align_max_deg=values["imu_check.gyro_align_max_deg"],
-        ),
-        gyro_bias=GyroBiasConfig(
-            window_s=values["gyro_bias.window_s"],
-            gain=values["gyro_bias.gain"],
-            max_change_rad_s=values["gyro_bias.max_change_rad_s"],
-        ),
+        imu_check=ImuCheckConfig(**_section(values, "imu_check", ImuCheckConfig)),
+        gyro_bias=GyroBiasConfig(**_section(values, "gyro_bias", GyroBiasConfig)),
         divergence_frames=int(values["divergence.frames"]),
         force_plates=plates,
         plate_by_source=by_topic,
