@@ -118,6 +118,7 @@ class FilterConfig:
     marker_std_m: float = 0.002
     gyro_std_rad_s: float = 0.01
     accel_std_m_s2: float = 0.15
+    accel_relative_std: float = 0.0  # accelerometer std per m/s² of its non-gravity specific force (0 = off)
     marker_std_overrides_m: dict[str, float] = field(default_factory=dict)
     gyro_std_overrides_rad_s: dict[str, float] = field(default_factory=dict)
     accel_std_overrides_m_s2: dict[str, float] = field(default_factory=dict)
@@ -844,6 +845,26 @@ class MotionEKF:
         return accepted, weight, swapped, scale
 
     # ------------------------------------------------------------------ IMUs
+    def _relative_accel_noise(self, noise: np.ndarray, accel_m_s2: np.ndarray, imu_indices: np.ndarray) -> np.ndarray:
+        """``R_a + (κ |a − a_rest|)² I₃`` on each accelerometer block (κ = ``accel_relative_std``).
+
+        A real accelerometer's scale-factor, cross-axis and mounting errors, the lever arm and the
+        clock add an error proportional to the specific force it measures; the static calibration
+        fitted its gravity reading, so what is left grows with the rest, ``a − a_rest``,
+        ``a_rest = −A_sᵀ g`` at the predicted orientation (Pinocchio's ``g = (0, 0, −9.81)``). On a
+        fast real trial (BROAD 15) the accelerometer and the optical rigid body disagree by ~3 % of
+        it (docs/benchmarks.md 6m); a constant std that small in fast motion makes the filter read
+        the disagreement as tilt."""
+        mm = self.measurement_model
+        gravity = np.asarray(mm.pin_model.gravity.linear)
+        at_rest = -np.einsum("sji,j->si", mm.imu_orientations()[imu_indices], gravity)
+        dynamic = accel_m_s2 - at_rest
+        noise = noise.copy()
+        noise[:, 3:, 3:] += (self.config.accel_relative_std**2 * np.einsum("si,si->s", dynamic, dynamic))[
+            :, None, None
+        ] * np.eye(3)
+        return noise
+
     def update_imus(
         self,
         imu_indices: np.ndarray,
@@ -884,6 +905,8 @@ class MotionEKF:
         S = H @ rhs_t[:width]
         blocks = np.arange(count)[:, None] * d + np.arange(d)
         base_noise = noise_covariance
+        if accel_m_s2 is not None and cfg.accel_relative_std > 0.0:
+            noise_covariance = self._relative_accel_noise(noise_covariance, accel_m_s2, imu_indices)
         if cfg.imu_noise_gain > 0.0:  # the matched factors (_match_imu_noise): D^½ R D^½ per IMU
             root = np.sqrt(np.repeat(self.imu_noise_scale[imu_indices, : d // 3], 3, axis=1))  # (s, d)
             noise_covariance = noise_covariance * root[:, :, None] * root[:, None, :]

@@ -69,6 +69,15 @@ PARAMETERS: tuple[Parameter, ...] = (
         True,
     ),
     Parameter(
+        "noise.accel_relative_std",
+        _F.accel_relative_std,
+        "Accelerometer std per m/s² of its specific force beyond gravity's (scale factor, cross-axis, mounting; "
+        "0.02 = 2 %): added in quadrature to noise.accel_std_m_s2 at each sample (0 = off).",
+        True,
+        allow_zero=True,
+        below=1.0,
+    ),
+    Parameter(
         "noise.use_message_covariance",
         _F.use_message_covariance,
         "Use a valid Imu message covariance, its variances raised to the stds above where below (a floor).",
@@ -760,6 +769,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "noise.marker_std_m": (FilterConfig, "marker_std_m"),
     "noise.gyro_std_rad_s": (FilterConfig, "gyro_std_rad_s"),
     "noise.accel_std_m_s2": (FilterConfig, "accel_std_m_s2"),
+    "noise.accel_relative_std": (FilterConfig, "accel_relative_std"),
     "noise.use_message_covariance": (FilterConfig, "use_message_covariance"),
     "process_noise.root_translation": (FilterConfig, "jerk_psd_root_translation"),
     "process_noise.root_rotation": (FilterConfig, "jerk_psd_root_rotation"),
