@@ -19,10 +19,11 @@ fusion_node:
       # Accelerometer noise std (m/s²); the floor of a message covariance. [runtime]
       accel_std_m_s2: 0.15
       # Accelerometer std per m/s² of its specific force beyond gravity's (scale factor, cross-axis, mounting; 0.02 = 2 %): added in quadrature to noise.accel_std_m_s2 at each sample (0 = off). [runtime]
-      # (Off: the simulator's accelerometers are exact, and 0.02 costs its fast motion's torques,
-      # stress 3x 0.20 -> 0.71 N·m. A real one on fast motion: BROAD 15, full, 1 s gap 0.45 -> 0.36 deg,
-      # no gap 0.42 -> 0.39 deg; a subject with moving straps 180 -> 144 deg/s². docs/benchmarks.md 6m.)
-      accel_relative_std: 0.0
+      # (A MEMS part's sensitivity and cross-axis errors are 1-3 %. Measured at 0.02 against 0: the
+      # simulator's stress motion with such errors (2 %) full 2x 0.21 -> 0.12 deg, 223 -> 71 deg/s²;
+      # BROAD 15 no gap 0.42 -> 0.39 deg; with exact accelerometers it costs fast torques, stress 3x
+      # 0.20 -> 0.71 N·m. docs/benchmarks.md 6m.)
+      accel_relative_std: 0.02
       # Use a valid Imu message covariance, its variances raised to the stds above where below (a floor). [runtime]
       # (A driver's covariance is the sensor's noise; the floor covers the strap on the skin, the
       # mounting and the model. Measured: simulated gait full acc 39.6 -> 27.7 deg/s², stress 1x

@@ -16,7 +16,7 @@ from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import check_values
 from biomech_ekf.simulation import SimulationConfig, simulate_session
 
-CONFIGURED = FilterConfig(use_message_covariance=False)
+CONFIGURED = FilterConfig(use_message_covariance=False, accel_relative_std=0.0)  # the constant std alone
 #: scale factor and cross-axis error of the miscalibrated accelerometer below (a 3-4 % MEMS part)
 ACCEL_ERROR = np.array([[0.04, 0.03, 0.0], [0.0, -0.03, 0.03], [0.03, 0.0, 0.02]])
 

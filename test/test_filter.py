@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.linalg import block_diag
 
 from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
@@ -102,7 +103,14 @@ def test_imu_update_equals_the_dense_kalman_update(full_body_model: BodyModel) -
     assert report.used == imus.size
 
     H = np.hstack([H_z.reshape(-1, n), H_zd.reshape(-1, n), H_zdd.reshape(-1, n)])
-    R = np.kron(np.eye(imus.size), covariance[0])
+    # the accelerometer blocks with noise.accel_relative_std: + (κ |a − a_rest|)² I₃, a_rest = −A_sᵀ g
+    gravity = np.asarray(model.pin_model.gravity.linear)
+    dynamic = measured[:, 3:] + np.einsum("sji,j->si", mm.imu_orientations()[imus], gravity)
+    relative = (ekf.config.accel_relative_std**2 * np.sum(dynamic**2, axis=1))[:, None, None] * np.eye(3)
+    blocks = covariance.copy()
+    blocks[:, 3:, 3:] += relative
+    assert ekf.config.accel_relative_std > 0.0 and relative.max() > 0.0  # the default's term is in
+    R = block_diag(*blocks)
     S = H @ P0 @ H.T + R
     K = P0 @ H.T @ np.linalg.inv(S)
     np.testing.assert_allclose(ekf.x, x0 + K @ (measured - h).ravel(), rtol=1e-7, atol=1e-10)

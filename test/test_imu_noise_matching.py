@@ -14,7 +14,10 @@ from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.diagnostics import statuses
 from biomech_ekf.simulation import SimulationConfig, simulate_session
 
-CONFIGURED = FilterConfig(gyro_std_rad_s=0.01, accel_std_m_s2=0.15, use_message_covariance=False)
+# the configured std the whole noise model (no noise.accel_relative_std): what the matching is measured against
+CONFIGURED = FilterConfig(
+    gyro_std_rad_s=0.01, accel_std_m_s2=0.15, use_message_covariance=False, accel_relative_std=0.0
+)
 SETTLED_S = 2.0  # scored from here (the matched factors start at 1)
 
 

@@ -10,7 +10,9 @@ marker noise, 1 % random marker dropouts, IMU noise and gyro biases as
 
 * ``stress``: the default full-body model at speed factors 1×, 2× (and 3× in full mode), two
   seeds (one in quick mode); in full mode also 1× seed 1 with 3 mm marker noise, above the default
-  2 mm std the filter assumes (``stress 1× s1 3mm``);
+  2 mm std the filter assumes (``stress 1× s1 3mm``), and 2× seed 1 with accelerometers whose
+  sensitivity and cross-axis errors are 2 % (``stress 2× s1 acc2%``: a MEMS part's, where every other
+  session's accelerometers are exact);
 * ``stand``: the full body standing still with a small sway (stress style at amplitude × 0.05,
   frequencies × 0.3, no progression, inside the limits);
 * ``hand-held``: the ``rigid_body`` model (a hand-held object) in the stress style at 2×: fast
@@ -117,11 +119,13 @@ class StressCase:
     marker_noise_m: float = MARKER_NOISE_M
     motion_style: str = "stress"
     imu_stamp_delay_s: float = 0.0  # every IMU stamp this much later than its sample (Table E)
+    accel_axis_error: float = 0.0  # the accelerometers' sensitivity / cross-axis error std (docs 6m)
 
     @property
     def label(self) -> str:
         noise = "" if self.marker_noise_m == MARKER_NOISE_M else f" {self.marker_noise_m * 1000:g}mm"
-        return f"{self.name} {self.speed_factor:g}× s{self.seed}{noise}"
+        axes = f" acc{self.accel_axis_error * 100:g}%" if self.accel_axis_error else ""
+        return f"{self.name} {self.speed_factor:g}× s{self.seed}{noise}{axes}"
 
 
 @dataclass(frozen=True)
@@ -147,6 +151,7 @@ def stress_cases(quick: bool) -> list[StressCase]:
     cases = [StressCase("stress", full_body, speed, seed) for speed in speeds for seed in seeds]
     if not quick:  # markers noisier than the configured std
         cases.append(StressCase("stress", full_body, 1.0, 1, marker_noise_m=0.003))
+        cases.append(StressCase("stress", full_body, 2.0, 1, accel_axis_error=0.02))
     cases.append(StressCase("stand", full_body, 0.3, 1, amplitude_scale=0.05, beyond_limits_rad=0.0, speed_m_s=0.0))
     cases.append(StressCase("hand-held", rigid, 2.0, 1))
     return cases
@@ -187,6 +192,7 @@ def simulate_case(case: StressCase, duration_s: float) -> tuple[BodyModel, BodyM
         speed_factor=case.speed_factor,
         beyond_limits_rad=case.beyond_limits_rad,
         imu_stamp_delay_s=case.imu_stamp_delay_s,
+        accel_axis_error=case.accel_axis_error,
     )
     return nominal, true_model, simulate_session(true_model, config)
 
@@ -306,13 +312,13 @@ def other_counters(row: dict) -> dict[str, int]:
 
 
 def _header() -> str:
-    text = f"{'case':<17}{'method':<9}" + "".join(f"{head:>10}" for _, head, _ in _COLUMNS)
+    text = f"{'case':<20}{'method':<9}" + "".join(f"{head:>10}" for _, head, _ in _COLUMNS)
     text += "".join(f"{head:>10}" for head in _COUNTER_HEADS) + f"{'wall s':>8}"
     return text + "\n" + "-" * len(text)
 
 
 def _format_row(row: dict) -> str:
-    text = f"{row['case']:<17}{row['method']:<9}"
+    text = f"{row['case']:<20}{row['method']:<9}"
     for key, _, spec in _COLUMNS:
         value = row.get(key, float("nan"))
         text += f"{value:>10{spec}}" if math.isfinite(value) else f"{'-':>10}"
@@ -361,7 +367,7 @@ def run_case(case: StressCase, duration_s: float, methods: tuple[str, ...] = MET
             series, counters = run_method(method, nominal, calibrated, gyro_bias, session)
         except RuntimeError as exc:  # the filter never initialised
             row = base | {"error": str(exc), "wall_s": time.perf_counter() - started}
-            print(f"{case.label:<17}{method:<9}{exc}")
+            print(f"{case.label:<20}{method:<9}{exc}")
             rows.append(row)
             continue
         row = base | score_row(series, truth, nominal, mask) | (counters or {})

@@ -63,6 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         marker_placement_m=args.marker_placement_mm / 1000.0,
         segment_scale_fraction=args.segment_scale_pct / 100.0,
         soft_tissue_m=args.soft_tissue_mm / 1000.0,
+        accel_axis_error=args.accel_axis_error_pct / 100.0,
     )
     session = simulate_session(model, config)
     path = write_session_bag(session, model, args.out, storage=args.storage)
@@ -282,6 +283,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="soft-tissue artefact RMS, mm (×1.8 thigh, ×1.4 shank; IMU straps 30 %%; default 0)",
+    )
+    p.add_argument(
+        "--accel-axis-error-pct",
+        type=float,
+        default=0.0,
+        help="each accelerometer reads (I + E) a, E's entries of this std in %% (sensitivity, cross-axis; default 0)",
     )
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
     p.set_defaults(run=cmd_simulate)

@@ -118,7 +118,7 @@ class FilterConfig:
     marker_std_m: float = 0.002
     gyro_std_rad_s: float = 0.01
     accel_std_m_s2: float = 0.15
-    accel_relative_std: float = 0.0  # accelerometer std per m/s² of its non-gravity specific force (0 = off)
+    accel_relative_std: float = 0.02  # accelerometer std per m/s² of its non-gravity specific force (0 = off)
     marker_std_overrides_m: dict[str, float] = field(default_factory=dict)
     gyro_std_overrides_rad_s: dict[str, float] = field(default_factory=dict)
     accel_std_overrides_m_s2: dict[str, float] = field(default_factory=dict)

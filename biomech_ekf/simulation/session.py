@@ -80,9 +80,11 @@ class SimulationConfig:
     ``segment_scale_fraction`` (segment lengths within ±this share) and ``soft_tissue_m``
     (soft-tissue artefact RMS; ``strap_fraction`` and ``strap_rotation_rad_per_m`` size the IMU
     straps' share of it) make the subject differ from the model
-    (:mod:`biomech_ekf.simulation.subject`); all 0: the subject is the model. Every random
-    stream (motion, biases, noises, dropouts, the ``"half"`` gaps, the subject, the soft
-    tissue) derives from ``seed``, each independently of the others.
+    (:mod:`biomech_ekf.simulation.subject`); all 0: the subject is the model.
+    ``accel_axis_error`` gives each accelerometer a reading ``(I + E) a`` with E's entries drawn with
+    this std (sensitivity on the diagonal, cross-axis off it: a MEMS part's 1-3 %; 0: exact).
+    Every random stream (motion, biases, noises, dropouts, the ``"half"`` gaps, the subject, the
+    soft tissue, the accelerometer axes) derives from ``seed``, each independently of the others.
     """
 
     duration_s: float = 10.0
@@ -91,6 +93,7 @@ class SimulationConfig:
     marker_noise_m: float = 0.001
     gyro_noise_rad_s: float = 0.005
     accel_noise_m_s2: float = 0.05
+    accel_axis_error: float = 0.0  # std of each entry of an accelerometer's (I + E) a: scale and cross-axis errors
     gyro_bias_rad_s: float = 0.02
     gyro_bias: bool = True
     dropout_probability: float = 0.01
@@ -138,6 +141,7 @@ class SimulationConfig:
             "marker_noise_m",
             "gyro_noise_rad_s",
             "accel_noise_m_s2",
+            "accel_axis_error",
             "gyro_bias_rad_s",
             "amplitude_scale",
             "beyond_limits_rad",
@@ -421,10 +425,19 @@ def simulate_session(
     motion configured in ``config``."""
     config = SimulationConfig() if config is None else config
     config.validate()
-    streams = np.random.SeedSequence(config.seed).spawn(9)
-    motion_rng, bias_rng, marker_rng, dropout_rng, gyro_rng, accel_rng, gap_rng, subject_rng, tissue_rng = (
-        np.random.default_rng(s) for s in streams
-    )
+    streams = np.random.SeedSequence(config.seed).spawn(10)  # a child's stream does not depend on the count
+    (
+        motion_rng,
+        bias_rng,
+        marker_rng,
+        dropout_rng,
+        gyro_rng,
+        accel_rng,
+        gap_rng,
+        subject_rng,
+        tissue_rng,
+        axis_rng,
+    ) = (np.random.default_rng(s) for s in streams)
     if config.segment_scale_fraction > 0.0 or config.marker_placement_m > 0.0:
         # from here on ``model`` is the subject: truth and sensors come from it
         model = perturbed_subject(model, config.segment_scale_fraction, config.marker_placement_m, subject_rng).model
@@ -567,6 +580,9 @@ def simulate_session(
         magnitude = bias_rng.uniform(0.5, 1.0, n_imu) * config.gyro_bias_rad_s
         biases = direction * magnitude[:, None]
     gyro_meas = gyro + biases[None] + gyro_rng.normal(0.0, config.gyro_noise_rad_s, gyro.shape)
+    if config.accel_axis_error > 0.0 and n_imu:  # a MEMS part's sensitivity and cross-axis errors
+        gain = np.eye(3) + axis_rng.normal(0.0, config.accel_axis_error, (n_imu, 3, 3))
+        accel = np.einsum("sij,ksj->ksi", gain, accel)
     accel_meas = accel + accel_rng.normal(0.0, config.accel_noise_m_s2, accel.shape)
     gyro_cov = np.eye(3) * config.gyro_noise_rad_s**2 if config.gyro_noise_rad_s > 0 else None
     accel_cov = np.eye(3) * config.accel_noise_m_s2**2 if config.accel_noise_m_s2 > 0 else None
