@@ -12,6 +12,7 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import FilterConfig, MotionEKF
 from biomech_ekf.evaluation import score
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.observation.measurement_model import MeasurementModel
 from biomech_ekf.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.parameters import check_values
 from biomech_ekf.simulation import SimulationConfig, simulate_session
@@ -23,20 +24,41 @@ ACCEL_ERROR = np.array([[0.04, 0.03, 0.0], [0.0, -0.03, 0.03], [0.03, 0.0, 0.02]
 
 def test_the_noise_block_grows_with_the_specific_force_beyond_gravity(rigid_body_model: BodyModel) -> None:
     """``R_a + κ² |a − a_rest|² I₃`` on the accelerometer's block, the gyro's untouched; a reading of
-    gravity at the predicted orientation adds nothing."""
+    gravity at the predicted orientation adds nothing. ``a_rest`` read from H's root-translation
+    columns equals the placements' ``−A_sᵀ g``."""
     kappa = 0.03
     ekf = MotionEKF(rigid_body_model, dataclasses.replace(CONFIGURED, accel_relative_std=kappa))
     ekf.initialise(0.0, np.array([0.0, 0.0, 1.0, 0.3, -0.2, 0.1]))
-    ekf.measurement_model.update(ekf.z, ekf.zd, ekf.zdd, imu_derivatives=True)
-    at_rest = ekf.measurement_model.accel(np.array([0]))  # gravity's reading, the body at rest
+    mm = ekf.measurement_model
+    mm.update(ekf.z, ekf.zd, ekf.zdd, imu_derivatives=True)
+    imus = np.array([0])
+    _, stack = mm.imu_jacobian_stack(imus, with_accel=True)
+    at_rest = mm.accel(imus)  # gravity's reading, the body at rest
+    np.testing.assert_allclose(mm.rest_specific_force(imus, stack), at_rest, atol=1e-12)
+    np.testing.assert_allclose(mm.rest_specific_force(imus), at_rest, atol=1e-12)
     noise = np.diag([1e-4] * 3 + [0.0225] * 3)[None]
-    unchanged = ekf._relative_accel_noise(noise, at_rest, np.array([0]))
+    unchanged = ekf._relative_accel_noise(noise, at_rest, imus, stack)
     np.testing.assert_allclose(unchanged, noise, atol=1e-12)
     extra = np.array([[6.0, -3.0, 2.0]])  # m/s², |extra| = 7
-    grown = ekf._relative_accel_noise(noise, at_rest + extra, np.array([0]))
+    grown = ekf._relative_accel_noise(noise, at_rest + extra, imus, stack)
     np.testing.assert_array_equal(grown[0, :3, :3], noise[0, :3, :3])
     np.testing.assert_allclose(grown[0, 3:, 3:], noise[0, 3:, 3:] + (kappa * 7.0) ** 2 * np.eye(3), rtol=1e-12)
     np.testing.assert_array_equal(noise, np.diag([1e-4] * 3 + [0.0225] * 3)[None])  # the caller's is not changed
+
+
+def test_the_rest_reading_from_the_jacobian_matches_the_placements_on_the_full_body(
+    full_body_model: BodyModel,
+) -> None:
+    """The full body at a random pose: every IMU's ``a_rest`` from H's columns equals ``−A_sᵀ g``."""
+    model = full_body_model
+    mm = MeasurementModel(model)
+    rng = np.random.default_rng(5)
+    z = np.clip(rng.normal(0.0, 0.5, model.n), model.lower_limits, model.upper_limits)
+    mm.update(z, rng.normal(0.0, 1.0, model.n), rng.normal(0.0, 5.0, model.n), imu_derivatives=True)
+    imus = np.arange(len(model.imus))
+    _, stack = mm.imu_jacobian_stack(imus, with_accel=True)
+    np.testing.assert_allclose(mm.rest_specific_force(imus, stack), mm.rest_specific_force(imus), atol=1e-12)
+    assert np.allclose(np.linalg.norm(mm.rest_specific_force(imus), axis=1), 9.81)
 
 
 def _rotation_error_deg(model: BodyModel, config: FilterConfig, miscalibrated: bool) -> float:

@@ -845,20 +845,19 @@ class MotionEKF:
         return accepted, weight, swapped, scale
 
     # ------------------------------------------------------------------ IMUs
-    def _relative_accel_noise(self, noise: np.ndarray, accel_m_s2: np.ndarray, imu_indices: np.ndarray) -> np.ndarray:
-        """``R_a + (κ |a − a_rest|)² I₃`` on each accelerometer block (κ = ``accel_relative_std``).
+    def _relative_accel_noise(
+        self, noise: np.ndarray, accel_m_s2: np.ndarray, imu_indices: np.ndarray, stack: np.ndarray
+    ) -> np.ndarray:
+        """``R_a + (κ |a − a_rest|)² I₃`` on each accelerometer block (κ = ``accel_relative_std``;
+        ``stack`` the update's (s, 6, 3n) H).
 
         A real accelerometer's scale-factor, cross-axis and mounting errors, the lever arm and the
         clock add an error proportional to the specific force it measures; the static calibration
         fitted its gravity reading, so what is left grows with the rest, ``a − a_rest``,
-        ``a_rest = −A_sᵀ g`` at the predicted orientation (Pinocchio's ``g = (0, 0, −9.81)``). On a
-        fast real trial (BROAD 15) the accelerometer and the optical rigid body disagree by ~3 % of
-        it (docs/benchmarks.md 6m); a constant std that small in fast motion makes the filter read
-        the disagreement as tilt."""
-        mm = self.measurement_model
-        gravity = np.asarray(mm.pin_model.gravity.linear)
-        at_rest = -np.einsum("sji,j->si", mm.imu_orientations()[imu_indices], gravity)
-        dynamic = accel_m_s2 - at_rest
+        ``a_rest = −A_sᵀ g`` at the predicted orientation. On a fast real trial (BROAD 15) the
+        accelerometer and the optical rigid body disagree by ~3 % of it (docs/benchmarks.md 6m); a
+        constant std that small in fast motion makes the filter read the disagreement as tilt."""
+        dynamic = accel_m_s2 - self.measurement_model.rest_specific_force(imu_indices, stack)
         noise = noise.copy()
         noise[:, 3:, 3:] += (self.config.accel_relative_std**2 * np.einsum("si,si->s", dynamic, dynamic))[
             :, None, None
@@ -906,7 +905,9 @@ class MotionEKF:
         blocks = np.arange(count)[:, None] * d + np.arange(d)
         base_noise = noise_covariance
         if accel_m_s2 is not None and cfg.accel_relative_std > 0.0:
-            noise_covariance = self._relative_accel_noise(noise_covariance, accel_m_s2, imu_indices)
+            noise_covariance = self._relative_accel_noise(
+                noise_covariance, accel_m_s2, imu_indices, H.reshape(count, d, width)
+            )
         if cfg.imu_noise_gain > 0.0:  # the matched factors (_match_imu_noise): D^½ R D^½ per IMU
             root = np.sqrt(np.repeat(self.imu_noise_scale[imu_indices, : d // 3], 3, axis=1))  # (s, d)
             noise_covariance = noise_covariance * root[:, :, None] * root[:, None, :]

@@ -197,6 +197,16 @@ class MeasurementModel:
         """A_i A̅_s of every IMU (IMU → world), (s, 3, 3), after any kinematics pass."""
         return self._placements(self._imu_joint)[:, :3, :3] @ self._imu_rotation
 
+    def rest_specific_force(self, imus: np.ndarray, stack: np.ndarray | None = None) -> np.ndarray:
+        """``−A_sᵀ g`` (s, 3), m/s²: what each accelerometer reads at rest in the current pose.
+
+        From ``stack`` (:meth:`imu_jacobian_stack`'s H of these IMUs, with accelerometers) where the
+        root's X, Y, Z prismatic joints lead the tree: its z̈ root-translation columns are ``A_sᵀ``
+        (one read); otherwise from the placements."""
+        if stack is not None and self._world_translation_columns.size == 3:
+            return -(stack[:, 3:6, 2 * self.n + self._world_translation_columns] @ self._gravity)
+        return -np.einsum("sji,j->si", self.imu_orientations()[imus], self._gravity)
+
     def _indices(self, imus: np.ndarray | None) -> list[int]:
         return list(range(len(self.model.imus))) if imus is None else [int(i) for i in imus]
 
