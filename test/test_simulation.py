@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,27 @@ def test_imu_at_rest_reads_gravity_up_and_gyro_bias(rigid: BodyModel) -> None:
     assert np.std(accel, axis=0) == pytest.approx([config.accel_noise_m_s2] * 3, rel=0.15)
     stamps = np.array([s.stamp_s for s in session.imu_samples])
     np.testing.assert_allclose(np.diff(stamps), 1.0 / config.imu_rate_hz)
+
+
+def test_accelerometer_axis_errors_change_the_accelerometer_readings_only(rigid: BodyModel) -> None:
+    """``accel_axis_error``: each accelerometer reads ``(I + E) a`` (one E per IMU, entries of that
+    std); the markers, gyros and every other random stream stay as without it."""
+    base = SimulationConfig(duration_s=2.0, still_s=0.3, onset_s=0.3, seed=3, accel_noise_m_s2=0.0)
+    exact = simulate_session(rigid, base)
+    skewed = simulate_session(rigid, dataclasses.replace(base, accel_axis_error=0.02))
+    np.testing.assert_array_equal(exact.marker_frames[40].positions_m, skewed.marker_frames[40].positions_m)
+    true_accel = np.array([s.linear_acceleration_m_s2 for s in exact.imu_samples])
+    read = np.array([s.linear_acceleration_m_s2 for s in skewed.imu_samples])
+    np.testing.assert_array_equal(
+        [s.angular_velocity_rad_s for s in exact.imu_samples], [s.angular_velocity_rad_s for s in skewed.imu_samples]
+    )
+    gain_t, *_ = np.linalg.lstsq(true_accel, read, rcond=None)  # read = true (I + E)ᵀ
+    np.testing.assert_allclose(read, true_accel @ gain_t, atol=1e-9)  # exactly linear
+    error = gain_t.T - np.eye(3)
+    assert 0.003 < np.abs(error).max() < 0.1, error  # a few % off, off the diagonal too
+    assert np.abs(error[~np.eye(3, dtype=bool)]).max() > 0.003
+    with pytest.raises(ConfigError, match="accel_axis_error"):
+        simulate_session(rigid, dataclasses.replace(base, accel_axis_error=-0.01))
 
 
 def test_marker_noise_dropout_and_time_offset(rigid: BodyModel) -> None:
