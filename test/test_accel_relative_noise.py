@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from biomech_ekf.bench.baselines import ekf_series
 from biomech_ekf.errors import ConfigError
@@ -92,9 +93,5 @@ def test_a_miscalibrated_accelerometer_on_fast_motion_costs_less_orientation(rig
 
 def test_the_parameter_refuses_a_negative_or_a_whole_factor() -> None:
     for bad in (-0.01, 1.0):
-        try:
+        with pytest.raises(ConfigError, match=r"noise\.accel_relative_std"):
             check_values({"noise.accel_relative_std": bad})
-        except ConfigError as error:
-            assert "noise.accel_relative_std" in str(error)
-        else:
-            raise AssertionError(f"{bad} accepted")

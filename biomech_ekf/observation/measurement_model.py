@@ -205,7 +205,12 @@ class MeasurementModel:
         (one read); otherwise from the placements."""
         if stack is not None and self._world_translation_columns.size == 3:
             return -(stack[:, 3:6, 2 * self.n + self._world_translation_columns] @ self._gravity)
-        return -np.einsum("sji,j->si", self.imu_orientations()[imus], self._gravity)
+        return -self._gravity_local(self._indices(imus))
+
+    def _gravity_local(self, indices: list[int]) -> np.ndarray:
+        """``A_sᵀ g_pin`` (s, 3) of the given IMUs from their placements."""
+        rotation = self._placements([self._imu_joint[s] for s in indices])[:, :3, :3] @ self._imu_rotation[indices]
+        return np.einsum("kji,j->ki", rotation, self._gravity)
 
     def _indices(self, imus: np.ndarray | None) -> list[int]:
         return list(range(len(self.model.imus))) if imus is None else [int(i) for i in imus]
@@ -250,8 +255,7 @@ class MeasurementModel:
             ]
         ).reshape(len(indices), 4, 6, self.n)  # per IMU: ∂v/∂z, ∂α/∂z, ∂α/∂ż, J (rows linear then angular)
         if with_accel and self._world_translation_columns.size != 3:
-            rotation = self._placements([self._imu_joint[s] for s in indices])[:, :3, :3] @ self._imu_rotation[indices]
-            gravity_local = np.ascontiguousarray(np.einsum("kji,j->ki", rotation, self._gravity))
+            gravity_local = np.ascontiguousarray(self._gravity_local(indices))
         else:  # A_sᵀ g_pin from the Jacobian's root-translation columns (or no accelerometer)
             gravity_local = _NO_GRAVITY
         return imu_predictions_and_jacobian(
