@@ -190,6 +190,15 @@ fusion_node:
       gain: 0.3
       # Largest change (rad/s) of a gyro bias from its calibrated value; beyond: held there, counted, warned.
       max_change_rad_s: 0.1
+    accel_bias:
+      # Window (s) over which each accelerometer's specific force, integrated in the world frame, is compared with the filter's velocity change of its point while marker frames come, to follow its bias (full variant); 0 = off, no accelerometer bias. (Simulated hand-held object, |b| 0.15 m/s²: found within 0.01 m/s² in 20 s, a 3 s marker gap's position error 298 -> 21 mm; BROAD 15 full variant, 10 s gap smoothed 0.44 -> 0.38 deg.)
+      window_s: 1.0
+      # Fraction of each window's accelerometer bias estimate applied (0-1].
+      gain: 0.1
+      # Largest accelerometer bias (m/s²) followed; beyond: held there, counted, warned.
+      max_change_m_s2: 0.5
+      # A window with a longer time (s) without a marker frame is not used (in a marker gap the filter's velocity is the integrated accelerometer itself); counted.
+      max_marker_gap_s: 0.1
     markers:
       # Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.
       zero_is_occluded: false

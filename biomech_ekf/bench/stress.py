@@ -120,12 +120,14 @@ class StressCase:
     motion_style: str = "stress"
     imu_stamp_delay_s: float = 0.0  # every IMU stamp this much later than its sample (Table E)
     accel_axis_error: float = 0.0  # the accelerometers' sensitivity / cross-axis error std (docs 6m)
+    accel_bias_m_s2: float = 0.0  # the accelerometers' largest constant bias (docs 6n)
 
     @property
     def label(self) -> str:
         noise = "" if self.marker_noise_m == MARKER_NOISE_M else f" {self.marker_noise_m * 1000:g}mm"
         axes = f" acc{self.accel_axis_error * 100:g}%" if self.accel_axis_error else ""
-        return f"{self.name} {self.speed_factor:g}× s{self.seed}{noise}{axes}"
+        bias = f" accb{self.accel_bias_m_s2:g}" if self.accel_bias_m_s2 else ""
+        return f"{self.name} {self.speed_factor:g}× s{self.seed}{noise}{axes}{bias}"
 
 
 @dataclass(frozen=True)
@@ -193,6 +195,7 @@ def simulate_case(case: StressCase, duration_s: float) -> tuple[BodyModel, BodyM
         beyond_limits_rad=case.beyond_limits_rad,
         imu_stamp_delay_s=case.imu_stamp_delay_s,
         accel_axis_error=case.accel_axis_error,
+        accel_bias_m_s2=case.accel_bias_m_s2,
     )
     return nominal, true_model, simulate_session(true_model, config)
 

@@ -64,6 +64,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         segment_scale_fraction=args.segment_scale_pct / 100.0,
         soft_tissue_m=args.soft_tissue_mm / 1000.0,
         accel_axis_error=args.accel_axis_error_pct / 100.0,
+        accel_bias_m_s2=args.accel_bias_m_s2,
     )
     session = simulate_session(model, config)
     path = write_session_bag(session, model, args.out, storage=args.storage)
@@ -289,6 +290,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=0.0,
         help="each accelerometer reads (I + E) a, E's entries of this std in %% (sensitivity, cross-axis; default 0)",
+    )
+    p.add_argument(
+        "--accel-bias-m-s2",
+        type=float,
+        default=0.0,
+        help="each accelerometer gets a constant bias of random direction, |b| in [0.5, 1] × this (m/s²; default 0)",
     )
     p.add_argument("--storage", choices=["sqlite3", "mcap"], default="sqlite3")
     p.set_defaults(run=cmd_simulate)

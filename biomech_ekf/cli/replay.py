@@ -64,6 +64,14 @@ def summary_lines(
             f"{stats.gyro_bias_clamped} held at gyro_bias.max_change_rad_s; change "
             f"since the calibration (rad/s): {moved}"
         )
+    if stats.accel_bias_windows:
+        found = ", ".join(f"{name} {bias:.4f}" for name, bias in sorted(stats.accel_bias_change_m_s2.items()))
+        lines.append(
+            f"accelerometer biases followed (accel_bias.window_s): {stats.accel_bias_windows} windows, "
+            f"{stats.accel_bias_windows_in_marker_gaps} in marker gaps (not used), {stats.accel_bias_skipped} IMU "
+            f"windows skipped (a sample gap, a clipped sample or a realignment in it), {stats.accel_bias_clamped} held "
+            f"at accel_bias.max_change_m_s2; |bias| (m/s²): {found}"
+        )
     if stats.gyro_alignments:
         turned = ", ".join(f"{name} {angle:.2f}" for name, angle in sorted(stats.gyro_alignment_deg.items()))
         lines.append(

@@ -197,6 +197,13 @@ class MeasurementModel:
         """A_i A̅_s of every IMU (IMU → world), (s, 3, 3), after any kinematics pass."""
         return self._placements(self._imu_joint)[:, :3, :3] @ self._imu_rotation
 
+    def imu_world_motion(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every IMU's orientation ``A_i A̅_s`` (IMU → world, (s, 3, 3)) and its point's velocity in the
+        world frame ((s, 3), m/s), after :meth:`update`."""
+        linear = self._imu_motion(self._indices(None))[0]
+        orientation = self.imu_orientations()
+        return orientation, np.einsum("kij,kj->ki", orientation, linear)
+
     def rest_specific_force(self, imus: np.ndarray, stack: np.ndarray | None = None) -> np.ndarray:
         """``−A_sᵀ g`` (s, 3), m/s²: what each accelerometer reads at rest in the current pose.
 

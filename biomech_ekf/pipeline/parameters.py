@@ -21,6 +21,7 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.estimation.ekf import ROBUST_SCALE_MODES, FilterConfig
 from biomech_ekf.model.resources import config_dir as config_dir  # re-exported
 from biomech_ekf.model.resources import default_model_file as default_model_file  # re-exported
+from biomech_ekf.pipeline.accel_bias import AccelBiasConfig
 from biomech_ekf.pipeline.gyro_bias import GyroBiasConfig
 from biomech_ekf.pipeline.imu_check import ImuCheckConfig
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
@@ -483,6 +484,30 @@ PARAMETERS: tuple[Parameter, ...] = (
         "Largest change (rad/s) of a gyro bias from its calibrated value; beyond: held there, counted, warned.",
     ),
     Parameter(
+        "accel_bias.window_s",
+        _P.accel_bias.window_s,
+        "Window (s) over which each accelerometer's specific force, integrated in the world frame, is compared with "
+        "the filter's velocity change of its point while marker frames come, to follow its bias (full variant); "
+        "0 = off, no accelerometer bias.",
+        allow_zero=True,
+    ),
+    Parameter(
+        "accel_bias.gain",
+        _P.accel_bias.gain,
+        "Fraction of each window's accelerometer bias estimate applied (0-1].",
+    ),
+    Parameter(
+        "accel_bias.max_change_m_s2",
+        _P.accel_bias.max_change_m_s2,
+        "Largest accelerometer bias (m/s²) followed; beyond: held there, counted, warned.",
+    ),
+    Parameter(
+        "accel_bias.max_marker_gap_s",
+        _P.accel_bias.max_marker_gap_s,
+        "A window with a longer time (s) without a marker frame is not used (in a marker gap the filter's velocity "
+        "is the integrated accelerometer itself); counted.",
+    ),
+    Parameter(
         "markers.zero_is_occluded",
         False,
         "Treat a marker at exactly (0, 0, 0) as occluded (some Vicon bridges); false: rejected as impossible, counted.",
@@ -905,6 +930,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
         ),
         imu_check=ImuCheckConfig(**_section(values, "imu_check", ImuCheckConfig)),
         gyro_bias=GyroBiasConfig(**_section(values, "gyro_bias", GyroBiasConfig)),
+        accel_bias=AccelBiasConfig(**_section(values, "accel_bias", AccelBiasConfig)),
         divergence_frames=int(values["divergence.frames"]),
         force_plates=plates,
         plate_by_source=by_topic,

@@ -34,6 +34,7 @@ from biomech_ekf.measurements import (
 )
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel, ImuSpec
 from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline.accel_bias import AccelBiasConfig, AccelBiasTracker, AccelBiasWindow
 from biomech_ekf.pipeline.frame_interpolation import FrameInterpolation
 from biomech_ekf.pipeline.gyro_bias import BiasEstimate, GyroBiasConfig, GyroBiasTracker
 from biomech_ekf.pipeline.imu_check import (
@@ -85,6 +86,8 @@ class PipelineConfig:
     imu_check: ImuCheckConfig = field(default_factory=ImuCheckConfig)
     # The gyro biases followed after the calibration, from the filter's turns (pipeline/gyro_bias.py).
     gyro_bias: GyroBiasConfig = field(default_factory=GyroBiasConfig)
+    # The accelerometer biases followed against the markers' velocity changes (pipeline/accel_bias.py).
+    accel_bias: AccelBiasConfig = field(default_factory=AccelBiasConfig)
     init_max_rms_m: float = 0.02  # IK residual above which initialisation waits
     divergence_rms_m: float = 0.05  # marker residual that, held for divergence_frames, means diverged
     divergence_frames: int = 10
@@ -188,6 +191,14 @@ class PipelineStats:
     gyro_bias_skipped: int = 0
     gyro_bias_clamped: int = 0
     gyro_bias_change_rad_s: dict[str, float] = field(default_factory=dict)
+    # accel_bias.window_s (pipeline/accel_bias.py): windows closed, of them in a marker gap (used for no IMU),
+    # IMU windows skipped (a sample gap, a clipped sample, a realignment), biases held at max_change_m_s2;
+    # per IMU its accelerometer bias's change from the configured one (m/s²)
+    accel_bias_windows: int = 0
+    accel_bias_windows_in_marker_gaps: int = 0
+    accel_bias_skipped: int = 0
+    accel_bias_clamped: int = 0
+    accel_bias_change_m_s2: dict[str, float] = field(default_factory=dict)
     # imu_check.gyro_align_window_s (imu_check.py): gyro axes turned to fit their segments' turns, corrections
     # held at gyro_align_max_deg; per IMU the angle (deg) its gyro's axes are turned from its calibrated mount
     gyro_alignments: int = 0
@@ -232,6 +243,7 @@ class PipelineStats:
             "imu_samples_of_dropped_imus": self.dropped_imu_samples,
             "imu_realignments": sum(len(v) for v in self.realigned_imus.values()),
             "gyro_biases_clamped": self.gyro_bias_clamped,
+            "accel_biases_clamped": self.accel_bias_clamped,
             "gyro_alignments_clamped": self.gyro_alignments_clamped,
             "soft_limit_updates": self.soft_limit_updates,
             "root_chart_recentrings": self.root_chart_recentrings,
@@ -316,6 +328,11 @@ class Pipeline:
         tracking = self.config.gyro_bias.window_s > 0.0 and self.config.variant is not Variant.MARKERS and model.imus
         self._bias_tracker = (
             GyroBiasTracker(model, self.measurement_model.pin_model, self.config.gyro_bias) if tracking else None
+        )
+        self.accel_bias = np.zeros((len(model.imus), 3))  # what each accelerometer reads beyond the truth (m/s²)
+        tracking = self.config.accel_bias.window_s > 0.0 and self.config.variant is Variant.FULL and model.imus
+        self._accel_tracker = (
+            AccelBiasTracker(model, self.measurement_model.pin_model, self.config.accel_bias) if tracking else None
         )
         self._imu_clock = self._imu_clock_search(offsets)
         cfg = self.config.filter
@@ -732,6 +749,32 @@ class Pipeline:
         self.gyro_bias[imu] = self._calibrated_gyro_bias[imu] + change
         self.stats.gyro_bias_change_rad_s[self.model.imu_names[imu]] = min(size, limit)
 
+    def _apply_accel_bias_window(self, window: AccelBiasWindow | None) -> None:
+        """A closed accelerometer bias window's estimates (pipeline/accel_bias.py) onto the raw biases:
+        ``b += gain · Cᵀ b̂`` (b̂ in the IMU's calibrated frame, C its realignment), held within
+        ``accel_bias.max_change_m_s2`` of the configured value (counted, warned)."""
+        if window is None:
+            return
+        self.stats.accel_bias_windows += 1
+        self.stats.accel_bias_windows_in_marker_gaps += int(window.marker_gap)
+        self.stats.accel_bias_skipped += window.skipped
+        cfg = self.config.accel_bias
+        for imu, estimate in zip(window.imus.tolist(), window.change_m_s2, strict=True):
+            change = self.accel_bias[imu] + cfg.gain * (self._imu_correction[imu].T @ estimate)
+            size = float(np.linalg.norm(change))
+            if size > cfg.max_change_m_s2:
+                change *= cfg.max_change_m_s2 / size
+                self.stats.accel_bias_clamped += 1
+                spec = self.model.imus[imu]
+                self._warn_once(
+                    f"accel bias clamped {spec.name}",
+                    f"IMU '{spec.name}' (frame_id '{spec.frame_id}'): its accelerometer reads "
+                    f"{cfg.max_change_m_s2:g} m/s² (accel_bias.max_change_m_s2) or more beyond its segment's motion "
+                    "and is held there: check its calibration (mount, position) and its segment's markers",
+                )
+            self.accel_bias[imu] = change
+            self.stats.accel_bias_change_m_s2[self.model.imu_names[imu]] = min(size, cfg.max_change_m_s2)
+
     def _imus_synchronised(self) -> bool:
         """output.imu_interpolation_max_s in use and the IMUs in use last sampled at one stamp (those
         heard from): a frame between their stamps is interpolated (frame_interpolation.py), so it takes
@@ -963,6 +1006,8 @@ class Pipeline:
                 if report.gated:  # the residual that means divergence is the accepted markers'
                     used = ~np.isin(indices, report.gated)
                     indices, positions = indices[used], positions[used]
+                if self._accel_tracker is not None and indices.size and not report.rejected_numerics:
+                    self._accel_tracker.marker_frame(frame.stamp_s)
         if imus_after:
             self._process_imus(imus_after, at_s=frame.stamp_s)
         counters.processed += 1
@@ -997,6 +1042,8 @@ class Pipeline:
         self.ekf.initialise(stamp_s, z)
         if self._bias_tracker is not None:
             self._bias_tracker.restart()
+        if self._accel_tracker is not None:
+            self._accel_tracker.restart()
         self._resume_near = None
         self.state = FilterState.RUNNING
         self.status_message = (
@@ -1052,6 +1099,8 @@ class Pipeline:
         with_accel = self.config.variant is Variant.FULL
         started = time.perf_counter()
         gyro = gyro - self.gyro_bias[imus]
+        if accel is not None and self._accel_tracker is not None:
+            accel = accel - self.accel_bias[imus]
         if self._realigned[imus].any():
             gyro, accel, covariance = self._realigned_samples(imus, gyro, accel, covariance)
         self.ekf.predict(stamp_s)
@@ -1075,6 +1124,12 @@ class Pipeline:
                 self._bias_tracker.close_window(stamp_s, self.ekf.z)
             else:
                 self._apply_bias_window(self._bias_tracker.step())
+        if self._accel_tracker is not None and with_accel:
+            self._accel_tracker.add(self._last_imu_s[imus], imus, gyro, accel)
+            if report.saturated:
+                self._accel_tracker.taint(imus[np.abs(gyro).max(axis=1) >= self.config.filter.gyro_range_rad_s])
+            if self._accel_tracker.window_due(stamp_s):
+                self._apply_accel_bias_window(self._accel_tracker.close_window(stamp_s, self.ekf.z, self.ekf.zd))
         if self._interpolation is not None and self.smoother is None:
             # at the stamp with every IMU in use, or with the samples just after a frame (final for it)
             complete = at_s is not None or (checked.stamps_s is None and imus.size == int((~self._dropped_imus).sum()))
@@ -1135,6 +1190,8 @@ class Pipeline:
             self._reject(self.stats.sources[sources[k]], "IMU sample in a clipped burst")
         if self._bias_tracker is not None and (clipped.any() or in_burst.any()):
             self._bias_tracker.taint([imus[k] for k in np.flatnonzero(clipped | in_burst)])
+        if self._accel_tracker is not None and (clipped.any() or in_burst.any()):
+            self._accel_tracker.taint([imus[k] for k in np.flatnonzero(clipped | in_burst)])
         finite &= ~clipped & ~in_burst
         if not finite.all():
             keep = np.flatnonzero(finite)
@@ -1205,6 +1262,8 @@ class Pipeline:
         self._imu_check.restart_imu(found.imu)
         if self._bias_tracker is not None:
             self._bias_tracker.restart_imu(found.imu)
+        if self._accel_tracker is not None:
+            self._accel_tracker.restart_imu(found.imu)
         spec = self.model.imus[found.imu]
         self.stats.realigned_imus.setdefault(spec.name, []).append((stamp_s, found.angle_deg))
         self._warn_once(

@@ -93,6 +93,7 @@ def truth_document(session: SimulatedSession, model: BodyModel) -> dict[str, Any
             "gyro_noise_rad_s": float(config.gyro_noise_rad_s),
             "accel_noise_m_s2": float(config.accel_noise_m_s2),
             "accel_axis_error": float(config.accel_axis_error),
+            "accel_bias_m_s2": float(config.accel_bias_m_s2),
             "dropout_probability": float(config.dropout_probability),
         },
         "rates_hz": {"markers": float(config.marker_rate_hz), "imu": float(config.imu_rate_hz)},

@@ -82,7 +82,9 @@ class SimulationConfig:
     straps' share of it) make the subject differ from the model
     (:mod:`biomech_ekf.simulation.subject`); all 0: the subject is the model.
     ``accel_axis_error`` gives each accelerometer a reading ``(I + E) a`` with E's entries drawn with
-    this std (sensitivity on the diagonal, cross-axis off it: a MEMS part's 1-3 %; 0: exact).
+    this std (sensitivity on the diagonal, cross-axis off it: a MEMS part's 1-3 %; 0: exact);
+    ``accel_bias_m_s2`` a constant bias of random direction and a magnitude uniform in [0.5, 1] × this
+    value (a MEMS part's 0.05-0.2 m/s² after its factory calibration; 0: none).
     Every random stream (motion, biases, noises, dropouts, the ``"half"`` gaps, the subject, the
     soft tissue, the accelerometer axes) derives from ``seed``, each independently of the others.
     """
@@ -94,6 +96,7 @@ class SimulationConfig:
     gyro_noise_rad_s: float = 0.005
     accel_noise_m_s2: float = 0.05
     accel_axis_error: float = 0.0  # std of each entry of an accelerometer's (I + E) a: scale and cross-axis errors
+    accel_bias_m_s2: float = 0.0  # largest constant accelerometer bias (random direction)
     gyro_bias_rad_s: float = 0.02
     gyro_bias: bool = True
     dropout_probability: float = 0.01
@@ -142,6 +145,7 @@ class SimulationConfig:
             "gyro_noise_rad_s",
             "accel_noise_m_s2",
             "accel_axis_error",
+            "accel_bias_m_s2",
             "gyro_bias_rad_s",
             "amplitude_scale",
             "beyond_limits_rad",
@@ -214,6 +218,7 @@ class SimulatedSession:
     plate_segments: dict[str, str] = field(default_factory=dict)
     wrench_times: np.ndarray = field(default_factory=lambda: np.zeros(0))
     wrenches: dict[str, np.ndarray] = field(default_factory=dict)
+    accel_biases: dict[str, np.ndarray] = field(default_factory=dict)  # the accelerometers' constant biases
     motion: Motion | None = None
     subject: BodyModel | None = None
     soft_tissue_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
@@ -425,7 +430,7 @@ def simulate_session(
     motion configured in ``config``."""
     config = SimulationConfig() if config is None else config
     config.validate()
-    streams = np.random.SeedSequence(config.seed).spawn(10)  # a child's stream does not depend on the count
+    streams = np.random.SeedSequence(config.seed).spawn(11)  # a child's stream does not depend on the count
     (
         motion_rng,
         bias_rng,
@@ -437,6 +442,7 @@ def simulate_session(
         subject_rng,
         tissue_rng,
         axis_rng,
+        accel_bias_rng,
     ) = (np.random.default_rng(s) for s in streams)
     if config.segment_scale_fraction > 0.0 or config.marker_placement_m > 0.0:
         # from here on ``model`` is the subject: truth and sensors come from it
@@ -583,7 +589,12 @@ def simulate_session(
     if config.accel_axis_error > 0.0 and n_imu:  # a MEMS part's sensitivity and cross-axis errors
         gain = np.eye(3) + axis_rng.normal(0.0, config.accel_axis_error, (n_imu, 3, 3))
         accel = np.einsum("sij,ksj->ksi", gain, accel)
-    accel_meas = accel + accel_rng.normal(0.0, config.accel_noise_m_s2, accel.shape)
+    accel_biases = np.zeros((n_imu, 3))
+    if config.accel_bias_m_s2 > 0.0 and n_imu:
+        direction = accel_bias_rng.normal(size=(n_imu, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        accel_biases = direction * (accel_bias_rng.uniform(0.5, 1.0, n_imu) * config.accel_bias_m_s2)[:, None]
+    accel_meas = accel + accel_biases[None] + accel_rng.normal(0.0, config.accel_noise_m_s2, accel.shape)
     gyro_cov = np.eye(3) * config.gyro_noise_rad_s**2 if config.gyro_noise_rad_s > 0 else None
     accel_cov = np.eye(3) * config.accel_noise_m_s2**2 if config.accel_noise_m_s2 > 0 else None
     topics = tuple("/" + spec.input_topic.lstrip("/") for spec in model.imus)  # bag topics are absolute
@@ -638,6 +649,7 @@ def simulate_session(
         imu_samples=imu_samples,
         wrench_samples=wrench_samples,
         gyro_biases={name: biases[s].copy() for s, name in enumerate(model.imu_names)},
+        accel_biases={name: accel_biases[s].copy() for s, name in enumerate(model.imu_names)},
         gaps=gaps,
         still_window=(0.0, min(motion.still_s, config.duration_s)),
         plate_segments=plates,
