@@ -117,6 +117,32 @@ class AccelBiasTracker:
         self._last_marker_s = np.nan
         self._marker_gap = False
 
+    _STATE = (
+        "_start_s",
+        "_first_s",
+        "_start_velocity",
+        "_orientation",
+        "_last_s",
+        "_last_gyro",
+        "_last_accel",
+        "_force",
+        "_transport",
+        "_spread",
+        "_tainted",
+        "_last_marker_s",
+        "_marker_gap",
+    )
+
+    def state(self) -> tuple:
+        """A copy of what the tracker holds (smooth_lagged_data goes back to it: :meth:`restore`)."""
+        values = (getattr(self, name) for name in self._STATE)
+        return tuple(np.copy(value) if isinstance(value, np.ndarray) else value for value in values)
+
+    def restore(self, state: tuple) -> None:
+        """Go back to a :meth:`state`."""
+        for name, value in zip(self._STATE, state, strict=True):
+            setattr(self, name, np.copy(value) if isinstance(value, np.ndarray) else value)
+
     def restart(self) -> None:
         """The filter was reset or re-initialised: the next IMU update starts a window, SETTLE_S later."""
         self._start_s = np.nan

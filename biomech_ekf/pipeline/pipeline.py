@@ -628,6 +628,7 @@ class Pipeline:
             self.dynamics.world_wrenches,
             (self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s),
             self._last_imu_s.copy(),
+            (self.accel_bias.copy(), self._accel_tracker.state()) if self._accel_tracker is not None else None,
         )
 
     def _restore(self, step: _HistoryStep) -> None:
@@ -635,6 +636,9 @@ class Pipeline:
         self.dynamics.world_wrenches = step.wrenches
         self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s = step.flags
         self._last_imu_s = step.last_imu_s.copy()
+        if self._accel_tracker is not None and step.accel_bias is not None:
+            self.accel_bias = step.accel_bias[0].copy()
+            self._accel_tracker.restore(step.accel_bias[1])
 
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer); an
@@ -1592,6 +1596,7 @@ class _HistoryStep:
     wrenches: dict[str, np.ndarray]
     flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
     last_imu_s: np.ndarray  # each IMU's last sample stamp (alignment.imu_after_frame_s)
+    accel_bias: tuple[np.ndarray, tuple] | None  # the accelerometer biases and their tracker's state (accel_bias.py)
 
 
 @dataclass
