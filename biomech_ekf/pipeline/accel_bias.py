@@ -23,8 +23,8 @@ share, to first order: ``Σ R_k a_k Δt − Σ s_k R_k [a_k]× Δt · E``). The 
     b̂ = −(MᵀM + λ I)⁻¹ Mᵀ e,   λ = (RIDGE · T)²,
 
 moves the IMU's bias by ``gain`` · b̂ (in the frame its samples are read in: ``Cᵀ b̂`` for its
-realignment C, :mod:`imu_check`), its total change from the configured bias held within
-``max_change_m_s2`` (a clamp, counted). ``M`` is T times a rotation when the IMU turns little,
+realignment C, :mod:`imu_check`), its size held within ``max_change_m_s2`` (a clamp, counted;
+no bias is configured: each starts at 0). ``M`` is T times a rotation when the IMU turns little,
 so every direction of b is seen; a window that turns the IMU about sees its average.
 
 A lever arm off by δr adds the change of the point's velocity ``Δ(R [ω]× δr)`` to e: zero on
@@ -42,12 +42,15 @@ the window's end.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+from numba import types
 
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.geometry import rotation_exp, rotation_log, skew
+from biomech_ekf.geometry import rotation_exp, rotation_log
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
 
@@ -65,7 +68,7 @@ class AccelBiasConfig:
 
     window_s: float = 1.0  # stamp time over which velocity changes are compared; 0 = off (configured biases kept)
     gain: float = 0.1  # fraction of each window's estimate applied
-    max_change_m_s2: float = 0.5  # largest change of a bias from its configured value (beyond: clamped, counted)
+    max_change_m_s2: float = 0.5  # largest bias followed (beyond: held there, counted)
     max_marker_gap_s: float = 0.1  # a window with a longer time without a marker frame is not used
 
     def __post_init__(self) -> None:
@@ -166,36 +169,25 @@ class AccelBiasTracker:
 
     def add(self, stamps_s: np.ndarray, imus: np.ndarray, gyro_rad_s: np.ndarray, accel_m_s2: np.ndarray) -> None:
         """Samples the filter took (calibrated frames; gyro bias-corrected), each at its stamp: carry
-        each IMU's orientation to it and add its interval to the sums (trapezoid rule)."""
+        each IMU's orientation to it and add its interval to the sums (trapezoid rule, :func:`_accumulate`)."""
         if np.isnan(self._start_s):
             return
-        later = stamps_s > np.where(np.isnan(self._last_s[imus]), self._start_s, self._last_s[imus])
-        if not later.all():
-            stamps_s, imus, gyro_rad_s, accel_m_s2 = stamps_s[later], imus[later], gyro_rad_s[later], accel_m_s2[later]
-        if imus.size == 0:
-            return
-        first = np.isnan(self._last_s[imus])  # the window's first sample: held back to t₀
-        since = np.where(first, self._start_s, self._last_s[imus])
-        dt = stamps_s - since
-        self._tainted[imus[dt > MAX_SAMPLE_GAP_S]] = True
-        earlier_gyro = np.where(first[:, None], gyro_rad_s, self._last_gyro[imus])
-        earlier_accel = np.where(first[:, None], accel_m_s2, self._last_accel[imus])
-        before = self._orientation[imus]
-        after = before @ rotation_exp(0.5 * (earlier_gyro + gyro_rad_s) * dt[:, None])
-        force_before = np.einsum("kij,kj->ki", before, earlier_accel)
-        force_after = np.einsum("kij,kj->ki", after, accel_m_s2)
-        half = 0.5 * dt
-        self._force[imus] += half[:, None] * (force_before + force_after)
-        self._transport[imus] += half[:, None, None] * (before + after)
-        elapsed_before, elapsed_after = since - self._start_s, stamps_s - self._start_s
-        self._spread[imus] += half[:, None, None] * (
-            elapsed_before[:, None, None] * before @ skew(earlier_accel)
-            + elapsed_after[:, None, None] * after @ skew(accel_m_s2)
+        _accumulate(
+            self._orientation,
+            self._force,
+            self._transport,
+            self._spread,
+            self._last_s,
+            self._last_gyro,
+            self._last_accel,
+            self._tainted,
+            self._start_s,
+            np.asarray(stamps_s, dtype=float),
+            np.asarray(imus, dtype=np.int64),
+            np.asarray(gyro_rad_s, dtype=float),
+            np.asarray(accel_m_s2, dtype=float),
+            MAX_SAMPLE_GAP_S,
         )
-        self._orientation[imus] = after
-        self._last_s[imus] = stamps_s
-        self._last_gyro[imus] = gyro_rad_s
-        self._last_accel[imus] = accel_m_s2
 
     def window_due(self, stamp_s: float) -> bool:
         """True when an update at ``stamp_s`` ends a window (or starts the first, SETTLE_S after the
@@ -249,3 +241,120 @@ class AccelBiasTracker:
         normal = transport.transpose(0, 2, 1) @ transport + (RIDGE * duration_s) ** 2 * np.eye(3)
         change = -np.linalg.solve(normal, np.einsum("kji,kj->ki", transport, error)[:, :, None])[:, :, 0]
         return AccelBiasWindow(used, change, int(heard.size - used.size), False)
+
+
+_F1, _F2, _F3 = (types.Array(types.float64, dims, "C") for dims in (1, 2, 3))
+_IN1, _IN2 = (types.Array(types.float64, dims, "A", readonly=True) for dims in (1, 2))
+
+
+@numba.njit(
+    types.void(
+        _F3,
+        _F2,
+        _F3,
+        _F3,
+        _F1,
+        _F2,
+        _F2,
+        types.Array(types.boolean, 1, "C"),
+        types.float64,
+        _IN1,
+        types.Array(types.int64, 1, "A", readonly=True),
+        _IN2,
+        _IN2,
+        types.float64,
+    ),
+    cache=True,
+    nogil=True,
+)
+def _accumulate(
+    orientation: np.ndarray,
+    force: np.ndarray,
+    transport: np.ndarray,
+    spread: np.ndarray,
+    last_s: np.ndarray,
+    last_gyro: np.ndarray,
+    last_accel: np.ndarray,
+    tainted: np.ndarray,
+    start_s: float,
+    stamps_s: np.ndarray,
+    imus: np.ndarray,
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    max_gap_s: float,
+) -> None:  # pragma: no cover - compiled
+    """In place, per sample k of IMU s at t_k since its previous sample t₋ (t₀ for its first, which is
+    then held back to t₀; a sample not later is skipped): ``R ← R exp([½ (ω₋ + ω)]× Δt)`` (Rodrigues),
+    ``Σ R a Δt``, ``Σ R Δt`` and ``Σ (t − t₀) R [a]× Δt`` by the trapezoid rule; a Δt above
+    ``max_gap_s`` taints the IMU's window. One loop over the samples: the numpy form of these ~40
+    small-array steps cost ~0.1 ms per 13-IMU update."""
+    after = np.empty((3, 3))
+    turn = np.empty((3, 3))
+    for i in range(imus.size):
+        s = imus[i]
+        t = stamps_s[i]
+        first = math.isnan(last_s[s])
+        since = start_s if first else last_s[s]
+        if not t > since:
+            continue
+        dt = t - since
+        if dt > max_gap_s:
+            tainted[s] = True
+        g0 = gyro[i] if first else last_gyro[s]
+        a0 = accel[i] if first else last_accel[s]
+        w0 = 0.5 * (g0[0] + gyro[i, 0]) * dt
+        w1 = 0.5 * (g0[1] + gyro[i, 1]) * dt
+        w2 = 0.5 * (g0[2] + gyro[i, 2]) * dt
+        angle = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+        if angle < 1e-12:
+            sa, ca = 1.0, 0.5
+        else:
+            sa, ca = math.sin(angle) / angle, (1.0 - math.cos(angle)) / (angle * angle)
+        # exp([w]×) = I + sin θ/θ [w]× + (1 − cos θ)/θ² [w]×²
+        turn[0, 0] = 1.0 - ca * (w1 * w1 + w2 * w2)
+        turn[1, 1] = 1.0 - ca * (w0 * w0 + w2 * w2)
+        turn[2, 2] = 1.0 - ca * (w0 * w0 + w1 * w1)
+        turn[0, 1] = -sa * w2 + ca * w0 * w1
+        turn[1, 0] = sa * w2 + ca * w0 * w1
+        turn[0, 2] = sa * w1 + ca * w0 * w2
+        turn[2, 0] = -sa * w1 + ca * w0 * w2
+        turn[1, 2] = -sa * w0 + ca * w1 * w2
+        turn[2, 1] = sa * w0 + ca * w1 * w2
+        before = orientation[s]
+        for r in range(3):
+            for c in range(3):
+                after[r, c] = before[r, 0] * turn[0, c] + before[r, 1] * turn[1, c] + before[r, 2] * turn[2, c]
+        half = 0.5 * dt
+        elapsed0, elapsed1 = since - start_s, t - start_s
+        a1 = accel[i]
+        for r in range(3):
+            force[s, r] += half * (
+                before[r, 0] * a0[0]
+                + before[r, 1] * a0[1]
+                + before[r, 2] * a0[2]
+                + after[r, 0] * a1[0]
+                + after[r, 1] * a1[1]
+                + after[r, 2] * a1[2]
+            )
+            for c in range(3):
+                transport[s, r, c] += half * (before[r, c] + after[r, c])
+            # (R [a]×)[r] = R[r] × ... : row r of R times [a]×, [a]× e_c = a × e_c
+            spread[s, r, 0] += half * (
+                elapsed0 * (before[r, 1] * a0[2] - before[r, 2] * a0[1])
+                + elapsed1 * (after[r, 1] * a1[2] - after[r, 2] * a1[1])
+            )
+            spread[s, r, 1] += half * (
+                elapsed0 * (before[r, 2] * a0[0] - before[r, 0] * a0[2])
+                + elapsed1 * (after[r, 2] * a1[0] - after[r, 0] * a1[2])
+            )
+            spread[s, r, 2] += half * (
+                elapsed0 * (before[r, 0] * a0[1] - before[r, 1] * a0[0])
+                + elapsed1 * (after[r, 0] * a1[1] - after[r, 1] * a1[0])
+            )
+        for r in range(3):
+            for c in range(3):
+                orientation[s, r, c] = after[r, c]
+        last_s[s] = t
+        for c in range(3):
+            last_gyro[s, c] = gyro[i, c]
+            last_accel[s, c] = accel[i, c]

@@ -193,7 +193,7 @@ class PipelineStats:
     gyro_bias_change_rad_s: dict[str, float] = field(default_factory=dict)
     # accel_bias.window_s (pipeline/accel_bias.py): windows closed, of them in a marker gap (used for no IMU),
     # IMU windows skipped (a sample gap, a clipped sample, a realignment), biases held at max_change_m_s2;
-    # per IMU its accelerometer bias's change from the configured one (m/s²)
+    # per IMU the size of its accelerometer bias (m/s²; none is configured: it starts at 0)
     accel_bias_windows: int = 0
     accel_bias_windows_in_marker_gaps: int = 0
     accel_bias_skipped: int = 0
@@ -755,8 +755,8 @@ class Pipeline:
 
     def _apply_accel_bias_window(self, window: AccelBiasWindow | None) -> None:
         """A closed accelerometer bias window's estimates (pipeline/accel_bias.py) onto the raw biases:
-        ``b += gain · Cᵀ b̂`` (b̂ in the IMU's calibrated frame, C its realignment), held within
-        ``accel_bias.max_change_m_s2`` of the configured value (counted, warned)."""
+        ``b += gain · Cᵀ b̂`` (b̂ in the IMU's calibrated frame, C its realignment), |b| held within
+        ``accel_bias.max_change_m_s2`` (counted, warned)."""
         if window is None:
             return
         self.stats.accel_bias_windows += 1
