@@ -827,7 +827,9 @@ class Pipeline:
             groups.extend([item] for item in items if not isinstance(item[1], ImuSample))
 
         pending = self._pending_imus
-        make_followers = self._frame_followers(after_s, released, list(pending))
+        initial = list(pending)
+        make_followers: Callable[[int], _FrameFollowers] | None = None  # asked for at the first marker frame
+        asked = False
         followers: _FrameFollowers | None = None  # made at the first marker frame
         for index, item in enumerate(released):
             measurement = item[1]
@@ -849,6 +851,8 @@ class Pipeline:
                     close(pending)
                     pending = []
                 groups.append([item])
+                if isinstance(measurement, MarkerFrame) and not asked:
+                    make_followers, asked = self._frame_followers(after_s, released, initial), True
                 if make_followers is not None and isinstance(measurement, MarkerFrame):
                     followers = followers or make_followers(index)
                     followers.start(groups[-1])
