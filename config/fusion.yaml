@@ -196,7 +196,7 @@ fusion_node:
       # Fraction of each window's accelerometer bias estimate applied (0-1].
       gain: 0.1
       # Largest accelerometer bias (m/s²) followed; beyond: held there, counted, warned.
-      max_change_m_s2: 0.5
+      max_change_m_s2: 1.0
       # A window with a longer time (s) without a marker frame is not used (in a marker gap the filter's velocity is the integrated accelerometer itself); counted.
       max_marker_gap_s: 0.1
     markers:

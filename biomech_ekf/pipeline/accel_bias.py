@@ -68,7 +68,7 @@ class AccelBiasConfig:
 
     window_s: float = 1.0  # stamp time over which velocity changes are compared; 0 = off (configured biases kept)
     gain: float = 0.1  # fraction of each window's estimate applied
-    max_change_m_s2: float = 0.5  # largest bias followed (beyond: held there, counted)
+    max_change_m_s2: float = 1.0  # largest bias followed, 0.1 g (beyond: held there, counted)
     max_marker_gap_s: float = 0.1  # a window with a longer time without a marker frame is not used
 
     def __post_init__(self) -> None:
