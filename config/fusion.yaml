@@ -240,6 +240,8 @@ fusion_node:
       process_noise_scale: 0.1
       # replay --smooth: factor on the root's process_noise jerk densities in the smoothed pass.
       root_process_noise_scale: 0.01
+      # replay --smooth: while no marker is used for over 0.1 s (a total marker gap, the IMUs alone) the root's jerk densities are the causal filter's, not the smoothed pass's stiffer ones. (Simulated hand-held object at 2x, 10 s total gap, full variant: 0.125 -> 0.060 deg, the causal filter 0.067.)
+      marker_gap_causal_root: true
       # replay --smooth: a joint's jerk density × min(this / its mass-matrix diagonal at the neutral pose, 10) (kg·m²; 0 = unweighted).
       inertia_reference_kg_m2: 0.2
       # replay --smooth: keep the adaptive process noise in the smoothed pass.

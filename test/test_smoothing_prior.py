@@ -99,3 +99,46 @@ def test_long_gap_refilter_keeps_the_imu_coordinates(rigid_body_model: BodyModel
     plain, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig(long_gap_s=0.0))
     errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 11.7) for e in (refiltered, plain)]
     assert errors[0] <= 1.1 * errors[1], errors
+
+
+def test_without_a_total_marker_gap_the_root_keeps_the_smoothing_prior(
+    rigid_body_model: BodyModel, fast_hand_held
+) -> None:
+    """``smoothing.marker_gap_causal_root`` acts only where no marker is used for over 0.1 s: a
+    session without such a gap is smoothed the same with it on and off, to the bit."""
+    session, _ = fast_hand_held
+    on, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
+    off, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig(marker_gap_causal_root=False))
+    assert len(on) == len(off)
+    for a, b in zip(on, off, strict=True):
+        np.testing.assert_array_equal(a.position, b.position)
+        np.testing.assert_array_equal(a.acceleration, b.acceleration)
+
+
+def test_a_total_marker_gap_is_bridged_on_the_causal_root_densities(rigid_body_model: BodyModel) -> None:
+    """A 10 s total marker gap in the hand-held object's fast motion (2×), full variant: on the
+    smoothed pass's stiff root prior (× 0.01) the IMUs' rotation and acceleration disagree with it
+    all gap long and the smoothed orientation was ~2× the causal filter's error (0.125° against
+    0.067°, docs/benchmarks.md 6o); on the causal root densities while no marker is used it is below
+    the causal filter's."""
+    start_s, gap_s = 15.0, 10.0
+    session = simulate_session(
+        rigid_body_model,
+        SimulationConfig(
+            duration_s=32.0,
+            seed=5,
+            still_s=1.0,
+            onset_s=0.5,
+            motion_style="stress",
+            speed_factor=2.0,
+            gaps=(("all", start_s, gap_s),),
+        ),
+    )
+    truth = session.truth_series()
+    causal, _ = _passes(rigid_body_model, session, Variant.FULL, None)
+    bridged, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
+    stiff, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig(marker_gap_causal_root=False))
+    end_s = start_s + gap_s
+    errors = [_rotation_error_deg(rigid_body_model, e, truth, start_s, end_s) for e in (causal, bridged, stiff)]
+    assert errors[1] <= errors[0], errors
+    assert errors[2] > 1.5 * errors[1], errors  # what the causal densities in the gap fix

@@ -189,6 +189,7 @@ class FilterSnapshot:
     joint_charts: dict[str, ChartState] | None = None  # the joint charts' (by chart name)
     imu_noise_scale: np.ndarray | None = None  # (IMUs, 2): matched factor on gyro, accel variances
     motion: np.ndarray | None = None  # (3, n): E[ż²], E[z̈²] while observed, their averaging weight
+    marker_update_s: float | None = None  # the last update that used a marker (filter time)
 
 
 @dataclass
@@ -317,6 +318,7 @@ class MotionEKF:
         self.imu_noise_scale = np.ones((len(self.model.imus), 2))  # per IMU: gyro, accel (_match_imu_noise)
         self._consistency = np.ones(n)  # per coordinate: the averaged r_j (see the module docstring)
         self._informed_s = np.zeros(n)  # time since coordinate j was last informed by an update
+        self._marker_update_s: float | None = None  # the last update that used a marker (filter time)
         self._informed_variance = np.zeros(2 * n)  # var(z_j), var(ż_j) after that update
         self.plant.jerk_psd = self._base_jerk_psd.copy()
         window = getattr(self.config, "stationary_gap_window_s", 0.0)
@@ -348,6 +350,7 @@ class MotionEKF:
         )
         self.P = np.diag(std * std)
         self.time_s = float(time_s)
+        self._marker_update_s = self.time_s  # initialised from markers
         self.charts.reset(published_z=z)  # z is in the model's convention: every R_ref = identity
         self._gated_streak[:] = 0
         self._imu_gated_streak[:] = 0
@@ -380,6 +383,7 @@ class MotionEKF:
             joint_charts={c.name: c.state() for c in self.charts.joints},
             imu_noise_scale=self.imu_noise_scale.copy(),
             motion=None if self._motion is None else self._motion.copy(),
+            marker_update_s=self._marker_update_s,
         )
 
     def restore(self, snapshot: FilterSnapshot) -> None:
@@ -393,6 +397,7 @@ class MotionEKF:
         self._informed_s = snapshot.informed_s.copy()
         self._informed_variance = snapshot.informed_variance.copy()
         self.marker_noise_scale = snapshot.marker_noise_scale
+        self._marker_update_s = snapshot.marker_update_s
         if snapshot.imu_noise_scale is not None and snapshot.imu_noise_scale.shape == self.imu_noise_scale.shape:
             self.imu_noise_scale = snapshot.imu_noise_scale.copy()
         if snapshot.motion is not None and self._motion is not None and snapshot.motion.shape == self._motion.shape:
@@ -425,7 +430,15 @@ class MotionEKF:
             raise ValueError(f"measurement at {time_s:.6f} s is {-dt:.6f} s older than the filter time")
         if dt > 0.0:
             x = self.plant.predict_state(self.x, dt)
-            P = self.plant.predict_covariance(self.P, dt)
+            gap_weights = getattr(self.config, "marker_gap_jerk_weights", None)
+            if gap_weights is not None and self._in_marker_gap(float(time_s)):
+                # the smoothed pass in a total marker gap: the IMUs alone, on the causal densities (smoothing.py)
+                densities = self.plant.jerk_psd
+                self.plant.jerk_psd = densities * np.asarray(gap_weights, dtype=float)
+                P = self.plant.predict_covariance(self.P, dt)
+                self.plant.jerk_psd = densities
+            else:
+                P = self.plant.predict_covariance(self.P, dt)
             unobserved = self.unobserved
             decay = None
             if unobserved.any():
@@ -452,6 +465,10 @@ class MotionEKF:
             self._recentre()
             self._informed_s += dt
             self.time_s = float(time_s)
+
+    def _in_marker_gap(self, time_s: float) -> bool:
+        """No update has used a marker for longer than :data:`_MARKER_GAP_S` before ``time_s``."""
+        return self._marker_update_s is not None and time_s - self._marker_update_s > _MARKER_GAP_S
 
     def _oscillate(
         self,
@@ -718,6 +735,7 @@ class MotionEKF:
             return report
         if self._apply(dx, C @ solved[:, :n] @ C.T, report):
             report.used = int(accepted.sum())
+            self._marker_update_s = self.time_s
             report.limited = self._soft_limits()
             post_fit = (residual - H @ dx[:n]).reshape(-1, 3)
             self._match_marker_noise(
@@ -1117,6 +1135,8 @@ class MotionEKF:
         self._informed_s[informed] = 0.0
 
 
+#: a stretch this long without an update that used a marker is a total marker gap (s)
+_MARKER_GAP_S = 0.1
 #: the shortest decay time constant of the motion's (below a marker period the decay is a hold)
 _DECAY_MIN_S = 0.005
 #: a coordinate's observed motion oscillates (an unobserved oscillator, not a decay) while its mean

@@ -567,6 +567,12 @@ PARAMETERS: tuple[Parameter, ...] = (
         "replay --smooth: factor on the root's process_noise jerk densities in the smoothed pass.",
     ),
     Parameter(
+        "smoothing.marker_gap_causal_root",
+        _S.marker_gap_causal_root,
+        "replay --smooth: while no marker is used for over 0.1 s (a total marker gap, the IMUs alone) the root's "
+        "jerk densities are the causal filter's, not the smoothed pass's stiffer ones.",
+    ),
+    Parameter(
         "smoothing.inertia_reference_kg_m2",
         _S.inertia_reference_kg_m2,
         "replay --smooth: a joint's jerk density × min(this / its mass-matrix diagonal at the neutral pose, 10) "
@@ -843,6 +849,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "smoothing.lag_process_noise_scale": (PipelineConfig, "smoothing_lag_process_noise_scale"),
     "smoothing.process_noise_scale": (SmoothingConfig, "process_noise_scale"),
     "smoothing.root_process_noise_scale": (SmoothingConfig, "root_process_noise_scale"),
+    "smoothing.marker_gap_causal_root": (SmoothingConfig, "marker_gap_causal_root"),
     "smoothing.inertia_reference_kg_m2": (SmoothingConfig, "inertia_reference_kg_m2"),
     "smoothing.adaptive_process_noise": (SmoothingConfig, "adaptive_process_noise"),
     "smoothing.adaptive_process_noise_imu": (SmoothingConfig, "adaptive_process_noise_imu"),

@@ -59,7 +59,7 @@ from biomech_ekf.estimation.smoother import (
 )
 from biomech_ekf.estimation.uncertainty import output_std
 from biomech_ekf.measurements import Estimate
-from biomech_ekf.model.body_model import GROUP_JOINT, BodyModel
+from biomech_ekf.model.body_model import GROUP_JOINT, GROUP_ROOT_ROTATION, GROUP_ROOT_TRANSLATION, BodyModel
 
 if TYPE_CHECKING:
     from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig
@@ -288,10 +288,18 @@ class SmoothingConfig:
     smoother's bandwidth, a smoothing prior (tuned for accuracy), not motion: τ within ±2 std
     100 % with it. The jerk of a coordinate in a gap (its rates decaying) stays in: the motion
     the markers missed. q and q̇ keep the whole P. Estimates are unchanged.
+
+    **Total marker gaps** (``marker_gap_causal_root``): while no update has used a marker for over
+    0.1 s the IMUs alone carry the root, and the stiff root prior disagrees with them all gap long: on
+    fast motion the smoothed orientation through a 10 s gap was up to twice the causal filter's error
+    (the simulated hand-held object at 2×, full variant: 0.125° against 0.067°; the stiff translation
+    prior makes the accelerometer's specific force read as tilt). There the root's densities are the
+    causal filter's (ekf.py, ``marker_gap_jerk_weights``); wherever a marker is used nothing changes.
     """
 
     process_noise_scale: float = 0.1
     root_process_noise_scale: float = 0.01
+    marker_gap_causal_root: bool = True
     inertia_reference_kg_m2: float = 0.2
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
@@ -320,6 +328,9 @@ class SmoothingFilterConfig(FilterConfig):
     long_gap_exponent: float = 2.5
     long_gap_decay_min_s: float = 0.02
     unseen_process_noise_max: float = 1.0  # > 1: adaptive noise up to this on a segment without its markers
+    # per coordinate, × the jerk density while no update has used a marker (a total marker gap): the
+    # root's causal density over this pass's (SmoothingConfig.marker_gap_causal_root), 1 elsewhere
+    marker_gap_jerk_weights: tuple[float, ...] | None = None
     torque_std_observed_jerk: bool = True  # False: the τ std without the observed coordinates' jerk (smoother.py)
 
     def gap_decay_s(self, length_s: float) -> float:
@@ -374,6 +385,11 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         adaptive_grow_ratio=smoothing.adaptive_grow_ratio if imu_only else None,
     )
     smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
+    if smoothing.marker_gap_causal_root:
+        root = np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
+        smoothed.marker_gap_jerk_weights = tuple(
+            float(w) for w in np.where(root, np.asarray(smoothed.adaptive_ceiling_weights), 1.0)
+        )
     return smoothed
 
 
