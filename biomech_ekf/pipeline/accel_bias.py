@@ -36,8 +36,8 @@ A window counts for an IMU that had a sample in it and no gap between its sample
 :data:`MAX_SAMPLE_GAP_S`, none clipped or saturated, not realigned in it (:meth:`restart_imu`);
 it counts for none when a marker frame was missing for more than ``max_marker_gap_s`` in it (in a
 marker gap the posterior velocity is the integrated accelerometer itself). Skipped windows are
-counted. The work is spread over the IMU updates (one batched step per update), nothing waits for
-the window's end.
+counted. The sums grow at every IMU update (one compiled loop over its samples, :func:`_accumulate`);
+the window's end only solves a 3 × 3 system per IMU.
 """
 
 from __future__ import annotations
@@ -105,7 +105,6 @@ class AccelBiasTracker:
         self._kinematics = MeasurementModel(model, pin_model=pin_model)
         self._gravity = np.asarray(pin_model.gravity.linear, dtype=float).copy()
         n = len(model.imus)
-        self._n = n
         self._start_s = np.nan  # the window's start (NaN: none yet)
         self._first_s = np.nan  # the first IMU update since the (re-)initialisation
         self._start_velocity = np.zeros((n, 3))  # v(t₀) of each IMU's point (world)
