@@ -142,3 +142,18 @@ def test_a_total_marker_gap_is_bridged_on_the_causal_root_densities(rigid_body_m
     errors = [_rotation_error_deg(rigid_body_model, e, truth, start_s, end_s) for e in (causal, bridged, stiff)]
     assert errors[1] <= errors[0], errors
     assert errors[2] > 1.5 * errors[1], errors  # what the causal densities in the gap fix
+
+
+def test_the_causal_root_in_a_gap_is_for_the_imu_variants(rigid_body_model: BodyModel) -> None:
+    """The weights are the causal root densities over the smoothed pass's (1 / 0.01) on the root, 1
+    elsewhere, with IMUs in use; markers only (nothing carries the root through the gap) none."""
+    model = rigid_body_model
+    root = np.isin(model.coordinate_groups, ["root_translation", "root_rotation"])
+    for variant in (Variant.GYRO, Variant.FULL):
+        weights = smoothing_pipeline_config(PipelineConfig(variant=variant), model, SmoothingConfig()).filter
+        np.testing.assert_allclose(np.asarray(weights.marker_gap_jerk_weights)[root], 100.0)
+        np.testing.assert_array_equal(np.asarray(weights.marker_gap_jerk_weights)[~root], 1.0)
+    markers = smoothing_pipeline_config(PipelineConfig(variant=Variant.MARKERS), model, SmoothingConfig()).filter
+    assert markers.marker_gap_jerk_weights is None
+    off = SmoothingConfig(marker_gap_causal_root=False)
+    assert smoothing_pipeline_config(PipelineConfig(), model, off).filter.marker_gap_jerk_weights is None

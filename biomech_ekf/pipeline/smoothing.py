@@ -405,10 +405,15 @@ def fixed_lag_filter_config(config: FilterConfig, process_noise_scale: float) ->
 
 
 def smoothing_pipeline_config(config: PipelineConfig, model: BodyModel, smoothing: SmoothingConfig) -> PipelineConfig:
-    """The pipeline of the smoothed pass: its filter (:func:`smoothing_filter_config`), no fixed lag."""
-    return dataclasses.replace(
-        config, filter=smoothing_filter_config(config.filter, model, smoothing), smoothing_lag_s=0.0
-    )
+    """The pipeline of the smoothed pass: its filter (:func:`smoothing_filter_config`), no fixed lag.
+    Markers only, nothing carries the root through a total marker gap: it keeps the smoothing prior
+    there (``marker_gap_causal_root`` is for the IMUs)."""
+    from biomech_ekf.pipeline.pipeline import Variant  # the pipeline imports this module
+
+    smoothed = smoothing_filter_config(config.filter, model, smoothing)
+    if isinstance(smoothed, SmoothingFilterConfig) and config.variant is Variant.MARKERS:
+        smoothed.marker_gap_jerk_weights = None
+    return dataclasses.replace(config, filter=smoothed, smoothing_lag_s=0.0)
 
 
 # ---------------------------------------------------------------------- long gaps
