@@ -408,10 +408,9 @@ def smoothing_pipeline_config(config: PipelineConfig, model: BodyModel, smoothin
     """The pipeline of the smoothed pass: its filter (:func:`smoothing_filter_config`), no fixed lag.
     Markers only, nothing carries the root through a total marker gap: it keeps the smoothing prior
     there (``marker_gap_causal_root`` is for the IMUs)."""
-    from biomech_ekf.pipeline.pipeline import Variant  # the pipeline imports this module
-
     smoothed = smoothing_filter_config(config.filter, model, smoothing)
-    if isinstance(smoothed, SmoothingFilterConfig) and config.variant is Variant.MARKERS:
+    # Variant is a str enum of pipeline.py, which imports this module: compared by its value
+    if isinstance(smoothed, SmoothingFilterConfig) and config.variant == "markers":
         smoothed.marker_gap_jerk_weights = None
     return dataclasses.replace(config, filter=smoothed, smoothing_lag_s=0.0)
 
