@@ -26,6 +26,14 @@ def _passes(model: BodyModel, session, variant: Variant, smoothing: SmoothingCon
     return (smoother.smoothed() if smoother is not None else estimates), pipeline
 
 
+def _assert_identical(on: list, off: list, fields: tuple[str, ...]) -> None:
+    """The two passes' estimates the same, to the bit, in each of ``fields``."""
+    assert len(on) == len(off)
+    for a, b in zip(on, off, strict=True):
+        for name in fields:
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+
+
 def _rotation_error_deg(model: BodyModel, estimates, truth: TimeSeries, start_s: float, end_s: float) -> float:
     series = series_from_estimates(estimates)
     result = score(
@@ -70,11 +78,7 @@ def test_markers_only_pass_is_unchanged(rigid_body_model: BodyModel, fast_hand_h
     session, _ = fast_hand_held
     on, _ = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig())
     off, _ = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig(adaptive_process_noise_imu=False))
-    assert len(on) == len(off)
-    for a, b in zip(on, off, strict=True):
-        np.testing.assert_array_equal(a.position, b.position)
-        np.testing.assert_array_equal(a.acceleration, b.acceleration)
-        np.testing.assert_array_equal(a.position_std, b.position_std)
+    _assert_identical(on, off, ("position", "acceleration", "position_std"))
 
 
 def test_long_gap_refilter_keeps_the_imu_coordinates(rigid_body_model: BodyModel) -> None:
@@ -109,10 +113,7 @@ def test_without_a_total_marker_gap_the_root_keeps_the_smoothing_prior(
     session, _ = fast_hand_held
     on, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
     off, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig(marker_gap_causal_root=False))
-    assert len(on) == len(off)
-    for a, b in zip(on, off, strict=True):
-        np.testing.assert_array_equal(a.position, b.position)
-        np.testing.assert_array_equal(a.acceleration, b.acceleration)
+    _assert_identical(on, off, ("position", "acceleration"))
 
 
 def test_a_total_marker_gap_is_bridged_on_the_causal_root_densities(rigid_body_model: BodyModel) -> None:

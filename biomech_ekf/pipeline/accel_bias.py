@@ -224,11 +224,12 @@ class AccelBiasTracker:
         if marker_gap:
             return AccelBiasWindow(heard[:0], np.zeros((0, 3)), 0, True)
         tail_s = stamp_s - self._last_s[heard]
-        used = heard[~self._tainted[heard] & (tail_s <= MAX_SAMPLE_GAP_S)]
+        usable = ~self._tainted[heard] & (tail_s <= MAX_SAMPLE_GAP_S)
+        used = heard[usable]
         if used.size == 0:
             return AccelBiasWindow(used, np.zeros((0, 3)), int(heard.size), False)
         # each IMU's last sample held to the window's end (rectangle)
-        tail = (stamp_s - self._last_s[used])[:, None]
+        tail = tail_s[usable][:, None]
         held = self._orientation[used]
         force = self._force[used] + tail * np.einsum("kij,kj->ki", held, self._last_accel[used])
         transport = self._transport[used] + tail[:, :, None] * held

@@ -1124,18 +1124,20 @@ class Pipeline:
             self.stats.sources[sources[position[i]]].gated += 1
         self._imu_check.add_imus(checked.stamp_s, imus, gyro)
         self._last_imu_s[imus] = checked.stamp_s if checked.stamps_s is None else checked.stamps_s[:, 1]
+        # at gating.gyro_range_rad_s: the IMUs whose windows the bias trackers do not use
+        saturated = imus[np.abs(gyro).max(axis=1) >= self.config.filter.gyro_range_rad_s] if report.saturated else None
         if self._bias_tracker is not None:
             self._bias_tracker.add(self._last_imu_s[imus], imus, gyro, report.gated, report.rejected_numerics)
-            if report.saturated:  # at gating.gyro_range_rad_s
-                self._bias_tracker.taint(imus[np.abs(gyro).max(axis=1) >= self.config.filter.gyro_range_rad_s])
+            if saturated is not None:
+                self._bias_tracker.taint(saturated)
             if self._bias_tracker.window_due(stamp_s):
                 self._bias_tracker.close_window(stamp_s, self.ekf.z)
             else:
                 self._apply_bias_window(self._bias_tracker.step())
         if self._accel_tracker is not None and with_accel:
             self._accel_tracker.add(self._last_imu_s[imus], imus, gyro, accel)
-            if report.saturated:
-                self._accel_tracker.taint(imus[np.abs(gyro).max(axis=1) >= self.config.filter.gyro_range_rad_s])
+            if saturated is not None:
+                self._accel_tracker.taint(saturated)
             if self._accel_tracker.window_due(stamp_s):
                 self._apply_accel_bias_window(self._accel_tracker.close_window(stamp_s, self.ekf.z, self.ekf.zd))
         if self._interpolation is not None and self.smoother is None:
@@ -1196,10 +1198,11 @@ class Pipeline:
         for k in np.flatnonzero(in_burst):
             self.stats.clipped_burst_samples += 1
             self._reject(self.stats.sources[sources[k]], "IMU sample in a clipped burst")
-        if self._bias_tracker is not None and (clipped.any() or in_burst.any()):
-            self._bias_tracker.taint([imus[k] for k in np.flatnonzero(clipped | in_burst)])
-        if self._accel_tracker is not None and (clipped.any() or in_burst.any()):
-            self._accel_tracker.taint([imus[k] for k in np.flatnonzero(clipped | in_burst)])
+        if clipped.any() or in_burst.any():
+            tainted = [imus[k] for k in np.flatnonzero(clipped | in_burst)]
+            for tracker in (self._bias_tracker, self._accel_tracker):
+                if tracker is not None:
+                    tracker.taint(tainted)
         finite &= ~clipped & ~in_burst
         if not finite.all():
             keep = np.flatnonzero(finite)
