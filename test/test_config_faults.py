@@ -167,6 +167,46 @@ def test_an_unknown_top_level_key_of_a_model_file_is_refused(tmp_path: Path) -> 
         BodyModel.load(path)
 
 
+def test_untracked_markers_are_counted_apart_from_unknown_labels_without_a_warning(tmp_path: Path) -> None:
+    """A model's ``untracked_markers`` (labels a lab's files carry that it leaves out on purpose, as
+    ``scale`` writes them) are counted, shown in /diagnostics, not warned about; other unknown
+    labels still are; export keeps the list."""
+    from biomech_ekf.cli.export_model import export_model
+    from biomech_ekf.measurements import MarkerFrame
+    from biomech_ekf.pipeline import Pipeline, PipelineConfig
+    from biomech_ekf.pipeline.diagnostics import statuses
+
+    path = _rigid_copy(tmp_path, yaml_text=_RIGID_YAML.replace("imus:", "untracked_markers: [R.Elbow]\nimus:", 1))
+    model = BodyModel.load(path)
+    assert model.untracked_marker_labels == {"R.Elbow"}
+    pipeline = Pipeline(model, PipelineConfig())
+    labels = (*model.marker_labels, "R.Elbow", "GHOST")
+    lifted = np.array([m.position_m for m in model.markers]) + np.array([0.0, 0.0, 1.0])
+    positions = np.vstack([lifted, np.ones((2, 3))])
+    for k in range(3):
+        pipeline.push(MarkerFrame(0.01 * k, labels, positions), 0.01 * k)
+    assert pipeline.stats.untracked_labels == {"R.Elbow": 3}
+    assert pipeline.stats.unknown_labels == {"GHOST": 3}
+    assert [w for w in pipeline.warnings if "R.Elbow" in w] == [] and any("GHOST" in w for w in pipeline.warnings)
+    filter_entry = statuses(pipeline)[-1]
+    assert filter_entry.values["untracked_labels"] == "3" and filter_entry.values["unknown_labels"] == "3"
+    exported = BodyModel.load(export_model(path, tmp_path / "exported")[-1])
+    assert exported.untracked_marker_labels == {"R.Elbow"}
+
+
+@pytest.mark.parametrize(
+    ("entry", "reason"),
+    [
+        ("untracked_markers: [RB1]", r"untracked_markers \['RB1'\] are in the marker set too"),
+        ("untracked_markers: R.Elbow", "untracked_markers must be a list of marker labels"),
+    ],
+)
+def test_a_bad_untracked_marker_list_is_refused(tmp_path: Path, entry: str, reason: str) -> None:
+    path = _rigid_copy(tmp_path, yaml_text=_RIGID_YAML.replace("imus:", f"{entry}\nimus:", 1))
+    with pytest.raises(ModelError, match=reason):
+        BodyModel.load(path)
+
+
 def test_a_binary_model_file_is_a_model_error(tmp_path: Path) -> None:
     with pytest.raises(ModelError, match=r"not a text .UTF-8. file"):
         BodyModel.load(_binary(tmp_path, "model.yaml"))

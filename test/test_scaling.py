@@ -166,6 +166,7 @@ def test_opensim_static_scales(tmp_path: Path) -> None:
     model = BodyModel.load(result.model_file)
     assert {"R.Knee.Med", "L.Ankle.Lat", "Top.Head"} <= set(model.marker_labels)
     assert "R.Acromium" not in model.marker_labels and "r_upper_arm" not in model.segments  # no arms, as OpenSim's
+    assert "R.Acromium" in model.untracked_marker_labels and len(model.untracked_marker_labels) == 10  # not warned
     total = sum(model.pin_model.inertias[j].mass for j in range(model.pin_model.njoints))
     assert total == pytest.approx(72.6)  # the arms' mass is in the torso
 

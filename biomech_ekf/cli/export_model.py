@@ -43,7 +43,14 @@ def export_model(model_path: str | Path, out_dir: str | Path) -> list[Path]:
     markers_path.write_text(header + markers_yaml(model.markers), encoding="utf-8")
     imus_path = out / "imus.yaml"
     imus_path.write_text(header + imus_yaml(model.imus), encoding="utf-8")
-    entries = {"name": model.name, "urdf": urdf_path.name, "markers": markers_path.name, "imus": imus_path.name}
+    entries: dict[str, object] = {
+        "name": model.name,
+        "urdf": urdf_path.name,
+        "markers": markers_path.name,
+        "imus": imus_path.name,
+    }
+    if description.untracked_markers:
+        entries["untracked_markers"] = list(description.untracked_markers)
     model_path_out.write_text(header + yaml.safe_dump(entries, sort_keys=False), encoding="utf-8")
     return [urdf_path, markers_path, imus_path, model_path_out]
 

@@ -112,7 +112,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     print(
         f"wrote {args.out}: {result.count} estimates ({config.variant.value}); "
         f"gated markers {sum(stats.gated_markers.values())}, unknown labels {sum(stats.unknown_labels.values())}, "
-        f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
+        + (
+            f"untracked labels {sum(stats.untracked_labels.values())} (the model's untracked_markers), "
+            if stats.untracked_labels
+            else ""
+        )
+        + f"late {sum(c.late for c in stats.sources.values())}, resets {stats.resets}"
     )
     for line in summary_lines(result.pipeline, result.invalid_messages, duration_s=result.span_s):
         print(line)

@@ -5,7 +5,7 @@ window), the subject's mass, and a *marker map* (``config/marker_maps/*.yaml``):
 
     name: opensim_gait10dof
     hip_regression: harrington2007     # or bell1990
-    untracked: [R.Acromium]            # optional: used to scale, not in the model's marker set
+    untracked: [R.Acromium]            # optional: scales, not tracked (the model: untracked_markers)
     markers:                           # lab label -> segment of the full-body template
       R.ASIS: pelvis
       R.Knee.Lat: r_thigh
@@ -647,7 +647,9 @@ def _write_model(
     model_file.write_text(
         f"# Scaled by biomech-ekf scale from a static trial (marker map {mapping.name}); regenerate rather than edit.\n"
         + yaml.safe_dump(
-            {"name": name, "urdf": f"{name}.urdf", "markers": "markers.yaml", "imus": "imus.yaml"}, sort_keys=False
+            {"name": name, "urdf": f"{name}.urdf", "markers": "markers.yaml", "imus": "imus.yaml"}
+            | ({"untracked_markers": sorted(mapping.untracked)} if mapping.untracked else {}),
+            sort_keys=False,
         ),
         encoding="utf-8",
     )

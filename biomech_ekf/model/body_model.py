@@ -6,6 +6,7 @@ A model file is YAML; paths inside it are relative to it::
     urdf: leg.urdf                 # or:  template: full_body  +  subject: {mass_kg, height_m}
     markers: markers.yaml          # file, or the mapping inline
     imus: imus.yaml                # file, or the mapping inline (optional)
+    untracked_markers: [R.Elbow]   # labels the recordings carry that this model does not track (optional)
 
 Marker set: ``LABEL: {segment: LINK, position_m: [x, y, z]}`` (``position_m: null`` leaves it to
 be placed by static calibration). IMU set: ``NAME: {segment: LINK, position_m: [..],
@@ -101,6 +102,13 @@ class BodyModel:
         self.marker_labels = tuple(m.label for m in self.markers)
         self._check_cluster_labels()
         self.marker_index = {label: i for i, label in enumerate(self.marker_labels)}
+        tracked = sorted(set(description.untracked_markers) & set(self.marker_index))
+        if tracked:
+            raise ModelError(
+                f"{self.source}: untracked_markers {tracked} are in the marker set too; a label is tracked or not."
+            )
+        #: Labels left out on purpose (``untracked_markers``): counted apart from unknown labels, no warning.
+        self.untracked_marker_labels = frozenset(description.untracked_markers)
         self.imu_names = tuple(s.name for s in self.imus)
         self.imu_by_frame_id = {s.frame_id: i for i, s in enumerate(self.imus)}
         self.imu_by_topic = imus_by_topic(self.imus)

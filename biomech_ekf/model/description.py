@@ -69,6 +69,8 @@ class ModelDescription:
     markers: dict[str, dict[str, Any]]
     imus: dict[str, dict[str, Any]]
     source: str  # for error messages: the file or template it came from
+    #: labels the lab's files carry that the model deliberately does not track (``untracked_markers``)
+    untracked_markers: tuple[str, ...] = ()
 
 
 def topic_key(topic: str) -> str:

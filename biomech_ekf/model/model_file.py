@@ -23,7 +23,7 @@ MAX_TOTAL_MASS_KG = 250.0
 #: Largest distance (m) of a marker or IMU from its segment's origin: beyond, millimetres?
 MAX_OFFSET_M = 2.0
 #: The keys a model file may have (anything else is a typo the loader would ignore).
-MODEL_KEYS = ("name", "urdf", "template", "subject", "markers", "imus")
+MODEL_KEYS = ("name", "urdf", "template", "subject", "markers", "imus", "untracked_markers")
 
 
 def urdf_link_masses(source: str, urdf_xml: str) -> dict[str, float]:
@@ -158,6 +158,10 @@ def read_model_description(path: str | Path) -> ModelDescription:
         )
     base = path.parent
     name = str(raw.get("name", path.stem))
+    untracked = raw.get("untracked_markers") or []
+    if not isinstance(untracked, list) or not all(isinstance(label, str) for label in untracked):
+        raise ModelError(f"{source}: untracked_markers must be a list of marker labels.")
+    untracked_markers = tuple(sorted(set(untracked)))
     if "template" in raw:
         subject = raw.get("subject") or {}
         try:
@@ -176,7 +180,7 @@ def read_model_description(path: str | Path) -> ModelDescription:
             markers = _labelled_set(base, source, "markers", raw["markers"])
         if "imus" in raw:
             imus = _labelled_set(base, source, "imus", raw["imus"])
-        return ModelDescription(name, described.urdf_xml, markers, imus, source)
+        return ModelDescription(name, described.urdf_xml, markers, imus, source, untracked_markers)
     if "urdf" not in raw:
         raise ModelError(f"{source}: give 'urdf: FILE' (relative to the model file) or 'template: full_body'.")
     urdf_path = base / str(raw["urdf"])
@@ -190,4 +194,5 @@ def read_model_description(path: str | Path) -> ModelDescription:
         markers=_labelled_set(base, source, "markers", raw.get("markers")),
         imus=_labelled_set(base, source, "imus", raw.get("imus")),
         source=source,
+        untracked_markers=untracked_markers,
     )

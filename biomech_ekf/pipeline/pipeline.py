@@ -144,6 +144,8 @@ class PipelineStats:
 
     sources: dict[str, SourceCounters] = field(default_factory=lambda: defaultdict(SourceCounters))
     unknown_labels: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    #: markers of labels the model leaves out on purpose (its ``untracked_markers``), per label
+    untracked_labels: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     unknown_imus: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     rejections: dict[str, int] = field(default_factory=lambda: defaultdict(int))  # reason → count
     gated_markers: dict[str, int] = field(default_factory=lambda: defaultdict(int))
@@ -925,7 +927,11 @@ class Pipeline:
         placeholder for a lost marker) and rejected; labels the message repeated were dropped
         (``ambiguous_labels``): both counted."""
         rows, indices, unknown = self._label_map(frame.labels)
+        untracked = self.model.untracked_marker_labels
         for label in unknown:
+            if label in untracked:
+                self.stats.untracked_labels[label] += 1
+                continue
             self.stats.unknown_labels[label] += 1
             self._warn_once(f"label {label}", f"marker label '{label}' is not in the model's marker set: ignored")
         for label in frame.ambiguous_labels:
