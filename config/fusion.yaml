@@ -249,9 +249,14 @@ fusion_node:
       # replay --smooth: keep it on the coordinates of segments with an IMU in use, up to the causal filter's ceiling (process_noise.adaptive_max_scale_imu × the causal density).
       # (The smoothed pass's root density, 0.01 × the causal's, is no fast hand-held motion's: without
       # it, BROAD 15's IMU samples were down-weighted by the thousand and the smoothed orientation
-      # was 2.1-10 deg off where the causal filter is 0.5-0.6; with it 0.5-0.6. Markers only: unchanged.)
+      # was 2.1-10 deg off where the causal filter is 0.5-0.6; with it 0.5-0.6.)
       adaptive_process_noise_imu: true
-      # replay --smooth, with smoothing.adaptive_process_noise_imu: an IMU coordinate's jerk density grows only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter, and the other adaptations of the smoothed pass: 2).
+      # replay --smooth: the same on every other coordinate (markers only: all of them), up to the causal filter's ceiling (process_noise.adaptive_max_scale × the causal density); a segment whose markers are all missing keeps smoothing.unseen_process_noise_max.
+      # (Markers only, the stiff prior lost fast motion: BROAD 15 smoothed 3.1 deg with 110
+      # re-initialisations where the causal filter is 0.35; with it 0.87, none. Stress 3x: 2.7 -> 0.28
+      # deg; gait 0.139 -> 0.131 deg, torque 0.17 -> 0.20 N.m (the pipeline: 0.24). docs/benchmarks.md S5.)
+      adaptive_process_noise_without_imu: true
+      # replay --smooth, with smoothing.adaptive_process_noise_imu / _without_imu: a coordinate's jerk density grows only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal filter, and an unseen segment's coordinates without an IMU: 2).
       # (A stiff prior's forward pass lags, and its corrections are larger than it expects: the
       # backward pass corrects that. 10 (corrections ~3 std on average) is a prior the motion does
       # not fit: gait unchanged (gyro variant: 2 gave 6x its torque error), fast motion followed.)

@@ -290,7 +290,7 @@ def test_the_smoothed_replay_replays_the_windows_it_logged(rigid_body_model: Bod
 
     model = rigid_body_model
     session = simulate_session(model, SimulationConfig(duration_s=2.0, still_s=0.5, onset_s=0.5, imu_rate_hz=1000.0))
-    fixed_prior = SmoothingConfig(adaptive_process_noise_imu=False)
+    fixed_prior = SmoothingConfig(adaptive_process_noise_imu=False, adaptive_process_noise_without_imu=False)
     config = smoothing_pipeline_config(PipelineConfig(variant=Variant.FULL), model, fixed_prior)
     assert config.alignment.imu_window_s > 0.0
     pipeline = Pipeline(model, config, session.gyro_biases)

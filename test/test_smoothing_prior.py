@@ -1,6 +1,8 @@
-"""The smoothed pass's prior on motion it was not tuned for (pipeline/smoothing.py): where an IMU is
-in use, its coordinates keep the adaptive process noise up to the causal filter's ceiling
-(``smoothing.adaptive_process_noise_imu``), so a fast hand-held object is smoothed, not lost."""
+"""The smoothed pass's prior on motion it was not tuned for (pipeline/smoothing.py): its coordinates
+keep the adaptive process noise up to the causal filter's ceiling, growing only on gross
+inconsistency (``smoothing.adaptive_process_noise_imu`` where an IMU is in use,
+``smoothing.adaptive_process_noise_without_imu`` elsewhere), so a fast hand-held object is smoothed,
+not lost."""
 
 from __future__ import annotations
 
@@ -63,21 +65,45 @@ def test_fast_hand_held_is_smoothed_not_lost(rigid_body_model: BodyModel, fast_h
     session, truth = fast_hand_held
     causal, _ = _passes(rigid_body_model, session, Variant.FULL, None)
     smoothed, pipeline = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
-    stiff, stiff_pipeline = _passes(
-        rigid_body_model, session, Variant.FULL, SmoothingConfig(adaptive_process_noise_imu=False)
-    )
+    fixed_prior = SmoothingConfig(adaptive_process_noise_imu=False, adaptive_process_noise_without_imu=False)
+    stiff, stiff_pipeline = _passes(rigid_body_model, session, Variant.FULL, fixed_prior)
     errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 5.7) for e in (causal, smoothed, stiff)]
     assert errors[1] <= errors[0], errors
     assert errors[2] > 2.0 * errors[0], errors  # what the flag fixes
     assert pipeline.stats.downweighted_imu_samples < stiff_pipeline.stats.downweighted_imu_samples
 
 
-def test_markers_only_pass_is_unchanged(rigid_body_model: BodyModel, fast_hand_held) -> None:
-    """Without an IMU in use no coordinate adapts: the smoothed markers-only pass is the same with
-    the flag on and off, to the bit."""
+def test_fast_hand_held_markers_only_is_smoothed_not_lost(rigid_body_model: BodyModel, fast_hand_held) -> None:
+    """Markers only, every coordinate follows the smoothed pass's growth rule
+    (``smoothing.adaptive_process_noise_without_imu``): within 1.5× the causal filter's orientation
+    error. Without it the stiff root prior lagged the fast object by degrees (1.8° against the causal
+    filter's 0.18°; at 3× 4.7° with 5 re-initialisations)."""
+    session, truth = fast_hand_held
+    causal, _ = _passes(rigid_body_model, session, Variant.MARKERS, None)
+    smoothed, pipeline = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig())
+    stiff, _ = _passes(
+        rigid_body_model, session, Variant.MARKERS, SmoothingConfig(adaptive_process_noise_without_imu=False)
+    )
+    errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 5.7) for e in (causal, smoothed, stiff)]
+    assert errors[1] <= 1.5 * errors[0], errors
+    assert errors[2] > 4.0 * errors[0], errors  # what the flag fixes
+    assert pipeline.stats.resets == 0
+
+
+def test_without_the_rule_elsewhere_the_markers_only_pass_ignores_the_imu_flag(
+    rigid_body_model: BodyModel, fast_hand_held
+) -> None:
+    """With ``adaptive_process_noise_without_imu`` off, no coordinate of a markers-only pass adapts:
+    it is the same with ``adaptive_process_noise_imu`` on and off, to the bit."""
     session, _ = fast_hand_held
-    on, _ = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig())
-    off, _ = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig(adaptive_process_noise_imu=False))
+    own = SmoothingConfig(adaptive_process_noise_without_imu=False)
+    on, _ = _passes(rigid_body_model, session, Variant.MARKERS, own)
+    off, _ = _passes(
+        rigid_body_model,
+        session,
+        Variant.MARKERS,
+        SmoothingConfig(adaptive_process_noise_without_imu=False, adaptive_process_noise_imu=False),
+    )
     _assert_identical(on, off, ("position", "acceleration", "position_std"))
 
 

@@ -288,9 +288,11 @@ class MotionEKF:
         if weights is not None:
             ceiling = np.where(ceiling > 1.0, ceiling * np.asarray(weights, dtype=float), ceiling)
         self._adaptive_ceiling = ceiling
-        # the averaged ratio above which a density grows: 2, or the smoothed pass's own on the IMU coordinates
-        imu_grow = getattr(cfg, "adaptive_grow_ratio", None) or _GROW_RATIO
-        self._grow_ratio = np.where(self._imu_coordinates, imu_grow, _GROW_RATIO)
+        # the averaged ratio above which a density grows: 2, or the smoothed pass's own where it adapts
+        # (the IMU coordinates, or every coordinate); an unseen segment without an IMU grows above 2
+        own = getattr(cfg, "adaptive_grow_ratio", None) or _GROW_RATIO
+        adapting = self._imu_coordinates | (not getattr(cfg, "adaptive_imu_only", False))
+        self._grow_ratio = np.where(adapting, own, _GROW_RATIO)
 
     @staticmethod
     def _unseen_columns(model: BodyModel, segment: str) -> np.ndarray:
@@ -1109,17 +1111,21 @@ class MotionEKF:
         ratio = self._consistency[informed]
         ratio += cfg.adaptation_gain * (normalised * normalised - ratio)
         self._consistency[informed] = ratio
-        grow = ratio > self._grow_ratio[informed]
-        scale = self.process_noise_scale[informed]
-        factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
-        self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
-        ceiling = self._adaptive_ceiling
+        ceiling, grow_ratio = self._adaptive_ceiling, self._grow_ratio
         if self._unseen_max > 1.0:  # an unseen segment's coordinates that this update does inform
             n = self.n
             gained = self.P.diagonal()[: 2 * n] - self._informed_variance  # self.P: still the prior
             now = reduction[: 2 * n] >= _INFORMED_FRACTION * np.maximum(gained, 1e-300)
             unseen = self._unseen & (now[:n] | now[n:])
+            # without an IMU: above the causal ratio, up to unseen_max, whatever the pass's own rule
+            own_rule = unseen & ~self._imu_coordinates
             ceiling = np.where(unseen, np.maximum(self._unseen_max, ceiling), ceiling)
+            ceiling = np.where(own_rule, self._unseen_max, ceiling)
+            grow_ratio = np.where(own_rule, _GROW_RATIO, grow_ratio)
+        scale = self.process_noise_scale[informed]
+        grow = ratio > grow_ratio[informed]
+        factor = np.where(grow, _ADAPT_UP, np.where(ratio < 1.0, 1.0 / _ADAPT_DOWN, 1.0))
+        self.process_noise_scale = self.process_noise_scale.copy()  # snapshots keep the old one
         self.process_noise_scale[informed] = np.minimum(np.maximum(scale * factor, 1.0), ceiling[informed])
         self.plant.jerk_psd = self._base_jerk_psd * self.process_noise_scale
 

@@ -591,11 +591,18 @@ PARAMETERS: tuple[Parameter, ...] = (
         "ceiling (process_noise.adaptive_max_scale_imu × the causal density).",
     ),
     Parameter(
+        "smoothing.adaptive_process_noise_without_imu",
+        _S.adaptive_process_noise_without_imu,
+        "replay --smooth: the same on every other coordinate (markers only: all of them), up to the causal "
+        "filter's ceiling (process_noise.adaptive_max_scale × the causal density); a segment whose markers are all "
+        "missing keeps smoothing.unseen_process_noise_max.",
+    ),
+    Parameter(
         "smoothing.adaptive_grow_ratio",
         _S.adaptive_grow_ratio,
-        "replay --smooth, with smoothing.adaptive_process_noise_imu: an IMU coordinate's jerk density grows only while "
-        "its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this (the causal "
-        "filter, and the other adaptations of the smoothed pass: 2).",
+        "replay --smooth, with smoothing.adaptive_process_noise_imu / _without_imu: a coordinate's jerk density grows "
+        "only while its averaged consistency ratio (E[Δz²] over its expected value, 1 when consistent) is above this "
+        "(the causal filter, and an unseen segment's coordinates without an IMU: 2).",
     ),
     Parameter(
         "smoothing.unobserved_decay_s",
@@ -853,6 +860,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "smoothing.inertia_reference_kg_m2": (SmoothingConfig, "inertia_reference_kg_m2"),
     "smoothing.adaptive_process_noise": (SmoothingConfig, "adaptive_process_noise"),
     "smoothing.adaptive_process_noise_imu": (SmoothingConfig, "adaptive_process_noise_imu"),
+    "smoothing.adaptive_process_noise_without_imu": (SmoothingConfig, "adaptive_process_noise_without_imu"),
     "smoothing.adaptive_grow_ratio": (SmoothingConfig, "adaptive_grow_ratio"),
     "smoothing.unobserved_decay_s": (SmoothingConfig, "unobserved_decay_s"),
     "smoothing.long_gap_s": (SmoothingConfig, "long_gap_s"),

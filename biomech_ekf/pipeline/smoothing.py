@@ -257,7 +257,13 @@ class SmoothingConfig:
     average; the causal filter grows above 2, which on gait gave the gyro variant 6× its torque
     error), up to the causal filter's ceiling in absolute terms
     (``process_noise.adaptive_max_scale_imu`` × the causal density; ``adaptive_ceiling_weights``),
-    and decays back to the smoothing prior once the motion fits it again. A segment without
+    and decays back to the smoothing prior once the motion fits it again. The other coordinates
+    (markers only: all of them) follow the same rule (``adaptive_process_noise_without_imu``; up to
+    ``process_noise.adaptive_max_scale`` × the causal density): with the stiff root prior alone, a
+    markers-only pass over BROAD 15 lagged by degrees and re-initialised 110 times (3.1° where the
+    causal filter is 0.35°; now 0.87°, none), the full body at 3× the stress speed 2.7° (now 0.28°);
+    on gait 0.139 → 0.131°, 0.17 → 0.20 N·m. A segment all of whose markers are missing keeps its own
+    rule instead (``unseen_process_noise_max`` above the causal filter's ratio 2). A segment without
     markers has its rates decay with ``unobserved_decay_s`` (the causal filter's 0.05 s keeps it
     from flying away; the smoother has the data after the gap, and a longer memory of the
     segment's motion bridges it better: 1 s forearm gap 3.8° → 2.8°).
@@ -304,6 +310,7 @@ class SmoothingConfig:
     inertia_weight_max: float = 10.0
     adaptive_process_noise: bool = False
     adaptive_process_noise_imu: bool = True
+    adaptive_process_noise_without_imu: bool = True
     adaptive_grow_ratio: float = 10.0
     unobserved_decay_s: float = 0.3
     stationary_gap_window_s: float = 2.0
@@ -363,8 +370,10 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
     values["jerk_psd_joint"] *= smoothing.process_noise_scale
     values["jerk_psd_root_translation"] *= smoothing.root_process_noise_scale
     values["jerk_psd_root_rotation"] *= smoothing.root_process_noise_scale
-    imu_only = not smoothing.adaptive_process_noise and smoothing.adaptive_process_noise_imu
-    if not smoothing.adaptive_process_noise and not imu_only:
+    own_rule = not smoothing.adaptive_process_noise  # the smoothed pass's growth rule, not the causal filter's
+    everywhere = own_rule and smoothing.adaptive_process_noise_without_imu
+    imu_only = own_rule and smoothing.adaptive_process_noise_imu and not everywhere
+    if own_rule and not (imu_only or everywhere):
         values["adaptive_process_noise_max"] = 1.0
     values["unobserved_decay_s"] = smoothing.unobserved_decay_s
     values["unobserved_decay_motion_ratio"] = 0.0  # its own memory and gap schedule (long_gap_s)
@@ -382,7 +391,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
         adaptive_imu_only=imu_only,
-        adaptive_grow_ratio=smoothing.adaptive_grow_ratio if imu_only else None,
+        adaptive_grow_ratio=smoothing.adaptive_grow_ratio if imu_only or everywhere else None,
     )
     smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
     if smoothing.marker_gap_causal_root:
