@@ -398,3 +398,21 @@ def test_transitions_multiply_from_the_right_as_their_matrix() -> None:
     for transition in (PlantTransition(0.01, decay), ChartTransition(((indices, G),))):
         A = transition.left(np.eye(3 * n))
         assert np.allclose(transition.right(M), M @ A)
+
+
+def test_fixed_lag_with_imus_keeps_the_causal_root_in_a_total_marker_gap(rigid_body_model: BodyModel) -> None:
+    """The fixed lag's forward filter (densities × smoothing.lag_process_noise_scale) takes the
+    causal filter's root densities back while no update has used a marker, as the smoothed pass
+    does (smoothing.marker_gap_causal_root): the IMUs alone carry the root there (BROAD 15's 10 s
+    gap, full variant, lag 50 ms: 0.50° with the stiffer root, 0.37° with the causal one, the causal
+    filter 0.36°). Markers only, nothing carries the root: no such weights."""
+    from biomech_ekf.model.body_model import GROUP_JOINT
+
+    scale = 0.3
+    full = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.FULL, smoothing_lag_s=0.05))
+    weights = np.asarray(full.ekf.config.marker_gap_jerk_weights)
+    root = np.asarray(rigid_body_model.coordinate_groups) != GROUP_JOINT
+    assert root.all() and np.allclose(weights, 1.0 / scale)
+    assert full.ekf.config.jerk_psd_root_rotation == pytest.approx(FilterConfig().jerk_psd_root_rotation * scale)
+    markers = Pipeline(rigid_body_model, PipelineConfig(variant=Variant.MARKERS, smoothing_lag_s=0.05))
+    assert getattr(markers.ekf.config, "marker_gap_jerk_weights", None) is None

@@ -233,8 +233,9 @@ def error_decomposition(
     *noise response* (noisy − noise-free estimate), each as a share of the variance the smoother
     reports (``std²``), per joint coordinate, for q, q̇ and τ; all markers visible.
 
-    Both passes use the simulated noise as marker std and no marker-noise matching
-    (``marker_noise_gain`` 0): one linear(ised) smoother with the right ``R``. For a white-jerk
+    Both passes use the simulated noise as marker std, no marker-noise matching
+    (``marker_noise_gain`` 0) and no adaptive process noise (``adaptive_process_noise_without_imu``
+    off: the two sessions would adapt apart): one linear(ised) smoother with the right ``R``. For a white-jerk
     prior ``q/ω⁶`` and a truth with no content near the smoother's bandwidth ``(q/r)^⅙`` the
     noise response is ``∫ r H² ω²ᵏ / ∫ r H ω²ᵏ`` of the posterior variance (``H = 1 / (1 + u⁶)``):
     5/6 for z, 1/2 for ż, 1/6 for z̈; the rest of the posterior is the prior's claim of jerk
@@ -257,8 +258,9 @@ def error_decomposition(
         for noise in (noise_m, 0.0)
     ]
     config = PipelineConfig(filter=FilterConfig(marker_std_m=noise_m, marker_noise_gain=0.0))
+    linear = SmoothingConfig(adaptive_process_noise_without_imu=False)
     (noisy, _, _, _), (clean, _, _, _) = (
-        smoothed_run(model, s.marker_frames, s.imu_samples, Variant.MARKERS, None, config) for s in sessions
+        smoothed_run(model, s.marker_frames, s.imu_samples, Variant.MARKERS, None, config, linear) for s in sessions
     )
     truth = sessions[0].truth_series()
     a, b = series_from_estimates(noisy), series_from_estimates(clean)

@@ -405,7 +405,8 @@ class Pipeline:
             return self.config.filter
         from biomech_ekf.pipeline.smoothing import fixed_lag_filter_config
 
-        return fixed_lag_filter_config(self.config.filter, self.config.smoothing_lag_process_noise_scale)
+        with_imus = self.model if self.config.variant is not Variant.MARKERS and self.model.imus else None
+        return fixed_lag_filter_config(self.config.filter, self.config.smoothing_lag_process_noise_scale, with_imus)
 
     def set_filter_config(self, config: FilterConfig) -> None:
         """New noise settings take effect at the next step."""

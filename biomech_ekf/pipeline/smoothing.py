@@ -402,14 +402,27 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
     return smoothed
 
 
-def fixed_lag_filter_config(config: FilterConfig, process_noise_scale: float) -> FilterConfig:
+def fixed_lag_filter_config(
+    config: FilterConfig, process_noise_scale: float, model: BodyModel | None = None
+) -> FilterConfig:
     """The forward filter of the fixed-lag smoother: every jerk density × ``process_noise_scale``
-    (``smoothing.lag_process_noise_scale``; the adaptive noise still raises them on fast motion)."""
-    return dataclasses.replace(
+    (``smoothing.lag_process_noise_scale``; the adaptive noise still raises them on fast motion).
+
+    With ``model`` (IMUs in use): in a total marker gap the root's densities are the causal filter's
+    (``marker_gap_jerk_weights``, as ``smoothing.marker_gap_causal_root`` for the smoothed pass): the
+    IMUs alone carry the root there, and the stiffer prior fights them."""
+    scaled = dataclasses.replace(
         config,
         jerk_psd_joint=config.jerk_psd_joint * process_noise_scale,
         jerk_psd_root_translation=config.jerk_psd_root_translation * process_noise_scale,
         jerk_psd_root_rotation=config.jerk_psd_root_rotation * process_noise_scale,
+    )
+    if model is None or process_noise_scale == 1.0:
+        return scaled
+    root = np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
+    values = {f.name: getattr(scaled, f.name) for f in dataclasses.fields(FilterConfig)}
+    return SmoothingFilterConfig(
+        **values, marker_gap_jerk_weights=tuple(float(w) for w in np.where(root, 1.0 / process_noise_scale, 1.0))
     )
 
 
