@@ -246,7 +246,8 @@ def run_broad(
     :data:`GAP_LENGTHS_S`). Quick mode keeps 38 s of each trial from 2 s before the movement
     phase (longer when the gaps need it). ``title`` heads the table, ``png_name`` names the
     plot in ``out_dir``. ``smoothed``: also ``replay --smooth`` of the full variant (default
-    ``smoothing.*``), as recorded and synced (``sm. full``, ``sm. full sync``).
+    ``smoothing.*``), as recorded and synced (``sm. full``, ``sm. full sync``), and of the markers alone
+    (``sm. markers``).
     """
     directory = Path(broad_dir) if broad_dir else default_broad_dir()
     files = sorted(directory.glob("*.mat")) if directory.is_dir() else []
@@ -307,6 +308,7 @@ def run_broad(
         runs = [(v.value, v, model, False) for v in Variant]
         runs += [(f"{v.value} sync", v, synced, False) for v in SYNCED_VARIANTS]
         if smoothed:
+            runs += [("sm. markers", Variant.MARKERS, model, True)]
             runs += [("sm. full", Variant.FULL, model, True), ("sm. full sync", Variant.FULL, synced, True)]
         for method, variant, run_model, smooth in runs:
             config = PipelineConfig(filter=dataclasses.replace(filter_config))
