@@ -266,6 +266,11 @@ fusion_node:
       # replay --smooth: a coordinate's gap longer than this is filtered again with the rates' time constant unobserved_decay_s (long_gap_s / length)^long_gap_exponent and a stationary model (s; 0 = never).
       # (2 s forearm gap, gait: 11.7 -> 5.9 deg against linear interpolation's 6.4; README "Smoothing".)
       long_gap_s: 1.2
+      # replay --smooth: the same for the root's coordinates, which only a total marker gap (every marker gone) leaves without markers: long from this length (s; 0 = smoothing.long_gap_s).
+      # (Markers only, a rigid body whose markers all vanish for 0.5-1 s: the 0.3 s memory carried the
+      # ends' rates into excursions of twice holding the last pose at 3x the stress speed; BROAD 15's
+      # shaken box 84.7 -> 16.2 deg in its 1 s gaps, the causal filter 17.8. docs/benchmarks.md S5c.)
+      long_gap_root_s: 0.4
       # replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).
       long_gap_exponent: 3.5
       # replay --smooth: window of the running variances of ż, z̈ a long gap's stationary model keeps (s; 0 = none: the decayed white jerk).

@@ -7,6 +7,7 @@ not lost."""
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from biomech_ekf.bench.baselines import push_in_stamp_order
@@ -184,3 +185,53 @@ def test_the_causal_root_in_a_gap_is_for_the_imu_variants(rigid_body_model: Body
     assert markers.marker_gap_jerk_weights is None
     off = SmoothingConfig(marker_gap_causal_root=False)
     assert smoothing_pipeline_config(PipelineConfig(), model, off).filter.marker_gap_jerk_weights is None
+
+
+def test_a_total_marker_gap_is_bridged_not_extrapolated(rigid_body_model: BodyModel) -> None:
+    """Markers only, every marker gone for 1 s and 0.5 s on an object turning fast (3× the stress speed):
+    the root's gaps are long from smoothing.long_gap_root_s (0.4 s), so the smoothed bridge stays within
+    holding the last pose in the 1 s gap; with the 0.3 s memory of the other gaps (the flag at 0) it
+    carried the ends' rates into excursions of 3–4× that (115° and 86° here)."""
+    session = simulate_session(
+        rigid_body_model,
+        SimulationConfig(
+            duration_s=8.0,
+            seed=1,
+            still_s=1.0,
+            motion_style="stress",
+            speed_factor=3.0,
+            include_cluster_markers=False,
+            gaps=(("all", 4.0, 1.0), ("all", 6.0, 0.5)),
+        ),
+    )
+    truth = session.truth_series()
+    model = rigid_body_model
+    data = model.create_data()
+    body = model.pin_model.frames[model.segments["body"]].parentJoint
+
+    def rotation(z: np.ndarray) -> np.ndarray:
+        pin.forwardKinematics(model.pin_model, data, model.q_from_z(z))
+        return data.oMi[body].rotation.copy()
+
+    def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
+
+    def gap_errors(estimates) -> list[tuple[float, float]]:
+        """(bridge, hold) rotation RMS in each gap."""
+        times = np.array([e.stamp_s for e in estimates])
+        index = np.searchsorted(truth.times_s, times - 1e-9)
+        out = []
+        for start, length in ((4.0, 1.0), (6.0, 0.5)):
+            inside = np.flatnonzero((times >= start) & (times < start + length))
+            held = rotation(estimates[np.flatnonzero(times < start)[-1]].position)
+            true = [rotation(truth.position[index[k]]) for k in inside]
+            bridge = [angle_deg(rotation(estimates[k].position), r) for k, r in zip(inside, true, strict=True)]
+            hold = [angle_deg(held, r) for r in true]
+            out.append((float(np.sqrt(np.mean(np.square(bridge)))), float(np.sqrt(np.mean(np.square(hold))))))
+        return out
+
+    bridged, _ = _passes(model, session, Variant.MARKERS, SmoothingConfig())
+    extrapolated, _ = _passes(model, session, Variant.MARKERS, SmoothingConfig(long_gap_root_s=0.0))
+    now, before = gap_errors(bridged), gap_errors(extrapolated)
+    assert now[0][0] <= now[0][1], now  # the 1 s gap within holding the last pose
+    assert now[0][0] < 0.5 * before[0][0] and now[1][0] < 0.5 * before[1][0], (now, before)

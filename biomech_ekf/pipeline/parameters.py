@@ -617,6 +617,13 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "smoothing.long_gap_root_s",
+        _S.long_gap_root_s,
+        "replay --smooth: the same for the root's coordinates, which only a total marker gap (every marker gone) "
+        "leaves without markers: long from this length (s; 0 = smoothing.long_gap_s).",
+        allow_zero=True,
+    ),
+    Parameter(
         "smoothing.long_gap_exponent",
         _S.long_gap_exponent,
         "replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).",
@@ -864,6 +871,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "smoothing.adaptive_grow_ratio": (SmoothingConfig, "adaptive_grow_ratio"),
     "smoothing.unobserved_decay_s": (SmoothingConfig, "unobserved_decay_s"),
     "smoothing.long_gap_s": (SmoothingConfig, "long_gap_s"),
+    "smoothing.long_gap_root_s": (SmoothingConfig, "long_gap_root_s"),
     "smoothing.long_gap_exponent": (SmoothingConfig, "long_gap_exponent"),
     "smoothing.stationary_gap_window_s": (SmoothingConfig, "stationary_gap_window_s"),
     "smoothing.unseen_process_noise_max": (SmoothingConfig, "unseen_process_noise_max"),

@@ -278,7 +278,10 @@ class SmoothingConfig:
       ``stationary_gap_window_s``): its bridge is close to the straight line between the ends
       (2 s forearm gap 11.7° → 5.9°, the pipeline's interpolation 6.4°), and the 0.5–1 s gaps keep
       their 0.3 s memory (and the decayed white jerk: the stationary model's variances, from the
-      motion seen so far, were too small early in a recording);
+      motion seen so far, were too small early in a recording). The root's coordinates lose their
+      markers only when every marker is gone, and then nothing shows the motion: their gaps are long
+      from ``long_gap_root_s`` (0.4 s; a shaken box's rates carried 0.3 s into a 1 s gap put it
+      120–160° out mid-gap);
     * **unseen segments** (``unseen_process_noise_max``): a segment none of whose markers is seen
       (a shank gap: the knee seen only through the thigh and foot markers) has its own and its
       child segments' joint coordinates keep the adaptive process noise, up to this factor. The
@@ -315,6 +318,7 @@ class SmoothingConfig:
     unobserved_decay_s: float = 0.3
     stationary_gap_window_s: float = 2.0
     long_gap_s: float = 1.2
+    long_gap_root_s: float = 0.4
     long_gap_exponent: float = 3.5
     unseen_process_noise_max: float = 2.0
     torque_std_observed_jerk: bool = False
@@ -332,6 +336,9 @@ class SmoothingFilterConfig(FilterConfig):
     adaptive_grow_ratio: float | None = None  # an IMU coordinate's density grows above this ratio (None: ekf.py's 2)
     stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
     long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
+    # > 0: the root's gaps (every marker gone) are long from this length (root_coordinates: which are the root's)
+    long_gap_root_s: float = 0.0
+    root_coordinates: tuple[bool, ...] | None = None
     long_gap_exponent: float = 2.5
     long_gap_decay_min_s: float = 0.02
     unseen_process_noise_max: float = 1.0  # > 1: adaptive noise up to this on a segment without its markers
@@ -340,11 +347,12 @@ class SmoothingFilterConfig(FilterConfig):
     marker_gap_jerk_weights: tuple[float, ...] | None = None
     torque_std_observed_jerk: bool = True  # False: the τ std without the observed coordinates' jerk (smoother.py)
 
-    def gap_decay_s(self, length_s: float) -> float:
-        """The rates' decay time constant in a gap of ``length_s``."""
-        if self.long_gap_s <= 0.0 or length_s <= self.long_gap_s:
+    def gap_decay_s(self, length_s: float, root: bool = False) -> float:
+        """The rates' decay time constant in a gap of ``length_s`` (``root``: a root coordinate's)."""
+        threshold = self.long_gap_root_s if root and self.long_gap_root_s > 0.0 else self.long_gap_s
+        if self.long_gap_s <= 0.0 or length_s <= threshold:
             return self.unobserved_decay_s
-        shorter = self.unobserved_decay_s * (self.long_gap_s / length_s) ** self.long_gap_exponent
+        shorter = self.unobserved_decay_s * (threshold / length_s) ** self.long_gap_exponent
         return max(shorter, min(self.long_gap_decay_min_s, self.unobserved_decay_s))
 
     def jerk_psd(self, model: BodyModel) -> np.ndarray:
@@ -387,6 +395,10 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         jerk_weights=weights,
         stationary_gap_window_s=smoothing.stationary_gap_window_s,
         long_gap_s=smoothing.long_gap_s,
+        long_gap_root_s=smoothing.long_gap_root_s,
+        root_coordinates=tuple(
+            bool(r) for r in np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
+        ),
         long_gap_exponent=smoothing.long_gap_exponent,
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
@@ -459,6 +471,7 @@ class GapSchedule:
     def of(cls, flags: list[tuple[float, np.ndarray]], end_s: float, config: SmoothingFilterConfig):
         """From the forward pass's unobserved flags ((stamp, flags) at each change); None: no long gap."""
         n = flags[0][1].size
+        root = config.root_coordinates or (False,) * n
         runs: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
         open_at: list[float | None] = [None] * n
         long = False
@@ -470,14 +483,14 @@ class GapSchedule:
                 elif not f[j] and open_at[j] is not None:
                     start = open_at[j]
                     assert start is not None
-                    tau = config.gap_decay_s(t - start + config.unobserved_after_s)
+                    tau = config.gap_decay_s(t - start + config.unobserved_after_s, root[j])
                     long |= tau != config.unobserved_decay_s
                     runs[j].append((start, t, tau))
                     open_at[j] = None
         for j in range(n):  # gaps open at the end: their length so far
             start = open_at[j]
             if start is not None:
-                tau = config.gap_decay_s(end_s - start + config.unobserved_after_s)
+                tau = config.gap_decay_s(end_s - start + config.unobserved_after_s, root[j])
                 long |= tau != config.unobserved_decay_s
                 runs[j].append((start, float("inf"), tau))
         return cls(config.unobserved_decay_s, runs) if long else None
@@ -775,7 +788,8 @@ class FixedIntervalSmoother:
         for entry in self.entries:
             entry.position = int(moved[entry.position])
         self.ops = new_ops
-        self.stats.notes.append(f"re-filtered for {schedule.count} gap(s) longer than {config.long_gap_s:g} s")
+        root = f" ({config.long_gap_root_s:g} s with every marker gone)" if config.long_gap_root_s > 0.0 else ""
+        self.stats.notes.append(f"re-filtered for {schedule.count} gap(s) longer than {config.long_gap_s:g} s{root}")
 
     def ops_end_s(self) -> float:
         return max((op[1] for op in self.ops if op[0] == "predict"), default=0.0)
