@@ -333,7 +333,9 @@ class SmoothingFilterConfig(FilterConfig):
     # noise may raise a density up to the causal filter's ceiling in absolute terms
     adaptive_ceiling_weights: tuple[float, ...] | None = None
     adaptive_imu_only: bool = False  # the adaptive noise only on the coordinates of segments with an IMU in use
-    adaptive_grow_ratio: float | None = None  # an IMU coordinate's density grows above this ratio (None: ekf.py's 2)
+    adaptive_grow_ratio: float | None = (
+        None  # an adapting coordinate's density grows above this ratio (None: ekf.py's 2)
+    )
     stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
     long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
     # > 0: the root's gaps (every marker gone) are long from this length (root_coordinates: which are the root's)
@@ -358,6 +360,11 @@ class SmoothingFilterConfig(FilterConfig):
     def jerk_psd(self, model: BodyModel) -> np.ndarray:
         base = super().jerk_psd(model)
         return base if self.jerk_weights is None else base * np.asarray(self.jerk_weights, dtype=float)
+
+
+def _root(model: BodyModel) -> np.ndarray:
+    """(n,) bool: the root's coordinates (translation and rotation)."""
+    return np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
 
 
 def inertia_weights(model: BodyModel, reference_kg_m2: float, largest: float) -> np.ndarray:
@@ -396,9 +403,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         stationary_gap_window_s=smoothing.stationary_gap_window_s,
         long_gap_s=smoothing.long_gap_s,
         long_gap_root_s=smoothing.long_gap_root_s,
-        root_coordinates=tuple(
-            bool(r) for r in np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
-        ),
+        root_coordinates=tuple(bool(r) for r in _root(model)),
         long_gap_exponent=smoothing.long_gap_exponent,
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
@@ -407,7 +412,7 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
     )
     smoothed.adaptive_ceiling_weights = tuple(float(w) for w in config.jerk_psd(model) / smoothed.jerk_psd(model))
     if smoothing.marker_gap_causal_root:
-        root = np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
+        root = _root(model)
         smoothed.marker_gap_jerk_weights = tuple(
             float(w) for w in np.where(root, np.asarray(smoothed.adaptive_ceiling_weights), 1.0)
         )
@@ -431,7 +436,7 @@ def fixed_lag_filter_config(
     )
     if model is None or process_noise_scale == 1.0:
         return scaled
-    root = np.isin(np.asarray(model.coordinate_groups), [GROUP_ROOT_TRANSLATION, GROUP_ROOT_ROTATION])
+    root = _root(model)
     values = {f.name: getattr(scaled, f.name) for f in dataclasses.fields(FilterConfig)}
     return SmoothingFilterConfig(
         **values, marker_gap_jerk_weights=tuple(float(w) for w in np.where(root, 1.0 / process_noise_scale, 1.0))
