@@ -52,9 +52,13 @@ def _errors(estimates, truth: TimeSeries, columns, mask) -> tuple[float, float]:
 
 def test_gap_schedule_shortens_only_long_gaps(rigid_body_model: BodyModel) -> None:
     """A coordinate's gap longer than long_gap_s gets unobserved_decay_s (long_gap_s / L)^p, a
-    shorter one (and every other coordinate) the configured time; no long gap: no schedule."""
+    shorter one (and every other coordinate) the configured time; no long gap: no schedule. The
+    root's gaps (every marker gone) are long from long_gap_root_s (the rigid body: all its
+    coordinates are the root's; 0 here, then 0.4)."""
     config = smoothing_filter_config(
-        PipelineConfig().filter, rigid_body_model, SmoothingConfig(unobserved_decay_s=0.3, long_gap_s=1.0)
+        PipelineConfig().filter,
+        rigid_body_model,
+        SmoothingConfig(unobserved_decay_s=0.3, long_gap_s=1.0, long_gap_root_s=0.0),
     )
     n = rigid_body_model.n
     flags = [(0.0, np.zeros(n, bool)), (1.0, np.eye(n, dtype=bool)[0]), (3.0, np.zeros(n, bool))]
@@ -65,6 +69,15 @@ def test_gap_schedule_shortens_only_long_gaps(rigid_body_model: BodyModel) -> No
     np.testing.assert_allclose(schedule(2.0)[0], long)
     assert schedule(2.0)[1] == 0.3 and schedule(4.2)[1] == 0.3 and schedule(5.0)[0] == 0.3
     assert GapSchedule.of(flags[3:], 6.0, config) is None  # only a 0.5 s gap
+    root = smoothing_filter_config(
+        PipelineConfig().filter, rigid_body_model, SmoothingConfig(unobserved_decay_s=0.3, long_gap_s=1.0)
+    )
+    assert root.long_gap_root_s == 0.4
+    schedule = GapSchedule.of(flags[3:], 6.0, root)
+    assert schedule is not None  # the 0.5 s gap is a long one for the root
+    np.testing.assert_allclose(
+        schedule(4.2)[1], 0.3 * (0.4 / (0.5 + root.unobserved_after_s)) ** root.long_gap_exponent
+    )
 
 
 def test_long_gap_is_no_worse_than_interpolation(full_body_model: BodyModel) -> None:
