@@ -47,15 +47,20 @@ def _rotation_error_deg(model: BodyModel, estimates, truth: TimeSeries, start_s:
     return float(np.sqrt(np.mean(result.rms["position"][rotation] ** 2)))
 
 
+def _stress_session(model: BodyModel, duration_s: float, speed_factor: float, **overrides):
+    """The simulator's stress motion of ``model`` after a 1 s still stand (no IMU-case markers unless
+    ``overrides`` say otherwise)."""
+    settings = dict(seed=1, still_s=1.0, include_cluster_markers=False) | overrides
+    return simulate_session(
+        model,
+        SimulationConfig(duration_s=duration_s, motion_style="stress", speed_factor=speed_factor, **settings),
+    )
+
+
 @pytest.fixture(scope="module")
 def fast_hand_held(rigid_body_model: BodyModel):
     """The stress suite's hand-held object at 2×: rotation rates up to ~7 rad/s."""
-    session = simulate_session(
-        rigid_body_model,
-        SimulationConfig(
-            duration_s=6.0, seed=1, still_s=1.0, motion_style="stress", speed_factor=2.0, include_cluster_markers=False
-        ),
-    )
+    session = _stress_session(rigid_body_model, 6.0, 2.0)
     return session, session.truth_series()
 
 
@@ -113,18 +118,7 @@ def test_long_gap_refilter_keeps_the_imu_coordinates(rigid_body_model: BodyModel
     again), its rotation is not. The re-filtered pass starts from the forward pass's own filter —
     which knows its IMU coordinates and lets them adapt — not from a fresh one (which did not: the
     rotation was then ~8× worse than without the re-filtering)."""
-    session = simulate_session(
-        rigid_body_model,
-        SimulationConfig(
-            duration_s=12.0,
-            seed=1,
-            still_s=1.0,
-            motion_style="stress",
-            speed_factor=2.0,
-            include_cluster_markers=False,
-            gaps=(("body", 4.0, 5.0),),
-        ),
-    )
+    session = _stress_session(rigid_body_model, 12.0, 2.0, gaps=(("body", 4.0, 5.0),))
     truth = session.truth_series()
     refiltered, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig())
     plain, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig(long_gap_s=0.0))
@@ -150,17 +144,8 @@ def test_a_total_marker_gap_is_bridged_on_the_causal_root_densities(rigid_body_m
     0.067°, docs/benchmarks.md 6o); on the causal root densities while no marker is used it is below
     the causal filter's."""
     start_s, gap_s = 15.0, 10.0
-    session = simulate_session(
-        rigid_body_model,
-        SimulationConfig(
-            duration_s=32.0,
-            seed=5,
-            still_s=1.0,
-            onset_s=0.5,
-            motion_style="stress",
-            speed_factor=2.0,
-            gaps=(("all", start_s, gap_s),),
-        ),
+    session = _stress_session(
+        rigid_body_model, 32.0, 2.0, seed=5, onset_s=0.5, include_cluster_markers=True, gaps=(("all", start_s, gap_s),)
     )
     truth = session.truth_series()
     causal, _ = _passes(rigid_body_model, session, Variant.FULL, None)
@@ -192,18 +177,7 @@ def test_a_total_marker_gap_is_bridged_not_extrapolated(rigid_body_model: BodyMo
     the root's gaps are long from smoothing.long_gap_root_s (0.4 s), so the smoothed bridge stays within
     holding the last pose in the 1 s gap; with the 0.3 s memory of the other gaps (the flag at 0) it
     carried the ends' rates into excursions of 3–4× that (115° and 86° here)."""
-    session = simulate_session(
-        rigid_body_model,
-        SimulationConfig(
-            duration_s=8.0,
-            seed=1,
-            still_s=1.0,
-            motion_style="stress",
-            speed_factor=3.0,
-            include_cluster_markers=False,
-            gaps=(("all", 4.0, 1.0), ("all", 6.0, 0.5)),
-        ),
-    )
+    session = _stress_session(rigid_body_model, 8.0, 3.0, gaps=(("all", 4.0, 1.0), ("all", 6.0, 0.5)))
     truth = session.truth_series()
     model = rigid_body_model
     data = model.create_data()
