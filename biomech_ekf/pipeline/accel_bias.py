@@ -53,13 +53,12 @@ from biomech_ekf.errors import ConfigError
 from biomech_ekf.geometry import rotation_exp, rotation_log
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.observation.measurement_model import MeasurementModel
+from biomech_ekf.pipeline.gyro_bias import window_due
 
 #: The ridge on the estimate, as a fraction of the window (s²: λ = (RIDGE · T)²).
 RIDGE = 0.1
 #: The largest gap between two samples of one IMU that is integrated (longer: its window is skipped).
 MAX_SAMPLE_GAP_S = 0.1
-#: The first window starts this long after the filter's (re-)initialisation (its posterior settles).
-SETTLE_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -146,7 +145,7 @@ class AccelBiasTracker:
             setattr(self, name, np.copy(value) if isinstance(value, np.ndarray) else value)
 
     def restart(self) -> None:
-        """The filter was reset or re-initialised: the next IMU update starts a window, SETTLE_S later."""
+        """The filter was reset or re-initialised: the next IMU update starts a window, gyro_bias.SETTLE_S later."""
         self._start_s = np.nan
         self._first_s = np.nan
         self._last_marker_s = np.nan
@@ -189,13 +188,10 @@ class AccelBiasTracker:
         )
 
     def window_due(self, stamp_s: float) -> bool:
-        """True when an update at ``stamp_s`` ends a window (or starts the first, SETTLE_S after the
-        first update since the filter's initialisation)."""
+        """True when an update at ``stamp_s`` ends a window (gyro_bias.py's :func:`window_due`)."""
         if np.isnan(self._first_s):
             self._first_s = stamp_s
-        if np.isnan(self._start_s):
-            return stamp_s - self._first_s >= SETTLE_S
-        return stamp_s - self._start_s >= self.config.window_s
+        return window_due(stamp_s, self._start_s, self._first_s, self.config.window_s)
 
     def close_window(self, stamp_s: float, z: np.ndarray, zd: np.ndarray) -> AccelBiasWindow | None:
         """At an IMU update at ``stamp_s`` with the filter's posterior (z, ż): the estimates of the

@@ -60,6 +60,15 @@ _INITIAL_ROWS = 2048
 _BLOCK = 32
 
 
+def window_due(stamp_s: float, start_s: float, first_s: float, window_s: float) -> bool:
+    """An update at ``stamp_s`` ends the window begun at ``start_s`` once it is ``window_s`` long;
+    with none begun (``start_s`` NaN) it starts the first, SETTLE_S after ``first_s``, the first
+    update since the filter's (re-)initialisation (the bias trackers of this module and accel_bias.py)."""
+    if np.isnan(start_s):
+        return stamp_s - first_s >= SETTLE_S
+    return stamp_s - start_s >= window_s
+
+
 @dataclass(frozen=True)
 class GyroBiasConfig:
     """Tunables of the bias tracking (s, rad/s)."""
@@ -166,13 +175,10 @@ class GyroBiasTracker:
         self._rows += 1
 
     def window_due(self, stamp_s: float) -> bool:
-        """True when an update at ``stamp_s`` ends a window (or starts the first, SETTLE_S after the
-        first update since the filter's initialisation)."""
+        """True when an update at ``stamp_s`` ends a window (:func:`window_due`)."""
         if np.isnan(self._first_s):
             self._first_s = stamp_s
-        if np.isnan(self._start_s):
-            return stamp_s - self._first_s >= SETTLE_S
-        return stamp_s - self._start_s >= self.config.window_s
+        return window_due(stamp_s, self._start_s, self._first_s, self.config.window_s)
 
     def close_window(self, stamp_s: float, z: np.ndarray) -> None:
         """At an IMU update at ``stamp_s`` with the filter's posterior ``z``: the window it ends
