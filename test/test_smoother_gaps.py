@@ -73,7 +73,7 @@ def test_gap_schedule_shortens_only_long_gaps(rigid_body_model: BodyModel) -> No
         PipelineConfig().filter, rigid_body_model, SmoothingConfig(unobserved_decay_s=0.3, long_gap_s=1.0)
     )
     assert root.long_gap_root_s == 0.4
-    schedule = GapSchedule.of(flags[3:], 6.0, root)
+    schedule = GapSchedule.of(flags[3:], 6.0, root, np.ones(n, dtype=bool))
     assert schedule is not None  # the 0.5 s gap is a long one for the root
     np.testing.assert_allclose(
         schedule(4.2)[1], 0.3 * (0.4 / (0.5 + root.unobserved_after_s)) ** root.long_gap_exponent

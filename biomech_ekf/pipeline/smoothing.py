@@ -338,9 +338,7 @@ class SmoothingFilterConfig(FilterConfig):
     )
     stationary_gap_window_s: float = 0.0  # > 0: a gap's coordinates as a stationary process (ekf.py)
     long_gap_s: float = 0.0  # > 0: a longer gap's decay time is unobserved_decay_s (long_gap_s / L)^exponent
-    # > 0: the root's gaps (every marker gone) are long from this length (root_coordinates: which are the root's)
-    long_gap_root_s: float = 0.0
-    root_coordinates: tuple[bool, ...] | None = None
+    long_gap_root_s: float = 0.0  # > 0: the root's gaps (every marker gone) are long from this length
     long_gap_exponent: float = 2.5
     long_gap_decay_min_s: float = 0.02
     unseen_process_noise_max: float = 1.0  # > 1: adaptive noise up to this on a segment without its markers
@@ -403,7 +401,6 @@ def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: S
         stationary_gap_window_s=smoothing.stationary_gap_window_s,
         long_gap_s=smoothing.long_gap_s,
         long_gap_root_s=smoothing.long_gap_root_s,
-        root_coordinates=tuple(bool(r) for r in _root(model)),
         long_gap_exponent=smoothing.long_gap_exponent,
         unseen_process_noise_max=smoothing.unseen_process_noise_max,
         torque_std_observed_jerk=smoothing.torque_std_observed_jerk,
@@ -473,10 +470,17 @@ class GapSchedule:
         self._out = np.full(len(runs), default_s)
 
     @classmethod
-    def of(cls, flags: list[tuple[float, np.ndarray]], end_s: float, config: SmoothingFilterConfig):
-        """From the forward pass's unobserved flags ((stamp, flags) at each change); None: no long gap."""
+    def of(
+        cls,
+        flags: list[tuple[float, np.ndarray]],
+        end_s: float,
+        config: SmoothingFilterConfig,
+        root: np.ndarray | None = None,
+    ):
+        """From the forward pass's unobserved flags ((stamp, flags) at each change); None: no long gap.
+        ``root``: (n,) bool, the root's coordinates (their gaps long from ``long_gap_root_s``)."""
         n = flags[0][1].size
-        root = config.root_coordinates or (False,) * n
+        root = np.zeros(n, dtype=bool) if root is None else root
         runs: list[list[tuple[float, float, float]]] = [[] for _ in range(n)]
         open_at: list[float | None] = [None] * n
         long = False
@@ -769,7 +773,7 @@ class FixedIntervalSmoother:
         if any(op[0] == "restore" for op in self.ops):
             self.stats.notes.append("long gaps not re-filtered: the pass restored snapshots")
             return
-        schedule = GapSchedule.of(self._flags, self.ops_end_s(), config)
+        schedule = GapSchedule.of(self._flags, self.ops_end_s(), config, _root(self.pipeline.model))
         if schedule is None:
             return
         self._schedule = schedule
