@@ -219,7 +219,7 @@ fusion_node:
     output:
       # Publish the std of every coordinate's q, q̇ and τ on joint_state_std (q̇, τ: linearised, ≈ 50 µs a frame).
       std: true
-      # While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, at most rate_hz; 0 = off.
+      # While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, at most rate_hz; with no IMU update either (markers only), one predicted every 1/rate_hz; 0 = off.
       # (A silent marker source does not stop the output; with markers slower than rate_hz the
       # estimates between their frames are published too.)
       rate_hz: 100.0

@@ -134,7 +134,9 @@ def test_live_a_frame_held_when_the_streams_stop_is_published_by_the_timer(rigid
     assert live[-1].stamp_s < last_frame_s, "not before the interval and max_delay_s have passed"
     live += pipeline.poll(last_frame_s + 0.3)  # the aligner releases it (max_delay_s); held from then
     live += pipeline.poll(last_frame_s + 1.0)
-    assert live[-1].stamp_s == last_frame_s
+    stamps = np.array([e.stamp_s for e in live])
+    assert last_frame_s in stamps  # then predicted through the silence of every stream (output.rate_hz)
+    assert np.sum(stamps > last_frame_s) == pipeline.stats.silence_estimates > 0
     assert pipeline.stats.held_frames_published_as_filtered >= 1
     assert [e.stamp_s for e in live] == sorted({e.stamp_s for e in live}), "each once, in order"
 

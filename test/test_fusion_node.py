@@ -375,7 +375,8 @@ def test_reset_and_load_calibration_services(ros: rh.RosSession, raw_messages) -
 
 
 def test_publish_rate_timer(ros: rh.RosSession, raw_messages) -> None:
-    node = ros.fusion_node(model_file=RIGID, publish_rate_hz=20.0)
+    # output.rate_hz 0: no estimate predicted through the silence after the feed, the latest stays
+    node = ros.fusion_node(model_file=RIGID, publish_rate_hz=20.0, **{"output.rate_hz": 0.0})
     probe = ros.node("rate")
     joint_states = rh.Collector(probe, "/joint_states", ts.JOINT_STATE)
     ros.start()
@@ -412,6 +413,22 @@ def test_events_executor_as_main_spins_it(rigid_bag: Path) -> None:
         assert rh.wait_until(future.done, timeout_s=5.0) and future.result().success
         stamps = [cv.seconds_from_stamp(m.header.stamp) for m in joint_states.messages]
         assert stamps == sorted(stamps)
+
+
+def test_a_silent_marker_source_the_poll_timer_keeps_the_markers_only_output(ros: rh.RosSession, raw_messages) -> None:
+    """Markers only, the marker source silent from 2 s: the node's poll timer (called here at the ROS
+    times it would fire) publishes predicted estimates every output period, counted on /diagnostics."""
+    node = direct_node(ros, variant="markers")
+    feed_until(node, raw_messages, end_s=2.0, topics={"/markers"})
+    last_frame_s = node.collected[-1].stamp_s
+    before = len(node.collected)
+    for k in range(1, 51):  # 1 s of the 50 Hz poll timer
+        rh.set_ros_time(node, 2.0 + 0.02 * k)
+        node._on_poll()
+    stamps = np.array([e.stamp_s for e in node.collected[before:]])
+    assert stamps.size == node.pipeline.stats.silence_estimates >= 80  # ~100 Hz for ~0.9 s (max_delay_s 0.1)
+    np.testing.assert_allclose(np.diff(np.concatenate([[last_frame_s], stamps])), 0.01, atol=1e-6)
+    assert status(node, "filter")[3]["silence_estimates"] == str(stamps.size)
 
 
 def test_an_empty_marker_array_is_an_occluded_frame_at_the_node_clock(ros: rh.RosSession, raw_messages) -> None:

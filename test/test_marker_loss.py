@@ -126,3 +126,69 @@ def test_markers_slower_than_the_output_rate_are_the_only_output(full_body_model
     assert np.all(np.diff(stamps) > 0.0)
     marker_stamps = {round(f.stamp_s, 9) for f in session.marker_frames}
     assert {round(t, 9) for t in stamps} <= marker_stamps
+
+
+def test_a_silent_marker_source_does_not_stop_the_markers_only_output(
+    full_body_model: BodyModel, session: SimulatedSession, bags
+) -> None:
+    """Markers only, no message in the gap and no IMU to give a clock: the replay predicts an
+    estimate every output period through the silence, the same as for empty frames, and the filter
+    takes the markers back after it."""
+    silent, empty, gap_stamps = bags
+    config = PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ)
+    result = replay_bag(silent, full_body_model, config)
+    stats = result.pipeline.stats
+    series = series_from_estimates(result.estimates)
+    inside = series.times_s[_in_gap(series.times_s)]
+    assert stats.silence_estimates == inside.size and stats.rate_estimates == 0
+    assert abs(inside.size - gap_stamps.size) <= 1
+    np.testing.assert_allclose(np.diff(series.times_s), 1.0 / RATE_HZ, atol=1e-6)  # one per period, gap or not
+    with_empty = series_from_estimates(replay_bag(empty, full_body_model, config).estimates)
+    np.testing.assert_array_equal(series.times_s, with_empty.times_s)  # stamped on the same nanoseconds
+    np.testing.assert_allclose(series.position, with_empty.position, rtol=0.0, atol=1e-9)
+    after = series.times_s >= GAP_START_S + GAP_S + 0.5
+    truth = session.marker_truth
+    reference = TimeSeries(truth.times, session.coordinate_names, truth.z, truth.zd, truth.zdd, truth.tau)
+    recovered = score(
+        series, reference, full_body_model.coordinate_kinds, full_body_model.coordinate_groups, mask=after
+    )
+    assert recovered.overall("position") < 1.0
+
+    off = replay_bag(silent, full_body_model, PipelineConfig(variant=Variant.MARKERS, output_rate_hz=0.0))
+    assert not _in_gap(series_from_estimates(off.estimates).times_s).any()
+    assert off.pipeline.stats.silence_estimates == 0
+
+
+def test_live_the_poll_timer_predicts_through_a_silent_marker_source(
+    full_body_model: BodyModel, session: SimulatedSession
+) -> None:
+    """Live (arrival = stamp + 5 ms): polled every 20 ms through the silence, the pipeline
+    publishes estimates up to the stamp clock now less max_delay_s; the frames after the silence
+    are taken, a frame stamped inside what was predicted is late and counted."""
+    config = PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ)
+    pipeline = Pipeline(full_body_model, config)
+    lead_s, max_delay_s = 0.005, config.alignment.max_delay_s
+    visible = [f for f in session.marker_frames if np.isfinite(f.positions_m).any()]
+    before = [f for f in visible if f.stamp_s < GAP_START_S]
+    after = [f for f in visible if f.stamp_s >= GAP_START_S + GAP_S]
+    for frame in before:
+        pipeline.push(frame, frame.stamp_s + lead_s)
+    last_s = before[-1].stamp_s
+    polled: list = []
+    now_s = last_s + lead_s
+    while now_s < GAP_START_S + GAP_S + lead_s:
+        now_s += 0.02
+        out = pipeline.poll(now_s)
+        assert all(e.stamp_s <= now_s - lead_s - max_delay_s + 1e-9 for e in out)  # never ahead of the clock
+        polled += out
+    stamps = np.array([e.stamp_s for e in polled])
+    assert stamps.size == pipeline.stats.silence_estimates > 0.9 * GAP_S * RATE_HZ
+    np.testing.assert_allclose(np.diff(np.concatenate([[last_s], stamps])), 1.0 / RATE_HZ, atol=1e-6)
+    late_before = pipeline.stats.sources["markers"].late
+    stale = session.marker_frames[np.searchsorted([f.stamp_s for f in session.marker_frames], stamps[-1]) - 5]
+    assert pipeline.push(stale, now_s) == [] and pipeline.stats.sources["markers"].late == late_before + 1
+    resumed = np.array([e.stamp_s for frame in after for e in pipeline.push(frame, frame.stamp_s + lead_s)])
+    # the rest of the silence (predicted when its first frame came), then one estimate per frame
+    assert resumed[0] > stamps[-1] and np.all(np.diff(resumed) > 0.0)
+    assert resumed.size == len(after) + pipeline.stats.silence_estimates - stamps.size
+    assert np.all(np.diff(np.concatenate([stamps, resumed])) <= 1.0 / RATE_HZ + 1e-6)

@@ -38,6 +38,11 @@ def summary_lines(
         )
     if stats.rate_estimates:
         lines.append(f"estimates at IMU stamps while no marker frame came: {stats.rate_estimates} (output.rate_hz)")
+    if stats.silence_estimates:
+        lines.append(
+            f"estimates predicted while no marker frame and no IMU update came: {stats.silence_estimates} "
+            "(output.rate_hz; a silent marker source)"
+        )
     if stats.windowed_imu_updates:
         lines.append(
             f"IMU windows (alignment.imu_window_s): {stats.windowed_imu_updates} updates fused samples of several "

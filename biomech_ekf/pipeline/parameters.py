@@ -527,7 +527,7 @@ PARAMETERS: tuple[Parameter, ...] = (
         "output.rate_hz",
         _P.output_rate_hz,
         "While no marker frame comes for longer than 1/rate_hz (stamps), an estimate after an IMU update, "
-        "at most rate_hz; 0 = off.",
+        "at most rate_hz; with no IMU update either (markers only), one predicted every 1/rate_hz; 0 = off.",
         allow_zero=True,
     ),
     Parameter(

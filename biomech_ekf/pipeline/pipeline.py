@@ -178,6 +178,10 @@ class PipelineStats:
     # IMU → (stamp, degrees) of each time it was found turned on its segment and realigned (imu_check.py)
     realigned_imus: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
     rate_estimates: int = 0  # estimates at IMU stamps while the markers are silent (output_rate_hz)
+    # estimates predicted at output_rate_hz while no marker frame and no IMU update came (a silent marker
+    # source, markers only or the IMUs silent too): at the next frame (replay), or live on the poll timer
+    silence_estimates: int = 0
+    silence_clock_skips: int = 0  # polls that found more than clock_jump_s of silence to fill: not predicted
     # alignment.imu_window_s: IMU updates that fused samples of several stamps, and the samples
     # fused with a later one of their IMU (gyro averaged in, accelerometer superseded)
     windowed_imu_updates: int = 0
@@ -286,6 +290,8 @@ class Pipeline:
         self._history: deque[_HistoryStep] = deque()
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
+        # the last marker frame taken: (arrival, stamp), the arrival clock's lead on the stamps (poll)
+        self._marker_heard_s = (-math.inf, -math.inf)
         self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
         # alignment.imu_window_s: the IMU samples (and force-plate samples) of the window still open,
         # and the arrival clock at its first
@@ -468,6 +474,7 @@ class Pipeline:
         self.status_message = f"{reason}: waiting for the next marker frame"
         self.stats.resets += 1
         self._last_marker_s = self._last_output_s = -math.inf
+        self._marker_heard_s = (-math.inf, -math.inf)
         self._last_clipped_s[:] = -np.inf  # stamps before a clock jump say nothing of those after it
         self._last_imu_s[:] = -np.inf
         self._imu_check.restart()
@@ -552,6 +559,8 @@ class Pipeline:
             if self.config.alignment.smooth_lagged_data and self._history and stamp >= self._history[0].stamp_s:
                 return self._replay_from(stamp, source, measurement)
             return []
+        if isinstance(measurement, MarkerFrame):
+            self._marker_heard_s = (arrival_s, stamp)
         return self._process_released(result.released)
 
     def _imu_after_frame_s(self) -> float:
@@ -652,6 +661,20 @@ class Pipeline:
             wait_s = self._interpolation.max_interval_s + self.config.alignment.max_delay_s
             self._interpolation.expire(now_s, wait_s)
             estimates += self._interpolated()
+        if not self.aligner.buffered:
+            # a silent marker source: its stamp clock now is the arrival clock less the last frame's lead
+            alignment = self.config.alignment
+            heard_arrival_s, heard_stamp_s = self._marker_heard_s
+            until_s = now_s - (heard_arrival_s - heard_stamp_s) - alignment.max_delay_s
+            if until_s - max(self._last_output_s, self._last_marker_s) > alignment.clock_jump_s:
+                # polled every few ms, more than clock_jump_s to fill at once: the arrival clock jumped
+                # (or the node stalled); not predicted, the next frame fills the silence from its stamp
+                self.stats.silence_clock_skips += 1
+                return estimates
+            filled = self._predict_through_silence(until_s, inclusive=True)
+            if filled:
+                self.aligner.release_until(filled[-1].stamp_s)  # a frame stamped before them is late
+                estimates += filled if self.smoother is None else self.smoother.release(filled)
         return estimates
 
     def flush(self) -> list[Estimate]:
@@ -709,6 +732,9 @@ class Pipeline:
                         self._process_imus(group[1:])  # type: ignore[arg-type]
                         estimates += self._interpolated()
                     continue
+                silence = self._predict_through_silence(stamp_s)  # a silent marker source, before this frame
+                if silence:
+                    estimates += silence
                 if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
                     interval = stamp_s - self._last_marker_s
                     self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
@@ -879,6 +905,38 @@ class Pipeline:
         timeout = self.config.alignment.sensor_timeout_s
         silent_after = max(period, 1.5 * marker_period if math.isfinite(marker_period) else timeout)
         return stamp_s - self._last_marker_s > silent_after + 1e-6 and stamp_s - self._last_output_s >= period - 1e-6
+
+    def _predict_through_silence(self, until_s: float, inclusive: bool = False) -> list[Estimate]:
+        """output_rate_hz through a silence of every source (:meth:`_output_due`'s rule; no IMU
+        sample waiting, no frame held): estimates predicted every output period from the last one
+        (those after the filter time), before ``until_s`` (the next frame's stamp, less half a
+        period) or up to it (``inclusive``: live, the stamp clock now). The same prediction as an
+        empty marker frame's."""
+        rate = self.config.output_rate_hz
+        ekf = self.ekf
+        if rate <= 0.0 or not ekf.initialised or not math.isfinite(self._marker_period_s):
+            return []
+        if self._pending_imus or (self._interpolation is not None and self._interpolation.held):
+            return []  # IMU samples in an open window, or frames held for the next IMU update: not silent
+        period = 1.0 / rate
+        last_s = max(self._last_output_s, self._last_marker_s)
+        if ekf.time_s is None or not self._output_due(until_s):
+            return []
+        end_s = until_s + 1e-9 if inclusive else until_s - 0.5 * period
+        estimates = []
+        no_markers = np.zeros(0, dtype=int), np.zeros((0, 3))
+        for k in range(1, int((end_s - last_s) / period) + 1):
+            stamp_s = round((last_s + k * period) * 1e9) / 1e9  # on the nanoseconds of a ROS stamp
+            if stamp_s <= ekf.time_s:  # an IMU update came after the last estimate: from it on
+                continue
+            ekf.predict(stamp_s)
+            self._last_output_s = stamp_s
+            estimate = self._estimate(stamp_s, *no_markers)
+            if estimate is None:  # re-initialised: nothing more to predict from
+                break
+            self.stats.silence_estimates += 1
+            estimates.append(estimate)
+        return estimates
 
     def _rate_estimate(self, stamp_s: float) -> Estimate | None:
         """The estimate at an IMU stamp (the filter is at it after the IMU update)."""

@@ -316,6 +316,11 @@ class TimeAligner(Generic[T]):
             if state.received and now_s - state.last_arrival_s > self.config.sensor_timeout_s
         ]
 
+    def release_until(self, stamp_s: float) -> None:
+        """The caller has filtered up to ``stamp_s`` without a measurement (a silence predicted
+        through): anything stamped before it is late from now on."""
+        self.released_until_s = max(self.released_until_s, stamp_s)
+
     def poll(self, now_s: float) -> list[tuple[str, T]]:
         """Release what is ready at arrival-clock time ``now_s`` (call from a timer too)."""
         self.now_s = max(self.now_s, now_s)
