@@ -271,6 +271,10 @@ fusion_node:
       # ends' rates into excursions of twice holding the last pose at 3x the stress speed; BROAD 15's
       # shaken box 84.7 -> 16.2 deg in its 1 s gaps, the causal filter 17.8. docs/benchmarks.md S5c.)
       long_gap_root_s: 0.4
+      # replay --smooth: a model without joints (a hand-held object: no joint torque for the stiff prior to serve) is smoothed on the causal filter's own jerk densities and adaptive process noise.
+      # (BROAD's real box, markers only, every marker seen: 0.67 / 0.87 -> 0.24 / 0.26 deg, the causal
+      # filter 0.34 / 0.36; the smoothed full pass at or below the causal filter in every gap. S7.)
+      causal_prior_without_joints: true
       # replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).
       long_gap_exponent: 3.5
       # replay --smooth: window of the running variances of ż, z̈ a long gap's stationary model keeps (s; 0 = none: the decayed white jerk).

@@ -2,7 +2,9 @@
 keep the adaptive process noise up to the causal filter's ceiling, growing only on gross
 inconsistency (``smoothing.adaptive_process_noise_imu`` where an IMU is in use,
 ``smoothing.adaptive_process_noise_without_imu`` elsewhere), so a fast hand-held object is smoothed,
-not lost."""
+not lost. A model without joints is smoothed on the causal filter's own prior
+(``smoothing.causal_prior_without_joints``); the other tests run the rigid body with the stiff prior
+of a body's root (:func:`_stiff`)."""
 
 from __future__ import annotations
 
@@ -16,6 +18,12 @@ from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline import Pipeline, PipelineConfig, Variant
 from biomech_ekf.pipeline.smoothing import FixedIntervalSmoother, SmoothingConfig, smoothing_pipeline_config
 from biomech_ekf.simulation.session import SimulationConfig, simulate_session
+
+
+def _stiff(**settings: object) -> SmoothingConfig:
+    """The smoothing prior of a model with joints (``causal_prior_without_joints`` off): the rigid body
+    here is the light stand-in for a body's root, whose prior is the stiff one."""
+    return SmoothingConfig(causal_prior_without_joints=False, **settings)  # type: ignore[arg-type]
 
 
 def _passes(model: BodyModel, session, variant: Variant, smoothing: SmoothingConfig | None):
@@ -70,8 +78,8 @@ def test_fast_hand_held_is_smoothed_not_lost(rigid_body_model: BodyModel, fast_h
     down-weighted for disagreeing with a prior no fast motion fits."""
     session, truth = fast_hand_held
     causal, _ = _passes(rigid_body_model, session, Variant.FULL, None)
-    smoothed, pipeline = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
-    fixed_prior = SmoothingConfig(adaptive_process_noise_imu=False, adaptive_process_noise_without_imu=False)
+    smoothed, pipeline = _passes(rigid_body_model, session, Variant.FULL, _stiff())
+    fixed_prior = _stiff(adaptive_process_noise_imu=False, adaptive_process_noise_without_imu=False)
     stiff, stiff_pipeline = _passes(rigid_body_model, session, Variant.FULL, fixed_prior)
     errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 5.7) for e in (causal, smoothed, stiff)]
     assert errors[1] <= errors[0], errors
@@ -86,10 +94,8 @@ def test_fast_hand_held_markers_only_is_smoothed_not_lost(rigid_body_model: Body
     filter's 0.18°; at 3× 4.7° with 5 re-initialisations)."""
     session, truth = fast_hand_held
     causal, _ = _passes(rigid_body_model, session, Variant.MARKERS, None)
-    smoothed, pipeline = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig())
-    stiff, _ = _passes(
-        rigid_body_model, session, Variant.MARKERS, SmoothingConfig(adaptive_process_noise_without_imu=False)
-    )
+    smoothed, pipeline = _passes(rigid_body_model, session, Variant.MARKERS, _stiff())
+    stiff, _ = _passes(rigid_body_model, session, Variant.MARKERS, _stiff(adaptive_process_noise_without_imu=False))
     errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 5.7) for e in (causal, smoothed, stiff)]
     assert errors[1] <= 1.5 * errors[0], errors
     assert errors[2] > 4.0 * errors[0], errors  # what the flag fixes
@@ -102,13 +108,13 @@ def test_without_the_rule_elsewhere_the_markers_only_pass_ignores_the_imu_flag(
     """With ``adaptive_process_noise_without_imu`` off, no coordinate of a markers-only pass adapts:
     it is the same with ``adaptive_process_noise_imu`` on and off, to the bit."""
     session, _ = fast_hand_held
-    own = SmoothingConfig(adaptive_process_noise_without_imu=False)
+    own = _stiff(adaptive_process_noise_without_imu=False)
     on, _ = _passes(rigid_body_model, session, Variant.MARKERS, own)
     off, _ = _passes(
         rigid_body_model,
         session,
         Variant.MARKERS,
-        SmoothingConfig(adaptive_process_noise_without_imu=False, adaptive_process_noise_imu=False),
+        _stiff(adaptive_process_noise_without_imu=False, adaptive_process_noise_imu=False),
     )
     _assert_identical(on, off, ("position", "acceleration", "position_std"))
 
@@ -120,8 +126,8 @@ def test_long_gap_refilter_keeps_the_imu_coordinates(rigid_body_model: BodyModel
     rotation was then ~8× worse than without the re-filtering)."""
     session = _stress_session(rigid_body_model, 12.0, 2.0, gaps=(("body", 4.0, 5.0),))
     truth = session.truth_series()
-    refiltered, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig())
-    plain, _ = _passes(rigid_body_model, session, Variant.GYRO, SmoothingConfig(long_gap_s=0.0))
+    refiltered, _ = _passes(rigid_body_model, session, Variant.GYRO, _stiff())
+    plain, _ = _passes(rigid_body_model, session, Variant.GYRO, _stiff(long_gap_s=0.0))
     errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 11.7) for e in (refiltered, plain)]
     assert errors[0] <= 1.1 * errors[1], errors
 
@@ -132,8 +138,8 @@ def test_without_a_total_marker_gap_the_root_keeps_the_smoothing_prior(
     """``smoothing.marker_gap_causal_root`` acts only where no marker is used for over 0.1 s: a
     session without such a gap is smoothed the same with it on and off, to the bit."""
     session, _ = fast_hand_held
-    on, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
-    off, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig(marker_gap_causal_root=False))
+    on, _ = _passes(rigid_body_model, session, Variant.FULL, _stiff())
+    off, _ = _passes(rigid_body_model, session, Variant.FULL, _stiff(marker_gap_causal_root=False))
     _assert_identical(on, off, ("position", "acceleration"))
 
 
@@ -149,8 +155,8 @@ def test_a_total_marker_gap_is_bridged_on_the_causal_root_densities(rigid_body_m
     )
     truth = session.truth_series()
     causal, _ = _passes(rigid_body_model, session, Variant.FULL, None)
-    bridged, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig())
-    stiff, _ = _passes(rigid_body_model, session, Variant.FULL, SmoothingConfig(marker_gap_causal_root=False))
+    bridged, _ = _passes(rigid_body_model, session, Variant.FULL, _stiff())
+    stiff, _ = _passes(rigid_body_model, session, Variant.FULL, _stiff(marker_gap_causal_root=False))
     end_s = start_s + gap_s
     errors = [_rotation_error_deg(rigid_body_model, e, truth, start_s, end_s) for e in (causal, bridged, stiff)]
     assert errors[1] <= errors[0], errors
@@ -163,12 +169,12 @@ def test_the_causal_root_in_a_gap_is_for_the_imu_variants(rigid_body_model: Body
     model = rigid_body_model
     root = np.isin(model.coordinate_groups, ["root_translation", "root_rotation"])
     for variant in (Variant.GYRO, Variant.FULL):
-        weights = smoothing_pipeline_config(PipelineConfig(variant=variant), model, SmoothingConfig()).filter
+        weights = smoothing_pipeline_config(PipelineConfig(variant=variant), model, _stiff()).filter
         np.testing.assert_allclose(np.asarray(weights.marker_gap_jerk_weights)[root], 100.0)
         np.testing.assert_array_equal(np.asarray(weights.marker_gap_jerk_weights)[~root], 1.0)
-    markers = smoothing_pipeline_config(PipelineConfig(variant=Variant.MARKERS), model, SmoothingConfig()).filter
+    markers = smoothing_pipeline_config(PipelineConfig(variant=Variant.MARKERS), model, _stiff()).filter
     assert markers.marker_gap_jerk_weights is None
-    off = SmoothingConfig(marker_gap_causal_root=False)
+    off = _stiff(marker_gap_causal_root=False)
     assert smoothing_pipeline_config(PipelineConfig(), model, off).filter.marker_gap_jerk_weights is None
 
 
@@ -204,8 +210,24 @@ def test_a_total_marker_gap_is_bridged_not_extrapolated(rigid_body_model: BodyMo
             out.append((float(np.sqrt(np.mean(np.square(bridge)))), float(np.sqrt(np.mean(np.square(hold))))))
         return out
 
-    bridged, _ = _passes(model, session, Variant.MARKERS, SmoothingConfig())
-    extrapolated, _ = _passes(model, session, Variant.MARKERS, SmoothingConfig(long_gap_root_s=0.0))
+    bridged, _ = _passes(model, session, Variant.MARKERS, _stiff())
+    extrapolated, _ = _passes(model, session, Variant.MARKERS, _stiff(long_gap_root_s=0.0))
     now, before = gap_errors(bridged), gap_errors(extrapolated)
     assert now[0][0] <= now[0][1], now  # the 1 s gap within holding the last pose
     assert now[0][0] < 0.5 * before[0][0] and now[1][0] < 0.5 * before[1][0], (now, before)
+
+
+def test_a_rigid_body_is_smoothed_on_the_causal_prior(rigid_body_model: BodyModel, fast_hand_held) -> None:
+    """A model without joints (no joint torque to smooth for) gets the causal filter's densities and
+    adaptation in the smoothed pass (``smoothing.causal_prior_without_joints``): markers only, the fast
+    hand-held object's smoothed orientation is below the causal filter's and below the stiff prior's."""
+    session, truth = fast_hand_held
+    config = smoothing_pipeline_config(PipelineConfig(variant=Variant.MARKERS), rigid_body_model, SmoothingConfig())
+    causal_filter = PipelineConfig().filter
+    assert config.filter.jerk_psd_root_rotation == causal_filter.jerk_psd_root_rotation
+    causal, _ = _passes(rigid_body_model, session, Variant.MARKERS, None)
+    smoothed, pipeline = _passes(rigid_body_model, session, Variant.MARKERS, SmoothingConfig())
+    stiff, _ = _passes(rigid_body_model, session, Variant.MARKERS, _stiff())
+    errors = [_rotation_error_deg(rigid_body_model, e, truth, 1.0, 5.7) for e in (causal, smoothed, stiff)]
+    assert errors[1] < 0.9 * errors[0] and errors[1] < errors[2], errors
+    assert pipeline.stats.resets == 0

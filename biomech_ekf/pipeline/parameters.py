@@ -624,6 +624,12 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "smoothing.causal_prior_without_joints",
+        _S.causal_prior_without_joints,
+        "replay --smooth: a model without joints (a hand-held object: no joint torque for the stiff prior to "
+        "serve) is smoothed on the causal filter's own jerk densities and adaptive process noise.",
+    ),
+    Parameter(
         "smoothing.long_gap_exponent",
         _S.long_gap_exponent,
         "replay --smooth: exponent of the long gaps' shorter time constant (see smoothing.long_gap_s).",
@@ -876,6 +882,7 @@ PASSED_TO_CONFIG: dict[str, tuple[type, str]] = {
     "smoothing.stationary_gap_window_s": (SmoothingConfig, "stationary_gap_window_s"),
     "smoothing.unseen_process_noise_max": (SmoothingConfig, "unseen_process_noise_max"),
     "smoothing.torque_std_observed_jerk": (SmoothingConfig, "torque_std_observed_jerk"),
+    "smoothing.causal_prior_without_joints": (SmoothingConfig, "causal_prior_without_joints"),
 }
 
 

@@ -304,6 +304,14 @@ class SmoothingConfig:
     (the simulated hand-held object at 2×, full variant: 0.125° against 0.067°; the stiff translation
     prior makes the accelerometer's specific force read as tilt). There the root's densities are the
     causal filter's (ekf.py, ``marker_gap_jerk_weights``); wherever a marker is used nothing changes.
+
+    **A rigid body** (``causal_prior_without_joints``): a model without joints (a hand-held object, a
+    box) has no joint torque for the stiff prior to serve, and its root is all there is: it is smoothed
+    on the causal filter's own densities and adaptation (``root_process_noise_scale`` 1,
+    ``adaptive_process_noise``), the gap mechanisms above kept. With the stiff root the smoothed
+    markers-only pass was twice the causal filter's error on BROAD's real box (02 / 15, every marker
+    seen: 0.67 / 0.87° against 0.34 / 0.36°); with the causal prior it is 0.24 / 0.26°, and the smoothed
+    full pass meets or beats the causal filter in every BROAD gap (docs/benchmarks.md S7).
     """
 
     process_noise_scale: float = 0.1
@@ -322,6 +330,7 @@ class SmoothingConfig:
     long_gap_exponent: float = 3.5
     unseen_process_noise_max: float = 2.0
     torque_std_observed_jerk: bool = False
+    causal_prior_without_joints: bool = True
 
 
 @dataclass
@@ -379,6 +388,9 @@ def inertia_weights(model: BodyModel, reference_kg_m2: float, largest: float) ->
 
 def smoothing_filter_config(config: FilterConfig, model: BodyModel, smoothing: SmoothingConfig) -> FilterConfig:
     """The filter of the smoothed pass (see :class:`SmoothingConfig`)."""
+    if smoothing.causal_prior_without_joints and GROUP_JOINT not in model.coordinate_groups:
+        # a rigid body: no joint torque for the stiff prior to serve; the causal filter's own prior
+        smoothing = dataclasses.replace(smoothing, root_process_noise_scale=1.0, adaptive_process_noise=True)
     values = {f.name: getattr(config, f.name) for f in dataclasses.fields(FilterConfig)}
     values["jerk_psd_joint"] *= smoothing.process_noise_scale
     values["jerk_psd_root_translation"] *= smoothing.root_process_noise_scale
