@@ -655,27 +655,34 @@ class Pipeline:
     def poll(self, now_s: float) -> list[Estimate]:
         """Release what max_delay_s / sensor_timeout_s allow at arrival time ``now_s`` (timer); an
         open IMU window (alignment.imu_window_s) waits max_delay_s at most too, and so does a frame
-        held for the next IMU update (output.imu_interpolation_max_s), beyond that interval."""
+        held for the next IMU update (output.imu_interpolation_max_s), beyond that interval; then
+        the estimates predicted through a silence of every source (:meth:`_poll_silence`)."""
         estimates = self._process_released(self.aligner.poll(now_s), window_checked_at_s=now_s)
         if self._interpolation is not None and self.smoother is None:  # no IMU update came for a held frame
             wait_s = self._interpolation.max_interval_s + self.config.alignment.max_delay_s
             self._interpolation.expire(now_s, wait_s)
             estimates += self._interpolated()
-        if not self.aligner.buffered:
-            # a silent marker source: its stamp clock now is the arrival clock less the last frame's lead
-            alignment = self.config.alignment
-            heard_arrival_s, heard_stamp_s = self._marker_heard_s
-            until_s = now_s - (heard_arrival_s - heard_stamp_s) - alignment.max_delay_s
-            if until_s - max(self._last_output_s, self._last_marker_s) > alignment.clock_jump_s:
-                # polled every few ms, more than clock_jump_s to fill at once: the arrival clock jumped
-                # (or the node stalled); not predicted, the next frame fills the silence from its stamp
-                self.stats.silence_clock_skips += 1
-                return estimates
-            filled = self._predict_through_silence(until_s, inclusive=True)
-            if filled:
-                self.aligner.release_until(filled[-1].stamp_s)  # a frame stamped before them is late
-                estimates += filled if self.smoother is None else self.smoother.release(filled)
-        return estimates
+        return estimates + self._poll_silence(now_s)
+
+    def _poll_silence(self, now_s: float) -> list[Estimate]:
+        """Live, a silent marker source (:meth:`_predict_through_silence`) up to its stamp clock now:
+        the arrival clock ``now_s`` less the last frame's lead on its stamp and max_delay_s."""
+        last_s = max(self._last_output_s, self._last_marker_s)
+        if self.aligner.buffered or not self.ekf.initialised or not math.isfinite(last_s):
+            return []
+        alignment = self.config.alignment
+        heard_arrival_s, heard_stamp_s = self._marker_heard_s
+        until_s = now_s - (heard_arrival_s - heard_stamp_s) - alignment.max_delay_s
+        if until_s - last_s > alignment.clock_jump_s:
+            # polled every few ms, more than clock_jump_s to fill at once: the arrival clock jumped (or
+            # the node stalled); not predicted, the next frame fills the silence from its stamp
+            self.stats.silence_clock_skips += 1
+            return []
+        filled = self._predict_through_silence(until_s, inclusive=True)
+        if not filled:
+            return []
+        self.aligner.release_until(filled[-1].stamp_s)  # a frame stamped before them is late
+        return filled if self.smoother is None else self.smoother.release(filled)
 
     def flush(self) -> list[Estimate]:
         """Process everything still buffered (end of a recording)."""
@@ -732,9 +739,7 @@ class Pipeline:
                         self._process_imus(group[1:])  # type: ignore[arg-type]
                         estimates += self._interpolated()
                     continue
-                silence = self._predict_through_silence(stamp_s)  # a silent marker source, before this frame
-                if silence:
-                    estimates += silence
+                estimates += self._predict_through_silence(stamp_s)  # a silent marker source, before this frame
                 if math.isfinite(self._last_marker_s) and stamp_s > self._last_marker_s:
                     interval = stamp_s - self._last_marker_s
                     self._marker_period_s = min(interval, 0.9 * self._marker_period_s + 0.1 * interval)
@@ -914,14 +919,14 @@ class Pipeline:
         empty marker frame's."""
         rate = self.config.output_rate_hz
         ekf = self.ekf
-        if rate <= 0.0 or not ekf.initialised or not math.isfinite(self._marker_period_s):
+        if rate <= 0.0 or ekf.time_s is None or not math.isfinite(self._marker_period_s):
             return []
         if self._pending_imus or (self._interpolation is not None and self._interpolation.held):
             return []  # IMU samples in an open window, or frames held for the next IMU update: not silent
+        if not self._output_due(until_s):
+            return []
         period = 1.0 / rate
         last_s = max(self._last_output_s, self._last_marker_s)
-        if ekf.time_s is None or not self._output_due(until_s):
-            return []
         end_s = until_s + 1e-9 if inclusive else until_s - 0.5 * period
         estimates = []
         no_markers = np.zeros(0, dtype=int), np.zeros((0, 3))
