@@ -16,7 +16,7 @@ from biomech_ekf.geometry import rotation_exp
 from biomech_ekf.measurements import MarkerFrame
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.pipeline.diagnostics import statuses
-from biomech_ekf.pipeline.imu_clock import ImuClockSearch, _WindowEstimate
+from biomech_ekf.pipeline.imu_clock import ImuClockSearch, _Clock, _WindowEstimate
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 from biomech_ekf.simulation import SimulationConfig, simulate_session
@@ -303,3 +303,32 @@ def test_unsynchronised_imus_of_one_system_share_one_clock(full_body_model: Body
     for measurement in sorted([*session.marker_frames, *session.imu_samples], key=lambda m: m.stamp_s):
         search.add(measurement)
     assert len(search.clocks) == 1 and sorted(search.clocks[0].imus) == list(range(len(full_body_model.imus)))
+
+
+def _clock_after(windows_ms: list[tuple[float, float]], imus: int = 13):
+    """A clock's estimates after windows (δ ms, its standard error ms), 2 s apart."""
+    clock = _Clock(list(range(imus)), (), 0.001)
+    results = [clock.update((d * 1e-3, e * 1e-3, imus, 2.0 * k), 2.0 * k + 1.0) for k, (d, e) in enumerate(windows_ms)]
+    return clock, results
+
+
+def test_a_poor_window_does_not_hold_the_offset_once_good_ones_come() -> None:
+    """The windows of an on-time stress session (1× seed 4): the motion's first second gave
+    −5.1 ± 1.5 ms, the next windows ±0.2–0.6 ms about 0. Applied after the first window (3.3
+    standard errors), the offset must follow the good windows, not an equal share of the poor one
+    (the plain mean kept −2.6, −1.7, −1.5 ms applied and the full variant at 0.25° against 0.08°)."""
+    clock, results = _clock_after([(-5.06, 1.52), (-0.04, 0.24), (0.05, 0.40), (-1.04, 0.60)])
+    assert results[0].applied
+    assert [abs(r.offset_s) < 1e-3 for r in results[1:]] == [True, True, True]
+    assert abs(clock.offset_at(20.0)) < 1e-3
+
+
+def test_one_tight_window_does_not_make_a_small_offset_significant() -> None:
+    """On time (1× seed 10): +1.2 ± 1.9, +0.4 ± 0.7, +1.3 ± 0.3 ms. Weighted by their own errors
+    alone the third would decide (+1.2 ± 0.27 ms, applied); the error the IMUs of a window share
+    (WINDOW_SHARED_ERROR_S) keeps it within the resolution, and a true 5 ms still comes out
+    from the same errors."""
+    _, results = _clock_after([(1.2, 1.9), (0.4, 0.7), (1.3, 0.3)])
+    assert not any(r.applied for r in results)
+    _, late = _clock_after([(-5.2, 1.9), (-4.6, 0.7), (-5.3, 0.3)])
+    assert late[-1].applied and abs(late[-1].offset_s + 5.0e-3) < 0.5e-3

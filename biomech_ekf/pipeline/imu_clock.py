@@ -25,11 +25,14 @@ marker frames that follow it, its markers stacked in one, then one IMU per frame
   clock below is one system's;
 * a window's δ is the median of the clock's IMUs' own offsets, with three or more IMUs its
   standard error ``1.2533 · 1.4826 · MAD / √n``;
-* the offset is the mean of the last :data:`TRACKED_WINDOWS` windows' δ, or, once they span
-  :data:`TRACKING_MIN_SPAN_S` and the line through them has a slope beyond 3 standard errors (a
-  clock that drifts: crystals are 20–100 ppm apart, 50 ppm is 3 ms a minute), that line, applied
-  as a line in time; its standard error that of the mean or of the line's value (the windows'
-  own errors combined; with fewer than three IMUs, the windows' spread, so one window alone
+* the offset is the mean of the last :data:`TRACKED_WINDOWS` windows' δ, each weighted by
+  ``1 / (σ_δ² + σ_w²)``, σ_w = :data:`WINDOW_SHARED_ERROR_S` the error a window's IMUs share (a
+  window of little movement counts little), or, once they span :data:`TRACKING_MIN_SPAN_S` and the
+  line through them has a slope beyond 3 standard errors (a clock that drifts: crystals are
+  20–100 ppm apart, 50 ppm is 3 ms a minute), that line, applied as a line in time; its standard
+  error that of the weighted mean (scaled up by the windows' scatter where it exceeds their
+  errors, the Birge ratio) or of the line's value (with fewer than three IMUs, the windows'
+  spread, so one window alone
   decides nothing there: a hand-held object at 7 rad/s, IMU on time, gave +2.1 ms from a window
   holding its first second of motion, +0.3 ms from the next);
 * applied to every IMU's stamps once ``|δ| ≥ min_offset_s`` and ``|δ| ≥ 3`` standard errors (the
@@ -71,6 +74,10 @@ from biomech_ekf.pipeline.time_alignment import IMU_CLOCK_GROUPS
 SHARED_STAMPS = 0.9
 #: Standard errors beyond which an offset is the clocks', not the estimate's noise.
 SIGNIFICANT_STANDARD_ERRORS = 3.0
+#: The error a window's IMUs share, which their spread does not show: added in quadrature to a window's
+#: standard error. On time, 480 windows of 120 stress sessions (1×–3×) scattered by 0.52 ms where their
+#: IMUs' spreads gave a median 0.20 ms.
+WINDOW_SHARED_ERROR_S = 0.0005
 #: Fewest IMUs with estimates of their own whose spread gives a window's standard error.
 _MIN_IMUS_FOR_SPREAD = 3
 #: Windows with movement estimated one after another at the start ...
@@ -157,8 +164,18 @@ class _Clock:
             scatter = float(np.sum(residual**2)) / (len(offsets) - 2)
             if abs(fitted) >= SIGNIFICANT_STANDARD_ERRORS * math.sqrt(scatter / float(np.sum(span**2))):
                 slope = fitted
-        # the windows' own errors combined (NaN where a window had fewer than three IMUs)
-        combined = float(np.sqrt(np.sum(errors**2))) / len(errors)
+        # The windows weighted by their own errors (NaN where a window had fewer than three IMUs), their
+        # standard error scaled up by the windows' scatter beyond those errors (the Birge ratio): a window
+        # of little movement is a poor one, and once applied the offset is the mean of the last windows,
+        # so an equal share kept one of them for 16 s (an on-time stress session, −5.1 ± 1.5 ms from the
+        # motion's first second, then −0.0 ± 0.2 ms: −2.6, −1.7, −1.5 ms applied, the full variant at
+        # 0.25° against 0.08° on time; docs/benchmarks.md, 6q).
+        weights = 1.0 / (errors**2 + WINDOW_SHARED_ERROR_S**2)
+        weighted = float(np.sum(weights * offsets) / np.sum(weights))
+        combined = 1.0 / math.sqrt(float(np.sum(weights)))
+        if len(offsets) >= 2 and math.isfinite(combined):
+            chi2 = float(np.sum(weights * (offsets - weighted) ** 2))
+            combined *= max(1.0, math.sqrt(chi2 / (len(offsets) - 1)))
         if slope:
             ahead_s = at_s - stamps.mean()  # its value at the stamp just reached
             offset = float(offsets.mean() + slope * ahead_s)
@@ -166,7 +183,7 @@ class _Clock:
             if math.isfinite(combined):
                 error = max(error, combined)
         elif math.isfinite(combined):
-            offset, error = float(offsets.mean()), combined
+            offset, error = weighted, combined
         elif len(offsets) >= 2:
             offset = float(offsets.mean())
             error = float(offsets.std(ddof=1)) / math.sqrt(len(offsets))

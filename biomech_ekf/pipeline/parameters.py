@@ -364,8 +364,9 @@ PARAMETERS: tuple[Parameter, ...] = (
         "alignment.imu_clock_min_offset_s",
         AlignmentConfig().imu_clock_min_offset_s,
         "The IMU clock offset found is applied only from this size and 3 standard errors (of the mean over the "
-        "windows: from the IMUs' spread, with fewer than 3 IMUs from the windows' own, so after 2 windows): a "
-        "smaller one is the estimate's resolution, the clocks agree (s).",
+        "windows, each weighted by its IMUs' spread and the 0.5 ms a window's IMUs share; with fewer than 3 IMUs "
+        "from the windows' own spread, so after 2 windows): a smaller one is the estimate's resolution, the "
+        "clocks agree (s).",
         allow_zero=True,
     ),
     Parameter(
