@@ -164,9 +164,10 @@ class _Clock:
             scatter = float(np.sum(residual**2)) / (len(offsets) - 2)
             if abs(fitted) >= SIGNIFICANT_STANDARD_ERRORS * math.sqrt(scatter / float(np.sum(span**2))):
                 slope = fitted
-        # The windows weighted by their own errors (NaN where a window had fewer than three IMUs), their
-        # standard error scaled up by the windows' scatter beyond those errors (the Birge ratio): a window
-        # of little movement is a poor one, and once applied the offset is the mean of the last windows,
+        # The windows weighted by their own errors and the shared one (NaN where a window had fewer than
+        # three IMUs), their standard error scaled up by the windows' scatter beyond those errors (the
+        # Birge ratio): a window of little movement is a poor one, and once applied the offset is the mean
+        # of the last windows,
         # so an equal share kept one of them for 16 s (an on-time stress session, −5.1 ± 1.5 ms from the
         # motion's first second, then −0.0 ± 0.2 ms: −2.6, −1.7, −1.5 ms applied, the full variant at
         # 0.25° against 0.08° on time; docs/benchmarks.md, 6q).
