@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from biomech_ekf.bench import stress
 from biomech_ekf.bench.baselines import ekf_series
 from biomech_ekf.calibration.rate_correlation import segment_rate_from_markers
 from biomech_ekf.errors import ConfigError
@@ -17,6 +18,7 @@ from biomech_ekf.measurements import MarkerFrame
 from biomech_ekf.model.body_model import GROUP_ROOT_ROTATION, BodyModel
 from biomech_ekf.pipeline.diagnostics import statuses
 from biomech_ekf.pipeline.imu_clock import ImuClockSearch, _Clock, _WindowEstimate
+from biomech_ekf.pipeline.parameters import default_model_file
 from biomech_ekf.pipeline.pipeline import PipelineConfig, Variant
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig
 from biomech_ekf.simulation import SimulationConfig, simulate_session
@@ -332,3 +334,27 @@ def test_one_tight_window_does_not_make_a_small_offset_significant() -> None:
     assert not any(r.applied for r in results)
     _, late = _clock_after([(-5.2, 1.9), (-4.6, 0.7), (-5.3, 0.3)])
     assert late[-1].applied and abs(late[-1].offset_s + 5.0e-3) < 0.5e-3
+
+
+def test_a_new_clock_offset_drops_the_gyro_turns_gathered_on_the_old_one() -> None:
+    """Stress 3× (seed 1), every IMU stamp 5 ms late. The offset is found within 0.1 ms from the motion's
+    first second; the turns the IMU check had paired before were on the late clock, and kept they
+    aligned the left foot's gyro 2.1° off its mount (from 6 s 0.26° against 0.10° on time). Dropped
+    when the applied offset moves, no gyro is turned past a degree and the error from 6 s is the
+    on-time one's."""
+    case = stress.StressCase("stress", default_model_file(), 3.0, 1)
+    errors = {}
+    for late_s in (0.0, 0.005):
+        nominal, true_model, session = stress.simulate_case(replace(case, imu_stamp_delay_s=late_s), 12.0)
+        calibrated, gyro_bias, _ = stress.calibrate(nominal, true_model, session)
+        series, pipeline = ekf_series(
+            calibrated, session.marker_frames, session.imu_samples, Variant.FULL, gyro_bias, PipelineConfig()
+        )
+        row = stress.score_row(series, session.truth_series(), nominal, lambda t: (t >= 6.0) & (t <= 11.5))
+        errors[late_s] = row["angle_deg"]
+        if late_s:
+            assert pipeline.stats.imu_clock_offset_applied
+            assert abs(pipeline.stats.imu_clock_offset_s + late_s) < 0.5e-3
+            assert max(pipeline.stats.gyro_alignment_deg.values(), default=0.0) < 1.0
+            assert pipeline.stats.imu_clock_changes >= 1
+    assert errors[0.005] < 1.3 * errors[0.0]

@@ -151,7 +151,8 @@ class AccelBiasTracker:
         self._last_marker_s = np.nan
 
     def restart_imu(self, imu: int) -> None:
-        """An IMU's samples are rotated from now on (a realignment): its window so far is not used."""
+        """An IMU's samples are rotated (a realignment) or re-stamped (a new clock offset) from now on: its
+        window so far is not used."""
         self._tainted[imu] = True
 
     def taint(self, imus: np.ndarray | list[int]) -> None:

@@ -216,6 +216,11 @@ def _imu_clock(pipeline: Pipeline) -> str:
         return f"not estimated yet ({passed})"
     verdict = "applied" if stats.imu_clock_offset_applied else "not applied, within the estimate's resolution"
     text = f"{stats.imu_clock_offset_s * 1000.0:+.2f} {verdict} ({stats.imu_clock_windows} windows averaged, {passed})"
+    if stats.imu_clock_changes:
+        text += (
+            f"; moved {stats.imu_clock_changes} time(s) by alignment.imu_clock_min_offset_s or more (the IMU check's "
+            "gyro turns and the bias windows gathered on the old clock dropped)"
+        )
     if stats.imu_clock_offsets_s:
         text += "; clocks: " + ", ".join(f"{k} {v * 1000.0:+.2f}" for k, v in sorted(stats.imu_clock_offsets_s.items()))
     return text

@@ -144,7 +144,8 @@ class GyroBiasTracker:
         self._clear()
 
     def restart_imu(self, imu: int) -> None:
-        """An IMU's samples are rotated from now on (a realignment): its window so far is not used."""
+        """An IMU's samples are rotated (a realignment) or re-stamped (a new clock offset) from now on: its
+        window so far is not used."""
         self._last_s[imu] = np.nan
 
     def taint(self, imus: np.ndarray | list[int]) -> None:

@@ -324,7 +324,8 @@ class ImuDisagreement:
         self._align_queue.clear()
 
     def restart_imu(self, imu: int) -> None:
-        """Forget one IMU's gyro alignment pairs (its samples were just rotated: a realignment)."""
+        """Forget one IMU's gyro alignment pairs (its samples were just rotated, a realignment, or moved to a
+        new clock offset)."""
         self._align_count[imu] = self._align_next[imu] = self._align_fresh[imu] = 0
         self._align_queue = [entry for entry in self._align_queue if entry[0] != imu]
 

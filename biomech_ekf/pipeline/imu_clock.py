@@ -117,6 +117,7 @@ class ClockEstimate:
     applied: bool
     at_s: float
     clock: tuple[str, ...] = ()  # the IMUs on this clock (model names)
+    change_s: float = 0.0  # how far this estimate moves the applied offset (0 when not applied)
 
 
 class _Clock:
@@ -192,11 +193,13 @@ class _Clock:
             offset, error = float(offsets[0]), math.nan  # one window of fewer than three IMUs decides nothing
         significant = abs(offset) >= self.min_offset_s and abs(offset) >= SIGNIFICANT_STANDARD_ERRORS * error
         applied = self.applied or bool(significant)
+        change = 0.0
         if applied:
             current: _Line = (self.offset_at(at_s), self.ramp[1][1], at_s)
             self.ramp = (current, (offset, slope, at_s), at_s)
+            change = offset - current[0]
         imus = min(w[2] for w in self.windows)
-        self.result = ClockEstimate(offset, error, len(self.windows), imus, applied, at_s, self.names)
+        self.result = ClockEstimate(offset, error, len(self.windows), imus, applied, at_s, self.names, change)
         return self.result
 
 

@@ -227,6 +227,9 @@ class PipelineStats:
     imu_clock_windows: int = 0  # windows of movement averaged into the offset
     imu_clock_windows_still: int = 0
     imu_clock_windows_failed: int = 0
+    # the applied offset moved by alignment.imu_clock_min_offset_s or more: what the IMU check and the bias
+    # trackers had gathered of its IMUs on the old clock dropped
+    imu_clock_changes: int = 0
     # with IMUs on several clocks (alignment.imu_clock_groups): each clock's offset, by its IMUs
     imu_clock_offsets_s: dict[str, float] = field(default_factory=dict)
     step_time_s: float = float("nan")  # wall time of the last filter step
@@ -450,6 +453,8 @@ class Pipeline:
             self.stats.imu_clock_offset_s = found.offset_s
             self.stats.imu_clock_offset_applied = found.applied
             self.stats.imu_clock_windows = found.windows
+        if abs(found.change_s) >= self.config.alignment.imu_clock_min_offset_s:
+            self._forget_old_clock([self.model.imu_names.index(name) for name in found.clock])
         if found.applied:
             which = f"the clock of {_clock_label(found.clock)}" if len(clocks) > 1 else "IMU clock"
             self._warn_once(
@@ -461,6 +466,20 @@ class Pipeline:
                 "over the next windows (alignment.imu_clock_window_s; calibrate --time-offsets finds one offset per "
                 "IMU)",
             )
+
+    def _forget_old_clock(self, imus: list[int]) -> None:
+        """The IMUs' stamps moved to a new clock offset: the gyro turns the IMU check paired with their
+        segments' (for the gyro alignment) and the bias trackers' windows so far were on the old one. Kept,
+        they fitted the late gyro's lag as a turn of its axes: stress 3×, IMU stamps 5 ms late, the offset
+        found within 0.1 ms at 4.1 s, a foot gyro then aligned 2.1° off and the full variant at 0.26° from
+        6 s against 0.10° on time (docs/benchmarks.md, 6r)."""
+        self.stats.imu_clock_changes += 1
+        for imu in imus:
+            self._imu_check.restart_imu(imu)
+            if self._bias_tracker is not None:
+                self._bias_tracker.restart_imu(imu)
+            if self._accel_tracker is not None:
+                self._accel_tracker.restart_imu(imu)
 
     def reset(self, reason: str = "reset requested") -> None:
         """Re-initialise from the next marker frame."""
