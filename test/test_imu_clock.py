@@ -357,4 +357,5 @@ def test_a_new_clock_offset_drops_the_gyro_turns_gathered_on_the_old_one() -> No
             assert abs(pipeline.stats.imu_clock_offset_s + late_s) < 0.5e-3
             assert max(pipeline.stats.gyro_alignment_deg.values(), default=0.0) < 1.0
             assert pipeline.stats.imu_clock_changes >= 1
+            assert "gathered on the old clock dropped" in statuses(pipeline)[-1].values["imu_clock_offset_ms"]
     assert errors[0.005] < 1.3 * errors[0.0]
