@@ -41,6 +41,9 @@ marker frames that follow it, its markers stacked in one, then one IMU per frame
   :data:`TRACKING_EVERY` (one per 10 s at the default window: the drift is followed, at a fifth
   of the cost; 60 s of gait with IMU stamps 200 ppm slow, 12 ms behind at the end: 0.58° in the
   last 10 s with the first five windows only, 0.065° followed, 0.064° on time);
+* a change of the applied offset by ``min_offset_s`` or more makes the pipeline drop what its IMUs'
+  checks gathered on the old clock (``Pipeline._forget_old_clock``: the gyro alignment's pairs, the
+  bias windows under way);
 * moved gradually: each change ``Δ`` of the applied offset is ramped in from the end of the
   window that gave it over ``T = max(RAMP_MIN_S, |Δ| / RAMP_SLOPE)``. A step would hand the
   filter, at once, gyros δ·α off the velocity it had fused from them (stress motion, δ = −20 ms
@@ -168,10 +171,9 @@ class _Clock:
         # The windows weighted by their own errors and the shared one (NaN where a window had fewer than
         # three IMUs), their standard error scaled up by the windows' scatter beyond those errors (the
         # Birge ratio): a window of little movement is a poor one, and once applied the offset is the mean
-        # of the last windows,
-        # so an equal share kept one of them for 16 s (an on-time stress session, −5.1 ± 1.5 ms from the
-        # motion's first second, then −0.0 ± 0.2 ms: −2.6, −1.7, −1.5 ms applied, the full variant at
-        # 0.25° against 0.08° on time; docs/benchmarks.md, 6q).
+        # of the last windows, so an equal share kept one of them for 16 s (an on-time stress session,
+        # −5.1 ± 1.5 ms from the motion's first second, then −0.0 ± 0.2 ms: −2.6, −1.7, −1.5 ms applied,
+        # the full variant at 0.25° against 0.08° on time; docs/benchmarks.md, 6q).
         weights = 1.0 / (errors**2 + WINDOW_SHARED_ERROR_S**2)
         weighted = float(np.sum(weights * offsets) / np.sum(weights))
         combined = 1.0 / math.sqrt(float(np.sum(weights)))
