@@ -122,7 +122,7 @@ fusion_node:
     alignment:
       # Longest a measurement waits for the other sources (s).
       max_delay_s: 0.1
-      # A source silent this long stops holding the others back (s).
+      # A source silent this long stops holding the others back; a marker source silent this long has the live node predict estimates through the silence (output.rate_hz) (s).
       sensor_timeout_s: 0.5
       # A stamp this far behind the filter time is a clock jump: reset (s).
       clock_jump_s: 1.0

@@ -192,3 +192,29 @@ def test_live_the_poll_timer_predicts_through_a_silent_marker_source(
     assert resumed[0] > stamps[-1] and np.all(np.diff(resumed) > 0.0)
     assert resumed.size == len(after) + pipeline.stats.silence_estimates - stamps.size
     assert np.all(np.diff(np.concatenate([stamps, resumed])) <= 1.0 / RATE_HZ + 1e-6)
+
+
+def test_live_a_stall_shorter_than_the_sensor_timeout_is_waited_for(
+    full_body_model: BodyModel, session: SimulatedSession
+) -> None:
+    """Live, frames held up for less than alignment.sensor_timeout_s (a transport or the process
+    stalled) come to an aligner that has not moved past them: polled through a 0.3 s stall, nothing is
+    predicted and every frame after it is fused, none late. Filled from max_delay_s on, as before,
+    the frames of the stall came late and were dropped."""
+    config = PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ)
+    pipeline = Pipeline(full_body_model, config)
+    lead_s, stall_s = 0.005, 0.3
+    assert config.alignment.max_delay_s < stall_s < config.alignment.sensor_timeout_s
+    frames = [f for f in session.marker_frames if np.isfinite(f.positions_m).any() and f.stamp_s < GAP_START_S]
+    stall_at = len(frames) // 2
+    for frame in frames[:stall_at]:
+        pipeline.push(frame, frame.stamp_s + lead_s)
+    now_s = frames[stall_at - 1].stamp_s + lead_s
+    resume_s = now_s + stall_s
+    while now_s < resume_s:
+        now_s += 0.02
+        assert pipeline.poll(now_s) == []
+    estimates = [e for frame in frames[stall_at:] for e in pipeline.push(frame, max(resume_s, frame.stamp_s + lead_s))]
+    assert pipeline.stats.silence_estimates == 0
+    assert pipeline.stats.sources["markers"].late == 0
+    assert len(estimates) == len(frames) - stall_at

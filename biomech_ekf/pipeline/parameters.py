@@ -317,7 +317,12 @@ PARAMETERS: tuple[Parameter, ...] = (
         True,
     ),
     Parameter("alignment.max_delay_s", 0.1, "Longest a measurement waits for the other sources (s)."),
-    Parameter("alignment.sensor_timeout_s", 0.5, "A source silent this long stops holding the others back (s)."),
+    Parameter(
+        "alignment.sensor_timeout_s",
+        0.5,
+        "A source silent this long stops holding the others back; a marker source silent this long has the live "
+        "node predict estimates through the silence (output.rate_hz) (s).",
+    ),
     Parameter("alignment.clock_jump_s", 1.0, "A stamp this far behind the filter time is a clock jump: reset (s)."),
     Parameter(
         "alignment.jump_confirm_messages",

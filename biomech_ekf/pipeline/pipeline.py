@@ -685,12 +685,19 @@ class Pipeline:
 
     def _poll_silence(self, now_s: float) -> list[Estimate]:
         """Live, a silent marker source (:meth:`_predict_through_silence`) up to its stamp clock now:
-        the arrival clock ``now_s`` less the last frame's lead on its stamp and max_delay_s."""
+        the arrival clock ``now_s`` less the last frame's lead on its stamp and max_delay_s. Silent once
+        no frame has arrived for ``alignment.sensor_timeout_s``, as the source is reported: frames held
+        up for less (a transport or a process stalled) arrive to an aligner that has not moved past them.
+        Filled from ``max_delay_s`` on, a stall of the bag player in a loaded test run (2 cores, the bag
+        at twice its rate) had the node publish predicted estimates between the frames' stamps, and the
+        aligner released past them counts the frames behind a fill late."""
         last_s = max(self._last_output_s, self._last_marker_s)
         if self.aligner.buffered or not self.ekf.initialised or not math.isfinite(last_s):
             return []
         alignment = self.config.alignment
         heard_arrival_s, heard_stamp_s = self._marker_heard_s
+        if now_s - heard_arrival_s < alignment.sensor_timeout_s:
+            return []
         until_s = now_s - (heard_arrival_s - heard_stamp_s) - alignment.max_delay_s
         if until_s - last_s > alignment.clock_jump_s:
             # polled every few ms, more than clock_jump_s to fill at once: the arrival clock jumped (or
