@@ -218,3 +218,32 @@ def test_live_a_stall_shorter_than_the_sensor_timeout_is_waited_for(
     assert pipeline.stats.silence_estimates == 0
     assert pipeline.stats.sources["markers"].late == 0
     assert len(estimates) == len(frames) - stall_at
+
+
+def test_live_late_frames_after_a_fill_keep_the_source_heard(
+    full_body_model: BodyModel, session: SimulatedSession
+) -> None:
+    """Live, a 0.8 s stall (beyond alignment.sensor_timeout_s) is filled; the frames held up in it
+    then arrive stamped inside the fill, late (counted). They still say the source is not silent:
+    the next polls predict nothing more (taken from frames on time only, each poll filled on and
+    made the frames behind it late in turn)."""
+    config = PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ)
+    pipeline = Pipeline(full_body_model, config)
+    lead_s, stall_s = 0.005, 0.8
+    frames = [f for f in session.marker_frames if np.isfinite(f.positions_m).any() and f.stamp_s < GAP_START_S]
+    stall_at = len(frames) // 3
+    for frame in frames[:stall_at]:
+        pipeline.push(frame, frame.stamp_s + lead_s)
+    now_s = frames[stall_at - 1].stamp_s + lead_s
+    resume_s = now_s + stall_s
+    while now_s < resume_s:
+        now_s += 0.02
+        pipeline.poll(now_s)
+    filled = pipeline.stats.silence_estimates
+    assert filled > 0
+    held = [f for f in frames[stall_at:] if f.stamp_s + lead_s <= resume_s]  # what the stall held up
+    for k, frame in enumerate(held):  # a burst: 1 ms apart, each poll in between
+        pipeline.push(frame, resume_s + 0.001 * k)
+        assert pipeline.poll(resume_s + 0.001 * k + 0.0005) == []
+    assert pipeline.stats.silence_estimates == filled
+    assert pipeline.stats.sources["markers"].late > 0

@@ -573,13 +573,15 @@ class Pipeline:
                 "rejected as late, until its next messages confirm a jump and the other sources tell whether it is the "
                 "clock's (reset) or this source's own (its clock disagrees: rejected)",
             )
+        if isinstance(measurement, MarkerFrame) and not result.stamp_jump:
+            # late or not, the source is not silent (_poll_silence): taken from late frames only, a fill
+            # made the frames behind it late and the next poll filled again, frames late for seconds
+            self._marker_heard_s = (arrival_s, stamp)
         if result.late:
             counters.late += 1
             if self.config.alignment.smooth_lagged_data and self._history and stamp >= self._history[0].stamp_s:
                 return self._replay_from(stamp, source, measurement)
             return []
-        if isinstance(measurement, MarkerFrame):
-            self._marker_heard_s = (arrival_s, stamp)
         return self._process_released(result.released)
 
     def _imu_after_frame_s(self) -> float:
