@@ -194,6 +194,27 @@ def test_live_the_poll_timer_predicts_through_a_silent_marker_source(
     assert np.all(np.diff(np.concatenate([stamps, resumed])) <= 1.0 / RATE_HZ + 1e-6)
 
 
+STALL_LEAD_S = 0.005  # arrival = stamp + this, live
+
+
+def _stalled(model: BodyModel, session: SimulatedSession, stall_s: float, share: float):
+    """Live, markers only: the frames before the gap, the first ``share`` of them pushed on time,
+    then polled every 20 ms through a stall of ``stall_s``. (pipeline, frames after the stall, the
+    arrival when they resume, the estimates the polls gave)."""
+    pipeline = Pipeline(model, PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ))
+    frames = [f for f in session.marker_frames if np.isfinite(f.positions_m).any() and f.stamp_s < GAP_START_S]
+    stall_at = int(len(frames) * share)
+    for frame in frames[:stall_at]:
+        pipeline.push(frame, frame.stamp_s + STALL_LEAD_S)
+    now_s = frames[stall_at - 1].stamp_s + STALL_LEAD_S
+    resume_s = now_s + stall_s
+    polled = []
+    while now_s < resume_s:
+        now_s += 0.02
+        polled += pipeline.poll(now_s)
+    return pipeline, frames[stall_at:], resume_s, polled
+
+
 def test_live_a_stall_shorter_than_the_sensor_timeout_is_waited_for(
     full_body_model: BodyModel, session: SimulatedSession
 ) -> None:
@@ -201,23 +222,14 @@ def test_live_a_stall_shorter_than_the_sensor_timeout_is_waited_for(
     stalled) come to an aligner that has not moved past them: polled through a 0.3 s stall, nothing is
     predicted and every frame after it is fused, none late. Filled from max_delay_s on, as before,
     the frames of the stall came late and were dropped."""
-    config = PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ)
-    pipeline = Pipeline(full_body_model, config)
-    lead_s, stall_s = 0.005, 0.3
-    assert config.alignment.max_delay_s < stall_s < config.alignment.sensor_timeout_s
-    frames = [f for f in session.marker_frames if np.isfinite(f.positions_m).any() and f.stamp_s < GAP_START_S]
-    stall_at = len(frames) // 2
-    for frame in frames[:stall_at]:
-        pipeline.push(frame, frame.stamp_s + lead_s)
-    now_s = frames[stall_at - 1].stamp_s + lead_s
-    resume_s = now_s + stall_s
-    while now_s < resume_s:
-        now_s += 0.02
-        assert pipeline.poll(now_s) == []
-    estimates = [e for frame in frames[stall_at:] for e in pipeline.push(frame, max(resume_s, frame.stamp_s + lead_s))]
+    alignment = PipelineConfig().alignment
+    assert alignment.max_delay_s < 0.3 < alignment.sensor_timeout_s
+    pipeline, after, resume_s, polled = _stalled(full_body_model, session, 0.3, 0.5)
+    assert polled == []
+    estimates = [e for f in after for e in pipeline.push(f, max(resume_s, f.stamp_s + STALL_LEAD_S))]
     assert pipeline.stats.silence_estimates == 0
     assert pipeline.stats.sources["markers"].late == 0
-    assert len(estimates) == len(frames) - stall_at
+    assert len(estimates) == len(after)
 
 
 def test_live_late_frames_after_a_fill_keep_the_source_heard(
@@ -227,21 +239,10 @@ def test_live_late_frames_after_a_fill_keep_the_source_heard(
     then arrive stamped inside the fill, late (counted). They still say the source is not silent:
     the next polls predict nothing more (taken from frames on time only, each poll filled on and
     made the frames behind it late in turn)."""
-    config = PipelineConfig(variant=Variant.MARKERS, output_rate_hz=RATE_HZ)
-    pipeline = Pipeline(full_body_model, config)
-    lead_s, stall_s = 0.005, 0.8
-    frames = [f for f in session.marker_frames if np.isfinite(f.positions_m).any() and f.stamp_s < GAP_START_S]
-    stall_at = len(frames) // 3
-    for frame in frames[:stall_at]:
-        pipeline.push(frame, frame.stamp_s + lead_s)
-    now_s = frames[stall_at - 1].stamp_s + lead_s
-    resume_s = now_s + stall_s
-    while now_s < resume_s:
-        now_s += 0.02
-        pipeline.poll(now_s)
+    pipeline, after, resume_s, polled = _stalled(full_body_model, session, 0.8, 1.0 / 3.0)
     filled = pipeline.stats.silence_estimates
-    assert filled > 0
-    held = [f for f in frames[stall_at:] if f.stamp_s + lead_s <= resume_s]  # what the stall held up
+    assert filled == len(polled) > 0
+    held = [f for f in after if f.stamp_s + STALL_LEAD_S <= resume_s]  # what the stall held up
     for k, frame in enumerate(held):  # a burst: 1 ms apart, each poll in between
         pipeline.push(frame, resume_s + 0.001 * k)
         assert pipeline.poll(resume_s + 0.001 * k + 0.0005) == []
