@@ -293,7 +293,7 @@ class Pipeline:
         self._history: deque[_HistoryStep] = deque()
         self._last_marker_s = self._last_output_s = -math.inf  # header stamps (output_rate_hz)
         self._marker_period_s = math.inf  # the marker source's frame period (shortest recent interval)
-        # the last marker frame taken: (arrival, stamp), the arrival clock's lead on the stamps (poll)
+        # the last marker frame heard, late or not: (arrival, stamp), the arrival clock's lead on the stamps (poll)
         self._marker_heard_s = (-math.inf, -math.inf)
         self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
         # alignment.imu_window_s: the IMU samples (and force-plate samples) of the window still open,
@@ -574,7 +574,7 @@ class Pipeline:
                 "clock's (reset) or this source's own (its clock disagrees: rejected)",
             )
         if isinstance(measurement, MarkerFrame) and not result.stamp_jump:
-            # late or not, the source is not silent (_poll_silence): taken from late frames only, a fill
+            # late or not, the source is not silent (_poll_silence): taken from frames on time only, a fill
             # made the frames behind it late and the next poll filled again, frames late for seconds
             self._marker_heard_s = (arrival_s, stamp)
         if result.late:
