@@ -31,7 +31,6 @@ DOMAIN_ID = configure_ros_environment()
 
 import rclpy  # noqa: E402  (the environment above must be set first)
 from rclpy.context import Context  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.time import Time  # noqa: E402
@@ -49,19 +48,20 @@ def overrides(params: dict[str, Any]) -> list[Parameter]:
 class RosSession:
     """One rclpy Context with an executor spinning on a thread.
 
-    ``executor``: "single" (rclpy's SingleThreadedExecutor) or "events" (what ``fusion_node``'s
-    ``main()`` spins: rclpy's EventsExecutor, in timed slices).
+    ``executor``: None (what ``fusion_node``'s ``main()`` spins: rclpy's EventsExecutor in timed
+    slices, or ``BIOMECH_EKF_EXECUTOR``'s choice), "events" or "single" (rclpy's
+    SingleThreadedExecutor). The SingleThreadedExecutor takes one message per ready subscription
+    per wait: under load the IMU topic, at twice the marker rate, falls behind the markers'
+    (measured: 68–164 ms in 4 of 6 runs of the end-to-end test, 18–83 % of the IMU samples late),
+    which the EventsExecutor, dispatching in arrival order, does not (0 late in 5 runs).
     """
 
-    def __init__(self, executor: str = "single") -> None:
+    def __init__(self, executor: str | None = None) -> None:
+        from biomech_ekf.nodes.executor import make_executor
+
         self.context = Context()
         rclpy.init(context=self.context, domain_id=DOMAIN_ID)
-        if executor == "single":
-            self.executor: Any = SingleThreadedExecutor(context=self.context)
-        else:
-            from biomech_ekf.nodes.executor import make_executor
-
-            self.executor = make_executor(self.context, executor)
+        self.executor: Any = make_executor(self.context, executor)
         self.nodes: list[Node] = []
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
