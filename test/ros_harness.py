@@ -181,6 +181,15 @@ def serialize(msg: Any) -> bytes:
     return ts.serialize(msg)
 
 
+def at_truth_stamps(times: np.ndarray, truth_times: np.ndarray) -> np.ndarray:
+    """Which estimate stamps are truth stamps. Through DDS the others are estimates the node makes by
+    design when a topic stalls: a reliable topic that lost a sample holds the next ones back until its
+    repair, 0.2 s seen here, and the IMU updates past ``alignment.max_delay_s`` publish at their stamps
+    (``output.rate_hz``; the frames behind, late)."""
+    index = np.clip(np.searchsorted(truth_times, times - 1e-9), 0, len(truth_times) - 1)
+    return np.isclose(truth_times[index], times, rtol=0.0, atol=1e-6)
+
+
 def angle_rms_deg(
     times: np.ndarray, positions: np.ndarray, truth_times: np.ndarray, truth: np.ndarray, columns: list[int]
 ) -> np.ndarray:

@@ -309,6 +309,9 @@ def test_end_to_end_accuracy_and_diagnostics(ros: rh.RosSession, rigid_bag: Path
     times = np.array([cv.seconds_from_stamp(m.header.stamp) for m in received])
     position = np.array([np.asarray(m.position) for m in received])
     assert list(received[0].name) == list(node.pipeline.model.coordinate_names)
+    at_frames = rh.at_truth_stamps(times, truth_t)
+    assert at_frames.sum() >= 380, (at_frames.sum(), node.pipeline.stats.rate_estimates)
+    times, position = times[at_frames], position[at_frames]
     late = times >= 2.0  # after the IK twin of the rigid body at start has been corrected
     kinds = node.pipeline.model.coordinate_kinds
     angles = [i for i, k in enumerate(kinds) if k != "prismatic"]
@@ -495,6 +498,9 @@ def test_fixed_lag_and_std_topic(ros: rh.RosSession, rigid_bag: Path) -> None:
     states = joint_states.messages
     times = np.array([cv.seconds_from_stamp(m.header.stamp) for m in states])
     position = np.array([np.asarray(m.position) for m in states])
+    at_frames = rh.at_truth_stamps(times, truth_t)
+    assert at_frames.sum() >= 370, (at_frames.sum(), node.pipeline.stats.rate_estimates)
+    times, position = times[at_frames], position[at_frames]
     late = times >= 2.0
     angles = [i for i, k in enumerate(node.pipeline.model.coordinate_kinds) if k != "prismatic"]
     assert np.all(rh.angle_rms_deg(times[late], position[late], truth_t, truth_z, angles) < 1.0)

@@ -353,3 +353,28 @@ def test_the_lower_quartile_is_numpys() -> None:
     for size in (1, 2, 3, 8, 9, 47, 48):
         values = rng.chisquare(3, size)
         assert _lower_quartile(values) == pytest.approx(float(np.quantile(values, 0.25)), rel=1e-12)
+
+
+def test_a_filter_started_mid_motion_fuses_the_first_imu_samples_by_their_gyros() -> None:
+    """Started (or re-initialised) in fast motion, the IK gives the pose and ż = z̈ = 0: the first
+    IMU update fuses the gyros alone (they set ż; an accelerometer linearised at ż = 0 bent the
+    pose: 3.1° in the first 0.1 s at 3×, the gyro variant 0.3°), counted; the accelerometers from
+    the next update on."""
+    case = StressCase("stress", default_model_file(), 3.0, seed=2)
+    _, true_model, session = simulate_case(case, duration_s=5.0)
+    start_s = 4.3  # in the motion, 1.3 s after the stand
+    frames = [f for f in session.marker_frames if f.stamp_s >= start_s]
+    samples = [s for s in session.imu_samples if s.stamp_s >= start_s]
+    errors = {}
+    for variant in (Variant.FULL, Variant.GYRO):
+        series, pipeline = ekf_series(true_model, frames, samples, variant, session.gyro_biases)
+        assert pipeline.stats.resets == 0
+        if variant is Variant.FULL:
+            assert pipeline.stats.accel_samples_after_init == len(true_model.imus)
+            assert any("left out of each IMU's first update" in line for line in summary_lines(pipeline))
+        first = series.times_s < start_s + 0.1
+        errors[variant] = score(
+            series, session.truth_series(), true_model.coordinate_kinds, true_model.coordinate_groups, mask=first
+        ).overall("position")
+    assert pipeline.stats.accel_samples_after_init == 0  # the gyro variant has no accelerometer to leave out
+    assert errors[Variant.FULL] <= 1.5 * errors[Variant.GYRO], errors

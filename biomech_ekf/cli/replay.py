@@ -54,6 +54,11 @@ def summary_lines(
             f"IMU samples just after a marker frame (alignment.imu_after_frame_s): {stats.imu_samples_after_frame} "
             "taken into that frame's update, nearer to it than their IMU's previous sample"
         )
+    if stats.accel_samples_after_init:
+        lines.append(
+            f"accelerometer samples left out of each IMU's first update after an initialisation: "
+            f"{stats.accel_samples_after_init} (its gyro fused alone: the velocities start at 0)"
+        )
     if stats.frames_interpolated or stats.held_frames_published_as_filtered:
         lines.append(
             f"marker frames between IMU updates (output.imu_interpolation_max_s): {stats.frames_interpolated} "

@@ -182,6 +182,9 @@ class PipelineStats:
     # source, markers only or the IMUs silent too): at the next frame (replay), or live on the poll timer
     silence_estimates: int = 0
     silence_clock_skips: int = 0  # polls that found more than clock_jump_s of silence to fill: not predicted
+    # accelerometer samples of each IMU's first update after an initialisation, left out (its gyro fused):
+    # linearised at the IK's ż = 0, mid-motion they bent the pose (docs/benchmarks.md 6s)
+    accel_samples_after_init: int = 0
     # alignment.imu_window_s: IMU updates that fused samples of several stamps, and the samples
     # fused with a later one of their IMU (gyro averaged in, accelerometer superseded)
     windowed_imu_updates: int = 0
@@ -360,6 +363,8 @@ class Pipeline:
         self._clip_level = np.full((len(model.imus), 2), np.inf)  # gyro, accel |value| seen held: the range
         self._last_clipped_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last clipped sample
         self._last_imu_s = np.full(len(model.imus), -np.inf)  # stamp of each IMU's last sample updated with
+        # IMUs not updated since the last initialisation: their first update fuses the gyros alone
+        self._accel_waits = np.zeros(len(model.imus), dtype=bool)
         # (with_accel, IMUs, message covariances) → (covariance, used, raised) of _imu_noise
         self._imu_noise_memo: dict[tuple[bool, bytes, bytes], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # A new calibration (a new model) admits every IMU again.
@@ -661,6 +666,7 @@ class Pipeline:
             self.dynamics.world_wrenches,
             (self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s),
             self._last_imu_s.copy(),
+            self._accel_waits.copy(),
             (self.accel_bias.copy(), self._accel_tracker.state()) if self._accel_tracker is not None else None,
         )
 
@@ -669,6 +675,7 @@ class Pipeline:
         self.dynamics.world_wrenches = step.wrenches
         self.state, self.status_message, self._divergent_frames, self._last_marker_s, self._last_output_s = step.flags
         self._last_imu_s = step.last_imu_s.copy()
+        self._accel_waits = step.accel_waits.copy()
         if self._accel_tracker is not None and step.accel_bias is not None:
             self.accel_bias = step.accel_bias[0].copy()
             self._accel_tracker.restore(step.accel_bias[1])
@@ -1146,6 +1153,7 @@ class Pipeline:
             turns = np.round((near - z) / (2.0 * np.pi))
             z = np.where(continuous, z + 2.0 * np.pi * turns, z)
         self.ekf.initialise(stamp_s, z)
+        self._accel_waits[:] = True
         if self._bias_tracker is not None:
             self._bias_tracker.restart()
         if self._accel_tracker is not None:
@@ -1203,6 +1211,15 @@ class Pipeline:
             self.stats.imu_samples_after_frame += imus.size  # one sample per IMU (_FrameFollowers)
             stamp_s = at_s
         with_accel = self.config.variant is Variant.FULL
+        if with_accel and self._accel_waits[imus].any():
+            # The first update after an initialisation: the IK gave the pose, ż and z̈ are 0. A gyro is
+            # linear in ż and sets it; an accelerometer's ω × (ω × r) and ω̇ × r, linearised at ż = 0,
+            # ask the pose to explain them (stress 3x, started mid-motion: 3.1° in the first 0.1 s, 0.3°
+            # with this).
+            with_accel = False
+            self._accel_waits[imus] = False
+            self.stats.accel_samples_after_init += imus.size
+            covariance = np.ascontiguousarray(covariance[:, :3, :3])
         started = time.perf_counter()
         gyro = gyro - self.gyro_bias[imus]
         if accel is not None and self._accel_tracker is not None:
@@ -1701,6 +1718,7 @@ class _HistoryStep:
     wrenches: dict[str, np.ndarray]
     flags: tuple[FilterState, str, int, float, float]  # ..., last marker / output stamp
     last_imu_s: np.ndarray  # each IMU's last sample stamp (alignment.imu_after_frame_s)
+    accel_waits: np.ndarray  # the IMUs not updated since the last initialisation
     accel_bias: tuple[np.ndarray, tuple] | None  # the accelerometer biases and their tracker's state (accel_bias.py)
 
 
