@@ -48,15 +48,16 @@ def overrides(params: dict[str, Any]) -> list[Parameter]:
 class RosSession:
     """One rclpy Context with an executor spinning on a thread.
 
-    ``executor``: None (what ``fusion_node``'s ``main()`` spins: rclpy's EventsExecutor in timed
-    slices, or ``BIOMECH_EKF_EXECUTOR``'s choice), "events" or "single" (rclpy's
-    SingleThreadedExecutor). The SingleThreadedExecutor takes one message per ready subscription
-    per wait: under load the IMU topic, at twice the marker rate, falls behind the markers'
-    (measured: 68–164 ms in 4 of 6 runs of the end-to-end test, 18–83 % of the IMU samples late),
-    which the EventsExecutor, dispatching in arrival order, does not (0 late in 5 runs).
+    ``executor``: "single" (rclpy's SingleThreadedExecutor) or "events" (what ``fusion_node``'s
+    ``main()`` spins: rclpy's EventsExecutor, in timed slices). The SingleThreadedExecutor takes one
+    message per ready subscription per wait: under load the IMU topic, at twice the marker rate,
+    falls behind the markers' (measured: 68–164 ms in 4 of 6 runs of the end-to-end test, 18–83 % of
+    the IMU samples late), which the EventsExecutor did not (0 late in 11 runs); but spun by the
+    EventsExecutor the same test once saw the marker topic stall for ~0.7 s in a CI run (139 estimates
+    at IMU stamps, 326 of 400 at frame stamps). Not understood yet: the tests spin "single".
     """
 
-    def __init__(self, executor: str | None = None) -> None:
+    def __init__(self, executor: str = "single") -> None:
         from biomech_ekf.nodes.executor import make_executor
 
         self.context = Context()

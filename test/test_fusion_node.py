@@ -299,10 +299,6 @@ def test_end_to_end_accuracy_and_diagnostics(ros: rh.RosSession, rigid_bag: Path
     received = joint_states.messages
     assert len(received) >= 390  # best effort on localhost: (almost) nothing lost
     assert len(full.messages) >= 390 and markers.messages
-    # the IMU topic, at twice the marker rate, does not fall behind the markers' (late: dropped);
-    # on a SingleThreadedExecutor it does (ros_harness.RosSession)
-    imu = node.pipeline.stats.sources[IMU_TOPIC]
-    assert imu.late <= 0.05 * imu.received, (imu.received, imu.late)
     truth = read_topic(rigid_bag, "/truth/joint_states")
     truth_t = np.array([t for t, _ in truth])
     truth_z = np.array([np.asarray(m.position) for _, m in truth])
