@@ -79,6 +79,19 @@ def fit_rigid(local: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.n
     return R, t, float(rms) if rms.ndim == 0 else rms
 
 
+def rigid_fit_rotation_std(points: np.ndarray, mean_std_m: float) -> float:
+    """The largest standard deviation (rad, over the three axes) of the rotation :func:`fit_rigid`
+    finds from ``points`` (k, 3) whose coordinates each carry independent noise of std ``mean_std_m``.
+
+    Linearised: a turn δθ moves point k by ``δθ × c_k`` (c: the points about their centroid, which the
+    translation absorbs), so the least-squares δθ has covariance ``σ² (Σ_k [c_k]×ᵀ [c_k]×)⁻¹``, with
+    ``Σ_k [c_k]×ᵀ [c_k]× = Σ_k (|c_k|² I − c_k c_kᵀ)``. Of a mean over N frames, σ = the markers'
+    noise / √N: a lower bound where that noise is correlated over frames."""
+    centred = np.asarray(points, dtype=float) - np.mean(points, axis=0)
+    normal = np.sum(centred * centred) * np.eye(3) - centred.T @ centred
+    return float(mean_std_m * np.sqrt(np.max(np.linalg.eigvalsh(np.linalg.inv(normal)))))
+
+
 def skew(vectors: np.ndarray) -> np.ndarray:
     """[v]× for each row of a (k, 3) array: (k, 3, 3), so that [v]× u = v × u.
 

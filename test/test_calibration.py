@@ -24,7 +24,7 @@ from biomech_ekf.calibration import (
 )
 from biomech_ekf.calibration.functional import solve_wahba
 from biomech_ekf.errors import CalibrationError
-from biomech_ekf.geometry import fit_rigid, quaternion_xyzw, rotation_angle_deg
+from biomech_ekf.geometry import fit_rigid, quaternion_xyzw, rigid_fit_rotation_std, rotation_angle_deg, rotation_log
 from biomech_ekf.measurements import ImuSample, MarkerFrame
 from biomech_ekf.model.body_model import BodyModel
 from biomech_ekf.pipeline.pipeline import Pipeline, PipelineConfig, Variant
@@ -403,10 +403,31 @@ def test_full_body_static_cluster_calibration(full_body_model: BodyModel) -> Non
     truth = full.with_imus(tuple(true_specs))
     session = simulate_session(truth, SimulationConfig(duration_s=2.5, seed=2, still_s=2.5))
     result = calibrate_static(full, *_window_lists(session, (0.0, 2.4)))
+    ratios = []
     for entry, spec in zip(result.imus, truth.imus, strict=True):
-        assert rotation_angle_deg(entry.rotation.T @ spec.rotation) <= 1.0, entry.name
+        error_deg = rotation_angle_deg(entry.rotation.T @ spec.rotation)
+        assert error_deg <= 1.0, entry.name
         assert np.linalg.norm(entry.position_m - spec.position_m) <= 0.005, entry.name
         assert np.linalg.norm(entry.gyro_bias_rad_s - session.gyro_biases[spec.name]) <= 0.005, entry.name
+        ratios.append(error_deg / entry.residuals["cluster_orientation_std_deg"])
+    # the reported std is the size of the errors: none far beyond it, and not all far below it
+    assert max(ratios) <= 4.0 and np.median(ratios) >= 0.3, np.round(ratios, 2)
+
+
+def test_the_rigid_fit_rotation_std_is_the_scatter_of_fits_to_noisy_points() -> None:
+    """rigid_fit_rotation_std against the fits' scatter over 4000 noise draws (a 3-marker cluster as
+    the shipped model's, and a wider 4-marker one)."""
+    rng = np.random.default_rng(3)
+    for points in (
+        np.array([[0.03, 0.0, 0.01], [0.0, 0.03, 0.01], [-0.03, -0.02, 0.01]]),
+        np.array([[0.06, 0.0, 0.0], [0.0, 0.05, 0.01], [-0.05, 0.0, 0.02], [0.0, -0.06, 0.0]]),
+    ):
+        sigma = 1e-4
+        noisy = points + sigma * rng.standard_normal((4000, *points.shape))
+        rotations, _, _ = fit_rigid(points, noisy)
+        turns = rotation_log(rotations)  # (4000, 3) rad, about the truth (the identity)
+        largest = float(np.sqrt(np.max(np.linalg.eigvalsh(np.cov(turns.T)))))
+        assert rigid_fit_rotation_std(points, sigma) == pytest.approx(largest, rel=0.05)
 
 
 @pytest.mark.parametrize("noise_m", [0.003, 0.005], ids=["3mm", "5mm"])

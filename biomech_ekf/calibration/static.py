@@ -15,7 +15,11 @@ From the window's marker frames and IMU samples:
    IMU case, positions in the IMU frame): the IMU's world pose ``(A_s, r_s)`` is the least-squares
    rigid fit (Kabsch/Horn, SVD) of the cluster geometry to the cluster's mean marker positions;
    its pose in the segment is ``(A_i, r_i)⁻¹ ∘ (A_s, r_s)``: ``A̅_s = A_iᵀ A_s``,
-   ``r̅_s = A_iᵀ (r_s − r_i)``. Method ``static-cluster``.
+   ``r̅_s = A_iᵀ (r_s − r_i)``. Method ``static-cluster``. Its residuals give the fit's RMS and
+   ``cluster_orientation_std_deg``, the orientation's std that the cluster markers' noise over the
+   window's frames leaves (:func:`~biomech_ekf.geometry.rigid_fit_rotation_std`): 3 markers 3 cm from
+   the centre at 1 mm over 2.6 s, ≈ 0.1°, the largest part of the full variant's error on fast motion
+   (docs/benchmarks.md 6t).
 4. **IMU orientation, without a cluster** (the position stays the model's, ``position_calibrated``
    False; a functional calibration can find it):
 
@@ -42,6 +46,7 @@ From the window's marker frames and IMU samples:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -52,7 +57,14 @@ from biomech_ekf.calibration.functional import FunctionalResult
 from biomech_ekf.calibration.windows import ImuData, nonfinite_counts, split_imu_samples, stack_markers
 from biomech_ekf.errors import CalibrationError
 from biomech_ekf.estimation.initialisation import solve_ik
-from biomech_ekf.geometry import angle_deg, mean_quaternion, quaternion_xyzw, rotation_between, rotation_from_xyzw
+from biomech_ekf.geometry import (
+    angle_deg,
+    mean_quaternion,
+    quaternion_xyzw,
+    rigid_fit_rotation_std,
+    rotation_between,
+    rotation_from_xyzw,
+)
 from biomech_ekf.geometry import fit_rigid as fit_rigid  # re-exported (biomech_ekf.calibration)
 from biomech_ekf.geometry import rotation_angle_deg as rotation_angle_deg  # re-exported
 from biomech_ekf.measurements import ImuSample, MarkerFrame
@@ -369,7 +381,7 @@ def calibrate_static(
         spec = model.imus[index]
         imu = data[index]
         pose = segment_pose[spec.segment]
-        entry = _imu_static(model, spec, imu, pose, means, column, fraction, cfg, window)
+        entry = _imu_static(model, spec, imu, pose, means, noise, visible.sum(axis=0), column, fraction, cfg, window)
         mean_accel[name] = imu.accel.mean(axis=0)
         results.append(entry)
     return StaticResult(
@@ -394,12 +406,15 @@ def _imu_static(
     imu: ImuData,
     pose: pin.SE3,
     means: np.ndarray,
+    noise_m: np.ndarray,
+    frames: np.ndarray,
     column: dict[str, int],
     fraction: np.ndarray,
     cfg: StaticConfig,
     window: str,
 ) -> ImuCalibration:
-    """One IMU's static calibration (see the module docstring, steps 3–6)."""
+    """One IMU's static calibration (see the module docstring, steps 3–6). ``noise_m``, ``frames``: each
+    label's noise std and the frames it was seen in."""
     name = spec.name
     bias = imu.gyro.mean(axis=0)
     accel = imu.accel.mean(axis=0)
@@ -445,6 +460,10 @@ def _imu_static(
         R_world, t_world, fit_rms = fit_rigid(local, measured)
         rms = float(fit_rms)
         residuals["cluster_rms_m"] = rms
+        # what the markers' noise leaves in the fitted orientation: the full variant's angle error grows
+        # with it (docs/benchmarks.md 6t); a wider cluster or a longer stand makes it smaller
+        mean_std_m = float(np.sqrt(np.mean([noise_m[column[lb]] ** 2 / frames[column[lb]] for lb in labels])))
+        residuals["cluster_orientation_std_deg"] = math.degrees(rigid_fit_rotation_std(local, mean_std_m))
         if rms > cfg.max_cluster_rms_m:
             raise CalibrationError(
                 f"IMU '{name}': the cluster markers fit the cluster geometry with {rms * 1000:.1f} mm RMS "
