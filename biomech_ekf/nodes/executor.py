@@ -28,14 +28,15 @@ def make_executor(context: Any = None, kind: str | None = None) -> Any:
     The SingleThreadedExecutor costs about 120 µs of CPU per message in Python (wait set rebuilt,
     ready entities sorted out, a task per callback): 0.33 of a core at the full body's 2700
     messages/s. The EventsExecutor dispatches from the rmw listener callbacks in C++ (about 30 µs
-    per message; idle, 0.02 instead of 0.08 of a core). It also takes one message per ready
-    subscription per wait, whatever their rates: near its capacity the IMU topics fall behind the
-    marker topic and their samples come after ``alignment.max_delay_s`` (late, counted, dropped).
-    Measured on the rigid body through DDS at twice its rates, node and player in one process: the
-    IMU 68–164 ms behind the markers (median) in 4 of 6 runs, 18–83 % of its samples late; the
-    EventsExecutor dispatches in arrival order, 0 late in 5 runs (``test_fusion_node.py``'s
-    end-to-end test). A node composed into a SingleThreadedExecutor needs that headroom, or a
-    larger ``max_delay_s``. ``kind`` defaults to the environment
+    per message; idle, 0.02 instead of 0.08 of a core). The SingleThreadedExecutor also takes one
+    message per ready subscription per wait, whatever their rates: near its capacity the IMU topics
+    fall behind the marker topic and their samples come after ``alignment.max_delay_s`` (late,
+    counted, dropped). Measured on the rigid body through DDS at twice its rates, node and player in
+    one process (``test_fusion_node.py``'s end-to-end test): the IMU 68–164 ms behind the markers
+    (median) in 4 of 6 runs, 18–83 % of its samples late; on the EventsExecutor 3–5 ms, 0 late in 11
+    runs. A node composed into a SingleThreadedExecutor needs that headroom, or a larger
+    ``max_delay_s``. (The EventsExecutor is rclpy's experimental one: spun by it, that test once saw
+    the marker topic held back ~0.7 s in a full suite run; not understood.) ``kind`` defaults to the environment
     variable ``BIOMECH_EKF_EXECUTOR`` ("single" selects the SingleThreadedExecutor); an rclpy
     without the EventsExecutor falls back to the SingleThreadedExecutor.
     """
