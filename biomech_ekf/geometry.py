@@ -88,8 +88,15 @@ def rigid_fit_rotation_std(points: np.ndarray, mean_std_m: float) -> float:
     ``Σ_k [c_k]×ᵀ [c_k]× = Σ_k (|c_k|² I − c_k c_kᵀ)``. Of a mean over N frames, σ = the markers'
     noise / √N: a lower bound where that noise is correlated over frames."""
     centred = np.asarray(points, dtype=float) - np.mean(points, axis=0)
-    normal = np.sum(centred * centred) * np.eye(3) - centred.T @ centred
-    return float(mean_std_m * np.sqrt(np.max(np.linalg.eigvalsh(np.linalg.inv(normal)))))
+    return float(mean_std_m * np.sqrt(np.max(np.linalg.eigvalsh(np.linalg.inv(rotation_information(centred))))))
+
+
+def rotation_information(centred: np.ndarray) -> np.ndarray:
+    """``J = Σ_k (|c_k|² I − c_k c_kᵀ)`` of points ``centred`` (..., k, 3) about their centroid: a rigid
+    fit's orientation covariance is ``σ² J⁻¹`` (rows of zeros, padding, add nothing)."""
+    return np.einsum("...mi,...mi->...", centred, centred)[..., None, None] * np.eye(3) - np.einsum(
+        "...mi,...mj->...ij", centred, centred
+    )
 
 
 def skew(vectors: np.ndarray) -> np.ndarray:

@@ -84,7 +84,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from biomech_ekf.errors import ConfigError
-from biomech_ekf.geometry import rotation_angle, rotation_exp, rotation_log, skew
+from biomech_ekf.geometry import rotation_angle, rotation_exp, rotation_information, rotation_log, skew
 from biomech_ekf.model.body_model import BodyModel
 
 #: gyro stamps kept before they are folded into the turns without waiting for a fit
@@ -576,9 +576,7 @@ class ImuDisagreement:
         count = weight.sum(axis=1)
         variance = squared / np.maximum(3.0 * count - 6.0, 1.0)  # σ² per coordinate (6 pose dof fitted)
         # J = Σ (|r|² I − r rᵀ) over the (weighted, centred) markers; the fit's covariance σ² J⁻¹
-        information = np.einsum("smi,smi->s", local, local)[:, None, None] * np.eye(3) - np.einsum(
-            "smi,smj->sij", local, local
-        )
+        information = rotation_information(local)
         usable = (count >= 3.0) & (np.linalg.det(information) > 1e-12)  # not collinear
         turn_noise_rad_s = np.full(len(count), np.inf)
         inverse_trace = np.trace(np.linalg.inv(information[usable]), axis1=1, axis2=2)
