@@ -182,21 +182,24 @@ def serialize(msg: Any) -> bytes:
     return ts.serialize(msg)
 
 
+def _truth_index(times: np.ndarray, truth_times: np.ndarray) -> np.ndarray:
+    """Each estimate stamp's truth sample: the first at or after it (within 1 ns), clipped to the last."""
+    return np.clip(np.searchsorted(truth_times, times - 1e-9), 0, len(truth_times) - 1)
+
+
 def at_truth_stamps(times: np.ndarray, truth_times: np.ndarray) -> np.ndarray:
     """Which estimate stamps are truth stamps. Through DDS the others are estimates the node makes by
-    design when a topic stalls: a reliable topic that lost a sample holds the next ones back until its
-    repair, 0.2 s seen here, and the IMU updates past ``alignment.max_delay_s`` publish at their stamps
-    (``output.rate_hz``; the frames behind, late)."""
-    index = np.clip(np.searchsorted(truth_times, times - 1e-9), 0, len(truth_times) - 1)
-    return np.isclose(truth_times[index], times, rtol=0.0, atol=1e-6)
+    design when a topic is held back (0.2 s of the marker topic seen here, the IMU going on): the IMU
+    updates past ``alignment.max_delay_s`` publish at their stamps (``output.rate_hz``; the frames
+    behind, late)."""
+    return np.isclose(truth_times[_truth_index(times, truth_times)], times, rtol=0.0, atol=1e-6)
 
 
 def angle_rms_deg(
     times: np.ndarray, positions: np.ndarray, truth_times: np.ndarray, truth: np.ndarray, columns: list[int]
 ) -> np.ndarray:
     """RMS (deg) of the wrapped angle error per column, estimate stamps matched to truth stamps."""
-    index = np.searchsorted(truth_times, times - 1e-9)
-    index = np.clip(index, 0, len(truth_times) - 1)
+    index = _truth_index(times, truth_times)
     assert np.allclose(truth_times[index], times, atol=1e-6), "estimate stamps are not truth stamps"
     error = positions[:, columns] - truth[index][:, columns]
     error = (error + np.pi) % (2.0 * np.pi) - np.pi
