@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 
 from biomech_ekf.model.body_model import BodyModel
+from biomech_ekf.observation.imu_equations import frame_acceleration_derivatives
 from biomech_ekf.observation.measurement_model import MeasurementModel
 
 EPS = 1e-6
@@ -131,3 +133,37 @@ def test_gravity_from_the_root_translation_columns_equals_the_one_from_the_place
         mm.update(*state, imu_derivatives=True)
     for a, b in zip(shortcut.imu_jacobian_stack(imus, True), general.imu_jacobian_stack(imus, True), strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_frames_derivatives_in_one_pass_equal_pinocchios_per_frame(model: BodyModel, seed: int) -> None:
+    """frame_acceleration_derivatives (every IMU frame from data.J and data.dJ) against Pinocchio's
+    getFrameAccelerationDerivatives (LOCAL) frame by frame, each of its four blocks, on random states;
+    a chain's own order (the IMUs listed backwards) changes nothing."""
+    rng = np.random.default_rng(seed)
+    n = model.n
+    z, zd, zdd = rng.normal(0, 0.6, n), rng.normal(0, 2.0, n), rng.normal(0, 10.0, n)
+    mm = MeasurementModel(model)
+    mm.update(z, zd, zdd, imu_derivatives=True)
+    imus = np.arange(len(model.imus))[::-1]
+    joints = mm._imu_joint_array[imus]
+    ours = frame_acceleration_derivatives(
+        mm.data.J,
+        mm.data.dJ,
+        zd,
+        zdd,
+        mm._placements(joints.tolist()),
+        mm._imu_in_joint[imus],
+        joints,
+        mm._imu_support[imus],
+        mm._column_joint,
+        mm._parents,
+    )
+    for row, s in enumerate(imus):
+        blocks = pin.getFrameAccelerationDerivatives(
+            mm.pin_model, mm.data, mm._imu_joint[s], mm._imu_placement[s], pin.ReferenceFrame.LOCAL
+        )
+        for k, (name, theirs) in enumerate(zip(("∂v/∂z", "∂α/∂z", "∂α/∂ż", "J"), blocks, strict=True)):
+            scale = max(1.0, float(np.abs(theirs).max()))
+            error = float(np.abs(ours[row, k] - theirs).max()) / scale
+            assert error < 1e-12, f"IMU {s}, {name}: relative error {error:.1e}"

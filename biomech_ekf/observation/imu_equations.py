@@ -1,9 +1,12 @@
-"""The IMU predictions and their Jacobian from Pinocchio's frame derivatives, compiled (numba).
+"""The IMU predictions and their Jacobian from the frames' kinematic derivatives, compiled (numba).
 
-Per IMU s, from its LOCAL frame Jacobian ``J = (J_v, J_ω)`` and the derivatives Pinocchio's
-``getFrameAccelerationDerivatives`` returns (``∂v/∂z``, ``∂α/∂z``, ``∂α/∂ż``; rows linear then
-angular), with the frame velocity ``(v, ω) = J ż`` and the spatial linear acceleration
-``α_lin = J_v z̈ + ½ (∂α_lin/∂ż) ż`` (the bias acceleration is quadratic in ż):
+:func:`frame_acceleration_derivatives` gives, for every IMU frame at once, what Pinocchio's
+``getFrameAccelerationDerivatives`` (LOCAL) gives for one: its LOCAL frame Jacobian and the
+derivatives ``∂v/∂z``, ``∂α/∂z``, ``∂α/∂ż`` of its spatial velocity and acceleration, from the
+WORLD-frame arrays one ``computeForwardKinematicsDerivatives`` pass leaves (``data.J``,
+``data.dJ``) and the joint placements. Per IMU s, from its LOCAL frame Jacobian ``J = (J_v, J_ω)``
+and those derivatives (rows linear then angular), with the frame velocity ``(v, ω) = J ż`` and the
+spatial linear acceleration ``α_lin = J_v z̈ + ½ (∂α_lin/∂ż) ż`` (the bias acceleration is quadratic in ż):
 
     gyro           ω_s = ω                                ∂/∂z = ∂ω/∂z,  ∂/∂ż = J_ω
     accelerometer  a_s = α_lin + ω × v − A_sᵀ g_pin
@@ -22,8 +25,137 @@ import numba
 import numpy as np
 from numba import types
 
-_IN = {dims: types.Array(types.float64, dims, "A", readonly=True) for dims in (1, 2, 4)}
+_IN = {dims: types.Array(types.float64, dims, "A", readonly=True) for dims in (1, 2, 3, 4)}
 _COLUMNS = types.Array(types.int64, 1, "A", readonly=True)
+_SUPPORT = types.Array(types.boolean, 2, "A", readonly=True)
+_DERIVATIVES_SIGNATURE = types.float64[:, :, :, ::1](
+    _IN[2], _IN[2], _IN[1], _IN[1], _IN[3], _IN[3], _COLUMNS, _SUPPORT, _COLUMNS, _COLUMNS
+)
+
+
+@numba.njit(inline="always")
+def _to_frame(rotation: np.ndarray, translation: np.ndarray, motion: np.ndarray, out: np.ndarray) -> None:
+    """``out = oMf⁻¹ m`` for a WORLD motion ``m = (v, ω)``: ``ω' = Rᵀ ω``, ``v' = Rᵀ (v − p × ω)``."""
+    v0 = motion[0] - (translation[1] * motion[5] - translation[2] * motion[4])
+    v1 = motion[1] - (translation[2] * motion[3] - translation[0] * motion[5])
+    v2 = motion[2] - (translation[0] * motion[4] - translation[1] * motion[3])
+    for a in range(3):
+        out[a] = rotation[0, a] * v0 + rotation[1, a] * v1 + rotation[2, a] * v2
+        out[3 + a] = rotation[0, a] * motion[3] + rotation[1, a] * motion[4] + rotation[2, a] * motion[5]
+
+
+@numba.njit(inline="always")
+def _cross_motion(a: np.ndarray, b: np.ndarray, out: np.ndarray, add: bool) -> None:
+    """``out (+)= a × b``, the motion cross product ``(a_ω × b_v + a_v × b_ω, a_ω × b_ω)``."""
+    l0 = a[4] * b[2] - a[5] * b[1] + a[1] * b[5] - a[2] * b[4]
+    l1 = a[5] * b[0] - a[3] * b[2] + a[2] * b[3] - a[0] * b[5]
+    l2 = a[3] * b[1] - a[4] * b[0] + a[0] * b[4] - a[1] * b[3]
+    w0 = a[4] * b[5] - a[5] * b[4]
+    w1 = a[5] * b[3] - a[3] * b[5]
+    w2 = a[3] * b[4] - a[4] * b[3]
+    if not add:
+        out[:] = 0.0
+    out[0] += l0
+    out[1] += l1
+    out[2] += l2
+    out[3] += w0
+    out[4] += w1
+    out[5] += w2
+
+
+@numba.njit(_DERIVATIVES_SIGNATURE, cache=True, nogil=True)
+def frame_acceleration_derivatives(
+    J_world: np.ndarray,
+    dJ_world: np.ndarray,
+    zd: np.ndarray,
+    zdd: np.ndarray,
+    joint_placements: np.ndarray,
+    frame_in_joint: np.ndarray,
+    frame_joint: np.ndarray,
+    support: np.ndarray,
+    column_joint: np.ndarray,
+    parents: np.ndarray,
+) -> np.ndarray:  # pragma: no cover - compiled (tested against Pinocchio's, test_jacobians.py)
+    """Per frame f: ``∂v/∂z, ∂α/∂z, ∂α/∂ż, J`` (f, 4, 6, n), LOCAL, rows linear then angular: the
+    four blocks of Pinocchio's ``getFrameAccelerationDerivatives(..., LOCAL)`` for every frame in one
+    pass (its backward step, Carpentier & Mansard, "Analytical derivatives of rigid body dynamics
+    algorithms", RSS 2018), instead of one call and four array conversions per frame.
+
+    ``J_world``, ``dJ_world`` (6, n): the WORLD-frame joint Jacobian and its time derivative
+    (``data.J``, ``data.dJ`` after ``computeForwardKinematicsDerivatives``: column c is coordinate
+    c's motion ``S_c`` at the world origin, and ``Ṡ_c``); ``joint_placements`` (f, 4, 4): the world
+    placement ``oMi`` of each frame's joint ``frame_joint`` (f,), ``frame_in_joint`` (f, 4, 4): the
+    frame's in it (``oMf = oMi iMf``); ``support`` (f, n): the columns that move it;
+    ``column_joint`` (n,): the joint of each column; ``parents``: each joint's parent (0: the
+    universe; a parent's index is below its child's, as Pinocchio orders joints). With ``X = oMf⁻¹``
+    (world motion → frame), the frame's LOCAL velocity ``v_f = X ov_k`` and, for each column c of a
+    joint whose parent is p,
+
+        ∂α/∂z̈_c = ∂v/∂ż_c = X S_c                              (the LOCAL Jacobian)
+        ∂v/∂z_c  = (X ov_p) × X S_c
+        ∂α/∂ż_c  = (X ov_p − v_f) × X S_c + X Ṡ_c
+        ∂α/∂z_c  = (X oa_p) × X S_c + (X ov_p − v_f) × ∂v/∂z_c
+
+    (``×`` the motion cross product; ``ov_p = Σ S ż``, ``oa_p = Σ (S z̈ + Ṡ ż)`` over the parent's
+    support, its WORLD spatial velocity and acceleration; both 0 where p is the universe).
+    """
+    n = J_world.shape[1]
+    joints = parents.size
+    count = frame_joint.size
+    ov = np.zeros((joints, 6))  # each joint's own columns first, then down the tree
+    oa = np.zeros((joints, 6))
+    for c in range(n):
+        k = column_joint[c]
+        for r in range(6):
+            ov[k, r] += J_world[r, c] * zd[c]
+            oa[k, r] += J_world[r, c] * zdd[c] + dJ_world[r, c] * zd[c]
+    for k in range(1, joints):
+        if parents[k] > 0:
+            for r in range(6):
+                ov[k, r] += ov[parents[k], r]
+                oa[k, r] += oa[parents[k], r]
+    out = np.zeros((count, 4, 6, n))
+    frame_velocity = np.empty(6)
+    parent_velocity = np.empty(6)
+    parent_acceleration = np.empty(6)
+    relative = np.empty(6)
+    motion = np.empty(6)
+    rate = np.empty(6)
+    R = np.empty((3, 3))
+    p = np.empty(3)
+    for f in range(count):
+        Ri, Rl = joint_placements[f, :3, :3], frame_in_joint[f, :3, :3]
+        for a in range(3):
+            p[a] = joint_placements[f, a, 3]
+            for b in range(3):
+                R[a, b] = Ri[a, 0] * Rl[0, b] + Ri[a, 1] * Rl[1, b] + Ri[a, 2] * Rl[2, b]
+                p[a] += Ri[a, b] * frame_in_joint[f, b, 3]
+        _to_frame(R, p, ov[frame_joint[f]], frame_velocity)
+        for c in range(n):
+            if not support[f, c]:
+                continue
+            _to_frame(R, p, J_world[:, c], motion)
+            _to_frame(R, p, dJ_world[:, c], rate)
+            parent = parents[column_joint[c]]
+            jacobian, dv_dz, da_dz, da_dzd = out[f, 3, :, c], out[f, 0, :, c], out[f, 1, :, c], out[f, 2, :, c]
+            jacobian[:] = motion
+            if parent > 0:
+                _to_frame(R, p, ov[parent], parent_velocity)
+                _to_frame(R, p, oa[parent], parent_acceleration)
+                _cross_motion(parent_velocity, motion, dv_dz, False)
+            else:
+                parent_velocity[:] = 0.0
+            for r in range(6):
+                relative[r] = parent_velocity[r] - frame_velocity[r]
+            _cross_motion(relative, motion, da_dzd, False)
+            for r in range(6):
+                da_dzd[r] += rate[r]
+            if parent > 0:
+                _cross_motion(parent_acceleration, motion, da_dz, False)
+                _cross_motion(relative, dv_dz, da_dz, True)
+    return out
+
+
 _SIGNATURE = types.Tuple((types.float64[:, ::1], types.float64[:, :, ::1]))(
     _IN[4], _IN[1], _IN[1], _COLUMNS, _IN[1], _IN[2], types.boolean
 )

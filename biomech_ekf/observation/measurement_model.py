@@ -7,7 +7,9 @@ For a state ``x = [z, ż, z̈]`` (each of size n):
   column c of the WORLD-frame Jacobian of all joints (Pinocchio's ``data.J``).
 * gyroscope s on segment i:  ``ω_s = A̅_sᵀ W̅_i ż``  = angular part of the IMU frame's LOCAL
   spatial velocity;  ``∂ω_s/∂ż`` = angular rows of its LOCAL frame Jacobian, ``∂ω_s/∂z`` from
-  ``getFrameAccelerationDerivatives`` (its ``v_partial_dq``).
+  the frame's velocity derivative (what ``getFrameAccelerationDerivatives`` calls ``v_partial_dq``;
+  every IMU's at once from the WORLD-frame Jacobians,
+  :func:`~biomech_ekf.observation.imu_equations.frame_acceleration_derivatives`).
 * accelerometer s:  ``a_s = A̅_sᵀ A_iᵀ (r̈_i + Ä_i r̅_s + g)`` = the IMU origin's classical
   acceleration in the IMU frame minus ``A_sᵀ g_pin`` with Pinocchio's gravity ``(0, 0, -9.81)``
   (a resting IMU reads +9.81 on its up axis, REP 145). With the spatial acceleration
@@ -31,10 +33,8 @@ import numpy as np
 import pinocchio as pin
 
 from biomech_ekf.model.body_model import BodyModel
-from biomech_ekf.observation.imu_equations import imu_predictions_and_jacobian
+from biomech_ekf.observation.imu_equations import frame_acceleration_derivatives, imu_predictions_and_jacobian
 from biomech_ekf.observation.marker_equations import marker_jacobian, marker_positions
-
-_LOCAL = pin.ReferenceFrame.LOCAL
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -80,11 +80,8 @@ class MeasurementModel:
         self._marker_slot = np.array([slot[j] for j in joint_of_marker], dtype=int)
         self._marker_point_in_joint = np.array(point_in_joint).reshape(-1, 3)
         # Per placed marker: 1 on the tangent columns of the joints that move its segment.
-        self._marker_support = np.zeros((len(joint_of_marker), self.n))
-        for row, joint in enumerate(joint_of_marker):
-            for support in pm.supports[joint].tolist()[1:]:
-                first = pm.joints[support].idx_v
-                self._marker_support[row, first : first + pm.joints[support].nv] = 1.0
+        self._marker_support = np.array([_support_columns(pm, joint) for joint in joint_of_marker], dtype=float)
+        self._marker_support = self._marker_support.reshape(len(joint_of_marker), self.n)
         # Marker index (in model.markers) -> row among placed markers, or -1.
         self.placed_row = np.full(len(model.markers), -1, dtype=int)
         self.placed_row[self.placed_marker_indices] = np.arange(self.placed_marker_indices.size)
@@ -96,6 +93,16 @@ class MeasurementModel:
             self._imu_joint.append(frame.parentJoint)
             self._imu_placement.append(frame.placement * imu.placement)
         self._imu_rotation = np.array([m.rotation for m in self._imu_placement]).reshape(-1, 3, 3)
+        self._imu_in_joint = np.array([m.homogeneous for m in self._imu_placement]).reshape(-1, 4, 4)
+        self._imu_joint_array = np.array(self._imu_joint, dtype=np.int64)
+        # For the IMU frames' derivatives: each tangent column's joint, the joints' parents, and per
+        # IMU the columns that move it.
+        self._parents = np.array(pm.parents, dtype=np.int64)
+        self._column_joint = np.zeros(self.n, dtype=np.int64)
+        for joint in range(1, pm.njoints):
+            self._column_joint[pm.joints[joint].idx_v : pm.joints[joint].idx_v + pm.joints[joint].nv] = joint
+        self._imu_support = np.array([_support_columns(pm, joint) for joint in self._imu_joint], dtype=bool)
+        self._imu_support = self._imu_support.reshape(len(self._imu_joint), self.n)
         self._imu_offset = np.array([m.translation for m in self._imu_placement]).reshape(-1, 3)
         self._gravity = np.asarray(pm.gravity.linear, dtype=float).copy()
         self._world_translation_columns = _world_translation_columns(pm)
@@ -247,22 +254,28 @@ class MeasurementModel:
 
     def imu_jacobian_stack(self, imus: np.ndarray, with_accel: bool) -> tuple[np.ndarray, np.ndarray]:
         """``(h, H)``: predictions (s, d) and ``H = [∂h/∂z, ∂h/∂ż(, ∂h/∂z̈)]`` (s, d, 2n or 3n) of
-        the module docstring's equations, from one Pinocchio look-up per IMU and one compiled pass
-        (:func:`~biomech_ekf.observation.imu_equations.imu_predictions_and_jacobian`; the update's
-        H, written once)."""
+        the module docstring's equations, from two compiled passes over the kinematics of
+        :meth:`update` (:func:`~biomech_ekf.observation.imu_equations.frame_acceleration_derivatives`,
+        then :func:`~biomech_ekf.observation.imu_equations.imu_predictions_and_jacobian`; the
+        update's H, written once)."""
         if not self._derivatives_ready:
             raise RuntimeError("imu_jacobians needs update(..., imu_derivatives=True) first")
-        indices = self._indices(imus)
-        derivatives = np.array(
-            [
-                pin.getFrameAccelerationDerivatives(
-                    self.pin_model, self.data, self._imu_joint[s], self._imu_placement[s], _LOCAL
-                )
-                for s in indices
-            ]
-        ).reshape(len(indices), 4, 6, self.n)  # per IMU: ∂v/∂z, ∂α/∂z, ∂α/∂ż, J (rows linear then angular)
+        rows = np.asarray(imus, dtype=np.int64)
+        joints = self._imu_joint_array[rows]
+        derivatives = frame_acceleration_derivatives(  # per IMU: ∂v/∂z, ∂α/∂z, ∂α/∂ż, J (rows linear then angular)
+            self.data.J,
+            self.data.dJ,
+            self._zd,
+            self._zdd,
+            self._placements(joints.tolist()),
+            self._imu_in_joint[rows],
+            joints,
+            self._imu_support[rows],
+            self._column_joint,
+            self._parents,
+        )
         if with_accel and self._world_translation_columns.size != 3:
-            gravity_local = np.ascontiguousarray(self._gravity_local(indices))
+            gravity_local = np.ascontiguousarray(self._gravity_local(rows.tolist()))
         else:  # A_sᵀ g_pin from the Jacobian's root-translation columns (or no accelerometer)
             gravity_local = _NO_GRAVITY
         return imu_predictions_and_jacobian(
@@ -271,6 +284,16 @@ class MeasurementModel:
 
 
 _NO_GRAVITY = np.empty((0, 3))
+
+
+def _support_columns(pm: pin.Model, joint: int) -> np.ndarray:
+    """(nv,) bool: the tangent columns of the joints that move ``joint`` (its support, itself included)."""
+    columns = np.zeros(pm.nv, dtype=bool)
+    for support in pm.supports[joint].tolist()[1:]:
+        columns[pm.joints[support].idx_v : pm.joints[support].idx_v + pm.joints[support].nv] = True
+    return columns
+
+
 _NO_COLUMNS = np.empty(0, dtype=np.int64)
 
 
