@@ -597,6 +597,56 @@ def test_fast_motion_through_a_full_scale_value_is_not_clipped(full_body_model: 
     assert pipeline.stats.dropped_imus == {}  # nor does the IMU check take fast motion for a swap
 
 
+def _bursty(samples: Sequence[ImuSample], rng: np.random.Generator, start_s: float, end_s: float) -> list[ImuSample]:
+    """Each IMU's samples lost in bursts of 0.1–0.5 s, one every 2 s on average from ``start_s``
+    (a wireless IMU's radio)."""
+    bursts: dict[str, list[tuple[float, float]]] = {}
+    for frame_id in sorted({s.frame_id for s in samples}):
+        t, spans = start_s, []
+        while t < end_s:
+            t += rng.exponential(2.0)
+            spans.append((t, t + rng.uniform(0.1, 0.5)))
+        bursts[frame_id] = spans
+    return [s for s in samples if not any(a <= s.stamp_s < b for a, b in bursts[s.frame_id])]
+
+
+def test_bursts_of_lost_imu_samples_drop_no_imu(full_body_model: BodyModel) -> None:
+    """Wireless IMUs lose packets in bursts: every IMU silent for 0.1–0.5 s about every 2 s, stress
+    motion at 2×. The IMU check's turn of an IMU over a fit interval with such a gap in its samples
+    is unknown, not the turn of the samples it has: that interval is not compared. Before, the turns
+    missed the rotation inside the gaps, and this pattern had the left upper arm's healthy IMU taken
+    for the head's and dropped at 4.75 s (2 of 12 patterns dropped one). The estimate through the
+    bursts stays below the markers-only variant's on the lossless recording."""
+    from biomech_ekf.bench import stress
+
+    case = stress.StressCase("stress", stress.default_model_file(), 2.0, 1)
+    _, true_model, session = stress.simulate_case(case, 8.0)  # the IMUs' true poses: no calibration needed
+    lossy = _bursty(session.imu_samples, np.random.default_rng(11), stress.STILL_S, 8.0)
+    assert 0.8 < len(lossy) / len(session.imu_samples) < 0.95
+    rms = {}
+    for variant, imus in ((Variant.FULL, lossy), (Variant.MARKERS, session.imu_samples)):
+        pipeline = Pipeline(true_model, PipelineConfig(variant=variant), session.gyro_biases)
+        estimates = []
+        for measurement in sorted([*session.marker_frames, *imus], key=lambda m: m.stamp_s):
+            estimates += pipeline.push(measurement, measurement.stamp_s)
+        estimates += pipeline.flush()
+        assert pipeline.stats.dropped_imus == {} and pipeline.stats.realigned_imus == {}
+        assert pipeline.stats.resets == 0
+        rms[variant] = _rms_deg(true_model, session, estimates, stress.STILL_S)
+        if variant is Variant.FULL:  # every burst counted, per IMU, in the summary and /diagnostics
+            for frame_id, sample in {s.frame_id: s for s in lossy}.items():
+                stamps = np.array([s.stamp_s for s in lossy if s.frame_id == frame_id])
+                steps = np.diff(stamps)
+                counters = pipeline.stats.sources[Pipeline.source_of(sample)]
+                assert counters.sample_gaps == int(np.sum(steps > 0.04))
+                if counters.sample_gaps:
+                    assert counters.longest_gap_s == pytest.approx(steps.max())
+                    shown = f"IMU {counters.imu}: {counters.sample_gaps} gaps"
+                    assert any(line.startswith(shown) for line in summary_lines(pipeline))
+            assert sum(c.sample_gaps for c in pipeline.stats.sources.values()) >= 10
+    assert rms[Variant.FULL] < 0.5 * rms[Variant.MARKERS], rms
+
+
 def test_noisy_markers_drop_no_healthy_imu(full_body_model: BodyModel) -> None:
     """3 mm marker noise (an arm's orientation fit then scatters by a few 0.01 rad): the check
     compares rotations over 0.25 s, not mean rate magnitudes, so no healthy IMU is taken for a

@@ -18,6 +18,7 @@ from biomech_ekf.errors import BagError
 from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.pipeline import Pipeline, diagnostics
 from biomech_ekf.pipeline.diagnostics import InputCounters
+from biomech_ekf.pipeline.imu_check import SAMPLE_GAP_INTERVALS, SAMPLE_GAP_S
 
 
 def summary_lines(
@@ -91,6 +92,12 @@ def summary_lines(
         )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
+        if c.sample_gaps:
+            lines.append(
+                f"IMU {c.imu}: {c.sample_gaps} gaps in its samples (steps longer than {SAMPLE_GAP_S * 1000:.0f} ms "
+                f"and {SAMPLE_GAP_INTERVALS:g} of its sample intervals: lost packets?), the longest "
+                f"{c.longest_gap_s:.3f} s; its segment's markers alone carried the estimate meanwhile"
+            )
         if c.message_covariance:
             lines.append(
                 f"IMU {c.imu}: message covariance used for {c.message_covariance} of "

@@ -89,6 +89,18 @@ from biomech_ekf.model.body_model import BodyModel
 
 #: gyro stamps kept before they are folded into the turns without waiting for a fit
 _MAX_PENDING_STAMPS = 128
+#: a gap between two of an IMU's samples longer than this (s), and than SAMPLE_GAP_INTERVALS of its
+#: shortest sample interval, is a gap in its samples (a wireless IMU's lost packets): its turn across
+#: it unknown (the trapezoid misses the rotation inside), counted per IMU (``SourceCounters.sample_gaps``)
+SAMPLE_GAP_S = 0.04
+SAMPLE_GAP_INTERVALS = 3.0
+
+
+def sample_gap_s(shortest_interval_s: np.ndarray | float) -> np.ndarray | float:
+    """The longest step between two samples of an IMU that is not a gap in its samples (s)."""
+    return np.maximum(SAMPLE_GAP_S, SAMPLE_GAP_INTERVALS * shortest_interval_s)
+
+
 #: fewest fitted intervals in a slip window for its estimate
 _MIN_MOUNT_PAIRS = 4
 #: largest turn over an interval that enters the slip estimate (its rotation vector is exact)
@@ -270,6 +282,8 @@ class ImuDisagreement:
         self._imu_gyro = np.full((count, 3), math.nan)  # ... and rate
         self._imu_tail = np.tile(np.eye(3), (count, 1, 1))  # its turn from its last sample to the last fit
         self._imu_measured = np.zeros(count, dtype=bool)  # it sent samples since the last fit
+        self._imu_gap = np.zeros(count, dtype=bool)  # ... with a gap among them (sample_gap_s): its turn unknown
+        self._imu_interval_s = np.full(count, math.inf)  # its shortest sample interval so far
         self._pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # (stamp, IMUs, gyro) not yet in the turns
         self._orientation = np.tile(np.eye(3), (len(segments), 1, 1))
         self._covariance = np.tile(np.eye(3), (len(segments), 1, 1))  # of each fit's orientation error
@@ -310,6 +324,7 @@ class ImuDisagreement:
         self._imu_gyro[:] = math.nan
         self._imu_tail[:] = np.eye(3)
         self._imu_measured[:] = False
+        self._imu_gap[:] = False
         self._pending.clear()
         self._fitted[:] = False
         self._fit_s = -math.inf
@@ -344,7 +359,10 @@ class ImuDisagreement:
         ``exp([ω]× dt)`` puts the turn half a sample late, which at 2–3× the stress motion's speed read
         as a gyro turned by tenths of a degree; dt = 0 where the gap to the previous sample is not in
         (0, ``interval_s``]), all at once, then each IMU's in stamp order by pairwise products
-        (⌈log₂ k⌉ batched products for k samples, not k; the same rotation to rounding)."""
+        (⌈log₂ k⌉ batched products for k samples, not k; the same rotation to rounding). A gap in an
+        IMU's samples (:func:`sample_gap_s`) marks its turn over the fit interval unknown
+        (:meth:`add_markers` does not compare it): samples lost in bursts of 0.1–0.5 s, stress motion at
+        2×, a healthy arm IMU's turns missed 2.2 rad/s of its segment's and it was dropped as swapped."""
         if not self._pending:
             return
         stamps = np.concatenate([np.full(len(imus), stamp) for stamp, imus, _ in self._pending])
@@ -359,7 +377,11 @@ class ImuDisagreement:
         previous[1:] = stamps[:-1]
         previous[first] = self._imu_stamp_s[imus[first]]
         dt = stamps - previous
-        dt = np.where(np.isfinite(dt) & (dt > 0.0) & (dt <= self.config.interval_s), dt, 0.0)
+        forward = np.isfinite(dt) & (dt > 0.0)
+        np.minimum.at(self._imu_interval_s, imus[forward], dt[forward])
+        gap = forward & (dt > sample_gap_s(self._imu_interval_s[imus]))
+        np.logical_or.at(self._imu_gap, imus, gap)
+        dt = np.where(forward & (dt <= self.config.interval_s), dt, 0.0)
         earlier = np.empty_like(gyro)  # each sample's IMU's previous sample: the trapezoid rule
         earlier[1:] = gyro[:-1]
         earlier[first] = self._imu_gyro[imus[first]]
@@ -393,6 +415,8 @@ class ImuDisagreement:
         # each IMU's turn from this frame's stamp back to the previous fit's: its last sample's rate
         # carries it over the time between that sample and the stamp (either way), at both ends
         lag_s = stamp_s - self._imu_stamp_s
+        # silent since before the fit by more than a gap: its turn up to the stamp unknown, as across a gap
+        silent = np.isfinite(lag_s) & (lag_s > sample_gap_s(self._imu_interval_s))
         tail = np.tile(np.eye(3), (lag_s.size, 1, 1))
         timed = np.isfinite(lag_s) & (np.abs(lag_s) <= self.config.interval_s) & np.isfinite(self._imu_gyro).all(axis=1)
         tail[timed] = rotation_exp(self._imu_gyro[timed] * lag_s[timed, None])
@@ -405,7 +429,7 @@ class ImuDisagreement:
         imu_angle = rotation_angle(imu_turn)
         segment_angle = rotation_angle(segment_turn)
         segment_rate = segment_angle / interval_s
-        measured = self._imu_measured
+        measured = self._imu_measured & ~self._imu_gap & ~silent
         pairs = measured[:, None] & both[self._imu_segment][None, :]
         self._error += np.where(pairs, np.abs(imu_angle[:, None] / interval_s - segment_rate[None, :]), 0.0)
         # IMU j's segment's turn in IMU j's frame, A̅ᵀ R(t₀)ᵀ R(t₁) A̅; the angle of Gᵀ (that) for
@@ -430,6 +454,7 @@ class ImuDisagreement:
                 found += self._track_alignment(stamp_s, imus, segment, imu, np.linalg.inv(noise))
         self._imu_turn[:] = np.eye(3)
         self._imu_measured[:] = False
+        self._imu_gap[:] = False
         self._orientation, self._covariance, self._fitted, self._fit_s = orientation, covariance, fitted, stamp_s
         if math.isnan(self._window_start_s):
             self._window_start_s = stamp_s

@@ -43,6 +43,7 @@ from biomech_ekf.pipeline.imu_check import (
     ImuCheckConfig,
     ImuDisagreement,
     Realignment,
+    sample_gap_s,
 )
 from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
@@ -136,6 +137,8 @@ class SourceCounters:
     message_covariance: int = 0  # IMU samples with a valid message covariance (used above the configured floor)
     configured_std: int = 0  # IMU samples with the configured std only
     raised_to_floor: int = 0  # IMU samples whose message variance was below the configured std, raised to it
+    sample_gaps: int = 0  # steps between two samples of one IMU longer than imu_check.sample_gap_s (lost packets)
+    longest_gap_s: float = 0.0  # the longest of them
 
 
 @dataclass
@@ -299,6 +302,7 @@ class Pipeline:
         # the last marker frame heard, late or not: (arrival, stamp), the arrival clock's lead on the stamps (poll)
         self._marker_heard_s = (-math.inf, -math.inf)
         self._last_input: dict[tuple[str, str], Measurement] = {}  # (source, IMU frame_id) → its last message
+        self._shortest_imu_step_s: dict[tuple[str, str], float] = {}  # ... an IMU's shortest step between samples
         # alignment.imu_window_s: the IMU samples (and force-plate samples) of the window still open,
         # and the arrival clock at its first
         self._pending_imus: list[tuple[str, Measurement]] = []
@@ -625,6 +629,8 @@ class Pipeline:
         previous = self._last_input.get(key)
         self._last_input[key] = measurement
         if previous is None or previous.stamp_s != measurement.stamp_s:
+            if previous is not None and isinstance(measurement, ImuSample):
+                self._count_sample_gap(key, measurement.stamp_s - previous.stamp_s, counters)
             return False
         if _same_content(previous, measurement):
             self.stats.duplicates += 1
@@ -639,6 +645,17 @@ class Pipeline:
             "or header stamps)",
         )
         return True
+
+    def _count_sample_gap(self, key: tuple[str, str], step_s: float, counters: SourceCounters) -> None:
+        """A step of ``step_s`` from one IMU's previous sample to this one: a gap in its samples
+        (:func:`~biomech_ekf.pipeline.imu_check.sample_gap_s` of its shortest step so far) counted."""
+        if not step_s > 0.0:
+            return
+        shortest = min(self._shortest_imu_step_s.get(key, math.inf), step_s)
+        self._shortest_imu_step_s[key] = shortest
+        if step_s > sample_gap_s(shortest):
+            counters.sample_gaps += 1
+            counters.longest_gap_s = max(counters.longest_gap_s, step_s)
 
     def _replay_from(self, stamp_s: float, source: str, measurement: Measurement) -> list[Estimate]:
         """robot_localization's smooth_lagged_data: go back to the state before ``stamp_s``,
