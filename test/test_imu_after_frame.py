@@ -193,6 +193,23 @@ def test_a_sample_no_nearer_than_the_previous_one_waits_for_the_next_frame(rigid
         np.testing.assert_array_equal(a.position, b.position)
 
 
+def test_an_imu_that_lost_its_sample_at_a_frame_keeps_the_one_before(rigid_body_model: BodyModel) -> None:
+    """IMUs sampled with the frames, the sample at every fifth frame's stamp lost (a wireless IMU):
+    the samples 5 ms before and after that frame are equally near, and the one before, already fused
+    at its own stamp, stands (before: the one after was moved to the frame, predicted back without the
+    jerk over 5 ms, once per lost sample). Every sample is still processed, none lost."""
+    model = rigid_body_model
+    session = _session(model, imu_phase_s=0.0)
+    lost = {round(f.stamp_s, 9) for f in session.marker_frames[20::5]}
+    kept = [s for s in session.imu_samples if round(s.stamp_s, 9) not in lost]
+    assert len(session.imu_samples) - len(kept) == len(lost) > 50
+    estimates, pipeline = _run(model, dataclasses.replace(session, imu_samples=kept), AFTER_S)
+    assert pipeline.stats.imu_samples_after_frame == 0
+    assert len(estimates) == len(session.marker_frames)
+    received = sum(c.received for c in pipeline.stats.sources.values() if c.imu)
+    assert sum(c.processed for c in pipeline.stats.sources.values() if c.imu) == received == len(kept)
+
+
 def test_markers_only_does_not_wait_and_live_arrival_gives_the_replay(rigid_body_model: BodyModel) -> None:
     model = rigid_body_model
     session = _session(model, imu_phase_s=0.001)

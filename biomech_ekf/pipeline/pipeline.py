@@ -1674,7 +1674,10 @@ class _FrameFollowers:
     """alignment.imu_after_frame_s, while released measurements are grouped: after a marker frame,
     each IMU's first sample stamped within ``after_s`` of it and nearer to it than that IMU's
     previous sample joins the frame's group (its update: predicted forward to its stamp), so the
-    estimate at the frame has the sample nearest it. Decided on the stamps alone (the previous
+    estimate at the frame has the sample nearest it. A tie keeps the sample before, fused at its own
+    stamp: a synchronised IMU that lost its sample at the frame's stamp (before: the one after, moved to
+    the frame without the jerk over a sample interval; 20 % of the samples lost at random, stress 2×,
+    full variant: torque 0.37 → 0.29 N·m, 0.15 with none lost). Decided on the stamps alone (the previous
     sample: the last one updated with, one still in an open window, or one grouped before), so a
     recording groups alike live, in replay and re-filtered by smooth_lagged_data."""
 
@@ -1718,7 +1721,7 @@ class _FrameFollowers:
         if ahead_s > self._after_s:
             self._group = None  # past the lookahead: nothing more joins this frame
             return False
-        if imu in self._taken or ahead_s > self._frame_s - previous_s + 1e-9:
+        if imu in self._taken or ahead_s >= self._frame_s - previous_s - 1e-9:
             return False
         self._taken.add(imu)
         self._group.append(item)
