@@ -90,6 +90,26 @@ def test_synchronised_imus_and_markers_only_are_unchanged(rigid_body_model: Body
     assert markers.stats.frames_interpolated == 0
 
 
+def test_a_frame_at_an_update_that_lacked_an_imu_is_published_at_once(full_body_model: BodyModel) -> None:
+    """Synchronised IMUs, the left foot's losing its sample at every frame's stamp for 1.5 s (a
+    wireless IMU): the frame still coincides with an IMU update (the other twelve), where the
+    interpolation's weight is 0, so it is published at once with the filter's estimate after its own
+    marker update, as without interpolation (before: held for the next update, its z̈ replaced by the
+    one before its marker update, every such frame counted as interpolated)."""
+    model = full_body_model
+    session = _session(model, 100.0, 200.0)
+    lost = {round(f.stamp_s, 9) for f in session.marker_frames if 2.0 <= f.stamp_s < 3.5}
+    kept = [s for s in session.imu_samples if not (s.frame_id == "l_foot_imu" and round(s.stamp_s, 9) in lost)]
+    assert len(session.imu_samples) - len(kept) == len(lost) >= 100
+    lossy = dataclasses.replace(session, imu_samples=kept)
+    off, _ = _run(model, lossy, 0.0, after_frame_s=0.0)
+    on, pipeline = _run(model, lossy, 0.025, after_frame_s=0.0)
+    assert pipeline.stats.frames_interpolated == pipeline.stats.held_frames_published_as_filtered == 0
+    assert [e.stamp_s for e in on] == [e.stamp_s for e in off]
+    for a, b in zip(on, off, strict=True):
+        np.testing.assert_array_equal(a.acceleration, b.acceleration)
+
+
 def test_live_arrival_gives_the_replay_and_silent_imus_release_held_frames(rigid_body_model: BodyModel) -> None:
     model = rigid_body_model
     session = _session(model, 120.0, 100.0)

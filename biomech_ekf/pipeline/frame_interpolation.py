@@ -23,10 +23,15 @@ A frame at ``t`` after an IMU update at ``t₁ < t`` is therefore held until the
 
 The latency this adds is ``t₂ − t``, at most an IMU period.
 
-Published at once, as filtered: a frame at the stamp of an update of every IMU in use (IMUs
-sampled with the frames: nothing changes), or of the update that took the samples just after it
-(``alignment.imu_after_frame_s``, which the pipeline keeps for unsynchronised IMUs only); a frame
-before the first IMU update, or more than ``max_interval_s`` after the last. A held frame is
+Published at once, as filtered: a frame at the stamp of the last IMU update (IMUs sampled with the
+frames: nothing changes; the interpolation's weight there is 0 whichever IMUs that update had), or of
+the update that took the samples just after it (``alignment.imu_after_frame_s``, which the pipeline
+keeps for unsynchronised IMUs only); a frame before the first IMU update, or more than
+``max_interval_s`` after the last. (Until stop 36 a frame at the stamp of an update that lacked an IMU,
+one that lost its sample there, was held too: with weight 0 its z̈ became the filter's before its own
+marker update, and a segment whose IMU was silent lost the markers' only word on it. Stress motion at
+2×, every IMU silent 0.1–0.5 s about every 2 s: acceleration 233 → 209 °/s², torque 0.97 → 0.72 N·m;
+docs/benchmarks.md, 6u.) A held frame is
 published as filtered when no IMU update comes within ``max_interval_s`` of ``t₁``, when the
 filter was reset or re-initialised in between, and at the end of the recording. A chart re-centred
 in between (root_chart.py) has the earlier states mapped into its new chart before the
@@ -79,7 +84,6 @@ class _ImuUpdate:
     stamp_s: float
     state: _FilterState
     run: int  # the filter's initialisations so far
-    complete: bool  # every IMU in use sampled at this stamp, or a frame's samples just after it (final for it)
 
 
 @dataclass
@@ -117,10 +121,9 @@ class FrameInterpolation:
         self._last_update = None
         self._release_filtered()
 
-    def imu_updated(self, stamp_s: float, ekf: MotionEKF, complete: bool) -> None:
-        """After an IMU update at ``stamp_s`` (``complete``: of every IMU in use, sampled at that
-        stamp): the held frames it closes go to :attr:`ready`."""
-        update = _ImuUpdate(stamp_s, _FilterState.of(ekf), self._run, complete)
+    def imu_updated(self, stamp_s: float, ekf: MotionEKF) -> None:
+        """After an IMU update at ``stamp_s``: the held frames it closes go to :attr:`ready`."""
+        update = _ImuUpdate(stamp_s, _FilterState.of(ekf), self._run)
         while self.held and self.held[0].estimate.stamp_s <= stamp_s + _SAME_STAMP_S:
             held = self.held.popleft()
             if held.before.run != self._run or stamp_s - held.before.stamp_s > self.max_interval_s + _SAME_STAMP_S:
@@ -171,7 +174,7 @@ class FrameInterpolation:
         if (
             update is None
             or update.run != self._run
-            or (update.complete and estimate.stamp_s - update.stamp_s <= _SAME_STAMP_S)
+            or estimate.stamp_s - update.stamp_s <= _SAME_STAMP_S
             or estimate.stamp_s - update.stamp_s > self.max_interval_s
         ):
             self._release_filtered()

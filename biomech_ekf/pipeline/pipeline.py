@@ -1273,9 +1273,7 @@ class Pipeline:
             if self._accel_tracker.window_due(stamp_s):
                 self._apply_accel_bias_window(self._accel_tracker.close_window(stamp_s, self.ekf.z, self.ekf.zd))
         if self._interpolation is not None and self.smoother is None:
-            # at the stamp with every IMU in use, or with the samples just after a frame (final for it)
-            complete = at_s is not None or (checked.stamps_s is None and imus.size == int((~self._dropped_imus).sum()))
-            self._interpolation.imu_updated(stamp_s, self.ekf, complete)
+            self._interpolation.imu_updated(stamp_s, self.ekf)
         self.stats.step_time_s = time.perf_counter() - started
         return stamp_s
 
