@@ -90,6 +90,13 @@ def summary_lines(
             f"{stats.gyro_alignments} corrections, {stats.gyro_alignments_clamped} held at "
             f"imu_check.gyro_align_max_deg; turn from the calibrated mount (deg): {turned}"
         )
+    if stats.imu_stamps_dejittered:
+        jitter = ", ".join(f"{n} {j * 1000.0:.2f}" for n, j in sorted(stats.imu_stamp_jitter_s.items()) if j >= 1e-4)
+        lines.append(
+            f"IMU stamps de-jittered (alignment.imu_dejitter_window_s): {stats.imu_stamps_dejittered} samples "
+            f"stamped by their IMU's sample clock, {stats.imu_dejitter_restarts} restarts; the stamps' scatter "
+            f"about it (ms): {jitter}"
+        )
     imus = [c for _, c in sorted(stats.sources.items()) if c.imu]
     for c in imus:
         if c.sample_gaps:

@@ -353,6 +353,16 @@ PARAMETERS: tuple[Parameter, ...] = (
         allow_zero=True,
     ),
     Parameter(
+        "alignment.imu_dejitter_window_s",
+        AlignmentConfig().imu_dejitter_window_s,
+        "Each IMU's header stamps of this much time are fitted to a line against its sample count (the sensor's "
+        "own regular clock; lost packets skip counts), and each new stamp is replaced by the line's where they "
+        "scatter about it by 0.1 ms or more (a driver stamping each sample at its arrival): a gyro stamped 1 ms off "
+        "reads 1 ms of angular acceleration as rate. A regular clock's stamps pass as they came. Counted "
+        "(imu_stamps_dejittered, imu_stamp_jitter_ms). Not in markers only. 0: off, stamps as they come (s).",
+        allow_zero=True,
+    ),
+    Parameter(
         "alignment.imu_clock_window_s",
         AlignmentConfig().imu_clock_window_s,
         "While no IMU has a time_offset_s (calibrate --time-offsets), the IMU clock's offset from the markers' is "
@@ -963,6 +973,7 @@ def pipeline_config(values: dict[str, Any]) -> PipelineConfig:
             imu_clock_window_s=values["alignment.imu_clock_window_s"],
             imu_clock_min_offset_s=values["alignment.imu_clock_min_offset_s"],
             imu_clock_groups=values["alignment.imu_clock_groups"],
+            imu_dejitter_window_s=values["alignment.imu_dejitter_window_s"],
         ),
         imu_check=ImuCheckConfig(**_section(values, "imu_check", ImuCheckConfig)),
         gyro_bias=GyroBiasConfig(**_section(values, "gyro_bias", GyroBiasConfig)),

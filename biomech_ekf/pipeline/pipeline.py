@@ -46,6 +46,7 @@ from biomech_ekf.pipeline.imu_check import (
     sample_gap_s,
 )
 from biomech_ekf.pipeline.imu_clock import ClockEstimate, ImuClockSearch
+from biomech_ekf.pipeline.stamp_dejitter import StampDejitter
 from biomech_ekf.pipeline.time_alignment import AlignmentConfig, TimeAligner
 from biomech_ekf.runtime import limit_blas_threads
 
@@ -236,6 +237,11 @@ class PipelineStats:
     # the applied offset moved by alignment.imu_clock_min_offset_s or more: what the IMU check and the bias
     # trackers had gathered of its IMUs on the old clock dropped
     imu_clock_changes: int = 0
+    # alignment.imu_dejitter_window_s: IMU stamps replaced by their sample clock's line, its restarts, and
+    # each IMU's stamps' scatter about it (s)
+    imu_stamps_dejittered: int = 0
+    imu_dejitter_restarts: int = 0
+    imu_stamp_jitter_s: dict[str, float] = field(default_factory=dict)
     # with IMUs on several clocks (alignment.imu_clock_groups): each clock's offset, by its IMUs
     imu_clock_offsets_s: dict[str, float] = field(default_factory=dict)
     step_time_s: float = float("nan")  # wall time of the last filter step
@@ -294,6 +300,9 @@ class Pipeline:
         self.state = FilterState.WAITING
         self.status_message = "waiting for the first marker frame"
         self.aligner: TimeAligner[Measurement] = TimeAligner(self.config.alignment)
+        window_s = self.config.alignment.imu_dejitter_window_s
+        with_imus = self.config.variant is not Variant.MARKERS
+        self._dejitter = StampDejitter(window_s) if window_s > 0.0 and with_imus else None
         self.warnings: list[str] = []  # one-time warnings, drained by the caller (node logs them)
         self._warned: set[str] = set()
         self._history: deque[_HistoryStep] = deque()
@@ -510,6 +519,8 @@ class Pipeline:
             self._imu_clock.restart()
         if self._interpolation is not None:
             self._interpolation.reset()
+        if self._dejitter is not None:
+            self._dejitter.restart()
 
     # ------------------------------------------------------------------ input
     @staticmethod
@@ -524,7 +535,9 @@ class Pipeline:
     def push(self, measurement: Measurement, arrival_s: float) -> list[Estimate]:
         """Take one measurement as it arrives; returns the estimates produced. An IMU sample's
         stamp is put on the marker clock first (its IMU's ``time_offset_s``, or the offset the IMU
-        clock search found: pipeline/imu_clock.py)."""
+        clock search found: pipeline/imu_clock.py), after its jitter (stamp_dejitter.py)."""
+        if self._dejitter is not None and isinstance(measurement, ImuSample) and math.isfinite(measurement.stamp_s):
+            measurement = self._dejittered(measurement)
         if self._imu_clock is not None:  # it follows the IMU clock for the whole session
             for found in self._imu_clock.add(measurement):
                 self._imu_clock_found(found)
@@ -592,6 +605,20 @@ class Pipeline:
                 return self._replay_from(stamp, source, measurement)
             return []
         return self._process_released(result.released)
+
+    def _dejittered(self, sample: ImuSample) -> ImuSample:
+        """The sample on its IMU's sample clock (alignment.imu_dejitter_window_s), counted."""
+        assert self._dejitter is not None
+        key = (self.source_of(sample), sample.frame_id)
+        stamp_s = self._dejitter.stamp(key, sample.stamp_s)
+        state = self._dejitter.lines[key].state
+        self.stats.imu_dejitter_restarts = self._dejitter.restarts
+        if state.jitter_s:
+            self.stats.imu_stamp_jitter_s[sample.frame_id] = state.jitter_s
+        if stamp_s == sample.stamp_s:
+            return sample
+        self.stats.imu_stamps_dejittered += 1
+        return replace(sample, stamp_s=stamp_s)
 
     def _imu_after_frame_s(self) -> float:
         """alignment.imu_after_frame_s of a variant that uses IMUs (markers only: 0, no wait)."""

@@ -71,6 +71,10 @@ class AlignmentConfig:
     # "stamps": IMUs sharing their stamps are one system on one clock, each found apart (those sharing
     # their stamps with no other are on one clock together); "one": every IMU on one clock.
     imu_clock_groups: str = "stamps"
+    # Each IMU's header stamps over this much time fitted to a line against its sample count, and a
+    # stamp jittered off it (a driver stamping at arrival) replaced by the line's (stamp_dejitter.py);
+    # a regular clock's stamps pass as they came. 0 = off.
+    imu_dejitter_window_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("max_delay_s", "sensor_timeout_s", "clock_jump_s", "history_length_s"):
@@ -97,6 +101,11 @@ class AlignmentConfig:
             raise ConfigError(
                 f"alignment imu_clock_min_offset_s = {self.imu_clock_min_offset_s}: must be in [0, 1) s; "
                 "e.g. 0.001 leaves an IMU clock less than 1 ms off the markers' as stamped."
+            )
+        if not (self.imu_dejitter_window_s == 0.0 or 0.2 <= self.imu_dejitter_window_s <= 60.0):
+            raise ConfigError(
+                f"alignment imu_dejitter_window_s = {self.imu_dejitter_window_s}: must be 0 (off) or 0.2-60 s; "
+                "e.g. 1.0 fits each IMU's stamps of the last second to its sample clock."
             )
         if self.imu_clock_groups not in IMU_CLOCK_GROUPS:
             raise ConfigError(
