@@ -33,7 +33,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-#: a line whose residual RMS is below this (s) is a regular clock's: its stamps pass as they came
+#: stamps whose jitter about the line is below this (s) are a regular clock's: they pass as they came
 MIN_JITTER_S = 1e-4
 #: samples a line needs before it re-stamps
 MIN_SAMPLES = 20
@@ -99,7 +99,7 @@ class _StampLine:
             self._add(k, stamp)
         self._settling = []
         line = self._line()
-        if line is None or line[2] > CERTAIN_SHARE * line[1]:  # a step miscounted: settle again from the later half
+        if line is None or line[2] > CERTAIN_SHARE * line[1]:  # a step miscounted: again from the later half
             later = stamps[len(stamps) // 2 :]
             self._start()
             self._settling = later
@@ -107,12 +107,11 @@ class _StampLine:
     def stamp(self, raw_s: float) -> float:
         """The stamp to use for a sample stamped ``raw_s`` (module docstring)."""
         line = self._line()
-        if line is None:
-            if not self._k:  # settling: the first stamps counted at once by their median step
+        if line is None:  # settling: the first stamps counted at once by their median step
+            if not self._k:
                 self._settling.append(raw_s)
                 if len(self._settling) >= MIN_SAMPLES:
                     self._settle()
-                return self._handed(raw_s)
             return self._handed(raw_s)
         intercept, period, sigma = line
         k = round((raw_s - intercept) / period)
