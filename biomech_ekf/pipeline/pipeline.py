@@ -610,9 +610,11 @@ class Pipeline:
         """The sample on its IMU's sample clock (alignment.imu_dejitter_window_s), counted."""
         assert self._dejitter is not None
         key = (self.source_of(sample), sample.frame_id)
+        line = self._dejitter.lines.get(key)
+        restarts = 0 if line is None else line.state.restarts
         stamp_s = self._dejitter.stamp(key, sample.stamp_s)
         state = self._dejitter.lines[key].state
-        self.stats.imu_dejitter_restarts = self._dejitter.restarts
+        self.stats.imu_dejitter_restarts += state.restarts - restarts
         if state.jitter_s:
             self.stats.imu_stamp_jitter_s[sample.frame_id] = state.jitter_s
         if stamp_s == sample.stamp_s:
