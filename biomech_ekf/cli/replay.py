@@ -19,6 +19,7 @@ from biomech_ekf.evaluation import TimeSeries
 from biomech_ekf.pipeline import Pipeline, diagnostics
 from biomech_ekf.pipeline.diagnostics import InputCounters
 from biomech_ekf.pipeline.imu_check import SAMPLE_GAP_INTERVALS, SAMPLE_GAP_S
+from biomech_ekf.pipeline.stamp_dejitter import MIN_JITTER_S
 
 
 def summary_lines(
@@ -91,7 +92,8 @@ def summary_lines(
             f"imu_check.gyro_align_max_deg; turn from the calibrated mount (deg): {turned}"
         )
     if stats.imu_stamps_dejittered:
-        jitter = ", ".join(f"{n} {j * 1000.0:.2f}" for n, j in sorted(stats.imu_stamp_jitter_s.items()) if j >= 1e-4)
+        scatter = sorted(stats.imu_stamp_jitter_s.items())
+        jitter = ", ".join(f"{n} {j * 1000.0:.2f}" for n, j in scatter if j >= MIN_JITTER_S)
         lines.append(
             f"IMU stamps de-jittered (alignment.imu_dejitter_window_s): {stats.imu_stamps_dejittered} samples "
             f"stamped by their IMU's sample clock, {stats.imu_dejitter_restarts} restarts; the stamps' scatter "

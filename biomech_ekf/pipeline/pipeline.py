@@ -609,11 +609,10 @@ class Pipeline:
     def _dejittered(self, sample: ImuSample) -> ImuSample:
         """The sample on its IMU's sample clock (alignment.imu_dejitter_window_s), counted."""
         assert self._dejitter is not None
-        key = (self.source_of(sample), sample.frame_id)
-        line = self._dejitter.lines.get(key)
-        restarts = 0 if line is None else line.state.restarts
-        stamp_s = self._dejitter.stamp(key, sample.stamp_s)
-        state = self._dejitter.lines[key].state
+        line = self._dejitter.line((self.source_of(sample), sample.frame_id))
+        state = line.state
+        restarts = state.restarts
+        stamp_s = line.stamp(sample.stamp_s)
         self.stats.imu_dejitter_restarts += state.restarts - restarts
         if state.jitter_s:
             self.stats.imu_stamp_jitter_s[sample.frame_id] = state.jitter_s

@@ -217,12 +217,16 @@ class StampDejitter:
         self.window_s = float(window_s)
         self.lines: dict[tuple[str, str], _StampLine] = {}
 
-    def stamp(self, key: tuple[str, str], raw_s: float) -> float:
-        """The stamp of a sample of IMU ``key`` stamped ``raw_s`` (module docstring)."""
+    def line(self, key: tuple[str, str]) -> _StampLine:
+        """IMU ``key``'s line (a new one for an IMU not seen yet)."""
         line = self.lines.get(key)
         if line is None:
             line = self.lines[key] = _StampLine(self.window_s)
-        return line.stamp(raw_s)
+        return line
+
+    def stamp(self, key: tuple[str, str], raw_s: float) -> float:
+        """The stamp of a sample of IMU ``key`` stamped ``raw_s`` (module docstring)."""
+        return self.line(key).stamp(raw_s)
 
     def restart(self) -> None:
         """After a clock jump (the pipeline's reset): every line starts again, its counts kept."""
